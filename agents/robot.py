@@ -1,0 +1,91 @@
+"""The robot process: its own sense and goal in, its command out, nothing else.
+
+It knows only its id and a Zenoh endpoint. Its goal comes from the world (a query
+at start-up, re-sent puts when the formation changes); each valid sensing message
+is answered with one command for the same tick. Bad bytes are dropped, counted and
+announced as events; they never reach the control law.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from protocol import Cmd, Goal, Keys, ProtocolError, Sense
+from protocol.bus import Bus, EventLog
+
+from .law import initial_state, step
+
+
+class RobotNode:
+    """One robot's bus-facing logic around the pure control law."""
+
+    def __init__(self, bus: Bus, keys: Keys, robot_id: int) -> None:
+        self.bus, self.keys, self.id = bus, keys, robot_id
+        self.source = f"robot-{robot_id}"
+        self.goal: Goal | None = None
+        self.state = initial_state()
+        self.cmds_published = 0
+        self.senses_without_goal = 0
+        self._lock = threading.Lock()
+        self.events = EventLog(bus, keys, self.source)
+        self._cmd_pub = bus.publisher(keys.cmd(robot_id))
+        bus.subscribe(keys.goal(robot_id), self._on_goal)
+        bus.subscribe(keys.sense(robot_id), self._on_sense)
+        # Declared last: whoever sees the token can rely on the subscriptions above.
+        bus.declare_token(keys.alive_robot(robot_id))
+
+    def _on_goal(self, key: str, payload: bytes) -> None:
+        try:
+            goal = Goal.decode(payload)
+        except ProtocolError as err:
+            self.events.reject(key, err, self.id)
+            return
+        with self._lock:
+            if self.goal is None or goal.seq >= self.goal.seq:
+                self.goal = goal
+
+    def _on_sense(self, key: str, payload: bytes) -> None:
+        try:
+            sense = Sense.decode(payload)
+        except ProtocolError as err:
+            self.events.reject(key, err, self.id)
+            return
+        with self._lock:
+            if self.goal is None:
+                self.senses_without_goal += 1
+                return
+            self.events.sim_time_ns = sense.t_ns
+            u, self.state = step(sense, self.goal, self.state)
+            self._cmd_pub.put(Cmd(sense.tick, sense.t_ns, u).encode())
+            self.cmds_published += 1
+
+    def fetch_goal(self, timeout_s: float = 0.5) -> bool:
+        """Ask the world for this robot's goal; True once one is held."""
+        if self.goal is None:
+            for key, payload in self.bus.query(self.keys.goal(self.id), timeout_s):
+                self._on_goal(key, payload)
+        return self.goal is not None
+
+    def close(self) -> None:
+        self.events.flush_rejections()
+        self.events.emit("robot_exit", self.id, f"{self.source} stopping",
+                         published={"cmd": self.cmds_published}, rejected=self.events.rejected)
+
+
+def run_robot(bus: Bus, keys: Keys, robot_id: int, stop: threading.Event) -> RobotNode:
+    """Serve until `stop` is set: fetch the goal, keep rejection counts announced."""
+    node = RobotNode(bus, keys, robot_id)
+    try:
+        while not stop.is_set():
+            if node.goal is None:
+                node.fetch_goal()
+                if node.goal is None:
+                    stop.wait(0.2)
+                    continue
+            node.events.flush_rejections()
+            stop.wait(0.5)
+    finally:
+        node.close()
+        time.sleep(0.05)  # let the exit event leave before the session closes
+    return node

@@ -1,0 +1,12 @@
+"""The zenform contract: keys, messages, Zenoh configuration, MCAP schemas."""
+
+from .errors import BadInput, ProtocolError, ZenformError
+from .keys import Keys, message_type_of_topic
+from .messages import DECODERS, VERSION, Cmd, Event, Goal, Sense, WorldState, peek_time_ns
+from .session import check_endpoint, open_session, zenoh_config
+
+__all__ = [
+    "BadInput", "DECODERS", "VERSION", "Cmd", "Event", "Goal", "Keys", "ProtocolError", "Sense", "WorldState",
+    "ZenformError", "check_endpoint", "message_type_of_topic", "open_session", "peek_time_ns",
+    "zenoh_config",
+]

@@ -1,0 +1,219 @@
+"""The transport seam: the few bus operations zenform's processes use.
+
+`ZenohBus` is production; `MemoryBus` is an in-process loop for unit tests only
+(integration tests always use real Zenoh and real processes). Callbacks receive
+`(key, payload_bytes)`; liveliness watchers receive `(key, alive)`.
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+import zenoh
+
+from .errors import ProtocolError
+from .keys import Keys
+from .messages import Event
+
+Callback = Callable[[str, bytes], None]
+LivelinessCallback = Callable[[str, bool], None]
+QueryHandler = Callable[[str], "bytes | None"]
+
+
+class Publisher(Protocol):
+    def put(self, payload: bytes) -> None: ...
+
+
+class Bus(Protocol):
+    def publisher(self, key: str) -> Publisher: ...
+    def subscribe(self, key_expr: str, callback: Callback) -> object: ...
+    def declare_token(self, key: str) -> object: ...
+    def watch_liveliness(self, key_expr: str, callback: LivelinessCallback) -> object: ...
+    def serve(self, key_expr: str, handler: QueryHandler) -> object: ...
+    def query(self, key: str, timeout_s: float) -> list[tuple[str, bytes]]: ...
+    def close(self) -> None: ...
+
+
+class ZenohBus:
+    """A Bus over a zenoh session; publishers are declared and reliable-blocking so nothing is
+    dropped between the world, the robots and the recorder."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._keep: list[object] = []
+
+    def publisher(self, key: str) -> Publisher:
+        return self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def subscribe(self, key_expr: str, callback: Callback) -> object:
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        sub = self.session.declare_subscriber(key_expr, on_sample)
+        self._keep.append(sub)
+        return sub
+
+    def declare_token(self, key: str) -> object:
+        token = self.session.liveliness().declare_token(key)
+        self._keep.append(token)
+        return token
+
+    def watch_liveliness(self, key_expr: str, callback: LivelinessCallback) -> object:
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        sub = self.session.liveliness().declare_subscriber(key_expr, on_sample, history=True)
+        self._keep.append(sub)
+        return sub
+
+    def serve(self, key_expr: str, handler: QueryHandler) -> object:
+        def on_query(query: zenoh.Query) -> None:
+            key = str(query.key_expr)
+            payload = handler(key)
+            if payload is not None:
+                query.reply(key, payload)
+
+        q = self.session.declare_queryable(key_expr, on_query)
+        self._keep.append(q)
+        return q
+
+    def query(self, key: str, timeout_s: float) -> list[tuple[str, bytes]]:
+        out = []
+        for reply in self.session.get(key, timeout=timeout_s):
+            if reply.ok is not None:
+                out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+        return out
+
+    def close(self) -> None:
+        self._keep.clear()
+        try:
+            self.session.close()
+        except Exception:
+            pass
+
+
+def key_matches(key_expr: str, key: str) -> bool:
+    """Zenoh key-expression matching for `*` (one chunk) and `**` (any chunks)."""
+    pattern = "/".join(
+        "(?:[^/]+(?:/[^/]+)*)?" if chunk == "**" else "[^/]+" if chunk == "*" else re.escape(chunk)
+        for chunk in key_expr.split("/")
+    )
+    pattern = pattern.replace("/(?:[^/]+(?:/[^/]+)*)?", "(?:/[^/]+)*")
+    return re.fullmatch(pattern, key) is not None
+
+
+class _MemPublisher:
+    def __init__(self, bus: MemoryBus, key: str) -> None:
+        self.bus, self.key = bus, key
+
+    def put(self, payload: bytes) -> None:
+        self.bus.put(self.key, payload)
+
+
+class MemoryBus:
+    """Synchronous in-memory bus for unit tests: a put runs matching callbacks inline."""
+
+    def __init__(self) -> None:
+        self.subs: list[tuple[str, Callback]] = []
+        self.tokens: set[str] = set()
+        self.watchers: list[tuple[str, LivelinessCallback]] = []
+        self.queryables: list[tuple[str, QueryHandler]] = []
+        self.log: list[tuple[str, bytes]] = []
+
+    def publisher(self, key: str) -> Publisher:
+        return _MemPublisher(self, key)
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.log.append((key, payload))
+        for expr, cb in list(self.subs):
+            if key_matches(expr, key):
+                cb(key, payload)
+
+    def subscribe(self, key_expr: str, callback: Callback) -> object:
+        self.subs.append((key_expr, callback))
+        return callback
+
+    def declare_token(self, key: str) -> object:
+        self.tokens.add(key)
+        for expr, cb in list(self.watchers):
+            if key_matches(expr, key):
+                cb(key, True)
+        return key
+
+    def drop_token(self, key: str) -> None:
+        self.tokens.discard(key)
+        for expr, cb in list(self.watchers):
+            if key_matches(expr, key):
+                cb(key, False)
+
+    def watch_liveliness(self, key_expr: str, callback: LivelinessCallback) -> object:
+        self.watchers.append((key_expr, callback))
+        for key in sorted(self.tokens):
+            if key_matches(key_expr, key):
+                callback(key, True)
+        return callback
+
+    def serve(self, key_expr: str, handler: QueryHandler) -> object:
+        self.queryables.append((key_expr, handler))
+        return handler
+
+    def query(self, key: str, timeout_s: float) -> list[tuple[str, bytes]]:
+        out = []
+        for expr, handler in list(self.queryables):
+            if key_matches(expr, key) or key_matches(key, expr):
+                payload = handler(key)
+                if payload is not None:
+                    out.append((key, payload))
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+class EventLog:
+    """Publishes events on `<ns>/events`; rejections are counted exactly but announced at most
+    `max_per_s` times a second, so a flood of garbage cannot fill the disk."""
+
+    def __init__(self, bus: Bus, keys: Keys, source: str, max_per_s: float = 20.0) -> None:
+        self._pub = bus.publisher(keys.events)
+        self.source = source
+        self.rejected = 0
+        self.published = 0
+        self._unannounced = 0
+        self._max_per_s = max_per_s
+        self._window_start = 0.0
+        self._in_window = 0
+        self._lock = threading.Lock()
+        self.sim_time_ns = 0  # the owner keeps this current so events carry sim time
+
+    def emit(self, kind: str, robot: int | None = None, detail: str = "", **data: object) -> None:
+        try:
+            self._pub.put(Event(self.sim_time_ns, kind, self.source, robot, detail[:4096], dict(data)).encode())
+            self.published += 1
+        except Exception:
+            pass  # an event must never take its publisher down
+
+    def reject(self, key: str, error: ProtocolError | str, robot: int | None = None) -> None:
+        """Count one rejected message; announce it unless the announcement budget is spent."""
+        with self._lock:
+            self.rejected += 1
+            self._unannounced += 1
+            now = time.monotonic()
+            if now - self._window_start >= 1.0:
+                self._window_start, self._in_window = now, 0
+            if self._in_window >= self._max_per_s:
+                return
+            self._in_window += 1
+            count, self._unannounced = self._unannounced, 0
+        self.emit("rejected_message", robot, f"{key}: {error}", key=key, count=count)
+
+    def flush_rejections(self) -> None:
+        """Announce rejections still unannounced (called before a process stops)."""
+        with self._lock:
+            count, self._unannounced = self._unannounced, 0
+        if count:
+            self.emit("rejected_message", None, f"{count} more rejected messages", count=count)

@@ -1,0 +1,108 @@
+"""The key space of system.md, in one place: every key zenform puts or declares."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from .errors import BadInput
+
+ROOT = "zenform"
+_SWARM_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def check_swarm(name: str) -> str:
+    if not _SWARM_RE.match(name):
+        raise BadInput(
+            f"swarm name {name!r}: expected 1-64 characters of letters, digits, '_' or '-'"
+        )
+    return name
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions under `zenform/<swarm>`."""
+
+    swarm: str = "default"
+
+    def __post_init__(self) -> None:
+        check_swarm(self.swarm)
+
+    @property
+    def ns(self) -> str:
+        return f"{ROOT}/{self.swarm}"
+
+    @property
+    def all(self) -> str:
+        return f"{self.ns}/**"
+
+    def sense(self, robot: int) -> str:
+        return f"{self.ns}/robot/{robot}/sense"
+
+    def goal(self, robot: int) -> str:
+        return f"{self.ns}/robot/{robot}/goal"
+
+    def cmd(self, robot: int) -> str:
+        return f"{self.ns}/robot/{robot}/cmd"
+
+    @property
+    def all_cmds(self) -> str:
+        return f"{self.ns}/robot/*/cmd"
+
+    @property
+    def all_goals(self) -> str:
+        return f"{self.ns}/robot/*/goal"
+
+    def alive_robot(self, robot: int) -> str:
+        return f"{self.ns}/alive/robot/{robot}"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.ns}/alive/**"
+
+    @property
+    def alive_recorder(self) -> str:
+        return f"{self.ns}/alive/recorder"
+
+    @property
+    def alive_world(self) -> str:
+        return f"{self.ns}/alive/world"
+
+    @property
+    def world_state(self) -> str:
+        return f"{self.ns}/world/state"
+
+    @property
+    def events(self) -> str:
+        return f"{self.ns}/events"
+
+    def robot_of(self, key: str) -> tuple[int, str] | None:
+        """`<ns>/robot/<id>/<leaf>` -> (id, leaf); `<ns>/alive/robot/<id>` -> (id, "alive")."""
+        prefix = self.ns + "/"
+        if not key.startswith(prefix):
+            return None
+        parts = key[len(prefix):].split("/")
+        if len(parts) == 3 and parts[0] == "robot" and parts[1].isdigit():
+            return int(parts[1]), parts[2]
+        if len(parts) == 3 and parts[0] == "alive" and parts[1] == "robot" and parts[2].isdigit():
+            return int(parts[2]), "alive"
+        return None
+
+    def message_type_of(self, key: str) -> str | None:
+        """The message type a key carries (for recording and decoding), or None."""
+        rk = self.robot_of(key)
+        if rk is not None:
+            return {"sense": "sense", "goal": "goal", "cmd": "cmd"}.get(rk[1])
+        if key == self.world_state:
+            return "world_state"
+        if key == self.events:
+            return "event"
+        return None
+
+
+def message_type_of_topic(topic: str) -> str | None:
+    """Like Keys.message_type_of, for a key of any swarm (used on logs)."""
+    parts = topic.split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        return None
+    return Keys(parts[1]).message_type_of(topic) if _SWARM_RE.match(parts[1]) else None

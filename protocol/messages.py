@@ -1,0 +1,318 @@
+"""Message types on the bus: frozen dataclasses with msgpack codecs, validated at decode.
+
+Every payload is a msgpack map with a version field `v`. Decoding either returns a
+fully checked message or raises one `ProtocolError` naming the field; nothing past
+this boundary re-checks. Vectors are relative ("other minus me") and in SI units.
+Per-robot arrays in `WorldState` travel as little-endian float64 bytes: exact,
+compact and cheap for thousands of robots.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+
+from .errors import ProtocolError
+
+VERSION = 1
+FEEDFORWARD_MODES = ("known", "dob", "none")
+
+# Accepted payload sizes: a cap at the wire so a flood of huge payloads costs nothing.
+MAX_BYTES = {
+    "sense": 1024,
+    "cmd": 512,
+    "goal": 2048,
+    "event": 256 * 1024,
+    "world_state": 64 * 1024 * 1024,
+}
+
+Vec2 = tuple[float, float]
+Vec4 = tuple[float, float, float, float]
+
+
+def _unpack(kind: str, payload: bytes) -> dict[str, Any]:
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise ProtocolError(kind, "", "payload is not bytes")
+    if len(payload) > MAX_BYTES[kind]:
+        raise ProtocolError(kind, "", f"payload of {len(payload)} bytes exceeds {MAX_BYTES[kind]}")
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
+    except Exception as exc:  # msgpack raises a zoo of types on garbage
+        raise ProtocolError(kind, "", f"not msgpack ({type(exc).__name__})") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(kind, "", f"expected a map, got {type(obj).__name__}")
+    v = obj.get("v")
+    if v != VERSION or isinstance(v, bool):
+        raise ProtocolError(kind, "v", f"unknown version {v!r} (this build speaks {VERSION})")
+    return obj
+
+
+def _check_keys(kind: str, obj: dict[str, Any], required: tuple[str, ...], optional: tuple[str, ...] = ()) -> None:
+    for name in required:
+        if name not in obj:
+            raise ProtocolError(kind, name, "missing")
+    allowed = {"v", *required, *optional}
+    for name in obj:
+        if name not in allowed:
+            raise ProtocolError(kind, str(name), "unknown field")
+
+
+def _int(kind: str, name: str, value: Any, minimum: int = 0) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ProtocolError(kind, name, f"expected an integer, got {type(value).__name__}")
+    if value < minimum or value >= 1 << 63:
+        raise ProtocolError(kind, name, f"out of range ({value})")
+    return value
+
+
+def _float(kind: str, name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProtocolError(kind, name, f"expected a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ProtocolError(kind, name, "not finite")
+    return value
+
+
+def _vec(kind: str, name: str, value: Any, n: int) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) != n:
+        raise ProtocolError(kind, name, f"expected a list of {n} numbers")
+    return tuple(_float(kind, f"{name}[{i}]", x) for i, x in enumerate(value))
+
+
+def _opt_vec(kind: str, name: str, value: Any, n: int) -> tuple[float, ...] | None:
+    return None if value is None else _vec(kind, name, value, n)
+
+
+def _str(kind: str, name: str, value: Any, max_len: int = 256) -> str:
+    if not isinstance(value, str):
+        raise ProtocolError(kind, name, f"expected a string, got {type(value).__name__}")
+    if len(value) > max_len:
+        raise ProtocolError(kind, name, f"longer than {max_len} characters")
+    return value
+
+
+def _pack(obj: dict[str, Any]) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+@dataclass(frozen=True, slots=True)
+class Sense:
+    """What robot i perceives at one tick (world -> robot).
+
+    `target`, `next`, `prev` are (dx, dy, dvx, dvy) of the target / the next CCW robot /
+    the previous one, relative to robot i ("other minus me"). A neighbour is None when
+    it is not sensed. `target_vel` is the target's broadcast velocity, used only by
+    the `known` feed-forward.
+    """
+
+    tick: int
+    t_ns: int
+    target: Vec4
+    next: Vec4 | None = None
+    prev: Vec4 | None = None
+    target_vel: Vec2 | None = None
+
+    def encode(self) -> bytes:
+        return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns, "target": list(self.target),
+                      "next": None if self.next is None else list(self.next),
+                      "prev": None if self.prev is None else list(self.prev),
+                      "target_vel": None if self.target_vel is None else list(self.target_vel)})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Sense:
+        k = "sense"
+        o = _unpack(k, payload)
+        _check_keys(k, o, ("tick", "t_ns", "target"), ("next", "prev", "target_vel"))
+        return cls(
+            tick=_int(k, "tick", o["tick"]),
+            t_ns=_int(k, "t_ns", o["t_ns"]),
+            target=_vec(k, "target", o["target"], 4),  # type: ignore[arg-type]
+            next=_opt_vec(k, "next", o.get("next"), 4),  # type: ignore[arg-type]
+            prev=_opt_vec(k, "prev", o.get("prev"), 4),  # type: ignore[arg-type]
+            target_vel=_opt_vec(k, "target_vel", o.get("target_vel"), 2),  # type: ignore[arg-type]
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Goal:
+    """Robot i's own goal and gains (world -> robot); `seq` grows when it changes."""
+
+    seq: int
+    t_ns: int
+    radius_m: float
+    gap_next_rad: float  # a*_i: desired CCW angle from me to the next robot
+    gap_prev_rad: float  # a*_{i-}: desired CCW angle from the previous robot to me
+    k_r: float = 1.0
+    k_theta: float = 1.0
+    k_w: float = 0.0
+    omega0_rad_s: float = 0.0
+    feedforward: str = "known"
+    dob_tau_s: float = 0.1
+    max_speed_mps: float = 0.0  # 0 = unlimited
+    eps_rho_m: float = 1e-6
+
+    _FLOATS = ("radius_m", "gap_next_rad", "gap_prev_rad", "k_r", "k_theta", "k_w",
+               "omega0_rad_s", "dob_tau_s", "max_speed_mps", "eps_rho_m")
+
+    def encode(self) -> bytes:
+        obj: dict[str, Any] = {"v": VERSION, "seq": self.seq, "t_ns": self.t_ns}
+        for name in self._FLOATS:
+            obj[name] = float(getattr(self, name))
+        obj["feedforward"] = self.feedforward
+        return _pack(obj)
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Goal:
+        k = "goal"
+        o = _unpack(k, payload)
+        _check_keys(k, o, ("seq", "t_ns", *cls._FLOATS, "feedforward"))
+        values = {name: _float(k, name, o[name]) for name in cls._FLOATS}
+        for name in ("radius_m", "gap_next_rad", "gap_prev_rad", "k_r", "k_theta", "dob_tau_s", "eps_rho_m"):
+            if values[name] <= 0:
+                raise ProtocolError(k, name, "must be > 0")
+        for name in ("k_w", "max_speed_mps"):
+            if values[name] < 0:
+                raise ProtocolError(k, name, "must be >= 0")
+        ff = _str(k, "feedforward", o["feedforward"])
+        if ff not in FEEDFORWARD_MODES:
+            raise ProtocolError(k, "feedforward", f"expected one of {', '.join(FEEDFORWARD_MODES)}")
+        return cls(seq=_int(k, "seq", o["seq"]), t_ns=_int(k, "t_ns", o["t_ns"]), feedforward=ff, **values)
+
+
+@dataclass(frozen=True, slots=True)
+class Cmd:
+    """Robot i's velocity command answering sensing tick `tick` (robot -> world)."""
+
+    tick: int
+    t_ns: int
+    u: Vec2
+
+    def encode(self) -> bytes:
+        return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns, "u": [self.u[0], self.u[1]]})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Cmd:
+        k = "cmd"
+        o = _unpack(k, payload)
+        _check_keys(k, o, ("tick", "t_ns", "u"))
+        return cls(tick=_int(k, "tick", o["tick"]), t_ns=_int(k, "t_ns", o["t_ns"]),
+                   u=_vec(k, "u", o["u"], 2))  # type: ignore[arg-type]
+
+
+def _array(kind: str, name: str, value: Any, dtype: str, n_items: int | None, width: int) -> Any:
+    import numpy as np  # imported here so a robot process never pays for numpy
+
+    if not isinstance(value, bytes):
+        raise ProtocolError(kind, name, "expected bytes")
+    itemsize = np.dtype(dtype).itemsize * width
+    if len(value) % itemsize:
+        raise ProtocolError(kind, name, f"length {len(value)} is not a multiple of {itemsize}")
+    arr = np.frombuffer(value, dtype=dtype)
+    if width > 1:
+        arr = arr.reshape(-1, width)
+    if n_items is not None and arr.shape[0] != n_items:
+        raise ProtocolError(kind, name, f"expected {n_items} robots, got {arr.shape[0]}")
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        raise ProtocolError(kind, name, "not finite")
+    return arr
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """The world's truth at one tick (world -> all): positions, velocities, liveness, target."""
+
+    tick: int
+    t_ns: int
+    pos: Any  # numpy (N, 2) m
+    vel: Any  # numpy (N, 2) m/s
+    alive: Any  # numpy (N,) bool
+    target: Vec4  # x, y, vx, vy
+
+    def encode(self) -> bytes:
+        import numpy as np
+
+        return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns,
+                      "pos": np.ascontiguousarray(self.pos, dtype="<f8").tobytes(),
+                      "vel": np.ascontiguousarray(self.vel, dtype="<f8").tobytes(),
+                      "alive": np.ascontiguousarray(self.alive, dtype="u1").tobytes(),
+                      "target": [float(x) for x in self.target]})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> WorldState:
+        k = "world_state"
+        o = _unpack(k, payload)
+        _check_keys(k, o, ("tick", "t_ns", "pos", "vel", "alive", "target"))
+        pos = _array(k, "pos", o["pos"], "<f8", None, 2)
+        n = pos.shape[0]
+        vel = _array(k, "vel", o["vel"], "<f8", n, 2)
+        alive = _array(k, "alive", o["alive"], "u1", n, 1)
+        if (alive > 1).any():
+            raise ProtocolError(k, "alive", "expected 0 or 1")
+        return cls(tick=_int(k, "tick", o["tick"]), t_ns=_int(k, "t_ns", o["t_ns"]), pos=pos, vel=vel,
+                   alive=alive.astype(bool), target=_vec(k, "target", o["target"], 4))  # type: ignore[arg-type]
+
+
+def _check_data(kind: str, value: Any, depth: int = 0) -> Any:
+    if depth > 4:
+        raise ProtocolError(kind, "data", "nested too deep")
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise ProtocolError(kind, "data", "keys must be strings")
+            _check_data(kind, item, depth + 1)
+    elif isinstance(value, list):
+        for item in value:
+            _check_data(kind, item, depth + 1)
+    elif isinstance(value, float) and not math.isfinite(value):
+        raise ProtocolError(kind, "data", "not finite")
+    elif value is not None and not isinstance(value, (bool, int, float, str)):
+        raise ProtocolError(kind, "data", f"unsupported value of type {type(value).__name__}")
+    return value
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something that happened: a fault, a join or loss, a deadline miss, a rejection."""
+
+    t_ns: int
+    kind: str
+    source: str
+    robot: int | None = None
+    detail: str = ""
+    data: dict[str, Any] = field(default_factory=dict)
+
+    def encode(self) -> bytes:
+        return _pack({"v": VERSION, "t_ns": self.t_ns, "kind": self.kind, "source": self.source,
+                      "robot": self.robot, "detail": self.detail, "data": self.data})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Event:
+        k = "event"
+        o = _unpack(k, payload)
+        _check_keys(k, o, ("t_ns", "kind", "source"), ("robot", "detail", "data"))
+        robot = o.get("robot")
+        data = o.get("data", {})
+        if not isinstance(data, dict):
+            raise ProtocolError(k, "data", "expected a map")
+        return cls(t_ns=_int(k, "t_ns", o["t_ns"]), kind=_str(k, "kind", o["kind"], 64),
+                   source=_str(k, "source", o["source"], 64),
+                   robot=None if robot is None else _int(k, "robot", robot),
+                   detail=_str(k, "detail", o.get("detail", ""), 4096), data=_check_data(k, data))
+
+
+DECODERS = {"sense": Sense.decode, "goal": Goal.decode, "cmd": Cmd.decode,
+            "world_state": WorldState.decode, "event": Event.decode}
+
+
+def peek_time_ns(payload: bytes) -> int | None:
+    """The `t_ns` of any zenform payload without a full decode (for the recorder)."""
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+        t = obj.get("t_ns") if isinstance(obj, dict) else None
+        return t if isinstance(t, int) and not isinstance(t, bool) and 0 <= t < 1 << 63 else None
+    except Exception:
+        return None

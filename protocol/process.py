@@ -1,0 +1,25 @@
+"""What every zenform process shares: a stop flag set by SIGINT/SIGTERM, one-line errors."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+
+
+def stop_on_signals() -> threading.Event:
+    """An Event set on SIGINT or SIGTERM, so a main loop can finish cleanly instead of dying."""
+    stop = threading.Event()
+
+    def handler(signum: int, _frame: object) -> None:
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+    return stop
+
+
+def fail(message: str, code: int = 1) -> int:
+    """Print one line naming what was wrong; return the exit code."""
+    print(f"zenform: error: {message}", file=sys.stderr, flush=True)
+    return code

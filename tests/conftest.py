@@ -1,0 +1,112 @@
+"""Shared fixtures: free loopback ports, and zenform subprocesses that can never outlive a test."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = ROOT / "scenarios"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def zenform(*args: str) -> list[str]:
+    return [sys.executable, "-m", "zenform", *args]
+
+
+class Procs:
+    """Subprocesses in their own process groups, killed by pid at teardown, pass or fail."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, *args: str, name: str = "proc", stdout=None) -> subprocess.Popen:
+        log = open(self.tmp / f"{name}-{len(self.procs)}.log", "wb")  # noqa: SIM115
+        p = subprocess.Popen(zenform(*args), stdin=subprocess.DEVNULL, stdout=stdout or log, stderr=log,
+                             start_new_session=True, cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        p.log_file = log  # type: ignore[attr-defined]
+        self.procs.append(p)
+        return p
+
+    def run(self, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+        """Run a zenform command to completion in its own group; kill the group on timeout."""
+        p = subprocess.Popen(zenform(*args), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, start_new_session=True, cwd=ROOT)
+        self.procs.append(p)
+        try:
+            out, err = p.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            _kill_group(p)
+            out, err = p.communicate()
+            pytest.fail(f"zenform {' '.join(args)} timed out; stderr: {err.decode(errors='replace')[-2000:]}")
+        return subprocess.CompletedProcess(p.args, p.returncode, out.decode(), err.decode())
+
+    def stop(self, p: subprocess.Popen, timeout: float = 10) -> int:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGTERM)
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                _kill_group(p)
+        return p.wait()
+
+    def cleanup(self) -> None:
+        for p in self.procs:
+            _kill_group(p)
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                pass
+            log = getattr(p, "log_file", None)
+            if log:
+                log.close()
+
+
+def _kill_group(p: subprocess.Popen) -> None:
+    try:
+        os.killpg(p.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+@pytest.fixture
+def procs(tmp_path: Path):
+    ps = Procs(tmp_path)
+    try:
+        yield ps
+    finally:
+        ps.cleanup()
+
+
+@pytest.fixture
+def swarm() -> str:
+    """A swarm name no other test uses, so leftovers are findable and traffic never mixes."""
+    return "t" + uuid.uuid4().hex[:10]
+
+
+def processes_matching(text: str) -> list[str]:
+    out = subprocess.run(["pgrep", "-af", text], capture_output=True, text=True).stdout
+    return [line for line in out.splitlines() if "pgrep" not in line]
+
+
+def wait_until(predicate, timeout: float, interval: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return predicate()

@@ -1,0 +1,155 @@
+"""Every message round-trips, and every kind of bad bytes becomes one ProtocolError naming the field."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from protocol import (
+    DECODERS,
+    Cmd,
+    Event,
+    Goal,
+    Keys,
+    ProtocolError,
+    Sense,
+    WorldState,
+    peek_time_ns,
+)
+from protocol.bus import key_matches
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+vec4 = st.tuples(finite, finite, finite, finite)
+ticks = st.integers(min_value=0, max_value=2**62)
+
+
+@given(ticks, ticks, vec4, st.none() | vec4, st.none() | vec4, st.none() | st.tuples(finite, finite))
+def test_sense_round_trip(tick, t_ns, target, nxt, prv, tv):
+    msg = Sense(tick, t_ns, target, nxt, prv, tv)
+    assert Sense.decode(msg.encode()) == msg
+
+
+@given(ticks, ticks, st.tuples(finite, finite))
+def test_cmd_round_trip(tick, t_ns, u):
+    msg = Cmd(tick, t_ns, u)
+    assert Cmd.decode(msg.encode()) == msg
+
+
+def test_goal_round_trip_and_ranges():
+    g = Goal(3, 10, 100.0, 0.7, 0.6, k_w=0.5, feedforward="dob", max_speed_mps=10.0)
+    assert Goal.decode(g.encode()) == g
+    bad = msgpack.unpackb(g.encode())
+    bad["radius_m"] = -1.0
+    with pytest.raises(ProtocolError, match="goal.radius_m"):
+        Goal.decode(msgpack.packb(bad))
+    bad["radius_m"], bad["feedforward"] = 1.0, "magic"
+    with pytest.raises(ProtocolError, match="goal.feedforward"):
+        Goal.decode(msgpack.packb(bad))
+
+
+@given(st.integers(0, 50), st.integers(0, 2**40))
+@settings(max_examples=30)
+def test_world_state_round_trip(n, tick):
+    rng = np.random.default_rng(n)
+    msg = WorldState(tick, tick * 10, rng.normal(size=(n, 2)), rng.normal(size=(n, 2)), rng.random(n) > 0.5,
+                     (1.0, 2.0, 3.0, 4.0))
+    out = WorldState.decode(msg.encode())
+    assert out.tick == tick and out.target == msg.target
+    assert np.array_equal(out.pos, msg.pos) and np.array_equal(out.vel, msg.vel)
+    assert np.array_equal(out.alive, msg.alive)
+
+
+def test_event_round_trip():
+    e = Event(5, "deadline_miss", "world", 3, "late", {"tick": 4, "nested": {"a": [1, 2.5, None]}})
+    assert Event.decode(e.encode()) == e
+
+
+def _cmd(**fields):
+    base = {"v": 1, "tick": 1, "t_ns": 2, "u": [0.0, 0.0]}
+    base.update(fields)
+    return msgpack.packb({k: v for k, v in base.items() if v is not _DROP})
+
+
+_DROP = object()
+
+
+@pytest.mark.parametrize(("payload", "field"), [
+    (b"", "cmd"),
+    (b"\xc1\xff\x00", "cmd"),
+    (msgpack.packb([1, 2, 3]), "cmd"),
+    (_cmd(v=2), "cmd.v"),
+    (_cmd(v=True), "cmd.v"),
+    (_cmd(u=[float("nan"), 0.0]), "cmd.u[0]"),
+    (_cmd(u=[0.0, float("inf")]), "cmd.u[1]"),
+    (_cmd(u=[0.0]), "cmd.u"),
+    (_cmd(u=["a", 0.0]), "cmd.u[0]"),
+    (_cmd(tick=-1), "cmd.tick"),
+    (_cmd(tick=1.5), "cmd.tick"),
+    (_cmd(tick=True), "cmd.tick"),
+    (_cmd(u=_DROP), "cmd.u"),
+    (_cmd(extra=1), "cmd.extra"),
+    (b"\x00" * 4096, "cmd"),
+])
+def test_bad_cmd_names_the_field(payload, field):
+    with pytest.raises(ProtocolError) as info:
+        Cmd.decode(payload)
+    assert str(info.value).startswith(field)
+    assert "\n" not in str(info.value)
+
+
+@given(st.binary(max_size=600))
+def test_random_bytes_never_escape_as_other_exceptions(data):
+    for decode in DECODERS.values():
+        try:
+            decode(data)
+        except ProtocolError:
+            pass
+
+
+@given(st.dictionaries(st.sampled_from(["v", "tick", "t_ns", "target", "next", "prev", "target_vel", "u", "x"]),
+                       st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1), st.floats(), st.text(max_size=4),
+                                 st.lists(st.floats(), max_size=5), st.binary(max_size=8)), max_size=8))
+def test_random_maps_never_escape(obj):
+    data = msgpack.packb(obj)
+    for decode in DECODERS.values():
+        try:
+            msg = decode(data)
+        except ProtocolError:
+            continue
+        for value in vars(msg).values() if hasattr(msg, "__dict__") else []:
+            if isinstance(value, float):
+                assert math.isfinite(value)
+
+
+def test_world_state_shape_mismatch():
+    msg = msgpack.unpackb(WorldState(1, 1, np.zeros((3, 2)), np.zeros((3, 2)), np.ones(3, bool),
+                                     (0.0, 0.0, 0.0, 0.0)).encode())
+    msg["vel"] = msg["vel"][:-16]
+    with pytest.raises(ProtocolError, match="world_state.vel"):
+        WorldState.decode(msgpack.packb(msg, use_bin_type=True))
+    msg["vel"] = np.full((3, 2), np.nan).tobytes()
+    with pytest.raises(ProtocolError, match="world_state.vel: not finite"):
+        WorldState.decode(msgpack.packb(msg, use_bin_type=True))
+
+
+def test_peek_time():
+    assert peek_time_ns(Cmd(1, 12345, (0.0, 0.0)).encode()) == 12345
+    assert peek_time_ns(b"garbage") is None
+
+
+def test_keys():
+    k = Keys("s1")
+    assert k.sense(3) == "zenform/s1/robot/3/sense"
+    assert k.robot_of(k.cmd(12)) == (12, "cmd")
+    assert k.robot_of(k.alive_robot(4)) == (4, "alive")
+    assert k.robot_of("zenform/other/robot/1/cmd") is None
+    assert k.message_type_of(k.world_state) == "world_state"
+    assert key_matches(k.all_cmds, k.cmd(7)) and not key_matches(k.all_cmds, k.sense(7))
+    assert key_matches(k.all, k.events)
+    with pytest.raises(Exception, match="swarm name"):
+        Keys("bad/name")

@@ -1,0 +1,163 @@
+"""Run metrics on hand-built states."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from world.metrics import Metrics, min_pair_distance, radial_errors, spacing_errors, wrap_pi
+from world.scenario import SpiralFormation
+
+TWO_PI = 2.0 * math.pi
+SUMMARY_KEYS = {"radial_error_max_m", "spacing_error_max_rad", "min_pair_distance_m",
+                "initial_min_pair_distance_m", "order_violations", "convergence_time_s"}
+
+
+def place(radii: np.ndarray, gaps: np.ndarray, target=(0.0, 0.0), offset_rad: float = 0.0) -> np.ndarray:
+    """Robots exactly in formation: robot i at angle offset + sum of a*_0..a*_{i-1}."""
+    theta = offset_rad + np.concatenate([[0.0], np.cumsum(gaps)[:-1]])
+    return np.asarray(target) + radii[:, None] * np.stack([np.cos(theta), np.sin(theta)], 1)
+
+
+def uniform(n: int, radius: float = 100.0) -> tuple[np.ndarray, np.ndarray]:
+    return np.full(n, radius), np.full(n, TWO_PI / n)
+
+
+def test_perfect_formation_has_zero_errors() -> None:
+    for radii, gaps in (uniform(9), SpiralFormation(50.0, 10.0).slots(9)):
+        target = np.array([30.0, -20.0])
+        pos = place(radii, gaps, target, offset_rad=2.9)  # any orientation
+        assert np.abs(radial_errors(pos, target, radii)).max() < 1e-9
+        assert np.abs(spacing_errors(pos, target, gaps)).max() < 1e-9
+        m = Metrics(radii, gaps)
+        for k in range(5):
+            assert not m.record(k * 0.01, pos, target)
+        s = m.summary()
+        assert set(s) == SUMMARY_KEYS
+        assert s["radial_error_max_m"] < 1e-9 and s["spacing_error_max_rad"] < 1e-9
+        assert s["order_violations"] == 0 and s["convergence_time_s"] == 0.0
+        json.dumps(s)
+
+
+def test_errors_are_signed_and_wrapped() -> None:
+    radii, gaps = uniform(4, 10.0)
+    pos = place(radii, gaps)
+    pos[1] *= 1.5  # 5 m too far out, same angle
+    assert np.allclose(radial_errors(pos, np.zeros(2), radii), [0, 5, 0, 0])
+    pos = place(radii, gaps)
+    c, s = math.cos(0.1), math.sin(0.1)
+    pos[1] = pos[1] @ np.array([[c, s], [-s, c]])  # robot 1 turned 0.1 rad CCW
+    assert np.allclose(spacing_errors(pos, np.zeros(2), gaps), [0.1, -0.1, 0, 0])
+    assert np.allclose(wrap_pi(np.array([math.pi, -math.pi, 3 * math.pi / 2, -TWO_PI])),
+                       [math.pi, math.pi, -math.pi / 2, 0.0])
+
+
+def test_dead_robots_are_skipped_and_their_gap_is_merged() -> None:
+    radii, gaps = SpiralFormation(50.0, 10.0).slots(9)
+    pos = place(radii, gaps)
+    alive = np.ones(9, dtype=bool)
+    alive[[3, 8]] = False
+    pos[3] = [1.0, 1.0]  # a dead body anywhere does not matter
+    sp = spacing_errors(pos, np.zeros(2), gaps, alive)
+    assert np.isnan(sp[[3, 8]]).all() and np.abs(sp[alive]).max() < 1e-9
+    assert np.isnan(radial_errors(pos, np.zeros(2), radii, alive)[3])
+    m = Metrics(radii, gaps)
+    m.record(0.0, pos, np.zeros(2), alive)
+    assert m.summary()["radial_error_max_m"] < 1e-9
+    lone = np.zeros(9, dtype=bool)
+    lone[4] = True
+    assert spacing_errors(pos, np.zeros(2), gaps, lone)[4] == pytest.approx(0.0)
+
+
+def test_convergence_time() -> None:
+    radii, gaps = uniform(6)
+    perfect = place(radii, gaps)
+
+    def run(errors_m: list[float]) -> float | None:
+        m = Metrics(radii, gaps)
+        for k, e in enumerate(errors_m):
+            m.record(0.5 * k, perfect * (1 + e / 100.0), np.zeros(2))
+        return m.summary()["convergence_time_s"]
+
+    assert run([5.0, 1.0, 0.2, 0.09, 0.05, 0.0]) == 1.5  # within 1e-3 R = 0.1 m from tick 3
+    assert run([0.05, 0.5, 0.05, 0.05]) == 1.0  # a relapse restarts the clock
+    assert run([5.0, 0.05, 0.05, 0.2]) is None  # not converged at the final tick
+    assert run([5.0, 4.0]) is None
+
+
+def test_convergence_needs_spacing_too() -> None:
+    radii, gaps = uniform(6)
+    m = Metrics(radii, gaps)
+    pos = place(radii, gaps)
+    m.record(0.0, place(radii, gaps, offset_rad=0.0) @ np.eye(2), np.zeros(2))
+    skewed = pos.copy()
+    c, s = math.cos(0.002), math.sin(0.002)
+    skewed[2] = pos[2] @ np.array([[c, s], [-s, c]])
+    m.record(1.0, skewed, np.zeros(2))
+    assert m.summary()["convergence_time_s"] is None
+    assert m.summary()["spacing_error_max_rad"] == pytest.approx(0.002)
+
+
+def test_order_swap_is_counted_once() -> None:
+    radii, gaps = uniform(8)
+    good = place(radii, gaps)
+    bad = good[[0, 2, 1, 3, 4, 5, 6, 7]]
+    m = Metrics(radii, gaps)
+    starts = [m.record(0.1 * k, good if k < 5 else bad, np.zeros(2)) for k in range(10)]
+    assert starts == [False] * 5 + [True] + [False] * 4
+    assert m.order_violations == 1 and m.order_violation_ticks == 5
+    assert m.order_violation_onsets_s == [pytest.approx(0.5)]
+    m.record(1.0, good, np.zeros(2))
+    assert m.record(1.1, bad, np.zeros(2)) and m.violation_started
+    assert m.summary()["order_violations"] == 2
+
+
+def test_min_pair_distance_over_the_run() -> None:
+    radii, gaps = uniform(4, 10.0)
+    m = Metrics(radii, gaps)
+    pos = place(radii, gaps)  # neighbours 10√2 apart
+    m.record(0.0, pos, np.zeros(2))
+    closer = pos.copy()
+    closer[1] = [3.0, 4.0]  # 5 m from ... robot 0 at (10, 0): sqrt(49 + 16)
+    m.record(0.1, closer, np.zeros(2))
+    m.record(0.2, pos, np.zeros(2))
+    s = m.summary()
+    assert s["initial_min_pair_distance_m"] == pytest.approx(10 * math.sqrt(2))
+    assert s["min_pair_distance_m"] == pytest.approx(math.sqrt(65))
+    alive = np.array([True, False, False, False])
+    m2 = Metrics(radii, gaps)
+    m2.record(0.0, pos, np.zeros(2), alive)
+    assert m2.summary()["min_pair_distance_m"] is None  # one robot: no pairs
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_min_pair_distance_grid_matches_brute_force(seed: int) -> None:
+    r = np.random.default_rng(seed)
+    n = 1500  # well above the size where the grid search takes over
+    scenes = [
+        r.uniform(-500, 500, size=(n, 2)),
+        100 * np.stack([np.cos(t := r.uniform(0, TWO_PI, n)), np.sin(t)], 1),  # tangent-heavy
+        np.column_stack([r.normal(size=n) * 1e-3, r.uniform(0, 100, n)]),  # nearly one vertical line
+        np.concatenate([r.normal(size=(n - 5, 2)) * 1e3, r.normal(size=(5, 2)) * 1e-2]),  # a tight cluster
+        r.permutation(place(*uniform(n))),  # a ring, rows shuffled
+    ]
+    for pos in scenes:
+        expected = math.inf
+        for i in range(0, n, 500):  # blocks keep the reference's memory small
+            d = np.linalg.norm(pos[i:i + 500, None, :] - pos[None, :, :], axis=2)
+            d[np.arange(d.shape[0]), np.arange(i, i + d.shape[0])] = np.inf
+            expected = min(expected, d.min())
+        assert min_pair_distance(pos) == pytest.approx(expected, rel=1e-12)
+    assert min_pair_distance(np.zeros((1, 2))) == math.inf
+    dup = r.uniform(size=(600, 2))
+    dup[400] = dup[17]
+    assert min_pair_distance(dup) == 0.0
+    assert min_pair_distance(np.array([[0.0, 0.0], [3.0, 4.0]])) == 5.0
+
+
+def test_summary_before_any_tick() -> None:
+    s = Metrics(*uniform(3)).summary()
+    assert set(s) == SUMMARY_KEYS and s["radial_error_max_m"] is None and s["order_violations"] == 0

@@ -1,0 +1,189 @@
+"""The world's physics: target motion, disturbance fields, and one integration step.
+
+Robots are kinematic points, `r' = u + g(r, t)`. Everything here is vectorised over
+robots (no Python loop per robot) and pure: randomness comes only from the
+generator passed to `build_disturbance`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from .scenario import (
+    CircleTarget,
+    ConstantVelocityTarget,
+    DisturbanceSpec,
+    RandomDisturbance,
+    SinusoidDisturbance,
+    StaticTarget,
+    TargetSpec,
+    VortexDisturbance,
+    WaypointsTarget,
+    WindDisturbance,
+)
+
+# A disturbance field: positions (N, 2) m and time s -> velocities (N, 2) m/s.
+Field = Callable[[np.ndarray, float], np.ndarray]
+
+RANDOM_COMPONENTS = 4  # sinusoids per robot and axis in a `random` disturbance
+
+
+# --- target -------------------------------------------------------------------------------
+
+
+def _waypoints_state(spec: WaypointsTarget, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    pts = np.array(spec.xy, dtype=float)
+    if spec.loop:
+        pts = np.vstack([pts, pts[:1]])  # close the path: last point back to the first
+    seg = np.diff(pts, axis=0)
+    seg_len = np.hypot(seg[:, 0], seg[:, 1])
+    ends = np.concatenate([[0.0], np.cumsum(seg_len)])
+    total = ends[-1]
+    if total == 0.0:
+        return pts[0].copy(), np.zeros(2)
+    s = spec.speed_mps * max(t_s, 0.0)
+    if spec.loop:
+        s = math.fmod(s, total)
+    elif s >= total:
+        return pts[-1].copy(), np.zeros(2)
+    # The last segment starting at or before s; zero-length segments are skipped over.
+    k = min(int(np.searchsorted(ends, s, side="right")) - 1, len(seg) - 1)
+    direction = seg[k] / seg_len[k]
+    return pts[k] + (s - ends[k]) * direction, spec.speed_mps * direction
+
+
+def target_state(spec: TargetSpec, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The target's position (2,) m and velocity (2,) m/s at time t_s, analytically."""
+    if isinstance(spec, StaticTarget):
+        return np.array(spec.position_m, dtype=float), np.zeros(2)
+    if isinstance(spec, ConstantVelocityTarget):
+        v = np.array(spec.velocity_mps, dtype=float)
+        return np.array(spec.position_m, dtype=float) + v * t_s, v
+    if isinstance(spec, CircleTarget):
+        r, w = spec.radius_m, spec.rate_rad_s
+        c, s = math.cos(w * t_s), math.sin(w * t_s)
+        centre = np.array(spec.position_m, dtype=float)
+        return centre + r * np.array([c, s]), r * w * np.array([-s, c])
+    if isinstance(spec, WaypointsTarget):
+        return _waypoints_state(spec, t_s)
+    raise TypeError(f"not a target spec: {spec!r}")
+
+
+# --- disturbances -------------------------------------------------------------------------
+
+
+class Disturbance:
+    """The sum of a scenario's disturbances as one field g(pos, t) -> (N, 2) m/s.
+
+    Per-robot phases and weights are drawn once, here, from the given generator, so
+    the field itself is deterministic. Every time-only part is a sum of sinusoids
+    whose frequencies are shared by all robots, so with sin(ωt + φ) = sin ωt cos φ +
+    cos ωt sin φ it becomes M scalar sines of t times one fixed basis (M, 2N): a
+    matrix-vector product per evaluation instead of N·M trig calls. `position_dependent`
+    is False unless a vortex is present, which lets `step` skip an evaluation.
+    """
+
+    def __init__(self, specs: Sequence[DisturbanceSpec], count: int, rng: np.random.Generator) -> None:
+        self.count = count
+        self.specs = tuple(specs)
+        wind = np.zeros(2)
+        columns: list[np.ndarray] = []  # each (N, 2): a basis field
+        omegas: list[float] = []  # column j is scaled by sin(omega_j t + shift_j)
+        shifts: list[float] = []
+        self._vortices: list[tuple[np.ndarray, float, float]] = []
+
+        def add(column: np.ndarray, omega: float, shift: float) -> None:
+            columns.append(column)
+            omegas.append(omega)
+            shifts.append(shift)
+
+        for spec in self.specs:
+            if isinstance(spec, WindDisturbance):
+                wind += spec.velocity_mps
+            elif isinstance(spec, SinusoidDisturbance):
+                # g_i = A (cos(ωt + φ_i), sin(ωt + φ_i)) = A R(ωt) e_i
+                phase = rng.uniform(0.0, 2.0 * math.pi, size=count)
+                e = spec.amplitude_mps * np.stack([np.cos(phase), np.sin(phase)], axis=1)
+                omega = 2.0 * math.pi * spec.frequency_hz
+                add(e, omega, 0.5 * math.pi)  # × cos ωt
+                add(np.stack([-e[:, 1], e[:, 0]], axis=1), omega, 0.0)  # × sin ωt
+            elif isinstance(spec, RandomDisturbance):
+                shape = (count, 2, RANDOM_COMPONENTS)
+                freq = rng.uniform(0.05 * spec.max_frequency_hz, spec.max_frequency_hz,
+                                   size=(2, RANDOM_COMPONENTS))
+                phase = rng.uniform(0.0, 2.0 * math.pi, size=shape)
+                w = rng.uniform(0.2, 1.0, size=shape)
+                # Weights summing to 1 bound each axis by A/√2, hence |g_i| <= A exactly.
+                w *= (spec.amplitude_mps / math.sqrt(2.0)) / w.sum(axis=2, keepdims=True)
+                for axis in (0, 1):
+                    for k in range(RANDOM_COMPONENTS):
+                        omega = 2.0 * math.pi * freq[axis, k]
+                        for shift, part in ((0.0, np.cos), (0.5 * math.pi, np.sin)):
+                            column = np.zeros((count, 2))
+                            column[:, axis] = w[:, axis, k] * part(phase[:, axis, k])
+                            add(column, omega, shift)
+            elif isinstance(spec, VortexDisturbance):
+                self._vortices.append((np.array(spec.centre_m, dtype=float), spec.strength_mps,
+                                       spec.core_radius_m))
+            else:
+                raise TypeError(f"not a disturbance spec: {spec!r}")
+        if wind.any():
+            add(np.tile(wind, (count, 1)), 0.0, 0.5 * math.pi)  # × sin(π/2) = 1
+        # (M, 2N): g(t) = sin(ω t + shift) @ basis, then a free reshape to (N, 2)
+        self._basis = np.stack(columns).reshape(len(columns), 2 * count) if columns else None
+        self._omega = np.array(omegas)
+        self._shift = np.array(shifts)
+        self.position_dependent = bool(self._vortices)
+        self.empty = self._basis is None and not self._vortices
+
+    def __call__(self, pos: np.ndarray, t_s: float) -> np.ndarray:
+        if pos.shape != (self.count, 2):
+            raise ValueError(f"expected positions of shape ({self.count}, 2), got {pos.shape}")
+        if self._basis is None:
+            g = np.zeros((self.count, 2))
+        else:
+            g = (np.sin(self._omega * t_s + self._shift) @ self._basis).reshape(self.count, 2)
+        for centre, strength, core in self._vortices:
+            dx, dy = pos[:, 0] - centre[0], pos[:, 1] - centre[1]
+            # strength * 2(d/c)/(1 + (d/c)²) along e_θ, written without dividing by d
+            scale = 2.0 * strength * core / (core * core + dx * dx + dy * dy)
+            g[:, 0] -= scale * dy
+            g[:, 1] += scale * dx
+        return g
+
+
+def build_disturbance(specs: Sequence[DisturbanceSpec], count: int, rng: np.random.Generator) -> Disturbance:
+    """The scenario's summed disturbance field; pass `scenario.rng("disturbance")`."""
+    return Disturbance(specs, count, rng)
+
+
+# --- integration --------------------------------------------------------------------------
+
+
+def velocity(pos: np.ndarray, u: np.ndarray, t_s: float, g: Field | None = None) -> np.ndarray:
+    """The body velocity u + g(pos, t) (N, 2) m/s: what the sensors see. A new array."""
+    if g is None or getattr(g, "empty", False):
+        return np.array(u, dtype=float)
+    return u + g(pos, t_s)
+
+
+def step(pos: np.ndarray, u: np.ndarray, t_s: float, dt_s: float, g: Field | None = None) -> np.ndarray:
+    """Positions after one tick of r' = u + g(r, t), u held over the tick (zero-order hold).
+
+    Classical RK4. Without a disturbance this is exact (pos + u dt); for a field that
+    ignores position, RK4's two midpoint evaluations coincide, so one is skipped.
+    """
+    if g is None or getattr(g, "empty", False):
+        return pos + u * dt_s
+    half = 0.5 * dt_s
+    if not getattr(g, "position_dependent", True):
+        g_mid = g(pos, t_s + half)
+        return pos + dt_s * (u + (g(pos, t_s) + 4.0 * g_mid + g(pos, t_s + dt_s)) / 6.0)
+    k1 = u + g(pos, t_s)
+    k2 = u + g(pos + half * k1, t_s + half)
+    k3 = u + g(pos + half * k2, t_s + half)
+    k4 = u + g(pos + dt_s * k3, t_s + dt_s)
+    return pos + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)

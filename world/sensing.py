@@ -1,0 +1,97 @@
+"""The robots' sensors, played by the world: who neighbours whom, and what each perceives.
+
+Neighbour identity comes from geometry alone (the CCW ring around the target), as
+an anonymous robot's sensors would find it. One argsort per tick serves every robot.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def angles_about(pos: np.ndarray, target_pos: np.ndarray) -> np.ndarray:
+    """Each robot's polar angle about the target, (N,) rad in (-π, π]."""
+    # Column by column: broadcasting an (N, 2) array against a (2,) one is slow in numpy.
+    return np.arctan2(pos[:, 1] - target_pos[1], pos[:, 0] - target_pos[0])
+
+
+def ring_from_angles(phi: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+    """Ids of the live robots in CCW order of angle; ties (one ray) go by id.
+
+    A stable sort is also the fast one here: in a formation labelled CCW the angles
+    by id are already a rotated sorted run.
+    """
+    if alive is None:
+        return np.argsort(phi, kind="stable")
+    ids = np.flatnonzero(alive)
+    return ids[np.argsort(phi[ids], kind="stable")]
+
+
+def ccw_ring(pos: np.ndarray, target_pos: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+    """Ids of the live robots in CCW order of their angle about the target (ties by id)."""
+    return ring_from_angles(angles_about(pos, np.asarray(target_pos, dtype=float)), alive)
+
+
+def neighbours(pos: np.ndarray, target_pos: np.ndarray,
+               alive: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(next_idx, prev_idx), each (N,) int: every live robot's CCW neighbours around the target.
+
+    Dead robots are not in the ring and get -1. A lone robot has no neighbours (-1);
+    of two, each is the other's next and previous.
+    """
+    n = pos.shape[0]
+    next_idx = np.full(n, -1, dtype=np.int64)
+    prev_idx = np.full(n, -1, dtype=np.int64)
+    ring = ccw_ring(pos, target_pos, alive)
+    if ring.size >= 2:
+        next_idx[ring] = np.roll(ring, -1)
+        prev_idx[ring] = np.roll(ring, 1)
+    return next_idx, prev_idx
+
+
+def relative_measurements(
+    pos: np.ndarray, vel: np.ndarray, target_pos: np.ndarray, target_vel: np.ndarray,
+    next_idx: np.ndarray, prev_idx: np.ndarray, noise_rng: np.random.Generator | None = None,
+    noise_std_m: float = 0.0, noise_std_mps: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each robot's view, "other minus me": (target_rel, next_rel, prev_rel), each (N, 4).
+
+    Rows are (dx, dy, dvx, dvy); a missing neighbour's row is NaN. With a generator
+    and a positive std, independent Gaussian noise is added to every position
+    (std_m) and velocity (std_mps) component.
+    """
+    n = pos.shape[0]
+    me = np.concatenate([pos, vel], axis=1)  # (N, 4): one gather per neighbour, not two
+    rel = np.empty((3, n, 4))
+    target = np.concatenate([np.asarray(target_pos, dtype=float), np.asarray(target_vel, dtype=float)])
+    np.subtract(target, me, out=rel[0])
+    for k, idx in ((1, next_idx), (2, prev_idx)):
+        missing = idx < 0
+        any_missing = bool(missing.any())
+        # np.take, not me[idx]: far cheaper for row gathers
+        np.subtract(np.take(me, np.where(missing, 0, idx) if any_missing else idx, axis=0), me, out=rel[k])
+        if any_missing:
+            rel[k][missing] = np.nan
+    if noise_rng is not None:
+        # Drawn only when used, so turning noise on never shifts another stream.
+        if noise_std_m > 0.0:
+            rel[:, :, :2] += noise_rng.normal(0.0, noise_std_m, size=(3, n, 2))
+        if noise_std_mps > 0.0:
+            rel[:, :, 2:] += noise_rng.normal(0.0, noise_std_mps, size=(3, n, 2))
+    return rel[0], rel[1], rel[2]
+
+
+def ring_is_ordered(ring: np.ndarray) -> bool:
+    """Whether a cyclic sequence of ids is a rotation of increasing ids.
+
+    A rotation of a sorted sequence has exactly one cyclic descent; any swap adds more.
+    """
+    if ring.size <= 2:
+        return True
+    descents = int(np.count_nonzero(ring[1:] < ring[:-1])) + int(ring[0] < ring[-1])
+    return descents == 1
+
+
+def ring_order_ok(pos: np.ndarray, target_pos: np.ndarray, alive: np.ndarray | None = None) -> bool:
+    """Whether the live robots' cyclic CCW order around the target is their id order (rotated)."""
+    return ring_is_ordered(ccw_ring(pos, target_pos, alive))

@@ -1,0 +1,202 @@
+"""The `zenform` command: one thin verb per role, over the packages.
+
+Every verb turns bad input into one line on stderr and exit code 2; a run that
+fails exits 1. Heavy imports happen inside the verbs so a robot starts fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from protocol.errors import ZenformError
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a wrong argument in one line instead of usage + line."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _zenoh_args(p: argparse.ArgumentParser, *, listen: bool = False) -> None:
+    g = p.add_argument_group("zenoh")
+    g.add_argument("--connect", "-e", action="append", default=[], metavar="EP",
+                   help=f"endpoint of a router to connect to (repeatable; default {DEFAULT_ENDPOINT})")
+    if listen:
+        g.add_argument("--listen", "-l", action="append", default=[], metavar="EP",
+                       help="endpoint to listen on (repeatable)")
+    g.add_argument("--swarm", default="default", help="swarm name: keys live under zenform/<swarm> (default: default)")
+    g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file applied first")
+    g.add_argument("--lease-ms", type=int, metavar="MS", help="Zenoh lease (loss detection of frozen peers)")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
+    return value
+
+
+def _session(args: argparse.Namespace, mode: str = "client"):
+    from protocol import Keys, open_session, zenoh_config
+    from protocol.bus import ZenohBus
+
+    keys = Keys(args.swarm)
+    connect = args.connect or ([] if mode == "router" else [DEFAULT_ENDPOINT])
+    cfg = zenoh_config(mode=mode, connect=connect, listen=getattr(args, "listen", []) or [],
+                       config_file=args.zenoh_config, lease_ms=args.lease_ms)
+    return keys, ZenohBus(open_session(cfg))
+
+
+def cmd_robot(args: argparse.Namespace) -> int:
+    from agents.robot import run_robot
+    from protocol.process import stop_on_signals
+
+    stop = stop_on_signals()
+    keys, bus = _session(args)
+    try:
+        run_robot(bus, keys, args.id, stop)
+    finally:
+        bus.close()
+    return 0
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    from protocol.process import stop_on_signals
+    from world.process import WorldNode
+    from world.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, robots=args.robots, duration_s=args.duration, seed=args.seed)
+    stop = stop_on_signals()
+    keys, bus = _session(args)
+    try:
+        node = WorldNode(bus, keys, scenario, wait_recorder=args.wait_recorder,
+                         start_timeout_s=args.start_timeout, progress=args.progress)
+        summary = node.run(stop)
+    finally:
+        bus.close()
+    if args.summary_json:
+        Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+    if not args.progress:
+        from .launch import format_summary
+
+        print(format_summary(summary))
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from protocol.process import stop_on_signals
+
+    from .recorder import Recorder
+
+    stop = stop_on_signals()
+    keys, bus = _session(args)
+    recorder = Recorder(bus, keys, args.output)
+    try:
+        while not stop.is_set() and recorder.error is None:
+            stop.wait(0.2)
+    finally:
+        bus.close()  # no more callbacks: everything received is now in the queue
+        counts = recorder.close()
+    if recorder.error is not None:
+        raise ZenformError(f"recording to {args.output} failed: {recorder.error}")
+    print(f"recorded {sum(counts.values())} messages on {len(counts)} channels to {args.output}", file=sys.stderr)
+    return 0
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from protocol.process import stop_on_signals
+
+    if not args.listen:
+        args.listen = [DEFAULT_ENDPOINT]
+    stop = stop_on_signals()
+    _keys, bus = _session(args, mode="router")
+    print(f"zenform router listening on {', '.join(args.listen)}", file=sys.stderr, flush=True)
+    try:
+        stop.wait()
+    finally:
+        bus.close()
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .launch import run
+
+    return run(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="zenform", description="Formation control of anonymous robots as a real swarm over Zenoh.")
+    sub = p.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
+    sub.required = True
+
+    r = sub.add_parser("run", help="run a scenario: router, recorder, world and one process per robot")
+    r.add_argument("scenario", help="scenario TOML file")
+    r.add_argument("--out", default="runs", help="output directory for the MCAP log and process logs (default runs/)")
+    r.add_argument("--summary-json", metavar="FILE", help="write the run summary as JSON")
+    r.add_argument("--robots", type=_positive_int, metavar="N", help="override the robot count")
+    r.add_argument("--duration", type=_positive_float, metavar="S", help="override the duration (s)")
+    r.add_argument("--seed", type=_positive_int, metavar="N", help="override the seed")
+    r.add_argument("--swarm", default="default", help="swarm name (default: default)")
+    r.add_argument("--listen", metavar="EP", help="router endpoint (default: a free loopback port)")
+    r.add_argument("--start-timeout", type=_positive_float, default=60.0, metavar="S",
+                   help="how long to wait for every process to come up (default 60)")
+    r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
+    w = sub.add_parser("world", help="the world process: physics, sensors, tick loop")
+    w.add_argument("scenario", help="scenario TOML file")
+    w.add_argument("--robots", type=_positive_int, metavar="N")
+    w.add_argument("--duration", type=_positive_float, metavar="S")
+    w.add_argument("--seed", type=_positive_int, metavar="N")
+    w.add_argument("--summary-json", metavar="FILE")
+    w.add_argument("--wait-recorder", action="store_true", help="start only once a recorder is alive")
+    w.add_argument("--start-timeout", type=_positive_float, default=60.0, metavar="S",
+                   help="give up if the robots are not all alive by then (default 60)")
+    w.add_argument("--progress", action="store_true", help="write progress as JSON lines on stdout")
+    _zenoh_args(w)
+    w.set_defaults(func=cmd_world)
+
+    b = sub.add_parser("robot", help="one robot process")
+    b.add_argument("--id", type=_positive_int, required=True, help="this robot's slot id")
+    _zenoh_args(b)
+    b.set_defaults(func=cmd_robot)
+
+    c = sub.add_parser("record", help="record every message of a swarm to MCAP")
+    c.add_argument("--output", "-o", required=True, metavar="FILE")
+    _zenoh_args(c)
+    c.set_defaults(func=cmd_record)
+
+    o = sub.add_parser("router", help="a Zenoh router (Python, mode router)")
+    _zenoh_args(o, listen=True)
+    o.set_defaults(func=cmd_router)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ZenformError as err:
+        print(f"zenform: error: {err}", file=sys.stderr, flush=True)
+        return err.exit_code
+    except KeyboardInterrupt:
+        return 130

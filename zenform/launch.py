@@ -1,0 +1,231 @@
+"""`zenform run`: a whole swarm on this machine, each role its own OS process.
+
+Start order: router, recorder (the world waits for it), world, robots. Stop order:
+robots (each announces its exit), recorder (closes the MCAP file), router. Every
+child runs in its own process group and is stopped by pid, whatever happens here:
+normal end, a crash of any child, or Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import IO
+
+from protocol.errors import BadInput, ZenformError
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def zenform_argv(*args: str) -> list[str]:
+    return [sys.executable, "-m", "zenform", *args]
+
+
+class Children:
+    """Child processes, each in its own session; logs in `logdir/<name>.log`."""
+
+    def __init__(self, logdir: Path) -> None:
+        self.logdir = logdir
+        logdir.mkdir(parents=True, exist_ok=True)
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._logs: list[IO] = []
+
+    def start(self, name: str, argv: list[str], capture_stdout: bool = False) -> subprocess.Popen:
+        log = open(self.logdir / f"{name}.log", "wb")  # noqa: SIM115 - closed in close()
+        self._logs.append(log)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE if capture_stdout else log,
+                                stderr=log, start_new_session=True, env=env)
+        self.procs[name] = proc
+        return proc
+
+    def last_line(self, name: str) -> str:
+        try:
+            lines = (self.logdir / f"{name}.log").read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return lines[-1] if lines else ""
+
+    def stop(self, names: list[str], timeout_s: float) -> None:
+        """SIGTERM the named children's groups, wait, then SIGKILL whatever is left."""
+        live = [self.procs[n] for n in names if n in self.procs and self.procs[n].poll() is None]
+        for p in live:
+            _signal_group(p, signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        for p in live:
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for p in live:
+            if p.poll() is None:
+                _signal_group(p, signal.SIGKILL)
+                p.wait()
+
+    def close(self) -> None:
+        self.stop(list(self.procs), 2.0)
+        for log in self._logs:
+            log.close()
+
+
+def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def _wait_for_port(port: int, router: subprocess.Popen, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if router.poll() is not None:
+            raise ZenformError("the router exited at start-up")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise ZenformError(f"the router did not listen on port {port} within {timeout_s:g} s")
+
+
+class _Progress:
+    """Reads the world's JSON progress lines; draws one status line on a terminal."""
+
+    def __init__(self, stream: IO[bytes], enabled: bool) -> None:
+        self.latest: dict = {}
+        self.enabled = enabled
+        self._thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self._thread.start()
+        self._drawn = False
+
+    def _read(self, stream: IO[bytes]) -> None:
+        for raw in stream:
+            try:
+                self.latest = json.loads(raw)
+            except ValueError:
+                pass
+
+    def draw(self) -> None:
+        p = self.latest
+        if not self.enabled or not p:
+            return
+        frac = p["tick"] / max(1, p["ticks"])
+        bar = "#" * int(30 * frac)
+        rate = p["tick"] / p["wall_s"] if p["wall_s"] > 0 else 0.0
+        sys.stderr.write(f"\r  [{bar:<30}] t = {p['sim_time_s']:7.2f} s  {rate:7.0f} ticks/s ")
+        sys.stderr.flush()
+        self._drawn = True
+
+    def finish(self) -> None:
+        if self._drawn:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def format_summary(s: dict) -> str:
+    conv = "never" if s["convergence_time_s"] is None else f"{s['convergence_time_s']:.2f} s"
+    lines = [
+        f"{s['scenario']}: {s['robots']} robots, {s['ticks']} ticks ({s['sim_time_s']:.2f} s simulated) "
+        f"in {s['wall_time_s']:.2f} s",
+        f"  radial error    {s['radial_error_max_m']:.4f} m     spacing error  {s['spacing_error_max_rad']:.4f} rad",
+        f"  min distance    {s['min_pair_distance_m']:.2f} m (initially {s['initial_min_pair_distance_m']:.2f} m)"
+        f"     order violations {s['order_violations']}",
+        f"  converged       {conv}     deadline misses {s['deadline_misses']}     "
+        f"rejected messages {s['rejected_messages']}",
+    ]
+    if s.get("log_path"):
+        lines.append(f"  log             {s['log_path']}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from protocol import Keys, check_endpoint
+    from world.scenario import initial_positions, load_scenario
+
+    scenario = load_scenario(args.scenario, robots=args.robots, duration_s=args.duration, seed=args.seed)
+    initial_positions(scenario, scenario.rng("initial"))  # an impossible start fails here, before any process
+    keys = Keys(args.swarm)
+    if args.listen:
+        endpoint = check_endpoint(args.listen)
+        m = re.match(r"tcp/(127\.0\.0\.1|localhost):(\d+)$", endpoint)
+        if not m:
+            raise BadInput(f"--listen {endpoint}: zenform run listens on loopback, e.g. tcp/127.0.0.1:7447")
+        port = int(m.group(2))
+    else:
+        port = free_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+    out = Path(args.out)
+    stem = re.sub(r"[^A-Za-z0-9_.-]+", "-", scenario.name) or "run"
+    log_path = out / f"{stem}.mcap"
+    children = Children(out / f"{stem}.logs")
+    summary_file = children.logdir / "summary.json"
+    summary_file.unlink(missing_ok=True)
+    common = ["--connect", endpoint, "--swarm", keys.swarm]
+    overrides = []
+    for flag, value in (("--robots", args.robots), ("--duration", args.duration), ("--seed", args.seed)):
+        if value is not None:
+            overrides += [flag, str(value)]
+    robots = [f"robot-{i}" for i in range(scenario.count)]
+    progress = None
+    interrupted = False
+    try:
+        router = children.start("router", zenform_argv("router", "--listen", endpoint, "--swarm", keys.swarm))
+        _wait_for_port(port, router, 10.0)
+        children.start("recorder", zenform_argv("record", "-o", str(log_path), *common))
+        world = children.start("world", zenform_argv(
+            "world", str(args.scenario), *common, *overrides, "--wait-recorder", "--progress",
+            "--start-timeout", str(args.start_timeout), "--summary-json", str(summary_file)), capture_stdout=True)
+        for i, name in enumerate(robots):
+            children.start(name, zenform_argv("robot", "--id", str(i), *common))
+        progress = _Progress(world.stdout, enabled=not args.quiet and sys.stderr.isatty())
+        dead: set[str] = set()
+        while world.poll() is None:
+            for name in ("router", "recorder"):
+                if children.procs[name].poll() is not None:
+                    raise ZenformError(f"the {name} exited ({children.last_line(name) or 'no message'}); "
+                                       f"logs in {children.logdir}")
+            for name in robots:
+                if name not in dead and children.procs[name].poll() is not None:
+                    dead.add(name)
+                    print(f"\nzenform: warning: {name} exited with code {children.procs[name].returncode}; "
+                          f"the run goes on (log: {children.logdir / (name + '.log')})", file=sys.stderr)
+            progress.draw()
+            time.sleep(0.1)
+        progress.draw()
+        progress.finish()
+        if world.returncode != 0:
+            raise ZenformError(f"the world failed: {children.last_line('world') or 'no message'}")
+    except KeyboardInterrupt:
+        interrupted = True
+        children.stop(["world"], 10.0)
+    finally:
+        children.stop(robots, 5.0)
+        children.stop(["recorder"], 30.0)
+        children.stop(["router"], 5.0)
+        children.close()
+    if not summary_file.exists():
+        if interrupted:
+            return 130
+        raise ZenformError(f"the world wrote no summary; logs in {children.logdir}")
+    summary = json.loads(summary_file.read_text())
+    summary["log_path"] = str(log_path)
+    if args.summary_json:
+        Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+    print(format_summary(summary))
+    rec = children.procs.get("recorder")
+    if rec is not None and rec.returncode not in (0, None):
+        raise ZenformError(f"the recorder failed: {children.last_line('recorder')}")
+    return 130 if interrupted else 0
