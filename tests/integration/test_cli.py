@@ -1,0 +1,110 @@
+"""What a user sees when something is wrong, and how a run ends when it is interrupted or loses a robot."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import SCENARIOS, processes_matching, wait_until
+from tests.integration.mcaplog import events, read_log
+
+pytestmark = pytest.mark.integration
+
+GOOD = (SCENARIOS / "uniform_circle.toml").read_text()
+
+
+def _one_clean_line(res, *needles: str) -> None:
+    assert res.returncode == 2, (res.returncode, res.stderr)
+    assert "Traceback" not in res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+@pytest.mark.parametrize(("edit", "needles"), [
+    (lambda s: s.replace('kind = "uniform"\nradius_m = 100.0',
+                         'kind = "spacings"\nangles_rad = [0.7, 0.7, 0.7, 0.7, 0.7, 0.7, 0.7, 0.7, 0.7]\n'
+                         'radii_m = [100.0, 100.0, 100.0, 100.0, 100.0, 100.0, 100.0, 100.0, 100.0]'),
+     ["formation.angles_rad", "2π"]),
+    (lambda s: s.replace("radius_m = 100.0", "radius_m = -5.0"), ["formation.radius_m"]),
+    (lambda s: s.replace('kind = "uniform"', 'kind = "hexagon"'), ["formation.kind", "hexagon"]),
+    (lambda s: s.replace('kind = "uniform"\nradius_m = 100.0',
+                         'kind = "spacings"\nangles_rad = [3.14159265358979, 3.14159265358979]\n'
+                         'radii_m = [100.0, 100.0]'), ["formation", "9"]),
+    (lambda s: s.replace("k_r = 1.0", "k_r = \"fast\""), ["control.k_r"]),
+    (lambda s: s + "\n[extra]\nfoo = 1\n", ["extra"]),
+    (lambda s: s.replace("[robots]", "[robots"), ["TOML"]),
+])
+def test_bad_scenario_is_one_line_and_exit_2(procs, tmp_path, edit, needles):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(edit(GOOD))
+    res = procs.run("run", str(bad), "--out", str(tmp_path / "out"), "--quiet", timeout=60)
+    _one_clean_line(res, "bad.toml", *needles)
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*.mcap")), "nothing may start"
+
+
+def test_missing_scenario_file(procs, tmp_path):
+    res = procs.run("run", str(tmp_path / "nope.toml"), "--out", str(tmp_path), timeout=60)
+    _one_clean_line(res, "nope.toml")
+
+
+@pytest.mark.parametrize("argv", [
+    ["run"],
+    ["run", "x.toml", "--robots", "many"],
+    ["run", "x.toml", "--duration", "-3"],
+    ["robot"],
+    ["robot", "--id", "-1"],
+    ["frobnicate"],
+])
+def test_bad_arguments_are_one_line(procs, argv):
+    res = procs.run(*argv, timeout=60)
+    _one_clean_line(res)
+
+
+def test_bad_endpoint_is_one_line(procs):
+    res = procs.run("robot", "--id", "0", "--connect", "tcp/nowhere", timeout=60)
+    _one_clean_line(res, "tcp/nowhere")
+
+
+def test_ctrl_c_stops_everything_and_keeps_the_log(procs, tmp_path, swarm):
+    out = tmp_path / "out"
+    run = procs.start("run", str(SCENARIOS / "uniform_circle.toml"), "--out", str(out), "--duration", "600",
+                      "--swarm", swarm, "--quiet", name="run")
+    log = out / "uniform-circle.mcap"
+    assert wait_until(lambda: log.exists() and log.stat().st_size > 20_000, 90), "the run never got going"
+    os.killpg(run.pid, signal.SIGINT)  # what a terminal's Ctrl-C does to the foreground group
+    assert run.wait(60) == 130
+    assert wait_until(lambda: not processes_matching(swarm), 5), processes_matching(swarm)
+    msgs = read_log(log)  # closed cleanly: the standard reader opens it with its summary
+    kinds = [e.kind for e in events(msgs, swarm)]
+    assert "run_start" in kinds and "run_end" in kinds
+
+
+def test_a_robot_that_crashes_takes_nothing_else_down(procs, tmp_path, swarm):
+    out = tmp_path / "out"
+    summary_path = tmp_path / "summary.json"
+    run = procs.start("run", str(SCENARIOS / "uniform_circle.toml"), "--out", str(out), "--duration", "30",
+                      "--summary-json", str(summary_path), "--swarm", swarm, "--quiet", name="run")
+    victim: list[int] = []
+
+    def robot_4_running() -> bool:
+        lines = [ln for ln in processes_matching(swarm) if "robot --id 4 " in ln + " "]
+        victim[:] = [int(ln.split()[0]) for ln in lines]
+        return bool(victim)
+
+    assert wait_until(robot_4_running, 60)
+    time.sleep(3.0)
+    os.kill(victim[0], signal.SIGKILL)
+    assert run.wait(180) == 0
+    summary = json.loads(summary_path.read_text())
+    msgs = read_log(Path(summary["log_path"]))
+    lost = [e for e in events(msgs, swarm) if e.kind == "robot_lost"]
+    assert [e.robot for e in lost] == [4]
+    assert summary["ticks"] == 3000  # the world went on to the end
+    assert not processes_matching(swarm)
