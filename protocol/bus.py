@@ -88,12 +88,30 @@ class ZenohBus:
                 out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
         return out
 
-    def close(self) -> None:
+    def stop_receiving(self) -> None:
+        """Undeclare every subscriber, queryable and token: no callback runs after this."""
+        for entity in reversed(self._keep):
+            try:
+                entity.undeclare()  # type: ignore[attr-defined]
+            except Exception:
+                pass
         self._keep.clear()
-        try:
-            self.session.close()
-        except Exception:
-            pass
+
+    def close(self, timeout_s: float = 5.0) -> bool:
+        """Close the session; False if Zenoh did not finish within `timeout_s` (the caller may
+        then exit hard rather than hang at interpreter shutdown)."""
+        self.stop_receiving()
+        done = threading.Event()
+
+        def close_session() -> None:
+            try:
+                self.session.close()
+            except Exception:
+                pass
+            done.set()
+
+        threading.Thread(target=close_session, name="zenoh-close", daemon=True).start()
+        return done.wait(timeout_s)
 
 
 def key_matches(key_expr: str, key: str) -> bool:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -66,6 +67,15 @@ def _session(args: argparse.Namespace, mode: str = "client"):
     return keys, ZenohBus(open_session(cfg))
 
 
+def _close(bus) -> None:
+    """Close the Zenoh session; if Zenoh hangs, leave without waiting for it (work is saved)."""
+    if not bus.close():
+        print("zenform: warning: zenoh session did not close within 5 s; exiting anyway",
+              file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(0)
+
+
 def cmd_robot(args: argparse.Namespace) -> int:
     from agents.robot import run_robot
     from protocol.process import stop_on_signals
@@ -75,7 +85,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
     try:
         run_robot(bus, keys, args.id, stop)
     finally:
-        bus.close()
+        _close(bus)
     return 0
 
 
@@ -92,7 +102,7 @@ def cmd_world(args: argparse.Namespace) -> int:
                          start_timeout_s=args.start_timeout, progress=args.progress)
         summary = node.run(stop)
     finally:
-        bus.close()
+        _close(bus)
     if args.summary_json:
         Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
     if not args.progress:
@@ -114,8 +124,9 @@ def cmd_record(args: argparse.Namespace) -> int:
         while not stop.is_set() and recorder.error is None:
             stop.wait(0.2)
     finally:
-        bus.close()  # no more callbacks: everything received is now in the queue
-        counts = recorder.close()
+        bus.stop_receiving()  # no more callbacks: everything received is now in the queue
+        counts = recorder.close()  # the file is complete before Zenoh is asked to close
+        _close(bus)
     if recorder.error is not None:
         raise ZenformError(f"recording to {args.output} failed: {recorder.error}")
     print(f"recorded {sum(counts.values())} messages on {len(counts)} channels to {args.output}", file=sys.stderr)
@@ -133,7 +144,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     try:
         stop.wait()
     finally:
-        bus.close()
+        _close(bus)
     return 0
 
 
