@@ -41,7 +41,8 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
     }, ["tick", "t_ns", "u"])),
     "world_state": ("zenform.WorldState", _schema("WorldState", {
         "tick": _int, "t_ns": _int, "pos": _f8_bytes, "vel": _f8_bytes,
-        "alive": {"type": "string", "contentEncoding": "binary", "description": "uint8 per robot"},
+        "alive": {"type": "string", "contentEncoding": "binary", "description": "uint8 per robot: process up"},
+        "present": {"type": "string", "contentEncoding": "binary", "description": "uint8 per robot: body on the plane"},
         "target": _vec4,
     }, ["tick", "t_ns", "pos", "vel", "alive", "target"])),
     "event": ("zenform.Event", _schema("Event", {

@@ -223,7 +223,11 @@ def _array(kind: str, name: str, value: Any, dtype: str, n_items: int | None, wi
 
 @dataclass(frozen=True)
 class WorldState:
-    """The world's truth at one tick (world -> all): positions, velocities, liveness, target."""
+    """The world's truth at one tick (world -> all): positions, velocities, liveness, target.
+
+    `alive`: the robot's process is up; `present`: its body is on the plane (a lost
+    robot under policy "hold" is present but not alive). Absent `present` means all.
+    """
 
     tick: int
     t_ns: int
@@ -231,6 +235,7 @@ class WorldState:
     vel: Any  # numpy (N, 2) m/s
     alive: Any  # numpy (N,) bool
     target: Vec4  # x, y, vx, vy
+    present: Any = None  # numpy (N,) bool
 
     def encode(self) -> bytes:
         import numpy as np
@@ -239,21 +244,29 @@ class WorldState:
                       "pos": np.ascontiguousarray(self.pos, dtype="<f8").tobytes(),
                       "vel": np.ascontiguousarray(self.vel, dtype="<f8").tobytes(),
                       "alive": np.ascontiguousarray(self.alive, dtype="u1").tobytes(),
+                      "present": np.ascontiguousarray(
+                          np.ones(len(self.alive), bool) if self.present is None else self.present,
+                          dtype="u1").tobytes(),
                       "target": [float(x) for x in self.target]})
 
     @classmethod
     def decode(cls, payload: bytes) -> WorldState:
         k = "world_state"
         o = _unpack(k, payload)
-        _check_keys(k, o, ("tick", "t_ns", "pos", "vel", "alive", "target"))
+        _check_keys(k, o, ("tick", "t_ns", "pos", "vel", "alive", "target"), ("present",))
         pos = _array(k, "pos", o["pos"], "<f8", None, 2)
         n = pos.shape[0]
         vel = _array(k, "vel", o["vel"], "<f8", n, 2)
-        alive = _array(k, "alive", o["alive"], "u1", n, 1)
-        if (alive > 1).any():
-            raise ProtocolError(k, "alive", "expected 0 or 1")
+        flags = {}
+        for name in ("alive", "present"):
+            arr = _array(k, name, o[name], "u1", n, 1) if name in o else None
+            if arr is not None and (arr > 1).any():
+                raise ProtocolError(k, name, "expected 0 or 1")
+            flags[name] = None if arr is None else arr.astype(bool)
+        present = flags["present"] if flags["present"] is not None else flags["alive"] | True
         return cls(tick=_int(k, "tick", o["tick"]), t_ns=_int(k, "t_ns", o["t_ns"]), pos=pos, vel=vel,
-                   alive=alive.astype(bool), target=_vec(k, "target", o["target"], 4))  # type: ignore[arg-type]
+                   alive=flags["alive"], target=_vec(k, "target", o["target"], 4),  # type: ignore[arg-type]
+                   present=present)
 
 
 def _check_data(kind: str, value: Any, depth: int = 0) -> Any:

@@ -178,7 +178,8 @@ class WorldNode:
             if tick.order_broken_now:
                 self.events.emit("order_violation", None, f"ring order broken at t = {tick.t_s:.2f} s")
             self._state_pub.put(WorldState(k, tick.t_ns, sim.pos, tick.vel, sim.alive,
-                                           (*tick.target_pos.tolist(), *tick.target_vel.tolist())).encode())
+                                           (*tick.target_pos.tolist(), *tick.target_vel.tolist()),
+                                           sim.present).encode())
             self.published["world_state"] += 1
             if k == sc.ticks or stop.is_set():
                 break
@@ -227,12 +228,14 @@ class WorldNode:
                 self.sim.u[rid] = u
                 self.miss_streak[rid] = 0
             inbox.waiting = set()
-        for rid in missed:
-            self.deadline_misses += 1
-            self.miss_streak[rid] += 1
-            if self.miss_streak[rid] == 1 or self.miss_streak[rid] % 100 == 0:
-                self.events.emit("deadline_miss", rid, f"robot {rid} missed tick {k}; keeps its last command",
-                                 tick=k, streak=int(self.miss_streak[rid]))
+        if missed:
+            self.deadline_misses += len(missed)
+            for rid in missed:
+                self.miss_streak[rid] += 1
+            self.events.emit("deadline_miss", missed[0] if len(missed) == 1 else None,
+                             f"robots {missed} missed tick {k}; they keep their last command",
+                             tick=k, robots=missed, count=len(missed),
+                             streaks=[int(self.miss_streak[r]) for r in missed])
 
     def summary(self, ticks: int, wall_s: float) -> dict:
         m = self.sim.metrics.summary()

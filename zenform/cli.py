@@ -148,6 +148,15 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_info(args: argparse.Namespace) -> int:
+    from .info import describe, format_info
+    from .logs import load_run
+
+    info = describe(load_run(args.log))
+    print(json.dumps(info, indent=2) if args.json else format_info(info))
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .launch import run
 
@@ -195,6 +204,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--output", "-o", required=True, metavar="FILE")
     _zenoh_args(c)
     c.set_defaults(func=cmd_record)
+
+    i = sub.add_parser("info", help="what a log holds, and the run's metrics recomputed from it")
+    i.add_argument("log", help="an MCAP file written by zenform")
+    i.add_argument("--json", action="store_true", help="print JSON instead of text")
+    i.set_defaults(func=cmd_info)
 
     o = sub.add_parser("router", help="a Zenoh router (Python, mode router)")
     _zenoh_args(o, listen=True)

@@ -1,0 +1,87 @@
+"""`zenform info`: what a log holds, and the run's metrics recomputed from the log alone."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+from world.metrics import Metrics
+
+from .logs import RunLog
+
+
+def recompute_summary(run: RunLog) -> dict:
+    """The run summary's keys, from the logged world states and events only.
+
+    The metrics are recomputed with the world's own Metrics over the logged states;
+    counts come from the events (each deadline_miss / rejected_message event carries
+    how many it stands for). `wall_time_s` is the span of the logged world states.
+    """
+    sc = run.scenario()
+    metrics = Metrics(sc.radii_m, sc.gaps_rad)
+    for state in run.states:
+        metrics.record(state.tick / sc.tick_hz, state.pos, state.target[:2], state.present)
+    m = metrics.summary()
+    ticks = run.states[-1].tick if run.states else 0
+    wall = (run.state_log_ns[-1] - run.state_log_ns[0]) * 1e-9 if len(run.state_log_ns) > 1 else 0.0
+    return {
+        "scenario": sc.name, "robots": run.robots, "ticks": ticks, "sim_time_s": ticks / sc.tick_hz,
+        "radial_error_max_m": m["radial_error_max_m"], "spacing_error_max_rad": m["spacing_error_max_rad"],
+        "min_pair_distance_m": m["min_pair_distance_m"],
+        "initial_min_pair_distance_m": m["initial_min_pair_distance_m"],
+        "order_violations": m["order_violations"], "convergence_time_s": m["convergence_time_s"],
+        "deadline_misses": _count(run, "deadline_miss"), "rejected_messages": _count(run, "rejected_message"),
+        "wall_time_s": round(wall, 3), "log_path": str(run.path),
+    }
+
+
+def _count(run: RunLog, kind: str) -> int:
+    total = 0
+    for e in run.events_of(kind):
+        c = e.data.get("count", 1)
+        total += c if isinstance(c, int) and not isinstance(c, bool) else 1
+    return total
+
+
+def describe(run: RunLog) -> dict:
+    """Everything `zenform info` reports, as one JSON-able dict."""
+    starts = [t for t in run.first_log_ns.values()]
+    ends = [t for t in run.last_log_ns.values()]
+    duration = (max(ends) - min(starts)) * 1e-9 if starts else 0.0
+    channels = []
+    for topic in run.topics:
+        span = (run.last_log_ns[topic] - run.first_log_ns[topic]) * 1e-9
+        n = run.counts[topic]
+        channels.append({"topic": topic, "messages": n, "rate_hz": round((n - 1) / span, 3) if span > 0 else None})
+    events = Counter(e.kind for e in run.events)
+    out = {
+        "path": str(run.path), "complete": run.complete, "swarm": run.swarm, "duration_s": round(duration, 3),
+        "robots": run.robots, "messages": sum(run.counts.values()), "channels": channels,
+        "events": dict(sorted(events.items())), "undecodable_messages": run.undecodable,
+    }
+    out["summary"] = recompute_summary(run) if run.scenario_dict is not None else None
+    return out
+
+
+def format_info(info: dict) -> str:
+    lines = [
+        f"{info['path']}{'' if info['complete'] else '  (truncated: no summary section; read by linear scan)'}",
+        f"  swarm {info['swarm']}, {info['robots']} robots, {info['messages']} messages over "
+        f"{info['duration_s']:.2f} s",
+        "  channels:",
+    ]
+    width = max((len(c["topic"]) for c in info["channels"]), default=10)
+    for c in info["channels"]:
+        rate = "" if c["rate_hz"] is None else f"{c['rate_hz']:9.1f} Hz"
+        lines.append(f"    {c['topic']:<{width}}  {c['messages']:8d}  {rate}")
+    lines.append("  events: " + (", ".join(f"{k} {v}" for k, v in info["events"].items()) or "none"))
+    if info["undecodable_messages"]:
+        lines.append(f"  undecodable messages kept as recorded: {info['undecodable_messages']}")
+    s = info["summary"]
+    if s is None:
+        lines.append("  no run_start event: metrics cannot be recomputed")
+    else:
+        from .launch import format_summary
+
+        lines.append("  metrics recomputed from the log:")
+        lines.extend("    " + line for line in format_summary(s).splitlines())
+    return "\n".join(lines)

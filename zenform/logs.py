@@ -1,0 +1,172 @@
+"""Reading zenform MCAP logs: whole or truncated, with one-line errors for anything else.
+
+`read_messages` yields every complete message of a file, including the ones a
+crashed recorder left without a footer; `load_run` rebuilds what a run was (its
+scenario, goals, world states, commands and events) from the log alone.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader, make_reader
+
+from protocol import Cmd, Event, Goal, ProtocolError, WorldState
+from protocol.errors import BadInput
+from protocol.keys import message_type_of_topic
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+class LogError(BadInput):
+    """A file that is missing, not MCAP, or holds no zenform run."""
+
+
+@dataclass(frozen=True)
+class Message:
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: bytes
+
+
+def _check_file(path: Path) -> None:
+    if not path.exists():
+        raise LogError(f"{path}: no such file")
+    if path.is_dir():
+        raise LogError(f"{path}: is a directory, not an MCAP file")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MAGIC))
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read ({exc.strerror})") from None
+    if head != MAGIC:
+        raise LogError(f"{path}: not an MCAP file")
+
+
+def is_complete(path: str | Path) -> bool:
+    """True if the file ends with a summary section (closed cleanly)."""
+    path = Path(path)
+    _check_file(path)
+    try:
+        with open(path, "rb") as f:
+            return make_reader(f).get_summary() is not None
+    except (McapError, OSError, ValueError, EOFError):
+        return False
+    except Exception:
+        return False
+
+
+def read_messages(path: str | Path, validate_crcs: bool = True) -> Iterator[Message]:
+    """Every complete message in file order. A clean file is read through its index; a truncated
+    one by a linear scan that stops at the first incomplete record (what a SIGKILL leaves)."""
+    path = Path(path)
+    complete = is_complete(path)
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=validate_crcs) if complete else NonSeekingReader(
+            f, validate_crcs=validate_crcs)
+        it = reader.iter_messages(log_time_order=False)
+        while True:
+            try:
+                _schema, channel, message = next(it)
+            except StopIteration:
+                return
+            except (McapError, EOFError, ValueError, OSError, KeyError) as exc:
+                if complete:
+                    raise LogError(f"{path}: corrupt MCAP data ({type(exc).__name__}: {exc})") from None
+                return  # the truncated tail of a crashed recording
+            except Exception as exc:  # a decompressor's own error types on a torn chunk
+                if complete:
+                    raise LogError(f"{path}: corrupt MCAP data ({type(exc).__name__})") from None
+                return
+            yield Message(channel.topic, message.log_time, message.publish_time, message.data)
+
+
+@dataclass
+class RunLog:
+    """A run as its log tells it."""
+
+    path: Path
+    complete: bool
+    swarm: str | None = None
+    counts: Counter = field(default_factory=Counter)
+    first_log_ns: dict[str, int] = field(default_factory=dict)
+    last_log_ns: dict[str, int] = field(default_factory=dict)
+    scenario_dict: dict | None = None
+    goals: dict[int, Goal] = field(default_factory=dict)
+    states: list[WorldState] = field(default_factory=list)
+    state_log_ns: list[int] = field(default_factory=list)
+    cmds: dict[int, list[Cmd]] = field(default_factory=dict)
+    events: list[Event] = field(default_factory=list)
+    undecodable: int = 0
+
+    @property
+    def robots(self) -> int:
+        return int(self.states[0].pos.shape[0]) if self.states else len(self.goals)
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self.counts)
+
+    def events_of(self, kind: str) -> list[Event]:
+        return [e for e in self.events if e.kind == kind]
+
+    def scenario(self):
+        """The validated Scenario the world ran, from its run_start event."""
+        from world.scenario import parse_scenario
+
+        if self.scenario_dict is None:
+            raise LogError(f"{self.path}: no run_start event: the log does not say which scenario ran")
+        return parse_scenario(self.scenario_dict, source=f"{self.path} (run_start scenario)")
+
+    def positions(self) -> np.ndarray:
+        """(ticks + 1, N, 2) positions from the world states."""
+        return np.stack([s.pos for s in self.states]) if self.states else np.empty((0, 0, 2))
+
+    def targets(self) -> np.ndarray:
+        return np.array([s.target for s in self.states]) if self.states else np.empty((0, 4))
+
+    def times_s(self) -> np.ndarray:
+        return np.array([s.t_ns for s in self.states], dtype=float) * 1e-9
+
+
+def load_run(path: str | Path, *, states: bool = True, cmds: bool = False) -> RunLog:
+    """Read a zenform log; `states`/`cmds` decode those (large) channels too."""
+    path = Path(path)
+    run = RunLog(path, complete=is_complete(path))
+    for msg in read_messages(path):
+        kind = message_type_of_topic(msg.topic)
+        run.counts[msg.topic] += 1
+        run.first_log_ns.setdefault(msg.topic, msg.log_time_ns)
+        run.last_log_ns[msg.topic] = msg.log_time_ns
+        if kind is None:
+            continue
+        if run.swarm is None:
+            run.swarm = msg.topic.split("/")[1]
+        try:
+            if kind == "world_state":
+                if states:
+                    run.states.append(WorldState.decode(msg.data))
+                    run.state_log_ns.append(msg.log_time_ns)
+            elif kind == "event":
+                ev = Event.decode(msg.data)
+                run.events.append(ev)
+                if ev.kind == "run_start" and isinstance(ev.data.get("scenario_json"), str):
+                    run.scenario_dict = json.loads(ev.data["scenario_json"])
+            elif kind == "goal":
+                rid = int(msg.topic.split("/")[3])
+                run.goals[rid] = Goal.decode(msg.data)
+            elif kind == "cmd" and cmds:
+                rid = int(msg.topic.split("/")[3])
+                run.cmds.setdefault(rid, []).append(Cmd.decode(msg.data))
+        except (ProtocolError, ValueError):
+            run.undecodable += 1  # recorded garbage (the recorder keeps everything): not part of the run
+    if run.swarm is None:
+        raise LogError(f"{path}: no zenform channels in this MCAP file")
+    return run
