@@ -157,6 +157,71 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_resim(args: argparse.Namespace) -> int:
+    from world.scenario import load_scenario
+
+    from .logs import load_run
+    from .resim import resimulate
+
+    run = load_run(args.log, cmds=True)
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    res = resimulate(run, scenario)
+    mode = (scenario or run.scenario()).mode
+    verdict = "reproduces bit for bit" if res.identical else f"differs from tick {res.first_diff_tick}"
+    print(f"{args.log}: {res.ticks} ticks re-simulated; largest difference {res.max_pos_diff_m:.3g} m in position, "
+          f"{res.max_vel_diff_mps:.3g} m/s in velocity: {verdict}")
+    return 0 if res.identical or mode != "lockstep" else 1
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from protocol.process import stop_on_signals
+
+    from .replay import PuppetRobots, Replayer, terminal_control
+
+    stop = stop_on_signals()
+    if args.into_world:
+        keys, bus = _session(args)
+        try:
+            puppets = PuppetRobots(bus, args.log, swarm=args.swarm if args.swarm != "default" else None)
+            print(f"replaying the commands of robots {puppets.robots} into a world on {puppets.keys.ns}",
+                  file=sys.stderr, flush=True)
+            puppets.fetch_goals(stop)
+            stop.wait()
+        finally:
+            _close(bus)
+        print(f"answered {puppets.answered} sensing messages; {puppets.unknown_ticks} had no logged command",
+              file=sys.stderr)
+        return 0
+    keys, bus = _session(args)
+    try:
+        replayer = Replayer(bus.session, args.log, rate=args.rate, max_speed=args.max_speed, topics=args.topics,
+                            start_s=args.start, end_s=args.end, loop=args.loop, paused=args.paused,
+                            wait_subscribers_s=args.wait_subscribers,
+                            swarm=args.swarm if args.swarm != "default" else None)
+        control = replayer.serve_control(keys if args.swarm != "default" else _log_keys(args.log))
+        terminal_control(replayer.control, stop)
+        stats = replayer.run(stop)
+        del control
+    finally:
+        _close(bus)
+    if args.stats_json:
+        Path(args.stats_json).write_text(json.dumps(stats.as_dict(), indent=2) + "\n")
+    timing = "" if args.max_speed else (f"; send time vs schedule p50 {stats.late_p50_ms:.3f} ms, "
+                                         f"p99 {stats.late_p99_ms:.3f} ms, max {stats.late_max_ms:.3f} ms")
+    print(f"replayed {stats.messages} messages in {stats.duration_s:.2f} s ({stats.messages_per_s:.0f} msg/s)"
+          f"{timing}" + (f"; {stats.unmatched_keys} keys had no subscriber" if stats.unmatched_keys else ""),
+          file=sys.stderr)
+    return 0
+
+
+def _log_keys(path: str):
+    from protocol import Keys
+
+    from .logs import load_run
+
+    return Keys(load_run(path, states=False).swarm or "default")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .launch import run
 
@@ -209,6 +274,30 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("log", help="an MCAP file written by zenform")
     i.add_argument("--json", action="store_true", help="print JSON instead of text")
     i.set_defaults(func=cmd_info)
+
+    s = sub.add_parser("resim", help="rebuild a run's world from its log and check it reproduces")
+    s.add_argument("log", help="an MCAP file written by zenform")
+    s.add_argument("--scenario", metavar="FILE",
+                   help="drive this world instead of the logged one with the logged commands (reports the difference)")
+    s.set_defaults(func=cmd_resim)
+
+    y = sub.add_parser("replay", help="publish a log again with its recorded timing")
+    y.add_argument("log", help="an MCAP file written by zenform")
+    speed = y.add_mutually_exclusive_group()
+    speed.add_argument("--rate", type=_positive_float, default=1.0, metavar="X", help="speed factor (default 1)")
+    speed.add_argument("--max-speed", action="store_true", help="as fast as possible, no timing")
+    y.add_argument("--loop", action="store_true", help="start again at the end, until interrupted")
+    y.add_argument("--topics", nargs="+", metavar="GLOB", help="only these topics (shell globs)")
+    y.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S seconds of the log")
+    y.add_argument("--end", type=float, metavar="S", help="stop at S seconds into the log")
+    y.add_argument("--paused", action="store_true", help="start paused (resume: space, or the control queryable)")
+    y.add_argument("--wait-subscribers", type=float, default=10.0, metavar="S",
+                   help="wait up to S s until every key has a subscriber (default 10; 0: do not wait)")
+    y.add_argument("--stats-json", metavar="FILE", help="write the timing figures as JSON")
+    y.add_argument("--into-world", action="store_true",
+                   help="act as the log's robots: answer a live world's sensing with the logged commands")
+    _zenoh_args(y)
+    y.set_defaults(func=cmd_replay)
 
     o = sub.add_parser("router", help="a Zenoh router (Python, mode router)")
     _zenoh_args(o, listen=True)

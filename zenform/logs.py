@@ -63,15 +63,16 @@ def is_complete(path: str | Path) -> bool:
         return False
 
 
-def read_messages(path: str | Path, validate_crcs: bool = True) -> Iterator[Message]:
-    """Every complete message in file order. A clean file is read through its index; a truncated
-    one by a linear scan that stops at the first incomplete record (what a SIGKILL leaves)."""
+def read_messages(path: str | Path, validate_crcs: bool = True, log_time_order: bool = False) -> Iterator[Message]:
+    """Every complete message, in file order (or log-time order). A clean file is read through its
+    index; a truncated one by a linear scan that stops at the first incomplete record (what a
+    SIGKILL leaves), in file order."""
     path = Path(path)
     complete = is_complete(path)
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=validate_crcs) if complete else NonSeekingReader(
             f, validate_crcs=validate_crcs)
-        it = reader.iter_messages(log_time_order=False)
+        it = reader.iter_messages(log_time_order=log_time_order and complete)
         while True:
             try:
                 _schema, channel, message = next(it)

@@ -1,0 +1,292 @@
+"""`zenform replay`: put a log back on the bus with its recorded timing.
+
+A reader thread decodes ahead into a bounded queue so the sender never waits on
+the file; the sender sleeps to each message's scheduled time (log time scaled by
+`rate`) and measures how late each send was. It first waits until the keys it will
+publish have subscribers, so a late joiner loses nothing. Pause, resume and step
+come from a Zenoh queryable (`<ns>/replay/control`) or the terminal.
+
+`--into-world` is the other replay: the log's robots, as puppets. One process holds
+every logged robot's liveliness token and answers each sensing tick with the
+command that robot logged for it, so a fresh world (perhaps a changed one) is
+driven by the same commands.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import json
+import queue
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+from protocol import Cmd, Keys, ProtocolError, Sense
+from protocol.keys import message_type_of_topic
+
+from .logs import LogError, Message, load_run, read_messages
+
+_END = object()
+
+
+@dataclass
+class ReplayStats:
+    messages: int = 0
+    duration_s: float = 0.0
+    late_p50_ms: float = 0.0
+    late_p99_ms: float = 0.0
+    late_max_ms: float = 0.0
+    messages_per_s: float = 0.0
+    unmatched_keys: int = 0
+    loops: int = 0
+
+    def as_dict(self) -> dict:
+        return dict(vars(self))
+
+
+class Control:
+    """Pause / resume / step / quit, shared by the queryable, the terminal and the sender."""
+
+    def __init__(self, paused: bool) -> None:
+        self._cond = threading.Condition()
+        self.paused = paused
+        self.steps = 0
+        self.quit = False
+        self.sent = 0
+
+    def command(self, what: str) -> dict:
+        with self._cond:
+            if what == "pause":
+                self.paused = True
+            elif what == "resume":
+                self.paused = False
+            elif what == "toggle":
+                self.paused = not self.paused
+            elif what == "step":
+                self.steps += 1
+            elif what == "quit":
+                self.quit = True
+            elif what != "status":
+                return {"error": f"unknown command {what!r}: pause, resume, step, status or quit"}
+            self._cond.notify_all()
+            return {"paused": self.paused, "sent": self.sent}
+
+    def wait_turn(self, stop: threading.Event) -> float:
+        """Block while paused (unless a step is pending); returns seconds spent paused."""
+        t0 = time.perf_counter()
+        with self._cond:
+            while self.paused and not self.steps and not self.quit and not stop.is_set():
+                self._cond.wait(0.1)
+            if self.paused and self.steps:
+                self.steps -= 1
+        return time.perf_counter() - t0
+
+
+def _selected(topic: str, globs: list[str] | None) -> bool:
+    if message_type_of_topic(topic) is None and not topic.startswith("zenform/"):
+        return False  # viewing channels (e.g. /foxglove/scene) are not Zenoh keys
+    return not globs or any(fnmatch.fnmatchcase(topic, g) for g in globs)
+
+
+def _remap(topic: str, swarm: str | None) -> str:
+    if not swarm:
+        return topic
+    parts = topic.split("/")
+    return "/".join([parts[0], swarm, *parts[2:]])
+
+
+class Replayer:
+    def __init__(self, bus_session, path: str, *, rate: float = 1.0, max_speed: bool = False,
+                 topics: list[str] | None = None, start_s: float = 0.0, end_s: float | None = None,
+                 loop: bool = False, paused: bool = False, wait_subscribers_s: float = 10.0,
+                 swarm: str | None = None, read_ahead: int = 20_000) -> None:
+        self.session = bus_session
+        self.path = path
+        self.rate, self.max_speed = rate, max_speed
+        self.topics, self.start_s, self.end_s = topics, start_s, end_s
+        self.loop, self.wait_subscribers_s, self.swarm = loop, wait_subscribers_s, swarm
+        self.control = Control(paused)
+        self.read_ahead = read_ahead
+        self._pubs: dict[str, object] = {}
+        first = None
+        keys: set[str] = set()
+        for msg in read_messages(path):
+            if _selected(msg.topic, topics):
+                keys.add(msg.topic)
+                first = msg.log_time_ns if first is None else min(first, msg.log_time_ns)
+        if first is None:
+            raise LogError(f"{path}: no messages on the selected topics")
+        self.first_log_ns = first
+        self.keys = sorted(keys)
+
+    def _publishers(self) -> dict[str, object]:
+        import zenoh
+
+        for topic in self.keys:
+            self._pubs[topic] = self.session.declare_publisher(
+                _remap(topic, self.swarm), congestion_control=zenoh.CongestionControl.BLOCK)
+        return self._pubs
+
+    def wait_for_subscribers(self, stop: threading.Event) -> list[str]:
+        """Wait until every key has a subscriber (or the timeout); returns the keys without one."""
+        deadline = time.monotonic() + self.wait_subscribers_s
+        while True:
+            missing = [t for t, p in self._pubs.items() if not p.matching_status.matching]
+            if not missing or time.monotonic() >= deadline or stop.is_set():
+                return missing
+            time.sleep(0.02)
+
+    def _read(self, out: queue.Queue, stop: threading.Event) -> None:
+        lo = self.first_log_ns + int(self.start_s * 1e9)
+        hi = None if self.end_s is None else self.first_log_ns + int(self.end_s * 1e9)
+        try:
+            for msg in read_messages(self.path, log_time_order=True):
+                if stop.is_set():
+                    break
+                if not _selected(msg.topic, self.topics) or msg.log_time_ns < lo:
+                    continue
+                if hi is not None and msg.log_time_ns >= hi:
+                    break
+                out.put(msg)
+        finally:
+            out.put(_END)
+
+    def run(self, stop: threading.Event) -> ReplayStats:
+        # The reader thread decompresses in Python; a short GIL switch interval keeps it from
+        # holding the sender past a due time (5 ms by default: the whole timing budget).
+        sys.setswitchinterval(0.0002)
+        self._publishers()
+        stats = ReplayStats(unmatched_keys=len(self.wait_for_subscribers(stop)))
+        lateness: list[float] = []
+        t_begin = time.perf_counter()
+        while not stop.is_set() and not self.control.quit:
+            q: queue.Queue = queue.Queue(maxsize=self.read_ahead)
+            threading.Thread(target=self._read, args=(q, stop), daemon=True).start()
+            wall0 = None
+            log0 = self.first_log_ns + int(self.start_s * 1e9)
+            while not stop.is_set() and not self.control.quit:
+                item = q.get()
+                if item is _END:
+                    break
+                msg: Message = item
+                paused = self.control.wait_turn(stop)
+                now = time.perf_counter()
+                if wall0 is None:
+                    wall0 = now
+                wall0 += paused
+                if not self.max_speed:
+                    due = wall0 + (msg.log_time_ns - log0) * 1e-9 / self.rate
+                    if self.control.paused:  # stepping: send now, the schedule moves with us
+                        wall0 += now - due
+                        due = now
+                    while now < due and not stop.is_set():
+                        time.sleep(min(due - now, 0.05))
+                        now = time.perf_counter()
+                    self._pubs[msg.topic].put(msg.data)
+                    lateness.append(time.perf_counter() - due)
+                else:
+                    self._pubs[msg.topic].put(msg.data)
+                stats.messages += 1
+                self.control.sent = stats.messages
+            stats.loops += 1
+            if not self.loop:
+                break
+        stats.duration_s = time.perf_counter() - t_begin
+        if lateness:
+            late = sorted(abs(x) * 1e3 for x in lateness)
+            stats.late_p50_ms = late[len(late) // 2]
+            stats.late_p99_ms = late[min(len(late) - 1, int(0.99 * len(late)))]
+            stats.late_max_ms = late[-1]
+        stats.messages_per_s = stats.messages / stats.duration_s if stats.duration_s > 0 else 0.0
+        return stats
+
+    def serve_control(self, keys: Keys) -> object:
+        def on_query(query) -> None:
+            what = str(query.parameters.get("cmd") or "") or (
+                query.payload.to_string().strip() if query.payload is not None else "status")
+            query.reply(query.key_expr, json.dumps(self.control.command(what or "status")))
+
+        return self.session.declare_queryable(f"{keys.ns}/replay/control", on_query)
+
+
+def terminal_control(control: Control, stop: threading.Event) -> None:
+    """Space: pause/resume, s: step, q: quit (only when stdin is a terminal)."""
+    if not sys.stdin.isatty():
+        return
+    import termios
+    import tty
+
+    fd = sys.stdin.fileno()
+    saved = termios.tcgetattr(fd)
+
+    def restore() -> None:
+        termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+
+    def read_keys() -> None:
+        try:
+            tty.setcbreak(fd)
+            while not stop.is_set():
+                ch = sys.stdin.read(1)
+                if ch == " ":
+                    control.command("toggle")
+                elif ch == "s":
+                    control.command("step")
+                elif ch in ("q", ""):
+                    control.command("quit")
+                    break
+        finally:
+            restore()
+
+    threading.Thread(target=read_keys, daemon=True).start()
+    import atexit
+
+    atexit.register(restore)
+
+
+class PuppetRobots:
+    """The log's robots, answering a live world's sensing with their logged commands."""
+
+    def __init__(self, bus, path: str, swarm: str | None = None) -> None:
+        run = load_run(path, states=False, cmds=True)
+        self.keys = Keys(swarm or run.swarm or "default")
+        self.commands: dict[tuple[int, int], tuple[float, float]] = {}
+        for rid, cmds in run.cmds.items():
+            for c in cmds:
+                self.commands.setdefault((rid, c.tick), c.u)
+        self.robots = sorted(run.cmds) or sorted(run.goals)
+        if not self.robots:
+            raise LogError(f"{path}: no robot commands in this log")
+        self.answered = 0
+        self.unknown_ticks = 0
+        self._pubs = {rid: bus.publisher(self.keys.cmd(rid)) for rid in self.robots}
+        for rid in self.robots:
+            bus.subscribe(self.keys.sense(rid), self._on_sense)
+        for rid in self.robots:
+            bus.declare_token(self.keys.alive_robot(rid))
+        self.bus = bus
+
+    def fetch_goals(self, stop: threading.Event) -> None:
+        """Take each robot's goal from the world (the world starts once every robot has one)."""
+        pending = set(self.robots)
+        while pending and not stop.is_set():
+            for rid in sorted(pending):
+                if self.bus.query(self.keys.goal(rid), 0.5):
+                    pending.discard(rid)
+            if pending:
+                stop.wait(0.2)
+
+    def _on_sense(self, key: str, payload: bytes) -> None:
+        rk = self.keys.robot_of(key)
+        try:
+            sense = Sense.decode(payload)
+        except ProtocolError:
+            return
+        if rk is None:
+            return
+        u = self.commands.get((rk[0], sense.tick))
+        if u is None:
+            self.unknown_ticks += 1
+            return
+        self._pubs[rk[0]].put(Cmd(sense.tick, sense.t_ns, u).encode())
+        self.answered += 1

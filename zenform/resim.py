@@ -1,0 +1,64 @@
+"""`zenform resim`: rebuild a lockstep run's world from its log and check it reproduces.
+
+The world is rebuilt from the scenario in the log's run_start event (or another
+scenario, to ask "what would these same commands have done in that world?"),
+driven tick by tick with the commands the log shows were applied, and its states
+are compared with the logged `world/state`. A lockstep log must reproduce bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from world.scenario import Scenario
+from world.sim import WorldSim
+
+from .logs import LogError, RunLog
+
+
+@dataclass(frozen=True)
+class ResimResult:
+    ticks: int
+    max_pos_diff_m: float
+    max_vel_diff_mps: float
+    first_diff_tick: int | None
+    identical: bool
+
+
+def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
+    """Replay the logged commands into a fresh WorldSim; compare with the logged states."""
+    sc = scenario or run.scenario()
+    if not run.states:
+        raise LogError(f"{run.path}: no world/state messages to compare with")
+    sim = WorldSim(sc)
+    if sim.n != run.robots:
+        raise LogError(f"{run.path}: the log has {run.robots} robots, the scenario {sim.n}")
+    missed: dict[int, set[int]] = {}
+    for e in run.events_of("deadline_miss"):
+        robots = e.data.get("robots", [])
+        if isinstance(e.data.get("tick"), int) and isinstance(robots, list):
+            missed[e.data["tick"]] = {r for r in robots if isinstance(r, int)}
+    applied: dict[int, dict[int, tuple[float, float]]] = {}
+    for rid, cmds in run.cmds.items():
+        for c in cmds:
+            if c.tick not in missed or rid not in missed[c.tick]:
+                applied.setdefault(c.tick, {}).setdefault(rid, c.u)  # the first answer is the applied one
+    max_pos = max_vel = 0.0
+    first_diff = None
+    for state in run.states:
+        k = state.tick
+        sim.alive = np.asarray(state.alive, dtype=bool).copy()
+        sim.present = np.asarray(state.present, dtype=bool).copy()
+        tick = sim.observe(k)
+        dp = float(np.max(np.abs(sim.pos - state.pos))) if sim.n else 0.0
+        dv = float(np.max(np.abs(tick.vel - state.vel))) if sim.n else 0.0
+        if (dp or dv) and first_diff is None:
+            first_diff = k
+        max_pos, max_vel = max(max_pos, dp), max(max_vel, dv)
+        for rid, u in applied.get(k, {}).items():
+            if 0 <= rid < sim.n:
+                sim.u[rid] = u
+        sim.advance(tick)
+    return ResimResult(run.states[-1].tick, max_pos, max_vel, first_diff, first_diff is None)
