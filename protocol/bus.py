@@ -21,7 +21,9 @@ from .messages import Event
 
 Callback = Callable[[str, bytes], None]
 LivelinessCallback = Callable[[str, bool], None]
-QueryHandler = Callable[[str], "bytes | None"]
+# A query handler answers with one payload (on the query's key), with (key, payload) pairs
+# (a wildcard query answered for several keys), or None (no answer).
+QueryHandler = Callable[[str], "bytes | list[tuple[str, bytes]] | None"]
 
 
 class Publisher(Protocol):
@@ -73,9 +75,12 @@ class ZenohBus:
     def serve(self, key_expr: str, handler: QueryHandler) -> object:
         def on_query(query: zenoh.Query) -> None:
             key = str(query.key_expr)
-            payload = handler(key)
-            if payload is not None:
-                query.reply(key, payload)
+            answer = handler(key)
+            if isinstance(answer, list):
+                for reply_key, payload in answer:
+                    query.reply(reply_key, payload)
+            elif answer is not None:
+                query.reply(key, answer)
 
         q = self.session.declare_queryable(key_expr, on_query)
         self._keep.append(q)
@@ -183,9 +188,11 @@ class MemoryBus:
         out = []
         for expr, handler in list(self.queryables):
             if key_matches(expr, key) or key_matches(key, expr):
-                payload = handler(key)
-                if payload is not None:
-                    out.append((key, payload))
+                answer = handler(key)
+                if isinstance(answer, list):
+                    out.extend(answer)
+                elif answer is not None:
+                    out.append((key, answer))
         return out
 
     def close(self) -> None:

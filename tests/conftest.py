@@ -65,6 +65,20 @@ class Procs:
         return p.wait()
 
     def cleanup(self) -> None:
+        # SIGTERM first: a launcher (`zenform run`) stops its own children, which live in
+        # process groups of their own; SIGKILL what is still there after that.
+        for p in self.procs:
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGTERM)
+                except (ProcessLookupError, PermissionError):
+                    pass
+        deadline = time.monotonic() + 15
+        for p in self.procs:
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
         for p in self.procs:
             _kill_group(p)
             try:

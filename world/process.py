@@ -117,12 +117,14 @@ class WorldNode:
                 with self._lock:
                     self.robot_rejections += count
 
-    def _on_goal_query(self, key: str) -> bytes | None:
+    def _on_goal_query(self, key: str) -> bytes | list[tuple[str, bytes]] | None:
         rid = self._robot_id(key, "goal")
-        if rid is None:
-            return None
-        self.goal_delivered[rid] = True
-        return self.goals[rid].encode()
+        if rid is not None:  # a robot asking for its own goal: it is ready once answered
+            self.goal_delivered[rid] = True
+            return self.goals[rid].encode()
+        if key == self.keys.all_goals:  # an observer (e.g. the monitor) asking for every goal
+            return [(self.keys.goal(i), g.encode()) for i, g in enumerate(self.goals)]
+        return None
 
     def _on_liveliness(self, key: str, alive: bool) -> None:
         if key == self.keys.alive_recorder:

@@ -222,6 +222,20 @@ def _log_keys(path: str):
     return Keys(load_run(path, states=False).swarm or "default")
 
 
+def cmd_monitor(args: argparse.Namespace) -> int:
+    from protocol.process import stop_on_signals
+
+    from .monitor import SwarmView, run_monitor
+
+    stop = stop_on_signals()
+    keys, bus = _session(args)
+    try:
+        run_monitor(SwarmView(bus, keys), stop, duration_s=args.duration, interval_s=args.interval, plain=args.plain)
+    finally:
+        _close(bus)
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .launch import run
 
@@ -298,6 +312,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="act as the log's robots: answer a live world's sensing with the logged commands")
     _zenoh_args(y)
     y.set_defaults(func=cmd_replay)
+
+    m = sub.add_parser("monitor", help="a live terminal view of a running swarm")
+    m.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S seconds")
+    m.add_argument("--interval", type=_positive_float, default=0.2, metavar="S", help="refresh period (default 0.2)")
+    m.add_argument("--plain", action="store_true", help="print snapshots instead of redrawing the terminal")
+    _zenoh_args(m)
+    m.set_defaults(func=cmd_monitor)
 
     o = sub.add_parser("router", help="a Zenoh router (Python, mode router)")
     _zenoh_args(o, listen=True)

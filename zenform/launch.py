@@ -48,7 +48,7 @@ class Children:
         self._logs.append(log)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE if capture_stdout else log,
-                                stderr=log, start_new_session=True, env=env)
+                                stderr=log, start_new_session=True, env=env, preexec_fn=_die_with_parent)
         self.procs[name] = proc
         return proc
 
@@ -79,6 +79,16 @@ class Children:
         self.stop(list(self.procs), 2.0)
         for log in self._logs:
             log.close()
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: get SIGTERM if the launcher dies, even by SIGKILL (Linux)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # not Linux: the launcher's own teardown is what stops the children
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
