@@ -14,6 +14,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(BIN)/zenform run scenarios/uniform_circle.toml --out runs --summary-json runs/uniform-circle.json
+	$(BIN)/zenform plot runs/uniform-circle.mcap --out runs/uniform-circle-plots
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -8,8 +8,8 @@ announced as events; they never reach the control law.
 
 from __future__ import annotations
 
+import secrets
 import threading
-import time
 
 from protocol import Cmd, Goal, Keys, ProtocolError, Sense
 from protocol.bus import Bus, EventLog
@@ -23,6 +23,8 @@ class RobotNode:
     def __init__(self, bus: Bus, keys: Keys, robot_id: int) -> None:
         self.bus, self.keys, self.id = bus, keys, robot_id
         self.source = f"robot-{robot_id}"
+        self.nonce = secrets.token_hex(8)  # names this process when it asks for the slot
+        self.incarnation = ""  # granted by the world with the goal; carried by every command
         self.goal: Goal | None = None
         self.state = initial_state()
         self.cmds_published = 0
@@ -35,13 +37,15 @@ class RobotNode:
         # Declared last: whoever sees the token can rely on the subscriptions above.
         bus.declare_token(keys.alive_robot(robot_id))
 
-    def _on_goal(self, key: str, payload: bytes) -> None:
+    def _on_goal(self, key: str, payload: bytes, reply: bool = False) -> None:
         try:
             goal = Goal.decode(payload)
         except ProtocolError as err:
             self.events.reject(key, err, self.id)
             return
         with self._lock:
+            if reply and goal.holder:
+                self.incarnation = goal.holder
             if self.goal is None or goal.seq >= self.goal.seq:
                 self.goal = goal
 
@@ -52,20 +56,20 @@ class RobotNode:
             self.events.reject(key, err, self.id)
             return
         with self._lock:
-            if self.goal is None:
+            if self.goal is None or not self.incarnation:
                 self.senses_without_goal += 1
                 return
             self.events.sim_time_ns = sense.t_ns
             u, self.state = step(sense, self.goal, self.state)
-            self._cmd_pub.put(Cmd(sense.tick, sense.t_ns, u).encode())
+            self._cmd_pub.put(Cmd(sense.tick, sense.t_ns, u, self.incarnation).encode())
             self.cmds_published += 1
 
     def fetch_goal(self, timeout_s: float = 0.5) -> bool:
-        """Ask the world for this robot's goal; True once one is held."""
-        if self.goal is None:
-            for key, payload in self.bus.query(self.keys.goal(self.id), timeout_s):
-                self._on_goal(key, payload)
-        return self.goal is not None
+        """Ask the world for this robot's goal and slot; True once both are held."""
+        if not self.incarnation:
+            for key, payload in self.bus.query(self.keys.goal(self.id), timeout_s, f"nonce={self.nonce}"):
+                self._on_goal(key, payload, reply=True)
+        return self.goal is not None and bool(self.incarnation)
 
     def close(self) -> None:
         self.events.flush_rejections()
@@ -78,14 +82,11 @@ def run_robot(bus: Bus, keys: Keys, robot_id: int, stop: threading.Event) -> Rob
     node = RobotNode(bus, keys, robot_id)
     try:
         while not stop.is_set():
-            if node.goal is None:
-                node.fetch_goal()
-                if node.goal is None:
-                    stop.wait(0.2)
-                    continue
+            if not node.fetch_goal():
+                stop.wait(0.2)
+                continue
             node.events.flush_rejections()
             stop.wait(0.5)
     finally:
         node.close()
-        time.sleep(0.05)  # let the exit event leave before the session closes
     return node

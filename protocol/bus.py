@@ -23,7 +23,7 @@ Callback = Callable[[str, bytes], None]
 LivelinessCallback = Callable[[str, bool], None]
 # A query handler answers with one payload (on the query's key), with (key, payload) pairs
 # (a wildcard query answered for several keys), or None (no answer).
-QueryHandler = Callable[[str], "bytes | list[tuple[str, bytes]] | None"]
+QueryHandler = Callable[[str, str], "bytes | list[tuple[str, bytes]] | None"]  # (key, parameters)
 
 
 class Publisher(Protocol):
@@ -36,7 +36,7 @@ class Bus(Protocol):
     def declare_token(self, key: str) -> object: ...
     def watch_liveliness(self, key_expr: str, callback: LivelinessCallback) -> object: ...
     def serve(self, key_expr: str, handler: QueryHandler) -> object: ...
-    def query(self, key: str, timeout_s: float) -> list[tuple[str, bytes]]: ...
+    def query(self, key: str, timeout_s: float, params: str = "") -> list[tuple[str, bytes]]: ...
     def close(self) -> None: ...
 
 
@@ -75,7 +75,7 @@ class ZenohBus:
     def serve(self, key_expr: str, handler: QueryHandler) -> object:
         def on_query(query: zenoh.Query) -> None:
             key = str(query.key_expr)
-            answer = handler(key)
+            answer = handler(key, str(query.parameters))
             if isinstance(answer, list):
                 for reply_key, payload in answer:
                     query.reply(reply_key, payload)
@@ -86,9 +86,10 @@ class ZenohBus:
         self._keep.append(q)
         return q
 
-    def query(self, key: str, timeout_s: float) -> list[tuple[str, bytes]]:
+    def query(self, key: str, timeout_s: float, params: str = "") -> list[tuple[str, bytes]]:
         out = []
-        for reply in self.session.get(key, timeout=timeout_s):
+        selector = zenoh.Selector(key, params) if params else key
+        for reply in self.session.get(selector, timeout=timeout_s):
             if reply.ok is not None:
                 out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
         return out
@@ -106,6 +107,7 @@ class ZenohBus:
         """Close the session; False if Zenoh did not finish within `timeout_s` (the caller may
         then exit hard rather than hang at interpreter shutdown)."""
         self.stop_receiving()
+        time.sleep(0.2)  # Zenoh drops what is still queued at close: let the last puts leave first
         done = threading.Event()
 
         def close_session() -> None:
@@ -184,11 +186,11 @@ class MemoryBus:
         self.queryables.append((key_expr, handler))
         return handler
 
-    def query(self, key: str, timeout_s: float) -> list[tuple[str, bytes]]:
+    def query(self, key: str, timeout_s: float, params: str = "") -> list[tuple[str, bytes]]:
         out = []
         for expr, handler in list(self.queryables):
             if key_matches(expr, key) or key_matches(key, expr):
-                answer = handler(key)
+                answer = handler(key, params)
                 if isinstance(answer, list):
                     out.extend(answer)
                 elif answer is not None:

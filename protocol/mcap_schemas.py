@@ -34,10 +34,11 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
         "seq": _int, "t_ns": _int, "radius_m": _num, "gap_next_rad": _num, "gap_prev_rad": _num,
         "k_r": _num, "k_theta": _num, "k_w": _num, "omega0_rad_s": _num,
         "feedforward": {"enum": ["known", "dob", "none"]}, "dob_tau_s": _num, "max_speed_mps": _num,
-        "eps_rho_m": _num,
+        "eps_rho_m": _num, "holder": {"type": "string"},
     }, ["seq", "t_ns", "radius_m", "gap_next_rad", "gap_prev_rad"])),
     "cmd": ("zenform.Cmd", _schema("Cmd", {
         "tick": _int, "t_ns": _int, "u": {"type": "array", "items": _num, "minItems": 2, "maxItems": 2},
+        "inc": {"type": "string", "description": "the robot process's incarnation"},
     }, ["tick", "t_ns", "u"])),
     "world_state": ("zenform.WorldState", _schema("WorldState", {
         "tick": _int, "t_ns": _int, "pos": _f8_bytes, "vel": _f8_bytes,

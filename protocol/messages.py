@@ -154,6 +154,7 @@ class Goal:
     dob_tau_s: float = 0.1
     max_speed_mps: float = 0.0  # 0 = unlimited
     eps_rho_m: float = 1e-6
+    holder: str = ""  # in a reply to a robot's request: the incarnation its commands must carry
 
     _FLOATS = ("radius_m", "gap_next_rad", "gap_prev_rad", "k_r", "k_theta", "k_w",
                "omega0_rad_s", "dob_tau_s", "max_speed_mps", "eps_rho_m")
@@ -163,13 +164,15 @@ class Goal:
         for name in self._FLOATS:
             obj[name] = float(getattr(self, name))
         obj["feedforward"] = self.feedforward
+        if self.holder:
+            obj["holder"] = self.holder
         return _pack(obj)
 
     @classmethod
     def decode(cls, payload: bytes) -> Goal:
         k = "goal"
         o = _unpack(k, payload)
-        _check_keys(k, o, ("seq", "t_ns", *cls._FLOATS, "feedforward"))
+        _check_keys(k, o, ("seq", "t_ns", *cls._FLOATS, "feedforward"), ("holder",))
         values = {name: _float(k, name, o[name]) for name in cls._FLOATS}
         for name in ("radius_m", "gap_next_rad", "gap_prev_rad", "k_r", "k_theta", "dob_tau_s", "eps_rho_m"):
             if values[name] <= 0:
@@ -180,27 +183,36 @@ class Goal:
         ff = _str(k, "feedforward", o["feedforward"])
         if ff not in FEEDFORWARD_MODES:
             raise ProtocolError(k, "feedforward", f"expected one of {', '.join(FEEDFORWARD_MODES)}")
-        return cls(seq=_int(k, "seq", o["seq"]), t_ns=_int(k, "t_ns", o["t_ns"]), feedforward=ff, **values)
+        return cls(seq=_int(k, "seq", o["seq"]), t_ns=_int(k, "t_ns", o["t_ns"]), feedforward=ff,
+                   holder=_str(k, "holder", o.get("holder", ""), 64), **values)
 
 
 @dataclass(frozen=True, slots=True)
 class Cmd:
-    """Robot i's velocity command answering sensing tick `tick` (robot -> world)."""
+    """Robot i's velocity command answering sensing tick `tick` (robot -> world).
+
+    `inc` names the robot process holding the slot (its incarnation, granted by the
+    world in reply to the robot's goal request, "<id>.<n>" for the n-th process to
+    take the slot): the world applies commands on slot i only from that process, so
+    a babbling or stale process cannot overwrite another robot's command.
+    """
 
     tick: int
     t_ns: int
     u: Vec2
+    inc: str = ""
 
     def encode(self) -> bytes:
-        return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns, "u": [self.u[0], self.u[1]]})
+        return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns, "u": [self.u[0], self.u[1]],
+                      "inc": self.inc})
 
     @classmethod
     def decode(cls, payload: bytes) -> Cmd:
         k = "cmd"
         o = _unpack(k, payload)
-        _check_keys(k, o, ("tick", "t_ns", "u"))
+        _check_keys(k, o, ("tick", "t_ns", "u"), ("inc",))
         return cls(tick=_int(k, "tick", o["tick"]), t_ns=_int(k, "t_ns", o["t_ns"]),
-                   u=_vec(k, "u", o["u"], 2))  # type: ignore[arg-type]
+                   u=_vec(k, "u", o["u"], 2), inc=_str(k, "inc", o.get("inc", ""), 64))  # type: ignore[arg-type]
 
 
 def _array(kind: str, name: str, value: Any, dtype: str, n_items: int | None, width: int) -> Any:

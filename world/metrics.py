@@ -140,6 +140,7 @@ class Metrics:
         self.radial_error_max_m: float | None = None
         self.spacing_error_max_rad: float | None = None
         self.min_pair_distance_m = math.inf
+        self.last_min_pair_distance_m: float | None = None
         self.initial_min_pair_distance_m: float | None = None
         self.order_violations = 0  # onsets: ok -> broken
         self.order_violation_ticks = 0  # ticks spent with the order broken
@@ -167,6 +168,7 @@ class Metrics:
         self.spacing_error_max_rad = float(spacing.max()) if spacing.size else None
 
         d_min = min_pair_distance(pos if alive is None else pos[live])
+        self.last_min_pair_distance_m = d_min
         if self.ticks == 0:
             self.initial_min_pair_distance_m = d_min
         self.min_pair_distance_m = min(self.min_pair_distance_m, d_min)

@@ -1,23 +1,29 @@
-"""The world process: physics, sensors and the tick loop, over the bus.
+"""The world process: physics, sensors, faults and the tick loop, over the bus.
 
 Each tick: compute every robot's sensing from the truth, publish it with the
-world state, collect the robots' commands (lockstep: wait for all live robots up to
-a deadline; realtime: take the latest), then integrate `r' = u + g(r, t)` over the
-tick with the commands held. The world is the only process that knows positions.
+world state, collect the robots' commands (lockstep: wait for every live robot up
+to a deadline; realtime: take each robot's latest), then integrate
+`r' = u + g(r, t)` over the tick with the commands held. The world is the only
+process that knows positions. It watches liveliness: a lost robot gets the
+scenario's policy (hold or remove) and gets its slot back when it returns.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import IO
 
 import numpy as np
 
 from protocol import Cmd, Event, Keys, ProtocolError, WorldState, ZenformError
 from protocol.bus import Bus, EventLog
 
+from .faults import PROCESS_KINDS, Fault
 from .scenario import Scenario
 from .sim import Tick, WorldSim
 
@@ -26,6 +32,9 @@ SUMMARY_KEYS = (
     "min_pair_distance_m", "initial_min_pair_distance_m", "order_violations", "convergence_time_s",
     "deadline_misses", "rejected_messages", "wall_time_s", "log_path",
 )
+# Added by the faults issue (system.md: "extend them freely").
+EXTRA_SUMMARY_KEYS = ("late_commands", "command_age_p99_ms", "tick_jitter_p99_ms", "safety_violations",
+                      "divergence_events", "robots_lost", "faults")
 
 
 @dataclass
@@ -37,30 +46,43 @@ class _Inbox:
     received: dict[int, tuple[float, float]] = field(default_factory=dict)
 
 
+def _p99(values: list[float]) -> float | None:
+    return None if not values else float(np.percentile(np.asarray(values), 99))
+
+
 class WorldNode:
     """Runs one scenario to the end over the bus and returns the run summary."""
 
     def __init__(self, bus: Bus, keys: Keys, scenario: Scenario, *, wait_recorder: bool = False,
-                 start_timeout_s: float = 60.0, progress: bool = False) -> None:
+                 start_timeout_s: float = 60.0, progress: bool = False,
+                 process_faults: tuple[IO[str], IO[str]] | None = None) -> None:
         self.bus, self.keys, self.sc = bus, keys, scenario
         self.wait_recorder = wait_recorder
         self.start_timeout_s = start_timeout_s
         self.progress = progress
+        self.process_faults = process_faults  # (to the launcher, from the launcher) or None
         self.sim = WorldSim(scenario)
         n = self.n = scenario.count
-        self.goals = self.sim.goals
         self.alive = np.zeros(n, dtype=bool)  # liveliness as seen on the bus
         self.goal_delivered = np.zeros(n, dtype=bool)
+        self.incarnation: dict[int, str] = {}  # which process holds each slot
         self.recorder_alive = False
         self.deadline_misses = 0
         self.late_commands = 0
         self.robot_rejections = 0
+        self.robots_lost = 0
         self.miss_streak = np.zeros(n, dtype=np.int64)
         self.published = {"sense": 0, "goal": 0, "world_state": 0, "event": 0}
+        self.command_ages_ms: list[float] = []
+        self.tick_jitter_ms: list[float] = []
         self._lock = threading.Condition()
         self._inbox = _Inbox()
-        self._latest_cmd: dict[int, tuple[float, float]] = {}
+        self._latest_cmd: dict[int, tuple[int, tuple[float, float], float]] = {}  # rid -> tick, u, received
         self._started = False
+        self._liveness_changes: list[tuple[int, bool]] = []
+        self._ready: list[tuple[int, str]] = []  # (robot, incarnation) pinned since the last tick
+        self._grants: dict[int, int] = {}  # processes that took each slot so far
+        self._granted: dict[tuple[int, str], str] = {}  # (robot, request nonce) -> incarnation
 
         self.events = EventLog(bus, keys, "world")
         self._sense_pub = [bus.publisher(keys.sense(i)) for i in range(n)]
@@ -74,7 +96,7 @@ class WorldNode:
 
     # --- bus callbacks (Zenoh threads: short, never blocking) -------------------------------
     def _robot_id(self, key: str, leaf: str) -> int | None:
-        rk = self.keys.robot_of(key)
+        rk = self.keys.robot_of(key.split("?", 1)[0])
         if rk is None or rk[1] != leaf or not 0 <= rk[0] < self.n:
             return None
         return rk[0]
@@ -89,13 +111,22 @@ class WorldNode:
         except ProtocolError as err:
             self.events.reject(key, err, rid)
             return
+        now = time.monotonic()
         with self._lock:
-            inbox = self._inbox
-            if self.sc.mode == "realtime":
-                self._latest_cmd[rid] = cmd.u
+            if cmd.inc != self.incarnation.get(rid):
+                self.events.reject(key, f"cmd.inc: {cmd.inc!r} is not the process that holds slot {rid}", rid)
                 return
+            if not self.goal_delivered[rid]:
+                self.goal_delivered[rid] = True  # back after a freeze or a partition: it still has its goal
+            inbox = self._inbox
             if cmd.tick > inbox.tick:
                 self.events.reject(key, f"cmd.tick: {cmd.tick} is ahead of the world's tick {inbox.tick}", rid)
+            elif self.sc.mode == "realtime":
+                prev = self._latest_cmd.get(rid)
+                if prev is None or cmd.tick > prev[0]:
+                    self._latest_cmd[rid] = (cmd.tick, cmd.u, now)
+                    if cmd.tick < inbox.tick:
+                        self.late_commands += 1
             elif cmd.tick < inbox.tick or rid not in inbox.waiting:
                 self.late_commands += 1  # an old tick or a duplicate: never applied
             else:
@@ -117,13 +148,22 @@ class WorldNode:
                 with self._lock:
                     self.robot_rejections += count
 
-    def _on_goal_query(self, key: str) -> bytes | list[tuple[str, bytes]] | None:
+    def _on_goal_query(self, key: str, params: str = "") -> bytes | list[tuple[str, bytes]] | None:
         rid = self._robot_id(key, "goal")
         if rid is not None:  # a robot asking for its own goal: it is ready once answered
-            self.goal_delivered[rid] = True
-            return self.goals[rid].encode()
+            nonce = dict(p.partition("=")[::2] for p in params.split(";") if p).get("nonce", "")
+            with self._lock:
+                inc = self._granted.get((rid, nonce))
+                if inc is None:  # a new process takes the slot: grant it the next incarnation
+                    inc = f"{rid}.{self._grants.get(rid, 0)}"
+                    self._grants[rid] = self._grants.get(rid, 0) + 1
+                    self._granted[(rid, nonce)] = inc
+                    self.incarnation[rid] = inc
+                    self._ready.append((rid, inc))
+                self.goal_delivered[rid] = True
+                return dataclasses.replace(self.sim.goals[rid], holder=inc).encode()
         if key == self.keys.all_goals:  # an observer (e.g. the monitor) asking for every goal
-            return [(self.keys.goal(i), g.encode()) for i, g in enumerate(self.goals)]
+            return [(self.keys.goal(i), g.encode()) for i, g in enumerate(self.sim.goals)]
         return None
 
     def _on_liveliness(self, key: str, alive: bool) -> None:
@@ -134,16 +174,17 @@ class WorldNode:
         if rid is None:
             return
         with self._lock:
-            was = bool(self.alive[rid])
+            if bool(self.alive[rid]) == alive:
+                return
             self.alive[rid] = alive
             if not alive:
                 self.goal_delivered[rid] = False
                 self._inbox.waiting.discard(rid)
+                self._latest_cmd.pop(rid, None)
                 if not self._inbox.waiting:
                     self._lock.notify_all()
-        if self._started and was != alive:
-            self.events.emit("robot_alive" if alive else "robot_lost", rid,
-                             f"robot {rid} {'is alive' if alive else 'lost (liveliness token gone)'}")
+            if self._started:
+                self._liveness_changes.append((rid, alive))
 
     # --- the run ---------------------------------------------------------------------------
     def wait_for_swarm(self, stop: threading.Event) -> None:
@@ -159,41 +200,120 @@ class WorldNode:
                 raise ZenformError(f"{what} within {self.start_timeout_s:g} s")
             stop.wait(0.02)
 
+    def _effective_alive(self, t_s: float) -> np.ndarray:
+        """Robots that command their bodies: alive on the bus and not cut off."""
+        with self._lock:
+            alive = self.alive.copy()
+        return alive & ~self.sim.partitioned(t_s)
+
+    def _fault_windows(self, k: int, t_s: float, dt: float) -> None:
+        """Announce each fault's start and end at its tick; hand process faults to the launcher."""
+        for idx, f in enumerate(self.sc.faults):
+            starts = f.start_s <= t_s < f.start_s + dt
+            ends = f.end_s is not None and f.end_s <= t_s < f.end_s + dt
+            if starts:
+                self.events.emit("fault_start", None, f.describe(), fault=idx, fault_kind=f.kind,
+                                 robots=list(f.robots))
+                if f.kind in PROCESS_KINDS:
+                    self._process_fault(idx, f, "start")
+            if ends:
+                self.events.emit("fault_end", None, f.describe(), fault=idx, fault_kind=f.kind,
+                                 robots=list(f.robots))
+                if f.kind in PROCESS_KINDS:
+                    self._process_fault(idx, f, "end")
+
+    def _process_fault(self, idx: int, f: Fault, phase: str) -> None:
+        if self.process_faults is None:
+            self.events.emit("fault_skipped", None, f"{f.kind} needs a launcher (zenform run or zenform chaos) "
+                             "to act on processes", fault=idx)
+            return
+        out, inp = self.process_faults
+        out.write(json.dumps({"process_fault": {"index": idx, "phase": phase, **f.plain()}}) + "\n")
+        out.flush()
+        inp.readline()  # the launcher answers once it has acted: the fault lands at this tick
+        # Let its effect reach the bus before the next tick, so it lands at this tick in sim time too.
+        if f.kind == "kill":
+            self._wait(lambda: not any(self.alive[r] for r in f.robots), 5.0)
+        elif f.kind == "restart":
+            self._wait(lambda: all(self.alive[r] and self.goal_delivered[r] for r in f.robots),
+                       self.start_timeout_s)
+
+    def _wait(self, condition, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not condition() and time.monotonic() < deadline:
+            time.sleep(0.005)
+
+    def _handle_liveness(self, t_s: float) -> None:
+        with self._lock:
+            changes, self._liveness_changes = self._liveness_changes, []
+            ready, self._ready = self._ready, []
+        for rid, inc in ready:  # the log says which process holds each slot (resim applies only those)
+            self.events.emit("robot_ready", rid, f"robot {rid} is process {inc}", inc=inc)
+        for rid, alive in changes:
+            if alive:  # a robot that froze or was cut off keeps its goal; re-send it all the same
+                self._goal_pub[rid].put(self.sim.goals[rid].encode())
+                self.published["goal"] += 1
+            if not alive:
+                self.robots_lost += 1
+            self.events.emit("robot_alive" if alive else "robot_lost", rid,
+                             f"robot {rid} {'is back' if alive else 'lost (liveliness token gone)'}"
+                             f" at t = {t_s:.2f} s", policy=self.sc.robots.lost_policy)
+
+    def _resend_goals(self, robots: list[int]) -> None:
+        for i in robots:
+            self._goal_pub[i].put(self.sim.goals[i].encode())
+            self.published["goal"] += 1
+        if robots:
+            self.events.emit("goals_changed", None, f"goals re-sent to robots {robots}", robots=robots,
+                             present=[int(i) for i in np.flatnonzero(self.sim.present)])
+
     def run(self, stop: threading.Event) -> dict:
         sc, sim = self.sc, self.sim
         self.wait_for_swarm(stop)
         wall0 = time.monotonic()
         self._started = True
-        for i, goal in enumerate(self.goals):
+        for i, goal in enumerate(sim.goals):
             self._goal_pub[i].put(goal.encode())
             self.published["goal"] += 1
         self.events.emit("run_start", None, f"scenario {sc.name}: {self.n} robots, {sc.ticks} ticks",
                          scenario_json=json.dumps(sc.to_dict(), sort_keys=True))
-        rt_next = time.monotonic()
         last_progress = 0.0
         k = 0
+        prev_effective = np.ones(self.n, dtype=bool)
         for k in range(sc.ticks + 1):
-            with self._lock:
-                sim.alive = self.alive.copy()
+            t_s = k / sc.tick_hz
+            due = wall0 + t_s
+            if sc.mode == "realtime":
+                time.sleep(max(0.0, due - time.monotonic()))
+                self.tick_jitter_ms.append((time.monotonic() - due) * 1e3)
+            self.events.sim_time_ns = round(k * 1e9 / sc.tick_hz)
+            self._fault_windows(k, t_s, sc.dt_s)
+            self._handle_liveness(t_s)
+            effective = self._effective_alive(t_s)
+            for rid in np.flatnonzero(effective != prev_effective):
+                if self.sim.partitioned(t_s)[rid] or self.sim.partitioned(t_s - sc.dt_s)[rid]:
+                    self.events.emit("robot_alive" if effective[rid] else "robot_lost", int(rid),
+                                     f"robot {rid} {'reconnected' if effective[rid] else 'partitioned'}",
+                                     reason="partition")
+            prev_effective = effective
+            self._resend_goals(sim.set_alive(effective))
             tick = sim.observe(k)
-            self.events.sim_time_ns = tick.t_ns
             if tick.order_broken_now:
                 self.events.emit("order_violation", None, f"ring order broken at t = {tick.t_s:.2f} s")
+            for kind, detail, data in tick.monitor_events:
+                self.events.emit(kind, None, f"{detail} at t = {tick.t_s:.2f} s", **data)
             self._state_pub.put(WorldState(k, tick.t_ns, sim.pos, tick.vel, sim.alive,
                                            (*tick.target_pos.tolist(), *tick.target_vel.tolist()),
                                            sim.present).encode())
             self.published["world_state"] += 1
             if k == sc.ticks or stop.is_set():
                 break
-            self._publish_sensing(tick)
+            expected = self._publish_sensing(tick)
             if sc.mode == "realtime":
-                rt_next += sc.dt_s
-                time.sleep(max(0.0, rt_next - time.monotonic()))
-                with self._lock:
-                    for rid, u in self._latest_cmd.items():
-                        sim.u[rid] = u
+                received = self._take_latest(tick, effective)
             else:
-                self._collect(k, stop)
+                received = self._collect(k, expected, stop)
+            sim.apply_commands(tick, received)
             sim.advance(tick)
             now = time.monotonic()
             if self.progress and now - last_progress > 0.2:
@@ -207,16 +327,42 @@ class WorldNode:
                          published={**self.published, "event": self.events.published + 1})
         return summary
 
-    def _publish_sensing(self, tick: Tick) -> None:
-        senses = self.sim.senses(tick)
+    def _publish_sensing(self, tick: Tick) -> set[int]:
+        deliveries = self.sim.senses(tick)
         with self._lock:
-            self._inbox = _Inbox(tick.k, {i for i, s in enumerate(senses) if s is not None})
-        for i, sense in enumerate(senses):
-            if sense is not None:
+            expected = {i for i, d in enumerate(deliveries) if d and self.goal_delivered[i]}
+        with self._lock:
+            self._inbox = _Inbox(tick.k, set(expected))
+        for i, delivered in enumerate(deliveries):
+            for sense in delivered:
                 self._sense_pub[i].put(sense.encode())
                 self.published["sense"] += 1
+        return expected
 
-    def _collect(self, k: int, stop: threading.Event) -> None:
+    def _take_latest(self, tick: Tick, effective: np.ndarray) -> dict[int, tuple[float, float]]:
+        """Realtime: each live robot's newest command; one older than two ticks is a miss."""
+        now = time.monotonic()
+        received = {}
+        missed = []
+        with self._lock:
+            latest = dict(self._latest_cmd)
+        for rid in np.flatnonzero(effective):
+            entry = latest.get(int(rid))
+            if entry is None:
+                continue
+            cmd_tick, u, at = entry
+            self.command_ages_ms.append((now - at) * 1e3)
+            received[int(rid)] = u
+            if tick.k - cmd_tick > 2:
+                missed.append(int(rid))
+        if missed:
+            self.deadline_misses += len(missed)
+            self.events.emit("deadline_miss", missed[0] if len(missed) == 1 else None,
+                             f"robots {missed}: latest command older than two ticks at tick {tick.k}",
+                             tick=tick.k, robots=missed, count=len(missed))
+        return received
+
+    def _collect(self, k: int, expected: set[int], stop: threading.Event) -> dict[int, tuple[float, float]]:
         deadline = time.monotonic() + self.sc.deadline_ms / 1000.0
         with self._lock:
             inbox = self._inbox
@@ -226,10 +372,10 @@ class WorldNode:
                     break
                 self._lock.wait(min(left, 0.1))
             missed = sorted(inbox.waiting)
-            for rid, u in inbox.received.items():
-                self.sim.u[rid] = u
-                self.miss_streak[rid] = 0
+            received = dict(inbox.received)
             inbox.waiting = set()
+        for rid in received:
+            self.miss_streak[rid] = 0
         if missed:
             self.deadline_misses += len(missed)
             for rid in missed:
@@ -238,10 +384,12 @@ class WorldNode:
                              f"robots {missed} missed tick {k}; they keep their last command",
                              tick=k, robots=missed, count=len(missed),
                              streaks=[int(self.miss_streak[r]) for r in missed])
+        return received
 
     def summary(self, ticks: int, wall_s: float) -> dict:
         m = self.sim.metrics.summary()
-        return {
+        mon = self.sim.monitors
+        out = {
             "scenario": self.sc.name, "robots": self.n, "ticks": ticks,
             "sim_time_s": ticks / self.sc.tick_hz,
             "radial_error_max_m": m["radial_error_max_m"], "spacing_error_max_rad": m["spacing_error_max_rad"],
@@ -251,4 +399,17 @@ class WorldNode:
             "deadline_misses": self.deadline_misses,
             "rejected_messages": self.events.rejected + self.robot_rejections,
             "wall_time_s": round(wall_s, 3), "log_path": None,
+            "late_commands": self.late_commands,
+            "command_age_p99_ms": _p99(self.command_ages_ms),
+            "tick_jitter_p99_ms": _p99(self.tick_jitter_ms),
+            "safety_violations": mon.safety_violations,
+            "divergence_events": mon.divergence_events,
+            "robots_lost": self.robots_lost,
+            "faults": len(self.sc.faults),
         }
+        return out
+
+
+def stdio_process_faults() -> tuple[IO[str], IO[str]]:
+    """The launcher's channel for process faults: instructions on stdout, acknowledgements on stdin."""
+    return sys.stdout, sys.stdin

@@ -8,7 +8,6 @@ traceback. Past this module nothing re-checks the scenario.
 from __future__ import annotations
 
 import dataclasses
-import datetime
 import math
 import zlib
 from dataclasses import dataclass, fields, is_dataclass
@@ -284,6 +283,14 @@ class SensingSpec:
 
 
 @dataclass(frozen=True)
+class MonitorSpec:
+    """What the world watches for while it runs (events and summary counts)."""
+
+    safety_distance_m: float = 1.0  # a pair closer than this is a safety violation
+    divergence_window_s: float = 2.0  # errors growing window after window means divergence
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One validated scenario; build it with `load_scenario` or `parse_scenario`."""
 
@@ -299,7 +306,8 @@ class Scenario:
     target: TargetSpec = StaticTarget()
     disturbances: tuple[DisturbanceSpec, ...] = ()
     sensing: SensingSpec = SensingSpec()
-    faults: tuple[dict[str, Any], ...] = ()  # kept raw until the faults issue defines them
+    monitors: MonitorSpec = MonitorSpec()
+    faults: tuple[Any, ...] = ()  # world.faults.Fault, in file order
     # Where it came from, for error messages; not part of what the scenario is.
     source: str = dataclasses.field(default="<scenario>", compare=False, repr=False)
 
@@ -360,6 +368,8 @@ class Scenario:
 
 def _plain(value: Any) -> Any:
     """Dataclasses to dicts (with their `kind`), tuples to lists, recursively."""
+    if hasattr(value, "plain") and callable(value.plain):
+        return value.plain()
     if is_dataclass(value) and not isinstance(value, type):
         out: dict[str, Any] = {}
         kind = getattr(type(value), "kind", None)
@@ -511,20 +521,6 @@ def _check_vec2(value: Any, field: str, source: str) -> Vec2:
     if not isinstance(value, list) or len(value) != 2:
         raise ScenarioError(source, field, "expected [x, y], two numbers")
     return (_check_number(value[0], f"{field}[0]", source), _check_number(value[1], f"{field}[1]", source))
-
-
-def _check_plain(value: Any, field: str, source: str) -> None:
-    """Faults stay raw for now, but must be data a log can carry (no TOML datetimes)."""
-    if isinstance(value, dict):
-        for k, v in value.items():
-            _check_plain(v, f"{field}.{k}", source)
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            _check_plain(v, f"{field}[{i}]", source)
-    elif isinstance(value, (datetime.date, datetime.time)):
-        raise ScenarioError(source, field, "dates and times are not supported")
-    elif isinstance(value, float) and not math.isfinite(value):
-        raise ScenarioError(source, field, f"must be finite, got {value}")
 
 
 def _parse_target(t: _Table) -> TargetSpec:
@@ -688,17 +684,20 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *, robots: 
     sensing = SensingSpec(noise_std_m=st.number("noise_std_m", 0.0, ge=0.0),
                           noise_std_mps=st.number("noise_std_mps", 0.0, ge=0.0))
     st.finish()
-    faults = []
-    for ft in top.tables("faults"):
-        _check_plain(ft.data, ft.path, source)
-        faults.append(dict(ft.data))
+    mt = top.table("monitors")
+    monitors = MonitorSpec(safety_distance_m=mt.number("safety_distance_m", 1.0, ge=0.0),
+                           divergence_window_s=mt.number("divergence_window_s", 2.0, gt=0.0))
+    mt.finish()
+    from .faults import parse_fault
+
+    faults = [parse_fault(ft, count, duration) for ft in top.tables("faults")]
     top.finish()
 
     return Scenario(name=name, seed=seed_value, duration_s=duration, tick_hz=tick_hz, mode=mode,
                     deadline_ms=deadline_ms,
                     robots=RobotsSpec(count=count, initial=initial, lost_policy=lost_policy),
                     formation=formation, control=control, target=target, disturbances=disturbances,
-                    sensing=sensing, faults=tuple(faults), source=source)
+                    sensing=sensing, monitors=monitors, faults=tuple(faults), source=source)
 
 
 def load_scenario(path: str | Path, *, robots: int | None = None, duration_s: float | None = None,

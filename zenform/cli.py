@@ -14,6 +14,9 @@ from pathlib import Path
 
 from protocol.errors import ZenformError
 
+from . import plot, recover
+from .recorder import add_record_arguments, record_options
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
@@ -91,15 +94,19 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
 def cmd_world(args: argparse.Namespace) -> int:
     from protocol.process import stop_on_signals
-    from world.process import WorldNode
+    from world.faults import delay_margin_warnings
+    from world.process import WorldNode, stdio_process_faults
     from world.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, robots=args.robots, duration_s=args.duration, seed=args.seed)
+    for warning in delay_margin_warnings(scenario.faults, scenario.control.k_r, scenario.control.k_theta):
+        print(f"zenform: warning: {warning}", file=sys.stderr)
     stop = stop_on_signals()
     keys, bus = _session(args)
     try:
         node = WorldNode(bus, keys, scenario, wait_recorder=args.wait_recorder,
-                         start_timeout_s=args.start_timeout, progress=args.progress)
+                         start_timeout_s=args.start_timeout, progress=args.progress,
+                         process_faults=stdio_process_faults() if args.process_faults == "stdio" else None)
         summary = node.run(stop)
     finally:
         _close(bus)
@@ -112,6 +119,20 @@ def cmd_world(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_babble(args: argparse.Namespace) -> int:
+    from agents.babbler import babble
+    from protocol.process import stop_on_signals
+
+    stop = stop_on_signals()
+    keys, bus = _session(args)
+    try:
+        sent = babble(bus, keys, args.id, stop, rate_hz=args.rate)
+    finally:
+        _close(bus)
+    print(f"babbled {sent} messages", file=sys.stderr)
+    return 0
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     from protocol.process import stop_on_signals
 
@@ -119,7 +140,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     stop = stop_on_signals()
     keys, bus = _session(args)
-    recorder = Recorder(bus, keys, args.output)
+    recorder = Recorder(bus, keys, args.output, **record_options(args))
     try:
         while not stop.is_set() and recorder.error is None:
             stop.wait(0.2)
@@ -129,7 +150,8 @@ def cmd_record(args: argparse.Namespace) -> int:
         _close(bus)
     if recorder.error is not None:
         raise ZenformError(f"recording to {args.output} failed: {recorder.error}")
-    print(f"recorded {sum(counts.values())} messages on {len(counts)} channels to {args.output}", file=sys.stderr)
+    print(f"recorded {sum(counts.values())} messages on {len(counts)} channels to {recorder.describe_output()}",
+          file=sys.stderr)
     return 0
 
 
@@ -271,6 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--start-timeout", type=_positive_float, default=60.0, metavar="S",
                    help="give up if the robots are not all alive by then (default 60)")
     w.add_argument("--progress", action="store_true", help="write progress as JSON lines on stdout")
+    w.add_argument("--process-faults", choices=("stdio", "none"), default="none",
+                   help="stdio: hand process faults to a launcher on stdout and wait for it on stdin")
     _zenoh_args(w)
     w.set_defaults(func=cmd_world)
 
@@ -279,8 +303,15 @@ def build_parser() -> argparse.ArgumentParser:
     _zenoh_args(b)
     b.set_defaults(func=cmd_robot)
 
+    bb = sub.add_parser("babble", help="a babbling robot (fault injection): garbage and others' commands")
+    bb.add_argument("--id", type=_positive_int, required=True, help="the slot it babbles as")
+    bb.add_argument("--rate", type=_positive_float, default=200.0, metavar="HZ", help="messages per second")
+    _zenoh_args(bb)
+    bb.set_defaults(func=cmd_babble)
+
     c = sub.add_parser("record", help="record every message of a swarm to MCAP")
     c.add_argument("--output", "-o", required=True, metavar="FILE")
+    add_record_arguments(c)
     _zenoh_args(c)
     c.set_defaults(func=cmd_record)
 
@@ -319,6 +350,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--plain", action="store_true", help="print snapshots instead of redrawing the terminal")
     _zenoh_args(m)
     m.set_defaults(func=cmd_monitor)
+
+    plot.register(sub)
+    recover.register(sub)
 
     o = sub.add_parser("router", help="a Zenoh router (Python, mode router)")
     _zenoh_args(o, listen=True)

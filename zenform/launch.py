@@ -23,6 +23,8 @@ from typing import IO
 
 from protocol.errors import BadInput, ZenformError
 
+LEASE_MS = 1000
+
 
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -43,11 +45,12 @@ class Children:
         self.procs: dict[str, subprocess.Popen] = {}
         self._logs: list[IO] = []
 
-    def start(self, name: str, argv: list[str], capture_stdout: bool = False) -> subprocess.Popen:
-        log = open(self.logdir / f"{name}.log", "wb")  # noqa: SIM115 - closed in close()
+    def start(self, name: str, argv: list[str], capture_stdio: bool = False) -> subprocess.Popen:
+        log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close(); a restart appends
         self._logs.append(log)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE if capture_stdout else log,
+        proc = subprocess.Popen(argv, stdin=subprocess.PIPE if capture_stdio else subprocess.DEVNULL,
+                                stdout=subprocess.PIPE if capture_stdio else log,
                                 stderr=log, start_new_session=True, env=env, preexec_fn=_die_with_parent)
         self.procs[name] = proc
         return proc
@@ -112,21 +115,35 @@ def _wait_for_port(port: int, router: subprocess.Popen, timeout_s: float) -> Non
 
 
 class _Progress:
-    """Reads the world's JSON progress lines; draws one status line on a terminal."""
+    """Reads the world's JSON lines: progress (drawn as one status line on a terminal) and
+    process faults, which `on_fault` carries out before the world is told to go on."""
 
-    def __init__(self, stream: IO[bytes], enabled: bool) -> None:
+    def __init__(self, world: subprocess.Popen, enabled: bool, on_fault) -> None:
         self.latest: dict = {}
         self.enabled = enabled
-        self._thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self._on_fault = on_fault
+        self._world = world
+        self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
         self._drawn = False
 
-    def _read(self, stream: IO[bytes]) -> None:
-        for raw in stream:
+    def _read(self) -> None:
+        for raw in self._world.stdout:
             try:
-                self.latest = json.loads(raw)
+                line = json.loads(raw)
             except ValueError:
-                pass
+                continue
+            if "process_fault" in line:
+                try:
+                    self._on_fault(line["process_fault"])
+                finally:
+                    try:
+                        self._world.stdin.write(b"done\n")
+                        self._world.stdin.flush()
+                    except (BrokenPipeError, OSError):
+                        pass
+            else:
+                self.latest = line
 
     def draw(self) -> None:
         p = self.latest
@@ -156,17 +173,65 @@ def format_summary(s: dict) -> str:
         f"  converged       {conv}     deadline misses {s['deadline_misses']}     "
         f"rejected messages {s['rejected_messages']}",
     ]
+    extra = []
+    for key, label in (("late_commands", "late commands"), ("robots_lost", "robots lost"),
+                       ("safety_violations", "safety violations"), ("divergence_events", "divergence")):
+        if s.get(key):
+            extra.append(f"{label} {s[key]}")
+    for key, label in (("command_age_p99_ms", "command age p99"), ("tick_jitter_p99_ms", "tick jitter p99")):
+        if s.get(key) is not None:
+            extra.append(f"{label} {s[key]:.2f} ms")
+    if extra:
+        lines.append("  " + "     ".join(extra))
     if s.get("log_path"):
         lines.append(f"  log             {s['log_path']}")
     return "\n".join(lines)
 
 
+class _ProcessFaults:
+    """Kill, freeze, restart and babble, done to the robots' real OS processes."""
+
+    def __init__(self, children: Children, robot_argv, babble_argv) -> None:
+        self.children = children
+        self.robot_argv, self.babble_argv = robot_argv, babble_argv
+        self.intended_exits: set[str] = set()  # robots this launcher killed on purpose
+        self.lock = threading.Lock()
+
+    def __call__(self, fault: dict) -> None:
+        kind, phase = fault["kind"], fault["phase"]
+        with self.lock:
+            for rid in fault.get("robots", []):
+                name = f"robot-{rid}"
+                proc = self.children.procs.get(name)
+                if kind == "kill" and proc is not None and proc.poll() is None:
+                    self.intended_exits.add(name)
+                    _signal_group(proc, signal.SIGKILL)
+                    proc.wait()
+                elif kind == "freeze" and proc is not None and proc.poll() is None:
+                    _signal_group(proc, signal.SIGSTOP if phase == "start" else signal.SIGCONT)
+                elif kind == "restart":
+                    if proc is not None and proc.poll() is None:
+                        self.intended_exits.add(name)
+                        _signal_group(proc, signal.SIGKILL)
+                        proc.wait()
+                    self.intended_exits.discard(name)
+                    self.children.start(name, self.robot_argv(rid))
+                elif kind == "babble":
+                    if phase == "start":
+                        self.children.start(f"babbler-{rid}", self.babble_argv(rid))
+                    else:
+                        self.children.stop([f"babbler-{rid}"], 5.0)
+
+
 def run(args: argparse.Namespace) -> int:
     from protocol import Keys, check_endpoint
+    from world.faults import delay_margin_warnings
     from world.scenario import initial_positions, load_scenario
 
     scenario = load_scenario(args.scenario, robots=args.robots, duration_s=args.duration, seed=args.seed)
     initial_positions(scenario, scenario.rng("initial"))  # an impossible start fails here, before any process
+    for warning in delay_margin_warnings(scenario.faults, scenario.control.k_r, scenario.control.k_theta):
+        print(f"zenform: warning: {warning}", file=sys.stderr)
     keys = Keys(args.swarm)
     if args.listen:
         endpoint = check_endpoint(args.listen)
@@ -180,38 +245,48 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     stem = re.sub(r"[^A-Za-z0-9_.-]+", "-", scenario.name) or "run"
     log_path = out / f"{stem}.mcap"
-    children = Children(out / f"{stem}.logs")
+    logdir = out / f"{stem}.logs"
+    if logdir.exists():
+        for old in logdir.glob("*.log"):
+            old.unlink()
+    children = Children(logdir)
     summary_file = children.logdir / "summary.json"
     summary_file.unlink(missing_ok=True)
-    common = ["--connect", endpoint, "--swarm", keys.swarm]
+    # A short lease on every link, so a frozen process is noticed in about a second.
+    common = ["--connect", endpoint, "--swarm", keys.swarm, "--lease-ms", str(LEASE_MS)]
     overrides = []
     for flag, value in (("--robots", args.robots), ("--duration", args.duration), ("--seed", args.seed)):
         if value is not None:
             overrides += [flag, str(value)]
     robots = [f"robot-{i}" for i in range(scenario.count)]
-    progress = None
+    faults = _ProcessFaults(children, lambda i: zenform_argv("robot", "--id", str(i), *common),
+                            lambda i: zenform_argv("babble", "--id", str(i), *common))
     interrupted = False
     try:
-        router = children.start("router", zenform_argv("router", "--listen", endpoint, "--swarm", keys.swarm))
+        router = children.start("router", zenform_argv("router", "--listen", endpoint, "--swarm", keys.swarm,
+                                                       "--lease-ms", str(LEASE_MS)))
         _wait_for_port(port, router, 10.0)
         children.start("recorder", zenform_argv("record", "-o", str(log_path), *common))
         world = children.start("world", zenform_argv(
             "world", str(args.scenario), *common, *overrides, "--wait-recorder", "--progress",
-            "--start-timeout", str(args.start_timeout), "--summary-json", str(summary_file)), capture_stdout=True)
+            "--process-faults", "stdio", "--start-timeout", str(args.start_timeout),
+            "--summary-json", str(summary_file)), capture_stdio=True)
         for i, name in enumerate(robots):
             children.start(name, zenform_argv("robot", "--id", str(i), *common))
-        progress = _Progress(world.stdout, enabled=not args.quiet and sys.stderr.isatty())
-        dead: set[str] = set()
+        progress = _Progress(world, enabled=not args.quiet and sys.stderr.isatty(), on_fault=faults)
+        warned: set[int] = set()
         while world.poll() is None:
             for name in ("router", "recorder"):
                 if children.procs[name].poll() is not None:
                     raise ZenformError(f"the {name} exited ({children.last_line(name) or 'no message'}); "
                                        f"logs in {children.logdir}")
-            for name in robots:
-                if name not in dead and children.procs[name].poll() is not None:
-                    dead.add(name)
-                    print(f"\nzenform: warning: {name} exited with code {children.procs[name].returncode}; "
-                          f"the run goes on (log: {children.logdir / (name + '.log')})", file=sys.stderr)
+            with faults.lock:
+                for name in robots:
+                    proc = children.procs[name]
+                    if proc.poll() is not None and name not in faults.intended_exits and id(proc) not in warned:
+                        warned.add(id(proc))
+                        print(f"\nzenform: warning: {name} exited with code {proc.returncode}; "
+                              f"the run goes on (log: {children.logdir / (name + '.log')})", file=sys.stderr)
             progress.draw()
             time.sleep(0.1)
         progress.draw()
@@ -222,7 +297,9 @@ def run(args: argparse.Namespace) -> int:
         interrupted = True
         children.stop(["world"], 10.0)
     finally:
-        children.stop(robots, 5.0)
+        for name in list(children.procs):  # a frozen robot must be thawed to hear SIGTERM
+            _signal_group(children.procs[name], signal.SIGCONT)
+        children.stop([n for n in children.procs if n.startswith(("robot-", "babbler-"))], 5.0)
         children.stop(["recorder"], 30.0)
         children.stop(["router"], 5.0)
         children.close()

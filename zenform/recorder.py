@@ -1,101 +1,277 @@
-"""The recorder: every message under `<ns>/**`, payload bytes unchanged, into one MCAP file.
+"""The recorder: every message under `<ns>/**`, payload bytes unchanged, into MCAP.
 
-The Zenoh callback only enqueues (key, bytes, receive time); a writer thread does
-the MCAP work off the bus's critical path and flushes at least every
-`flush_interval_s`, so a SIGKILL loses at most that much.
+The Zenoh callback only enqueues (key, bytes, receive time); a writer thread does the
+MCAP work off the bus's critical path. It flushes (closes the open chunk and hands it
+to the OS) at most `flush_interval_s` after the first message that is not on disk
+yet, whatever the traffic, so a SIGKILL loses at most that much plus what was still
+in the queue; `zenform.logs.read_messages` reads such a file and
+`zenform.recover.recover` rewrites it complete and indexed.
+
+Next to the msgpack channels the recorder writes a Foxglove viewing channel,
+`/foxglove/scene` (json, schema `foxglove.SceneUpdate`), derived from the world
+states and the goals (see `zenform.foxglove`); `scene=False` turns it off.
+
+Splitting (`split_size` bytes and/or `split_duration_s` seconds), named as ros2 bag
+names its files: recording to `runs/run.mcap` writes `runs/run_0.mcap`,
+`runs/run_1.mcap`, `runs/run_2.mcap`, ... (the given name itself is not written; any
+earlier `run_<n>.mcap` MCAP files there are removed first, as a recording overwrites).
+A file ends, finished with its summary and index, once its size on disk passes
+`split_size` (the open chunk is kept at a quarter of that or less, so a file
+overshoots by at most one chunk and the summary) or once a message arrives more than
+`split_duration_s` (receive time) after the file's first message; that message opens
+the next file. Each file registers again the schemas and channels it uses and
+carries the recording's metadata plus `split_index`; sequence numbers continue per
+channel across files, so no message is lost or written twice at a seam. Use
+`split_files(path)` to list a split recording in order.
 """
 
 from __future__ import annotations
 
+import argparse
+import functools
+import math
 import queue
+import re
 import threading
 import time
+import uuid
+from collections.abc import Callable
 from pathlib import Path
-
-from mcap.writer import CompressionType, Writer
 
 from protocol import Keys, peek_time_ns
 from protocol.bus import Bus
 from protocol.keys import message_type_of_topic
 from protocol.mcap_schemas import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, schema_for
 
+from .foxglove import (
+    DEFAULT_MAX_HZ,
+    SCENE_MESSAGE_ENCODING,
+    SCENE_SCHEMA_ENCODING,
+    SCENE_SCHEMA_NAME,
+    SCENE_TOPIC,
+    SceneBuilder,
+    scene_schema_bytes,
+)
+
 _STOP = object()
+_MAGIC = b"\x89MCAP0\r\n"
+DEFAULT_CHUNK_SIZE = 512 * 1024
+MIN_SPLIT_SIZE = 1000
+
+
+def split_path(path: str | Path, index: int) -> Path:
+    """File `index` of a split recording to `path`: `<stem>_<index><suffix>` (ros2 bag style)."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}_{index}{path.suffix or '.mcap'}")
+
+
+def split_files(path: str | Path) -> list[Path]:
+    """The files of a split recording to `path`, in order (`<stem>_0`, `<stem>_1`, ... while they exist)."""
+    out = []
+    while split_path(path, len(out)).exists():
+        out.append(split_path(path, len(out)))
+    return out
+
+
+def _remove_stale_splits(path: Path) -> None:
+    pattern = re.compile(rf"^{re.escape(path.stem)}_\d+{re.escape(path.suffix or '.mcap')}$")
+    if not path.parent.is_dir():
+        return
+    for old in path.parent.iterdir():
+        if pattern.match(old.name) and old.is_file():
+            try:
+                with open(old, "rb") as f:
+                    is_mcap = f.read(len(_MAGIC)) == _MAGIC
+                if is_mcap:
+                    old.unlink()
+            except OSError:
+                pass
 
 
 class McapLog:
-    """An MCAP writer that registers a schema per message type and a channel per key."""
+    """An MCAP writer that registers a schema per message type and a channel per key, and
+    splits the recording into several complete files when asked to."""
 
-    def __init__(self, path: str | Path, metadata: dict[str, str] | None = None) -> None:
+    def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, *,
+                 split_size: int | None = None, split_duration_s: float | None = None) -> None:
+        if split_size is not None and split_size < MIN_SPLIT_SIZE:
+            raise ValueError(f"split_size must be >= {MIN_SPLIT_SIZE} bytes, got {split_size}")
+        if split_duration_s is not None and not (split_duration_s > 0 and math.isfinite(split_duration_s)):
+            raise ValueError(f"split_duration_s must be a finite number > 0, got {split_duration_s}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=512 * 1024, compression=CompressionType.ZSTD,
+        self.split_size = split_size
+        self.split_duration_ns = None if split_duration_s is None else int(split_duration_s * 1e9)
+        self.splitting = split_size is not None or split_duration_s is not None
+        self._chunk_size = DEFAULT_CHUNK_SIZE if split_size is None else max(
+            4096, min(DEFAULT_CHUNK_SIZE, split_size // 4))
+        self._metadata = dict(metadata or {})
+        if self.splitting:
+            self._metadata.setdefault("recording_id", uuid.uuid4().hex)
+            _remove_stale_splits(self.path)
+        self.paths: list[Path] = []
+        self._sequence: dict[str, int] = {}  # per topic, across files
+        self.counts: dict[str, int] = {}
+        self._rotate_pending = False
+        self._open_file()
+
+    # --- files ---
+
+    def _open_file(self) -> None:
+        # imported here, so that `zenform robot` (whose parser knows the record options) never loads mcap
+        from mcap.writer import CompressionType, Writer
+
+        path = split_path(self.path, len(self.paths)) if self.splitting else self.path
+        self._file = open(path, "wb")  # noqa: SIM115 - closed in _finish_file()
+        self.paths.append(path)
+        self._writer = Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD,
                               enable_data_crcs=True)
         self._writer.start(profile=PROFILE, library="zenform")
+        metadata = dict(self._metadata)
+        if self.splitting:
+            metadata["split_index"] = str(len(self.paths) - 1)
         if metadata:
             self._writer.add_metadata("zenform", metadata)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._sequence: dict[int, int] = {}
-        self.counts: dict[str, int] = {}
+        self._first_log_ns: int | None = None
+        self._rotate_pending = False
 
-    def _channel(self, topic: str) -> int:
+    def _finish_file(self) -> None:
+        self._writer.finish()
+        self._file.close()
+
+    def _rotate(self) -> None:
+        self._finish_file()
+        self._open_file()
+
+    @property
+    def current_path(self) -> Path:
+        return self.paths[-1]
+
+    def bytes_written(self) -> int:
+        """Bytes of the current file handed to the stream so far (the open chunk excluded)."""
+        return self._file.tell()
+
+    # --- writing ---
+
+    def _channel(self, topic: str, encoding: str, schema: Callable[[], tuple[str, str, bytes]]) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            name, data = schema_for(message_type_of_topic(topic))
-            sid = self._schemas.get(name)
+            schema_name, schema_encoding, schema_data = schema()
+            sid = self._schemas.get(schema_name)
             if sid is None:
-                sid = self._schemas[name] = self._writer.register_schema(name, SCHEMA_ENCODING, data)
-            cid = self._channels[topic] = self._writer.register_channel(topic, MESSAGE_ENCODING, sid)
-            self._sequence[cid] = 0
+                sid = self._schemas[schema_name] = self._writer.register_schema(
+                    schema_name, schema_encoding, schema_data)
+            cid = self._channels[topic] = self._writer.register_channel(topic, encoding, sid)
         return cid
 
-    def write(self, topic: str, payload: bytes, log_time_ns: int) -> None:
-        cid = self._channel(topic)
-        publish = peek_time_ns(payload)
-        seq = self._sequence[cid] = self._sequence[cid] + 1
-        self._writer.add_message(cid, log_time=log_time_ns, data=payload,
-                                 publish_time=log_time_ns if publish is None else publish, sequence=seq)
+    def _add(self, topic: str, encoding: str, schema: Callable[[], tuple[str, str, bytes]], data: bytes,
+             log_time_ns: int, publish_time_ns: int) -> None:
+        if self.splitting:
+            if self._rotate_pending or (
+                    self.split_duration_ns is not None and self._first_log_ns is not None
+                    and log_time_ns - self._first_log_ns >= self.split_duration_ns):
+                self._rotate()
+            if self._first_log_ns is None:
+                self._first_log_ns = log_time_ns
+        cid = self._channel(topic, encoding, schema)
+        seq = self._sequence[topic] = self._sequence.get(topic, 0) + 1
+        self._writer.add_message(cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns,
+                                 sequence=seq)
         self.counts[topic] = self.counts.get(topic, 0) + 1
+        self._check_size()
+
+    def _check_size(self) -> None:
+        if self.split_size is not None and self._file.tell() >= self.split_size:
+            self._rotate_pending = True  # the next message opens the next file: no empty file at close
+
+    def write(self, topic: str, payload: bytes, log_time_ns: int) -> int:
+        """Record one bus message (payload unchanged, msgpack); returns its publish time."""
+        publish = peek_time_ns(payload)
+        publish = log_time_ns if publish is None else publish
+        self._add(topic, MESSAGE_ENCODING, lambda: _msgpack_schema(message_type_of_topic(topic)), payload,
+                  log_time_ns, publish)
+        return publish
+
+    def write_scene(self, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        self._add(SCENE_TOPIC, SCENE_MESSAGE_ENCODING, _scene_schema, data, log_time_ns, publish_time_ns)
 
     def flush(self) -> None:
         self._writer.flush()
+        self._check_size()
 
     def close(self) -> None:
-        self._writer.finish()
-        self._file.close()
+        self._finish_file()
+
+
+@functools.cache
+def _msgpack_schema(message_type: str | None) -> tuple[str, str, bytes]:
+    name, data = schema_for(message_type)
+    return name, SCHEMA_ENCODING, data
+
+
+@functools.cache
+def _scene_schema() -> tuple[str, str, bytes]:
+    return SCENE_SCHEMA_NAME, SCENE_SCHEMA_ENCODING, scene_schema_bytes()
 
 
 class Recorder:
     """Subscribes to the whole namespace and writes it to MCAP from a thread of its own."""
 
-    def __init__(self, bus: Bus, keys: Keys, path: str | Path, flush_interval_s: float = 0.5) -> None:
-        self.log = McapLog(path, {"swarm": keys.swarm, "started_unix_ns": str(time.time_ns())})
+    def __init__(self, bus: Bus, keys: Keys, path: str | Path, flush_interval_s: float = 0.5, *,
+                 split_size: int | None = None, split_duration_s: float | None = None,
+                 scene: bool = True, scene_max_hz: float = DEFAULT_MAX_HZ) -> None:
+        self.log = McapLog(path, {"swarm": keys.swarm, "started_unix_ns": str(time.time_ns())},
+                           split_size=split_size, split_duration_s=split_duration_s)
+        self.scene = SceneBuilder(scene_max_hz) if scene else None
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._flush_interval_s = flush_interval_s
+        self.flushes = 0
+        self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
         self._thread.start()
-        self.error: BaseException | None = None
         put = self._queue.put
         bus.subscribe(keys.all, lambda key, payload: put((key, payload, time.time_ns())))
         bus.declare_token(keys.alive_recorder)
 
+    @property
+    def paths(self) -> list[Path]:
+        """The files written so far (one unless splitting)."""
+        return list(self.log.paths)
+
+    def describe_output(self) -> str:
+        """Where the recording went, for a one-line report: the file, or `N files FIRST ... LAST`."""
+        paths = self.log.paths
+        return str(paths[0]) if len(paths) == 1 else f"{len(paths)} files {paths[0]} ... {paths[-1].name}"
+
+    def _write(self, key: str, payload: bytes, log_time_ns: int) -> None:
+        self.log.write(key, payload, log_time_ns)
+        if self.scene is not None:
+            scene = self.scene.observe(key, payload, log_time_ns)
+            if scene is not None:
+                self.log.write_scene(scene[0], log_time_ns, scene[1])
+
     def _drain(self) -> None:
-        last_flush = time.monotonic()
+        interval = self._flush_interval_s
+        flush_due: float | None = None  # when the oldest message not yet on disk must be flushed
         try:
             while True:
+                timeout = None if flush_due is None else max(0.0, flush_due - time.monotonic())
                 try:
-                    item = self._queue.get(timeout=self._flush_interval_s)
+                    item = self._queue.get(timeout=timeout)
                 except queue.Empty:
                     item = None
                 if item is _STOP:
                     break
                 if item is not None:
-                    self.log.write(*item)
-                now = time.monotonic()
-                if now - last_flush >= self._flush_interval_s:
+                    self._write(*item)
+                    if flush_due is None:
+                        flush_due = time.monotonic() + interval
+                if flush_due is not None and time.monotonic() >= flush_due:
                     self.log.flush()
-                    last_flush = now
+                    self.flushes += 1
+                    flush_due = None
         except BaseException as exc:  # a disk error must surface, not vanish in a thread
             self.error = exc
 
@@ -105,3 +281,50 @@ class Recorder:
         self._thread.join()
         self.log.close()
         return dict(self.log.counts)
+
+
+# --- command-line options (wired into `zenform record` by cli.py) ---
+
+_SIZE_UNITS = {"": 1, "b": 1, "k": 1000, "kb": 1000, "m": 1000**2, "mb": 1000**2, "g": 1000**3, "gb": 1000**3,
+               "ki": 1024, "kib": 1024, "mi": 1024**2, "mib": 1024**2, "gi": 1024**3, "gib": 1024**3}
+_DURATION_UNITS = {"": 1.0, "s": 1.0, "sec": 1.0, "ms": 1e-3, "m": 60.0, "min": 60.0, "h": 3600.0}
+_NUMBER_RE = re.compile(r"^\s*(\d+(?:\.\d*)?|\.\d+)(?:e([+-]?\d+))?\s*([A-Za-z]*)\s*$")
+
+
+def parse_size(text: str) -> int:
+    """`200000`, `200kB`, `50MB`, `1.5GiB` -> bytes (k/M/G = 1000^n, Ki/Mi/Gi = 1024^n)."""
+    m = _NUMBER_RE.match(text)
+    unit = m.group(3).lower() if m else ""
+    if not m or unit not in _SIZE_UNITS:
+        raise argparse.ArgumentTypeError(f"expected a size such as 200000, 200kB, 50MB or 1GiB, got {text!r}")
+    value = float(m.group(1) + (f"e{m.group(2)}" if m.group(2) else "")) * _SIZE_UNITS[unit]
+    if not math.isfinite(value) or value < MIN_SPLIT_SIZE:
+        raise argparse.ArgumentTypeError(f"expected a size of at least {MIN_SPLIT_SIZE} bytes, got {text!r}")
+    return int(value)
+
+
+def parse_duration(text: str) -> float:
+    """`30`, `30s`, `500ms`, `2min`, `1h` -> seconds (> 0)."""
+    m = _NUMBER_RE.match(text)
+    unit = m.group(3).lower() if m else ""
+    if not m or unit not in _DURATION_UNITS:
+        raise argparse.ArgumentTypeError(f"expected a duration such as 30, 30s, 500ms or 2min, got {text!r}")
+    value = float(m.group(1) + (f"e{m.group(2)}" if m.group(2) else "")) * _DURATION_UNITS[unit]
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a duration > 0, got {text!r}")
+    return value
+
+
+def add_record_arguments(parser: argparse.ArgumentParser) -> None:
+    """`--split-size` and `--split-duration` for `zenform record` (values land in args.split_size,
+    args.split_duration; pass them with `record_options(args)`)."""
+    g = parser.add_argument_group("splitting (files <stem>_0.mcap, <stem>_1.mcap, ...)")
+    g.add_argument("--split-size", type=parse_size, metavar="BYTES",
+                   help="start the next file once this one passes BYTES (e.g. 50MB, 200kB, 1GiB)")
+    g.add_argument("--split-duration", type=parse_duration, metavar="S",
+                   help="start the next file once its first message is older than S (e.g. 30s, 500ms, 5min)")
+
+
+def record_options(args: argparse.Namespace) -> dict:
+    """The Recorder keyword arguments the options of `add_record_arguments` gave."""
+    return {"split_size": getattr(args, "split_size", None), "split_duration_s": getattr(args, "split_duration", None)}

@@ -17,12 +17,13 @@ from __future__ import annotations
 import fnmatch
 import json
 import queue
+import secrets
 import sys
 import threading
 import time
 from dataclasses import dataclass
 
-from protocol import Cmd, Keys, ProtocolError, Sense
+from protocol import Cmd, Goal, Keys, ProtocolError, Sense
 from protocol.keys import message_type_of_topic
 
 from .logs import LogError, Message, load_run, read_messages
@@ -259,6 +260,8 @@ class PuppetRobots:
             raise LogError(f"{path}: no robot commands in this log")
         self.answered = 0
         self.unknown_ticks = 0
+        self.nonce = {rid: secrets.token_hex(8) for rid in self.robots}
+        self.incarnation: dict[int, str] = {}
         self._pubs = {rid: bus.publisher(self.keys.cmd(rid)) for rid in self.robots}
         for rid in self.robots:
             bus.subscribe(self.keys.sense(rid), self._on_sense)
@@ -271,8 +274,12 @@ class PuppetRobots:
         pending = set(self.robots)
         while pending and not stop.is_set():
             for rid in sorted(pending):
-                if self.bus.query(self.keys.goal(rid), 0.5):
-                    pending.discard(rid)
+                for _key, payload in self.bus.query(self.keys.goal(rid), 0.5, f"nonce={self.nonce[rid]}"):
+                    try:
+                        self.incarnation[rid] = Goal.decode(payload).holder
+                        pending.discard(rid)
+                    except ProtocolError:
+                        pass
             if pending:
                 stop.wait(0.2)
 
@@ -288,5 +295,5 @@ class PuppetRobots:
         if u is None:
             self.unknown_ticks += 1
             return
-        self._pubs[rk[0]].put(Cmd(sense.tick, sense.t_ns, u).encode())
+        self._pubs[rk[0]].put(Cmd(sense.tick, sense.t_ns, u, self.incarnation.get(rk[0], "")).encode())
         self.answered += 1

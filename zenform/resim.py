@@ -40,9 +40,15 @@ def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
         robots = e.data.get("robots", [])
         if isinstance(e.data.get("tick"), int) and isinstance(robots, list):
             missed[e.data["tick"]] = {r for r in robots if isinstance(r, int)}
+    holders: dict[int, set[str]] = {}  # the processes the world let command each slot
+    for e in run.events_of("robot_ready"):
+        if e.robot is not None and isinstance(e.data.get("inc"), str):
+            holders.setdefault(e.robot, set()).add(e.data["inc"])
     applied: dict[int, dict[int, tuple[float, float]]] = {}
     for rid, cmds in run.cmds.items():
         for c in cmds:
+            if holders and c.inc not in holders.get(rid, set()):
+                continue  # refused by the world (a babbler, a stale process)
             if c.tick not in missed or rid not in missed[c.tick]:
                 applied.setdefault(c.tick, {}).setdefault(rid, c.u)  # the first answer is the applied one
     max_pos = max_vel = 0.0
@@ -57,8 +63,6 @@ def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
         if (dp or dv) and first_diff is None:
             first_diff = k
         max_pos, max_vel = max(max_pos, dp), max(max_vel, dv)
-        for rid, u in applied.get(k, {}).items():
-            if 0 <= rid < sim.n:
-                sim.u[rid] = u
+        sim.apply_commands(tick, {rid: u for rid, u in applied.get(k, {}).items() if 0 <= rid < sim.n})
         sim.advance(tick)
     return ResimResult(run.states[-1].tick, max_pos, max_vel, first_diff, first_diff is None)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import msgpack
 
 from agents.robot import RobotNode
@@ -12,7 +14,12 @@ KEYS = Keys("unit")
 
 
 def _goal_server(bus: MemoryBus, goal: Goal) -> None:
-    bus.serve(KEYS.all_goals, lambda key: goal.encode() if key == KEYS.goal(2) else None)
+    """The world's side: answers robot 2's request and grants it incarnation "2.0"."""
+    def answer(key: str, params: str):
+        assert params.startswith("nonce=")
+        return dataclasses.replace(goal, holder="2.0").encode() if key == KEYS.goal(2) else None
+
+    bus.serve(KEYS.all_goals, answer)
 
 
 def _sense(tick: int) -> bytes:
@@ -33,7 +40,7 @@ def test_robot_fetches_goal_and_answers_each_sense():
     for tick in range(3):
         bus.put(KEYS.sense(2), _sense(tick))
     assert [c.tick for c in cmds] == [0, 1, 2]
-    assert all(c.t_ns == c.tick * 10_000_000 for c in cmds)
+    assert all(c.t_ns == c.tick * 10_000_000 and c.inc == "2.0" for c in cmds)
     subscribed = {expr for expr, _ in bus.subs if expr != KEYS.cmd(2)}
     assert subscribed == {KEYS.sense(2), KEYS.goal(2)}  # nothing about other robots
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from protocol import Event, Keys, open_session, zenoh_config
+from protocol import Keys, open_session, zenoh_config
 from tests.conftest import SCENARIOS, free_port, processes_matching, wait_until
 from tests.integration.mcaplog import events, read_log, summary_counts
 from world import load_scenario, reference_run
@@ -28,7 +28,7 @@ def run_scenario(procs, tmp: Path, scenario: str, swarm: str, *extra: str) -> tu
     assert res.returncode == 0, res.stderr[-3000:]
     assert "Traceback" not in res.stderr
     summary = json.loads(summary_path.read_text())
-    assert list(summary) == SUMMARY_KEYS
+    assert list(summary)[:len(SUMMARY_KEYS)] == SUMMARY_KEYS
     assert not processes_matching(swarm), "a process of the run outlived it"
     return summary, Path(summary["log_path"])
 
@@ -143,11 +143,12 @@ def test_malformed_messages_from_outside_are_rejected_counted_logged(procs, tmp_
                       "--summary-json", str(summary_path), "--swarm", swarm, "--quiet", "--duration", "20",
                       name="run")
     keys = Keys(swarm)
-    started: list[Event] = []
+    states: list[int] = []
     bad_cmds, bad_senses = _bad_payloads()
     with open_session(zenoh_config(connect=[endpoint])) as session:
-        session.declare_subscriber(keys.events, lambda s: started.append(Event.decode(s.payload.to_bytes())))
-        assert wait_until(lambda: any(e.kind == "run_start" for e in started), 60), "the run never started"
+        # world/state flows only while the run is on (this client may connect after run_start)
+        session.declare_subscriber(keys.world_state, lambda s: states.append(1))
+        assert wait_until(lambda: len(states) > 10, 60), "the run never started"
         cmd_pub = session.declare_publisher(keys.cmd(3))
         sense_pub = session.declare_publisher(keys.sense(3))
         for payload in bad_cmds:

@@ -263,10 +263,29 @@ def test_impossible_random_start_is_refused() -> None:
     assert info.value.field == "robots.initial" and str(info.value).startswith("x.toml: ")
 
 
-def test_faults_are_kept_raw_and_must_be_loggable() -> None:
-    s = parse_scenario(with_("faults", [{"kind": "kill", "robot": 3, "at_s": 2.0}]))
-    assert s.faults == ({"kind": "kill", "robot": 3, "at_s": 2.0},)
+def test_faults_round_trip_through_to_dict() -> None:
+    faults = [{"kind": "kill", "robots": [3], "start_s": 0.2},
+              {"kind": "delay", "robots": "0-2", "start_s": 0.1, "end_s": 5.0, "delay_ms": 150.0},
+              {"kind": "occlude", "start_s": 0.5, "side": "prev"}]
+    s = parse_scenario(with_("faults", faults))
+    assert [f.kind for f in s.faults] == ["kill", "delay", "occlude"]
+    assert s.faults[1].robots == (0, 1, 2) and s.faults[2].robots == tuple(range(s.count))
     assert parse_scenario(s.to_dict()) == s
+
+
+@pytest.mark.parametrize(("fault", "needle"), [
+    ({"kind": "kill", "robots": [9], "start_s": 0.2}, "faults[0].robots: robot 9 does not exist"),
+    ({"kind": "drop", "start_s": 0.5, "end_s": 0.4, "probability": 0.2}, "faults[0].end_s: must be after"),
+    ({"kind": "meteor", "start_s": 0.2}, "faults[0].kind: unknown kind 'meteor'"),
+    ({"kind": "drop", "start_s": 0.2, "probability": 2.0}, "faults[0].probability"),
+    ({"kind": "delay", "start_s": 0.2, "delay_ms": 10.0, "probability": 0.1}, "faults[0].probability: unknown key"),
+    ({"kind": "kill", "robots": "4-2", "start_s": 0.2}, "faults[0].robots: range '4-2' runs backwards"),
+    ({"kind": "kill", "start_s": 5.0}, "faults[0].start_s: must be before the end of the run"),
+])
+def test_bad_faults_name_the_field(fault, needle) -> None:
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(with_("faults", [fault]))
+    assert needle in str(info.value)
 
 
 def test_scenario_error_is_a_zenform_error() -> None:

@@ -1,0 +1,156 @@
+"""Faults and latency, as real runs: what the law survives and what the tool reports."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import SCENARIOS
+from tests.integration.mcaplog import events, read_log
+from zenform.logs import load_run
+from zenform.resim import resimulate
+
+pytestmark = pytest.mark.integration
+
+
+def run(procs, tmp: Path, scenario: Path, *extra: str, swarm: str) -> tuple[dict, list, str]:
+    res = procs.run("run", str(scenario), "--out", str(tmp / "out"), "--summary-json", str(tmp / "s.json"),
+                    "--swarm", swarm, "--quiet", *extra, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    summary = json.loads((tmp / "s.json").read_text())
+    return summary, events(read_log(Path(summary["log_path"])), swarm), res.stderr
+
+
+def edited(tmp: Path, source: str, *replacements: tuple[str, str], append: str = "") -> Path:
+    text = (SCENARIOS / source).read_text()
+    for old, new in replacements:
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp / source
+    path.write_text(text + append)
+    return path
+
+
+def test_lossy_links_still_converge(procs, tmp_path, swarm):
+    s, evs, _ = run(procs, tmp_path, SCENARIOS / "lossy_links.toml", swarm=swarm)
+    assert s["radial_error_max_m"] <= 0.2 and s["spacing_error_max_rad"] <= 0.1, s
+    assert s["order_violations"] == 0 and s["deadline_misses"] == 0
+    assert [e.data["fault_kind"] for e in evs if e.kind == "fault_start"] == ["delay", "drop"]
+    assert resimulate(load_run(s["log_path"], cmds=True)).identical  # faults are deterministic from the seed
+
+
+DELAY = """
+[[faults]]
+kind = "delay"
+delay_ms = {ms}
+start_s = 0.0
+"""
+
+
+@pytest.mark.parametrize(("ms", "k", "diverges"), [(300, 1.0, False), (450, 1.0, True), (450, 0.5, False)])
+def test_delay_margin(procs, tmp_path, swarm, ms, k, diverges):
+    path = edited(tmp_path, "uniform_circle.toml", ("duration_s = 10.0", "duration_s = 30.0"),
+                  ("k_r = 1.0\nk_theta = 1.0", f"k_r = {k}\nk_theta = {k}"), append=DELAY.format(ms=ms))
+    s, evs, stderr = run(procs, tmp_path, path, swarm=swarm)
+    if diverges:
+        assert "outside the margin k·delay < 0.36" in stderr  # warned before anything started
+        assert s["divergence_events"] >= 1
+        assert any(e.kind == "divergence" for e in evs)
+    else:
+        assert "warning" not in stderr
+        assert s["divergence_events"] == 0
+        assert s["radial_error_max_m"] <= 0.07 and s["spacing_error_max_rad"] <= 0.1, s
+        assert s["order_violations"] == 0
+
+
+@pytest.mark.parametrize("policy", ["remove", "hold"])
+def test_killed_robot_is_lost_then_restarted_and_the_swarm_reconverges(procs, tmp_path, swarm, policy):
+    path = edited(tmp_path, "kill_and_restart.toml", ('lost_policy = "remove"', f'lost_policy = "{policy}"'))
+    s, evs, _ = run(procs, tmp_path, path, swarm=swarm)
+    lost = [e for e in evs if e.kind == "robot_lost"]
+    back = [e for e in evs if e.kind == "robot_alive"]
+    assert [e.robot for e in lost] == [3] and [e.robot for e in back] == [3]
+    assert 0 <= lost[0].t_ns * 1e-9 - 3.0 <= 0.5  # the loss is logged within 0.5 s of the kill
+    assert 6.0 <= back[0].t_ns * 1e-9 <= 6.5
+    assert s["ticks"] == 4000 and s["robots_lost"] == 1
+    assert s["safety_violations"] == 0 and s["order_violations"] == 0  # no collision
+    assert s["radial_error_max_m"] <= 0.1 and s["spacing_error_max_rad"] <= 0.1, s
+    if policy == "remove":  # the neighbours closed the gap: their goals were re-sent twice (loss, return)
+        changed = [e for e in evs if e.kind == "goals_changed"]
+        assert [sorted(e.data["robots"]) for e in changed] == [[2, 4], [2, 4]]
+    ready = [e for e in evs if e.kind == "robot_ready" and e.robot == 3]
+    assert [e.data["inc"] for e in ready] == ["3.0", "3.1"]  # a new process took the slot
+
+
+FREEZE = """
+[[faults]]
+kind = "freeze"
+robots = [5]
+start_s = 2.0
+end_s = 4.0
+"""
+
+
+def test_frozen_robot_is_detected_and_rejoins(procs, tmp_path, swarm):
+    path = edited(tmp_path, "uniform_circle.toml", append=FREEZE)
+    s, evs, _ = run(procs, tmp_path, path, swarm=swarm)
+    kinds = [(e.kind, e.robot) for e in evs if e.kind in ("robot_lost", "robot_alive")]
+    assert kinds == [("robot_lost", 5), ("robot_alive", 5)]
+    assert s["ticks"] == 1000  # the run went on
+    # The world waited at most one deadline: the lease (1 s) ends the wait for a frozen robot.
+    assert s["deadline_misses"] <= 1
+
+
+BABBLE = """
+[[faults]]
+kind = "babble"
+robots = [2]
+start_s = 1.0
+end_s = 6.0
+"""
+
+
+def test_babbling_robot_is_rejected_and_moves_nobody(procs, tmp_path, swarm):
+    path = edited(tmp_path, "uniform_circle.toml", append=BABBLE)
+    s, evs, _ = run(procs, tmp_path, path, swarm=swarm)
+    babbled = int(re.search(r"babbled (\d+) messages",
+                            (tmp_path / "out" / "uniform-circle.logs" / "babbler-2.log").read_text()).group(1))
+    assert babbled > 100
+    assert s["rejected_messages"] == babbled  # every one refused, and counted
+    assert s["radial_error_max_m"] <= 0.07 and s["order_violations"] == 0
+    # The world applied exactly the real robots' commands: re-simulating with those reproduces it.
+    assert resimulate(load_run(s["log_path"], cmds=True)).identical
+
+
+def test_realtime_mode_reports_jitter_and_command_age(procs, tmp_path, swarm):
+    path = edited(tmp_path, "uniform_circle.toml", ('mode = "lockstep"', 'mode = "realtime"'),
+                  ("tick_hz = 100", "tick_hz = 50"), ("duration_s = 10.0", "duration_s = 20.0"))
+    s, _, _ = run(procs, tmp_path, path, swarm=swarm)
+    assert s["ticks"] == 1000
+    assert s["tick_jitter_p99_ms"] is not None and s["command_age_p99_ms"] is not None
+    assert s["radial_error_max_m"] <= 0.07 and s["spacing_error_max_rad"] <= 0.1, s
+    assert s["order_violations"] == 0
+
+
+@pytest.mark.parametrize(("k_w", "violations"), [("0.0", 1), ("0.5", 0)])
+def test_order_counterexample_needs_damping(procs, tmp_path, swarm, k_w, violations):
+    path = edited(tmp_path, "order_counterexample.toml", ("k_w = 0.0", f"k_w = {k_w}"))
+    s, evs, _ = run(procs, tmp_path, path, swarm=swarm)
+    assert s["order_violations"] == violations
+    assert sum(e.kind == "order_violation" for e in evs) == violations
+
+
+@pytest.mark.parametrize(("fault", "needle"), [
+    ('kind = "kill"\nrobots = [12]\nstart_s = 1.0', "faults[0].robots: robot 12 does not exist"),
+    ('kind = "drop"\nprobability = 0.1\nstart_s = 5.0\nend_s = 2.0', "faults[0].end_s: must be after start_s"),
+    ('kind = "gremlin"\nstart_s = 1.0', "faults[0].kind: unknown kind 'gremlin'"),
+])
+def test_bad_fault_plan_is_refused_before_anything_starts(procs, tmp_path, fault, needle):
+    path = edited(tmp_path, "uniform_circle.toml", append=f"\n[[faults]]\n{fault}\n")
+    res = procs.run("run", str(path), "--out", str(tmp_path / "out"), "--quiet", timeout=60)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert res.stderr.strip().count("\n") == 0 and needle in res.stderr
+    assert not (tmp_path / "out").exists()

@@ -1,0 +1,263 @@
+"""Fault plans: what goes wrong, when, to whom; and the world-side emulation of it.
+
+A scenario's `[[faults]]` become `Fault`s, validated like every other field. The
+world applies link, sensor and partition faults itself, deterministically from the
+scenario seed in lockstep (delays in whole ticks); process faults (kill, freeze,
+restart, babble) are done to real OS processes by whoever launched them
+(`zenform run`, or `zenform chaos`), and the world only announces their windows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+LINK_KINDS = ("delay", "drop", "burst", "duplicate", "reorder")
+SENSOR_KINDS = ("noise", "bias", "occlude")
+PROCESS_KINDS = ("kill", "freeze", "restart", "babble")
+KINDS = (*LINK_KINDS, *SENSOR_KINDS, "partition", *PROCESS_KINDS)
+INSTANT_KINDS = ("kill", "restart")  # happen at start_s; no end
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault window. Only the fields of its kind are meaningful (see `KEYS`)."""
+
+    kind: str
+    start_s: float
+    end_s: float | None = None
+    robots: tuple[int, ...] = ()
+    link: str = "sense"  # link faults: "sense" (world -> robot) or "cmd" (robot -> world)
+    delay_ms: float = 0.0
+    jitter_ms: float = 0.0
+    probability: float = 0.0
+    burst_ticks: float = 5.0  # mean burst length of a burst loss
+    std_m: float = 0.0
+    std_mps: float = 0.0
+    bias_m: tuple[float, float] = (0.0, 0.0)
+    bias_mps: tuple[float, float] = (0.0, 0.0)
+    side: str = "next"  # occlude: "next", "prev" or "both"
+
+    def active(self, t_s: float) -> bool:
+        return self.start_s <= t_s and (self.end_s is None or t_s < self.end_s)
+
+    def plain(self) -> dict[str, Any]:
+        """The fields of this kind only, so `parse_fault(plain())` gives the fault back."""
+        keep = {"kind", "start_s", "robots", *KEYS[self.kind]}
+        if self.end_s is not None:
+            keep.add("end_s")
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            if f.name in keep:
+                v = getattr(self, f.name)
+                out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    def describe(self) -> str:
+        who = "all robots" if not self.robots else f"robots {_ranges(self.robots)}"
+        extra = {k: getattr(self, k) for k in KEYS[self.kind]}
+        args = ", ".join(f"{k}={list(v) if isinstance(v, tuple) else v}" for k, v in extra.items())
+        until = "" if self.end_s is None else f" until {self.end_s:g} s"
+        return f"{self.kind}({args}) on {who} from {self.start_s:g} s{until}"
+
+
+KEYS: dict[str, tuple[str, ...]] = {
+    "delay": ("link", "delay_ms", "jitter_ms"),
+    "drop": ("link", "probability"),
+    "burst": ("link", "probability", "burst_ticks"),
+    "duplicate": ("link", "probability"),
+    "reorder": ("link", "probability"),
+    "noise": ("std_m", "std_mps"),
+    "bias": ("bias_m", "bias_mps"),
+    "occlude": ("side",),
+    "partition": (),
+    "kill": (),
+    "freeze": (),
+    "restart": (),
+    "babble": (),
+}
+
+
+def _ranges(ids: tuple[int, ...]) -> str:
+    out, start, prev = [], None, None
+    for i in sorted(ids):
+        if start is None:
+            start = prev = i
+        elif i == prev + 1:
+            prev = i
+        else:
+            out.append(f"{start}-{prev}" if prev != start else f"{start}")
+            start = prev = i
+    if start is not None:
+        out.append(f"{start}-{prev}" if prev != start else f"{start}")
+    return ",".join(out)
+
+
+def parse_robot_set(value: Any, count: int) -> tuple[int, ...] | str:
+    """`[0, 3]`, `"0-4"`, `"1,3,5-7"` or `"all"` -> sorted ids; a string result is the error."""
+    if isinstance(value, str):
+        if value.strip() == "all":
+            return tuple(range(count))
+        ids: set[int] = set()
+        for part in value.split(","):
+            part = part.strip()
+            lo, _, hi = part.partition("-")
+            if not lo.isdigit() or (hi and not hi.isdigit()):
+                return f"expected ids like [0, 3], \"0-4\" or \"all\", got {value!r}"
+            a, b = int(lo), int(hi) if hi else int(lo)
+            if b < a:
+                return f"range {part!r} runs backwards"
+            ids.update(range(a, b + 1))
+        value = sorted(ids)
+    if not isinstance(value, list) or not value:
+        return "expected a non-empty list of robot ids, a range string like \"0-4\", or \"all\""
+    for i in value:
+        if isinstance(i, bool) or not isinstance(i, int):
+            return f"expected integer robot ids, got {i!r}"
+        if not 0 <= i < count:
+            return f"robot {i} does not exist (robots.count = {count}: ids 0-{count - 1})"
+    return tuple(sorted(set(value)))
+
+
+def parse_fault(t: Any, count: int, duration_s: float) -> Fault:
+    """Validate one `[[faults]]` table (a world.scenario._Table)."""
+    kind = t.kind(_missing(), KINDS)
+    start = t.number("start_s", 0.0, ge=0.0)
+    if start >= duration_s:
+        t.fail("start_s", f"must be before the end of the run ({duration_s:g} s), got {start:g}")
+    end: float | None = None
+    if kind in INSTANT_KINDS:
+        pass
+    elif "end_s" in t.data:
+        end = t.number("end_s")
+        if end <= start:
+            t.fail("end_s", f"must be after start_s ({start:g}), got {end:g}")
+    robots_raw = t._raw("robots", "all")
+    robots = parse_robot_set(robots_raw, count)
+    if isinstance(robots, str):
+        t.fail("robots", robots)
+    values: dict[str, Any] = {}
+    for key in KEYS[kind]:
+        if key == "link":
+            values[key] = t.string("link", "sense", ("sense", "cmd"))
+        elif key in ("delay_ms",):
+            values[key] = t.number(key, ge=0.0)
+        elif key in ("jitter_ms", "std_m", "std_mps"):
+            values[key] = t.number(key, 0.0, ge=0.0)
+        elif key == "probability":
+            values[key] = t.number(key, ge=0.0, le=1.0)
+        elif key == "burst_ticks":
+            values[key] = t.number(key, 5.0, ge=1.0)
+        elif key in ("bias_m", "bias_mps"):
+            values[key] = t.vec2(key, (0.0, 0.0))
+        elif key == "side":
+            values[key] = t.string("side", "next", ("next", "prev", "both"))
+    t.finish()
+    return Fault(kind=kind, start_s=start, end_s=end, robots=robots, **values)
+
+
+def _missing() -> Any:
+    from .scenario import _MISSING
+
+    return _MISSING
+
+
+def delay_ticks(fault: Fault, tick_hz: float) -> int:
+    return round(fault.delay_ms * 1e-3 * tick_hz)
+
+
+def delay_margin_warnings(faults: tuple[Fault, ...], k_r: float, k_theta: float) -> list[str]:
+    """controller.md: stable for roughly k·delay < 0.36 (angular) and < 0.65 (radial)."""
+    out = []
+    for f in faults:
+        if f.kind != "delay":
+            continue
+        worst = (f.delay_ms + 2.0 * f.jitter_ms) * 1e-3
+        if k_theta * worst >= 0.36 or k_r * worst >= 0.65:
+            out.append(f"{f.link} delay {f.delay_ms:g} ms (+{f.jitter_ms:g} ms jitter) with k_theta = "
+                       f"{k_theta:g}, k_r = {k_r:g}: k·delay = {max(k_theta, k_r) * worst:.2f}, outside the "
+                       f"margin k·delay < 0.36 of controller.md; expect the formation to diverge")
+    return out
+
+
+class LinkEmulator:
+    """Per-robot link faults on one path, in whole ticks: each message gets a delivery tick
+    (or is lost, or doubled); `due(k)` hands out what arrives at tick k, in arrival order."""
+
+    def __init__(self, faults: list[Fault], n: int, tick_hz: float, rng: np.random.Generator) -> None:
+        self.faults, self.n, self.tick_hz, self.rng = faults, n, tick_hz, rng
+        self.queues: list[deque[tuple[int, int, Any]]] = [deque() for _ in range(n)]
+        self.in_burst = np.zeros(n, dtype=bool)
+        self.seq = 0
+        self.dropped = 0
+        self.duplicated = 0
+
+    def send(self, k: int, t_s: float, robot: int, item: Any) -> None:
+        arrive = [k]
+        for f in self.faults:
+            if not f.active(t_s) or (f.robots and robot not in f.robots):
+                continue
+            r = self.rng.random()  # one draw per active fault and message: deterministic
+            if f.kind == "delay":
+                extra = self.rng.normal(0.0, f.jitter_ms) if f.jitter_ms > 0 else 0.0
+                arrive = [a + max(0, round((f.delay_ms + extra) * 1e-3 * self.tick_hz)) for a in arrive]
+            elif f.kind == "drop" and r < f.probability:
+                arrive = []
+            elif f.kind == "burst":
+                if self.in_burst[robot]:
+                    self.in_burst[robot] = r >= 1.0 / f.burst_ticks
+                else:
+                    self.in_burst[robot] = r < f.probability
+                if self.in_burst[robot]:
+                    arrive = []
+            elif f.kind == "duplicate" and r < f.probability and arrive:
+                arrive = arrive + [arrive[-1]]
+                self.duplicated += 1
+            elif f.kind == "reorder" and r < f.probability and arrive:
+                arrive = [a + 1 for a in arrive]  # overtaken by the next message
+        if not arrive:
+            self.dropped += 1
+        for a in arrive:
+            self.seq += 1
+            self.queues[robot].append((a, self.seq, item))
+
+    def due(self, k: int, robot: int) -> list[Any]:
+        q = self.queues[robot]
+        if not q:
+            return []
+        ready = sorted(x for x in q if x[0] <= k)
+        if ready:
+            keep = [x for x in q if x[0] > k]
+            q.clear()
+            q.extend(keep)
+        return [item for _, _, item in ready]
+
+    def clear(self, robot: int) -> None:
+        self.queues[robot].clear()
+
+
+def apply_sensor_faults(faults: list[Fault], t_s: float, rel_t: np.ndarray, rel_n: np.ndarray,
+                        rel_p: np.ndarray, rng: np.random.Generator) -> None:
+    """Noise, bias and occlusion, in place on the (N, 4) relative measurements."""
+    n = rel_t.shape[0]
+    for f in faults:
+        if not f.active(t_s):
+            continue
+        rows = np.array(f.robots, dtype=int) if f.robots else np.arange(n)
+        if f.kind == "noise":
+            for arr in (rel_t, rel_n, rel_p):
+                arr[rows, :2] += rng.normal(0.0, f.std_m, (len(rows), 2)) if f.std_m else 0.0
+                arr[rows, 2:] += rng.normal(0.0, f.std_mps, (len(rows), 2)) if f.std_mps else 0.0
+        elif f.kind == "bias":
+            for arr in (rel_t, rel_n, rel_p):
+                arr[rows, :2] += np.asarray(f.bias_m)
+                arr[rows, 2:] += np.asarray(f.bias_mps)
+        elif f.kind == "occlude":
+            if f.side in ("next", "both"):
+                rel_n[rows] = math.nan
+            if f.side in ("prev", "both"):
+                rel_p[rows] = math.nan

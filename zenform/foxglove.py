@@ -1,0 +1,306 @@
+"""A Foxglove viewing channel derived from the recorded world states: `/foxglove/scene`.
+
+Foxglove cannot decode msgpack, so the recorder also writes, next to the unchanged
+msgpack channels, a channel `/foxglove/scene` with message encoding `json` and the
+schema `foxglove.SceneUpdate` (schema encoding `jsonschema`). Foxglove's 3D panel
+draws it as it is:
+
+- every robot as a sphere (blue when its process is alive, red when it is lost,
+  translucent grey when its body has left the plane), with its id as a text label;
+- the target as an orange sphere;
+- the goal formation as a green LINE_LOOP around the current target: slot i sits at
+  the bearing of robot 0 plus the sum of gap_next_rad of slots 0..i-1, at radius_m
+  of slot i (from the latest Goal of each robot). It is drawn once every robot's goal
+  is known;
+- all at z = 0 in frame "world".
+
+Scenes are decimated on the receive clock (the state's log_time, which is Foxglove's
+playback clock): at most one per 1/max_hz s bucket, so 20 Hz at most by default, and
+never more than there are states. Each scene message carries the state's log_time
+and publish_time. Nothing here may stop a recording: a state or goal that does not
+decode is simply not drawn (and counted in `SceneBuilder.skipped`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from protocol import Goal, WorldState, message_type_of_topic
+
+SCENE_TOPIC = "/foxglove/scene"
+SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
+SCENE_SCHEMA_ENCODING = "jsonschema"
+SCENE_MESSAGE_ENCODING = "json"
+FRAME_ID = "world"
+DEFAULT_MAX_HZ = 20.0
+
+ALIVE = {"r": 0.12, "g": 0.47, "b": 0.71, "a": 1.0}
+LOST = {"r": 0.84, "g": 0.15, "b": 0.16, "a": 1.0}
+ABSENT = {"r": 0.5, "g": 0.5, "b": 0.5, "a": 0.3}
+TARGET = {"r": 1.0, "g": 0.5, "b": 0.05, "a": 1.0}
+FORMATION = {"r": 0.17, "g": 0.63, "b": 0.17, "a": 0.8}
+LABEL = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}
+_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+
+
+# --- the JSON schema: a faithful subset of foxglove's own jsonschema/SceneUpdate.json ---
+
+def _num(description: str) -> dict:
+    return {"type": "number", "description": description}
+
+
+def _xyz(title: str, description: str, what: str = "coordinate length") -> dict:
+    return {"title": title, "description": description, "type": "object",
+            "properties": {axis: _num(f"{axis} {what}") for axis in "xyz"}}
+
+
+def _quaternion() -> dict:
+    return {"title": "foxglove.Quaternion", "description": "Quaternion denoting orientation in 3D space",
+            "type": "object", "properties": {c: _num(f"{c} value") for c in "xyzw"}}
+
+
+def _pose(description: str) -> dict:
+    return {"title": "foxglove.Pose", "description": description, "type": "object",
+            "properties": {"position": _xyz("foxglove.Vector3", "Point denoting position in 3D space"),
+                           "orientation": _quaternion()}}
+
+
+def _color(description: str = "A color in RGBA format") -> dict:
+    return {"title": "foxglove.Color", "description": description, "type": "object",
+            "properties": {"r": _num("Red value between 0 and 1"), "g": _num("Green value between 0 and 1"),
+                           "b": _num("Blue value between 0 and 1"), "a": _num("Alpha value between 0 and 1")}}
+
+
+def _time(description: str, *, duration: bool = False) -> dict:
+    sec: dict[str, Any] = {"type": "integer"} if duration else {"type": "integer", "minimum": 0}
+    return {"type": "object", "title": "duration" if duration else "time", "description": description,
+            "properties": {"sec": sec, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+
+
+def _array(items: dict, description: str) -> dict:
+    return {"type": "array", "items": items, "description": description}
+
+
+def _primitive(name: str, description: str, props: dict) -> dict:
+    return {"title": f"foxglove.{name}", "description": description, "type": "object", "properties": props}
+
+
+def _point3() -> dict:
+    return _xyz("foxglove.Point3", "A point representing a position in 3D space", "coordinate position")
+
+
+def scene_update_schema() -> dict:
+    """The JSON schema of foxglove.SceneUpdate (field names and enums as foxglove publishes them)."""
+    line_type = {"title": "foxglove.LineType", "description": "Drawing primitive to use for lines", "oneOf": [
+        {"title": "LINE_STRIP", "const": 0, "description": "Connected line segments: 0-1, 1-2, ..., (n-1)-n"},
+        {"title": "LINE_LOOP", "const": 1, "description": "Closed polygon: 0-1, 1-2, ..., (n-1)-n, n-0"},
+        {"title": "LINE_LIST", "const": 2, "description": "Individual line segments: 0-1, 2-3, 4-5, ..."}]}
+    indices = _array({"type": "integer", "minimum": 0},
+                     "Indices into the `points` and `colors` attribute arrays")
+    entity = _primitive("SceneEntity", "A visual element in a 3D scene. An entity may be composed of multiple "
+                        "primitives which all share the same frame of reference.", {
+        "timestamp": _time("Timestamp of the entity"),
+        "frame_id": {"type": "string", "description": "Frame of reference"},
+        "id": {"type": "string", "description": "Identifier for the entity. A entity will replace any prior "
+                                                "entity on the same topic with the same `id`."},
+        "lifetime": _time("Length of time (relative to `timestamp`) after which the entity should be "
+                          "automatically removed. Zero value indicates the entity should remain visible until "
+                          "it is replaced or deleted.", duration=True),
+        "frame_locked": {"type": "boolean", "description": "Whether the entity should keep its location in the "
+                         "fixed frame (false) or follow the frame specified in `frame_id` (true)"},
+        "metadata": _array(_primitive("KeyValuePair", "A key with its associated value", {
+            "key": {"type": "string", "description": "Key"},
+            "value": {"type": "string", "description": "Value"}}),
+            "Additional user-provided metadata associated with the entity. Keys must be unique."),
+        "arrows": _array(_primitive("ArrowPrimitive", "A primitive representing an arrow", {
+            "pose": _pose("Position of the arrow's tail and orientation of the arrow"),
+            "shaft_length": _num("Length of the arrow shaft"), "shaft_diameter": _num("Diameter of the arrow shaft"),
+            "head_length": _num("Length of the arrow head"), "head_diameter": _num("Diameter of the arrow head"),
+            "color": _color("Color of the arrow")}), "Arrow primitives"),
+        "cubes": _array(_primitive("CubePrimitive", "A primitive representing a cube or rectangular prism", {
+            "pose": _pose("Position of the center of the cube and orientation of the cube"),
+            "size": _xyz("foxglove.Vector3", "Size of the cube along each axis"),
+            "color": _color("Color of the cube")}), "Cube primitives"),
+        "spheres": _array(_primitive("SpherePrimitive", "A primitive representing a sphere or ellipsoid", {
+            "pose": _pose("Position of the center of the sphere and orientation of the sphere"),
+            "size": _xyz("foxglove.Vector3", "Size (diameter) of the sphere along each axis"),
+            "color": _color("Color of the sphere")}), "Sphere primitives"),
+        "cylinders": _array(_primitive("CylinderPrimitive", "A primitive representing a cylinder, elliptic "
+                                       "cylinder, or truncated cone", {
+            "pose": _pose("Position of the center of the cylinder and orientation of the cylinder"),
+            "size": _xyz("foxglove.Vector3", "Size of the cylinder's bounding box"),
+            "bottom_scale": _num("0-1, ratio of the diameter of the cylinder's bottom face"),
+            "top_scale": _num("0-1, ratio of the diameter of the cylinder's top face"),
+            "color": _color("Color of the cylinder")}), "Cylinder primitives"),
+        "lines": _array(_primitive("LinePrimitive", "A primitive representing a series of points connected by "
+                                   "lines", {
+            "type": line_type,
+            "pose": _pose("Origin of lines relative to reference frame"),
+            "thickness": _num("Line thickness"),
+            "scale_invariant": {"type": "boolean", "description": "Whether `thickness` is a fixed size in screen "
+                                "pixels (true), or in world coordinates and scales with distance (false)"},
+            "points": _array(_point3(), "Points along the line"),
+            "color": _color("Solid color to use for the whole line. One of `color` or `colors` must be provided."),
+            "colors": _array(_color(), "Per-point colors (if specified, must have the same length as `points`)."),
+            "indices": indices}), "Line primitives"),
+        "triangles": _array(_primitive("TriangleListPrimitive", "A primitive representing a set of triangles or "
+                                       "a surface tiled by triangles", {
+            "pose": _pose("Origin of triangles relative to reference frame"),
+            "points": _array(_point3(), "Vertices to use for triangles, interpreted as a list of triples"),
+            "color": _color("Solid color to use for the whole shape."),
+            "colors": _array(_color(), "Per-vertex colors (if specified, must have the same length as `points`)."),
+            "indices": indices}), "Triangle list primitives"),
+        "texts": _array(_primitive("TextPrimitive", "A primitive representing a text label", {
+            "pose": _pose("Position of the center of the text box and orientation of the text"),
+            "billboard": {"type": "boolean", "description": "Whether the text should respect `pose.orientation` "
+                          "(false) or always face the camera (true)"},
+            "font_size": _num("Font size (height of one line of text)"),
+            "scale_invariant": {"type": "boolean", "description": "Whether `font_size` is a fixed size in screen "
+                                "pixels (true), or in world coordinates and scales with distance (false)"},
+            "color": _color("Color of the text"),
+            "text": {"type": "string", "description": "Text"}}), "Text primitives"),
+        "models": _array(_primitive("ModelPrimitive", "A primitive representing a 3D model file loaded from an "
+                                    "external URL or embedded data", {
+            "pose": _pose("Origin of model relative to reference frame"),
+            "scale": _xyz("foxglove.Vector3", "Scale factor to apply to the model along each axis"),
+            "color": _color("Solid color to use for the whole model if `override_color` is true."),
+            "override_color": {"type": "boolean", "description": "Whether to use the color specified in `color`"},
+            "url": {"type": "string", "description": "URL pointing to model file"},
+            "media_type": {"type": "string", "description": "Media type of embedded model"},
+            "data": {"type": "string", "contentEncoding": "base64", "description": "Embedded model"}}),
+            "Model primitives"),
+    })
+    deletion = _primitive("SceneEntityDeletion", "Command to remove previously published entities", {
+        "timestamp": _time("Timestamp of the deletion. Only matching entities earlier than this timestamp will "
+                           "be deleted."),
+        "type": {"title": "foxglove.SceneEntityDeletionType", "description": "Type of deletion action to perform",
+                 "oneOf": [{"title": "MATCHING_ID", "const": 0,
+                            "description": "Delete the existing entity on the same topic that has the provided `id`"},
+                           {"title": "ALL", "const": 1,
+                            "description": "Delete all existing entities on the same topic"}]},
+        "id": {"type": "string", "description": "Identifier which must match if `type` is `MATCHING_ID`."}})
+    return {"title": SCENE_SCHEMA_NAME, "description": "An update to the entities displayed in a 3D scene",
+            "type": "object", "properties": {
+                "deletions": _array(deletion, "Scene entities to delete"),
+                "entities": _array(entity, "Scene entities to add or replace")}}
+
+
+def scene_schema_bytes() -> bytes:
+    return json.dumps(scene_update_schema(), sort_keys=True).encode()
+
+
+# --- the scene itself ---
+
+def _r(x: float) -> float:
+    return round(float(x), 4)  # 0.1 mm: plenty to look at, and the JSON stays short
+
+
+def _stamp(ns: int) -> dict:
+    return {"sec": int(ns // 1_000_000_000), "nsec": int(ns % 1_000_000_000)}
+
+
+def _pose_at(x: float, y: float) -> dict:
+    return {"position": {"x": _r(x), "y": _r(y), "z": 0.0}, "orientation": dict(_IDENTITY)}
+
+
+def _entity(entity_id: str, stamp_ns: int, **primitives: list) -> dict:
+    out: dict[str, Any] = {"timestamp": _stamp(stamp_ns), "frame_id": FRAME_ID, "id": entity_id,
+                           "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": []}
+    for name in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
+        out[name] = primitives.get(name, [])
+    return out
+
+
+def formation_points(target_xy: tuple[float, float], robot0_xy: tuple[float, float],
+                     goals: list[Goal]) -> list[tuple[float, float]]:
+    """Goal points of slots 0..N-1 about the target: slot i at robot 0's bearing plus the
+    cumulative gap_next_rad of the slots before it, at slot i's radius_m."""
+    tx, ty = target_xy
+    theta = math.atan2(robot0_xy[1] - ty, robot0_xy[0] - tx)
+    points = []
+    for goal in goals:
+        points.append((tx + goal.radius_m * math.cos(theta), ty + goal.radius_m * math.sin(theta)))
+        theta += goal.gap_next_rad
+    return points
+
+
+def scene_update(state: WorldState, goals: Mapping[int, Goal], stamp_ns: int) -> dict:
+    """The SceneUpdate (as a JSON-ready dict) of one world state and the robots' latest goals."""
+    n = int(state.pos.shape[0])
+    tx, ty = float(state.target[0]), float(state.target[1])
+    slots = [goals.get(i) for i in range(n)]
+    known = [g for g in slots if g is not None]
+    if known:
+        scale = max(g.radius_m for g in known)
+    else:
+        scale = max((math.hypot(float(x) - tx, float(y) - ty) for x, y in state.pos), default=1.0)
+    diameter = min(max(0.04 * scale, 0.1), 50.0)
+    alive = [bool(a) for a in state.alive]
+    present = [bool(p) for p in state.present] if state.present is not None else [True] * n
+    spheres, texts = [], []
+    for i, (x, y) in enumerate(state.pos):
+        color = ALIVE if alive[i] else LOST if present[i] else ABSENT
+        spheres.append({"pose": _pose_at(x, y), "size": {"x": _r(diameter), "y": _r(diameter), "z": _r(diameter)},
+                        "color": dict(color)})
+        texts.append({"pose": _pose_at(x, y + 0.9 * diameter), "billboard": True, "font_size": 14.0,
+                      "scale_invariant": True, "color": dict(LABEL), "text": str(i)})
+    robots = _entity("robots", stamp_ns, spheres=spheres, texts=texts)
+    robots["metadata"] = [{"key": "tick", "value": str(state.tick)},
+                          {"key": "t_s", "value": f"{state.t_ns * 1e-9:.3f}"},
+                          {"key": "alive", "value": f"{sum(alive)}/{n}"}]
+    td = 1.5 * diameter
+    target = _entity("target", stamp_ns, spheres=[{"pose": _pose_at(tx, ty), "size": {"x": _r(td), "y": _r(td),
+                                                   "z": _r(td)}, "color": dict(TARGET)}])
+    lines = []
+    if n and len(known) == n:
+        pts = formation_points((tx, ty), (float(state.pos[0][0]), float(state.pos[0][1])), known)
+        lines.append({"type": 1, "pose": _pose_at(0.0, 0.0), "thickness": 2.0, "scale_invariant": True,
+                      "points": [{"x": _r(x), "y": _r(y), "z": 0.0} for x, y in pts],
+                      "color": dict(FORMATION), "colors": [], "indices": []})
+    formation = _entity("formation", stamp_ns, lines=lines)
+    return {"deletions": [], "entities": [robots, target, formation]}
+
+
+class SceneBuilder:
+    """Follows the recorded messages and says when (and what) to write on `/foxglove/scene`.
+
+    `observe(topic, payload, log_time_ns)` returns `(json_bytes, publish_time_ns)` for a
+    world state that opens a new 1/max_hz bucket of the receive clock, else None. It
+    never raises.
+    """
+
+    def __init__(self, max_hz: float = DEFAULT_MAX_HZ) -> None:
+        if not max_hz > 0:
+            raise ValueError(f"max_hz must be > 0, got {max_hz}")
+        self.bucket_ns = max(1, int(round(1e9 / max_hz)))
+        self._goals: dict[str, dict[int, Goal]] = {}
+        self._last_bucket: dict[str, int] = {}
+        self.scenes = 0
+        self.skipped = 0
+
+    def observe(self, topic: str, payload: bytes, log_time_ns: int) -> tuple[bytes, int] | None:
+        try:
+            return self._observe(topic, payload, log_time_ns)
+        except Exception:  # whatever the bytes, the recording goes on; this state is not drawn
+            self.skipped += 1
+            return None
+
+    def _observe(self, topic: str, payload: bytes, log_time_ns: int) -> tuple[bytes, int] | None:
+        if topic.endswith("/world/state"):
+            ns = topic[: -len("/world/state")]
+            bucket = log_time_ns // self.bucket_ns
+            if self._last_bucket.get(ns) == bucket or message_type_of_topic(topic) != "world_state":
+                return None  # most states: one dict lookup
+            state = WorldState.decode(payload)
+            data = json.dumps(scene_update(state, self._goals.get(ns, {}), log_time_ns),
+                              separators=(",", ":"), allow_nan=False).encode()
+            self._last_bucket[ns] = bucket
+            self.scenes += 1
+            return data, state.t_ns
+        if topic.endswith("/goal") and message_type_of_topic(topic) == "goal":
+            ns, _, rest = topic.rpartition("/robot/")
+            self._goals.setdefault(ns, {})[int(rest.split("/")[0])] = Goal.decode(payload)
+        return None  # sense, cmd, events, ...: one string test each
