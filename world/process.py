@@ -10,6 +10,7 @@ scenario's policy (hold or remove) and gets its slot back when it returns.
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 import json
 import sys
@@ -84,6 +85,11 @@ class WorldNode:
         self._grants: dict[int, int] = {}  # processes that took each slot so far
         self._granted: dict[tuple[int, str], str] = {}  # (robot, request nonce) -> incarnation
 
+        self.faults: list[Fault] = list(scenario.faults)  # the plan, plus what `zenform chaos` adds
+        self._chaos: list[Fault] = []  # received, not yet applied
+        self.chaos_robot_faults: set[int] = set()  # indices of process faults chaos carries out itself
+        self._announced_start: set[int] = set()
+        self._announced_end: set[int] = set()
         self.events = EventLog(bus, keys, "world")
         self._sense_pub = [bus.publisher(keys.sense(i)) for i in range(n)]
         self._goal_pub = [bus.publisher(keys.goal(i)) for i in range(n)]
@@ -91,6 +97,7 @@ class WorldNode:
         bus.subscribe(keys.all_cmds, self._on_cmd)
         bus.subscribe(keys.events, self._on_event)
         bus.serve(keys.all_goals, self._on_goal_query)
+        bus.serve(f"{keys.ns}/world/faults", self._on_fault_query)
         bus.watch_liveliness(keys.alive_all, self._on_liveliness)
         bus.declare_token(keys.alive_world)
 
@@ -166,6 +173,48 @@ class WorldNode:
             return [(self.keys.goal(i), g.encode()) for i, g in enumerate(self.sim.goals)]
         return None
 
+    def _on_fault_query(self, key: str, params: str) -> bytes | None:
+        """`zenform chaos`: faults for a running swarm, times relative to now (sim time)."""
+        from .faults import parse_fault
+        from .scenario import ScenarioError, _Table
+
+        fields = dict(p.partition("=")[::2] for p in params.split(";") if p)
+        now = self.events.sim_time_ns * 1e-9
+        try:
+            plan = json.loads(base64.urlsafe_b64decode(fields.get("plan", "") + "=="))
+            if not isinstance(plan, list):
+                raise ValueError("expected a list of faults")
+            faults = []
+            for i, raw in enumerate(plan):
+                if not isinstance(raw, dict):
+                    raise ValueError(f"fault {i} is not a table")
+                raw = dict(raw)
+                raw["start_s"] = now + float(raw.get("start_s", 0.0))
+                if raw.get("end_s") is not None:
+                    raw["end_s"] = now + float(raw["end_s"])
+                faults.append(parse_fault(_Table(raw, f"chaos[{i}]", "chaos"), self.n, self.sc.duration_s))
+        except (ScenarioError, ValueError, TypeError) as err:
+            return json.dumps({"error": str(err).replace("chaos: ", "", 1)}).encode()
+        with self._lock:
+            first = len(self.faults) + len(self._chaos)
+            self._chaos.extend(faults)
+        return json.dumps({"accepted": [f.describe() for f in faults], "now_s": now,
+                           "indices": list(range(first, first + len(faults)))}).encode()
+
+    def _add_fault(self, f: Fault) -> None:
+        from .faults import LINK_KINDS, SENSOR_KINDS
+
+        self.faults.append(f)
+        sim = self.sim
+        if f.kind in SENSOR_KINDS:
+            sim.sensor_faults.append(f)
+        elif f.kind == "partition":
+            sim.partitions.append(f)
+        elif f.kind in LINK_KINDS:
+            (sim.sense_link if f.link == "sense" else sim.cmd_link).faults.append(f)
+        elif f.kind in PROCESS_KINDS:
+            self.chaos_robot_faults.add(len(self.faults) - 1)
+
     def _on_liveliness(self, key: str, alive: bool) -> None:
         if key == self.keys.alive_recorder:
             self.recorder_alive = alive
@@ -208,21 +257,30 @@ class WorldNode:
 
     def _fault_windows(self, k: int, t_s: float, dt: float) -> None:
         """Announce each fault's start and end at its tick; hand process faults to the launcher."""
-        for idx, f in enumerate(self.sc.faults):
-            starts = f.start_s <= t_s < f.start_s + dt
-            ends = f.end_s is not None and f.end_s <= t_s < f.end_s + dt
+        with self._lock:
+            pending, self._chaos = self._chaos, []
+        for f in pending:
+            self._add_fault(f)
+        for idx, f in enumerate(self.faults):
+            # Each start and end is announced once, at the first tick at or after its time.
+            starts = idx not in self._announced_start and f.start_s <= t_s
+            ends = f.end_s is not None and idx not in self._announced_end and f.end_s <= t_s
             if starts:
+                self._announced_start.add(idx)
                 self.events.emit("fault_start", None, f.describe(), fault=idx, fault_kind=f.kind,
                                  robots=list(f.robots))
                 if f.kind in PROCESS_KINDS:
                     self._process_fault(idx, f, "start")
             if ends:
+                self._announced_end.add(idx)
                 self.events.emit("fault_end", None, f.describe(), fault=idx, fault_kind=f.kind,
                                  robots=list(f.robots))
                 if f.kind in PROCESS_KINDS:
                     self._process_fault(idx, f, "end")
 
     def _process_fault(self, idx: int, f: Fault, phase: str) -> None:
+        if idx in self.chaos_robot_faults:
+            return  # `zenform chaos` acts on the processes itself when it sees the fault_start event
         if self.process_faults is None:
             self.events.emit("fault_skipped", None, f"{f.kind} needs a launcher (zenform run or zenform chaos) "
                              "to act on processes", fault=idx)
@@ -405,7 +463,7 @@ class WorldNode:
             "safety_violations": mon.safety_violations,
             "divergence_events": mon.divergence_events,
             "robots_lost": self.robots_lost,
-            "faults": len(self.sc.faults),
+            "faults": len(self.faults),
         }
         return out
 

@@ -12,7 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-from protocol.errors import ZenformError
+from protocol.errors import BadInput, ZenformError
 
 from . import plot, recover
 from .recorder import add_record_arguments, record_options
@@ -258,6 +258,29 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_chaos(args: argparse.Namespace) -> int:
+    from protocol.process import stop_on_signals
+
+    from .chaos import build_plan, run_chaos
+
+    plan = build_plan(args)
+    for ids in (args.kill, args.freeze, args.restart, args.babble, args.partition, args.robots):
+        if ids:
+            from world.faults import parse_robot_set
+
+            if isinstance(parse_robot_set(ids, 1 << 20), str):
+                raise BadInput(f"robot ids {ids!r}: expected e.g. 3, 0-4 or 1,3,5")
+    stop = stop_on_signals()
+    keys, bus = _session(args)
+    try:
+        lines = run_chaos(bus, keys, plan, args.connect or [DEFAULT_ENDPOINT], stop, args.timeout)
+    finally:
+        _close(bus)
+    for line in lines:
+        print(line)
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .launch import run
 
@@ -350,6 +373,13 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--plain", action="store_true", help="print snapshots instead of redrawing the terminal")
     _zenoh_args(m)
     m.set_defaults(func=cmd_monitor)
+
+    ch = sub.add_parser("chaos", help="inject faults into a running swarm (zenform run or by hand)")
+    from .chaos import add_arguments as chaos_arguments
+
+    chaos_arguments(ch)
+    _zenoh_args(ch)
+    ch.set_defaults(func=cmd_chaos)
 
     plot.register(sub)
     recover.register(sub)

@@ -154,3 +154,30 @@ def test_bad_fault_plan_is_refused_before_anything_starts(procs, tmp_path, fault
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert res.stderr.strip().count("\n") == 0 and needle in res.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_chaos_on_a_running_swarm(procs, tmp_path, swarm):
+    from tests.conftest import free_port, wait_until
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "out"
+    run_proc = procs.start("run", str(SCENARIOS / "uniform_circle.toml"), "--out", str(out), "--listen", endpoint,
+                           "--swarm", swarm, "--duration", "60", "--summary-json", str(tmp_path / "s.json"),
+                           "--quiet", name="run")
+    chaos = ["--connect", endpoint, "--swarm", swarm, "--timeout", "30"]
+    assert wait_until(lambda: (out / "uniform-circle.mcap").exists(), 60)
+    res = procs.run("chaos", *chaos, "--delay", "150ms", "--robots", "0-4", "--for", "2s", timeout=90)
+    assert res.returncode == 0, res.stderr
+    assert "delay(link=sense, delay_ms=150.0" in res.stdout and "robots 0-4" in res.stdout
+    res = procs.run("chaos", *chaos, "--kill", "3", "--at", "1s", timeout=90)
+    assert res.returncode == 0, res.stderr
+    assert "fault_start kill robot 3: 1 local process(es)" in res.stdout
+    bad = procs.run("chaos", *chaos, "--kill", "42", timeout=90)
+    assert bad.returncode == 2 and "robot 42 does not exist" in bad.stderr
+    assert bad.stderr.strip().count("\n") == 0
+    assert run_proc.wait(180) == 0
+    summary = json.loads((tmp_path / "s.json").read_text())
+    evs = events(read_log(Path(summary["log_path"])), swarm)
+    kinds = [(e.kind, e.data.get("fault_kind")) for e in evs if e.kind.startswith("fault_")]
+    assert sorted(kinds) == [("fault_end", "delay"), ("fault_start", "delay"), ("fault_start", "kill")]
+    assert [e.robot for e in evs if e.kind == "robot_lost"] == [3]
