@@ -200,6 +200,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     from .replay import PuppetRobots, Replayer, terminal_control
 
+    from .logs import load_run
+
+    load_run(args.log, states=False)  # a bad file is refused before any connection is tried
     stop = stop_on_signals()
     if args.into_world:
         keys, bus = _session(args)
