@@ -198,9 +198,8 @@ def cmd_resim(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from protocol.process import stop_on_signals
 
-    from .replay import PuppetRobots, Replayer, terminal_control
-
     from .logs import load_run
+    from .replay import PuppetRobots, Replayer, terminal_control
 
     load_run(args.log, states=False)  # a bad file is refused before any connection is tried
     stop = stop_on_signals()

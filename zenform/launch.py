@@ -49,10 +49,16 @@ class Children:
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close(); a restart appends
         self._logs.append(log)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        proc = subprocess.Popen(argv, stdin=subprocess.PIPE if capture_stdio else subprocess.DEVNULL,
-                                stdout=subprocess.PIPE if capture_stdio else log,
-                                stderr=log, start_new_session=True, env=env, preexec_fn=_die_with_parent)
-        self.procs[name] = proc
+        # No Ctrl-C between starting a child and knowing about it: a child we do not know
+        # about is one we cannot stop. (The child unblocks them before exec.)
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        try:
+            proc = subprocess.Popen(argv, stdin=subprocess.PIPE if capture_stdio else subprocess.DEVNULL,
+                                    stdout=subprocess.PIPE if capture_stdio else log,
+                                    stderr=log, start_new_session=True, env=env, preexec_fn=_die_with_parent)
+            self.procs[name] = proc
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
         return proc
 
     def last_line(self, name: str) -> str:
@@ -84,8 +90,12 @@ class Children:
             log.close()
 
 
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
 def _die_with_parent() -> None:
     """In the child, before exec: get SIGTERM if the launcher dies, even by SIGKILL (Linux)."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
     try:
         import ctypes
 
@@ -223,8 +233,17 @@ class _ProcessFaults:
                         self.children.stop([f"babbler-{rid}"], 5.0)
 
 
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def run(args: argparse.Namespace) -> int:
     from protocol import Keys, check_endpoint
+
+    # Ctrl-C and SIGTERM stop the run cleanly, even where the caller started us with SIGINT
+    # ignored (a non-interactive shell's background job, some CI runners).
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
     from world.faults import delay_margin_warnings
     from world.scenario import initial_positions, load_scenario
 

@@ -36,7 +36,8 @@ class Message:
     data: bytes
 
 
-def _check_file(path: Path) -> None:
+def check_file(path: Path) -> None:
+    """Refuse, in one line, a path that is missing, a directory, unreadable or not MCAP."""
     if not path.exists():
         raise LogError(f"{path}: no such file")
     if path.is_dir():
@@ -53,7 +54,7 @@ def _check_file(path: Path) -> None:
 def is_complete(path: str | Path) -> bool:
     """True if the file ends with a summary section (closed cleanly)."""
     path = Path(path)
-    _check_file(path)
+    check_file(path)
     try:
         with open(path, "rb") as f:
             return make_reader(f).get_summary() is not None

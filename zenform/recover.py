@@ -22,8 +22,6 @@ import argparse
 import os
 from pathlib import Path
 
-_MAGIC = b"\x89MCAP0\r\n"
-
 
 def _log_error(message: str) -> Exception:
     from .logs import LogError
@@ -32,17 +30,9 @@ def _log_error(message: str) -> Exception:
 
 
 def _check_source(path: Path) -> None:
-    if not path.exists():
-        raise _log_error(f"{path}: no such file")
-    if path.is_dir():
-        raise _log_error(f"{path}: is a directory, not an MCAP file")
-    try:
-        with open(path, "rb") as f:
-            head = f.read(len(_MAGIC))
-    except OSError as exc:
-        raise _log_error(f"{path}: cannot read ({exc.strerror})") from None
-    if head != _MAGIC:
-        raise _log_error(f"{path}: not an MCAP file")
+    from .logs import check_file  # imported late: the CLI registers this verb without loading mcap
+
+    check_file(path)
 
 
 def _same_file(a: Path, b: Path) -> bool:

@@ -108,3 +108,28 @@ def test_a_robot_that_crashes_takes_nothing_else_down(procs, tmp_path, swarm):
     assert [e.robot for e in lost] == [4]
     assert summary["ticks"] == 3000  # the world went on to the end
     assert not processes_matching(swarm)
+
+
+@pytest.mark.parametrize("after_s", [0.3, 1.0])
+def test_ctrl_c_during_start_up_even_with_sigint_ignored_by_the_caller(tmp_path, swarm, after_s):
+    """CI runners and background jobs start us with SIGINT ignored; Ctrl-C must still stop the run."""
+    import subprocess
+
+    from tests.conftest import ROOT, zenform
+
+    p = subprocess.Popen(zenform("run", str(SCENARIOS / "uniform_circle.toml"), "--out", str(tmp_path / "out"),
+                                 "--duration", "600", "--swarm", swarm, "--quiet"),
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT,
+                         start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        time.sleep(after_s)
+        os.killpg(p.pid, signal.SIGINT)
+        assert p.wait(60) == 130
+        assert "Traceback" not in p.stderr.read().decode()
+        assert wait_until(lambda: not processes_matching(swarm), 10), processes_matching(swarm)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        for line in processes_matching(swarm):
+            os.kill(int(line.split()[0]), signal.SIGKILL)
