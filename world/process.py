@@ -45,6 +45,7 @@ class _Inbox:
     tick: int = -1
     waiting: set[int] = field(default_factory=set)
     received: dict[int, tuple[float, float]] = field(default_factory=dict)
+    abandoned: set[int] = field(default_factory=set)  # lost while the world waited for them
 
 
 def _p99(values: list[float]) -> float | None:
@@ -82,6 +83,7 @@ class WorldNode:
         self._started = False
         self._liveness_changes: list[tuple[int, bool]] = []
         self._ready: list[tuple[int, str]] = []  # (robot, incarnation) pinned since the last tick
+        self._resumed: list[tuple[int, int]] = []  # (robot, tick of its first answer after a return)
         self._grants: dict[int, int] = {}  # processes that took each slot so far
         self._granted: dict[tuple[int, str], str] = {}  # (robot, request nonce) -> incarnation
 
@@ -124,7 +126,12 @@ class WorldNode:
                 self.events.reject(key, f"cmd.inc: {cmd.inc!r} is not the process that holds slot {rid}", rid)
                 return
             if not self.goal_delivered[rid]:
-                self.goal_delivered[rid] = True  # back after a freeze or a partition: it still has its goal
+                # Back after a freeze or a partition: the process still has its goal. This answer was
+                # not waited for, so it is never applied (the log says so: resim relies on it).
+                self.goal_delivered[rid] = True
+                self._resumed.append((rid, cmd.tick))
+                self.late_commands += 1
+                return
             inbox = self._inbox
             if cmd.tick > inbox.tick:
                 self.events.reject(key, f"cmd.tick: {cmd.tick} is ahead of the world's tick {inbox.tick}", rid)
@@ -228,6 +235,8 @@ class WorldNode:
             self.alive[rid] = alive
             if not alive:
                 self.goal_delivered[rid] = False
+                if rid in self._inbox.waiting:
+                    self._inbox.abandoned.add(rid)
                 self._inbox.waiting.discard(rid)
                 self._latest_cmd.pop(rid, None)
                 if not self._inbox.waiting:
@@ -305,6 +314,10 @@ class WorldNode:
         with self._lock:
             changes, self._liveness_changes = self._liveness_changes, []
             ready, self._ready = self._ready, []
+            resumed, self._resumed = self._resumed, []
+        for rid, tick in resumed:
+            self.events.emit("robot_resumed", rid, f"robot {rid} answers again (from tick {tick})", tick=tick,
+                             robots=[rid])
         for rid, inc in ready:  # the log says which process holds each slot (resim applies only those)
             self.events.emit("robot_ready", rid, f"robot {rid} is process {inc}", inc=inc)
         for rid, alive in changes:
@@ -430,8 +443,12 @@ class WorldNode:
                     break
                 self._lock.wait(min(left, 0.1))
             missed = sorted(inbox.waiting)
+            abandoned = sorted(inbox.abandoned)
             received = dict(inbox.received)
             inbox.waiting = set()
+        if abandoned:  # their late answers are never applied: the log says so (resim relies on it)
+            self.events.emit("tick_abandoned", None, f"robots {abandoned} lost while tick {k} waited for them",
+                             tick=k, robots=abandoned)
         for rid in received:
             self.miss_streak[rid] = 0
         if missed:

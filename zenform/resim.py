@@ -36,10 +36,10 @@ def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
     if sim.n != run.robots:
         raise LogError(f"{run.path}: the log has {run.robots} robots, the scenario {sim.n}")
     missed: dict[int, set[int]] = {}
-    for e in run.events_of("deadline_miss"):
+    for e in run.events_of("deadline_miss") + run.events_of("tick_abandoned") + run.events_of("robot_resumed"):
         robots = e.data.get("robots", [])
         if isinstance(e.data.get("tick"), int) and isinstance(robots, list):
-            missed[e.data["tick"]] = {r for r in robots if isinstance(r, int)}
+            missed.setdefault(e.data["tick"], set()).update(r for r in robots if isinstance(r, int))
     holders: dict[int, set[str]] = {}  # the processes the world let command each slot
     for e in run.events_of("robot_ready"):
         if e.robot is not None and isinstance(e.data.get("inc"), str):

@@ -83,6 +83,7 @@ def test_killed_robot_is_lost_then_restarted_and_the_swarm_reconverges(procs, tm
         assert [sorted(e.data["robots"]) for e in changed] == [[2, 4], [2, 4]]
     ready = [e for e in evs if e.kind == "robot_ready" and e.robot == 3]
     assert [e.data["inc"] for e in ready] == ["3.0", "3.1"]  # a new process took the slot
+    assert resimulate(load_run(s["log_path"], cmds=True)).identical
 
 
 FREEZE = """
@@ -102,6 +103,8 @@ def test_frozen_robot_is_detected_and_rejoins(procs, tmp_path, swarm):
     assert s["ticks"] == 1000  # the run went on
     # The world waited at most one deadline: the lease (1 s) ends the wait for a frozen robot.
     assert s["deadline_misses"] <= 1
+    # What the world did with the robot's late and returning answers is in the log: it replays exactly.
+    assert resimulate(load_run(s["log_path"], cmds=True)).identical
 
 
 BABBLE = """
