@@ -166,10 +166,6 @@ def _missing() -> Any:
     return _MISSING
 
 
-def delay_ticks(fault: Fault, tick_hz: float) -> int:
-    return round(fault.delay_ms * 1e-3 * tick_hz)
-
-
 def delay_margin_warnings(faults: tuple[Fault, ...], k_r: float, k_theta: float) -> list[str]:
     """controller.md: stable for roughly k·delay < 0.36 (angular) and < 0.65 (radial)."""
     out = []

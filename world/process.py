@@ -28,15 +28,6 @@ from .faults import PROCESS_KINDS, Fault
 from .scenario import Scenario
 from .sim import Tick, WorldSim
 
-SUMMARY_KEYS = (
-    "scenario", "robots", "ticks", "sim_time_s", "radial_error_max_m", "spacing_error_max_rad",
-    "min_pair_distance_m", "initial_min_pair_distance_m", "order_violations", "convergence_time_s",
-    "deadline_misses", "rejected_messages", "wall_time_s", "log_path",
-)
-# Added by the faults issue (system.md: "extend them freely").
-EXTRA_SUMMARY_KEYS = ("late_commands", "command_age_p99_ms", "tick_jitter_p99_ms", "safety_violations",
-                      "divergence_events", "robots_lost", "faults")
-
 
 @dataclass
 class _Inbox:
