@@ -110,9 +110,12 @@ def test_a_robot_that_crashes_takes_nothing_else_down(procs, tmp_path, swarm):
     assert not processes_matching(swarm)
 
 
-@pytest.mark.parametrize("after_s", [0.3, 1.0])
+@pytest.mark.parametrize("after_s", [0.0, 0.7])
 def test_ctrl_c_during_start_up_even_with_sigint_ignored_by_the_caller(tmp_path, swarm, after_s):
-    """CI runners and background jobs start us with SIGINT ignored; Ctrl-C must still stop the run."""
+    """CI runners and background jobs start us with SIGINT ignored; Ctrl-C must still stop the run.
+
+    The signal is sent once the launcher has begun (its log folder exists): a signal that
+    arrives while Python is still starting, with SIGINT ignored, is lost by any program."""
     import subprocess
 
     from tests.conftest import ROOT, zenform
@@ -122,6 +125,7 @@ def test_ctrl_c_during_start_up_even_with_sigint_ignored_by_the_caller(tmp_path,
                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT,
                          start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
+        assert wait_until(lambda: (tmp_path / "out" / "uniform-circle.logs").exists(), 60)
         time.sleep(after_s)
         os.killpg(p.pid, signal.SIGINT)
         assert p.wait(60) == 130
