@@ -263,20 +263,15 @@ class WorldNode:
             self._add_fault(f)
         for idx, f in enumerate(self.faults):
             # Each start and end is announced once, at the first tick at or after its time.
-            starts = idx not in self._announced_start and f.start_s <= t_s
-            ends = f.end_s is not None and idx not in self._announced_end and f.end_s <= t_s
-            if starts:
-                self._announced_start.add(idx)
-                self.events.emit("fault_start", None, f.describe(), fault=idx, fault_kind=f.kind,
+            for phase, at, announced in (("start", f.start_s, self._announced_start),
+                                         ("end", f.end_s, self._announced_end)):
+                if at is None or idx in announced or at > t_s:
+                    continue
+                announced.add(idx)
+                self.events.emit(f"fault_{phase}", None, f.describe(), fault=idx, fault_kind=f.kind,
                                  robots=list(f.robots))
                 if f.kind in PROCESS_KINDS:
-                    self._process_fault(idx, f, "start")
-            if ends:
-                self._announced_end.add(idx)
-                self.events.emit("fault_end", None, f.describe(), fault=idx, fault_kind=f.kind,
-                                 robots=list(f.robots))
-                if f.kind in PROCESS_KINDS:
-                    self._process_fault(idx, f, "end")
+                    self._process_fault(idx, f, phase)
 
     def _process_fault(self, idx: int, f: Fault, phase: str) -> None:
         if idx in self.chaos_robot_faults:
