@@ -8,6 +8,7 @@ announced as events; they never reach the control law.
 
 from __future__ import annotations
 
+import json
 import secrets
 import threading
 
@@ -20,10 +21,10 @@ from .law import initial_state, step
 class RobotNode:
     """One robot's bus-facing logic around the pure control law."""
 
-    def __init__(self, bus: Bus, keys: Keys, robot_id: int) -> None:
+    def __init__(self, bus: Bus, keys: Keys, robot_id: int, nonce: str | None = None) -> None:
         self.bus, self.keys, self.id = bus, keys, robot_id
         self.source = f"robot-{robot_id}"
-        self.nonce = secrets.token_hex(8)  # names this process when it asks for the slot
+        self.nonce = nonce or secrets.token_hex(8)  # names this process when it asks for the slot
         self.incarnation = ""  # granted by the world with the goal; carried by every command
         self.goal: Goal | None = None
         self.state = initial_state()
@@ -77,9 +78,44 @@ class RobotNode:
                          published={"cmd": self.cmds_published}, rejected=self.events.rejected)
 
 
-def run_robot(bus: Bus, keys: Keys, robot_id: int, stop: threading.Event) -> RobotNode:
-    """Serve until `stop` is set: fetch the goal, keep rejection counts announced."""
-    node = RobotNode(bus, keys, robot_id)
+def join(bus: Bus, keys: Keys, nonce: str, stop: threading.Event, on_wait=None) -> int | None:
+    """Ask the world for a free slot until one is granted (None if stopped first).
+
+    The world answers `{"slot": i}` or `{"error": ...}` (all taken); with no world yet there
+    is no answer. Either way the robot asks again, so robots may start before their world."""
+    told = ""
+    while not stop.is_set():
+        for _key, payload in bus.query(keys.slots, 1.0, f"nonce={nonce}"):
+            try:
+                answer = json.loads(payload)
+                slot = answer.get("slot")
+            except (ValueError, AttributeError):
+                continue
+            if isinstance(slot, int) and not isinstance(slot, bool) and slot >= 0:
+                return slot
+            if on_wait and told != str(answer.get("error")):
+                told = str(answer.get("error"))
+                on_wait(told)
+        else:
+            if on_wait and told != "no world":
+                told = "no world"
+                on_wait("no world answers yet")
+        stop.wait(0.5)
+    return None
+
+
+def run_robot(bus: Bus, keys: Keys, robot_id: int | None, stop: threading.Event, on_wait=None) -> RobotNode | None:
+    """Serve until `stop` is set: fetch the goal, keep rejection counts announced.
+
+    With no id (`--join`), first get a free slot from the world."""
+    nonce = secrets.token_hex(8)
+    if robot_id is None:
+        robot_id = join(bus, keys, nonce, stop, on_wait)
+        if robot_id is None:
+            return None
+        if on_wait:
+            on_wait(f"joined as robot {robot_id}")
+    node = RobotNode(bus, keys, robot_id, nonce)
     try:
         while not stop.is_set():
             if not node.fetch_goal():

@@ -68,6 +68,23 @@ class Keys:
     def alive_world(self) -> str:
         return f"{self.ns}/alive/world"
 
+    def alive_relay(self, name: str) -> str:
+        return f"{self.ns}/alive/relay/{name}"
+
+    @property
+    def alive_relays(self) -> str:
+        return f"{self.ns}/alive/relay/*"
+
+    @property
+    def slots(self) -> str:
+        """The world's queryable that hands a free slot to a robot started with `--join`."""
+        return f"{self.ns}/world/slots"
+
+    @property
+    def world_scenario(self) -> str:
+        """The world's queryable that answers with the running scenario (JSON), for relays."""
+        return f"{self.ns}/world/scenario"
+
     @property
     def world_state(self) -> str:
         return f"{self.ns}/world/state"

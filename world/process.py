@@ -21,7 +21,7 @@ from typing import IO
 
 import numpy as np
 
-from protocol import Cmd, Event, Keys, ProtocolError, WorldState, ZenformError
+from protocol import Cmd, Event, Keys, ProtocolError, Sense, WorldState, ZenformError
 from protocol.bus import Bus, EventLog
 
 from .faults import PROCESS_KINDS, Fault
@@ -48,10 +48,20 @@ class WorldNode:
 
     def __init__(self, bus: Bus, keys: Keys, scenario: Scenario, *, wait_recorder: bool = False,
                  start_timeout_s: float = 60.0, progress: bool = False,
-                 process_faults: tuple[IO[str], IO[str]] | None = None) -> None:
+                 process_faults: tuple[IO[str], IO[str]] | None = None,
+                 start_after_robots: int | None = None, start_after_s: float | None = None,
+                 relays: int = 0) -> None:
         self.bus, self.keys, self.sc = bus, keys, scenario
         self.wait_recorder = wait_recorder
         self.start_timeout_s = start_timeout_s
+        # Start with every robot, or with this many, or with whoever is there after this long.
+        self.start_after_robots = scenario.count if start_after_robots is None else start_after_robots
+        self.start_after_s = start_after_s
+        # Relay mode: sensing reaches the robots from relays on their hosts (computed from
+        # world/state); the world still computes it, to know whom to wait for, but sends none.
+        self.relays = relays
+        self.relays_alive: set[str] = set()
+        self._slot_of_nonce: dict[str, tuple[int, float]] = {}  # --join: nonce -> (slot, reserved until)
         self.progress = progress
         self.process_faults = process_faults  # (to the launcher, from the launcher) or None
         self.sim = WorldSim(scenario)
@@ -91,6 +101,8 @@ class WorldNode:
         bus.subscribe(keys.events, self._on_event)
         bus.serve(keys.all_goals, self._on_goal_query)
         bus.serve(f"{keys.ns}/world/faults", self._on_fault_query)
+        bus.serve(keys.slots, self._on_slot_query)
+        bus.serve(keys.world_scenario, self._on_scenario_query)
         bus.watch_liveliness(keys.alive_all, self._on_liveliness)
         bus.declare_token(keys.alive_world)
 
@@ -171,6 +183,32 @@ class WorldNode:
             return [(self.keys.goal(i), g.encode()) for i, g in enumerate(self.sim.goals)]
         return None
 
+    def _on_slot_query(self, key: str, params: str = "") -> bytes:
+        """`zenform robot --join`: the lowest slot with no live process and no pending claim.
+
+        A claim lasts until the claimant's liveliness token appears (then the slot is taken
+        while it lives) or for 10 s; asking again with the same nonce gives the same slot."""
+        nonce = dict(p.partition("=")[::2] for p in params.split(";") if p).get("nonce", "")
+        if not 8 <= len(nonce) <= 64 or not nonce.isalnum():
+            return json.dumps({"error": "a join request needs nonce=<8-64 letters or digits>"}).encode()
+        now = time.monotonic()
+        with self._lock:
+            for other, (slot, until) in list(self._slot_of_nonce.items()):
+                if until < now and not self.alive[slot]:
+                    del self._slot_of_nonce[other]  # an expired claim, never followed by a robot
+            mine = self._slot_of_nonce.get(nonce)
+            if mine is not None:
+                return json.dumps({"slot": mine[0], "robots": self.n}).encode()
+            claimed = {slot for slot, _ in self._slot_of_nonce.values()}
+            free = [i for i in range(self.n) if not self.alive[i] and i not in claimed]
+            if not free:
+                return json.dumps({"error": f"all {self.n} slots are taken"}).encode()
+            self._slot_of_nonce[nonce] = (free[0], now + 10.0)
+            return json.dumps({"slot": free[0], "robots": self.n}).encode()
+
+    def _on_scenario_query(self, key: str, params: str = "") -> bytes:
+        return json.dumps(self.sc.to_dict(), sort_keys=True).encode()
+
     def _on_fault_query(self, key: str, params: str) -> bytes | None:
         """`zenform chaos`: faults for a running swarm, times relative to now (sim time)."""
         from .faults import parse_fault
@@ -193,6 +231,12 @@ class WorldNode:
                 faults.append(parse_fault(_Table(raw, f"chaos[{i}]", "chaos"), self.n, self.sc.duration_s))
         except (ScenarioError, ValueError, TypeError) as err:
             return json.dumps({"error": str(err).replace("chaos: ", "", 1)}).encode()
+        from .faults import LINK_KINDS, SENSOR_KINDS
+
+        if self.relays and any(f.kind in SENSOR_KINDS or (f.kind in LINK_KINDS and f.link == "sense")
+                               for f in faults):
+            return json.dumps({"error": "sensing relays compute sensing from the scenario's faults only: "
+                                        "sensor and sense-link faults cannot be added to a running relay run"}).encode()
         with self._lock:
             first = len(self.faults) + len(self._chaos)
             self._chaos.extend(faults)
@@ -217,6 +261,11 @@ class WorldNode:
         if key == self.keys.alive_recorder:
             self.recorder_alive = alive
             return
+        relay_prefix = self.keys.alive_relay("")
+        if key.startswith(relay_prefix):
+            with self._lock:
+                (self.relays_alive.add if alive else self.relays_alive.discard)(key[len(relay_prefix):])
+            return
         rid = self._robot_id(key, "alive")
         if rid is None:
             return
@@ -226,6 +275,9 @@ class WorldNode:
             self.alive[rid] = alive
             if not alive:
                 self.goal_delivered[rid] = False
+                for nonce, (slot, _) in list(self._slot_of_nonce.items()):
+                    if slot == rid:  # a joined robot's slot is free again once its process is gone
+                        del self._slot_of_nonce[nonce]
                 if rid in self._inbox.waiting:
                     self._inbox.abandoned.add(rid)
                 self._inbox.waiting.discard(rid)
@@ -237,15 +289,27 @@ class WorldNode:
 
     # --- the run ---------------------------------------------------------------------------
     def wait_for_swarm(self, stop: threading.Event) -> None:
-        deadline = time.monotonic() + self.start_timeout_s
+        """Until the robots the start needs are up (with their goals), and the recorder and
+        relays if asked for. Robots that come later join the running world like a restart."""
+        t0 = time.monotonic()
+        deadline = t0 + self.start_timeout_s
         while not stop.is_set():
             ready = self.alive & self.goal_delivered
-            if ready.all() and (self.recorder_alive or not self.wait_recorder):
+            count = int(ready.sum())
+            enough = count >= self.start_after_robots or (
+                self.start_after_s is not None and time.monotonic() - t0 >= self.start_after_s and count > 0)
+            others = (self.recorder_alive or not self.wait_recorder) and len(self.relays_alive) >= self.relays
+            if enough and others:
                 return
             if time.monotonic() > deadline:
                 missing = [i for i in range(self.n) if not ready[i]]
                 shown = ", ".join(map(str, missing[:10])) + (" …" if len(missing) > 10 else "")
-                what = f"robots {shown} did not come up" if missing else "the recorder did not come up"
+                if not enough:
+                    what = f"robots {shown} did not come up"
+                elif not (self.recorder_alive or not self.wait_recorder):
+                    what = "the recorder did not come up"
+                else:
+                    what = f"{len(self.relays_alive)} of {self.relays} sensing relays came up"
                 raise ZenformError(f"{what} within {self.start_timeout_s:g} s")
             stop.wait(0.02)
 
@@ -359,13 +423,17 @@ class WorldNode:
                 self.events.emit("order_violation", None, f"ring order broken at t = {tick.t_s:.2f} s")
             for kind, detail, data in tick.monitor_events:
                 self.events.emit(kind, None, f"{detail} at t = {tick.t_s:.2f} s", **data)
+            last = k == sc.ticks or stop.is_set()
+            # The inbox opens for tick k before anything of tick k leaves: a relay answers the
+            # state itself, so a command may come back before the sensing below is even sent.
+            deliveries, expected = ([], set()) if last else self._open_tick(tick)
             self._state_pub.put(WorldState(k, tick.t_ns, sim.pos, tick.vel, sim.alive,
                                            (*tick.target_pos.tolist(), *tick.target_vel.tolist()),
                                            sim.present).encode())
             self.published["world_state"] += 1
-            if k == sc.ticks or stop.is_set():
+            if last:
                 break
-            expected = self._publish_sensing(tick)
+            self._publish_sensing(deliveries)
             if sc.mode == "realtime":
                 received = self._take_latest(tick, effective)
             else:
@@ -384,17 +452,21 @@ class WorldNode:
                          published={**self.published, "event": self.events.published + 1})
         return summary
 
-    def _publish_sensing(self, tick: Tick) -> set[int]:
+    def _open_tick(self, tick: Tick) -> tuple[list[list[Sense]], set[int]]:
+        """Tick k's sensing, and the inbox that waits for the commands it asks for."""
         deliveries = self.sim.senses(tick)
         with self._lock:
             expected = {i for i, d in enumerate(deliveries) if d and self.goal_delivered[i]}
-        with self._lock:
             self._inbox = _Inbox(tick.k, set(expected))
+        return deliveries, expected
+
+    def _publish_sensing(self, deliveries: list[list[Sense]]) -> None:
+        if self.relays:
+            return  # the relays send it, computed from the world state just published
         for i, delivered in enumerate(deliveries):
             for sense in delivered:
                 self._sense_pub[i].put(sense.encode())
                 self.published["sense"] += 1
-        return expected
 
     def _take_latest(self, tick: Tick, effective: np.ndarray) -> dict[int, tuple[float, float]]:
         """Realtime: each live robot's newest command; one older than two ticks is a miss."""

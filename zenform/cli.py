@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import sys
 from pathlib import Path
 
@@ -37,6 +38,21 @@ def _zenoh_args(p: argparse.ArgumentParser, *, listen: bool = False) -> None:
     g.add_argument("--swarm", default="default", help="swarm name: keys live under zenform/<swarm> (default: default)")
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file applied first")
     g.add_argument("--lease-ms", type=int, metavar="MS", help="Zenoh lease (loss detection of frozen peers)")
+    g.add_argument("--connect-timeout", type=_positive_float, metavar="S",
+                   help="give up if no router answers within S seconds (default: wait for it forever)")
+
+
+def _zenoh_forward(args: argparse.Namespace) -> list[str]:
+    """The Zenoh arguments of this process, for the children it starts (robots, relay)."""
+    out = []
+    for ep in args.connect or [DEFAULT_ENDPOINT]:
+        out += ["--connect", ep]
+    out += ["--swarm", args.swarm]
+    for flag, value in (("--zenoh-config", args.zenoh_config), ("--lease-ms", args.lease_ms),
+                        ("--connect-timeout", args.connect_timeout)):
+        if value is not None:
+            out += [flag, str(value)]
+    return out
 
 
 def _positive_int(text: str) -> int:
@@ -59,15 +75,38 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _start_after(text: str) -> tuple[str, float]:
+    """`5` (robots) or `30s` (seconds)."""
+    try:
+        if text.endswith("s"):
+            value = float(text[:-1])
+            if value >= 0 and value != float("inf"):
+                return "seconds", value
+        else:
+            value = int(text)
+            if value >= 1:
+                return "robots", value
+    except ValueError:
+        pass
+    raise argparse.ArgumentTypeError(f"expected a number of robots (e.g. 5) or of seconds (e.g. 30s), got {text!r}")
+
+
 def _session(args: argparse.Namespace, mode: str = "client"):
     from protocol import Keys, open_session, zenoh_config
     from protocol.bus import ZenohBus
 
     keys = Keys(args.swarm)
     connect = args.connect or ([] if mode == "router" else [DEFAULT_ENDPOINT])
+    timeout_s = args.connect_timeout
     cfg = zenoh_config(mode=mode, connect=connect, listen=getattr(args, "listen", []) or [],
-                       config_file=args.zenoh_config, lease_ms=args.lease_ms)
-    return keys, ZenohBus(open_session(cfg))
+                       config_file=args.zenoh_config, lease_ms=args.lease_ms,
+                       connect_timeout_ms=-1 if timeout_s is None else max(1, round(timeout_s * 1000)))
+    try:
+        return keys, ZenohBus(open_session(cfg))
+    except ZenformError as err:
+        if timeout_s is not None and mode == "client":
+            raise ZenformError(f"no router answered at {', '.join(connect)} within {timeout_s:g} s") from None
+        raise err
 
 
 def _close(bus) -> None:
@@ -85,8 +124,12 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
     stop = stop_on_signals()
     keys, bus = _session(args)
+
+    def say(line: str) -> None:
+        print(f"zenform robot: {line}", file=sys.stderr, flush=True)
+
     try:
-        run_robot(bus, keys, args.id, stop)
+        run_robot(bus, keys, args.id, stop, on_wait=say)
     finally:
         _close(bus)
     return 0
@@ -104,9 +147,15 @@ def cmd_world(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     keys, bus = _session(args)
     try:
+        robots_needed = [v for kind, v in args.start_after if kind == "robots"]
+        seconds = [v for kind, v in args.start_after if kind == "seconds"]
+        if robots_needed and robots_needed[-1] > scenario.count:
+            raise BadInput(f"--start-after {robots_needed[-1]}: the scenario has {scenario.count} robots")
         node = WorldNode(bus, keys, scenario, wait_recorder=args.wait_recorder,
                          start_timeout_s=args.start_timeout, progress=args.progress,
-                         process_faults=stdio_process_faults() if args.process_faults == "stdio" else None)
+                         process_faults=stdio_process_faults() if args.process_faults == "stdio" else None,
+                         start_after_robots=robots_needed[-1] if robots_needed else None,
+                         start_after_s=seconds[-1] if seconds else None, relays=args.relays)
         summary = node.run(stop)
     finally:
         _close(bus)
@@ -117,6 +166,44 @@ def cmd_world(args: argparse.Namespace) -> int:
 
         print(format_summary(summary))
     return 0
+
+
+def cmd_robots(args: argparse.Namespace) -> int:
+    from .robots import supervise
+
+    keys_check(args.swarm)
+    for ep in args.connect:
+        check_endpoint(ep)
+    return supervise(args, _zenoh_forward(args))
+
+
+def cmd_relay(args: argparse.Namespace) -> int:
+    from protocol.process import stop_on_signals
+    from world.relay import run_relay
+
+    from .robots import parse_ids
+
+    ids = parse_ids(args.robots)
+    stop = stop_on_signals()
+    keys, bus = _session(args)
+    try:
+        stats = run_relay(bus, keys, ids, args.name, stop)
+    finally:
+        _close(bus)
+    print(f"zenform relay: {stats}", file=sys.stderr)
+    return 0
+
+
+def keys_check(swarm: str) -> None:
+    from protocol.keys import check_swarm
+
+    check_swarm(swarm)
+
+
+def check_endpoint(ep: str) -> None:
+    from protocol.session import check_endpoint as check
+
+    check(ep)
 
 
 def cmd_babble(args: argparse.Namespace) -> int:
@@ -318,15 +405,44 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--start-timeout", type=_positive_float, default=60.0, metavar="S",
                    help="give up if the robots are not all alive by then (default 60)")
     w.add_argument("--progress", action="store_true", help="write progress as JSON lines on stdout")
+    w.add_argument("--start-after", type=_start_after, action="append", default=[], metavar="N|Ss",
+                   help="start once N robots are up (e.g. 5), or after S seconds with those there (e.g. 30s); "
+                        "both may be given, the first met wins (default: every robot)")
+    w.add_argument("--relays", type=_positive_int, default=0, metavar="N",
+                   help="sensing comes from N relays (zenform relay) on the robots' hosts; wait for them")
     w.add_argument("--process-faults", choices=("stdio", "none"), default="none",
                    help="stdio: hand process faults to a launcher on stdout and wait for it on stdin")
     _zenoh_args(w)
     w.set_defaults(func=cmd_world)
 
     b = sub.add_parser("robot", help="one robot process")
-    b.add_argument("--id", type=_positive_int, required=True, help="this robot's slot id")
+    who = b.add_mutually_exclusive_group(required=True)
+    who.add_argument("--id", type=_positive_int, help="this robot's slot id")
+    who.add_argument("--join", action="store_true", help="no id: ask the world for a free slot")
     _zenoh_args(b)
     b.set_defaults(func=cmd_robot)
+
+    rs = sub.add_parser("robots", help="this host's robots, one process each, supervised")
+    rs.add_argument("--ids", metavar="IDS", help="fixed slots, e.g. 0-4 or 0,2,5-7")
+    rs.add_argument("--count", type=_positive_int, metavar="N", help="this many robots (with --join)")
+    rs.add_argument("--join", action="store_true", help="each robot asks the world for a free slot")
+    rs.add_argument("--restart", choices=("no", "on-failure"), default="no",
+                    help="on-failure: start a robot again when it crashes or is killed (default no)")
+    rs.add_argument("--relay", action="store_true",
+                    help="also run a sensing relay for these robots (the world needs --relays)")
+    rs.add_argument("--relay-name", default=socket.gethostname().replace(".", "-") or "host", metavar="NAME",
+                    help="the relay's name (default: this host's name)")
+    rs.add_argument("--log-dir", default="zenform-robots.logs", metavar="DIR",
+                    help="one log file a robot (default zenform-robots.logs)")
+    _zenoh_args(rs)
+    rs.set_defaults(func=cmd_robots)
+
+    rl = sub.add_parser("relay", help="compute this host's robots' sensing from world/state (scale-out)")
+    rl.add_argument("--robots", required=True, metavar="IDS", help="the robots on this host, e.g. 0-4")
+    rl.add_argument("--name", default=socket.gethostname().replace(".", "-") or "host",
+                    help="this relay's name in liveliness (default: the host name)")
+    _zenoh_args(rl)
+    rl.set_defaults(func=cmd_relay)
 
     bb = sub.add_parser("babble", help="a babbling robot (fault injection): garbage and others' commands")
     bb.add_argument("--id", type=_positive_int, required=True, help="the slot it babbles as")

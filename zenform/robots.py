@@ -1,0 +1,117 @@
+"""`zenform robots`: this host's share of a swarm, one OS process a robot, supervised.
+
+Robots either have fixed slots (`--ids 0-4`) or join anonymously (`--count 5 --join`:
+each asks the world for a free slot). With `--restart on-failure` a robot that exits
+with an error (or is killed) is started again, with a growing pause, so a crash loop
+cannot spin the host. SIGINT or SIGTERM stops them all; nothing outlives the supervisor
+(each child gets PR_SET_PDEATHSIG).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from protocol.errors import BadInput
+
+from .launch import Children, _interrupt, zenform_argv
+
+MAX_BACKOFF_S = 10.0
+
+
+@dataclass
+class _Slot:
+    name: str
+    argv: list[str]
+    restarts: int = 0
+    started_at: float = 0.0
+    restart_at: float | None = None  # pending restart
+    done: bool = False
+    codes: list[int] = field(default_factory=list)
+
+
+def parse_ids(text: str) -> list[int]:
+    from world.faults import parse_robot_set
+
+    ids = parse_robot_set(text, 1 << 20)
+    if isinstance(ids, str) or text.strip() == "all":
+        raise BadInput(f"--ids {text!r}: expected ids like 0-4 or 0,2,5-7")
+    return list(ids)
+
+
+def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
+    """Start the robots, keep them running as asked, stop them all on a signal."""
+    if (args.ids is None) == (args.count is None):
+        raise BadInput("give either --ids (fixed slots) or --count N --join (anonymous slots)")
+    if args.count is not None and not args.join:
+        raise BadInput("--count N starts anonymous robots: add --join (or give --ids)")
+    if args.ids is not None and args.join:
+        raise BadInput("--join takes no ids: use --count N --join, or --ids without --join")
+    if args.relay and args.ids is None:
+        raise BadInput("--relay needs --ids: the relay must know which robots live on this host")
+    got: dict[str, int] = {}
+
+    def on_signal(signum: int, frame: object) -> None:
+        got["signal"] = signum
+        _interrupt(signum, frame)
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    slots: list[_Slot] = []
+    if args.ids is not None:
+        ids = parse_ids(args.ids)
+        slots = [_Slot(f"robot-{i}", zenform_argv("robot", "--id", str(i), *zenoh_argv)) for i in ids]
+        what = f"robots {args.ids}"
+    else:
+        if args.count < 1:
+            raise BadInput("--count: expected at least 1 robot")
+        slots = [_Slot(f"joiner-{k}", zenform_argv("robot", "--join", *zenoh_argv)) for k in range(args.count)]
+        what = f"{args.count} robots that join a free slot"
+    if args.relay:
+        slots.append(_Slot(f"relay-{args.relay_name}", zenform_argv(
+            "relay", "--robots", args.ids, "--name", args.relay_name, *zenoh_argv)))
+    children = Children(Path(args.log_dir))
+    policy = args.restart
+    say = lambda line: print(f"zenform robots: {line}", file=sys.stderr, flush=True)  # noqa: E731
+    try:
+        for s in slots:
+            s.started_at = time.monotonic()
+            children.start(s.name, s.argv)
+        say(f"started {what}{' and a sensing relay' if args.relay else ''}; logs in {children.logdir}")
+        while True:
+            now = time.monotonic()
+            for s in slots:
+                proc = children.procs[s.name]
+                if s.done or s.restart_at is not None or proc.poll() is None:
+                    if s.restart_at is not None and now >= s.restart_at:
+                        s.restart_at, s.started_at = None, now
+                        s.restarts += 1
+                        children.start(s.name, s.argv)
+                        say(f"{s.name} restarted (restart {s.restarts})")
+                    continue
+                s.codes.append(proc.returncode)
+                if proc.returncode != 0 and policy == "on-failure":
+                    # Back off when it dies young: 0.5 s, 1 s, 2 s … up to 10 s.
+                    quick = now - s.started_at < MAX_BACKOFF_S
+                    pause = min(MAX_BACKOFF_S, 0.5 * 2 ** min(s.restarts, 5)) if quick else 0.5
+                    s.restart_at = now + pause
+                    say(f"{s.name} exited with code {proc.returncode}; restarting in {pause:g} s "
+                        f"(log: {children.logdir / (s.name + '.log')})")
+                else:
+                    s.done = True
+                    say(f"{s.name} exited with code {proc.returncode}")
+            if all(s.done for s in slots):
+                failed = [s.name for s in slots if s.codes and s.codes[-1] != 0]
+                return 1 if failed else 0
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        children.stop(list(children.procs), 5.0)
+        children.close()
+    say(f"stopped {len(slots)} processes")
+    return 130 if got.get("signal") == signal.SIGINT else 0
