@@ -155,6 +155,9 @@ class LawState:
     t_ns: int | None = None
 
 
+MAX_GAP_S = 1.0  # a longer gap between two senses restarts the law (see _step)
+
+
 def initial_state() -> LawState:
     """The state before the first sense: the first step initialises v* from it."""
     return LawState()
@@ -188,8 +191,12 @@ def _step(sense: Sense, goal: Goal, state: LawState) -> tuple[Vec2, LawState]:
     mode = goal.feedforward
     target_vel = sense.target_vel if mode == "known" and sense.target_vel is not None else None
 
-    first = state.t_ns is None
     dt = 0.0 if state.t_ns is None else (sense.t_ns - state.t_ns) * 1e-9
+    # Back after a long silence (a partition, a lost router, a freeze): one Euler step across
+    # the gap would be unstable, so the law starts again from what it measures now.
+    first = state.t_ns is None or dt > MAX_GAP_S
+    if first:
+        state, dt = LawState(), 0.0
     advance = dt > 0.0  # a repeated or out-of-order sense neither integrates nor moves time back
 
     if target_vel is not None:

@@ -144,13 +144,13 @@ def cmd_world(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, robots=args.robots, duration_s=args.duration, seed=args.seed)
     for warning in delay_margin_warnings(scenario.faults, scenario.control.k_r, scenario.control.k_theta):
         print(f"zenform: warning: {warning}", file=sys.stderr)
+    robots_needed = [v for kind, v in args.start_after if kind == "robots"]
+    seconds = [v for kind, v in args.start_after if kind == "seconds"]
+    if robots_needed and robots_needed[-1] > scenario.count:
+        raise BadInput(f"--start-after {robots_needed[-1]}: the scenario has {scenario.count} robots")
     stop = stop_on_signals()
     keys, bus = _session(args)
     try:
-        robots_needed = [v for kind, v in args.start_after if kind == "robots"]
-        seconds = [v for kind, v in args.start_after if kind == "seconds"]
-        if robots_needed and robots_needed[-1] > scenario.count:
-            raise BadInput(f"--start-after {robots_needed[-1]}: the scenario has {scenario.count} robots")
         node = WorldNode(bus, keys, scenario, wait_recorder=args.wait_recorder,
                          start_timeout_s=args.start_timeout, progress=args.progress,
                          process_faults=stdio_process_faults() if args.process_faults == "stdio" else None,
@@ -183,7 +183,7 @@ def cmd_relay(args: argparse.Namespace) -> int:
 
     from .robots import parse_ids
 
-    ids = parse_ids(args.robots)
+    ids = parse_ids(args.robots, "--robots")
     stop = stop_on_signals()
     keys, bus = _session(args)
     try:
@@ -393,6 +393,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--start-timeout", type=_positive_float, default=60.0, metavar="S",
                    help="how long to wait for every process to come up (default 60)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    r.add_argument("--relay", action="store_true",
+                   help="sensing from a relay process fed by world/state (as on a robot host), not from the world")
     r.set_defaults(func=cmd_run)
 
     w = sub.add_parser("world", help="the world process: physics, sensors, tick loop")

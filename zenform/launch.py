@@ -286,8 +286,12 @@ def run(args: argparse.Namespace) -> int:
                                                        "--lease-ms", str(LEASE_MS)))
         _wait_for_port(port, router, 10.0)
         children.start("recorder", zenform_argv("record", "-o", str(log_path), *common))
+        relays = ["--relays", "1"] if args.relay else []
+        if args.relay:
+            children.start("relay", zenform_argv("relay", "--robots", f"0-{scenario.count - 1}", "--name", "local",
+                                                 *common))
         world = children.start("world", zenform_argv(
-            "world", str(args.scenario), *common, *overrides, "--wait-recorder", "--progress",
+            "world", str(args.scenario), *common, *overrides, *relays, "--wait-recorder", "--progress",
             "--process-faults", "stdio", "--start-timeout", str(args.start_timeout),
             "--summary-json", str(summary_file)), capture_stdio=True)
         for i, name in enumerate(robots):
@@ -295,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
         progress = _Progress(world, enabled=not args.quiet and sys.stderr.isatty(), on_fault=faults)
         warned: set[int] = set()
         while world.poll() is None:
-            for name in ("router", "recorder"):
+            for name in ("router", "recorder", *(["relay"] if args.relay else [])):
                 if children.procs[name].poll() is not None:
                     raise ZenformError(f"the {name} exited ({children.last_line(name) or 'no message'}); "
                                        f"logs in {children.logdir}")
@@ -319,6 +323,7 @@ def run(args: argparse.Namespace) -> int:
         for name in list(children.procs):  # a frozen robot must be thawed to hear SIGTERM
             _signal_group(children.procs[name], signal.SIGCONT)
         children.stop([n for n in children.procs if n.startswith(("robot-", "babbler-"))], 5.0)
+        children.stop(["relay"], 5.0)
         children.stop(["recorder"], 30.0)
         children.stop(["router"], 5.0)
         children.close()

@@ -34,12 +34,12 @@ class _Slot:
     codes: list[int] = field(default_factory=list)
 
 
-def parse_ids(text: str) -> list[int]:
+def parse_ids(text: str, flag: str = "--ids") -> list[int]:
     from world.faults import parse_robot_set
 
     ids = parse_robot_set(text, 1 << 20)
     if isinstance(ids, str) or text.strip() == "all":
-        raise BadInput(f"--ids {text!r}: expected ids like 0-4 or 0,2,5-7")
+        raise BadInput(f"{flag} {text!r}: expected ids like 0-4 or 0,2,5-7")
     return list(ids)
 
 
@@ -100,10 +100,12 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
                     pause = min(MAX_BACKOFF_S, 0.5 * 2 ** min(s.restarts, 5)) if quick else 0.5
                     s.restart_at = now + pause
                     say(f"{s.name} exited with code {proc.returncode}; restarting in {pause:g} s "
-                        f"(log: {children.logdir / (s.name + '.log')})")
+                        f"(last line of {children.logdir / (s.name + '.log')}: "
+                        f"{children.last_line(s.name) or 'none'})")
                 else:
                     s.done = True
-                    say(f"{s.name} exited with code {proc.returncode}")
+                    last = children.last_line(s.name) if proc.returncode else ""
+                    say(f"{s.name} exited with code {proc.returncode}" + (f": {last}" if last else ""))
             if all(s.done for s in slots):
                 failed = [s.name for s in slots if s.codes and s.codes[-1] != 0]
                 return 1 if failed else 0
