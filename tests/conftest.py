@@ -34,9 +34,12 @@ class Procs:
         self.tmp = tmp
         self.procs: list[subprocess.Popen] = []
 
-    def start(self, *args: str, name: str = "proc", stdout=None) -> subprocess.Popen:
+    def start(self, *args: str, name: str = "proc", stdout=None, netns: str | None = None) -> subprocess.Popen:
+        """A zenform process; with `netns`, inside that network namespace (`ip netns exec` execs,
+        so the pid and the process group are the zenform process's own)."""
         log = open(self.tmp / f"{name}-{len(self.procs)}.log", "wb")  # noqa: SIM115
-        p = subprocess.Popen(zenform(*args), stdin=subprocess.DEVNULL, stdout=stdout or log, stderr=log,
+        argv = (["ip", "netns", "exec", netns] if netns else []) + zenform(*args)
+        p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=stdout or log, stderr=log,
                              start_new_session=True, cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         p.log_file = log  # type: ignore[attr-defined]
         self.procs.append(p)

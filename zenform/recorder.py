@@ -221,7 +221,7 @@ class Recorder:
 
     def __init__(self, bus: Bus, keys: Keys, path: str | Path, flush_interval_s: float = 0.5, *,
                  split_size: int | None = None, split_duration_s: float | None = None,
-                 scene: bool = True, scene_max_hz: float = DEFAULT_MAX_HZ) -> None:
+                 scene: bool = True, scene_max_hz: float = DEFAULT_MAX_HZ, sensing: bool = True) -> None:
         self.log = McapLog(path, {"swarm": keys.swarm, "started_unix_ns": str(time.time_ns())},
                            split_size=split_size, split_duration_s=split_duration_s)
         self.scene = SceneBuilder(scene_max_hz) if scene else None
@@ -232,7 +232,19 @@ class Recorder:
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
         self._thread.start()
         put = self._queue.put
-        bus.subscribe(keys.all, lambda key, payload: put((key, payload, time.time_ns())))
+        def on_message(key: str, payload: bytes) -> None:
+            put((key, payload, time.time_ns()))
+
+        if sensing:
+            bus.subscribe(keys.all, on_message)
+        else:
+            # Everything but the robots' sensing, which then never crosses to this host for the
+            # recorder (with sensing relays it is computed on the robots' hosts): `resim` and
+            # `info` need only the states and commands. Zenoh cannot subscribe to "all but", so
+            # the key space is named part by part.
+            for expr in (f"{keys.ns}/*", f"{keys.ns}/world/**", f"{keys.ns}/robot/*/cmd",
+                         f"{keys.ns}/robot/*/goal", f"{keys.ns}/alive/**", f"{keys.ns}/replay/**"):
+                bus.subscribe(expr, on_message)
         bus.declare_token(keys.alive_recorder)
 
     @property
@@ -318,6 +330,9 @@ def parse_duration(text: str) -> float:
 def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     """`--split-size` and `--split-duration` for `zenform record` (values land in args.split_size,
     args.split_duration; pass them with `record_options(args)`)."""
+    parser.add_argument("--skip-sensing", action="store_true",
+                        help="do not record the robots' sensing (with sensing relays, it would cross to this "
+                             "host only for the recorder; resim and info need only states and commands)")
     g = parser.add_argument_group("splitting (files <stem>_0.mcap, <stem>_1.mcap, ...)")
     g.add_argument("--split-size", type=parse_size, metavar="BYTES",
                    help="start the next file once this one passes BYTES (e.g. 50MB, 200kB, 1GiB)")
@@ -327,4 +342,5 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
 
 def record_options(args: argparse.Namespace) -> dict:
     """The Recorder keyword arguments the options of `add_record_arguments` gave."""
-    return {"split_size": getattr(args, "split_size", None), "split_duration_s": getattr(args, "split_duration", None)}
+    return {"split_size": getattr(args, "split_size", None), "split_duration_s": getattr(args, "split_duration", None),
+            "sensing": not getattr(args, "skip_sensing", False)}

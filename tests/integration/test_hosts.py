@@ -97,7 +97,8 @@ def test_robots_supervisor_restarts_a_killed_robot_and_stops_all_on_sigint(procs
 def test_sensing_relay_changes_nothing_but_who_computes_sensing(procs, tmp_path, swarm):
     def run(*extra: str) -> tuple[dict, dict[str, list[bytes]]]:
         out = tmp_path / ("relay" if extra else "plain")
-        res = procs.run("run", str(SCENARIOS / "disturbed.toml"), "--out", str(out), "--swarm", swarm, "--quiet",
+        # Seeded drops and delays on the sensing links: the relay must replay their streams too.
+        res = procs.run("run", str(SCENARIOS / "lossy_links.toml"), "--out", str(out), "--swarm", swarm, "--quiet",
                         "--duration", "3", "--summary-json", str(out / "s.json"), *extra)
         assert res.returncode == 0, res.stderr[-3000:]
         summary = json.loads((out / "s.json").read_text())

@@ -1,0 +1,206 @@
+"""Three hosts on one machine: Linux network namespaces on a bridge, a router on each.
+
+    host A 10.213.x.1: router A, world, recorder
+    host B 10.213.x.2: router B (connects to A), robots 0-4
+    host C 10.213.x.3: router C (connects to A), robots 5-8
+
+The bridge lives in a fourth namespace (the "switch"), so nothing touches the machine's
+own network. Host C's link is taken down and up on that switch to make a partition.
+Needs root (CAP_NET_ADMIN); skipped with the reason otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from protocol import Keys
+from tests.conftest import SCENARIOS, wait_until
+from tests.integration.mcaplog import events, read_log, summary_counts
+from tests.integration.test_hosts import log_text
+
+pytestmark = pytest.mark.integration
+
+HOSTS = ("a", "b", "c")
+ROBOTS = {"b": "0-4", "c": "5-8"}
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, text=True)
+
+
+class Net:
+    """Namespaces `<tag>-a|b|c` on a bridge in `<tag>-sw`; addresses 10.213.<n>.1-3."""
+
+    def __init__(self) -> None:
+        self.tag = "zf" + uuid.uuid4().hex[:5]
+        self.subnet = 10 + int(self.tag[2:], 16) % 200
+        self.ns = {h: f"{self.tag}-{h}" for h in HOSTS}
+        self.switch = f"{self.tag}-sw"
+        self.addr = {h: f"10.213.{self.subnet}.{i + 1}" for i, h in enumerate(HOSTS)}
+        self.made: list[str] = []
+
+    def up(self) -> None:
+        for ns in (self.switch, *self.ns.values()):
+            _ip("netns", "add", ns)
+            self.made.append(ns)
+            _ip("-n", ns, "link", "set", "lo", "up")
+        _ip("-n", self.switch, "link", "add", "br0", "type", "bridge")
+        _ip("-n", self.switch, "link", "set", "br0", "up")
+        for h, ns in self.ns.items():
+            # Created inside the switch namespace, then one end moved to the host: no interface
+            # ever appears in the machine's own namespace.
+            _ip("-n", self.switch, "link", "add", f"p-{h}", "type", "veth", "peer", "name", "eth0")
+            _ip("-n", self.switch, "link", "set", "eth0", "netns", ns)
+            _ip("-n", self.switch, "link", "set", f"p-{h}", "master", "br0", "up")
+            _ip("-n", ns, "addr", "add", f"{self.addr[h]}/24", "dev", "eth0")
+            _ip("-n", ns, "link", "set", "eth0", "up")
+
+    def link(self, host: str, up: bool) -> None:
+        _ip("-n", self.switch, "link", "set", f"p-{host}", "up" if up else "down")
+
+    def counters(self, host: str) -> tuple[int, int]:
+        """(packets, bytes) through host's switch port, both directions."""
+        out = subprocess.run(["ip", "-n", self.switch, "-j", "-s", "link", "show", f"p-{host}"],
+                             check=True, capture_output=True, text=True).stdout
+        st = json.loads(out)[0]["stats64"]
+        return st["rx"]["packets"] + st["tx"]["packets"], st["rx"]["bytes"] + st["tx"]["bytes"]
+
+    def down(self) -> None:
+        for ns in reversed(self.made):
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+@pytest.fixture(scope="module")
+def net():
+    if os.geteuid() != 0:
+        pytest.skip("network namespaces need root (CAP_NET_ADMIN)")
+    n = Net()
+    try:
+        n.up()
+    except (subprocess.CalledProcessError, FileNotFoundError) as err:
+        n.down()
+        pytest.skip(f"cannot make network namespaces here: {getattr(err, 'stderr', err)}")
+    try:
+        yield n
+    finally:
+        n.down()
+
+
+def start_swarm(procs, net: Net, tmp: Path, swarm: str, *, relay: bool = False, skip_sensing: bool = False) -> dict:
+    """Routers on every host, recorder on A, robots (and relays) on B and C; returns endpoints."""
+    ep = {h: f"tcp/{net.addr[h]}:7447" for h in HOSTS}
+    lease = ["--lease-ms", "1000"]
+    procs.start("router", "--listen", ep["a"], *lease, name="router-a", netns=net.ns["a"])
+    for h in ("b", "c"):
+        procs.start("router", "--listen", ep[h], "--connect", ep["a"], *lease, name=f"router-{h}",
+                    netns=net.ns[h])
+    procs.start("record", "--connect", ep["a"], "--swarm", swarm, *lease, "-o", str(tmp / f"{swarm}.mcap"),
+                *(["--skip-sensing"] if skip_sensing else []), name="recorder", netns=net.ns["a"])
+    for h, ids in ROBOTS.items():
+        procs.start("robots", "--ids", ids, "--connect", ep[h], "--swarm", swarm, *lease,
+                    *(["--relay", "--relay-name", f"host-{h}"] if relay else []),
+                    "--log-dir", str(tmp / f"{swarm}-{h}.logs"), name=f"robots-{h}", netns=net.ns[h])
+    return ep
+
+
+def stop_all(procs) -> None:
+    for p in reversed(procs.procs):
+        procs.stop(p)
+
+
+def run_world(procs, net: Net, tmp: Path, swarm: str, ep: dict, scenario: Path, *extra: str) -> dict:
+    out = tmp / f"{swarm}.json"
+    world = procs.start("world", str(scenario), "--connect", ep["a"], "--swarm", swarm, "--lease-ms", "1000",
+                        "--wait-recorder", "--summary-json", str(out), *extra, name="world", netns=net.ns["a"])
+    assert world.wait(240) == 0, log_text(world)
+    return json.loads(out.read_text())
+
+
+def test_three_hosts_converge_like_loopback_and_the_relay_cuts_cross_host_traffic(procs, net, tmp_path, swarm):
+    results = {}
+    # plain: the world sends each robot's sensing; relay: relays on B and C compute it from the
+    # state; relay-skip: the same with a recorder that leaves sensing out (otherwise every
+    # relayed message crosses back to host A, for the recorder alone).
+    for case in ("plain", "relay", "relay-skip"):
+        sw = f"{swarm}{case.replace('-', '')}"
+        ep = start_swarm(procs, net, tmp_path, sw, relay=case != "plain", skip_sensing=case == "relay-skip")
+        time.sleep(1.0)  # let the routers' links settle before counting what crosses them
+        before = {h: net.counters(h) for h in ("b", "c")}
+        s = run_world(procs, net, tmp_path, sw, ep, SCENARIOS / "uniform_circle.toml",
+                      *([] if case == "plain" else ["--relays", "2"]))
+        after = {h: net.counters(h) for h in ("b", "c")}
+        stop_all(procs)
+        procs.procs.clear()
+        log = read_log(tmp_path / f"{sw}.mcap")
+        per_tick = {h: tuple((after[h][i] - before[h][i]) / s["ticks"] for i in (0, 1)) for h in ("b", "c")}
+        results[case] = (s, log, per_tick, sw)
+        print(f"\n{case}: packets/tick through B {per_tick['b'][0]:.1f}, C {per_tick['c'][0]:.1f}; "
+              f"bytes/tick B {per_tick['b'][1]:.0f}, C {per_tick['c'][1]:.0f}; "
+              f"radial {s['radial_error_max_m']:.4f} m, spacing {s['spacing_error_max_rad']:.4f} rad, "
+              f"wall {s['wall_time_s']:.2f} s")
+
+    plain, plain_log, plain_tick, psw = results["plain"]
+    # Same bounds as on loopback, in order, and one file with every robot's messages.
+    assert plain["radial_error_max_m"] <= 0.07 and plain["spacing_error_max_rad"] <= 0.10, plain
+    assert plain["order_violations"] == 0 and plain["deadline_misses"] == 0, plain
+    pkeys = Keys(psw)
+    counts = summary_counts(tmp_path / f"{psw}.mcap")
+    for i in range(9):
+        assert counts[pkeys.cmd(i)] == plain["ticks"] and counts[pkeys.sense(i)] == plain["ticks"], i
+    exits = [e for e in events(plain_log, psw) if e.kind == "robot_exit"]
+    assert sorted(e.robot for e in exits) == list(range(9))
+    assert all(e.data["published"]["cmd"] == plain["ticks"] for e in exits)
+
+    for case in ("relay", "relay-skip"):
+        relayed, relay_log, _tick, rsw = results[case]
+        rkeys = Keys(rsw)
+        for key in ("radial_error_max_m", "spacing_error_max_rad", "min_pair_distance_m", "order_violations"):
+            assert relayed[key] == plain[key], (case, key)
+        for i in range(9):  # byte for byte the same sensing, hence the same commands
+            if case == "relay":
+                assert relay_log[rkeys.sense(i)] == plain_log[pkeys.sense(i)], i
+            else:
+                assert rkeys.sense(i) not in relay_log
+            assert relay_log[rkeys.cmd(i)] == plain_log[pkeys.cmd(i)], (case, i)
+    # What crosses to a robot host: a state a tick instead of a sensing message a robot. The
+    # link counts packets (Zenoh batches messages), so the drop in bytes is what is asserted.
+    skip_tick = results["relay-skip"][2]
+    for h in ("b", "c"):
+        assert skip_tick[h][1] < plain_tick[h][1], (h, plain_tick, skip_tick)
+
+
+def test_a_partitioned_host_is_lost_and_returns_and_the_formation_recovers(procs, net, tmp_path, swarm):
+    ep = start_swarm(procs, net, tmp_path, swarm)
+    # Lockstep: the world waits for host C's robots until their leases run out, then goes on
+    # with the others; the link comes back 2 s of wall time after it went.
+    out = tmp_path / "partition.json"
+    world = procs.start("world", str(SCENARIOS / "uniform_circle.toml"), "--duration", "40", "--connect", ep["a"],
+                        "--swarm", swarm, "--lease-ms", "1000", "--wait-recorder", "--progress",
+                        "--summary-json", str(out), name="world", netns=net.ns["a"])
+
+    def sim_time() -> float:
+        lines = [ln for ln in log_text(world).splitlines() if ln.startswith('{"tick"')]
+        return json.loads(lines[-1])["sim_time_s"] if lines else -1.0
+
+    assert wait_until(lambda: sim_time() >= 10.0, 120), log_text(world)
+    net.link("c", up=False)
+    time.sleep(2.0)  # the partition: host C's link is down for 2 s of wall time
+    net.link("c", up=True)
+    assert world.wait(120) == 0, log_text(world)
+    s = json.loads(out.read_text())
+    stop_all(procs)
+    evs = events(read_log(tmp_path / f"{swarm}.mcap"), swarm)
+    lost = {e.robot for e in evs if e.kind == "robot_lost"}
+    back = {e.robot for e in evs if e.kind == "robot_alive"}
+    print(f"\npartition: lost {sorted(lost)}, back {sorted(back)}; at 40 s radial {s['radial_error_max_m']:.2g} m, "
+          f"spacing {s['spacing_error_max_rad']:.2g} rad; deadline misses {s['deadline_misses']}")
+    assert lost == {5, 6, 7, 8} and back == {5, 6, 7, 8}, (lost, back)
+    assert s["radial_error_max_m"] <= 0.1 and s["spacing_error_max_rad"] <= 0.1, s
+    assert s["order_violations"] == 0, s
