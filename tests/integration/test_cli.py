@@ -99,7 +99,10 @@ def test_a_robot_that_crashes_takes_nothing_else_down(procs, tmp_path, swarm):
         return bool(victim)
 
     assert wait_until(robot_4_running, 60)
-    time.sleep(3.0)
+    # Kill it once the run is under way (the log grows): before, the world would still be
+    # waiting for it to come up, and rightly give up.
+    mcap = out / "uniform-circle.mcap"
+    assert wait_until(lambda: mcap.exists() and mcap.stat().st_size > 200_000, 120)
     os.kill(victim[0], signal.SIGKILL)
     assert run.wait(180) == 0
     summary = json.loads(summary_path.read_text())

@@ -127,7 +127,7 @@ def test_a_router_that_goes_away_and_comes_back_is_reconnected_to(procs, tmp_pat
     endpoint = f"tcp/127.0.0.1:{port}"
     common = ["--connect", endpoint, "--swarm", swarm, "--lease-ms", "1000"]
     router = procs.start("router", "--listen", endpoint, "--lease-ms", "1000", name="router")
-    robots = procs.start("robots", "--ids", "0-8", "--log-dir", str(tmp_path / "rl"), *common, name="robots")
+    robots = procs.start("robots", "--count", "9", "--join", "--log-dir", str(tmp_path / "rl"), *common, name="robots")
     world = procs.start("world", str(realtime_scenario(tmp_path, 16.0)), *common, "--progress",
                         "--summary-json", str(tmp_path / "s.json"), name="world", stdout=None)
 
