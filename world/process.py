@@ -85,6 +85,8 @@ class WorldNode:
         self._liveness_changes: list[tuple[int, bool]] = []
         self._ready: list[tuple[int, str]] = []  # (robot, incarnation) pinned since the last tick
         self._resumed: list[tuple[int, int]] = []  # (robot, tick of its first answer after a return)
+        self._answered_up_to: dict[int, int] = {}  # robot -> newest tick it answered (lockstep)
+        self._ignored: list[tuple[int, int]] = []  # (robot, tick): a first answer that was not applied
         self._grants: dict[int, int] = {}  # processes that took each slot so far
         self._granted: dict[tuple[int, str], str] = {}  # (robot, request nonce) -> incarnation
 
@@ -146,7 +148,13 @@ class WorldNode:
                         self.late_commands += 1
             elif cmd.tick < inbox.tick or rid not in inbox.waiting:
                 self.late_commands += 1  # an old tick or a duplicate: never applied
+                if cmd.tick > self._answered_up_to.get(rid, -1):
+                    # The robot's first answer for that tick, not applied (late, or for a tick the
+                    # world did not wait for it): the log must say so, or resim would apply it.
+                    self._answered_up_to[rid] = cmd.tick
+                    self._ignored.append((rid, cmd.tick))
             else:
+                self._answered_up_to[rid] = cmd.tick
                 inbox.received[rid] = cmd.u
                 inbox.waiting.discard(rid)
                 if not inbox.waiting:
@@ -504,6 +512,11 @@ class WorldNode:
             abandoned = sorted(inbox.abandoned)
             received = dict(inbox.received)
             inbox.waiting = set()
+        with self._lock:
+            ignored, self._ignored = self._ignored, []
+        if ignored:
+            self.events.emit("commands_ignored", None, f"{len(ignored)} answers came too late to be applied",
+                             commands=[[r, t] for r, t in ignored])
         if abandoned:  # their late answers are never applied: the log says so (resim relies on it)
             self.events.emit("tick_abandoned", None, f"robots {abandoned} lost while tick {k} waited for them",
                              tick=k, robots=abandoned)

@@ -40,6 +40,10 @@ def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
         robots = e.data.get("robots", [])
         if isinstance(e.data.get("tick"), int) and isinstance(robots, list):
             missed.setdefault(e.data["tick"], set()).update(r for r in robots if isinstance(r, int))
+    for e in run.events_of("commands_ignored"):  # first answers the world did not apply
+        for pair in e.data.get("commands", []):
+            if isinstance(pair, list) and len(pair) == 2 and all(isinstance(x, int) for x in pair):
+                missed.setdefault(pair[1], set()).add(pair[0])
     holders: dict[int, set[str]] = {}  # the processes the world let command each slot
     for e in run.events_of("robot_ready"):
         if e.robot is not None and isinstance(e.data.get("inc"), str):
