@@ -29,6 +29,11 @@ MAX_BYTES = {
     "world_state": 64 * 1024 * 1024,
 }
 
+# The largest magnitude of any number a sense, goal or command carries (m, m/s, rad, gains).
+# Finite is not enough: a command of 1e308 m/s overflows the world's first square to inf and
+# poisons every robot's sensing after it. Any product of a few numbers up to 1e12 is finite.
+MAX_MAGNITUDE = 1e12
+
 Vec2 = tuple[float, float]
 Vec4 = tuple[float, float, float, float]
 
@@ -72,8 +77,9 @@ def _float(kind: str, name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ProtocolError(kind, name, f"expected a number, got {type(value).__name__}")
     value = float(value)
-    if not math.isfinite(value):
-        raise ProtocolError(kind, name, "not finite")
+    if not -MAX_MAGNITUDE <= value <= MAX_MAGNITUDE:  # NaN fails this too
+        raise ProtocolError(kind, name, "not finite" if not math.isfinite(value) else
+                            f"magnitude {abs(value):.3g} exceeds {MAX_MAGNITUDE:.0e}")
     return value
 
 

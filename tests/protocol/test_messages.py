@@ -22,8 +22,9 @@ from protocol import (
     peek_time_ns,
 )
 from protocol.bus import key_matches
+from protocol.messages import MAX_MAGNITUDE
 
-finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+finite = st.floats(-MAX_MAGNITUDE, MAX_MAGNITUDE, width=64)  # what a message may carry
 vec4 = st.tuples(finite, finite, finite, finite)
 ticks = st.integers(min_value=0, max_value=2**62)
 
@@ -86,6 +87,8 @@ _DROP = object()
     (_cmd(v=True), "cmd.v"),
     (_cmd(u=[float("nan"), 0.0]), "cmd.u[0]"),
     (_cmd(u=[0.0, float("inf")]), "cmd.u[1]"),
+    (_cmd(u=[1e308, 0.0]), "cmd.u[0]: magnitude"),  # finite, but the world's next square is inf
+    (_cmd(u=[0.0, -1.0000001e12]), "cmd.u[1]: magnitude"),
     (_cmd(u=[0.0]), "cmd.u"),
     (_cmd(u=["a", 0.0]), "cmd.u[0]"),
     (_cmd(tick=-1), "cmd.tick"),
