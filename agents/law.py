@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from protocol.messages import Goal, Sense
+from protocol.messages import MAX_MAGNITUDE, Goal, Sense
 
 Vec2 = tuple[float, float]
 
@@ -22,6 +22,11 @@ WRAP_TOLERANCE_RAD = 1e-9
 # Pulls a saturated command a few ulps inside the limit, so |u| <= max holds however |u| is rounded.
 _SATURATION_SHRINK = 1.0 - 2.0**-50
 _ZERO: Vec2 = (0.0, 0.0)
+# A sense more than this far from the previous one in time (a sender's clock jumped, or one
+# sense came from far in the future) restarts the clock instead of integrating v* over the
+# gap: integrating 146 years of a rate gave a command of 1e12 m/s, and a future time stuck
+# in the state stopped every later integration. Freezes and partitions last seconds.
+MAX_SENSE_GAP_S = 60.0
 
 
 def ccw(ax: float, ay: float, bx: float, by: float) -> float:
@@ -161,7 +166,8 @@ def initial_state() -> LawState:
 
 
 def _finite(*vectors: Vec2) -> bool:
-    return all(math.isfinite(x) for v in vectors for x in v)
+    """Finite, and within what a message may carry (so the world never refuses our command)."""
+    return all(-MAX_MAGNITUDE <= x <= MAX_MAGNITUDE for v in vectors for x in v)
 
 
 def step(sense: Sense, goal: Goal, state: LawState) -> tuple[Vec2, LawState]:
@@ -190,7 +196,8 @@ def _step(sense: Sense, goal: Goal, state: LawState) -> tuple[Vec2, LawState]:
 
     first = state.t_ns is None
     dt = 0.0 if state.t_ns is None else (sense.t_ns - state.t_ns) * 1e-9
-    advance = dt > 0.0  # a repeated or out-of-order sense neither integrates nor moves time back
+    advance = 0.0 < dt <= MAX_SENSE_GAP_S  # a repeated or out-of-order sense neither integrates nor moves time back
+    resync = abs(dt) > MAX_SENSE_GAP_S
 
     if target_vel is not None:
         d = (target_vel[0], target_vel[1])
@@ -232,5 +239,5 @@ def _step(sense: Sense, goal: Goal, state: LawState) -> tuple[Vec2, LawState]:
     w = (u[0] - d[0], u[1] - d[1])
     if not _finite(u, vstar, d, w, vstar_dot):
         return state.u, state
-    t_ns = sense.t_ns if first or advance else state.t_ns
+    t_ns = sense.t_ns if first or advance or resync else state.t_ns
     return u, LawState(vstar=vstar, d=d, w=w, vstar_dot=vstar_dot, u=u, t_ns=t_ns)
