@@ -9,6 +9,9 @@ from .errors import BadInput
 
 ROOT = "zenform"
 _SWARM_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+# A robot id chunk: canonical ASCII decimal ("3", never "03", "٣" or "²", which str.isdigit
+# accepts and int() then reads as 3 or refuses), short enough for int() on any input.
+_ID_RE = re.compile(r"0|[1-9][0-9]{0,17}")
 
 
 def check_swarm(name: str) -> str:
@@ -82,9 +85,9 @@ class Keys:
         if not key.startswith(prefix):
             return None
         parts = key[len(prefix):].split("/")
-        if len(parts) == 3 and parts[0] == "robot" and parts[1].isdigit():
+        if len(parts) == 3 and parts[0] == "robot" and _ID_RE.fullmatch(parts[1]):
             return int(parts[1]), parts[2]
-        if len(parts) == 3 and parts[0] == "alive" and parts[1] == "robot" and parts[2].isdigit():
+        if len(parts) == 3 and parts[0] == "alive" and parts[1] == "robot" and _ID_RE.fullmatch(parts[2]):
             return int(parts[2]), "alive"
         return None
 
