@@ -97,6 +97,11 @@ def _ranges(ids: tuple[int, ...]) -> str:
     return ",".join(out)
 
 
+# Delays and jitters beyond a day are refused: a jitter of 1e308 ms drew an infinite delay
+# (normal(0, 1e308) overflows) and round() raised inside the world's tick loop.
+MAX_DELAY_MS = 86_400_000.0
+
+
 def parse_robot_set(value: Any, count: int) -> tuple[int, ...] | str:
     """`[0, 3]`, `"0-4"`, `"1,3,5-7"` or `"all"` -> sorted ids; a string result is the error."""
     if isinstance(value, str):
@@ -111,6 +116,8 @@ def parse_robot_set(value: Any, count: int) -> tuple[int, ...] | str:
             a, b = int(lo), int(hi) if hi else int(lo)
             if b < a:
                 return f"range {part!r} runs backwards"
+            if b >= count:  # checked before expanding: "0-99999999999" must not fill the memory
+                return f"robot {b} does not exist (robots.count = {count}: ids 0-{count - 1})"
             ids.update(range(a, b + 1))
         value = sorted(ids)
     if not isinstance(value, list) or not value:
@@ -145,8 +152,10 @@ def parse_fault(t: Any, count: int, duration_s: float) -> Fault:
         if key == "link":
             values[key] = t.string("link", "sense", ("sense", "cmd"))
         elif key in ("delay_ms",):
-            values[key] = t.number(key, ge=0.0)
-        elif key in ("jitter_ms", "std_m", "std_mps"):
+            values[key] = t.number(key, ge=0.0, le=MAX_DELAY_MS)
+        elif key == "jitter_ms":
+            values[key] = t.number(key, 0.0, ge=0.0, le=MAX_DELAY_MS)
+        elif key in ("std_m", "std_mps"):
             values[key] = t.number(key, 0.0, ge=0.0)
         elif key == "probability":
             values[key] = t.number(key, ge=0.0, le=1.0)

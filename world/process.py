@@ -39,6 +39,10 @@ class _Inbox:
     abandoned: set[int] = field(default_factory=set)  # lost while the world waited for them
 
 
+# A `zenform chaos` plan (base64 JSON in the query's parameters): a few faults take a few hundred.
+MAX_FAULT_PLAN_CHARS = 64 * 1024
+
+
 def _p99(values: list[float]) -> float | None:
     return None if not values else float(np.percentile(np.asarray(values), 99))
 
@@ -176,6 +180,9 @@ class WorldNode:
         from .faults import parse_fault
         from .scenario import ScenarioError, _Table
 
+        if len(params) > MAX_FAULT_PLAN_CHARS:  # checked before any decoding, as every payload is
+            self.events.reject(key, f"fault plan of {len(params)} characters exceeds {MAX_FAULT_PLAN_CHARS}")
+            return json.dumps({"error": f"plan longer than {MAX_FAULT_PLAN_CHARS} characters"}).encode()
         fields = dict(p.partition("=")[::2] for p in params.split(";") if p)
         now = self.events.sim_time_ns * 1e-9
         try:
@@ -191,7 +198,9 @@ class WorldNode:
                 if raw.get("end_s") is not None:
                     raw["end_s"] = now + float(raw["end_s"])
                 faults.append(parse_fault(_Table(raw, f"chaos[{i}]", "chaos"), self.n, self.sc.duration_s))
-        except (ScenarioError, ValueError, TypeError) as err:
+        except (ScenarioError, ValueError, TypeError, ArithmeticError, RecursionError) as err:
+            # ArithmeticError: float() of a huge JSON integer; RecursionError: JSON nested too deep.
+            self.events.reject(key, f"fault plan refused: {err}")
             return json.dumps({"error": str(err).replace("chaos: ", "", 1)}).encode()
         with self._lock:
             first = len(self.faults) + len(self._chaos)

@@ -505,7 +505,10 @@ def _check_number(value: Any, field: str, source: str, *, gt: float | None = Non
                   ge: float | None = None, le: float | None = None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(source, field, f"expected a number, got {_type_name(value)}")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:  # a TOML integer beyond any float
+        raise ScenarioError(source, field, f"must be finite, got an integer of {len(str(abs(value)))} digits") from None
     if not math.isfinite(x):
         raise ScenarioError(source, field, f"must be finite, got {x}")
     if gt is not None and not x > gt:
