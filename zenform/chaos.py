@@ -121,9 +121,10 @@ class ProcessActions:
             ev = Event.decode(payload)
         except ProtocolError:
             return
-        if ev.kind not in ("fault_start", "fault_end") or ev.data.get("fault") not in self.pending:
+        idx = ev.data.get("fault")
+        # A valid event may carry any JSON value here (a list is not even hashable): only ints index.
+        if ev.kind not in ("fault_start", "fault_end") or not isinstance(idx, int) or idx not in self.pending:
             return
-        idx = ev.data["fault"]
         f = self.pending[idx]
         start = ev.kind == "fault_start"
         for rid in f["robots"]:

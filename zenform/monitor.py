@@ -112,7 +112,8 @@ class SwarmView:
         else:
             n = len(state.alive)
             tpos = np.asarray(state.target[:2])
-            have_goals = len(goals) == n
+            # Not len(): goals may name robots beyond n. A state of no robot has no error to show.
+            have_goals = n > 0 and all(i in goals for i in range(n))
             if have_goals:
                 radii = np.array([goals[i].radius_m for i in range(n)])
                 gaps = np.array([goals[i].gap_next_rad for i in range(n)])

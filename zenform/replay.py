@@ -73,6 +73,14 @@ class Control:
             self._cond.notify_all()
             return {"paused": self.paused, "sent": self.sent}
 
+    def answer(self, cmd: str, payload: bytes | None) -> str:
+        """The control queryable's reply (JSON) to `?cmd=...` or a payload naming the command.
+
+        Any bytes may arrive: not UTF-8 (ZBytes.to_string would raise in Zenoh's thread) or
+        huge; only the first 64 characters can name a command."""
+        what = cmd or ("status" if payload is None else payload[:64].decode("utf-8", "replace").strip())
+        return json.dumps(self.command(what[:64] or "status"))
+
     def wait_turn(self, stop: threading.Event) -> float:
         """Block while paused (unless a step is pending); returns seconds spent paused."""
         t0 = time.perf_counter()
@@ -204,9 +212,8 @@ class Replayer:
 
     def serve_control(self, keys: Keys) -> object:
         def on_query(query) -> None:
-            what = str(query.parameters.get("cmd") or "") or (
-                query.payload.to_string().strip() if query.payload is not None else "status")
-            query.reply(query.key_expr, json.dumps(self.control.command(what or "status")))
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            query.reply(query.key_expr, self.control.answer(str(query.parameters.get("cmd") or ""), payload))
 
         return self.session.declare_queryable(f"{keys.ns}/replay/control", on_query)
 
