@@ -23,11 +23,19 @@ the next file. Each file registers again the schemas and channels it uses and
 carries the recording's metadata plus `split_index`; sequence numbers continue per
 channel across files, so no message is lost or written twice at a seam. Use
 `split_files(path)` to list a split recording in order.
+
+A flood of garbage must not fill the disk: on each key, the first
+`RECORD_UNCHECKED_PER_S` messages of every second are recorded as they came, whatever
+they are; beyond that, only messages that decode as the key's message type are (no
+valid message is ever left out). What is left out is counted per key, announced once a
+second in an `unrecorded_messages` event (source `recorder`), and the remainder is
+written into the log as such an event at close.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import functools
 import math
 import queue
@@ -38,7 +46,7 @@ import uuid
 from collections.abc import Callable
 from pathlib import Path
 
-from protocol import Keys, peek_time_ns
+from protocol import DECODERS, Event, Keys, peek_time_ns
 from protocol.bus import Bus
 from protocol.keys import message_type_of_topic
 from protocol.mcap_schemas import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, schema_for
@@ -57,6 +65,10 @@ _STOP = object()
 _MAGIC = b"\x89MCAP0\r\n"
 DEFAULT_CHUNK_SIZE = 512 * 1024
 MIN_SPLIT_SIZE = 1000
+# Per key and second, what is recorded unchecked; beyond it only valid messages are (see above).
+# A real key carries at most one message a tick (100/s in the shipped scenarios); events
+# carry more, but they are all valid.
+RECORD_UNCHECKED_PER_S = 100
 
 
 def split_path(path: str | Path, index: int) -> Path:
@@ -229,6 +241,13 @@ class Recorder:
         self._flush_interval_s = flush_interval_s
         self.flushes = 0
         self.error: BaseException | None = None
+        self.keys = keys
+        self._events_pub = bus.publisher(keys.events)
+        self._window: dict[str, tuple[int, int]] = {}  # key -> (second, messages seen in it)
+        self.unrecorded: collections.Counter[str] = collections.Counter()  # per key, whole recording
+        self._unannounced: collections.Counter[str] = collections.Counter()
+        self._announce_due = 0.0
+        self._own_events: set[bytes] = set()
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
         self._thread.start()
         put = self._queue.put
@@ -245,7 +264,56 @@ class Recorder:
         paths = self.log.paths
         return str(paths[0]) if len(paths) == 1 else f"{len(paths)} files {paths[0]} ... {paths[-1].name}"
 
+    def _admit(self, key: str, payload: bytes, log_time_ns: int) -> bool:
+        """Record this message? Yes within the key's unchecked budget, else only if it is valid."""
+        second = log_time_ns // 1_000_000_000
+        window = self._window.get(key)
+        seen = 1 if window is None or window[0] != second else window[1] + 1
+        self._window[key] = (second, seen)
+        if seen <= RECORD_UNCHECKED_PER_S:
+            return True
+        kind = message_type_of_topic(key)
+        if kind is not None:
+            try:
+                DECODERS[kind](payload)
+                return True
+            except Exception:  # ProtocolError, and whatever else: the recording must go on
+                pass
+        self.unrecorded[key] += 1
+        self._unannounced[key] += 1
+        return False
+
+    def _unrecorded_event(self) -> bytes:
+        counts, self._unannounced = self._unannounced, collections.Counter()
+        total = sum(counts.values())
+        top = dict(counts.most_common(10))
+        return Event(time.time_ns(), "unrecorded_messages", "recorder", None,
+                     f"{total} invalid messages beyond {RECORD_UNCHECKED_PER_S}/s per key not recorded "
+                     f"on {len(counts)} keys", {"count": total, "keys": top}).encode()
+
+    def _announce(self) -> None:
+        now = time.monotonic()
+        if self._unannounced and now >= self._announce_due:
+            self._announce_due = now + 1.0
+            event = self._unrecorded_event()
+            # Into the log directly (exact, even if the bus closes now), and on the bus for the
+            # world and monitors; the copy that comes back from the bus is not recorded again.
+            self.log.write(self.keys.events, event, time.time_ns())
+            self._own_events.add(event)
+            try:
+                self._events_pub.put(event)
+            except Exception:
+                pass
+
     def _write(self, key: str, payload: bytes, log_time_ns: int) -> None:
+        if key == self.keys.events and payload in self._own_events:
+            self._own_events.discard(payload)
+            return
+        admitted = self._admit(key, payload, log_time_ns)
+        if self._unannounced:
+            self._announce()
+        if not admitted:
+            return
         self.log.write(key, payload, log_time_ns)
         if self.scene is not None:
             scene = self.scene.observe(key, payload, log_time_ns)
@@ -279,6 +347,8 @@ class Recorder:
         """Stop after everything already received is written; returns counts per topic."""
         self._queue.put(_STOP)
         self._thread.join()
+        if self._unannounced and self.error is None:  # the bus is closed by now: into the log directly
+            self.log.write(self.keys.events, self._unrecorded_event(), time.time_ns())
         self.log.close()
         return dict(self.log.counts)
 
