@@ -59,6 +59,26 @@ class ZenohBus:
         self._keep.append(sub)
         return sub
 
+    def subscribe_latest(self, key_expr: str, callback: Callback, capacity: int) -> object:
+        """Like `subscribe`, but samples wait for the callback in a ring of `capacity` inside Zenoh
+        (Rust, no GIL), taken by a thread of their own. When they arrive faster than the callback
+        takes them (a flood of garbage), the oldest are dropped there, unseen: what the callback
+        gets is never more than `capacity` messages old, and the link never backs up into a
+        queue of seconds that real messages would wait behind."""
+        sub = self.session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity))
+
+        def take() -> None:
+            while True:
+                try:
+                    sample = sub.recv()
+                except Exception:  # undeclared: the session is closing
+                    return
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        threading.Thread(target=take, name=f"ring {key_expr}", daemon=True).start()
+        self._keep.append(sub)
+        return sub
+
     def declare_token(self, key: str) -> object:
         token = self.session.liveliness().declare_token(key)
         self._keep.append(token)
@@ -161,6 +181,9 @@ class MemoryBus:
     def subscribe(self, key_expr: str, callback: Callback) -> object:
         self.subs.append((key_expr, callback))
         return callback
+
+    def subscribe_latest(self, key_expr: str, callback: Callback, capacity: int) -> object:
+        return self.subscribe(key_expr, callback)  # synchronous: nothing ever waits
 
     def declare_token(self, key: str) -> object:
         self.tokens.add(key)

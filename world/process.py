@@ -41,6 +41,7 @@ class _Inbox:
 
 # A `zenform chaos` plan (base64 JSON in the query's parameters): a few faults take a few hundred.
 MAX_FAULT_PLAN_CHARS = 64 * 1024
+CMD_RING_MIN = 256  # commands waiting for the world's callback, at least (see WorldNode.__init__)
 
 
 def _p99(values: list[float]) -> float | None:
@@ -91,7 +92,14 @@ class WorldNode:
         self._sense_pub = [bus.publisher(keys.sense(i)) for i in range(n)]
         self._goal_pub = [bus.publisher(keys.goal(i)) for i in range(n)]
         self._state_pub = bus.publisher(keys.world_state)
-        bus.subscribe(keys.all_cmds, self._on_cmd)
+        # Commands through a ring (see ZenohBus.subscribe_latest): a flood of garbage on a cmd key is
+        # shed inside Zenoh instead of queueing the real commands behind it for seconds. A tick has
+        # at most one command per robot outstanding (a few with duplicates): the ring holds four.
+        subscribe_latest = getattr(bus, "subscribe_latest", None)
+        if subscribe_latest is not None:
+            subscribe_latest(keys.all_cmds, self._on_cmd, max(CMD_RING_MIN, 4 * n))
+        else:
+            bus.subscribe(keys.all_cmds, self._on_cmd)
         bus.subscribe(keys.events, self._on_event)
         bus.serve(keys.all_goals, self._on_goal_query)
         bus.serve(f"{keys.ns}/world/faults", self._on_fault_query)
