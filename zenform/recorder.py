@@ -66,9 +66,9 @@ _MAGIC = b"\x89MCAP0\r\n"
 DEFAULT_CHUNK_SIZE = 512 * 1024
 MIN_SPLIT_SIZE = 1000
 # Per key and second, what is recorded unchecked; beyond it only valid messages are (see above).
-# A real key carries at most one message a tick (100/s in the shipped scenarios); events
-# carry more, but they are all valid.
-RECORD_UNCHECKED_PER_S = 100
+# A real key carries one message a tick: a lockstep run of the shipped scenarios ticks at a few
+# hundred a second, so normal traffic is never decoded here (the writer keeps up as before).
+RECORD_UNCHECKED_PER_S = 1000
 
 
 def split_path(path: str | Path, index: int) -> Path:
@@ -288,7 +288,7 @@ class Recorder:
         total = sum(counts.values())
         top = dict(counts.most_common(10))
         return Event(time.time_ns(), "unrecorded_messages", "recorder", None,
-                     f"{total} invalid messages beyond {RECORD_UNCHECKED_PER_S}/s per key not recorded "
+                     f"{total} invalid messages beyond {RECORD_UNCHECKED_PER_S}/s on a key not recorded "
                      f"on {len(counts)} keys", {"count": total, "keys": top}).encode()
 
     def _announce(self) -> None:
