@@ -56,8 +56,8 @@ def zenoh_config(
         check_endpoint(ep)
     try:
         cfg = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
-    except Exception as exc:
-        raise ZenformError(f"zenoh config {config_file}: {_first_line(exc)}") from None
+    except Exception as exc:  # missing, unreadable or not JSON5: a bad argument (exit code 2)
+        raise BadInput(f"zenoh config {config_file}: {_first_line(exc)}") from None
 
     def put(key: str, value: object) -> None:
         try:

@@ -24,7 +24,12 @@ class _Parser(argparse.ArgumentParser):
     """argparse that reports a wrong argument in one line instead of usage + line."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        self.exit(2, f"{self.prog}: error: {_one_line(message)}\n")
+
+
+def _one_line(text: str) -> str:
+    """An argument may hold a newline (a quoted one in the shell): the error stays one line."""
+    return text.replace("\r", "\\r").replace("\n", "\\n")
 
 
 def _zenoh_args(p: argparse.ArgumentParser, *, listen: bool = False) -> None:
@@ -36,7 +41,7 @@ def _zenoh_args(p: argparse.ArgumentParser, *, listen: bool = False) -> None:
                        help="endpoint to listen on (repeatable)")
     g.add_argument("--swarm", default="default", help="swarm name: keys live under zenform/<swarm> (default: default)")
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file applied first")
-    g.add_argument("--lease-ms", type=int, metavar="MS", help="Zenoh lease (loss detection of frozen peers)")
+    g.add_argument("--lease-ms", type=_lease_ms, metavar="MS", help="Zenoh lease (loss detection of frozen peers)")
 
 
 def _positive_int(text: str) -> int:
@@ -46,6 +51,14 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
     if value < 0:
         raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text}")
+    return value
+
+
+def _lease_ms(text: str) -> int:
+    # Zenoh takes any integer here, and a session with a lease of -5 or 0 ms never comes up.
+    value = _positive_int(text)
+    if not 1 <= value <= 3_600_000:
+        raise argparse.ArgumentTypeError(f"expected a lease of 1 to 3600000 ms, got {text}")
     return value
 
 
@@ -397,7 +410,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except ZenformError as err:
-        print(f"zenform: error: {err}", file=sys.stderr, flush=True)
+        print(f"zenform: error: {_one_line(str(err))}", file=sys.stderr, flush=True)
         return err.exit_code
     except KeyboardInterrupt:
         return 130

@@ -252,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
     for warning in delay_margin_warnings(scenario.faults, scenario.control.k_r, scenario.control.k_theta):
         print(f"zenform: warning: {warning}", file=sys.stderr)
     keys = Keys(args.swarm)
-    if args.listen:
+    if args.listen is not None:  # not `if args.listen`: --listen "" ran on a free port instead of refusing
         endpoint = check_endpoint(args.listen)
         m = re.match(r"tcp/(127\.0\.0\.1|localhost):(\d+)$", endpoint)
         if not m:
