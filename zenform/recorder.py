@@ -27,7 +27,8 @@ channel across files, so no message is lost or written twice at a seam. Use
 A flood of garbage must not fill the disk: on each key, the first
 `RECORD_UNCHECKED_PER_S` messages of every second are recorded as they came, whatever
 they are; beyond that, only messages that decode as the key's message type are (no
-valid message is ever left out). What is left out is counted per key, announced once a
+valid message is ever left out). The same holds for keys never seen before beyond
+`RECORD_NEW_KEYS_PER_S` of them a second (a flood on random keys). What is left out is counted per key, announced once a
 second in an `unrecorded_messages` event (source `recorder`), and the remainder is
 written into the log as such an event at close.
 """
@@ -69,6 +70,7 @@ MIN_SPLIT_SIZE = 1000
 # A real key carries one message a tick: a lockstep run of the shipped scenarios ticks at a few
 # hundred a second, so normal traffic is never decoded here (the writer keeps up as before).
 RECORD_UNCHECKED_PER_S = 1000
+RECORD_NEW_KEYS_PER_S = 100  # keys seen for the first time, a second (each costs a channel)
 
 
 def split_path(path: str | Path, index: int) -> Path:
@@ -244,6 +246,7 @@ class Recorder:
         self.keys = keys
         self._events_pub = bus.publisher(keys.events)
         self._window: dict[str, tuple[int, int]] = {}  # key -> (second, messages seen in it)
+        self._new_keys = [0, 0]  # second, keys first seen in it
         self.unrecorded: collections.Counter[str] = collections.Counter()  # per key, whole recording
         self._unannounced: collections.Counter[str] = collections.Counter()
         self._announce_due = 0.0
@@ -265,23 +268,42 @@ class Recorder:
         return str(paths[0]) if len(paths) == 1 else f"{len(paths)} files {paths[0]} ... {paths[-1].name}"
 
     def _admit(self, key: str, payload: bytes, log_time_ns: int) -> bool:
-        """Record this message? Yes within the key's unchecked budget, else only if it is valid."""
+        """Record this message? Yes within the key's unchecked budget, else only if it is valid.
+
+        A key never seen costs a channel in the file: beyond RECORD_NEW_KEYS_PER_S new keys a
+        second (a flood on random keys), a message on a new key is recorded only if valid."""
         second = log_time_ns // 1_000_000_000
         window = self._window.get(key)
-        seen = 1 if window is None or window[0] != second else window[1] + 1
-        self._window[key] = (second, seen)
-        if seen <= RECORD_UNCHECKED_PER_S:
+        if window is None:
+            if self._new_keys[0] != second:
+                self._new_keys = [second, 0]
+            if self._new_keys[1] >= RECORD_NEW_KEYS_PER_S and not self._valid(key, payload):
+                self._left_out("(new keys beyond the budget)")  # not per key: they are unbounded
+                return False
+            self._new_keys[1] += 1
+            self._window[key] = (second, 1)
             return True
+        seen = 1 if window[0] != second else window[1] + 1
+        self._window[key] = (second, seen)
+        if seen <= RECORD_UNCHECKED_PER_S or self._valid(key, payload):
+            return True
+        self._left_out(key)
+        return False
+
+    @staticmethod
+    def _valid(key: str, payload: bytes) -> bool:
         kind = message_type_of_topic(key)
-        if kind is not None:
-            try:
-                DECODERS[kind](payload)
-                return True
-            except Exception:  # ProtocolError, and whatever else: the recording must go on
-                pass
+        if kind is None:
+            return False
+        try:
+            DECODERS[kind](payload)
+            return True
+        except Exception:  # ProtocolError, and whatever else: the recording must go on
+            return False
+
+    def _left_out(self, key: str) -> None:
         self.unrecorded[key] += 1
         self._unannounced[key] += 1
-        return False
 
     def _unrecorded_event(self) -> bytes:
         counts, self._unannounced = self._unannounced, collections.Counter()

@@ -88,3 +88,24 @@ def test_recorder_flood_on_one_key_is_capped_and_counted():
         told = [e for e in events if e.kind == "unrecorded_messages"]
         assert told and sum(e.data["count"] for e in told) == recorder.unrecorded[key]
         assert all(e.source == "recorder" for e in told)
+
+
+def test_recorder_flood_on_random_keys_is_capped_and_counted():
+    from zenform.recorder import RECORD_NEW_KEYS_PER_S
+
+    CASES["recorder receive path (random-key flood)"] += 5_000
+    with tempfile.TemporaryDirectory() as tmp:
+        bus = MemoryBus()
+        path = Path(tmp) / "keys.mcap"
+        recorder = Recorder(bus, KEYS, path, scene=False)
+        for i in range(5_000):
+            bus.put(f"{KEYS.ns}/junk/{i}", b"garbage")
+        good = Cmd(1, 1, (1.0, 2.0), "3.0").encode()
+        bus.put(f"{KEYS.ns}/robot/77/cmd", good)  # a valid message on a new key: always recorded
+        recorder.close()
+        messages = list(read_messages(path))
+        junk = Counter(m.log_time_ns // 1_000_000_000 for m in messages if "/junk/" in m.topic)
+        assert all(n <= RECORD_NEW_KEYS_PER_S for n in junk.values())
+        assert sum(junk.values()) + sum(recorder.unrecorded.values()) == 5_000
+        assert len(recorder.unrecorded) == 1  # counted under one name, not one entry per key
+        assert [m.data for m in messages if m.topic.endswith("/robot/77/cmd")] == [good]
