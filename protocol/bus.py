@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import re
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -73,7 +74,11 @@ class ZenohBus:
                     sample = sub.recv()
                 except Exception:  # undeclared: the session is closing
                     return
-                callback(str(sample.key_expr), sample.payload.to_bytes())
+                try:
+                    callback(str(sample.key_expr), sample.payload.to_bytes())
+                except Exception as exc:  # as Zenoh does for a callback: report it, keep receiving
+                    print(f"zenform: error in the callback of {key_expr}: {type(exc).__name__}: {exc}",
+                          file=sys.stderr, flush=True)
 
         threading.Thread(target=take, name=f"ring {key_expr}", daemon=True).start()
         self._keep.append(sub)
