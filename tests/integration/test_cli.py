@@ -99,7 +99,10 @@ def test_a_robot_that_crashes_takes_nothing_else_down(procs, tmp_path, swarm):
         return bool(victim)
 
     assert wait_until(robot_4_running, 60)
-    time.sleep(3.0)
+    # Mid-run, not during start-up: under load 3 s after the process appeared was sometimes before
+    # the world started, and a robot lost then never comes up (the world gives up after 60 s).
+    log = out / "uniform-circle.mcap"
+    assert wait_until(lambda: log.exists() and log.stat().st_size > 100_000, 90), "the run never got going"
     os.kill(victim[0], signal.SIGKILL)
     assert run.wait(180) == 0
     summary = json.loads(summary_path.read_text())
