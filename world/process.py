@@ -92,11 +92,12 @@ class WorldNode:
         self._sense_pub = [bus.publisher(keys.sense(i)) for i in range(n)]
         self._goal_pub = [bus.publisher(keys.goal(i)) for i in range(n)]
         self._state_pub = bus.publisher(keys.world_state)
-        # Commands through a ring (see ZenohBus.subscribe_latest): a flood of garbage on a cmd key is
-        # shed inside Zenoh instead of queueing the real commands behind it for seconds. A tick has
-        # at most one command per robot outstanding (a few with duplicates): the ring holds four.
+        # Realtime: commands through a ring (see ZenohBus.subscribe_latest), so a flood of garbage on a
+        # cmd key is shed inside Zenoh instead of queueing the real commands behind it for seconds
+        # (stale commands are what breaks a realtime swarm). Lockstep examines every message: it
+        # waits for its commands anyway, and its counts and its log stay exact.
         subscribe_latest = getattr(bus, "subscribe_latest", None)
-        if subscribe_latest is not None:
+        if subscribe_latest is not None and scenario.mode == "realtime":
             subscribe_latest(keys.all_cmds, self._on_cmd, max(CMD_RING_MIN, 4 * n))
         else:
             bus.subscribe(keys.all_cmds, self._on_cmd)
