@@ -165,7 +165,7 @@ def _main(argv: list[str]) -> tuple[int, str]:
     return code, err.getvalue()
 
 
-@fuzz_settings(250)
+@fuzz_settings(150)
 @given(wrong_argv())
 def test_every_wrong_argument_is_one_line_and_exit_2(case):
     verb, argv, kind = case

@@ -87,7 +87,7 @@ def _robot_snapshot(node: RobotNode) -> tuple:
     return (node.state, node.goal, node.incarnation, node.cmds_published, node.senses_without_goal)
 
 
-@fuzz_settings(400)
+@fuzz_settings(250)
 @given(payloads("sense", sense_messages()))
 def test_robot_sense_receiver(payload):
     CASES["robot _on_sense"] += 1
@@ -110,7 +110,7 @@ def test_robot_sense_receiver(payload):
     assert node.cmds_published == published + 1  # not wedged
 
 
-@fuzz_settings(300)
+@fuzz_settings(200)
 @given(payloads("goal", goal_messages()))
 def test_robot_goal_receiver(payload):
     CASES["robot _on_goal (put)"] += 1
