@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from protocol.messages import Goal, Sense
+from protocol.messages import MAX_MAGNITUDE, Goal, Sense
 
 Vec2 = tuple[float, float]
 
@@ -22,6 +22,13 @@ WRAP_TOLERANCE_RAD = 1e-9
 # Pulls a saturated command a few ulps inside the limit, so |u| <= max holds however |u| is rounded.
 _SATURATION_SHRINK = 1.0 - 2.0**-50
 _ZERO: Vec2 = (0.0, 0.0)
+# A sense more than MAX_GAP_S after the previous one (a partition, a lost router, a freeze) or
+# more than MAX_SENSE_GAP_S before it (a sender's clock jumped back, or the previous sense came
+# from far in the future) restarts the law instead of integrating v* across the gap: after a
+# router outage one Euler step over 57 s sent the formation to 1e58 m, and a sense 146 years
+# ahead gave 1e12 m/s and then stuck the clock in the future.
+MAX_GAP_S = 1.0
+MAX_SENSE_GAP_S = 60.0
 
 
 def ccw(ax: float, ay: float, bx: float, by: float) -> float:
@@ -155,16 +162,14 @@ class LawState:
     t_ns: int | None = None
 
 
-MAX_GAP_S = 1.0  # a longer gap between two senses restarts the law (see _step)
-
-
 def initial_state() -> LawState:
     """The state before the first sense: the first step initialises v* from it."""
     return LawState()
 
 
 def _finite(*vectors: Vec2) -> bool:
-    return all(math.isfinite(x) for v in vectors for x in v)
+    """Finite, and within what a message may carry (so the world never refuses our command)."""
+    return all(-MAX_MAGNITUDE <= x <= MAX_MAGNITUDE for v in vectors for x in v)
 
 
 def step(sense: Sense, goal: Goal, state: LawState) -> tuple[Vec2, LawState]:
@@ -192,9 +197,10 @@ def _step(sense: Sense, goal: Goal, state: LawState) -> tuple[Vec2, LawState]:
     target_vel = sense.target_vel if mode == "known" and sense.target_vel is not None else None
 
     dt = 0.0 if state.t_ns is None else (sense.t_ns - state.t_ns) * 1e-9
-    # Back after a long silence (a partition, a lost router, a freeze): one Euler step across
-    # the gap would be unstable, so the law starts again from what it measures now.
-    first = state.t_ns is None or dt > MAX_GAP_S
+    # Back after a long silence (a partition, a lost router, a freeze), or a sense from far in
+    # the past or future: one Euler step across the gap would be unstable (or wedge the clock),
+    # so the law starts again from what it measures now.
+    first = state.t_ns is None or dt > MAX_GAP_S or dt < -MAX_SENSE_GAP_S
     if first:
         state, dt = LawState(), 0.0
     advance = dt > 0.0  # a repeated or out-of-order sense neither integrates nor moves time back

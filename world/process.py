@@ -39,6 +39,11 @@ class _Inbox:
     abandoned: set[int] = field(default_factory=set)  # lost while the world waited for them
 
 
+# A `zenform chaos` plan (base64 JSON in the query's parameters): a few faults take a few hundred.
+MAX_FAULT_PLAN_CHARS = 64 * 1024
+CMD_RING_MIN = 256  # commands waiting for the world's callback, at least (see WorldNode.__init__)
+
+
 def _p99(values: list[float]) -> float | None:
     return None if not values else float(np.percentile(np.asarray(values), 99))
 
@@ -99,7 +104,15 @@ class WorldNode:
         self._sense_pub = [bus.publisher(keys.sense(i)) for i in range(n)]
         self._goal_pub = [bus.publisher(keys.goal(i)) for i in range(n)]
         self._state_pub = bus.publisher(keys.world_state)
-        bus.subscribe(keys.all_cmds, self._on_cmd)
+        # Realtime: commands through a ring (see ZenohBus.subscribe_latest), so a flood of garbage on a
+        # cmd key is shed inside Zenoh instead of queueing the real commands behind it for seconds
+        # (stale commands are what breaks a realtime swarm). Lockstep examines every message: it
+        # waits for its commands anyway, and its counts and its log stay exact.
+        subscribe_latest = getattr(bus, "subscribe_latest", None)
+        if subscribe_latest is not None and scenario.mode == "realtime":
+            subscribe_latest(keys.all_cmds, self._on_cmd, max(CMD_RING_MIN, 4 * n))
+        else:
+            bus.subscribe(keys.all_cmds, self._on_cmd)
         bus.subscribe(keys.events, self._on_event)
         bus.serve(keys.all_goals, self._on_goal_query)
         bus.serve(f"{keys.ns}/world/faults", self._on_fault_query)
@@ -222,6 +235,9 @@ class WorldNode:
         from .faults import parse_fault
         from .scenario import ScenarioError, _Table
 
+        if len(params) > MAX_FAULT_PLAN_CHARS:  # checked before any decoding, as every payload is
+            self.events.reject(key, f"fault plan of {len(params)} characters exceeds {MAX_FAULT_PLAN_CHARS}")
+            return json.dumps({"error": f"plan longer than {MAX_FAULT_PLAN_CHARS} characters"}).encode()
         fields = dict(p.partition("=")[::2] for p in params.split(";") if p)
         now = self.events.sim_time_ns * 1e-9
         try:
@@ -237,7 +253,9 @@ class WorldNode:
                 if raw.get("end_s") is not None:
                     raw["end_s"] = now + float(raw["end_s"])
                 faults.append(parse_fault(_Table(raw, f"chaos[{i}]", "chaos"), self.n, self.sc.duration_s))
-        except (ScenarioError, ValueError, TypeError) as err:
+        except (ScenarioError, ValueError, TypeError, ArithmeticError, RecursionError) as err:
+            # ArithmeticError: float() of a huge JSON integer; RecursionError: JSON nested too deep.
+            self.events.reject(key, f"fault plan refused: {err}")
             return json.dumps({"error": str(err).replace("chaos: ", "", 1)}).encode()
         from .faults import LINK_KINDS, SENSOR_KINDS
 

@@ -23,11 +23,20 @@ the next file. Each file registers again the schemas and channels it uses and
 carries the recording's metadata plus `split_index`; sequence numbers continue per
 channel across files, so no message is lost or written twice at a seam. Use
 `split_files(path)` to list a split recording in order.
+
+A flood of garbage must not fill the disk: on each key, the first
+`RECORD_UNCHECKED_PER_S` messages of every second are recorded as they came, whatever
+they are; beyond that, only messages that decode as the key's message type are (no
+valid message is ever left out). The same holds for keys never seen before beyond
+`RECORD_NEW_KEYS_PER_S` of them a second (a flood on random keys). What is left out is counted per key, announced once a
+second in an `unrecorded_messages` event (source `recorder`), and the remainder is
+written into the log as such an event at close.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import functools
 import math
 import queue
@@ -38,7 +47,7 @@ import uuid
 from collections.abc import Callable
 from pathlib import Path
 
-from protocol import Keys, peek_time_ns
+from protocol import DECODERS, Event, Keys, peek_time_ns
 from protocol.bus import Bus
 from protocol.keys import message_type_of_topic
 from protocol.mcap_schemas import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, schema_for
@@ -57,6 +66,11 @@ _STOP = object()
 _MAGIC = b"\x89MCAP0\r\n"
 DEFAULT_CHUNK_SIZE = 512 * 1024
 MIN_SPLIT_SIZE = 1000
+# Per key and second, what is recorded unchecked; beyond it only valid messages are (see above).
+# A real key carries one message a tick: a lockstep run of the shipped scenarios ticks at a few
+# hundred a second, so normal traffic is never decoded here (the writer keeps up as before).
+RECORD_UNCHECKED_PER_S = 1000
+RECORD_NEW_KEYS_PER_S = 100  # keys seen for the first time, a second (each costs a channel)
 
 
 def split_path(path: str | Path, index: int) -> Path:
@@ -229,6 +243,14 @@ class Recorder:
         self._flush_interval_s = flush_interval_s
         self.flushes = 0
         self.error: BaseException | None = None
+        self.keys = keys
+        self._events_pub = bus.publisher(keys.events)
+        self._window: dict[str, tuple[int, int]] = {}  # key -> (second, messages seen in it)
+        self._new_keys = [0, 0]  # second, keys first seen in it
+        self.unrecorded: collections.Counter[str] = collections.Counter()  # per key, whole recording
+        self._unannounced: collections.Counter[str] = collections.Counter()
+        self._announce_due = 0.0
+        self._own_events: set[bytes] = set()
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
         self._thread.start()
         put = self._queue.put
@@ -257,7 +279,75 @@ class Recorder:
         paths = self.log.paths
         return str(paths[0]) if len(paths) == 1 else f"{len(paths)} files {paths[0]} ... {paths[-1].name}"
 
+    def _admit(self, key: str, payload: bytes, log_time_ns: int) -> bool:
+        """Record this message? Yes within the key's unchecked budget, else only if it is valid.
+
+        A key never seen costs a channel in the file: beyond RECORD_NEW_KEYS_PER_S new keys a
+        second (a flood on random keys), a message on a new key is recorded only if valid."""
+        second = log_time_ns // 1_000_000_000
+        window = self._window.get(key)
+        if window is None:
+            if self._new_keys[0] != second:
+                self._new_keys = [second, 0]
+            if self._new_keys[1] >= RECORD_NEW_KEYS_PER_S and not self._valid(key, payload):
+                self._left_out("(new keys beyond the budget)")  # not per key: they are unbounded
+                return False
+            self._new_keys[1] += 1
+            self._window[key] = (second, 1)
+            return True
+        seen = 1 if window[0] != second else window[1] + 1
+        self._window[key] = (second, seen)
+        if seen <= RECORD_UNCHECKED_PER_S or self._valid(key, payload):
+            return True
+        self._left_out(key)
+        return False
+
+    @staticmethod
+    def _valid(key: str, payload: bytes) -> bool:
+        kind = message_type_of_topic(key)
+        if kind is None:
+            return False
+        try:
+            DECODERS[kind](payload)
+            return True
+        except Exception:  # ProtocolError, and whatever else: the recording must go on
+            return False
+
+    def _left_out(self, key: str) -> None:
+        self.unrecorded[key] += 1
+        self._unannounced[key] += 1
+
+    def _unrecorded_event(self) -> bytes:
+        counts, self._unannounced = self._unannounced, collections.Counter()
+        total = sum(counts.values())
+        top = dict(counts.most_common(10))
+        return Event(time.time_ns(), "unrecorded_messages", "recorder", None,
+                     f"{total} invalid messages beyond {RECORD_UNCHECKED_PER_S}/s on a key not recorded "
+                     f"on {len(counts)} keys", {"count": total, "keys": top}).encode()
+
+    def _announce(self) -> None:
+        now = time.monotonic()
+        if self._unannounced and now >= self._announce_due:
+            self._announce_due = now + 1.0
+            event = self._unrecorded_event()
+            # Into the log directly (exact, even if the bus closes now), and on the bus for the
+            # world and monitors; the copy that comes back from the bus is not recorded again.
+            self.log.write(self.keys.events, event, time.time_ns())
+            self._own_events.add(event)
+            try:
+                self._events_pub.put(event)
+            except Exception:
+                pass
+
     def _write(self, key: str, payload: bytes, log_time_ns: int) -> None:
+        if key == self.keys.events and payload in self._own_events:
+            self._own_events.discard(payload)
+            return
+        admitted = self._admit(key, payload, log_time_ns)
+        if self._unannounced:
+            self._announce()
+        if not admitted:
+            return
         self.log.write(key, payload, log_time_ns)
         if self.scene is not None:
             scene = self.scene.observe(key, payload, log_time_ns)
@@ -291,6 +381,8 @@ class Recorder:
         """Stop after everything already received is written; returns counts per topic."""
         self._queue.put(_STOP)
         self._thread.join()
+        if self._unannounced and self.error is None:  # the bus is closed by now: into the log directly
+            self.log.write(self.keys.events, self._unrecorded_event(), time.time_ns())
         self.log.close()
         return dict(self.log.counts)
 
