@@ -565,3 +565,52 @@ def test_event_log_flood_is_bounded(monkeypatch):
     assert sum(e.data["count"] for e in events) == 10_000
 
 
+
+
+# --- the world's slot queryable (--join) and the sensing relay ------------------------------------
+
+@fuzz_settings(300)
+@given(PARAMS)
+def test_world_slot_queryable(params):
+    CASES["world _on_slot_query"] += 1
+    bus, w = _world()
+    for i in (2, 5):
+        bus.drop_token(KEYS.alive_robot(i))  # two free slots
+    before = (dict(w._slot_of_nonce), w.alive.tolist())
+    answer = json.loads(w._on_slot_query(KEYS.slots, params))
+    nonce = dict(p.partition("=")[::2] for p in params.split(";") if p).get("nonce", "")
+    if 8 <= len(nonce) <= 64 and nonce.isalnum():
+        assert answer == {"slot": 2, "robots": N} and w._slot_of_nonce[nonce][0] == 2
+        assert json.loads(w._on_slot_query(KEYS.slots, params)) == answer  # the same asker, the same slot
+        assert json.loads(w._on_slot_query(KEYS.slots, "nonce=another1"))["slot"] == 5
+        assert json.loads(w._on_slot_query(KEYS.slots, "nonce=someone9")) == {"error": f"all {N} slots are taken"}
+    else:
+        assert set(answer) == {"error"} and (dict(w._slot_of_nonce), w.alive.tolist()) == before
+        assert json.loads(w._on_slot_query(KEYS.slots, "nonce=someone9"))["slot"] == 2  # never wedged
+
+
+@fuzz_settings(200)
+@given(payloads("world_state", world_states()))
+def test_relay_state_receiver(payload):
+    from world.relay import Relay
+
+    CASES["relay _on_state"] += 1
+    bus = MemoryBus()
+    relay = Relay(bus, KEYS, [0, 1], "fuzz")
+    bus.serve(KEYS.world_scenario, lambda key, params: json.dumps(SCENARIO.to_dict()).encode())
+    assert relay.fetch_scenario()
+    relay.start()
+    mark = len(bus.log)
+    bus.put(KEYS.world_state, payload)
+    published = [(k, p) for k, p in _new_entries(bus, mark) if k.endswith("/sense")]
+    if is_bad("world_state", payload) or WorldState.decode(payload).pos.shape[0] != N:
+        assert not published and relay.events.rejected == 1
+    else:
+        for key, p in published:  # whatever it relays is a sensing message the robot will take
+            assert key in (KEYS.sense(0), KEYS.sense(1))
+            _finite_message(Sense.decode(p))
+    # A good state after it is relayed.
+    good = WorldState(0, 0, relay.sim.pos, np.zeros((N, 2)), np.ones(N, bool), (0.0, 0.0, 0.0, 0.0))
+    mark = len(bus.log)
+    bus.put(KEYS.world_state, good.encode())
+    assert {k for k, _ in _new_entries(bus, mark) if k.endswith("/sense")} == {KEYS.sense(0), KEYS.sense(1)}
