@@ -68,6 +68,12 @@ class WorldNode:
         self.published = {"sense": 0, "goal": 0, "world_state": 0, "event": 0}
         self.command_ages_ms: list[float] = []
         self.tick_jitter_ms: list[float] = []
+        # Timing for `zenform bench`: a few floats a tick, no effect on what is published.
+        self.cmd_latency_ms: list[float] = []  # sense put -> its cmd received, per command for the tick in progress
+        self._sense_sent_at = [0.0] * n
+        self._tick_started: list[float] = []
+        self.ready_unix = 0.0
+        self.loop_s = 0.0
         self._lock = threading.Condition()
         self._inbox = _Inbox()
         self._latest_cmd: dict[int, tuple[int, tuple[float, float], float]] = {}  # rid -> tick, u, received
@@ -132,9 +138,12 @@ class WorldNode:
                     self._latest_cmd[rid] = (cmd.tick, cmd.u, now)
                     if cmd.tick < inbox.tick:
                         self.late_commands += 1
+                    else:
+                        self.cmd_latency_ms.append((now - self._sense_sent_at[rid]) * 1e3)
             elif cmd.tick < inbox.tick or rid not in inbox.waiting:
                 self.late_commands += 1  # an old tick or a duplicate: never applied
             else:
+                self.cmd_latency_ms.append((now - self._sense_sent_at[rid]) * 1e3)
                 inbox.received[rid] = cmd.u
                 inbox.waiting.discard(rid)
                 if not inbox.waiting:
@@ -327,6 +336,7 @@ class WorldNode:
     def run(self, stop: threading.Event) -> dict:
         sc, sim = self.sc, self.sim
         self.wait_for_swarm(stop)
+        self.ready_unix = time.time()
         wall0 = time.monotonic()
         self._started = True
         for i, goal in enumerate(sim.goals):
@@ -343,6 +353,7 @@ class WorldNode:
             if sc.mode == "realtime":
                 time.sleep(max(0.0, due - time.monotonic()))
                 self.tick_jitter_ms.append((time.monotonic() - due) * 1e3)
+            self._tick_started.append(time.monotonic())
             self.events.sim_time_ns = round(k * 1e9 / sc.tick_hz)
             self._fault_windows(k, t_s, sc.dt_s)
             self._handle_liveness(t_s)
@@ -377,6 +388,7 @@ class WorldNode:
                 last_progress = now
                 print(json.dumps({"tick": k, "ticks": sc.ticks, "sim_time_s": tick.t_s,
                                   "wall_s": now - wall0}), flush=True)
+        self.loop_s = time.monotonic() - self._tick_started[0] if self._tick_started else 0.0
         time.sleep(0.6)  # robots announce suppressed rejections every 0.5 s: take the last ones in
         self.events.flush_rejections()
         summary = self.summary(k, time.monotonic() - wall0)
@@ -390,9 +402,12 @@ class WorldNode:
             expected = {i for i, d in enumerate(deliveries) if d and self.goal_delivered[i]}
         with self._lock:
             self._inbox = _Inbox(tick.k, set(expected))
+        sent_at, clock = self._sense_sent_at, time.monotonic
         for i, delivered in enumerate(deliveries):
             for sense in delivered:
-                self._sense_pub[i].put(sense.encode())
+                payload = sense.encode()
+                sent_at[i] = clock()
+                self._sense_pub[i].put(payload)
                 self.published["sense"] += 1
         return expected
 
@@ -469,6 +484,26 @@ class WorldNode:
             "faults": len(self.faults),
         }
         return out
+
+
+    def timing(self) -> dict:
+        """Wall-clock figures of the run for `zenform bench` (not part of the summary: not reproducible)."""
+        starts = np.asarray(self._tick_started)
+        rounds_ms = np.diff(starts)[5:] * 1e3 if starts.size > 6 else np.diff(starts) * 1e3
+        lat = np.asarray(self.cmd_latency_ms)
+
+        def pct(a: np.ndarray, q: float) -> float | None:
+            return None if a.size == 0 else float(np.percentile(a, q))
+
+        ticks = max(0, len(self._tick_started) - 1)  # the last one only observes
+        return {"mode": self.sc.mode, "robots": self.n, "tick_hz": self.sc.tick_hz, "ticks": ticks,
+                "ready_unix": self.ready_unix, "loop_s": self.loop_s,
+                "rounds_per_s": ticks / self.loop_s if self.loop_s > 0 else None,
+                "round_p50_ms": pct(rounds_ms, 50), "round_p99_ms": pct(rounds_ms, 99),
+                "cmd_latency_p50_ms": pct(lat, 50), "cmd_latency_p99_ms": pct(lat, 99),
+                "commands": int(lat.size), "late_commands": self.late_commands,
+                "deadline_misses": self.deadline_misses,
+                "tick_jitter_p99_ms": _p99(self.tick_jitter_ms)}
 
 
 def stdio_process_faults() -> tuple[IO[str], IO[str]]:

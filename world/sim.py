@@ -120,10 +120,9 @@ class WorldSim:
                                       m.last_min_pair_distance_m)
         return Tick(k, t_s, round(k * 1e9 / self.sc.tick_hz), tpos, tvel, vel, broken, tuple(events))
 
-    def senses(self, tick: Tick) -> list[list[Sense]]:
-        """What reaches each robot at this tick: usually one Sense; none when lost, partitioned or
-        dropped; an older one when delayed; two when duplicated. Each is labelled with this tick,
-        which the robot's command answers, and keeps the time it was measured at."""
+    def sensing(self, tick: Tick) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every robot's view at this tick, vectorised: (target_rel, next_rel, prev_rel), each (N, 4),
+        NaN rows for a neighbour not sensed; sensor faults applied."""
         nxt, prv = sensing.neighbours(self.pos, tick.target_pos, self.present)
         noise = self.sc.sensing
         rel_t, rel_n, rel_p = sensing.relative_measurements(
@@ -131,7 +130,13 @@ class WorldSim:
             noise_std_m=noise.noise_std_m, noise_std_mps=noise.noise_std_mps)
         if self.sensor_faults:
             apply_sensor_faults(self.sensor_faults, tick.t_s, rel_t, rel_n, rel_p, self.fault_rng)
-        rel_t, rel_n, rel_p = rel_t.tolist(), rel_n.tolist(), rel_p.tolist()
+        return rel_t, rel_n, rel_p
+
+    def senses(self, tick: Tick) -> list[list[Sense]]:
+        """What reaches each robot at this tick: usually one Sense; none when lost, partitioned or
+        dropped; an older one when delayed; two when duplicated. Each is labelled with this tick,
+        which the robot's command answers, and keeps the time it was measured at."""
+        rel_t, rel_n, rel_p = (a.tolist() for a in self.sensing(tick))
         tv = (float(tick.target_vel[0]), float(tick.target_vel[1]))
         out: list[list[Sense]] = []
         emulate = bool(self.sense_link.faults)

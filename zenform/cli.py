@@ -102,7 +102,8 @@ def cmd_world(args: argparse.Namespace) -> int:
     for warning in delay_margin_warnings(scenario.faults, scenario.control.k_r, scenario.control.k_theta):
         print(f"zenform: warning: {warning}", file=sys.stderr)
     stop = stop_on_signals()
-    keys, bus = _session(args)
+    # With --listen the world's own session is the router (no hop through a separate one).
+    keys, bus = _session(args, mode="router" if args.listen else "client")
     try:
         node = WorldNode(bus, keys, scenario, wait_recorder=args.wait_recorder,
                          start_timeout_s=args.start_timeout, progress=args.progress,
@@ -112,6 +113,8 @@ def cmd_world(args: argparse.Namespace) -> int:
         _close(bus)
     if args.summary_json:
         Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+    if args.timing_json:
+        Path(args.timing_json).write_text(json.dumps(node.timing(), indent=2) + "\n")
     if not args.progress:
         from .launch import format_summary
 
@@ -320,7 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--progress", action="store_true", help="write progress as JSON lines on stdout")
     w.add_argument("--process-faults", choices=("stdio", "none"), default="none",
                    help="stdio: hand process faults to a launcher on stdout and wait for it on stdin")
-    _zenoh_args(w)
+    w.add_argument("--timing-json", metavar="FILE", help="write wall-clock figures of the run (zenform bench)")
+    _zenoh_args(w, listen=True)
     w.set_defaults(func=cmd_world)
 
     b = sub.add_parser("robot", help="one robot process")
@@ -382,6 +386,13 @@ def build_parser() -> argparse.ArgumentParser:
     chaos_arguments(ch)
     _zenoh_args(ch)
     ch.set_defaults(func=cmd_chaos)
+
+    from .bench import add_arguments as bench_arguments
+    from .bench import cmd_bench
+
+    bn = sub.add_parser("bench", help="how many robots, how fast: throughput, real time, start-up, memory, replay")
+    bench_arguments(bn)
+    bn.set_defaults(func=cmd_bench)
 
     plot.register(sub)
     recover.register(sub)

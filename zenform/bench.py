@@ -1,0 +1,458 @@
+"""`zenform bench`: how many robots, how fast, measured with real processes over real Zenoh.
+
+Every measurement starts its own processes on loopback (each child in its own
+process group, stopped by pid whatever happens) in the topology a one-machine run
+uses: the world's session is the router (`zenform world --listen`) and every robot
+and the recorder are its clients. The bare loop (`zenform.bare`) runs the same
+message pattern in the same topology, with the same Zenoh configuration, in the
+same invocation, so project / bare is a ratio of two figures taken minutes apart
+on the same machine, not against a number from elsewhere.
+
+Sections:
+- throughput: lockstep rounds/s, robot-steps/s and p50/p99 round time per N,
+  project (recording on) against the bare loop;
+- recorder: lockstep throughput with recording on / off;
+- startup: seconds from spawning the first robot until the world sees all N alive
+  with their goals, and each robot process's memory (RSS and PSS);
+- realtime: the largest N that holds the tick rate with < 1 % late commands, and
+  the sense -> cmd latency the world sees;
+- world-step: the world's step (metrics, sensing, physics) in-process, no Zenoh,
+  and the whole tick with its messages built and encoded;
+- replay: `zenform replay --max-speed` of a bench log into a recorder, messages/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from protocol.errors import ZenformError
+
+from .launch import LEASE_MS, Children, _wait_for_port, free_port, zenform_argv
+
+SECTIONS = ("throughput", "recorder", "startup", "realtime", "world-step", "replay")
+LATE_LIMIT = 0.01  # real time holds with fewer late commands than this fraction
+
+
+def _int_list(text: str) -> list[int]:
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part.isdigit() or int(part) < 1:
+            raise argparse.ArgumentTypeError(f"expected robot counts >= 1 separated by commas, e.g. 9,50,100; "
+                                             f"got {text!r}")
+        out.append(int(part))
+    return sorted(set(out))
+
+
+def _sections(text: str) -> list[str]:
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    bad = [s for s in names if s not in SECTIONS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown section {(bad or [text])[0]!r}: expected some of "
+                                         f"{', '.join(SECTIONS)}")
+    return names
+
+
+def _count(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return int(text)
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
+    return value
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robots", type=_int_list, default=[9, 50, 100, 200], metavar="N,N,...",
+                   help="robot counts for the process measurements (default 9,50,100,200)")
+    p.add_argument("--rounds", type=_count, default=500, metavar="R",
+                   help="lockstep rounds per throughput measurement (default 500)")
+    p.add_argument("--seconds", type=_seconds, default=20.0, metavar="S",
+                   help="duration of each real-time measurement (default 20)")
+    p.add_argument("--realtime-hz", type=_seconds, default=50.0, metavar="HZ",
+                   help="tick rate real time must hold (default 50)")
+    p.add_argument("--world-robots", type=_int_list, default=[1000, 10000], metavar="N,N,...",
+                   help="robot counts for the in-process world step (default 1000,10000)")
+    p.add_argument("--only", type=_sections, default=list(SECTIONS), metavar="SECTION,...",
+                   help=f"run only these sections: {', '.join(SECTIONS)} (default all)")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument("--out", default="runs/bench", metavar="DIR",
+                   help="where the bench's scenarios, logs and MCAP files go (default runs/bench)")
+
+
+# --- helpers --------------------------------------------------------------------------------------
+
+def _pct(values: list[float], q: float) -> float | None:
+    if not values:
+        return None
+    s = sorted(values)
+    return s[min(len(s) - 1, max(0, round(q / 100 * (len(s) - 1))))]
+
+
+def _memory_kb(pid: int) -> tuple[int | None, int | None]:
+    """(RSS, PSS) of a process in kB; PSS shares the pages of libraries fairly between processes."""
+    rss = pss = None
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                rss = int(line.split()[1])
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                pss = int(line.split()[1])
+    except (OSError, ValueError):
+        pass
+    return rss, pss
+
+
+def _scenario_toml(name: str, n: int, mode: str, tick_hz: float, duration_s: float) -> str:
+    # The paper's uniform circle, its start area grown with N so any count fits 5 m apart.
+    half_width = 150.0 * math.sqrt(max(1.0, n / 9))
+    return (f'name = "{name}"\nseed = 1\nduration_s = {duration_s!r}\ntick_hz = {tick_hz!r}\nmode = "{mode}"\n\n'
+            f'[robots]\ncount = {n}\ninitial = {{ kind = "random", half_width_m = {half_width:.1f}, '
+            f'min_target_distance_m = 10.0, min_separation_m = 5.0 }}\n\n'
+            '[formation]\nkind = "uniform"\nradius_m = 100.0\n\n'
+            '[control]\nk_r = 1.0\nk_theta = 1.0\nfeedforward = "known"\n\n'
+            '[target]\nkind = "static"\nposition_m = [0.0, 0.0]\n')
+
+
+@dataclass
+class _Bench:
+    out: Path
+    swarm: str = field(default_factory=lambda: f"bench{os.getpid()}")
+    runs: int = 0
+    logs: list[Path] = field(default_factory=list)
+
+    def _wait(self, children: Children, main: str, robots: list[str], timeout_s: float) -> None:
+        proc = children.procs[main]
+        deadline = time.monotonic() + timeout_s
+        while proc.poll() is None:
+            if time.monotonic() > deadline:
+                raise ZenformError(f"bench: {main} did not finish within {timeout_s:g} s; logs in {children.logdir}")
+            for name in ("recorder",):
+                p = children.procs.get(name)
+                if p is not None and p.poll() is not None:
+                    raise ZenformError(f"bench: the recorder exited ({children.last_line(name)}); "
+                                       f"logs in {children.logdir}")
+            time.sleep(0.05)
+        if proc.returncode != 0:
+            raise ZenformError(f"bench: {main} failed ({children.last_line(main) or 'no message'}); "
+                               f"logs in {children.logdir}")
+
+    def _memory(self, children: Children, robots: list[str]) -> dict:
+        rss, pss = [], []
+        for name in robots:
+            p = children.procs[name]
+            if p.poll() is None:
+                r, s = _memory_kb(p.pid)
+                if r is not None:
+                    rss.append(r / 1024)
+                if s is not None:
+                    pss.append(s / 1024)
+        return {"rss_mb_mean": sum(rss) / len(rss) if rss else None, "rss_mb_max": max(rss) if rss else None,
+                "pss_mb_mean": sum(pss) / len(pss) if pss else None}
+
+    def _stop(self, children: Children, robots: list[str]) -> None:
+        children.stop(robots, 10.0)
+        children.stop(["recorder"], 60.0)
+        children.close()
+
+    def project(self, n: int, *, mode: str, tick_hz: float, duration_s: float, record: bool) -> dict:
+        """One run of the real thing: the world as router, N robot processes, the recorder if asked."""
+        self.runs += 1
+        name = f"{mode}-{'rec' if record else 'norec'}-{n}"
+        scenario = self.out / f"{name}.toml"
+        scenario.write_text(_scenario_toml(f"bench-{name}", n, mode, tick_hz, duration_s))
+        port = free_port()
+        ep = f"tcp/127.0.0.1:{port}"
+        swarm = f"{self.swarm}r{self.runs}"
+        common = ["--swarm", swarm, "--lease-ms", str(LEASE_MS)]
+        timing_path, mcap = self.out / f"{name}.timing.json", self.out / f"{name}.mcap"
+        timing_path.unlink(missing_ok=True)
+        children = Children(self.out / f"{name}.logs")
+        robots = [f"robot-{i}" for i in range(n)]
+        try:
+            world = children.start("world", zenform_argv(
+                "world", str(scenario), "--listen", ep, *common, "--timing-json", str(timing_path),
+                "--start-timeout", "120", *(["--wait-recorder"] if record else [])))
+            _wait_for_port(port, world, 30.0)
+            if record:
+                children.start("recorder", zenform_argv("record", "-o", str(mcap), "--connect", ep, *common))
+            spawned = time.time()
+            for i, robot in enumerate(robots):
+                children.start(robot, zenform_argv("robot", "--id", str(i), "--connect", ep, *common))
+            self._wait(children, "world", robots, 180.0 + 20 * duration_s)
+            memory = self._memory(children, robots)
+        finally:
+            self._stop(children, robots)
+        timing = json.loads(timing_path.read_text())
+        timing["startup_s"] = timing.pop("ready_unix") - spawned
+        timing.update(memory)
+        if record:
+            self.logs.append(mcap)
+        return timing
+
+    def bare(self, n: int, rounds: int) -> dict:
+        """The bare loop in the same topology: a router-mode world, N client robots, nothing else."""
+        self.runs += 1
+        name = f"bare-{n}"
+        port = free_port()
+        ep = f"tcp/127.0.0.1:{port}"
+        swarm = f"{self.swarm}b{self.runs}"
+        out = self.out / f"{name}.timing.json"
+        out.unlink(missing_ok=True)
+        bare = [sys.executable, "-m", "zenform.bare"]
+        children = Children(self.out / f"{name}.logs")
+        robots = [f"robot-{i}" for i in range(n)]
+        try:
+            world = children.start("world", [*bare, "world", "--listen", ep, "--robots", str(n), "--rounds",
+                                             str(rounds), "--swarm", swarm, "--json", str(out)])
+            _wait_for_port(port, world, 30.0)
+            spawned = time.time()
+            for i, robot in enumerate(robots):
+                children.start(robot, [*bare, "robot", "--id", str(i), "--connect", ep, "--swarm", swarm])
+            self._wait(children, "world", robots, 180.0 + rounds)
+            memory = self._memory(children, robots)
+        finally:
+            self._stop(children, robots)
+        timing = json.loads(out.read_text())
+        timing["startup_s"] = timing.pop("ready_unix") - spawned
+        timing.update(memory)
+        return timing
+
+    def replay(self, log: Path) -> dict:
+        """`zenform replay --max-speed` of a bench log, into a recorder (every key has a subscriber)."""
+        self.runs += 1
+        port = free_port()
+        ep = f"tcp/127.0.0.1:{port}"
+        stats = self.out / "replay.stats.json"
+        stats.unlink(missing_ok=True)
+        children = Children(self.out / "replay.logs")
+        try:
+            router = children.start("router", zenform_argv("router", "--listen", ep))
+            _wait_for_port(port, router, 30.0)
+            children.start("recorder", zenform_argv("record", "-o", str(self.out / "replayed.mcap"),
+                                                    "--connect", ep))
+            children.start("replay", zenform_argv("replay", str(log), "--max-speed", "--connect", ep,
+                                                  "--wait-subscribers", "10", "--stats-json", str(stats)))
+            self._wait(children, "replay", [], 600.0)
+        finally:
+            children.stop(["recorder"], 60.0)
+            children.close()
+        data = json.loads(stats.read_text())
+        return {"log": str(log), "messages": data["messages"], "seconds": data["duration_s"],
+                "messages_per_s": data["messages_per_s"]}
+
+
+def world_step(n: int, ticks: int = 40) -> dict:
+    """The world's tick in-process (no Zenoh): step = metrics + sensing + commands + physics, vectorised;
+    tick = the same plus building and encoding every robot's Sense and the world state."""
+    import tomllib
+
+    from protocol import WorldState
+    from world.scenario import parse_scenario
+    from world.sim import WorldSim
+
+    data = tomllib.loads(_scenario_toml(f"bench-step-{n}", n, "lockstep", 100.0, ticks / 100.0 + 1.0))
+    sim = WorldSim(parse_scenario(data, "<bench>"))
+    commands = {i: (0.1 * math.cos(i), 0.1 * math.sin(i)) for i in range(n)}
+    step_ms, tick_ms = [], []
+    clock = time.perf_counter
+    for k in range(ticks):
+        t0 = clock()
+        tick = sim.observe(k)
+        sim.sensing(tick)
+        sim.apply_commands(tick, commands)
+        sim.advance(tick)
+        t1 = clock()
+        tick = sim.observe(k)
+        for delivered in sim.senses(tick):
+            for sense in delivered:
+                sense.encode()
+        WorldState(k, tick.t_ns, sim.pos, tick.vel, sim.alive,
+                   (*tick.target_pos.tolist(), *tick.target_vel.tolist()), sim.present).encode()
+        sim.apply_commands(tick, commands)
+        sim.advance(tick)
+        t2 = clock()
+        step_ms.append((t1 - t0) * 1e3)
+        tick_ms.append((t2 - t1) * 1e3)
+    return {"robots": n, "step_p50_ms": _pct(step_ms, 50), "step_min_ms": min(step_ms),
+            "tick_p50_ms": _pct(tick_ms, 50), "tick_min_ms": min(tick_ms)}
+
+
+def _machine() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        zenoh_version = version("eclipse-zenoh")
+    except PackageNotFoundError:
+        zenoh_version = "?"
+    return {"cores": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+            "zenoh": zenoh_version, "load_avg_start": list(os.getloadavg())}
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return a / b if a and b else None
+
+
+def run_bench(args: argparse.Namespace) -> dict:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    only = set(args.only)
+    bench = _Bench(out)
+    t0 = time.monotonic()
+    result: dict = {"machine": _machine(), "settings": {
+        "robots": args.robots, "rounds": args.rounds, "realtime_seconds": args.seconds,
+        "realtime_hz": args.realtime_hz, "world_robots": args.world_robots, "sections": sorted(only),
+        "topology": "world is the Zenoh router; robots and recorder are its clients, loopback TCP"}}
+
+    def note(text: str) -> None:
+        print(f"zenform bench: {text}", file=sys.stderr, flush=True)
+
+    lockstep_runs = only & {"throughput", "recorder", "startup"}
+    if lockstep_runs:
+        rows = []
+        for n in args.robots:
+            row: dict = {"robots": n}
+            if "throughput" in only:
+                note(f"N = {n}: bare loop, {args.rounds} rounds")
+                row["bare"] = bench.bare(n, args.rounds)
+            if "recorder" in only:
+                note(f"N = {n}: project, lockstep, recorder off")
+                row["project_norec"] = bench.project(n, mode="lockstep", tick_hz=100.0,
+                                                     duration_s=args.rounds / 100.0, record=False)
+            note(f"N = {n}: project, lockstep, recorder on")
+            row["project"] = bench.project(n, mode="lockstep", tick_hz=100.0, duration_s=args.rounds / 100.0,
+                                           record=True)
+            p, b = row["project"], row.get("bare")
+            row["rounds_per_s"] = p["rounds_per_s"]
+            row["robot_steps_per_s"] = p["rounds_per_s"] * n if p["rounds_per_s"] else None
+            row["us_per_robot_step"] = 1e6 / row["robot_steps_per_s"] if row["robot_steps_per_s"] else None
+            if b:
+                row["bare_rounds_per_s"] = b["rounds_per_s"]
+                row["project_over_bare"] = _ratio(p["rounds_per_s"], b["rounds_per_s"])
+            if "project_norec" in row:
+                row["recorder_on_over_off"] = _ratio(p["rounds_per_s"], row["project_norec"]["rounds_per_s"])
+            rows.append(row)
+        result["lockstep"] = rows
+
+    if "realtime" in only:
+        rt = []
+        capacity = None
+        for n in args.robots:
+            note(f"N = {n}: project, real time at {args.realtime_hz:g} Hz for {args.seconds:g} s, recorder on")
+            t = bench.project(n, mode="realtime", tick_hz=args.realtime_hz, duration_s=args.seconds, record=True)
+            steps = max(1, t["ticks"] * n)
+            late = (t["late_commands"] + t["deadline_misses"]) / steps
+            on_time = t["loop_s"] <= args.seconds * 1.01 + 0.2
+            t.update(late_fraction=late, kept_schedule=on_time, holds=late < LATE_LIMIT and on_time)
+            rt.append(t)
+            if t["holds"]:
+                capacity = n
+            else:
+                break  # larger swarms only cost more
+        result["realtime"] = {"hz": args.realtime_hz, "seconds": args.seconds, "late_limit": LATE_LIMIT,
+                              "capacity_robots": capacity, "runs": rt,
+                              "note": "capacity is the largest of --robots that held; robot counts above the "
+                                      "first that failed were not tried"}
+
+    if "world-step" in only:
+        result["world_step"] = []
+        for n in args.world_robots:
+            note(f"world step in-process, N = {n}")
+            result["world_step"].append(world_step(n))
+
+    if "replay" in only:
+        log = bench.logs[-1] if bench.logs else None  # the largest lockstep log
+        if log is None:
+            n = args.robots[0]
+            note(f"N = {n}: a lockstep run to replay")
+            bench.project(n, mode="lockstep", tick_hz=100.0, duration_s=args.rounds / 100.0, record=True)
+            log = bench.logs[0]
+        note(f"replay --max-speed of {log}")
+        result["replay"] = bench.replay(log)
+
+    result["machine"]["load_avg_end"] = list(os.getloadavg())
+    result["bench_seconds"] = time.monotonic() - t0
+    return result
+
+
+def _f(value: float | None, fmt: str = ".0f") -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def format_table(r: dict) -> str:
+    m = r["machine"]
+    lines = [f"zenform bench: {m['cores']} cores, {m['platform']}, Python {m['python']}, zenoh {m['zenoh']}; "
+             f"load average {m['load_avg_start'][0]:.1f} at start, {m['load_avg_end'][0]:.1f} at end; "
+             f"{r['bench_seconds']:.0f} s",
+             f"topology: {r['settings']['topology']}"]
+    if "lockstep" in r:
+        lines += ["", "lockstep (project = law + world + recorder)",
+                  f"{'N':>5} {'rounds/s':>9} {'steps/s':>8} {'us/step':>8} {'p50 ms':>7} {'p99 ms':>7} "
+                  f"{'bare r/s':>9} {'proj/bare':>9} {'rec on/off':>10} {'start s':>8} {'RSS MB':>7} {'PSS MB':>7}"]
+        for row in r["lockstep"]:
+            p = row["project"]
+            lines.append(f"{row['robots']:>5} {_f(row['rounds_per_s']):>9} {_f(row['robot_steps_per_s']):>8} "
+                         f"{_f(row['us_per_robot_step']):>8} {_f(p['round_p50_ms'], '.2f'):>7} "
+                         f"{_f(p['round_p99_ms'], '.2f'):>7} {_f(row.get('bare_rounds_per_s')):>9} "
+                         f"{_f(row.get('project_over_bare'), '.2f'):>9} {_f(row.get('recorder_on_over_off'), '.2f'):>10} "
+                         f"{_f(p['startup_s'], '.2f'):>8} {_f(p['rss_mb_mean'], '.1f'):>7} "
+                         f"{_f(p['pss_mb_mean'], '.1f'):>7}")
+        bare_rows = [row for row in r["lockstep"] if "bare" in row]
+        if bare_rows:
+            lines.append("bare loop: " + "; ".join(
+                f"N = {row['robots']}: p50 {_f(row['bare']['round_p50_ms'], '.2f')} ms, "
+                f"p99 {_f(row['bare']['round_p99_ms'], '.2f')} ms, start {_f(row['bare']['startup_s'], '.2f')} s, "
+                f"RSS {_f(row['bare']['rss_mb_mean'], '.1f')} MB" for row in bare_rows))
+    if "realtime" in r:
+        rt = r["realtime"]
+        lines += ["", f"real time at {rt['hz']:g} Hz for {rt['seconds']:g} s (recorder on): "
+                      f"capacity {rt['capacity_robots'] if rt['capacity_robots'] else 'none'} of the counts tried",
+                  f"{'N':>5} {'late %':>7} {'holds':>6} {'sense->cmd p50 ms':>18} {'p99 ms':>7} {'jitter p99 ms':>14}"]
+        for t in rt["runs"]:
+            lines.append(f"{t['robots']:>5} {100 * t['late_fraction']:>7.2f} {'yes' if t['holds'] else 'no':>6} "
+                         f"{_f(t['cmd_latency_p50_ms'], '.2f'):>18} {_f(t['cmd_latency_p99_ms'], '.2f'):>7} "
+                         f"{_f(t['tick_jitter_p99_ms'], '.2f'):>14}")
+    if "world_step" in r:
+        lines += ["", "world in-process (no Zenoh): step = metrics + sensing + physics; tick = step + messages",
+                  f"{'N':>7} {'step p50 ms':>12} {'tick p50 ms':>12}"]
+        for w in r["world_step"]:
+            lines.append(f"{w['robots']:>7} {_f(w['step_p50_ms'], '.3f'):>12} {_f(w['tick_p50_ms'], '.3f'):>12}")
+    if "replay" in r:
+        rp = r["replay"]
+        lines += ["", f"replay --max-speed: {rp['messages']} messages in {rp['seconds']:.2f} s, "
+                      f"{rp['messages_per_s']:.0f} messages/s"]
+    return "\n".join(lines)
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+    result = run_bench(args)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    print(format_table(result))
+    return 0
+
+
+__all__ = ["SECTIONS", "add_arguments", "cmd_bench", "format_table", "run_bench", "world_step"]
