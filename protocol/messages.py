@@ -95,6 +95,26 @@ def _str(kind: str, name: str, value: Any, max_len: int = 256) -> str:
     return value
 
 
+def _fast_vec(value: Any, n: int) -> bool:
+    """True only if `value` is a list of n finite floats (a finite sum proves every term finite).
+    False sends the message down the full check, which has the last word and names the field."""
+    if type(value) is not list or len(value) != n:
+        return False
+    for x in value:
+        if type(x) is not float:
+            return False
+    total = sum(value)
+    return total - total == 0.0
+
+
+def _fast_count(value: Any) -> bool:
+    return type(value) is int and 0 <= value < 1 << 63
+
+
+_SENSE_FIELDS = frozenset(("v", "tick", "t_ns", "target", "next", "prev", "target_vel"))
+_CMD_FIELDS = frozenset(("v", "tick", "t_ns", "u", "inc"))
+
+
 def _pack(obj: dict[str, Any]) -> bytes:
     return msgpack.packb(obj, use_bin_type=True)
 
@@ -126,6 +146,13 @@ class Sense:
     def decode(cls, payload: bytes) -> Sense:
         k = "sense"
         o = _unpack(k, payload)
+        # The hot path: what the world sends, checked in one pass; anything else takes the full check.
+        if o.keys() == _SENSE_FIELDS and _fast_count(o["tick"]) and _fast_count(o["t_ns"]):
+            target, nxt, prv, tv = o["target"], o["next"], o["prev"], o["target_vel"]
+            if (_fast_vec(target, 4) and (nxt is None or _fast_vec(nxt, 4)) and (prv is None or _fast_vec(prv, 4))
+                    and (tv is None or _fast_vec(tv, 2))):
+                return cls(o["tick"], o["t_ns"], tuple(target), None if nxt is None else tuple(nxt),
+                           None if prv is None else tuple(prv), None if tv is None else tuple(tv))
         _check_keys(k, o, ("tick", "t_ns", "target"), ("next", "prev", "target_vel"))
         return cls(
             tick=_int(k, "tick", o["tick"]),
@@ -210,6 +237,11 @@ class Cmd:
     def decode(cls, payload: bytes) -> Cmd:
         k = "cmd"
         o = _unpack(k, payload)
+        if o.keys() == _CMD_FIELDS and _fast_count(o["tick"]) and _fast_count(o["t_ns"]) and _fast_vec(o["u"], 2):
+            inc = o["inc"]
+            if type(inc) is str and len(inc) <= 64:
+                u = o["u"]
+                return cls(o["tick"], o["t_ns"], (u[0], u[1]), inc)
         _check_keys(k, o, ("tick", "t_ns", "u"), ("inc",))
         return cls(tick=_int(k, "tick", o["tick"]), t_ns=_int(k, "t_ns", o["t_ns"]),
                    u=_vec(k, "u", o["u"], 2), inc=_str(k, "inc", o.get("inc", ""), 64))  # type: ignore[arg-type]

@@ -74,6 +74,8 @@ class WorldNode:
         self._tick_started: list[float] = []
         self.ready_unix = 0.0
         self.loop_s = 0.0
+        self.loop_cpu_s = 0.0  # this process's CPU time (all threads) over the tick loop
+        self._loop_cpu0 = 0.0
         self._lock = threading.Condition()
         self._inbox = _Inbox()
         self._latest_cmd: dict[int, tuple[int, tuple[float, float], float]] = {}  # rid -> tick, u, received
@@ -353,6 +355,8 @@ class WorldNode:
             if sc.mode == "realtime":
                 time.sleep(max(0.0, due - time.monotonic()))
                 self.tick_jitter_ms.append((time.monotonic() - due) * 1e3)
+            if not self._tick_started:
+                self._loop_cpu0 = time.process_time()
             self._tick_started.append(time.monotonic())
             self.events.sim_time_ns = round(k * 1e9 / sc.tick_hz)
             self._fault_windows(k, t_s, sc.dt_s)
@@ -389,6 +393,7 @@ class WorldNode:
                 print(json.dumps({"tick": k, "ticks": sc.ticks, "sim_time_s": tick.t_s,
                                   "wall_s": now - wall0}), flush=True)
         self.loop_s = time.monotonic() - self._tick_started[0] if self._tick_started else 0.0
+        self.loop_cpu_s = time.process_time() - self._loop_cpu0 if self._tick_started else 0.0
         time.sleep(0.6)  # robots announce suppressed rejections every 0.5 s: take the last ones in
         self.events.flush_rejections()
         summary = self.summary(k, time.monotonic() - wall0)
@@ -497,7 +502,7 @@ class WorldNode:
 
         ticks = max(0, len(self._tick_started) - 1)  # the last one only observes
         return {"mode": self.sc.mode, "robots": self.n, "tick_hz": self.sc.tick_hz, "ticks": ticks,
-                "ready_unix": self.ready_unix, "loop_s": self.loop_s,
+                "ready_unix": self.ready_unix, "loop_s": self.loop_s, "loop_cpu_s": self.loop_cpu_s,
                 "rounds_per_s": ticks / self.loop_s if self.loop_s > 0 else None,
                 "round_p50_ms": pct(rounds_ms, 50), "round_p99_ms": pct(rounds_ms, 99),
                 "cmd_latency_p50_ms": pct(lat, 50), "cmd_latency_p99_ms": pct(lat, 99),

@@ -100,6 +100,7 @@ def world(listen: list[str], n: int, rounds: int, swarm: str, json_path: str | N
         time.sleep(0.2)  # the robots' subscriptions are declared before their tokens; let routes settle
         payload_floats = [0.1] * 14  # the size of a sense message: target, next, prev, target velocity
         starts = []
+        cpu0 = time.process_time()
         for k in range(rounds + 1):
             starts.append(time.monotonic())
             if k == rounds:
@@ -117,8 +118,9 @@ def world(listen: list[str], n: int, rounds: int, swarm: str, json_path: str | N
                         print(f"zenform: error: round {k}: {state['waiting']} replies missing", file=sys.stderr)
                         return 1
         loop_s = starts[-1] - starts[0]
+        loop_cpu_s = time.process_time() - cpu0
         rounds_ms = [(b - a) * 1e3 for a, b in zip(starts[5:], starts[6:], strict=False)] or [loop_s * 1e3]
-        out = {"robots": n, "ticks": rounds, "ready_unix": ready_unix, "loop_s": loop_s,
+        out = {"robots": n, "ticks": rounds, "ready_unix": ready_unix, "loop_s": loop_s, "loop_cpu_s": loop_cpu_s,
                "rounds_per_s": rounds / loop_s if loop_s > 0 else None,
                "round_p50_ms": _pct(rounds_ms, 50), "round_p99_ms": _pct(rounds_ms, 99),
                "cmd_latency_p50_ms": _pct(latency_ms, 50), "cmd_latency_p99_ms": _pct(latency_ms, 99)}

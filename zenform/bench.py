@@ -131,6 +131,72 @@ def _scenario_toml(name: str, n: int, mode: str, tick_hz: float, duration_s: flo
             '[target]\nkind = "static"\nposition_m = [0.0, 0.0]\n')
 
 
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a live process (all its threads)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class _CpuSampler:
+    """Polls the CPU time of the children so a run's cost can be split between its roles."""
+
+    def __init__(self, children: Children, period_s: float = 0.25) -> None:
+        import threading
+
+        self.children, self.period_s = children, period_s
+        self.samples: dict[str, list[tuple[float, float]]] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def sample(self) -> None:
+        now = time.time()
+        for name, p in list(self.children.procs.items()):
+            cpu = _cpu_s(p.pid) if p.poll() is None else None
+            if cpu is not None:
+                self.samples.setdefault(name, []).append((now, cpu))
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self.sample()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sample()
+
+    def used_between(self, name: str, start_unix: float, end_unix: float) -> tuple[float, float] | None:
+        """(CPU seconds, wall seconds) of `name` between its first sample at or after `start_unix` and its
+        last at or before `end_unix`."""
+        inside = [(t, cpu) for t, cpu in self.samples.get(name, []) if start_unix <= t <= end_unix]
+        if len(inside) < 2:
+            return None
+        return inside[-1][1] - inside[0][1], inside[-1][0] - inside[0][0]
+
+
+def _cpu_split(sampler: _CpuSampler, timing: dict, robots: list[str]) -> dict:
+    """CPU milliseconds per round of each role while the loop ran (robots: summed). The world measures
+    its own loop; the others are sampled from /proc, from 0.3 s after the start (their start-up's
+    last work excluded) to the loop's end, and scaled by the rounds in that window."""
+    rate = timing["ticks"] / timing["loop_s"] if timing["loop_s"] > 0 else 0.0
+    start, end = timing["ready_unix"] + 0.3, timing["ready_unix"] + timing["loop_s"]
+    out: dict[str, float | None] = {"world": timing["loop_cpu_s"] * 1e3 / max(1, timing["ticks"])}
+
+    def per_round(names: list[str]) -> float | None:
+        used = [sampler.used_between(n, start, end) for n in names]
+        if not used or any(u is None for u in used) or rate <= 0:
+            return None
+        return sum(cpu / (wall * rate) for cpu, wall in used if wall > 0) * 1e3  # type: ignore[misc]
+
+    out["robots"] = per_round(robots)
+    if "recorder" in sampler.samples:
+        out["recorder"] = per_round(["recorder"])
+    return out
+
+
 @dataclass
 class _Bench:
     out: Path
@@ -196,11 +262,14 @@ class _Bench:
             spawned = time.time()
             for i, robot in enumerate(robots):
                 children.start(robot, zenform_argv("robot", "--id", str(i), "--connect", ep, *common))
+            sampler = _CpuSampler(children)
             self._wait(children, "world", robots, 180.0 + 20 * duration_s)
+            sampler.stop()
             memory = self._memory(children, robots)
         finally:
             self._stop(children, robots)
         timing = json.loads(timing_path.read_text())
+        timing["cpu_ms_per_round"] = _cpu_split(sampler, timing, robots)
         timing["startup_s"] = timing.pop("ready_unix") - spawned
         timing.update(memory)
         if record:
@@ -226,11 +295,14 @@ class _Bench:
             spawned = time.time()
             for i, robot in enumerate(robots):
                 children.start(robot, [*bare, "robot", "--id", str(i), "--connect", ep, "--swarm", swarm])
+            sampler = _CpuSampler(children)
             self._wait(children, "world", robots, 180.0 + rounds)
+            sampler.stop()
             memory = self._memory(children, robots)
         finally:
             self._stop(children, robots)
         timing = json.loads(out.read_text())
+        timing["cpu_ms_per_round"] = _cpu_split(sampler, timing, robots)
         timing["startup_s"] = timing.pop("ready_unix") - spawned
         timing.update(memory)
         return timing
@@ -414,6 +486,13 @@ def format_table(r: dict) -> str:
                          f"{_f(row.get('project_over_bare'), '.2f'):>9} {_f(row.get('recorder_on_over_off'), '.2f'):>10} "
                          f"{_f(p['startup_s'], '.2f'):>8} {_f(p['rss_mb_mean'], '.1f'):>7} "
                          f"{_f(p['pss_mb_mean'], '.1f'):>7}")
+        lines.append("CPU ms per round (world / robots summed / recorder): " + "; ".join(
+            f"N = {row['robots']}: " + " vs ".join(
+                f"{label} " + "/".join(_f(c.get(k), '.2f') for k in ("world", "robots", "recorder") if k in c)
+                for label, c in (("bare", row.get("bare", {}).get("cpu_ms_per_round")),
+                                 ("no rec", row.get("project_norec", {}).get("cpu_ms_per_round")),
+                                 ("project", row["project"].get("cpu_ms_per_round"))) if c)
+            for row in r["lockstep"]))
         bare_rows = [row for row in r["lockstep"] if "bare" in row]
         if bare_rows:
             lines.append("bare loop: " + "; ".join(

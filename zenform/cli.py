@@ -14,7 +14,7 @@ from pathlib import Path
 
 from protocol.errors import BadInput, ZenformError
 
-from . import plot, recover
+from . import recover
 from .recorder import add_record_arguments, record_options
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -286,6 +286,22 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     return 0
 
 
+def _register_plot(sub) -> None:
+    # zenform.plot imports numpy (0.5 s and ~15 MB a process): only `zenform plot` may pay for it, not
+    # every robot process that builds this parser. Same arguments as zenform.plot.register.
+    p = sub.add_parser("plot", help="the paper's figures from a log: trajectories, errors, separation")
+    p.add_argument("log", help="an MCAP file written by zenform")
+    p.add_argument("--out", metavar="DIR",
+                   help="directory for the PNG figures (default: <log stem>-plots/ next to the log)")
+    p.set_defaults(func=_cmd_plot)
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from .plot import cmd_plot
+
+    return cmd_plot(args)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .launch import run
 
@@ -394,7 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench_arguments(bn)
     bn.set_defaults(func=cmd_bench)
 
-    plot.register(sub)
+    _register_plot(sub)
     recover.register(sub)
 
     o = sub.add_parser("router", help="a Zenoh router (Python, mode router)")
