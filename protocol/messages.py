@@ -164,6 +164,48 @@ class Sense:
         )
 
 
+def encode_senses(tick: int, t_ns: int, target: Any, next: Any, prev: Any, target_vel: Vec2) -> list[bytes]:
+    """`Sense(tick, t_ns, target[i], next[i], prev[i], target_vel).encode()` for every row i at once, byte
+    for byte: (N, 4) float arrays in, one payload per robot out, with no Python object per field.
+    Rows with a non-finite value (a neighbour not sensed) go through `Sense.encode`."""
+    import numpy as np
+
+    target, next, prev = (np.asarray(a, dtype=float) for a in (target, next, prev))
+    n = target.shape[0]
+    # The msgpack bytes of Sense.encode's map, fields in its order; every float is 0xcb + big-endian f8.
+    parts = [b"\x87\xa1v" + _pack(VERSION) + b"\xa4tick" + _pack(tick) + b"\xa4t_ns" + _pack(t_ns)
+             + b"\xa6target\x94", b"\xa4next\x94", b"\xa4prev\x94"]
+    tail = b"\xaatarget_vel\x92" + b"".join(b"\xcb" + _f8(float(x)) for x in target_vel)
+    offsets, template = [], bytearray()
+    for part in parts:
+        template += part
+        for _ in range(4):
+            template += b"\xcb"
+            offsets.append(len(template))
+            template += bytes(8)
+    template += tail
+    width = len(template)
+    buf = np.frombuffer(bytes(template) * n, dtype=np.uint8).reshape(n, width).copy()
+    values = np.concatenate([target, next, prev], axis=1).astype(">f8")  # (N, 12) big-endian
+    as_bytes = values.view(np.uint8).reshape(n, 12, 8)
+    for j, off in enumerate(offsets):
+        buf[:, off:off + 8] = as_bytes[:, j]
+    flat = buf.tobytes()
+    out = [flat[i * width:(i + 1) * width] for i in range(n)]
+    bad = ~np.isfinite(values.astype(float)).all(axis=1)
+    for i in np.flatnonzero(bad).tolist():
+        rn, rp = next[i].tolist(), prev[i].tolist()
+        out[i] = Sense(tick, t_ns, tuple(target[i].tolist()), None if math.isnan(rn[0]) else tuple(rn),
+                       None if math.isnan(rp[0]) else tuple(rp), target_vel).encode()
+    return out
+
+
+def _f8(x: float) -> bytes:
+    import struct
+
+    return struct.pack(">d", x)
+
+
 @dataclass(frozen=True, slots=True)
 class Goal:
     """Robot i's own goal and gains (world -> robot); `seq` grows when it changes."""

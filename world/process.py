@@ -402,15 +402,13 @@ class WorldNode:
         return summary
 
     def _publish_sensing(self, tick: Tick) -> set[int]:
-        deliveries = self.sim.senses(tick)
+        deliveries = self.sim.sense_payloads(tick)
         with self._lock:
             expected = {i for i, d in enumerate(deliveries) if d and self.goal_delivered[i]}
-        with self._lock:
             self._inbox = _Inbox(tick.k, set(expected))
         sent_at, clock = self._sense_sent_at, time.monotonic
         for i, delivered in enumerate(deliveries):
-            for sense in delivered:
-                payload = sense.encode()
+            for payload in delivered:
                 sent_at[i] = clock()
                 self._sense_pub[i].put(payload)
                 self.published["sense"] += 1

@@ -9,12 +9,14 @@ process, so a distributed lockstep run can be checked against it bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from protocol import Goal, Sense
+from protocol.messages import encode_senses
 
 from . import dynamics, sensing
 from .faults import LINK_KINDS, SENSOR_KINDS, LinkEmulator, apply_sensor_faults
@@ -155,12 +157,25 @@ class WorldSim:
                         for s in self.sense_link.due(tick.k, i)])
         return out
 
+    def sense_payloads(self, tick: Tick) -> list[list[bytes]]:
+        """`senses(tick)`, encoded: the same bytes, built for all robots at once when no sensing-link
+        fault has to hold, drop or duplicate individual messages."""
+        if self.sense_link.faults:
+            return [[s.encode() for s in delivered] for delivered in self.senses(tick)]
+        rel_t, rel_n, rel_p = self.sensing(tick)
+        tv = (float(tick.target_vel[0]), float(tick.target_vel[1]))
+        payloads = encode_senses(tick.k, tick.t_ns, rel_t, rel_n, rel_p, tv)
+        return [[p] if alive else [] for p, alive in zip(payloads, self.alive.tolist(), strict=True)]
+
     def apply_commands(self, tick: Tick, received: dict[int, tuple[float, float]]) -> None:
         """The commands that reached the world for this tick, through the command link's faults;
         a robot whose command does not arrive keeps its last one (zero-order hold)."""
         if not self.cmd_link.faults:
-            for rid, u in received.items():
-                self.u[rid] = u
+            if received:  # one scatter, not a numpy item assignment per robot
+                m = len(received)
+                ids = np.fromiter(received, dtype=np.int64, count=m)
+                self.u[ids] = np.fromiter(itertools.chain.from_iterable(received.values()), dtype=float,
+                                          count=2 * m).reshape(m, 2)
             return
         for rid in sorted(received):
             self.cmd_link.send(tick.k, tick.t_s, rid, received[rid])

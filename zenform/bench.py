@@ -332,8 +332,10 @@ class _Bench:
 
 
 def world_step(n: int, ticks: int = 40) -> dict:
-    """The world's tick in-process (no Zenoh): step = metrics + sensing + commands + physics, vectorised;
-    tick = the same plus building and encoding every robot's Sense and the world state."""
+    """The world's tick in-process (no Zenoh), best of `ticks` for each part (the machine may be shared):
+    observe (target, velocities, metrics and monitors), sensing (neighbours from one sort, relative
+    measurements, vectorised), commands (held commands from every robot), physics (integration);
+    messages = building and encoding every robot's Sense and the world state."""
     import tomllib
 
     from protocol import WorldState
@@ -343,28 +345,33 @@ def world_step(n: int, ticks: int = 40) -> dict:
     data = tomllib.loads(_scenario_toml(f"bench-step-{n}", n, "lockstep", 100.0, ticks / 100.0 + 1.0))
     sim = WorldSim(parse_scenario(data, "<bench>"))
     commands = {i: (0.1 * math.cos(i), 0.1 * math.sin(i)) for i in range(n)}
-    step_ms, tick_ms = [], []
+    best = dict.fromkeys(("observe", "sensing", "commands", "physics", "messages"), math.inf)
+    steps = []
     clock = time.perf_counter
     for k in range(ticks):
         t0 = clock()
         tick = sim.observe(k)
-        sim.sensing(tick)
-        sim.apply_commands(tick, commands)
-        sim.advance(tick)
         t1 = clock()
-        tick = sim.observe(k)
-        for delivered in sim.senses(tick):
+        sim.sensing(tick)
+        t2 = clock()
+        sim.apply_commands(tick, commands)
+        t3 = clock()
+        sim.advance(tick)
+        t4 = clock()
+        for delivered in sim.senses(tick):  # sensing again, plus one Sense per robot, encoded
             for sense in delivered:
                 sense.encode()
         WorldState(k, tick.t_ns, sim.pos, tick.vel, sim.alive,
                    (*tick.target_pos.tolist(), *tick.target_vel.tolist()), sim.present).encode()
-        sim.apply_commands(tick, commands)
-        sim.advance(tick)
-        t2 = clock()
-        step_ms.append((t1 - t0) * 1e3)
-        tick_ms.append((t2 - t1) * 1e3)
-    return {"robots": n, "step_p50_ms": _pct(step_ms, 50), "step_min_ms": min(step_ms),
-            "tick_p50_ms": _pct(tick_ms, 50), "tick_min_ms": min(tick_ms)}
+        t5 = clock()
+        for name, dt in (("observe", t1 - t0), ("sensing", t2 - t1), ("commands", t3 - t2), ("physics", t4 - t3),
+                         ("messages", t5 - t4 - (t2 - t1))):
+            best[name] = min(best[name], dt * 1e3)
+        steps.append((t4 - t0) * 1e3)
+    step = best["observe"] + best["sensing"] + best["commands"] + best["physics"]
+    return {"robots": n, "step_ms": step, "step_without_metrics_ms": step - best["observe"],
+            "step_p50_ms": _pct(steps, 50), **{f"{k}_ms": v for k, v in best.items()},
+            "tick_with_messages_ms": step + best["messages"]}
 
 
 def _machine() -> dict:
@@ -509,10 +516,14 @@ def format_table(r: dict) -> str:
                          f"{_f(t['cmd_latency_p50_ms'], '.2f'):>18} {_f(t['cmd_latency_p99_ms'], '.2f'):>7} "
                          f"{_f(t['tick_jitter_p99_ms'], '.2f'):>14}")
     if "world_step" in r:
-        lines += ["", "world in-process (no Zenoh): step = metrics + sensing + physics; tick = step + messages",
-                  f"{'N':>7} {'step p50 ms':>12} {'tick p50 ms':>12}"]
+        lines += ["", "world in-process, no Zenoh (best of 40 ticks, ms): step = observe (incl. metrics) + sensing "
+                      "+ commands + physics; messages = a Sense per robot and the world state, encoded",
+                  f"{'N':>7} {'step':>8} {'observe':>8} {'sensing':>8} {'commands':>9} {'physics':>8} "
+                  f"{'messages':>9} {'step p50':>9}"]
         for w in r["world_step"]:
-            lines.append(f"{w['robots']:>7} {_f(w['step_p50_ms'], '.3f'):>12} {_f(w['tick_p50_ms'], '.3f'):>12}")
+            lines.append(f"{w['robots']:>7} {w['step_ms']:>8.3f} {w['observe_ms']:>8.3f} {w['sensing_ms']:>8.3f} "
+                         f"{w['commands_ms']:>9.3f} {w['physics_ms']:>8.3f} {w['messages_ms']:>9.3f} "
+                         f"{_f(w['step_p50_ms'], '.3f'):>9}")
     if "replay" in r:
         rp = r["replay"]
         lines += ["", f"replay --max-speed: {rp['messages']} messages in {rp['seconds']:.2f} s, "

@@ -88,6 +88,49 @@ def _remove_stale_splits(path: Path) -> None:
                 pass
 
 
+@functools.cache
+def _fast_writer_class():
+    """mcap's Writer with an add_message that writes the Message record with one struct.pack instead
+    of a dataclass and six small writes (the same bytes: tests/zenform_tests/test_recorder.py checks
+    it). It relies on Writer's private state; if that is not what it expects, the stock method runs."""
+    import struct
+
+    from mcap.records import MessageIndex
+    from mcap.writer import Writer
+
+    header = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log time, publish time
+    opcode = 0x05
+
+    class FastWriter(Writer):
+        def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                        sequence: int = 0) -> None:
+            stats = getattr(self, "_Writer__statistics", None)
+            chunk = getattr(self, "_Writer__chunk_builder", None)
+            if stats is None or chunk is None or not hasattr(chunk, "record_writer"):
+                return super().add_message(channel_id, log_time, data, publish_time, sequence)
+            if stats.message_count == 0 or log_time < stats.message_start_time:
+                stats.message_start_time = log_time
+            if log_time > stats.message_end_time:
+                stats.message_end_time = log_time
+            stats.channel_message_counts[channel_id] += 1
+            stats.message_count += 1
+            if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+                chunk.message_start_time = log_time
+            if log_time > chunk.message_end_time:
+                chunk.message_end_time = log_time
+            index = chunk.message_indices.get(channel_id)
+            if index is None:
+                index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            buf = chunk.record_writer._buffer
+            index.records.append((log_time, buf.tell()))
+            chunk.num_messages += 1
+            buf.write(header.pack(opcode, 22 + len(data), channel_id, sequence, log_time, publish_time))
+            buf.write(data)
+            self._Writer__maybe_finalize_chunk()
+
+    return FastWriter
+
+
 class McapLog:
     """An MCAP writer that registers a schema per message type and a channel per key, and
     splits the recording into several complete files when asked to."""
@@ -119,7 +162,9 @@ class McapLog:
 
     def _open_file(self) -> None:
         # imported here, so that `zenform robot` (whose parser knows the record options) never loads mcap
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import CompressionType
+
+        Writer = _fast_writer_class()  # noqa: N806
 
         path = split_path(self.path, len(self.paths)) if self.splitting else self.path
         self._file = open(path, "wb")  # noqa: SIM115 - closed in _finish_file()
