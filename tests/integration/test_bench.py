@@ -1,0 +1,51 @@
+"""`zenform bench` keeps working: a tiny run of every section, real processes, sane figures.
+
+Timings are not asserted (the machine may be shared); only that each section is
+there with positive, finite figures and that no process outlives the bench.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+from ..conftest import processes_matching
+
+
+def _positive(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+
+
+def test_bench_smoke(procs, tmp_path) -> None:
+    out, result = tmp_path / "bench", tmp_path / "bench.json"
+    r = procs.run("bench", "--robots", "3", "--rounds", "60", "--seconds", "1.5", "--world-robots", "50",
+                  "--out", str(out), "--json", str(result), timeout=150)
+    assert r.returncode == 0, r.stderr[-2000:]
+    data = json.loads(result.read_text())
+    assert data["machine"]["cores"] >= 1
+    assert [row["robots"] for row in data["lockstep"]] == [3]
+    for row in data["lockstep"]:
+        for key in ("rounds_per_s", "robot_steps_per_s", "bare_rounds_per_s", "project_over_bare",
+                    "recorder_on_over_off"):
+            assert _positive(row[key]), (key, row)
+        for run in (row["project"], row["project_norec"], row["bare"]):
+            assert run["ticks"] == 60
+            for key in ("round_p50_ms", "round_p99_ms", "startup_s", "rss_mb_mean"):
+                assert _positive(run[key]), (key, run)
+    rt = data["realtime"]
+    assert rt["runs"] and all(_positive(run["cmd_latency_p50_ms"]) for run in rt["runs"])
+    assert all(0.0 <= run["late_fraction"] <= 1.0 for run in rt["runs"])
+    (step,) = data["world_step"]
+    assert step["robots"] == 50 and _positive(step["step_ms"]) and _positive(step["tick_with_messages_ms"])
+    assert data["replay"]["messages"] > 0 and _positive(data["replay"]["messages_per_s"])
+    assert "lockstep (project" in r.stdout and "replay --max-speed" in r.stdout
+    swarm = f"bench{procs.procs[-1].pid}"
+    assert processes_matching(swarm) == []
+    assert processes_matching(str(out)) == []
+
+
+def test_bench_refuses_bad_arguments_in_one_line(procs) -> None:
+    for args in (("--robots", "9,x"), ("--only", "speed"), ("--rounds", "0"), ("--seconds", "nan")):
+        r = procs.run("bench", *args, timeout=30)
+        assert r.returncode == 2, args
+        assert r.stderr.startswith("zenform bench: error: ") and len(r.stderr.strip().splitlines()) == 1, r.stderr
