@@ -335,7 +335,7 @@ def world_step(n: int, ticks: int = 40) -> dict:
     """The world's tick in-process (no Zenoh), best of `ticks` for each part (the machine may be shared):
     observe (target, velocities, metrics and monitors), sensing (neighbours from one sort, relative
     measurements, vectorised), commands (held commands from every robot), physics (integration);
-    messages = building and encoding every robot's Sense and the world state."""
+    messages = every robot's Sense payload and the world state, encoded (`WorldSim.sense_payloads`)."""
     import tomllib
 
     from protocol import WorldState
@@ -345,7 +345,7 @@ def world_step(n: int, ticks: int = 40) -> dict:
     data = tomllib.loads(_scenario_toml(f"bench-step-{n}", n, "lockstep", 100.0, ticks / 100.0 + 1.0))
     sim = WorldSim(parse_scenario(data, "<bench>"))
     commands = {i: (0.1 * math.cos(i), 0.1 * math.sin(i)) for i in range(n)}
-    best = dict.fromkeys(("observe", "sensing", "commands", "physics", "messages"), math.inf)
+    best = dict.fromkeys(("observe", "sensing", "commands", "physics", "sensing_and_messages"), math.inf)
     steps = []
     clock = time.perf_counter
     for k in range(ticks):
@@ -358,20 +358,19 @@ def world_step(n: int, ticks: int = 40) -> dict:
         t3 = clock()
         sim.advance(tick)
         t4 = clock()
-        for delivered in sim.senses(tick):  # sensing again, plus one Sense per robot, encoded
-            for sense in delivered:
-                sense.encode()
+        sim.sense_payloads(tick)  # sensing again, and every robot's payload, as the world process does
         WorldState(k, tick.t_ns, sim.pos, tick.vel, sim.alive,
                    (*tick.target_pos.tolist(), *tick.target_vel.tolist()), sim.present).encode()
         t5 = clock()
         for name, dt in (("observe", t1 - t0), ("sensing", t2 - t1), ("commands", t3 - t2), ("physics", t4 - t3),
-                         ("messages", t5 - t4 - (t2 - t1))):
+                         ("sensing_and_messages", t5 - t4)):
             best[name] = min(best[name], dt * 1e3)
         steps.append((t4 - t0) * 1e3)
     step = best["observe"] + best["sensing"] + best["commands"] + best["physics"]
     return {"robots": n, "step_ms": step, "step_without_metrics_ms": step - best["observe"],
             "step_p50_ms": _pct(steps, 50), **{f"{k}_ms": v for k, v in best.items()},
-            "tick_with_messages_ms": step + best["messages"]}
+            "messages_ms": max(0.0, best["sensing_and_messages"] - best["sensing"]),
+            "tick_with_messages_ms": step - best["sensing"] + best["sensing_and_messages"]}
 
 
 def _machine() -> dict:
