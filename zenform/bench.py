@@ -272,7 +272,7 @@ class _Bench:
         timing["cpu_ms_per_round"] = _cpu_split(sampler, timing, robots)
         timing["startup_s"] = timing.pop("ready_unix") - spawned
         timing.update(memory)
-        if record:
+        if record and mode == "lockstep":
             self.logs.append(mcap)
         return timing
 
@@ -442,12 +442,9 @@ def run_bench(args: argparse.Namespace) -> dict:
             rt.append(t)
             if t["holds"]:
                 capacity = n
-            else:
-                break  # larger swarms only cost more
         result["realtime"] = {"hz": args.realtime_hz, "seconds": args.seconds, "late_limit": LATE_LIMIT,
                               "capacity_robots": capacity, "runs": rt,
-                              "note": "capacity is the largest of --robots that held; robot counts above the "
-                                      "first that failed were not tried"}
+                              "note": "capacity is the largest of --robots that held"}
 
     if "world-step" in only:
         result["world_step"] = []
