@@ -33,10 +33,13 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from protocol.errors import ZenformError
 
-from .launch import LEASE_MS, Children, _wait_for_port, free_port, zenform_argv
+if TYPE_CHECKING:
+    from .launch import Children
+# zenform.launch is imported where processes start: every robot builds the parser this module adds to.
 
 SECTIONS = ("throughput", "recorder", "startup", "realtime", "world-step", "replay")
 LATE_LIMIT = 0.01  # real time holds with fewer late commands than this fraction
@@ -240,6 +243,8 @@ class _Bench:
 
     def project(self, n: int, *, mode: str, tick_hz: float, duration_s: float, record: bool) -> dict:
         """One run of the real thing: the world as router, N robot processes, the recorder if asked."""
+        from .launch import LEASE_MS, Children, _wait_for_port, free_port, zenform_argv
+
         self.runs += 1
         name = f"{mode}-{'rec' if record else 'norec'}-{n}"
         scenario = self.out / f"{name}.toml"
@@ -278,6 +283,8 @@ class _Bench:
 
     def bare(self, n: int, rounds: int) -> dict:
         """The bare loop in the same topology: a router-mode world, N client robots, nothing else."""
+        from .launch import Children, _wait_for_port, free_port
+
         self.runs += 1
         name = f"bare-{n}"
         port = free_port()
@@ -309,6 +316,8 @@ class _Bench:
 
     def replay(self, log: Path) -> dict:
         """`zenform replay --max-speed` of a bench log, into a recorder (every key has a subscriber)."""
+        from .launch import Children, _wait_for_port, free_port, zenform_argv
+
         self.runs += 1
         port = free_port()
         ep = f"tcp/127.0.0.1:{port}"
@@ -424,6 +433,10 @@ def run_bench(args: argparse.Namespace) -> dict:
             if b:
                 row["bare_rounds_per_s"] = b["rounds_per_s"]
                 row["project_over_bare"] = _ratio(p["rounds_per_s"], b["rounds_per_s"])
+            for name in ("bare", "project_norec", "project"):  # CPU of every role, per robot-step
+                c = row.get(name, {}).get("cpu_ms_per_round") or {}
+                if c and all(v is not None for v in c.values()):
+                    row.setdefault("cpu_us_per_robot_step", {})[name] = sum(c.values()) * 1e3 / n
             if "project_norec" in row:
                 row["recorder_on_over_off"] = _ratio(p["rounds_per_s"], row["project_norec"]["rounds_per_s"])
             rows.append(row)
@@ -495,6 +508,10 @@ def format_table(r: dict) -> str:
                 for label, c in (("bare", row.get("bare", {}).get("cpu_ms_per_round")),
                                  ("no rec", row.get("project_norec", {}).get("cpu_ms_per_round")),
                                  ("project", row["project"].get("cpu_ms_per_round"))) if c)
+            for row in r["lockstep"]))
+        lines.append("CPU us per robot-step, all processes (bare / no rec / project): " + "; ".join(
+            f"N = {row['robots']}: " + " / ".join(_f(row.get("cpu_us_per_robot_step", {}).get(k))
+                                                 for k in ("bare", "project_norec", "project"))
             for row in r["lockstep"]))
         bare_rows = [row for row in r["lockstep"] if "bare" in row]
         if bare_rows:
