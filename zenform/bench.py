@@ -278,7 +278,7 @@ class _Bench:
         timing["startup_s"] = timing.pop("ready_unix") - spawned
         timing.update(memory)
         if record and mode == "lockstep":
-            self.logs.append(mcap)
+            self.logs.append((mcap, swarm))
         return timing
 
     def bare(self, n: int, rounds: int) -> dict:
@@ -314,7 +314,7 @@ class _Bench:
         timing.update(memory)
         return timing
 
-    def replay(self, log: Path) -> dict:
+    def replay(self, log: Path, swarm: str) -> dict:
         """`zenform replay --max-speed` of a bench log, into a recorder (every key has a subscriber)."""
         from .launch import Children, _wait_for_port, free_port, zenform_argv
 
@@ -328,7 +328,7 @@ class _Bench:
             router = children.start("router", zenform_argv("router", "--listen", ep))
             _wait_for_port(port, router, 30.0)
             children.start("recorder", zenform_argv("record", "-o", str(self.out / "replayed.mcap"),
-                                                    "--connect", ep))
+                                                    "--connect", ep, "--swarm", swarm))  # the log's swarm
             children.start("replay", zenform_argv("replay", str(log), "--max-speed", "--connect", ep,
                                                   "--wait-subscribers", "10", "--stats-json", str(stats)))
             self._wait(children, "replay", [], 600.0)
@@ -336,6 +336,9 @@ class _Bench:
             children.stop(["recorder"], 60.0)
             children.close()
         data = json.loads(stats.read_text())
+        if data.get("unmatched_keys"):
+            raise ZenformError(f"bench: replay found no subscriber for {data['unmatched_keys']} keys; "
+                               f"logs in {children.logdir}")
         return {"log": str(log), "messages": data["messages"], "seconds": data["duration_s"],
                 "messages_per_s": data["messages_per_s"]}
 
@@ -466,14 +469,13 @@ def run_bench(args: argparse.Namespace) -> dict:
             result["world_step"].append(world_step(n))
 
     if "replay" in only:
-        log = bench.logs[-1] if bench.logs else None  # the largest lockstep log
-        if log is None:
+        if not bench.logs:
             n = args.robots[0]
             note(f"N = {n}: a lockstep run to replay")
             bench.project(n, mode="lockstep", tick_hz=100.0, duration_s=args.rounds / 100.0, record=True)
-            log = bench.logs[0]
+        log, swarm = bench.logs[-1]  # the largest lockstep log
         note(f"replay --max-speed of {log}")
-        result["replay"] = bench.replay(log)
+        result["replay"] = bench.replay(log, swarm)
 
     result["machine"]["load_avg_end"] = list(os.getloadavg())
     result["bench_seconds"] = time.monotonic() - t0

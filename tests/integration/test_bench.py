@@ -37,7 +37,7 @@ def test_bench_smoke(procs, tmp_path) -> None:
     assert all(0.0 <= run["late_fraction"] <= 1.0 for run in rt["runs"])
     (step,) = data["world_step"]
     assert step["robots"] == 50 and _positive(step["step_ms"]) and _positive(step["tick_with_messages_ms"])
-    assert data["replay"]["messages"] > 0 and _positive(data["replay"]["messages_per_s"])
+    assert data["replay"]["messages"] > 100 and _positive(data["replay"]["messages_per_s"])
     assert "lockstep (project" in r.stdout and "replay --max-speed" in r.stdout
     swarm = f"bench{procs.procs[-1].pid}"
     assert processes_matching(swarm) == []
