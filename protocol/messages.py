@@ -101,6 +101,26 @@ def _str(kind: str, name: str, value: Any, max_len: int = 256) -> str:
     return value
 
 
+def _fast_vec(value: Any, n: int) -> bool:
+    """True only if `value` is a list of n finite floats (a finite sum proves every term finite).
+    False sends the message down the full check, which has the last word and names the field."""
+    if type(value) is not list or len(value) != n:
+        return False
+    for x in value:
+        if type(x) is not float:
+            return False
+    total = sum(value)
+    return total - total == 0.0
+
+
+def _fast_count(value: Any) -> bool:
+    return type(value) is int and 0 <= value < 1 << 63
+
+
+_SENSE_FIELDS = frozenset(("v", "tick", "t_ns", "target", "next", "prev", "target_vel"))
+_CMD_FIELDS = frozenset(("v", "tick", "t_ns", "u", "inc"))
+
+
 def _pack(obj: dict[str, Any]) -> bytes:
     return msgpack.packb(obj, use_bin_type=True)
 
@@ -132,6 +152,13 @@ class Sense:
     def decode(cls, payload: bytes) -> Sense:
         k = "sense"
         o = _unpack(k, payload)
+        # The hot path: what the world sends, checked in one pass; anything else takes the full check.
+        if o.keys() == _SENSE_FIELDS and _fast_count(o["tick"]) and _fast_count(o["t_ns"]):
+            target, nxt, prv, tv = o["target"], o["next"], o["prev"], o["target_vel"]
+            if (_fast_vec(target, 4) and (nxt is None or _fast_vec(nxt, 4)) and (prv is None or _fast_vec(prv, 4))
+                    and (tv is None or _fast_vec(tv, 2))):
+                return cls(o["tick"], o["t_ns"], tuple(target), None if nxt is None else tuple(nxt),
+                           None if prv is None else tuple(prv), None if tv is None else tuple(tv))
         _check_keys(k, o, ("tick", "t_ns", "target"), ("next", "prev", "target_vel"))
         return cls(
             tick=_int(k, "tick", o["tick"]),
@@ -141,6 +168,48 @@ class Sense:
             prev=_opt_vec(k, "prev", o.get("prev"), 4),  # type: ignore[arg-type]
             target_vel=_opt_vec(k, "target_vel", o.get("target_vel"), 2),  # type: ignore[arg-type]
         )
+
+
+def encode_senses(tick: int, t_ns: int, target: Any, next: Any, prev: Any, target_vel: Vec2) -> list[bytes]:
+    """`Sense(tick, t_ns, target[i], next[i], prev[i], target_vel).encode()` for every row i at once, byte
+    for byte: (N, 4) float arrays in, one payload per robot out, with no Python object per field.
+    Rows with a non-finite value (a neighbour not sensed) go through `Sense.encode`."""
+    import numpy as np
+
+    target, next, prev = (np.asarray(a, dtype=float) for a in (target, next, prev))
+    n = target.shape[0]
+    # The msgpack bytes of Sense.encode's map, fields in its order; every float is 0xcb + big-endian f8.
+    parts = [b"\x87\xa1v" + _pack(VERSION) + b"\xa4tick" + _pack(tick) + b"\xa4t_ns" + _pack(t_ns)
+             + b"\xa6target\x94", b"\xa4next\x94", b"\xa4prev\x94"]
+    tail = b"\xaatarget_vel\x92" + b"".join(b"\xcb" + _f8(float(x)) for x in target_vel)
+    offsets, template = [], bytearray()
+    for part in parts:
+        template += part
+        for _ in range(4):
+            template += b"\xcb"
+            offsets.append(len(template))
+            template += bytes(8)
+    template += tail
+    width = len(template)
+    buf = np.frombuffer(bytes(template) * n, dtype=np.uint8).reshape(n, width).copy()
+    values = np.concatenate([target, next, prev], axis=1).astype(">f8")  # (N, 12) big-endian
+    as_bytes = values.view(np.uint8).reshape(n, 12, 8)
+    for j, off in enumerate(offsets):
+        buf[:, off:off + 8] = as_bytes[:, j]
+    flat = buf.tobytes()
+    out = [flat[i * width:(i + 1) * width] for i in range(n)]
+    bad = ~np.isfinite(values.astype(float)).all(axis=1)
+    for i in np.flatnonzero(bad).tolist():
+        rn, rp = next[i].tolist(), prev[i].tolist()
+        out[i] = Sense(tick, t_ns, tuple(target[i].tolist()), None if math.isnan(rn[0]) else tuple(rn),
+                       None if math.isnan(rp[0]) else tuple(rp), target_vel).encode()
+    return out
+
+
+def _f8(x: float) -> bytes:
+    import struct
+
+    return struct.pack(">d", x)
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,6 +285,11 @@ class Cmd:
     def decode(cls, payload: bytes) -> Cmd:
         k = "cmd"
         o = _unpack(k, payload)
+        if o.keys() == _CMD_FIELDS and _fast_count(o["tick"]) and _fast_count(o["t_ns"]) and _fast_vec(o["u"], 2):
+            inc = o["inc"]
+            if type(inc) is str and len(inc) <= 64:
+                u = o["u"]
+                return cls(o["tick"], o["t_ns"], (u[0], u[1]), inc)
         _check_keys(k, o, ("tick", "t_ns", "u"), ("inc",))
         return cls(tick=_int(k, "tick", o["tick"]), t_ns=_int(k, "t_ns", o["t_ns"]),
                    u=_vec(k, "u", o["u"], 2), inc=_str(k, "inc", o.get("inc", ""), 64))  # type: ignore[arg-type]

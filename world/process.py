@@ -21,7 +21,7 @@ from typing import IO
 
 import numpy as np
 
-from protocol import Cmd, Event, Keys, ProtocolError, Sense, WorldState, ZenformError
+from protocol import Cmd, Event, Keys, ProtocolError, WorldState, ZenformError
 from protocol.bus import Bus, EventLog
 
 from .faults import PROCESS_KINDS, Fault
@@ -83,6 +83,14 @@ class WorldNode:
         self.published = {"sense": 0, "goal": 0, "world_state": 0, "event": 0}
         self.command_ages_ms: list[float] = []
         self.tick_jitter_ms: list[float] = []
+        # Timing for `zenform bench`: a few floats a tick, no effect on what is published.
+        self.cmd_latency_ms: list[float] = []  # sense put -> its cmd received, per command for the tick in progress
+        self._sense_sent_at = [0.0] * n
+        self._tick_started: list[float] = []
+        self.ready_unix = 0.0
+        self.loop_s = 0.0
+        self.loop_cpu_s = 0.0  # this process's CPU time (all threads) over the tick loop
+        self._loop_cpu0 = 0.0
         self._lock = threading.Condition()
         self._inbox = _Inbox()
         self._latest_cmd: dict[int, tuple[int, tuple[float, float], float]] = {}  # rid -> tick, u, received
@@ -159,6 +167,8 @@ class WorldNode:
                     self._latest_cmd[rid] = (cmd.tick, cmd.u, now)
                     if cmd.tick < inbox.tick:
                         self.late_commands += 1
+                    else:
+                        self.cmd_latency_ms.append((now - self._sense_sent_at[rid]) * 1e3)
             elif cmd.tick < inbox.tick or rid not in inbox.waiting:
                 self.late_commands += 1  # an old tick or a duplicate: never applied
                 if cmd.tick > self._answered_up_to.get(rid, -1):
@@ -168,6 +178,7 @@ class WorldNode:
                     self._ignored.append((rid, cmd.tick))
             else:
                 self._answered_up_to[rid] = cmd.tick
+                self.cmd_latency_ms.append((now - self._sense_sent_at[rid]) * 1e3)
                 inbox.received[rid] = cmd.u
                 inbox.waiting.discard(rid)
                 if not inbox.waiting:
@@ -417,6 +428,7 @@ class WorldNode:
     def run(self, stop: threading.Event) -> dict:
         sc, sim = self.sc, self.sim
         self.wait_for_swarm(stop)
+        self.ready_unix = time.time()
         wall0 = time.monotonic()
         self._started = True
         for i, goal in enumerate(sim.goals):
@@ -433,6 +445,9 @@ class WorldNode:
             if sc.mode == "realtime":
                 time.sleep(max(0.0, due - time.monotonic()))
                 self.tick_jitter_ms.append((time.monotonic() - due) * 1e3)
+            if not self._tick_started:
+                self._loop_cpu0 = time.process_time()
+            self._tick_started.append(time.monotonic())
             self.events.sim_time_ns = round(k * 1e9 / sc.tick_hz)
             self._fault_windows(k, t_s, sc.dt_s)
             self._handle_liveness(t_s)
@@ -471,6 +486,8 @@ class WorldNode:
                 last_progress = now
                 print(json.dumps({"tick": k, "ticks": sc.ticks, "sim_time_s": tick.t_s,
                                   "wall_s": now - wall0}), flush=True)
+        self.loop_s = time.monotonic() - self._tick_started[0] if self._tick_started else 0.0
+        self.loop_cpu_s = time.process_time() - self._loop_cpu0 if self._tick_started else 0.0
         time.sleep(0.6)  # robots announce suppressed rejections every 0.5 s: take the last ones in
         self.events.flush_rejections()
         summary = self.summary(k, time.monotonic() - wall0)
@@ -478,20 +495,22 @@ class WorldNode:
                          published={**self.published, "event": self.events.published + 1})
         return summary
 
-    def _open_tick(self, tick: Tick) -> tuple[list[list[Sense]], set[int]]:
-        """Tick k's sensing, and the inbox that waits for the commands it asks for."""
-        deliveries = self.sim.senses(tick)
+    def _open_tick(self, tick: Tick) -> tuple[list[list[bytes]], set[int]]:
+        """Tick k's sensing payloads, and the inbox that waits for the commands they ask for."""
+        deliveries = self.sim.sense_payloads(tick)
         with self._lock:
             expected = {i for i, d in enumerate(deliveries) if d and self.goal_delivered[i]}
             self._inbox = _Inbox(tick.k, set(expected))
         return deliveries, expected
 
-    def _publish_sensing(self, deliveries: list[list[Sense]]) -> None:
+    def _publish_sensing(self, deliveries: list[list[bytes]]) -> None:
         if self.relays:
             return  # the relays send it, computed from the world state just published
+        sent_at, clock = self._sense_sent_at, time.monotonic
         for i, delivered in enumerate(deliveries):
-            for sense in delivered:
-                self._sense_pub[i].put(sense.encode())
+            for payload in delivered:
+                sent_at[i] = clock()
+                self._sense_pub[i].put(payload)
                 self.published["sense"] += 1
 
     def _take_latest(self, tick: Tick, effective: np.ndarray) -> dict[int, tuple[float, float]]:
@@ -572,6 +591,26 @@ class WorldNode:
             "faults": len(self.faults),
         }
         return out
+
+
+    def timing(self) -> dict:
+        """Wall-clock figures of the run for `zenform bench` (not part of the summary: not reproducible)."""
+        starts = np.asarray(self._tick_started)
+        rounds_ms = np.diff(starts)[5:] * 1e3 if starts.size > 6 else np.diff(starts) * 1e3
+        lat = np.asarray(self.cmd_latency_ms)
+
+        def pct(a: np.ndarray, q: float) -> float | None:
+            return None if a.size == 0 else float(np.percentile(a, q))
+
+        ticks = max(0, len(self._tick_started) - 1)  # the last one only observes
+        return {"mode": self.sc.mode, "robots": self.n, "tick_hz": self.sc.tick_hz, "ticks": ticks,
+                "ready_unix": self.ready_unix, "loop_s": self.loop_s, "loop_cpu_s": self.loop_cpu_s,
+                "rounds_per_s": ticks / self.loop_s if self.loop_s > 0 else None,
+                "round_p50_ms": pct(rounds_ms, 50), "round_p99_ms": pct(rounds_ms, 99),
+                "cmd_latency_p50_ms": pct(lat, 50), "cmd_latency_p99_ms": pct(lat, 99),
+                "commands": int(lat.size), "late_commands": self.late_commands,
+                "deadline_misses": self.deadline_misses,
+                "tick_jitter_p99_ms": _p99(self.tick_jitter_ms)}
 
 
 def stdio_process_faults() -> tuple[IO[str], IO[str]]:

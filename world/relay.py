@@ -114,10 +114,10 @@ class Relay:
             x, y, vx, vy = st.target
             tick = Tick(st.tick, st.tick / sc.tick_hz, st.t_ns, np.array([x, y]), np.array([vx, vy]),
                         np.array(st.vel), False)
-            deliveries = sim.senses(tick)
+            deliveries = sim.sense_payloads(tick)  # the bytes the world would have sent
             for i in self.robots:
-                for sense in deliveries[i]:
-                    self._pubs[i].put(sense.encode())
+                for payload in deliveries[i]:
+                    self._pubs[i].put(payload)
                     self.published += 1
 
     def describe(self) -> str:

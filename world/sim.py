@@ -9,12 +9,14 @@ process, so a distributed lockstep run can be checked against it bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from protocol import Goal, Sense
+from protocol.messages import encode_senses
 
 from . import dynamics, sensing
 from .faults import LINK_KINDS, SENSOR_KINDS, LinkEmulator, apply_sensor_faults
@@ -120,10 +122,9 @@ class WorldSim:
                                       m.last_min_pair_distance_m)
         return Tick(k, t_s, round(k * 1e9 / self.sc.tick_hz), tpos, tvel, vel, broken, tuple(events))
 
-    def senses(self, tick: Tick) -> list[list[Sense]]:
-        """What reaches each robot at this tick: usually one Sense; none when lost, partitioned or
-        dropped; an older one when delayed; two when duplicated. Each is labelled with this tick,
-        which the robot's command answers, and keeps the time it was measured at."""
+    def sensing(self, tick: Tick) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every robot's view at this tick, vectorised: (target_rel, next_rel, prev_rel), each (N, 4),
+        NaN rows for a neighbour not sensed; sensor faults applied."""
         nxt, prv = sensing.neighbours(self.pos, tick.target_pos, self.present)
         noise = self.sc.sensing
         rel_t, rel_n, rel_p = sensing.relative_measurements(
@@ -131,7 +132,13 @@ class WorldSim:
             noise_std_m=noise.noise_std_m, noise_std_mps=noise.noise_std_mps)
         if self.sensor_faults:
             apply_sensor_faults(self.sensor_faults, tick.t_s, rel_t, rel_n, rel_p, self.fault_rng)
-        rel_t, rel_n, rel_p = rel_t.tolist(), rel_n.tolist(), rel_p.tolist()
+        return rel_t, rel_n, rel_p
+
+    def senses(self, tick: Tick) -> list[list[Sense]]:
+        """What reaches each robot at this tick: usually one Sense; none when lost, partitioned or
+        dropped; an older one when delayed; two when duplicated. Each is labelled with this tick,
+        which the robot's command answers, and keeps the time it was measured at."""
+        rel_t, rel_n, rel_p = (a.tolist() for a in self.sensing(tick))
         tv = (float(tick.target_vel[0]), float(tick.target_vel[1]))
         out: list[list[Sense]] = []
         emulate = bool(self.sense_link.faults)
@@ -150,12 +157,25 @@ class WorldSim:
                         for s in self.sense_link.due(tick.k, i)])
         return out
 
+    def sense_payloads(self, tick: Tick) -> list[list[bytes]]:
+        """`senses(tick)`, encoded: the same bytes, built for all robots at once when no sensing-link
+        fault has to hold, drop or duplicate individual messages."""
+        if self.sense_link.faults:
+            return [[s.encode() for s in delivered] for delivered in self.senses(tick)]
+        rel_t, rel_n, rel_p = self.sensing(tick)
+        tv = (float(tick.target_vel[0]), float(tick.target_vel[1]))
+        payloads = encode_senses(tick.k, tick.t_ns, rel_t, rel_n, rel_p, tv)
+        return [[p] if alive else [] for p, alive in zip(payloads, self.alive.tolist(), strict=True)]
+
     def apply_commands(self, tick: Tick, received: dict[int, tuple[float, float]]) -> None:
         """The commands that reached the world for this tick, through the command link's faults;
         a robot whose command does not arrive keeps its last one (zero-order hold)."""
         if not self.cmd_link.faults:
-            for rid, u in received.items():
-                self.u[rid] = u
+            if received:  # one scatter, not a numpy item assignment per robot
+                m = len(received)
+                ids = np.fromiter(received, dtype=np.int64, count=m)
+                self.u[ids] = np.fromiter(itertools.chain.from_iterable(received.values()), dtype=float,
+                                          count=2 * m).reshape(m, 2)
             return
         for rid in sorted(received):
             self.cmd_link.send(tick.k, tick.t_s, rid, received[rid])

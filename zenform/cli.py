@@ -15,7 +15,7 @@ from pathlib import Path
 
 from protocol.errors import BadInput, ZenformError
 
-from . import plot, recover
+from . import recover
 from .recorder import add_record_arguments, record_options
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -162,7 +162,8 @@ def cmd_world(args: argparse.Namespace) -> int:
     if robots_needed and robots_needed[-1] > scenario.count:
         raise BadInput(f"--start-after {robots_needed[-1]}: the scenario has {scenario.count} robots")
     stop = stop_on_signals()
-    keys, bus = _session(args)
+    # With --listen the world's own session is the router (no hop through a separate one).
+    keys, bus = _session(args, mode="router" if args.listen else "client")
     try:
         node = WorldNode(bus, keys, scenario, wait_recorder=args.wait_recorder,
                          start_timeout_s=args.start_timeout, progress=args.progress,
@@ -174,6 +175,8 @@ def cmd_world(args: argparse.Namespace) -> int:
         _close(bus)
     if args.summary_json:
         Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+    if args.timing_json:
+        Path(args.timing_json).write_text(json.dumps(node.timing(), indent=2) + "\n")
     if not args.progress:
         from .launch import format_summary
 
@@ -383,6 +386,22 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     return 0
 
 
+def _register_plot(sub) -> None:
+    # zenform.plot imports numpy (0.5 s and ~15 MB a process): only `zenform plot` may pay for it, not
+    # every robot process that builds this parser. Same arguments as zenform.plot.register.
+    p = sub.add_parser("plot", help="the paper's figures from a log: trajectories, errors, separation")
+    p.add_argument("log", help="an MCAP file written by zenform")
+    p.add_argument("--out", metavar="DIR",
+                   help="directory for the PNG figures (default: <log stem>-plots/ next to the log)")
+    p.set_defaults(func=_cmd_plot)
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from .plot import cmd_plot
+
+    return cmd_plot(args)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .launch import run
 
@@ -427,7 +446,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sensing comes from N relays (zenform relay) on the robots' hosts; wait for them")
     w.add_argument("--process-faults", choices=("stdio", "none"), default="none",
                    help="stdio: hand process faults to a launcher on stdout and wait for it on stdin")
-    _zenoh_args(w)
+    w.add_argument("--timing-json", metavar="FILE", help="write wall-clock figures of the run (zenform bench)")
+    _zenoh_args(w, listen=True)
     w.set_defaults(func=cmd_world)
 
     b = sub.add_parser("robot", help="one robot process")
@@ -514,7 +534,14 @@ def build_parser() -> argparse.ArgumentParser:
     _zenoh_args(ch)
     ch.set_defaults(func=cmd_chaos)
 
-    plot.register(sub)
+    from .bench import add_arguments as bench_arguments
+    from .bench import cmd_bench
+
+    bn = sub.add_parser("bench", help="how many robots, how fast: throughput, real time, start-up, memory, replay")
+    bench_arguments(bn)
+    bn.set_defaults(func=cmd_bench)
+
+    _register_plot(sub)
     recover.register(sub)
 
     o = sub.add_parser("router", help="a Zenoh router (Python, mode router)")
