@@ -10,10 +10,14 @@ import json
 import re
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import zenoh
 
 from .errors import BadInput, ZenformError
+
+if TYPE_CHECKING:
+    from .secure import SecureProfile
 
 MODES = ("client", "peer", "router")
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(.+)$")
@@ -42,18 +46,23 @@ def zenoh_config(
     connect_timeout_ms: int = -1,
     lease_ms: int | None = None,
     config_file: str | Path | None = None,
+    secure: SecureProfile | None = None,
 ) -> zenoh.Config:
     """A Zenoh config for one zenform process.
 
     `connect_timeout_ms = -1` makes a client wait for its router instead of failing
     at open; `lease_ms` shortens loss detection (liveliness) for frozen processes.
     A `config_file` (JSON5, Zenoh's own format) is loaded first; the explicit
-    arguments are applied on top of it.
+    arguments are applied on top of it. With `secure` (secure mode), every link is mutual
+    TLS with that identity's certificate and password, and a router enforces the DIR's
+    access control; only `tls/` endpoints are accepted.
     """
     if mode not in MODES:
         raise BadInput(f"mode {mode!r}: expected one of {', '.join(MODES)}")
     for ep in (*connect, *listen):
         check_endpoint(ep)
+        if secure is not None and not ep.startswith("tls/"):
+            raise BadInput(f"endpoint {ep!r}: secure mode links are TLS only; use tls/{ep.partition('/')[2]}")
     try:
         cfg = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
     except Exception as exc:
@@ -79,15 +88,21 @@ def zenoh_config(
         put("connect/retry", {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2})
     if lease_ms is not None:
         put("transport/link/tx/lease", int(lease_ms))
+    if secure is not None:
+        secure.apply(put, mode)
     return cfg
 
 
-def open_session(cfg: zenoh.Config) -> zenoh.Session:
+def open_session(cfg: zenoh.Config, *, secure: bool = False) -> zenoh.Session:
     """`zenoh.open`, with its failures turned into one readable line."""
     try:
         return zenoh.open(cfg)
     except Exception as exc:
-        raise ZenformError(f"cannot open zenoh session: {_first_line(exc)}") from None
+        # A router that refuses a certificate or a password just closes the link: to the client
+        # it looks exactly like a router that is not there.
+        hint = " (secure mode: the router may have refused this certificate or password)" if secure else ""
+        reason = re.sub(r" at /\S+", "", _first_line(exc))  # the Rust source location helps no user
+        raise ZenformError(f"cannot open zenoh session: {reason}{hint}") from None
 
 
 def _first_line(exc: BaseException) -> str:

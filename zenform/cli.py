@@ -14,10 +14,11 @@ from pathlib import Path
 
 from protocol.errors import BadInput, ZenformError
 
-from . import plot, recover
+from . import plot, recover, secure
 from .recorder import add_record_arguments, record_options
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7447"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,6 +38,14 @@ def _zenoh_args(p: argparse.ArgumentParser, *, listen: bool = False) -> None:
     g.add_argument("--swarm", default="default", help="swarm name: keys live under zenform/<swarm> (default: default)")
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file applied first")
     g.add_argument("--lease-ms", type=int, metavar="MS", help="Zenoh lease (loss detection of frozen peers)")
+    _secure_args(g)
+
+
+def _secure_args(g) -> None:
+    g.add_argument("--secure", metavar="DIR",
+                   help="secure mode: mutual TLS, password and access control from DIR (zenform secure init)")
+    g.add_argument("--connect-timeout", type=_positive_float, metavar="S",
+                   help="give up if no router accepts this process within S s (default: wait for it)")
 
 
 def _positive_int(text: str) -> int:
@@ -64,10 +73,33 @@ def _session(args: argparse.Namespace, mode: str = "client"):
     from protocol.bus import ZenohBus
 
     keys = Keys(args.swarm)
-    connect = args.connect or ([] if mode == "router" else [DEFAULT_ENDPOINT])
+    secure = _secure_profile(args)
+    connect = args.connect or ([] if mode == "router" else [_default_endpoint(args)])
+    timeout_ms = -1 if args.connect_timeout is None else int(args.connect_timeout * 1000)
     cfg = zenoh_config(mode=mode, connect=connect, listen=getattr(args, "listen", []) or [],
-                       config_file=args.zenoh_config, lease_ms=args.lease_ms)
-    return keys, ZenohBus(open_session(cfg))
+                       config_file=args.zenoh_config, lease_ms=args.lease_ms, secure=secure,
+                       connect_timeout_ms=timeout_ms)
+    return keys, ZenohBus(open_session(cfg, secure=secure is not None))
+
+
+# Whose certificate and password a verb uses in secure mode (robot and babble: robot-<--id>).
+_IDENTITIES = {"router": "router", "world": "world", "record": "recorder", "relay": "relay",
+               "monitor": "operator", "chaos": "operator", "replay": "operator"}
+
+
+def _secure_profile(args: argparse.Namespace):
+    if not getattr(args, "secure", None):
+        return None
+    from protocol.secure import SecureProfile, robot_identity
+
+    identity = robot_identity(args.id) if args.verb in ("robot", "babble") else _IDENTITIES.get(args.verb)
+    if identity is None:
+        raise BadInput(f"--secure: zenform {args.verb} has no identity in secure mode")
+    return SecureProfile.load(args.secure, identity, args.swarm)
+
+
+def _default_endpoint(args: argparse.Namespace) -> str:
+    return DEFAULT_SECURE_ENDPOINT if getattr(args, "secure", None) else DEFAULT_ENDPOINT
 
 
 def _close(bus) -> None:
@@ -159,7 +191,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     from protocol.process import stop_on_signals
 
     if not args.listen:
-        args.listen = [DEFAULT_ENDPOINT]
+        args.listen = [_default_endpoint(args)]
     stop = stop_on_signals()
     _keys, bus = _session(args, mode="router")
     print(f"zenform router listening on {', '.join(args.listen)}", file=sys.stderr, flush=True)
@@ -275,7 +307,7 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     keys, bus = _session(args)
     try:
-        lines = run_chaos(bus, keys, plan, args.connect or [DEFAULT_ENDPOINT], stop, args.timeout)
+        lines = run_chaos(bus, keys, plan, args.connect or [_default_endpoint(args)], stop, args.timeout)
     finally:
         _close(bus)
     for line in lines:
@@ -306,6 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--start-timeout", type=_positive_float, default=60.0, metavar="S",
                    help="how long to wait for every process to come up (default 60)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    r.add_argument("--secure", metavar="DIR", help="secure mode for every process: tls/ links, mutual TLS, "
+                   "passwords and access control from DIR (zenform secure init)")
     r.set_defaults(func=cmd_run)
 
     w = sub.add_parser("world", help="the world process: physics, sensors, tick loop")
@@ -385,6 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     plot.register(sub)
     recover.register(sub)
+    secure.register(sub)
 
     o = sub.add_parser("router", help="a Zenoh router (Python, mode router)")
     _zenoh_args(o, listen=True)

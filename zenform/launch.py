@@ -237,6 +237,14 @@ def _interrupt(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def _check_secure_dir(directory: str, swarm: str, robots: int) -> None:
+    """Every identity the run needs, checked before any process starts (one line if one is wrong)."""
+    from protocol.secure import SecureProfile, robot_identity
+
+    for identity in ("router", "recorder", "world", *(robot_identity(i) for i in range(robots))):
+        SecureProfile.load(directory, identity, swarm)
+
+
 def run(args: argparse.Namespace) -> int:
     from protocol import Keys, check_endpoint
 
@@ -252,15 +260,19 @@ def run(args: argparse.Namespace) -> int:
     for warning in delay_margin_warnings(scenario.faults, scenario.control.k_r, scenario.control.k_theta):
         print(f"zenform: warning: {warning}", file=sys.stderr)
     keys = Keys(args.swarm)
+    secure = getattr(args, "secure", None)
+    proto = "tls" if secure else "tcp"
+    if secure:
+        _check_secure_dir(secure, keys.swarm, scenario.count)
     if args.listen:
         endpoint = check_endpoint(args.listen)
-        m = re.match(r"tcp/(127\.0\.0\.1|localhost):(\d+)$", endpoint)
+        m = re.match(rf"{proto}/(127\.0\.0\.1|localhost):(\d+)$", endpoint)
         if not m:
-            raise BadInput(f"--listen {endpoint}: zenform run listens on loopback, e.g. tcp/127.0.0.1:7447")
+            raise BadInput(f"--listen {endpoint}: zenform run listens on loopback, e.g. {proto}/127.0.0.1:7447")
         port = int(m.group(2))
     else:
         port = free_port()
-        endpoint = f"tcp/127.0.0.1:{port}"
+        endpoint = f"{proto}/127.0.0.1:{port}"
     out = Path(args.out)
     stem = re.sub(r"[^A-Za-z0-9_.-]+", "-", scenario.name) or "run"
     log_path = out / f"{stem}.mcap"
@@ -273,6 +285,8 @@ def run(args: argparse.Namespace) -> int:
     summary_file.unlink(missing_ok=True)
     # A short lease on every link, so a frozen process is noticed in about a second.
     common = ["--connect", endpoint, "--swarm", keys.swarm, "--lease-ms", str(LEASE_MS)]
+    secure_args = ["--secure", str(secure)] if secure else []
+    common += secure_args
     overrides = []
     for flag, value in (("--robots", args.robots), ("--duration", args.duration), ("--seed", args.seed)):
         if value is not None:
@@ -283,7 +297,7 @@ def run(args: argparse.Namespace) -> int:
     interrupted = False
     try:
         router = children.start("router", zenform_argv("router", "--listen", endpoint, "--swarm", keys.swarm,
-                                                       "--lease-ms", str(LEASE_MS)))
+                                                       "--lease-ms", str(LEASE_MS), *secure_args))
         _wait_for_port(port, router, 10.0)
         children.start("recorder", zenform_argv("record", "-o", str(log_path), *common))
         world = children.start("world", zenform_argv(
