@@ -1,0 +1,138 @@
+"""Secure mode with real processes: who cannot connect, what the ACL stops, and that the law still converges."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from protocol import Cmd, Keys
+from protocol.secure import init_secure_dir
+from tests.conftest import ROOT, SCENARIOS, free_port, wait_until
+from tests.integration.mcaplog import read_log
+from tests.integration.test_run import assert_paper_bounds, run_scenario
+from world import load_scenario, reference_run
+
+pytestmark = pytest.mark.integration
+
+
+def _refused(res: subprocess.CompletedProcess) -> bool:
+    return (res.returncode == 1 and "Traceback" not in res.stderr
+            and re.search(r"^zenform: error: cannot open zenoh session: .*secure mode", res.stderr, re.M) is not None)
+
+
+def test_only_the_swarms_own_certificates_and_passwords_connect(procs, tmp_path, swarm):
+    d = init_secure_dir(tmp_path / "sec", robots=2, swarm=swarm)
+    other = init_secure_dir(tmp_path / "other-ca", robots=2, swarm=swarm)  # same names, another CA
+    wrong_pw = tmp_path / "wrong-pw"
+    shutil.copytree(d, wrong_pw)
+    (wrong_pw / "operator.password").write_text("not-the-password\n")
+    # The router's CA but no client certificate of its own (a plain client that merely trusts the router).
+    no_cert = tmp_path / "no-cert.json5"
+    no_cert.write_text(json.dumps({"transport": {"link": {"tls": {"root_ca_certificate": str(d / "ca.crt")}}}}))
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    router = procs.start("router", "--listen", endpoint, "--swarm", swarm, "--secure", str(d), name="router")
+    common = ["monitor", "--plain", "--duration", "1", "--connect", endpoint, "--swarm", swarm,
+              "--connect-timeout", "4"]
+    # In parallel: each refused client costs its whole connect timeout.
+    attempts = {
+        "own": [*common, "--secure", str(d)],
+        "another CA": [*common, "--secure", str(other)],
+        "wrong password": [*common, "--secure", str(wrong_pw)],
+        "no certificate": [*common, "--zenoh-config", str(no_cert)],
+    }
+    running = {name: subprocess.Popen([sys.executable, "-m", "zenform", *argv], stdout=subprocess.PIPE,
+                                      stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True)
+               for name, argv in attempts.items()}
+    procs.procs.extend(running.values())
+    results = {}
+    for name, p in running.items():
+        out, err = p.communicate(timeout=90)
+        results[name] = subprocess.CompletedProcess(p.args, p.returncode, out, err)
+    assert results["own"].returncode == 0, results["own"].stderr
+    for name in ("another CA", "wrong password"):
+        assert _refused(results[name]), (name, results[name].stderr)
+    res = results["no certificate"]
+    assert res.returncode == 1 and "cannot open zenoh session" in res.stderr and "Traceback" not in res.stderr
+    assert router.poll() is None, "a refused client must not take the router down"
+
+
+def _attacker(procs, endpoint: str, swarm: str, secure: Path | None, log: Path) -> subprocess.Popen:
+    argv = [sys.executable, "-m", "tests.integration.secure_attacker", endpoint, "2", "5"]
+    if secure:
+        argv += ["--secure", str(secure)]
+    out = open(log, "w")  # noqa: SIM115 - closed with the process
+    p = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True,
+                         env={**os.environ, "PYTHONUNBUFFERED": "1", "ZENFORM_ATTACK_SWARM": swarm})
+    p.log_file = out  # type: ignore[attr-defined]
+    procs.procs.append(p)
+    return p
+
+
+def _sent(log: Path) -> int:
+    counts = [int(m) for m in re.findall(r"^sent (\d+)$", log.read_text(), re.M)]
+    return max(counts, default=0)
+
+
+def _compared_topics(log: dict[str, list[bytes]], keys: Keys) -> dict[str, list[bytes]]:
+    return {t: v for t, v in log.items() if t == keys.world_state or t.endswith(("/cmd", "/sense"))}
+
+
+def test_secure_uniform_circle_converges_and_robot_2_cannot_command_robot_5(procs, tmp_path, swarm):
+    keys = Keys(swarm)
+    d = init_secure_dir(tmp_path / "sec", robots=9, swarm=swarm)
+    (tmp_path / "clean").mkdir()
+    clean, clean_log = run_scenario(procs, tmp_path / "clean", "uniform_circle.toml", swarm, "--secure", str(d))
+    # The paper's bounds hold in secure mode, and it is exactly the one-process computation.
+    assert_paper_bounds(clean)
+    reference, _ = reference_run(load_scenario(SCENARIOS / "uniform_circle.toml"))
+    for key, value in reference.items():
+        assert clean[key] == value, key
+    clean_msgs = read_log(clean_log)
+    assert all(len(clean_msgs[keys.cmd(i)]) == 1000 for i in range(9)), "the recorder must see every command"
+
+    # The same run, with robot 2's credentials (a second process) forging robot 5's commands.
+    port = free_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    attack_log = tmp_path / "attacker.log"
+    attacker = _attacker(procs, endpoint, swarm, d, attack_log)
+    (tmp_path / "attacked").mkdir()
+    attacked, attacked_log = run_scenario(procs, tmp_path / "attacked", "uniform_circle.toml", swarm,
+                                          "--secure", str(d), "--listen", endpoint)
+    procs.stop(attacker)
+    assert "connected" in attack_log.read_text()
+    assert _sent(attack_log) >= 100, attack_log.read_text()[-500:]  # it did attack, for most of the run
+    # The world never received one: nothing rejected, nothing late, and not in the recording either.
+    assert attacked["rejected_messages"] == 0 and attacked.get("late_commands", 0) == 0, attacked
+    attacked_msgs = read_log(attacked_log)
+    assert all(Cmd.decode(p).inc == "5.0" and Cmd.decode(p).u != (50.0, -50.0)
+               for p in attacked_msgs[keys.cmd(5)])
+    # Robot 5's trajectory, and everyone's, is the clean run's, bit for bit.
+    a, b = _compared_topics(clean_msgs, keys), _compared_topics(attacked_msgs, keys)
+    assert sorted(a) == sorted(b)
+    for topic in a:
+        assert a[topic] == b[topic], f"{topic} differs from the run without the attack"
+    assert sum(len(v) for v in a.values()) == 9 * 1000 * 2 + 1001
+
+
+def test_without_secure_mode_the_same_attack_moves_robot_5(procs, tmp_path, swarm):
+    """The control experiment: the attack above is real, and only the ACL stops it."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    attack_log = tmp_path / "attacker.log"
+    attacker = _attacker(procs, endpoint, swarm, None, attack_log)
+    summary, log = run_scenario(procs, tmp_path, "uniform_circle.toml", swarm, "--duration", "2",
+                                "--listen", endpoint)
+    procs.stop(attacker)
+    assert wait_until(lambda: _sent(attack_log) > 0, 5)
+    forged = [p for p in read_log(log)[Keys(swarm).cmd(5)] if Cmd.decode(p).u == (50.0, -50.0)]
+    assert forged, "the forged commands should reach the world without access control"
+    assert summary["late_commands"] > 0  # robot 5's own answers came second and were not applied
+    reference, _ = reference_run(load_scenario(SCENARIOS / "uniform_circle.toml", duration_s=2.0))
+    assert summary["radial_error_max_m"] != reference["radial_error_max_m"]
