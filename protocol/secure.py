@@ -256,7 +256,12 @@ def access_control(keys: Keys, robots: int) -> dict:
                 rules.append({"id": rid, "permission": "allow", "flows": [flow], "messages": [kind],
                               "key_exprs": sorted(set(exprs))})
                 rule_ids.append(rid)
-        subjects.append({"id": ident, "cert_common_names": [ident], "usernames": [ident]})
+        subject = {"id": ident, "cert_common_names": [ident], "usernames": [ident]}
+        if ident == "router":
+            # A router that dialled another one holds that router's certificate but no user name
+            # (usrpwd authenticates the dialling side only): router links match on the CN alone.
+            del subject["usernames"]
+        subjects.append(subject)
         policies.append({"id": ident, "rules": rule_ids, "subjects": [ident]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}

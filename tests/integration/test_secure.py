@@ -136,3 +136,37 @@ def test_without_secure_mode_the_same_attack_moves_robot_5(procs, tmp_path, swar
     assert summary["late_commands"] > 0  # robot 5's own answers came second and were not applied
     reference, _ = reference_run(load_scenario(SCENARIOS / "uniform_circle.toml", duration_s=2.0))
     assert summary["radial_error_max_m"] != reference["radial_error_max_m"]
+
+
+def test_two_routers_link_over_mtls_and_each_enforces_the_acl(procs, tmp_path, swarm):
+    """Multi-host shape on one machine: world and recorder on router A, robots on router B."""
+    d = init_secure_dir(tmp_path / "sec", robots=4, swarm=swarm)
+    a, b = (f"tls/127.0.0.1:{free_port()}" for _ in range(2))
+    sec = ["--swarm", swarm, "--secure", str(d)]
+    procs.start("router", "--listen", a, *sec, name="router-a")
+    # B dials A by name: the router certificate carries every --hosts entry as a SAN.
+    procs.start("router", "--listen", b, "--connect", a.replace("127.0.0.1", "localhost"), *sec, name="router-b")
+    recorder = procs.start("record", "-o", str(tmp_path / "two.mcap"), "--connect", a, *sec, name="recorder")
+    robots = [procs.start("robot", "--id", str(i), "--connect", b, *sec, name=f"robot{i}") for i in range(4)]
+    attack_log = tmp_path / "attacker.log"
+    argv = [sys.executable, "-m", "tests.integration.secure_attacker", b, "2", "1", "--secure", str(d)]
+    with open(attack_log, "w") as out:
+        attacker = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True,
+                                    env={**os.environ, "PYTHONUNBUFFERED": "1", "ZENFORM_ATTACK_SWARM": swarm})
+    procs.procs.append(attacker)
+    assert wait_until(lambda: "connected" in attack_log.read_text(), 30)
+    res = procs.run("world", str(SCENARIOS / "uniform_circle.toml"), "--robots", "4", "--duration", "2",
+                    "--wait-recorder", "--connect", a, *sec, "--summary-json", str(tmp_path / "s.json"), timeout=120)
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((tmp_path / "s.json").read_text())
+    procs.stop(attacker)
+    assert _sent(attack_log) >= 50
+    assert summary["rejected_messages"] == 0 and summary["late_commands"] == 0 and summary["deadline_misses"] == 0
+    reference, _ = reference_run(load_scenario(SCENARIOS / "uniform_circle.toml", robots=4, duration_s=2.0))
+    for key, value in reference.items():
+        assert summary[key] == value, key
+    for p in robots:
+        assert procs.stop(p) == 0
+    assert procs.stop(recorder) == 0
+    log = read_log(tmp_path / "two.mcap")
+    assert all(len(log[Keys(swarm).cmd(i)]) == 200 for i in range(4))

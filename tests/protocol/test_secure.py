@@ -164,6 +164,7 @@ def test_the_acl_gives_each_robot_only_its_own_keys():
     assert "put" not in recorder["ingress"] and "query" not in recorder["ingress"]
     subjects = {s["id"]: s for s in acl["subjects"]}
     assert subjects["robot-5"] == {"id": "robot-5", "cert_common_names": ["robot-5"], "usernames": ["robot-5"]}
+    assert subjects["router"] == {"id": "router", "cert_common_names": ["router"]}  # a dialled router has no user
 
 
 def test_cli_bad_secure_input_is_one_line_exit_2(secure_dir, tmp_path, capsys):
