@@ -103,8 +103,9 @@ def _robot_pids(swarm: str, robot: int) -> list[int]:
 class ProcessActions:
     """Does a process fault to the local robot processes when the world says it starts or ends."""
 
-    def __init__(self, keys: Keys, connect: list[str], pending: dict[int, dict]) -> None:
+    def __init__(self, keys: Keys, connect: list[str], pending: dict[int, dict], secure: str | None = None) -> None:
         self.keys, self.connect, self.pending = keys, connect, pending
+        self.secure = secure  # a restarted or babbling robot joins a secure swarm with its slot's files
         self.done = threading.Event()
         self.babblers: dict[int, subprocess.Popen] = {}
         self.log: list[str] = []
@@ -113,6 +114,7 @@ class ProcessActions:
 
     def _spawn(self, *args: str) -> subprocess.Popen:
         common = [a for ep in self.connect for a in ("--connect", ep)] + ["--swarm", self.keys.swarm]
+        common += ["--secure", self.secure] if self.secure else []
         return subprocess.Popen([sys.executable, "-m", "zenform", *args, *common], stdin=subprocess.DEVNULL,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
 
@@ -149,7 +151,7 @@ class ProcessActions:
 
 
 def run_chaos(bus, keys: Keys, plan: list[dict], connect: list[str], stop: threading.Event,
-              timeout_s: float) -> list[str]:
+              timeout_s: float, secure: str | None = None) -> list[str]:
     """Send the plan; carry out its process faults; returns what was accepted and done."""
     encoded = base64.urlsafe_b64encode(json.dumps(plan).encode()).decode().rstrip("=")
     replies = bus.query(f"{keys.ns}/world/faults", timeout_s, f"plan={encoded}")
@@ -161,7 +163,7 @@ def run_chaos(bus, keys: Keys, plan: list[dict], connect: list[str], stop: threa
     kinds = dict(zip(answer["indices"], plan, strict=True))
     process = {i: {**f, "robots": _ids(f["robots"])} for i, f in kinds.items()
                if f["kind"] in ("kill", "freeze", "restart", "babble")}
-    actions = ProcessActions(keys, connect, process)
+    actions = ProcessActions(keys, connect, process, secure)
     bus.subscribe(keys.events, actions.on_event)
     while not actions.done.wait(0.1) and not stop.is_set():
         pass

@@ -84,7 +84,7 @@ def _session(args: argparse.Namespace, mode: str = "client"):
 
 # Whose certificate and password a verb uses in secure mode (robot and babble: robot-<--id>).
 _IDENTITIES = {"router": "router", "world": "world", "record": "recorder", "relay": "relay",
-               "monitor": "operator", "chaos": "operator", "replay": "operator"}
+               "monitor": "operator", "chaos": "operator"}
 
 
 def _secure_profile(args: argparse.Namespace):
@@ -93,8 +93,8 @@ def _secure_profile(args: argparse.Namespace):
     from protocol.secure import SecureProfile, robot_identity
 
     identity = robot_identity(args.id) if args.verb in ("robot", "babble") else _IDENTITIES.get(args.verb)
-    if identity is None:
-        raise BadInput(f"--secure: zenform {args.verb} has no identity in secure mode")
+    if identity is None:  # e.g. replay: it puts what robots and the world put, which no one identity may
+        raise BadInput(f"--secure: zenform {args.verb} has no identity in secure mode (its puts would be denied)")
     return SecureProfile.load(args.secure, identity, args.swarm)
 
 
@@ -307,7 +307,8 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     keys, bus = _session(args)
     try:
-        lines = run_chaos(bus, keys, plan, args.connect or [_default_endpoint(args)], stop, args.timeout)
+        lines = run_chaos(bus, keys, plan, args.connect or [_default_endpoint(args)], stop, args.timeout,
+                          secure=args.secure)
     finally:
         _close(bus)
     for line in lines:
