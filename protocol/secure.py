@@ -31,6 +31,7 @@ DICTIONARY_FILE = "usrpwd.txt"
 ACL_FILE = "acl.json5"
 FIXED_ROLES = ("router", "world", "recorder", "operator", "relay")
 _ROBOT_RE = re.compile(r"^robot-(\d+)$")
+_WRITTEN_RE = re.compile(r"^(ca|router|world|recorder|operator|relay|robot-\d+)\.(crt|key|password)$")
 VALID_DAYS = 825
 
 
@@ -88,7 +89,7 @@ def _cert(subject_cn: str, key, issuer_cert, issuer_key, *, ca: bool, hosts: Seq
                .issuer_name(issuer_cert.subject if issuer_cert is not None else name)
                .public_key(key.public_key())
                .serial_number(x509.random_serial_number())
-               .not_valid_before(now - dt.timedelta(minutes=5))
+               .not_valid_before(now - dt.timedelta(hours=1))  # hosts' clocks are never quite equal
                .not_valid_after(now + dt.timedelta(days=days))
                .add_extension(x509.BasicConstraints(ca=ca, path_length=0 if ca else None), critical=True)
                .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False))
@@ -153,10 +154,9 @@ def init_secure_dir(directory: str | Path, *, robots: int, hosts: Sequence[str] 
         raise BadInput(f"{d}: exists and is not empty (use --force to replace its keys and certificates)")
     d.mkdir(parents=True, exist_ok=True)
     os.chmod(d, 0o700)
-    if force:
-        for old in d.glob("*"):
-            if old.is_file() and (old.suffix in (".crt", ".key", ".password", ".json5", ".txt")
-                                  or old.name == PROFILE_FILE):
+    if force:  # only what init writes: other files in DIR are the user's
+        for old in d.iterdir():
+            if old.is_file() and (_WRITTEN_RE.match(old.name) or old.name in (PROFILE_FILE, DICTIONARY_FILE, ACL_FILE)):
                 old.unlink()
     ca_cert, ca_key = make_ca(f"zenform CA ({swarm})")
     _write(d / "ca.crt", ca_cert.public_bytes(serialization.Encoding.PEM))

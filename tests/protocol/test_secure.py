@@ -69,9 +69,11 @@ def test_init_refuses_an_existing_directory_unless_forced(secure_dir, tmp_path):
     with pytest.raises(BadInput, match="exists and is not empty.*--force"):
         init_secure_dir(d, robots=2, swarm="s1")
     old = (d / "ca.crt").read_bytes()
+    (d / "notes.txt").write_text("mine")
     init_secure_dir(d, robots=2, swarm="s1", force=True)
     assert (d / "ca.crt").read_bytes() != old
     assert not (d / "robot-5.crt").exists()  # the old slots do not linger with the old CA
+    assert (d / "notes.txt").read_text() == "mine"
     for bad in ({"robots": 0}, {"robots": 2, "hosts": []}, {"robots": 2, "hosts": ["a b"]}):
         with pytest.raises(BadInput):
             init_secure_dir(tmp_path / "new", **{"swarm": "s1", **bad})
