@@ -323,7 +323,7 @@ class SecureProfile:
         if m and int(m.group(1)) >= robots:
             raise BadInput(f"--secure {d}: has robot slots 0-{robots - 1}, not {identity} "
                            f"(make a DIR with --robots {int(m.group(1)) + 1} or more)")
-        prof = cls(d, identity, made_for, robots)
+        prof = cls(d.absolute(), identity, made_for, robots)  # Zenoh opens the files, maybe from elsewhere
         prof.check()
         return prof
 
