@@ -15,10 +15,11 @@ from pathlib import Path
 
 from protocol.errors import BadInput, ZenformError
 
-from . import recover
+from . import recover, secure
 from .recorder import add_record_arguments, record_options
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7447"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -43,18 +44,24 @@ def _zenoh_args(p: argparse.ArgumentParser, *, listen: bool = False) -> None:
     g.add_argument("--swarm", default="default", help="swarm name: keys live under zenform/<swarm> (default: default)")
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file applied first")
     g.add_argument("--lease-ms", type=_lease_ms, metavar="MS", help="Zenoh lease (loss detection of frozen peers)")
+    _secure_args(g)
+
+
+def _secure_args(g) -> None:
+    g.add_argument("--secure", metavar="DIR",
+                   help="secure mode: mutual TLS, password and access control from DIR (zenform secure init)")
     g.add_argument("--connect-timeout", type=_positive_float, metavar="S",
-                   help="give up if no router answers within S seconds (default: wait for it forever)")
+                   help="give up if no router accepts this process within S s (default: wait for it forever)")
 
 
 def _zenoh_forward(args: argparse.Namespace) -> list[str]:
     """The Zenoh arguments of this process, for the children it starts (robots, relay)."""
     out = []
-    for ep in args.connect or [DEFAULT_ENDPOINT]:
+    for ep in args.connect or [_default_endpoint(args)]:
         out += ["--connect", ep]
     out += ["--swarm", args.swarm]
     for flag, value in (("--zenoh-config", args.zenoh_config), ("--lease-ms", args.lease_ms),
-                        ("--connect-timeout", args.connect_timeout)):
+                        ("--connect-timeout", args.connect_timeout), ("--secure", args.secure)):
         if value is not None:
             out += [flag, str(value)]
     return out
@@ -109,17 +116,40 @@ def _session(args: argparse.Namespace, mode: str = "client"):
     from protocol.bus import ZenohBus
 
     keys = Keys(args.swarm)
-    connect = args.connect or ([] if mode == "router" else [DEFAULT_ENDPOINT])
+    secure = _secure_profile(args)
+    connect = args.connect or ([] if mode == "router" else [_default_endpoint(args)])
     timeout_s = args.connect_timeout
     cfg = zenoh_config(mode=mode, connect=connect, listen=getattr(args, "listen", []) or [],
-                       config_file=args.zenoh_config, lease_ms=args.lease_ms,
+                       config_file=args.zenoh_config, lease_ms=args.lease_ms, secure=secure,
                        connect_timeout_ms=-1 if timeout_s is None else max(1, round(timeout_s * 1000)))
     try:
-        return keys, ZenohBus(open_session(cfg))
+        return keys, ZenohBus(open_session(cfg, secure=secure is not None))
     except ZenformError as err:
-        if timeout_s is not None and mode == "client":
+        if timeout_s is not None and mode == "client" and secure is None:
             raise ZenformError(f"no router answered at {', '.join(connect)} within {timeout_s:g} s") from None
         raise err
+
+
+# Whose certificate and password a verb uses in secure mode (robot and babble: robot-<--id>).
+_IDENTITIES = {"router": "router", "world": "world", "record": "recorder", "relay": "relay",
+               "monitor": "operator", "chaos": "operator"}
+
+
+def _secure_profile(args: argparse.Namespace):
+    if not getattr(args, "secure", None):
+        return None
+    from protocol.secure import SecureProfile, robot_identity
+
+    if args.verb == "robot" and args.id is None:
+        raise BadInput("--join: in secure mode a robot's slot is the one its certificate names: give --id")
+    identity = robot_identity(args.id) if args.verb in ("robot", "babble") else _IDENTITIES.get(args.verb)
+    if identity is None:  # e.g. replay: it puts what robots and the world put, which no one identity may
+        raise BadInput(f"--secure: zenform {args.verb} has no identity in secure mode (its puts would be denied)")
+    return SecureProfile.load(args.secure, identity, args.swarm)
+
+
+def _default_endpoint(args: argparse.Namespace) -> str:
+    return DEFAULT_SECURE_ENDPOINT if getattr(args, "secure", None) else DEFAULT_ENDPOINT
 
 
 def _close(bus) -> None:
@@ -262,7 +292,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     from protocol.process import stop_on_signals
 
     if not args.listen:
-        args.listen = [DEFAULT_ENDPOINT]
+        args.listen = [_default_endpoint(args)]
     stop = stop_on_signals()
     _keys, bus = _session(args, mode="router")
     print(f"zenform router listening on {', '.join(args.listen)}", file=sys.stderr, flush=True)
@@ -378,7 +408,8 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     keys, bus = _session(args)
     try:
-        lines = run_chaos(bus, keys, plan, args.connect or [DEFAULT_ENDPOINT], stop, args.timeout)
+        lines = run_chaos(bus, keys, plan, args.connect or [_default_endpoint(args)], stop, args.timeout,
+                          secure=args.secure)
     finally:
         _close(bus)
     for line in lines:
@@ -427,6 +458,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     r.add_argument("--relay", action="store_true",
                    help="sensing from a relay process fed by world/state (as on a robot host), not from the world")
+    r.add_argument("--secure", metavar="DIR", help="secure mode for every process: tls/ links, mutual TLS, "
+                   "passwords and access control from DIR (zenform secure init)")
     r.set_defaults(func=cmd_run)
 
     w = sub.add_parser("world", help="the world process: physics, sensors, tick loop")
@@ -543,6 +576,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     _register_plot(sub)
     recover.register(sub)
+    secure.register(sub)
 
     o = sub.add_parser("router", help="a Zenoh router (Python, mode router)")
     _zenoh_args(o, listen=True)
