@@ -202,7 +202,8 @@ def role_permissions(keys: Keys, identity: str) -> dict[str, dict[str, list[str]
                        "reply": [keys.goal(i)]},
         }
     if identity == "world":
-        served = [keys.all_goals, f"{ns}/world/faults"]
+        # Goals (and slots for --join, the scenario for relays) are asked of the world.
+        served = [keys.all_goals, f"{ns}/world/faults", keys.slots, keys.world_scenario]
         return {
             "ingress": {"put": [f"{ns}/robot/*/sense", keys.all_goals, keys.world_state, keys.events],
                         "declare_subscriber": [keys.all_cmds, keys.events],
@@ -221,11 +222,13 @@ def role_permissions(keys: Keys, identity: str) -> dict[str, dict[str, list[str]
             "egress": {"put": [keys.all]},
         }
     if identity == "relay":
+        # Reads the state (and asks the world which scenario runs), computes its robots' sensing.
         return {
-            "ingress": {"declare_subscriber": [keys.world_state, keys.events],
-                        "put": [f"{ns}/robot/*/sense"],
+            "ingress": {"declare_subscriber": [keys.world_state],
+                        "put": [f"{ns}/robot/*/sense", keys.events],
+                        "query": [keys.world_scenario],
                         "liveliness_token": [f"{ns}/alive/relay/*"]},
-            "egress": {"put": [keys.world_state, keys.events]},
+            "egress": {"put": [keys.world_state], "reply": [keys.world_scenario]},
         }
     if identity == "operator":
         # Watches (monitor) and asks the world for faults (chaos); it never commands a robot.

@@ -170,3 +170,17 @@ def test_two_routers_link_over_mtls_and_each_enforces_the_acl(procs, tmp_path, s
     assert procs.stop(recorder) == 0
     log = read_log(tmp_path / "two.mcap")
     assert all(len(log[Keys(swarm).cmd(i)]) == 200 for i in range(4))
+
+
+def test_the_sensing_relay_works_under_the_acl(procs, tmp_path, swarm):
+    """The relay identity may read the state and publish sensing: a secure relay run is the
+    plain computation, and every robot got its sensing from the relay."""
+    keys = Keys(swarm)
+    d = init_secure_dir(tmp_path / "sec", robots=4, swarm=swarm)
+    s, log_path = run_scenario(procs, tmp_path, "uniform_circle.toml", swarm, "--secure", str(d), "--relay",
+                               "--robots", "4", "--duration", "2")
+    reference, _ = reference_run(load_scenario(SCENARIOS / "uniform_circle.toml", robots=4, duration_s=2))
+    for key in ("radial_error_max_m", "spacing_error_max_rad", "order_violations"):
+        assert s[key] == reference[key], key
+    msgs = read_log(log_path)
+    assert all(len(msgs[keys.sense(i)]) == 200 and len(msgs[keys.cmd(i)]) == 200 for i in range(4))
