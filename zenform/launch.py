@@ -280,7 +280,10 @@ def run(args: argparse.Namespace) -> int:
     if logdir.exists():
         for old in logdir.glob("*.log"):
             old.unlink()
-    children = Children(logdir)
+    try:
+        children = Children(logdir)
+    except OSError as exc:
+        raise BadInput(f"--out {out}: cannot hold {logdir.name}/ ({exc.strerror})") from None
     summary_file = children.logdir / "summary.json"
     summary_file.unlink(missing_ok=True)
     # A short lease on every link, so a frozen process is noticed in about a second.

@@ -74,7 +74,10 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
     if args.relay:
         slots.append(_Slot(f"relay-{args.relay_name}", zenform_argv(
             "relay", "--robots", args.ids, "--name", args.relay_name, *zenoh_argv)))
-    children = Children(Path(args.log_dir))
+    try:
+        children = Children(Path(args.log_dir))
+    except OSError as exc:
+        raise BadInput(f"--log-dir {args.log_dir}: {exc.strerror}") from None
     policy = args.restart
     say = lambda line: print(f"zenform robots: {line}", file=sys.stderr, flush=True)  # noqa: E731
     try:

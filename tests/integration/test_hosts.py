@@ -210,3 +210,13 @@ def test_a_router_that_never_appears_with_a_timeout_set(procs, tmp_path, verb, s
     if verb[0] != "robots":
         assert len(lines) == 1, res.stderr
     assert not Path("never.mcap").exists()
+
+
+def test_an_output_directory_that_is_a_file_is_one_line(procs, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    for argv in (["run", str(SCENARIOS / "uniform_circle.toml"), "--out", str(blocker)],
+                 ["robots", "--ids", "0-1", "--log-dir", str(blocker / "logs")]):
+        res = procs.run(*argv, timeout=60)
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode == 2 and len(lines) == 1 and "zenform: error:" in lines[0], res.stderr
