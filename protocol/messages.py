@@ -102,15 +102,14 @@ def _str(kind: str, name: str, value: Any, max_len: int = 256) -> str:
 
 
 def _fast_vec(value: Any, n: int) -> bool:
-    """True only if `value` is a list of n finite floats (a finite sum proves every term finite).
+    """True only if `value` is a list of n floats within ±MAX_MAGNITUDE (NaN fails the comparison).
     False sends the message down the full check, which has the last word and names the field."""
     if type(value) is not list or len(value) != n:
         return False
     for x in value:
-        if type(x) is not float:
+        if type(x) is not float or not -MAX_MAGNITUDE <= x <= MAX_MAGNITUDE:
             return False
-    total = sum(value)
-    return total - total == 0.0
+    return True
 
 
 def _fast_count(value: Any) -> bool:
