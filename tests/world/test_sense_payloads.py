@@ -21,7 +21,7 @@ def test_encode_senses_matches_sense_encode_row_by_row() -> None:
     target, nxt, prv = (rng.normal(0.0, 50.0, size=(n, 4)) for _ in range(3))
     nxt[[3, 7]] = np.nan  # neighbours not sensed
     prv[[7, 11]] = np.nan
-    target[0, 0], nxt[1, 2] = -0.0, 1e300  # the odd floats travel unchanged too
+    target[0, 0], nxt[1, 2], prv[2, 1] = -0.0, 1e11, 5e-324  # the odd floats travel unchanged too
     for tick, t_ns in ((0, 0), (5, 50_000_000), (70_000, 700_000_000_000), (2**40, 2**62)):
         out = encode_senses(tick, t_ns, target, nxt, prv, (0.5, -2.0))
         for i in range(n):
