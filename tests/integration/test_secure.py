@@ -59,7 +59,9 @@ def test_only_the_swarms_own_certificates_and_passwords_connect(procs, tmp_path,
     for name in ("another CA", "wrong password"):
         assert _refused(results[name]), (name, results[name].stderr)
     res = results["no certificate"]
-    assert res.returncode == 1 and "cannot open zenoh session" in res.stderr and "Traceback" not in res.stderr
+    # Its own config (no --secure): refused by TLS, it sees no router at all within its timeout.
+    assert res.returncode == 1 and len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert "no router answered" in res.stderr or "cannot open zenoh session" in res.stderr, res.stderr
     assert router.poll() is None, "a refused client must not take the router down"
 
 
