@@ -15,8 +15,9 @@ from pathlib import Path
 
 from protocol.errors import BadInput, ZenformError
 
-from . import recover, secure
-from .recorder import add_record_arguments, record_options
+from . import secure
+from .logs import recover
+from .logs.recorder import add_record_arguments, record_options
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7447"
@@ -208,14 +209,14 @@ def cmd_world(args: argparse.Namespace) -> int:
     if args.timing_json:
         Path(args.timing_json).write_text(json.dumps(node.timing(), indent=2) + "\n")
     if not args.progress:
-        from .launch import format_summary
+        from .summary import format_summary
 
         print(format_summary(summary))
     return 0
 
 
 def cmd_robots(args: argparse.Namespace) -> int:
-    from .robots import supervise
+    from .host.robots import supervise
 
     keys_check(args.swarm)
     for ep in args.connect:
@@ -227,7 +228,7 @@ def cmd_relay(args: argparse.Namespace) -> int:
     from protocol.process import stop_on_signals
     from world.relay import run_relay
 
-    from .robots import parse_ids
+    from .host.robots import parse_ids
 
     ids = parse_ids(args.robots, "--robots")
     stop = stop_on_signals()
@@ -269,7 +270,7 @@ def cmd_babble(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from protocol.process import stop_on_signals
 
-    from .recorder import Recorder
+    from .logs.recorder import Recorder
 
     stop = stop_on_signals()
     keys, bus = _session(args)
@@ -304,8 +305,8 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from .info import describe, format_info
-    from .logs import load_run
+    from .logs.info import describe, format_info
+    from .logs.reader import load_run
 
     info = describe(load_run(args.log))
     print(json.dumps(info, indent=2) if args.json else format_info(info))
@@ -315,8 +316,8 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_resim(args: argparse.Namespace) -> int:
     from world.scenario import load_scenario
 
-    from .logs import load_run
-    from .resim import resimulate
+    from .logs.reader import load_run
+    from .logs.resim import resimulate
 
     run = load_run(args.log, cmds=True)
     scenario = load_scenario(args.scenario) if args.scenario else None
@@ -331,8 +332,8 @@ def cmd_resim(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from protocol.process import stop_on_signals
 
-    from .logs import load_run
-    from .replay import PuppetRobots, Replayer, terminal_control
+    from .logs.reader import load_run
+    from .logs.replay import PuppetRobots, Replayer, terminal_control
 
     load_run(args.log, states=False)  # a bad file is refused before any connection is tried
     stop = stop_on_signals()
@@ -374,7 +375,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def _log_keys(path: str):
     from protocol import Keys
 
-    from .logs import load_run
+    from .logs.reader import load_run
 
     return Keys(load_run(path, states=False).swarm or "default")
 
@@ -396,7 +397,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 def cmd_chaos(args: argparse.Namespace) -> int:
     from protocol.process import stop_on_signals
 
-    from .chaos import build_plan, run_chaos
+    from .host.chaos import build_plan, run_chaos
 
     plan = build_plan(args)
     for ids in (args.kill, args.freeze, args.restart, args.babble, args.partition, args.robots):
@@ -418,8 +419,8 @@ def cmd_chaos(args: argparse.Namespace) -> int:
 
 
 def _register_plot(sub) -> None:
-    # zenform.plot imports numpy (0.5 s and ~15 MB a process): only `zenform plot` may pay for it, not
-    # every robot process that builds this parser. Same arguments as zenform.plot.register.
+    # zenform.logs.plot imports numpy (0.5 s and ~15 MB a process): only `zenform plot` may pay for it, not
+    # every robot process that builds this parser. Same arguments as zenform.logs.plot.register.
     p = sub.add_parser("plot", help="the paper's figures from a log: trajectories, errors, separation")
     p.add_argument("log", help="an MCAP file written by zenform")
     p.add_argument("--out", metavar="DIR",
@@ -428,13 +429,13 @@ def _register_plot(sub) -> None:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from .plot import cmd_plot
+    from .logs.plot import cmd_plot
 
     return cmd_plot(args)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .launch import run
+    from .host.launch import run
 
     return run(args)
 
@@ -561,14 +562,14 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(func=cmd_monitor)
 
     ch = sub.add_parser("chaos", help="inject faults into a running swarm (zenform run or by hand)")
-    from .chaos import add_arguments as chaos_arguments
+    from .host.chaos import add_arguments as chaos_arguments
 
     chaos_arguments(ch)
     _zenoh_args(ch)
     ch.set_defaults(func=cmd_chaos)
 
-    from .bench import add_arguments as bench_arguments
-    from .bench import cmd_bench
+    from .bench.measure import add_arguments as bench_arguments
+    from .bench.measure import cmd_bench
 
     bn = sub.add_parser("bench", help="how many robots, how fast: throughput, real time, start-up, memory, replay")
     bench_arguments(bn)

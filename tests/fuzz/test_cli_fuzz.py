@@ -22,8 +22,8 @@ from tests.conftest import SCENARIOS, free_port
 from tests.fuzz import CASES
 from tests.fuzz.payloads import fuzz_settings
 from zenform import cli
-from zenform.chaos import parse_seconds
-from zenform.recorder import parse_duration, parse_size
+from zenform.host.chaos import parse_seconds
+from zenform.logs.recorder import parse_duration, parse_size
 
 PORT = free_port()  # nothing listens here: a verb that got past its checks would wait, not connect
 EP = f"tcp/127.0.0.1:{PORT}"

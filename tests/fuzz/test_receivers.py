@@ -420,7 +420,7 @@ def test_monitor_view(messages):
 @fuzz_settings(200)
 @given(payloads("event", event_messages()))
 def test_chaos_event_receiver(payload):
-    from zenform.chaos import ProcessActions
+    from zenform.host.chaos import ProcessActions
 
     CASES["chaos on_event"] += 1
     # A swarm name no process has: a fault it acts on finds no local process to signal.
@@ -435,7 +435,7 @@ def test_chaos_event_receiver(payload):
 @fuzz_settings(200)
 @given(st.text(max_size=80), st.none() | st.binary(max_size=200) | st.sampled_from([b"pause", b"step", b"\xff\xfe"]))
 def test_replay_control_queryable(cmd, payload):
-    from zenform.replay import Control
+    from zenform.logs.replay import Control
 
     CASES["replay control queryable"] += 1
     control = Control(paused=False)
@@ -447,7 +447,7 @@ def test_replay_control_queryable(cmd, payload):
 @given(st.one_of(st.integers(0, 3).map(KEYS.sense), ID_CHUNKS.map(lambda c: f"{KEYS.ns}/robot/{c}/sense")),
        payloads("sense", sense_messages()))
 def test_puppet_robots_sense_receiver(key, payload):
-    from zenform.replay import PuppetRobots
+    from zenform.logs.replay import PuppetRobots
 
     CASES["replay PuppetRobots _on_sense"] += 1
     bus = MemoryBus()
@@ -526,7 +526,7 @@ def test_regression_fault_plans_that_escaped(plan):
 
 
 def test_regression_chaos_event_with_a_list_as_fault_index():
-    from zenform.chaos import ProcessActions
+    from zenform.host.chaos import ProcessActions
 
     actions = ProcessActions(Keys("fuzz-none"), [], {0: {"kind": "freeze", "robots": [1]}})
     actions.on_event(KEYS.events, Event(0, "fault_start", "world", None, "", {"fault": [0]}).encode())
@@ -544,7 +544,7 @@ def test_regression_monitor_goals_for_robots_beyond_the_state():
 
 
 def test_regression_replay_control_payload_not_utf8():
-    from zenform.replay import Control
+    from zenform.logs.replay import Control
 
     assert "error" in json.loads(Control(False).answer("", b"\xff\xfe"))
     assert json.loads(Control(False).answer("", b"pause")) == {"paused": True, "sent": 0}

@@ -24,8 +24,8 @@ from tests.fuzz.payloads import (
     payloads,
     sense_messages,
 )
-from zenform.logs import read_messages
-from zenform.recorder import RECORD_UNCHECKED_PER_S, Recorder
+from zenform.logs.reader import read_messages
+from zenform.logs.recorder import RECORD_UNCHECKED_PER_S, Recorder
 
 KEYS = Keys("fuzzrec")
 # Zenoh keys: UTF-8 chunks without '*', '$', '?', '#' and none empty.
@@ -91,7 +91,7 @@ def test_recorder_flood_on_one_key_is_capped_and_counted():
 
 
 def test_recorder_flood_on_random_keys_is_capped_and_counted():
-    from zenform.recorder import RECORD_NEW_KEYS_PER_S
+    from zenform.logs.recorder import RECORD_NEW_KEYS_PER_S
 
     CASES["recorder receive path (random-key flood)"] += 5_000
     with tempfile.TemporaryDirectory() as tmp:

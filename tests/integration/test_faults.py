@@ -10,8 +10,8 @@ import pytest
 
 from tests.conftest import SCENARIOS
 from tests.integration.mcaplog import events, read_log
-from zenform.logs import load_run
-from zenform.resim import resimulate
+from zenform.logs.reader import load_run
+from zenform.logs.resim import resimulate
 
 pytestmark = pytest.mark.integration
 

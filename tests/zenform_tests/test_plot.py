@@ -14,8 +14,8 @@ from mcap.writer import Writer
 from protocol import Event
 from protocol.mcap_schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_for
 from tests.conftest import SCENARIOS, Procs
-from zenform import plot
-from zenform.logs import LogError, load_run
+from zenform.logs import plot
+from zenform.logs.reader import LogError, load_run
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -21,10 +21,17 @@ from mcap.reader import make_reader
 from protocol import Event, Goal, Keys, WorldState, open_session, zenoh_config
 from protocol.bus import MemoryBus
 from tests.conftest import SCENARIOS, free_port, wait_until
-from zenform.foxglove import SCENE_TOPIC, SceneBuilder, scene_update_schema
-from zenform.logs import LogError, is_complete, read_messages
-from zenform.recorder import McapLog, Recorder, parse_duration, parse_size, split_files, split_path
-from zenform.recover import recover, register
+from zenform.logs.foxglove import SCENE_TOPIC, SceneBuilder, scene_update_schema
+from zenform.logs.reader import LogError, is_complete, read_messages
+from zenform.logs.recorder import (
+    McapLog,
+    Recorder,
+    parse_duration,
+    parse_size,
+    split_files,
+    split_path,
+)
+from zenform.logs.recover import recover, register
 
 pytestmark = pytest.mark.integration
 
@@ -388,7 +395,7 @@ def test_fast_writer_writes_the_bytes_of_mcaps_writer(tmp_path) -> None:
 
     from mcap.writer import CompressionType, Writer
 
-    from zenform.recorder import _fast_writer_class
+    from zenform.logs.recorder import _fast_writer_class
 
     def write(cls) -> bytes:
         buf = io.BytesIO()

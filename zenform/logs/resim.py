@@ -15,7 +15,7 @@ import numpy as np
 from world.scenario import Scenario
 from world.sim import WorldSim
 
-from .logs import LogError, RunLog
+from .reader import LogError, RunLog
 
 
 @dataclass(frozen=True)

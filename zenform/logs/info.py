@@ -6,7 +6,7 @@ from collections import Counter
 
 from world.metrics import Metrics
 
-from .logs import RunLog
+from .reader import RunLog
 
 
 def recompute_summary(run: RunLog) -> dict:
@@ -80,7 +80,7 @@ def format_info(info: dict) -> str:
     if s is None:
         lines.append("  no run_start event: metrics cannot be recomputed")
     else:
-        from .launch import format_summary
+        from ..summary import format_summary
 
         lines.append("  metrics recomputed from the log:")
         lines.extend("    " + line for line in format_summary(s).splitlines())

@@ -7,8 +7,8 @@ round on declared publishers and waits for one reply from each robot; each robot
 physics, no validation, no recording: the floor the project's loop is measured
 against. Same keys, same `zenoh_config`, same lease, same message size order.
 
-    python -m zenform.bare world --listen EP --robots N --rounds R --json FILE
-    python -m zenform.bare robot --id I --connect EP
+    python -m zenform.bench.bare world --listen EP --robots N --rounds R --json FILE
+    python -m zenform.bench.bare robot --id I --connect EP
 """
 
 from __future__ import annotations
@@ -142,7 +142,7 @@ def _pct(values: list[float], q: float) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m zenform.bare")
+    p = argparse.ArgumentParser(prog="python -m zenform.bench.bare")
     sub = p.add_subparsers(dest="role", required=True)
     w = sub.add_parser("world")
     w.add_argument("--listen", action="append", required=True)

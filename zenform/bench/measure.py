@@ -3,7 +3,7 @@
 Every measurement starts its own processes on loopback (each child in its own
 process group, stopped by pid whatever happens) in the topology a one-machine run
 uses: the world's session is the router (`zenform world --listen`) and every robot
-and the recorder are its clients. The bare loop (`zenform.bare`) runs the same
+and the recorder are its clients. The bare loop (`zenform.bench.bare`) runs the same
 message pattern in the same topology, with the same Zenoh configuration, in the
 same invocation, so project / bare is a ratio of two figures taken minutes apart
 on the same machine, not against a number from elsewhere.
@@ -38,8 +38,8 @@ from typing import TYPE_CHECKING
 from protocol.errors import ZenformError
 
 if TYPE_CHECKING:
-    from .launch import Children
-# zenform.launch is imported where processes start: every robot builds the parser this module adds to.
+    from ..host.launch import Children
+# zenform.host.launch is imported where processes start: every robot builds the parser this module adds to.
 
 SECTIONS = ("throughput", "recorder", "startup", "realtime", "world-step", "replay")
 LATE_LIMIT = 0.01  # real time holds with fewer late commands than this fraction
@@ -243,7 +243,7 @@ class _Bench:
 
     def project(self, n: int, *, mode: str, tick_hz: float, duration_s: float, record: bool) -> dict:
         """One run of the real thing: the world as router, N robot processes, the recorder if asked."""
-        from .launch import LEASE_MS, Children, _wait_for_port, free_port, zenform_argv
+        from ..host.launch import LEASE_MS, Children, _wait_for_port, free_port, zenform_argv
 
         self.runs += 1
         name = f"{mode}-{'rec' if record else 'norec'}-{n}"
@@ -283,7 +283,7 @@ class _Bench:
 
     def bare(self, n: int, rounds: int) -> dict:
         """The bare loop in the same topology: a router-mode world, N client robots, nothing else."""
-        from .launch import Children, _wait_for_port, free_port
+        from ..host.launch import Children, _wait_for_port, free_port
 
         self.runs += 1
         name = f"bare-{n}"
@@ -292,7 +292,7 @@ class _Bench:
         swarm = f"{self.swarm}b{self.runs}"
         out = self.out / f"{name}.timing.json"
         out.unlink(missing_ok=True)
-        bare = [sys.executable, "-m", "zenform.bare"]
+        bare = [sys.executable, "-m", "zenform.bench.bare"]
         children = Children(self.out / f"{name}.logs")
         robots = [f"robot-{i}" for i in range(n)]
         try:
@@ -316,7 +316,7 @@ class _Bench:
 
     def replay(self, log: Path, swarm: str) -> dict:
         """`zenform replay --max-speed` of a bench log, into a recorder (every key has a subscriber)."""
-        from .launch import Children, _wait_for_port, free_port, zenform_argv
+        from ..host.launch import Children, _wait_for_port, free_port, zenform_argv
 
         self.runs += 1
         port = free_port()

@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from .logs import RunLog
+    from .reader import RunLog
 
 __all__ = ["FIGURES", "RunSeries", "Window", "event_marks", "event_windows", "plot_run", "register",
            "run_series"]
@@ -103,7 +103,7 @@ def run_series(run: RunLog) -> RunSeries:
     """The per-tick metrics, goals and fault windows of a run (every tick, not decimated)."""
     from world.metrics import min_pair_distance, radial_errors, spacing_errors
 
-    from .logs import LogError
+    from .reader import LogError
 
     if not run.states:
         raise LogError(f"{run.path}: no world states in this log: nothing to plot")
@@ -483,7 +483,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     """Load the log, draw its figures, print each written path on its own line."""
-    from .logs import load_run
+    from .reader import load_run
 
     log = Path(args.log)
     out_dir = Path(args.out) if args.out else log.with_name(f"{log.stem}-plots")

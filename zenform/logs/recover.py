@@ -24,13 +24,15 @@ from pathlib import Path
 
 
 def _log_error(message: str) -> Exception:
-    from .logs import LogError
+    from .reader import LogError
 
     return LogError(message)
 
 
 def _check_source(path: Path) -> None:
-    from .logs import check_file  # imported late: the CLI registers this verb without loading mcap
+    from .reader import (
+        check_file,  # imported late: the CLI registers this verb without loading mcap
+    )
 
     check_file(path)
 

@@ -5,11 +5,11 @@ MCAP work off the bus's critical path. It flushes (closes the open chunk and han
 to the OS) at most `flush_interval_s` after the first message that is not on disk
 yet, whatever the traffic, so a SIGKILL loses at most that much plus what was still
 in the queue; `zenform.logs.read_messages` reads such a file and
-`zenform.recover.recover` rewrites it complete and indexed.
+`zenform.logs.recover.recover` rewrites it complete and indexed.
 
 Next to the msgpack channels the recorder writes a Foxglove viewing channel,
 `/foxglove/scene` (json, schema `foxglove.SceneUpdate`), derived from the world
-states and the goals (see `zenform.foxglove`); `scene=False` turns it off.
+states and the goals (see `zenform.logs.foxglove`); `scene=False` turns it off.
 
 Splitting (`split_size` bytes and/or `split_duration_s` seconds), named as ros2 bag
 names its files: recording to `runs/run.mcap` writes `runs/run_0.mcap`,

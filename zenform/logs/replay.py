@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from protocol import Cmd, Goal, Keys, ProtocolError, Sense
 from protocol.keys import message_type_of_topic
 
-from .logs import LogError, Message, load_run, read_messages
+from .reader import LogError, Message, load_run, read_messages
 
 _END = object()
 

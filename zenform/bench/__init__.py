@@ -1,0 +1,1 @@
+"""`zenform bench`: the swarm measured against a bare Zenoh loop."""

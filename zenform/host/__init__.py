@@ -1,0 +1,1 @@
+"""Processes on this host: the `run` launcher, the robots supervisor, chaos and process faults."""

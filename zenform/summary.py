@@ -1,0 +1,29 @@
+"""The run summary as the few lines `zenform run` and `zenform info` print."""
+
+from __future__ import annotations
+
+
+def format_summary(s: dict) -> str:
+    conv = "never" if s["convergence_time_s"] is None else f"{s['convergence_time_s']:.2f} s"
+    lines = [
+        f"{s['scenario']}: {s['robots']} robots, {s['ticks']} ticks ({s['sim_time_s']:.2f} s simulated) "
+        f"in {s['wall_time_s']:.2f} s",
+        f"  radial error    {s['radial_error_max_m']:.4f} m     spacing error  {s['spacing_error_max_rad']:.4f} rad",
+        f"  min distance    {s['min_pair_distance_m']:.2f} m (initially {s['initial_min_pair_distance_m']:.2f} m)"
+        f"     order violations {s['order_violations']}",
+        f"  converged       {conv}     deadline misses {s['deadline_misses']}     "
+        f"rejected messages {s['rejected_messages']}",
+    ]
+    extra = []
+    for key, label in (("late_commands", "late commands"), ("robots_lost", "robots lost"),
+                       ("safety_violations", "safety violations"), ("divergence_events", "divergence")):
+        if s.get(key):
+            extra.append(f"{label} {s[key]}")
+    for key, label in (("command_age_p99_ms", "command age p99"), ("tick_jitter_p99_ms", "tick jitter p99")):
+        if s.get(key) is not None:
+            extra.append(f"{label} {s[key]:.2f} ms")
+    if extra:
+        lines.append("  " + "     ".join(extra))
+    if s.get("log_path"):
+        lines.append(f"  log             {s['log_path']}")
+    return "\n".join(lines)
