@@ -84,6 +84,11 @@ class Keys:
         return f"{self.ns}/world/slots"
 
     @property
+    def world_faults(self) -> str:
+        """The world's queryable that takes faults for a running swarm (`zenform chaos`)."""
+        return f"{self.ns}/world/faults"
+
+    @property
     def world_scenario(self) -> str:
         """The world's queryable that answers with the running scenario (JSON), for relays."""
         return f"{self.ns}/world/scenario"

@@ -189,6 +189,25 @@ def delay_margin_warnings(faults: tuple[Fault, ...], k_r: float, k_theta: float)
     return out
 
 
+def parse_chaos_plan(plan: object, robots: int, duration_s: float, now_s: float) -> list[Fault]:
+    """A `zenform chaos` plan (a list of fault tables, times relative to now) as faults of the run
+    starting at `now_s`; ScenarioError or ValueError naming `chaos[i]` for anything else."""
+    from .scenario import _Table
+
+    if not isinstance(plan, list):
+        raise ValueError("expected a list of faults")
+    faults = []
+    for i, raw in enumerate(plan):
+        if not isinstance(raw, dict):
+            raise ValueError(f"fault {i} is not a table")
+        raw = dict(raw)
+        raw["start_s"] = now_s + float(raw.get("start_s", 0.0))
+        if raw.get("end_s") is not None:
+            raw["end_s"] = now_s + float(raw["end_s"])
+        faults.append(parse_fault(_Table(raw, f"chaos[{i}]", "chaos"), robots, duration_s))
+    return faults
+
+
 class LinkEmulator:
     """Per-robot link faults on one path, in whole ticks: each message gets a delivery tick
     (or is lost, or doubled); `due(k)` hands out what arrives at tick k, in arrival order."""

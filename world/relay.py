@@ -2,7 +2,7 @@
 "Beyond one machine").
 
 The world publishes `world/state` once a tick; every relay turns it into the sensing
-of the robots on its host, with the world's own code (`WorldSim.senses`) and the
+of the robots on its host, with the world's own code (`transition.Sensors`) and the
 scenario's seeded noise and faults, so what each robot receives is byte for byte
 what the world would have sent. Cross-host traffic becomes one state a host a tick
 instead of one sensing message a robot. The world, started with `--relays N`, waits
@@ -27,7 +27,7 @@ from protocol.bus import Bus, EventLog
 from protocol.errors import BadInput
 
 from .scenario import Scenario, ScenarioError, parse_scenario
-from .sim import Tick, WorldSim
+from .transition import Sensors, State, Tick, geometry
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
@@ -43,7 +43,7 @@ class Relay:
         self._pubs = {i: bus.publisher(keys.sense(i)) for i in self.robots}
         self._lock = threading.Lock()
         self.scenario: Scenario | None = None
-        self.sim: WorldSim | None = None
+        self.sensors: Sensors | None = None
         self.next_tick = 0
         self.published = 0
         self.states = 0
@@ -53,9 +53,7 @@ class Relay:
     @property
     def stateful(self) -> bool:
         """Whether sensing depends on earlier ticks (seeded noise, sensor or sense-link faults)."""
-        sc = self.scenario
-        return sc is not None and bool(sc.sensing.noise_std_m or sc.sensing.noise_std_mps
-                                       or self.sim.sensor_faults or self.sim.sense_link.faults)
+        return self.sensors is not None and self.sensors.stateful
 
     def fetch_scenario(self, timeout_s: float = 1.0) -> bool:
         """Ask the world which scenario runs; True once known (then ready for tick 0)."""
@@ -70,7 +68,7 @@ class Relay:
                 raise BadInput(f"--robots: robots {bad} do not exist (the scenario has {scenario.count})")
             with self._lock:
                 self.scenario = scenario
-                self.sim = WorldSim(scenario)
+                self.sensors = Sensors(scenario)
                 self.next_tick = 0
             return True
         return False
@@ -87,14 +85,14 @@ class Relay:
             self.events.reject(key, err)
             return
         with self._lock:
-            sc, sim = self.scenario, self.sim
-            if sc is None or sim is None:
+            sc, sensors = self.scenario, self.sensors
+            if sc is None or sensors is None:
                 return
-            if st.pos.shape[0] != sim.n:
-                self.events.reject(key, f"world_state.pos: {st.pos.shape[0]} robots, the scenario has {sim.n}")
+            if st.pos.shape[0] != sc.count:
+                self.events.reject(key, f"world_state.pos: {st.pos.shape[0]} robots, the scenario has {sc.count}")
                 return
             if st.tick == 0 and self.next_tick != 0:
-                sim = self.sim = WorldSim(sc)  # a new run of the same scenario: seeded streams restart
+                sensors = self.sensors = Sensors(sc)  # a new run of the same scenario: seeded streams restart
                 self.next_tick = 0
             if st.tick != self.next_tick:
                 self.missed_ticks += 1
@@ -108,13 +106,16 @@ class Relay:
             if st.tick >= sc.ticks:  # the last state: the world asks no more commands
                 self.finished_runs += 1
                 return
-            sim.pos = np.array(st.pos)
-            sim.alive = np.array(st.alive)
-            sim.present = np.array(st.present)
+            # The world's state as the world had it when it sensed (the held commands do not
+            # enter the sensing: the velocities do, and the message carries them).
+            pos, present = np.array(st.pos), np.array(st.present)
+            state = State(st.tick, pos, np.zeros_like(pos), np.array(st.alive), present, ())
             x, y, vx, vy = st.target
-            tick = Tick(st.tick, st.tick / sc.tick_hz, st.t_ns, np.array([x, y]), np.array([vx, vy]),
-                        np.array(st.vel), False)
-            deliveries = sim.sense_payloads(tick)  # the bytes the world would have sent
+            target_pos = np.array([x, y])
+            phi, ring, nxt, prv = geometry(pos, target_pos, present)
+            tick = Tick(st.tick, st.tick / sc.tick_hz, st.t_ns, target_pos, np.array([vx, vy]), np.array(st.vel),
+                        phi=phi, ring=ring, next_idx=nxt, prev_idx=prv)
+            deliveries = sensors.payloads(state, tick)  # the bytes the world would have sent
             for i in self.robots:
                 for payload in deliveries[i]:
                     self._pubs[i].put(payload)

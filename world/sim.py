@@ -1,104 +1,99 @@
-"""The world's state transition, free of any bus: observe a tick, then advance it.
+"""The world's tick order, in one place: `WorldSim` drives the pure transition of
+`world.transition` with the scenario's emulated hardware, metrics and monitors.
 
-`WorldSim` is what the world process runs, faults included (the link, sensor and
-partition faults of the scenario are emulated here, deterministically from its
-seed); `reference_run` drives the same code with the same control law in one
-process, so a distributed lockstep run can be checked against it bit for bit.
+One tick, for every driver (the world process, `reference_run`, the relay's sensing and
+`zenform resim`): `set_alive` (who commands a body; lost robots held or removed),
+`observe` (the tick's truth; the metrics and monitors take it in), then the driver's
+exchange (sensing out, commands back), then `apply_commands` (through the command link)
+and `advance` (integrate). `step` runs exactly that order. `reference_run` drives it with
+the control law in one process, so a distributed lockstep run can be checked against it
+bit for bit.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import itertools
-import math
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
 
 from protocol import Goal, Sense
-from protocol.messages import encode_senses
 
-from . import dynamics, sensing
-from .faults import LINK_KINDS, SENSOR_KINDS, LinkEmulator, apply_sensor_faults
+from .faults import PROCESS_KINDS, Fault
 from .metrics import Metrics
 from .monitors import Monitors
-from .scenario import Scenario, initial_positions
+from .scenario import Scenario
+from .transition import CommandLink, Commands, Model, Sensors, State, Tick, ring_goals
 
+__all__ = ["Commands", "Exchange", "State", "Tick", "WorldSim", "reference_run", "ring_goals"]
 
-@dataclass(frozen=True)
-class Tick:
-    """What the world observes at tick k: time, target, the bodies' velocities."""
-
-    k: int
-    t_s: float
-    t_ns: int
-    target_pos: np.ndarray
-    target_vel: np.ndarray
-    vel: np.ndarray
-    order_broken_now: bool  # an order violation starts at this tick
-    monitor_events: tuple[tuple[str, str, dict], ...] = ()
-
-
-def ring_goals(base: list[Goal], present: np.ndarray, seq: int) -> list[Goal]:
-    """Goals for the robots on the plane: a missing robot's arc goes to its predecessor, so the
-    formation keeps its shape with a gap (the predecessor's gap becomes the sum of the two)."""
-    n = len(base)
-    ids = [i for i in range(n) if present[i]]
-    out = list(base)
-    if len(ids) == n or not ids:
-        return [dataclasses.replace(g, seq=seq) for g in base]
-    for pos, i in enumerate(ids):
-        j = ids[(pos + 1) % len(ids)]
-        span = (j - i) % n or n
-        gap = math.fsum(base[(i + s) % n].gap_next_rad for s in range(span))
-        out[i] = dataclasses.replace(out[i], gap_next_rad=gap, seq=seq)
-        out[j] = dataclasses.replace(out[j], gap_prev_rad=gap, seq=seq)
-    return [dataclasses.replace(g, seq=seq) for g in out]
+# The driver's part of a tick: given the tick observed and the robots whose goal changed, send
+# the sensing and return the commands that came back (None: the last tick, nothing to integrate).
+Exchange = Callable[[Tick, list[int]], "Commands | None"]
 
 
 class WorldSim:
-    """Positions, held commands, faults and metrics of one scenario. `present` marks bodies on the
-    plane, `alive` the robots whose commands move them (a lost robot's body is held where it is)."""
+    """One scenario's world: its state, sensors, command link, partitions, metrics and monitors.
+    `present` marks bodies on the plane, `alive` the robots whose commands move them (a lost
+    robot's body is held where it is)."""
 
     def __init__(self, scenario: Scenario) -> None:
         self.sc = scenario
-        n = self.n = scenario.count
-        self.base_goals: list[Goal] = scenario.goals()
-        self.goals: list[Goal] = list(self.base_goals)
-        self.goal_seq = 0
-        self.pos = initial_positions(scenario, scenario.rng("initial"))
-        _, tvel = dynamics.target_state(scenario.target, 0.0)
-        self.u = np.tile(np.asarray(tvel, dtype=float), (n, 1))  # v_i(0) = v_c(0)
-        self.disturbance = dynamics.build_disturbance(scenario.disturbances, n, scenario.rng("disturbance"))
-        self.noise_rng = scenario.rng("sensing")
-        self.alive = np.ones(n, dtype=bool)
-        self.present = np.ones(n, dtype=bool)
+        self.n = scenario.count
+        self.model = Model(scenario)
+        self.state: State = self.model.initial()
+        self.sensors = Sensors(scenario)
+        self.cmd_link = CommandLink(scenario)
+        self.partitions: list[Fault] = [f for f in scenario.faults if f.kind == "partition"]
         self.metrics = Metrics(scenario.radii_m, scenario.gaps_rad)
         m = scenario.monitors
         self.monitors = Monitors(m.safety_distance_m, m.divergence_window_s)
-        faults = scenario.faults
-        self.sensor_faults = [f for f in faults if f.kind in SENSOR_KINDS]
-        self.partitions = [f for f in faults if f.kind == "partition"]
-        link = [f for f in faults if f.kind in LINK_KINDS]
-        self.sense_link = LinkEmulator([f for f in link if f.link == "sense"], n, scenario.tick_hz,
-                                       scenario.rng("faults.sense"))
-        self.cmd_link = LinkEmulator([f for f in link if f.link == "cmd"], n, scenario.tick_hz,
-                                     scenario.rng("faults.cmd"))
-        self.fault_rng = scenario.rng("faults.sensor")
 
-    def set_alive(self, alive: np.ndarray) -> list[int]:
-        """Which robots command their bodies now. Under lost_policy "remove" a lost robot's body
-        leaves the plane and its neighbours' goals close the gap; returns the robots whose goal
-        changed (to be re-sent)."""
-        self.alive = np.asarray(alive, dtype=bool).copy()
-        if self.sc.robots.lost_policy != "remove" or (self.alive == self.present).all():
+    # The state, read-only: drivers change it only through the methods below.
+    @property
+    def pos(self) -> np.ndarray:
+        return self.state.pos
+
+    @property
+    def u(self) -> np.ndarray:
+        return self.state.u
+
+    @property
+    def alive(self) -> np.ndarray:
+        return self.state.alive
+
+    @property
+    def present(self) -> np.ndarray:
+        return self.state.present
+
+    @property
+    def goals(self) -> list[Goal]:
+        return list(self.state.goals)
+
+    @property
+    def base_goals(self) -> list[Goal]:
+        return list(self.model.base_goals)
+
+    @property
+    def disturbance(self):
+        return self.model.disturbance
+
+    def add_fault(self, fault: Fault) -> None:
+        """A fault `zenform chaos` added while running: sensing, command link or partition."""
+        if fault.kind == "partition":
+            self.partitions.append(fault)
+        elif fault.kind not in PROCESS_KINDS:
+            self.sensors.add_fault(fault)
+            self.cmd_link.add_fault(fault)
+
+    def set_alive(self, alive: np.ndarray, present: np.ndarray | None = None) -> list[int]:
+        """Which robots command their bodies now; returns the robots whose goal changed (to be
+        re-sent). `present` given (resim, from a log) sets the bodies on the plane as logged."""
+        if present is not None:
+            self.state = dataclasses.replace(self.state, alive=np.asarray(alive, dtype=bool).copy(),
+                                             present=np.asarray(present, dtype=bool).copy())
             return []
-        self.present = self.alive.copy()
-        self.goal_seq += 1
-        new = ring_goals(self.base_goals, self.present, self.goal_seq)
-        changed = [i for i in range(self.n) if (new[i].gap_next_rad, new[i].gap_prev_rad)
-                   != (self.goals[i].gap_next_rad, self.goals[i].gap_prev_rad)]
-        self.goals = new
+        self.state, changed = self.model.with_alive(self.state, alive)
         return changed
 
     def partitioned(self, t_s: float) -> np.ndarray:
@@ -110,87 +105,46 @@ class WorldSim:
         return cut
 
     def observe(self, k: int) -> Tick:
-        """The world at tick k (before its commands): records the metrics of that instant."""
-        t_s = k / self.sc.tick_hz
-        tpos, tvel = dynamics.target_state(self.sc.target, t_s)
-        tpos, tvel = np.asarray(tpos, dtype=float), np.asarray(tvel, dtype=float)
-        vel = dynamics.velocity(self.pos, self.u, t_s, self.disturbance)
-        vel[~self.alive] = 0.0
+        """The world at tick k (before its commands); the metrics and monitors take it in."""
+        if self.state.k != k:
+            self.state = dataclasses.replace(self.state, k=k)
+        tick = self.model.observe(self.state)
         m = self.metrics
-        broken = m.record(t_s, self.pos, tpos, self.present)
-        events = self.monitors.update(t_s, m.radial_error_max_m, m.spacing_error_max_rad,
+        broken = m.record(tick.t_s, self.state.pos, tick.target_pos, self.state.present)
+        events = self.monitors.update(tick.t_s, m.radial_error_max_m, m.spacing_error_max_rad,
                                       m.last_min_pair_distance_m)
-        return Tick(k, t_s, round(k * 1e9 / self.sc.tick_hz), tpos, tvel, vel, broken, tuple(events))
+        return dataclasses.replace(tick, order_broken_now=broken, monitor_events=tuple(events))
 
     def sensing(self, tick: Tick) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every robot's view at this tick, vectorised: (target_rel, next_rel, prev_rel), each (N, 4),
-        NaN rows for a neighbour not sensed; sensor faults applied."""
-        nxt, prv = sensing.neighbours(self.pos, tick.target_pos, self.present)
-        noise = self.sc.sensing
-        rel_t, rel_n, rel_p = sensing.relative_measurements(
-            self.pos, tick.vel, tick.target_pos, tick.target_vel, nxt, prv, noise_rng=self.noise_rng,
-            noise_std_m=noise.noise_std_m, noise_std_mps=noise.noise_std_mps)
-        if self.sensor_faults:
-            apply_sensor_faults(self.sensor_faults, tick.t_s, rel_t, rel_n, rel_p, self.fault_rng)
-        return rel_t, rel_n, rel_p
+        """Every robot's relative measurements at this tick (see `Sensors.measure`)."""
+        return self.sensors.measure(self.state, tick)
 
     def senses(self, tick: Tick) -> list[list[Sense]]:
-        """What reaches each robot at this tick: usually one Sense; none when lost, partitioned or
-        dropped; an older one when delayed; two when duplicated. Each is labelled with this tick,
-        which the robot's command answers, and keeps the time it was measured at."""
-        rel_t, rel_n, rel_p = (a.tolist() for a in self.sensing(tick))
-        tv = (float(tick.target_vel[0]), float(tick.target_vel[1]))
-        out: list[list[Sense]] = []
-        emulate = bool(self.sense_link.faults)
-        for i in range(self.n):
-            if not self.alive[i]:
-                out.append([])
-                continue
-            rn, rp = rel_n[i], rel_p[i]
-            sense = Sense(tick.k, tick.t_ns, tuple(rel_t[i]), None if math.isnan(rn[0]) else tuple(rn),
-                          None if math.isnan(rp[0]) else tuple(rp), tv)
-            if not emulate:
-                out.append([sense])
-                continue
-            self.sense_link.send(tick.k, tick.t_s, i, sense)
-            out.append([s if s.tick == tick.k else dataclasses.replace(s, tick=tick.k)
-                        for s in self.sense_link.due(tick.k, i)])
-        return out
+        """What reaches each robot at this tick (see `Sensors.senses`)."""
+        return self.sensors.senses(self.state, tick)
 
     def sense_payloads(self, tick: Tick) -> list[list[bytes]]:
-        """`senses(tick)`, encoded: the same bytes, built for all robots at once when no sensing-link
-        fault has to hold, drop or duplicate individual messages."""
-        if self.sense_link.faults:
-            return [[s.encode() for s in delivered] for delivered in self.senses(tick)]
-        rel_t, rel_n, rel_p = self.sensing(tick)
-        tv = (float(tick.target_vel[0]), float(tick.target_vel[1]))
-        payloads = encode_senses(tick.k, tick.t_ns, rel_t, rel_n, rel_p, tv)
-        return [[p] if alive else [] for p, alive in zip(payloads, self.alive.tolist(), strict=True)]
+        """`senses(tick)`, encoded (see `Sensors.payloads`)."""
+        return self.sensors.payloads(self.state, tick)
 
-    def apply_commands(self, tick: Tick, received: dict[int, tuple[float, float]]) -> None:
+    def apply_commands(self, tick: Tick, received: Commands) -> None:
         """The commands that reached the world for this tick, through the command link's faults;
         a robot whose command does not arrive keeps its last one (zero-order hold)."""
-        if not self.cmd_link.faults:
-            if received:  # one scatter, not a numpy item assignment per robot
-                m = len(received)
-                ids = np.fromiter(received, dtype=np.int64, count=m)
-                self.u[ids] = np.fromiter(itertools.chain.from_iterable(received.values()), dtype=float,
-                                          count=2 * m).reshape(m, 2)
-            return
-        for rid in sorted(received):
-            self.cmd_link.send(tick.k, tick.t_s, rid, received[rid])
-        for rid in range(self.n):
-            arrived = self.cmd_link.due(tick.k, rid)
-            if arrived:
-                self.u[rid] = arrived[-1]
+        self.state = dataclasses.replace(self.state, u=self.cmd_link.deliver(tick, received, self.state.u))
 
     def advance(self, tick: Tick) -> None:
-        """Integrate r' = u + g(r, t) over the tick with the commands held; lost bodies stay put
-        (held in place, or off the plane until their robot returns)."""
-        held = ~self.alive
-        before = self.pos[held]
-        self.pos = dynamics.step(self.pos, self.u, tick.t_s, self.sc.dt_s, self.disturbance)
-        self.pos[held] = before
+        """Integrate over the tick with the commands held (`Model.transition`)."""
+        self.state = self.model.transition(self.state, tick, self.state.u)
+
+    def step(self, k: int, alive: np.ndarray, exchange: Exchange, present: np.ndarray | None = None) -> Tick:
+        """One whole tick in the one order every driver uses (see the module docstring)."""
+        changed = self.set_alive(alive, present)
+        tick = self.observe(k)
+        received = exchange(tick, changed)
+        if received is not None:
+            self.apply_commands(tick, received)
+            self.advance(tick)
+        return tick
 
 
 def reference_run(scenario: Scenario) -> tuple[dict, WorldSim]:
@@ -203,16 +157,17 @@ def reference_run(scenario: Scenario) -> tuple[dict, WorldSim]:
 
     sim = WorldSim(scenario)
     states = [initial_state() for _ in range(sim.n)]
-    for k in range(scenario.ticks + 1):
-        sim.set_alive(~sim.partitioned(k / scenario.tick_hz))
-        tick = sim.observe(k)
-        if k == scenario.ticks:
-            break
-        received = {}
+
+    def robots_answer(tick: Tick, _changed: list[int]) -> Commands | None:
+        if tick.k == scenario.ticks:
+            return None
+        received: Commands = {}
         for i, delivered in enumerate(sim.senses(tick)):
             for sense in delivered:
                 u, states[i] = step(sense, sim.goals[i], states[i])
                 received.setdefault(i, u)
-        sim.apply_commands(tick, received)
-        sim.advance(tick)
+        return received
+
+    for k in range(scenario.ticks + 1):
+        sim.step(k, ~sim.partitioned(k / scenario.tick_hz), robots_answer)
     return sim.metrics.summary(), sim

@@ -37,7 +37,8 @@ from tests.fuzz.payloads import (
     payloads,
     sense_messages,
 )
-from world.process import WorldNode, _Inbox
+from world.inbox import LatestInbox, LockstepInbox
+from world.process import WorldNode
 from world.scenario import load_scenario
 
 KEYS = Keys("fuzz")
@@ -174,24 +175,26 @@ def _world(mode: str = "lockstep") -> tuple[MemoryBus, WorldNode]:
     w = WorldNode(bus, KEYS, dataclasses.replace(SCENARIO, mode=mode))
     for i in range(N):
         bus.declare_token(KEYS.alive_robot(i))
-        w._on_goal_query(KEYS.goal(i), f"nonce=n{i}")  # robot i holds slot i as process "i.0"
-    w._inbox = _Inbox(5, set(range(N)))
+        w.on_goal_query(KEYS.goal(i), f"nonce=n{i}")  # robot i holds slot i as process "i.0"
+    w.inbox.open(5, set(range(N)))
     return bus, w
 
 
 def _world_snapshot(w: WorldNode) -> tuple:
-    inbox = w._inbox
-    return (inbox.tick, sorted(inbox.waiting), dict(inbox.received), sorted(inbox.abandoned),
-            dict(w._latest_cmd), dict(w.incarnation), dict(w._granted), w.late_commands,
-            w.alive.tolist(), w.goal_delivered.tolist(), list(w._resumed), list(w._ready),
-            w.robot_rejections, len(w._chaos), w.sim.u.tolist())
+    inbox, slots = w.inbox, w.slots
+    lockstep = (sorted(inbox.waiting), dict(inbox.received), sorted(inbox.abandoned)) if isinstance(
+        inbox, LockstepInbox) else ()
+    latest = dict(inbox.latest) if isinstance(inbox, LatestInbox) else {}
+    return (inbox.tick, lockstep, latest, dict(slots.incarnation), slots.ready_mask().tolist(),
+            w.counters.late_commands, slots.alive.tolist(), slots.goal_delivered.tolist(), len(slots.ready),
+            w.counters.robot_rejections, len(w.schedule.pending), w.sim.u.tolist())
 
 
 def _step_world(w: WorldNode) -> None:
     """Integrate what the world accepted: its truth and what it publishes stay valid messages."""
     sim = w.sim
     tick = sim.observe(5)
-    sim.apply_commands(tick, dict(w._inbox.received))
+    sim.apply_commands(tick, dict(w.inbox.received) if isinstance(w.inbox, LockstepInbox) else {})
     sim.advance(tick)
     tick = sim.observe(6)
     assert np.isfinite(sim.pos).all()
@@ -220,7 +223,7 @@ def test_world_cmd_receiver(mode, case):
     key, payload = case
     bus, w = _world(mode)
     before, mark, rejected = _world_snapshot(w), len(bus.log), w.events.rejected
-    w._on_cmd(key, payload)  # as Zenoh delivers it; the key need not be one we would publish
+    w.on_cmd(key, payload)  # as Zenoh delivers it; the key need not be one we would publish
     rk = KEYS.robot_of(key)
     rid = rk[0] if rk is not None and rk[0] < N else None
     cmd = None if rid is None or is_bad("cmd", payload) else Cmd.decode(payload)
@@ -233,19 +236,19 @@ def test_world_cmd_receiver(mode, case):
         _finite_message(cmd)
         assert w.events.rejected == rejected
         if mode == "lockstep" and cmd.tick == 5:
-            assert w._inbox.received == {rid: cmd.u} and rid not in w._inbox.waiting
+            assert w.inbox.received == {rid: cmd.u} and rid not in w.inbox.waiting
         elif mode == "realtime":
-            assert w._latest_cmd[rid][:2] == (cmd.tick, cmd.u)
+            assert w.inbox.latest[rid][:2] == (cmd.tick, cmd.u)
         else:
-            assert w.late_commands == before[7] + 1 and w._inbox.received == {}
+            assert w.counters.late_commands == before[5] + 1 and w.inbox.received == {}
     _step_world(w)
     # A robot's proper command after it is still taken.
     good = 1 if rid != 1 or mode == "realtime" else 2
-    w._on_cmd(KEYS.cmd(good), Cmd(5, 0, (1.0, 2.0), f"{good}.0").encode())
+    w.on_cmd(KEYS.cmd(good), Cmd(5, 0, (1.0, 2.0), f"{good}.0").encode())
     if mode == "lockstep":
-        assert w._inbox.received.get(good) == (1.0, 2.0)
+        assert w.inbox.received.get(good) == (1.0, 2.0)
     else:
-        assert w._latest_cmd[good][:2] == (5, (1.0, 2.0))
+        assert w.inbox.latest[good][:2] == (5, (1.0, 2.0))
 
 
 @fuzz_settings(300)
@@ -263,7 +266,7 @@ def test_world_event_receiver(payload):
         count = ev.data.get("count", 1)
         counted = (ev.kind == "rejected_message" and ev.source != "world" and isinstance(count, int)
                    and not isinstance(count, bool) and 0 < count < 1 << 40)
-        assert w.robot_rejections == (count if counted else 0)
+        assert w.counters.robot_rejections == (count if counted else 0)
         assert w.events.rejected == rejected
 
 
@@ -282,18 +285,18 @@ PARAMS = st.one_of(
 def test_world_goal_queryable(key, params):
     CASES["world _on_goal_query"] += 1
     bus, w = _world()
-    incarnation = dict(w.incarnation)
-    answer = w._on_goal_query(key, params)
+    incarnation = dict(w.slots.incarnation)
+    answer = w.on_goal_query(key, params)
     rk = KEYS.robot_of(key.split("?", 1)[0])
     if rk is not None and rk[1] == "goal" and rk[0] < N:
         goal = Goal.decode(answer)
-        assert goal.holder == w.incarnation[rk[0]]
-        others = {i: v for i, v in w.incarnation.items() if i != rk[0]}
+        assert goal.holder == w.slots.incarnation[rk[0]]
+        others = {i: v for i, v in w.slots.incarnation.items() if i != rk[0]}
         assert others == {i: v for i, v in incarnation.items() if i != rk[0]}
     elif key == KEYS.all_goals:
         assert [Goal.decode(p) for _, p in answer] == w.sim.goals
     else:
-        assert answer is None and w.incarnation == incarnation
+        assert answer is None and w.slots.incarnation == incarnation
 
 
 FAULT_FIELDS = {
@@ -335,15 +338,15 @@ def test_world_fault_queryable(params):
     CASES["world _on_fault_query"] += 1
     bus, w = _world()
     before, rejected = _world_snapshot(w), w.events.rejected
-    answer = json.loads(w._on_fault_query(f"{KEYS.ns}/world/faults", params))
+    answer = json.loads(w.on_fault_query(f"{KEYS.ns}/world/faults", params))
     if "error" in answer:
         assert isinstance(answer["error"], str) and "\n" not in answer["error"]
         assert _world_snapshot(w) == before and w.events.rejected == rejected + 1
         return
-    assert len(w._chaos) == len(answer["accepted"]) == len(answer["indices"])
+    assert len(w.schedule.pending) == len(answer["accepted"]) == len(answer["indices"])
     # What was accepted must run: every fault active for a few ticks of the real world loop.
     for k in range(0, 600, 50):
-        w._fault_windows(k, k / SCENARIO.tick_hz, SCENARIO.dt_s)
+        w.fault_windows(k / SCENARIO.tick_hz)
         tick = w.sim.observe(k)
         w.sim.senses(tick)
         w.sim.apply_commands(tick, {i: (0.0, 0.0) for i in range(N)})
@@ -362,14 +365,14 @@ ALIVE_KEYS = st.one_of(
 def test_world_liveliness_watcher(changes):
     CASES["world _on_liveliness"] += 1
     bus, w = _world()
-    expected = w.alive.copy()
+    expected = w.slots.alive.copy()
     for key, alive in changes:
-        w._on_liveliness(key, alive)
+        w.on_liveliness(key, alive)
         rk = KEYS.robot_of(key)
         if rk is not None and rk[1] == "alive" and rk[0] < N:
             expected[rk[0]] = alive
-    assert w.alive.tolist() == expected.tolist()
-    assert set(w._inbox.waiting) <= {i for i in range(N) if expected[i]}
+    assert w.slots.alive.tolist() == expected.tolist()
+    assert set(w.inbox.waiting) <= {i for i in range(N) if expected[i]}
 
 
 # --- zenform monitor: SwarmView ------------------------------------------------------------------
@@ -498,17 +501,17 @@ def test_regression_robot_id_chunks_that_str_isdigit_accepts(chunk):
     # "²".isdigit() is True and int("²") raises; int("9" * 5000) raises (Python's digit limit);
     # "03" and "٣" read as robot 3 from a key robot 3 never uses. All are no robot.
     bus, w = _world()
-    w._on_cmd(f"{KEYS.ns}/robot/{chunk}/cmd", Cmd(5, 0, (1.0, 1.0), "3.0").encode())
-    assert w.events.rejected == 1 and w._inbox.received == {}
-    w._on_liveliness(f"{KEYS.ns}/alive/robot/{chunk}", False)
-    assert w.alive.all()
+    w.on_cmd(f"{KEYS.ns}/robot/{chunk}/cmd", Cmd(5, 0, (1.0, 1.0), "3.0").encode())
+    assert w.events.rejected == 1 and w.inbox.received == {}
+    w.on_liveliness(f"{KEYS.ns}/alive/robot/{chunk}", False)
+    assert w.slots.alive.all()
 
 
 def test_regression_absurd_but_finite_command_is_refused():
     # 1e308 m/s from the slot's own process: finite, so it passed; the world's next square was inf.
     bus, w = _world()
-    w._on_cmd(KEYS.cmd(3), msgpack.packb({"v": 1, "tick": 5, "t_ns": 0, "u": [1e308, 0.0], "inc": "3.0"}))
-    assert w.events.rejected == 1 and w._inbox.received == {}
+    w.on_cmd(KEYS.cmd(3), msgpack.packb({"v": 1, "tick": 5, "t_ns": 0, "u": [1e308, 0.0], "inc": "3.0"}))
+    assert w.events.rejected == 1 and w.inbox.received == {}
     _step_world(w)
 
 
@@ -521,8 +524,8 @@ def test_regression_absurd_but_finite_command_is_refused():
 def test_regression_fault_plans_that_escaped(plan):
     bus, w = _world()
     params = "plan=" + base64.urlsafe_b64encode(plan.encode()).decode()
-    answer = json.loads(w._on_fault_query(f"{KEYS.ns}/world/faults", params))
-    assert "error" in answer and w._chaos == []
+    answer = json.loads(w.on_fault_query(f"{KEYS.ns}/world/faults", params))
+    assert "error" in answer and w.schedule.pending == []
 
 
 def test_regression_chaos_event_with_a_list_as_fault_index():
@@ -576,17 +579,17 @@ def test_world_slot_queryable(params):
     bus, w = _world()
     for i in (2, 5):
         bus.drop_token(KEYS.alive_robot(i))  # two free slots
-    before = (dict(w._slot_of_nonce), w.alive.tolist())
-    answer = json.loads(w._on_slot_query(KEYS.slots, params))
+    before = (w.slots.claims, w.slots.alive.tolist())
+    answer = json.loads(w.on_slot_query(KEYS.slots, params))
     nonce = dict(p.partition("=")[::2] for p in params.split(";") if p).get("nonce", "")
     if 8 <= len(nonce) <= 64 and nonce.isalnum():
-        assert answer == {"slot": 2, "robots": N} and w._slot_of_nonce[nonce][0] == 2
-        assert json.loads(w._on_slot_query(KEYS.slots, params)) == answer  # the same asker, the same slot
-        assert json.loads(w._on_slot_query(KEYS.slots, "nonce=another1"))["slot"] == 5
-        assert json.loads(w._on_slot_query(KEYS.slots, "nonce=someone9")) == {"error": f"all {N} slots are taken"}
+        assert answer == {"slot": 2, "robots": N} and w.slots.claims[nonce] == 2
+        assert json.loads(w.on_slot_query(KEYS.slots, params)) == answer  # the same asker, the same slot
+        assert json.loads(w.on_slot_query(KEYS.slots, "nonce=another1"))["slot"] == 5
+        assert json.loads(w.on_slot_query(KEYS.slots, "nonce=someone9")) == {"error": f"all {N} slots are taken"}
     else:
-        assert set(answer) == {"error"} and (dict(w._slot_of_nonce), w.alive.tolist()) == before
-        assert json.loads(w._on_slot_query(KEYS.slots, "nonce=someone9"))["slot"] == 2  # never wedged
+        assert set(answer) == {"error"} and (w.slots.claims, w.slots.alive.tolist()) == before
+        assert json.loads(w.on_slot_query(KEYS.slots, "nonce=someone9"))["slot"] == 2  # never wedged
 
 
 @fuzz_settings(200)
@@ -610,7 +613,9 @@ def test_relay_state_receiver(payload):
             assert key in (KEYS.sense(0), KEYS.sense(1))
             _finite_message(Sense.decode(p))
     # A good state after it is relayed.
-    good = WorldState(0, 0, relay.sim.pos, np.zeros((N, 2)), np.ones(N, bool), (0.0, 0.0, 0.0, 0.0))
+    from world.transition import Model
+
+    good = WorldState(0, 0, Model(SCENARIO).initial().pos, np.zeros((N, 2)), np.ones(N, bool), (0.0, 0.0, 0.0, 0.0))
     mark = len(bus.log)
     bus.put(KEYS.world_state, good.encode())
     assert {k for k, _ in _new_entries(bus, mark) if k.endswith("/sense")} == {KEYS.sense(0), KEYS.sense(1)}

@@ -57,16 +57,21 @@ def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
                 applied.setdefault(c.tick, {}).setdefault(rid, c.u)  # the first answer is the applied one
     max_pos = max_vel = 0.0
     first_diff = None
+    last = run.states[-1].tick
     for state in run.states:
         k = state.tick
-        sim.alive = np.asarray(state.alive, dtype=bool).copy()
-        sim.present = np.asarray(state.present, dtype=bool).copy()
-        tick = sim.observe(k)
-        dp = float(np.max(np.abs(sim.pos - state.pos))) if sim.n else 0.0
-        dv = float(np.max(np.abs(tick.vel - state.vel))) if sim.n else 0.0
-        if (dp or dv) and first_diff is None:
-            first_diff = k
-        max_pos, max_vel = max(max_pos, dp), max(max_vel, dv)
-        sim.apply_commands(tick, {rid: u for rid, u in applied.get(k, {}).items() if 0 <= rid < sim.n})
-        sim.advance(tick)
-    return ResimResult(run.states[-1].tick, max_pos, max_vel, first_diff, first_diff is None)
+
+        def logged_commands(tick, _changed, state=state):
+            nonlocal max_pos, max_vel, first_diff
+            dp = float(np.max(np.abs(sim.pos - state.pos))) if sim.n else 0.0
+            dv = float(np.max(np.abs(tick.vel - state.vel))) if sim.n else 0.0
+            if (dp or dv) and first_diff is None:
+                first_diff = tick.k
+            max_pos, max_vel = max(max_pos, dp), max(max_vel, dv)
+            if tick.k == last:
+                return None
+            return {rid: u for rid, u in applied.get(tick.k, {}).items() if 0 <= rid < sim.n}
+
+        # The bodies alive and present as the log has them; then the one tick order of WorldSim.
+        sim.step(k, state.alive, logged_commands, present=state.present)
+    return ResimResult(last, max_pos, max_vel, first_diff, first_diff is None)

@@ -1,0 +1,104 @@
+"""Robot slots: which OS process holds each slot, and who may take a free one.
+
+Slot i is robot i of the scenario. A process takes a slot when it asks for the slot's
+goal; the world then grants it the slot's next incarnation (`"3.0"`, then `"3.1"` after a
+restart), and applies commands on the slot only from that incarnation, so a babbling or
+stale process cannot move another robot. `zenform robot --join` first claims the lowest
+slot with no live process and no pending claim. Liveliness tokens say which slots are
+alive. Not thread-safe: the world calls it under its lock.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+JOIN_CLAIM_S = 10.0  # a join claim not followed by the claimant's liveliness token expires
+
+
+def query_params(params: str) -> dict[str, str]:
+    """`a=1;b=2` (a Zenoh selector's parameters) as a dict; the last value of a repeated name wins."""
+    return dict(p.partition("=")[::2] for p in params.split(";") if p)
+
+
+class Slots:
+    """Slot holders, their incarnations, goals delivered, liveliness and join claims."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.alive = np.zeros(n, dtype=bool)  # liveliness as seen on the bus
+        self.goal_delivered = np.zeros(n, dtype=bool)
+        self.incarnation: dict[int, str] = {}  # the process that holds each slot
+        self._grants: dict[int, int] = {}  # processes that took each slot so far
+        self._granted: dict[tuple[int, str], str] = {}  # (slot, request nonce) -> incarnation
+        self._claims: dict[str, tuple[int, float]] = {}  # join nonce -> (slot, claim expires at)
+        self.ready: list[tuple[int, str]] = []  # (slot, incarnation) granted since the last take
+
+    def grant(self, rid: int, nonce: str) -> str:
+        """A process asks for slot `rid`'s goal: its incarnation (a new one for a new nonce).
+        The robot is ready once answered."""
+        inc = self._granted.get((rid, nonce))
+        if inc is None:  # a new process takes the slot: grant it the next incarnation
+            count = self._grants.get(rid, 0)
+            inc = f"{rid}.{count}"
+            self._grants[rid] = count + 1
+            self._granted[(rid, nonce)] = inc
+            self.incarnation[rid] = inc
+            self.ready.append((rid, inc))
+        self.goal_delivered[rid] = True
+        return inc
+
+    @property
+    def claims(self) -> dict[str, int]:
+        """Pending and held join claims: nonce -> slot."""
+        return {nonce: slot for nonce, (slot, _) in self._claims.items()}
+
+    def take_ready(self) -> list[tuple[int, str]]:
+        """The grants since the last call (the log says which process holds each slot)."""
+        ready, self.ready = self.ready, []
+        return ready
+
+    def claim(self, nonce: str, now: float) -> bytes:
+        """`zenform robot --join`: the lowest slot with no live process and no pending claim,
+        as the JSON answer. Asking again with the same nonce gives the same slot."""
+        if not 8 <= len(nonce) <= 64 or not nonce.isalnum():
+            return json.dumps({"error": "a join request needs nonce=<8-64 letters or digits>"}).encode()
+        for other, (slot, until) in list(self._claims.items()):
+            if until < now and not self.alive[slot]:
+                del self._claims[other]  # an expired claim, never followed by a robot
+        mine = self._claims.get(nonce)
+        if mine is not None:
+            return json.dumps({"slot": mine[0], "robots": self.n}).encode()
+        claimed = {slot for slot, _ in self._claims.values()}
+        free = [i for i in range(self.n) if not self.alive[i] and i not in claimed]
+        if not free:
+            return json.dumps({"error": f"all {self.n} slots are taken"}).encode()
+        self._claims[nonce] = (free[0], now + JOIN_CLAIM_S)
+        return json.dumps({"slot": free[0], "robots": self.n}).encode()
+
+    def set_alive(self, rid: int, alive: bool) -> bool:
+        """A liveliness change; False if it changes nothing. A lost slot's goal counts as not
+        delivered (a process back after a freeze answers first, see `resumed`) and its join
+        claim is freed."""
+        if bool(self.alive[rid]) == alive:
+            return False
+        self.alive[rid] = alive
+        if not alive:
+            self.goal_delivered[rid] = False
+            for nonce, (slot, _) in list(self._claims.items()):
+                if slot == rid:  # a joined robot's slot is free again once its process is gone
+                    del self._claims[nonce]
+        return True
+
+    def resumed(self, rid: int) -> bool:
+        """A command from the holder of a slot whose goal was not (re)delivered: the process is
+        back after a freeze or a partition and still has its goal. True the first time."""
+        if self.goal_delivered[rid]:
+            return False
+        self.goal_delivered[rid] = True
+        return True
+
+    def ready_mask(self) -> np.ndarray:
+        """Slots alive with their goal delivered: the robots a tick waits for."""
+        return self.alive & self.goal_delivered

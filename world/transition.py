@@ -1,0 +1,277 @@
+"""The world as an explicit state transition, in the shape of Gymnasium's `FuncEnv`.
+
+`State` is frozen: the tick, where the bodies are, the commands they hold, which robots
+command their bodies (`alive`) and which bodies are on the plane (`present`), and the
+goals. `Model` holds what the scenario fixes (target motion, the disturbance field, the
+tick) and gives the pure functions of a state:
+
+    state = model.initial()
+    tick = model.observe(state)                   # target, velocities, the CCW ring at state.k
+    state = model.transition(state, tick, u)      # one tick later, with the commands u held
+    state, changed = model.with_alive(state, a)   # lost robots: held in place, or off the plane
+
+The world's emulated hardware carries seeded random streams, so it is explicit and apart:
+`Sensors` (what each robot measures, sensor faults, the sensing link) and `CommandLink`
+(the command link's faults). Metrics and monitors observe ticks (`world.metrics`,
+`world.monitors`). `world.sim.WorldSim.step` is the one tick order every driver uses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol import Goal, Sense
+from protocol.messages import encode_senses
+
+from . import dynamics, sensing
+from .faults import LINK_KINDS, SENSOR_KINDS, Fault, LinkEmulator, apply_sensor_faults
+from .scenario import Scenario, initial_positions
+
+Commands = dict[int, tuple[float, float]]
+
+
+@dataclass(frozen=True)
+class State:
+    """The world at the start of tick `k`, before that tick's commands."""
+
+    k: int
+    pos: np.ndarray  # (N, 2) bodies, m
+    u: np.ndarray  # (N, 2) the command each body holds, m/s
+    alive: np.ndarray  # (N,) robots whose commands move their bodies
+    present: np.ndarray  # (N,) bodies on the plane (a removed lost robot is not)
+    goals: tuple[Goal, ...]
+    goal_seq: int = 0
+
+    @property
+    def n(self) -> int:
+        return self.pos.shape[0]
+
+
+@dataclass(frozen=True)
+class Tick:
+    """What the world observes at tick k: time, target, the bodies' velocities, the CCW ring.
+
+    `next_idx`/`prev_idx` are every present robot's CCW neighbours around the target (-1 for
+    none), computed once and shared by the metrics and the sensing. `order_broken_now` and
+    `monitor_events` are what the metrics and monitors saw at this tick (set by the driver)."""
+
+    k: int
+    t_s: float
+    t_ns: int
+    target_pos: np.ndarray
+    target_vel: np.ndarray
+    vel: np.ndarray
+    order_broken_now: bool = False  # an order violation starts at this tick
+    monitor_events: tuple[tuple[str, str, dict], ...] = ()
+    phi: np.ndarray | None = None  # each body's polar angle about the target
+    ring: np.ndarray | None = None  # present robots in CCW order
+    next_idx: np.ndarray | None = None
+    prev_idx: np.ndarray | None = None
+
+
+def ring_goals(base: list[Goal] | tuple[Goal, ...], present: np.ndarray, seq: int) -> list[Goal]:
+    """Goals for the robots on the plane: a missing robot's arc goes to its predecessor, so the
+    formation keeps its shape with a gap (the predecessor's gap becomes the sum of the two)."""
+    n = len(base)
+    ids = [i for i in range(n) if present[i]]
+    out = list(base)
+    if len(ids) == n or not ids:
+        return [dataclasses.replace(g, seq=seq) for g in base]
+    for pos, i in enumerate(ids):
+        j = ids[(pos + 1) % len(ids)]
+        span = (j - i) % n or n
+        gap = math.fsum(base[(i + s) % n].gap_next_rad for s in range(span))
+        out[i] = dataclasses.replace(out[i], gap_next_rad=gap, seq=seq)
+        out[j] = dataclasses.replace(out[j], gap_prev_rad=gap, seq=seq)
+    return [dataclasses.replace(g, seq=seq) for g in out]
+
+
+def geometry(pos: np.ndarray, target_pos: np.ndarray, present: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(phi, ring, next_idx, prev_idx): polar angles about the target, the present robots in
+    CCW order (ties by id), and each one's CCW neighbours (-1 for none; of two, each is the
+    other's next and previous). One sort a tick, for the metrics and the sensing alike."""
+    phi = sensing.angles_about(pos, target_pos)
+    ring = sensing.ring_from_angles(phi, present)
+    n = pos.shape[0]
+    next_idx = np.full(n, -1, dtype=np.int64)
+    prev_idx = np.full(n, -1, dtype=np.int64)
+    if ring.size >= 2:
+        next_idx[ring] = np.roll(ring, -1)
+        prev_idx[ring] = np.roll(ring, 1)
+    return phi, ring, next_idx, prev_idx
+
+
+class Model:
+    """What a scenario fixes, and the pure functions of a `State` (see the module docstring)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.sc = scenario
+        self.n = scenario.count
+        self.base_goals: tuple[Goal, ...] = tuple(scenario.goals())
+        # The disturbance's per-robot phases are drawn once, from the scenario seed: parameters.
+        self.disturbance = dynamics.build_disturbance(scenario.disturbances, self.n, scenario.rng("disturbance"))
+
+    def initial(self) -> State:
+        """Tick 0: the scenario's start, every robot moving with the target (v_i(0) = v_c(0))."""
+        n = self.n
+        pos = initial_positions(self.sc, self.sc.rng("initial"))
+        _, tvel = dynamics.target_state(self.sc.target, 0.0)
+        u = np.tile(np.asarray(tvel, dtype=float), (n, 1))
+        return State(0, pos, u, np.ones(n, dtype=bool), np.ones(n, dtype=bool), self.base_goals, 0)
+
+    def with_alive(self, state: State, alive: np.ndarray) -> tuple[State, list[int]]:
+        """Which robots command their bodies now. Under lost_policy "remove" a lost robot's body
+        leaves the plane and its neighbours' goals close the gap; also returns the robots whose
+        goal changed (to be re-sent)."""
+        alive = np.asarray(alive, dtype=bool).copy()
+        if self.sc.robots.lost_policy != "remove" or (alive == state.present).all():
+            return dataclasses.replace(state, alive=alive), []
+        seq = state.goal_seq + 1
+        new = ring_goals(self.base_goals, alive, seq)
+        old = state.goals
+        changed = [i for i in range(self.n) if (new[i].gap_next_rad, new[i].gap_prev_rad)
+                   != (old[i].gap_next_rad, old[i].gap_prev_rad)]
+        return dataclasses.replace(state, alive=alive, present=alive.copy(), goals=tuple(new), goal_seq=seq), changed
+
+    def observe(self, state: State) -> Tick:
+        """The world at the state's tick: target, each body's velocity (a lost one's is 0), and
+        the CCW ring of the bodies present."""
+        k = state.k
+        t_s = k / self.sc.tick_hz
+        tpos, tvel = dynamics.target_state(self.sc.target, t_s)
+        tpos, tvel = np.asarray(tpos, dtype=float), np.asarray(tvel, dtype=float)
+        vel = dynamics.velocity(state.pos, state.u, t_s, self.disturbance)
+        vel[~state.alive] = 0.0
+        phi, ring, nxt, prv = geometry(state.pos, tpos, state.present)
+        return Tick(k, t_s, round(k * 1e9 / self.sc.tick_hz), tpos, tvel, vel, phi=phi, ring=ring,
+                    next_idx=nxt, prev_idx=prv)
+
+    def transition(self, state: State, tick: Tick, u: np.ndarray) -> State:
+        """One tick later: r' = u + g(r, t) integrated over the tick with the commands `u` held;
+        lost bodies stay put (held in place, or off the plane until their robot returns)."""
+        held = ~state.alive
+        pos = dynamics.step(state.pos, u, tick.t_s, self.sc.dt_s, self.disturbance)
+        if held.any():
+            pos[held] = state.pos[held]
+        return dataclasses.replace(state, k=state.k + 1, pos=pos, u=u)
+
+
+class Sensors:
+    """Each robot's sensors and sensing link: relative measurements, seeded noise, sensor faults,
+    and the link's delays, drops and duplicates. Its random streams advance with every tick it
+    senses, so the world and a relay that sense the same ticks send the same bytes."""
+
+    def __init__(self, scenario: Scenario, faults: list[Fault] | None = None) -> None:
+        self.sc = scenario
+        self.n = scenario.count
+        faults = list(scenario.faults if faults is None else faults)
+        self.noise_rng = scenario.rng("sensing")
+        self.fault_rng = scenario.rng("faults.sensor")
+        self.sensor_faults = [f for f in faults if f.kind in SENSOR_KINDS]
+        self.link = LinkEmulator([f for f in faults if f.kind in LINK_KINDS and f.link == "sense"], self.n,
+                                 scenario.tick_hz, scenario.rng("faults.sense"))
+
+    def add_fault(self, fault: Fault) -> None:
+        """A fault added while running (`zenform chaos`)."""
+        if fault.kind in SENSOR_KINDS:
+            self.sensor_faults.append(fault)
+        elif fault.kind in LINK_KINDS and fault.link == "sense":
+            self.link.faults.append(fault)
+
+    @property
+    def stateful(self) -> bool:
+        """Whether what is sensed depends on earlier ticks (seeded noise, sensor or link faults)."""
+        s = self.sc.sensing
+        return bool(s.noise_std_m or s.noise_std_mps or self.sensor_faults or self.link.faults)
+
+    def measure(self, state: State, tick: Tick) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every robot's view at this tick, vectorised: (target_rel, next_rel, prev_rel), each (N, 4),
+        NaN rows for a neighbour not sensed; sensor faults applied."""
+        nxt, prv = tick.next_idx, tick.prev_idx
+        if nxt is None or prv is None:
+            nxt, prv = sensing.neighbours(state.pos, tick.target_pos, state.present)
+        noise = self.sc.sensing
+        rel_t, rel_n, rel_p = sensing.relative_measurements(
+            state.pos, tick.vel, tick.target_pos, tick.target_vel, nxt, prv, noise_rng=self.noise_rng,
+            noise_std_m=noise.noise_std_m, noise_std_mps=noise.noise_std_mps)
+        if self.sensor_faults:
+            apply_sensor_faults(self.sensor_faults, tick.t_s, rel_t, rel_n, rel_p, self.fault_rng)
+        return rel_t, rel_n, rel_p
+
+    def senses(self, state: State, tick: Tick) -> list[list[Sense]]:
+        """What reaches each robot at this tick: usually one Sense; none when lost, partitioned or
+        dropped; an older one when delayed; two when duplicated. Each is labelled with this tick,
+        which the robot's command answers, and keeps the time it was measured at."""
+        rel_t, rel_n, rel_p = (a.tolist() for a in self.measure(state, tick))
+        tv = (float(tick.target_vel[0]), float(tick.target_vel[1]))
+        out: list[list[Sense]] = []
+        emulate = bool(self.link.faults)
+        alive = state.alive
+        for i in range(self.n):
+            if not alive[i]:
+                out.append([])
+                continue
+            rn, rp = rel_n[i], rel_p[i]
+            sense = Sense(tick.k, tick.t_ns, tuple(rel_t[i]), None if math.isnan(rn[0]) else tuple(rn),
+                          None if math.isnan(rp[0]) else tuple(rp), tv)
+            if not emulate:
+                out.append([sense])
+                continue
+            self.link.send(tick.k, tick.t_s, i, sense)
+            out.append([s if s.tick == tick.k else dataclasses.replace(s, tick=tick.k)
+                        for s in self.link.due(tick.k, i)])
+        return out
+
+    def payloads(self, state: State, tick: Tick) -> list[list[bytes]]:
+        """`senses(state, tick)`, encoded: the same bytes, built for all robots at once when no
+        sensing-link fault has to hold, drop or duplicate individual messages."""
+        if self.link.faults:
+            return [[s.encode() for s in delivered] for delivered in self.senses(state, tick)]
+        rel_t, rel_n, rel_p = self.measure(state, tick)
+        tv = (float(tick.target_vel[0]), float(tick.target_vel[1]))
+        payloads = encode_senses(tick.k, tick.t_ns, rel_t, rel_n, rel_p, tv)
+        return [[p] if alive else [] for p, alive in zip(payloads, state.alive.tolist(), strict=True)]
+
+
+class CommandLink:
+    """The command link (robot -> world) with its faults: which commands reach the bodies."""
+
+    def __init__(self, scenario: Scenario, faults: list[Fault] | None = None) -> None:
+        faults = list(scenario.faults if faults is None else faults)
+        self.n = scenario.count
+        self.emulator = LinkEmulator([f for f in faults if f.kind in LINK_KINDS and f.link == "cmd"], self.n,
+                                     scenario.tick_hz, scenario.rng("faults.cmd"))
+
+    @property
+    def faults(self) -> list[Fault]:
+        return self.emulator.faults
+
+    def add_fault(self, fault: Fault) -> None:
+        """A fault added while running (`zenform chaos`)."""
+        if fault.kind in LINK_KINDS and fault.link == "cmd":
+            self.emulator.faults.append(fault)
+
+    def deliver(self, tick: Tick, received: Commands, u: np.ndarray) -> np.ndarray:
+        """The commands each body holds after this tick's answers (`received`) went through the
+        link; a robot whose command does not arrive keeps its last one (zero-order hold)."""
+        u = u.copy()
+        if not self.emulator.faults:
+            if received:  # one scatter, not a numpy item assignment per robot
+                m = len(received)
+                ids = np.fromiter(received, dtype=np.int64, count=m)
+                u[ids] = np.fromiter(itertools.chain.from_iterable(received.values()), dtype=float,
+                                     count=2 * m).reshape(m, 2)
+            return u
+        for rid in sorted(received):
+            self.emulator.send(tick.k, tick.t_s, rid, received[rid])
+        for rid in range(self.n):
+            arrived = self.emulator.due(tick.k, rid)
+            if arrived:
+                u[rid] = arrived[-1]
+        return u
