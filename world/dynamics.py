@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .scenario import (
+from .specs import (
     CircleTarget,
     ConstantVelocityTarget,
     DisturbanceSpec,

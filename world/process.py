@@ -244,7 +244,8 @@ class WorldNode:
     def _on_fault_query(self, key: str, params: str) -> bytes | None:
         """`zenform chaos`: faults for a running swarm, times relative to now (sim time)."""
         from .faults import parse_fault
-        from .scenario import ScenarioError, _Table
+        from .toml_reader import ScenarioError
+        from .toml_reader import Table as _Table
 
         if len(params) > MAX_FAULT_PLAN_CHARS:  # checked before any decoding, as every payload is
             self.events.reject(key, f"fault plan of {len(params)} characters exceeds {MAX_FAULT_PLAN_CHARS}")

@@ -26,8 +26,9 @@ from protocol import Keys, ProtocolError, WorldState
 from protocol.bus import Bus, EventLog
 from protocol.errors import BadInput
 
-from .scenario import Scenario, ScenarioError, parse_scenario
+from .scenario_file import ScenarioError, parse_scenario
 from .sim import Tick, WorldSim
+from .specs import Scenario
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 

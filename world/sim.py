@@ -19,10 +19,12 @@ from protocol import Goal, Sense
 from protocol.messages import encode_senses
 
 from . import dynamics, sensing
-from .faults import LINK_KINDS, SENSOR_KINDS, LinkEmulator, apply_sensor_faults
+from .faultplan import LINK_KINDS, SENSOR_KINDS
+from .links import LinkEmulator, apply_sensor_faults
 from .metrics import Metrics
 from .monitors import Monitors
-from .scenario import Scenario, initial_positions
+from .placement import initial_positions
+from .specs import Scenario
 
 
 @dataclass(frozen=True)

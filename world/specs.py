@@ -1,0 +1,362 @@
+"""The validated scenario as frozen dataclasses: `Scenario` and its parts.
+
+Owns what a scenario *is* (robots, formation, control, target, disturbances, sensing,
+monitors) and what follows from it alone (slots, goals, seeded streams, `to_dict`).
+Reading and checking a file is `world.scenario_file`; this module imports no other
+part of the world.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import zlib
+from dataclasses import dataclass, fields, is_dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from protocol.messages import Goal
+
+if TYPE_CHECKING:  # only for the annotation of Scenario.faults: the fault plan needs no specs
+    from .faultplan import Fault
+
+TWO_PI = 2.0 * math.pi
+MODES = ("lockstep", "realtime")
+LOST_POLICIES = ("hold", "remove")
+RNG_STREAMS = ("initial", "disturbance", "sensing")
+
+Vec2 = tuple[float, float]
+Points = tuple[Vec2, ...]
+
+
+@dataclass(frozen=True)
+class RandomInitial:
+    """Uniform in [-hw, hw]^2 around the target's start, by rejection sampling."""
+
+    kind: ClassVar[str] = "random"
+    half_width_m: float = 150.0
+    min_target_distance_m: float = 10.0
+    min_separation_m: float = 5.0
+
+
+@dataclass(frozen=True)
+class PointsInitial:
+    """Absolute start positions, already in CCW order around the target's start."""
+
+    kind: ClassVar[str] = "points"
+    xy: Points
+
+
+InitialSpec = RandomInitial | PointsInitial
+
+
+@dataclass(frozen=True)
+class RobotsSpec:
+    count: int = 9
+    initial: InitialSpec = RandomInitial()
+    lost_policy: str = "hold"  # a lost robot's body stays ("hold") or leaves the ring ("remove")
+
+
+def ccw_gaps(rel: np.ndarray) -> tuple[np.ndarray, int | None]:
+    """CCW angles from point i to i+1 (the last closing to 2π) and the first bad index.
+
+    The order is good when the angles about the origin, starting from point 0,
+    increase strictly and stay within one turn; otherwise the index of the first
+    point that breaks it is returned (the gaps are then meaningless).
+    """
+    n = rel.shape[0]
+    phi = np.arctan2(rel[:, 1], rel[:, 0])
+    steps = np.mod(np.diff(phi), TWO_PI)
+    turned = np.cumsum(steps)
+    bad = np.flatnonzero((steps <= 0.0) | (turned >= TWO_PI))
+    if bad.size:
+        return np.empty(0), int(bad[0]) + 1
+    closing = TWO_PI - (turned[-1] if n > 1 else 0.0)
+    return np.append(steps, closing), None
+
+
+@dataclass(frozen=True)
+class UniformFormation:
+    """A circle of one radius, robots equally spaced."""
+
+    kind: ClassVar[str] = "uniform"
+    radius_m: float = 100.0
+
+    def slots(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """(R_i, a*_i) for slots 0..count-1."""
+        return np.full(count, self.radius_m), np.full(count, TWO_PI / count)
+
+
+@dataclass(frozen=True)
+class SpacingsFormation:
+    """Explicit per-slot radii and CCW gaps (a*_i from slot i to slot i+1)."""
+
+    kind: ClassVar[str] = "spacings"
+    angles_rad: tuple[float, ...]
+    radii_m: tuple[float, ...]
+
+    def slots(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        return np.array(self.radii_m, dtype=float), np.array(self.angles_rad, dtype=float)
+
+
+def spiral_arc_length_m(a_m: float, b_m_per_rad: float, theta_rad: np.ndarray) -> np.ndarray:
+    """Arc length of r = a + bθ from θ = 0 to θ, in closed form.
+
+    The textbook form ((r S_r + b² ln(r + S_r)) / 2b, S_r = sqrt(r² + b²)) subtracts two
+    huge numbers when b is small; this algebraically equal form has no cancellation
+    and is exact at b = 0 (a circle, s = aθ).
+    """
+    a, b = a_m, b_m_per_rad
+    theta = np.asarray(theta_rad, dtype=float)
+    r = a + b * theta
+    s_r, s_a = np.hypot(r, b), math.hypot(a, b)
+    # r S_r - a S_a = (r² - a²)(r² + a² + b²) / (r S_r + a S_a), with r² - a² = bθ(r + a)
+    first = theta * (r + a) * (r * r + a * a + b * b) / (2.0 * (r * s_r + a * s_a))
+    # b²/(2b) ln((r + S_r)/(a + S_a)), the ratio written as 1 + x for log1p
+    x = (b * theta + (r * r - a * a) / (s_r + s_a)) / (a + s_a)
+    return first + 0.5 * b * np.log1p(x)
+
+
+@dataclass(frozen=True)
+class SpiralFormation:
+    """Archimedean spiral r = a + bθ, slots at equal arc length over one turn."""
+
+    kind: ClassVar[str] = "spiral"
+    a_m: float
+    b_m_per_rad: float
+
+    def slot_angles_rad(self, count: int) -> np.ndarray:
+        """θ_i in [0, 2π), θ_0 = 0, equally spaced in arc length (vectorised bisection)."""
+        total = float(spiral_arc_length_m(self.a_m, self.b_m_per_rad, np.array(TWO_PI)))
+        wanted = np.arange(count) * (total / count)
+        lo, hi = np.zeros(count), np.full(count, TWO_PI)
+        for _ in range(60):  # 2π / 2^60 is below float resolution
+            mid = 0.5 * (lo + hi)
+            short = spiral_arc_length_m(self.a_m, self.b_m_per_rad, mid) < wanted
+            lo, hi = np.where(short, mid, lo), np.where(short, hi, mid)
+        theta = 0.5 * (lo + hi)
+        theta[0] = 0.0
+        return theta
+
+    def slots(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        theta = self.slot_angles_rad(count)
+        return self.a_m + self.b_m_per_rad * theta, np.diff(np.append(theta, TWO_PI))
+
+
+@dataclass(frozen=True)
+class PointsFormation:
+    """Slot positions relative to the target, in CCW order; only their shape matters."""
+
+    kind: ClassVar[str] = "points"
+    xy: Points
+
+    def slots(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        rel = np.array(self.xy, dtype=float).reshape(-1, 2)
+        gaps, _ = ccw_gaps(rel)
+        return np.hypot(rel[:, 0], rel[:, 1]), gaps
+
+
+Formation = UniformFormation | SpacingsFormation | SpiralFormation | PointsFormation
+
+
+@dataclass(frozen=True)
+class ControlSpec:
+    """The gains and modes every robot's goal carries (controller.md)."""
+
+    k_r: float = 1.0
+    k_theta: float = 1.0
+    k_w: float = 0.0
+    omega0: float = 0.0  # rad/s, common rotation rate
+    feedforward: str = "known"
+    dob_tau_s: float = 0.1
+    max_speed_mps: float = 0.0  # 0 = unlimited
+
+
+@dataclass(frozen=True)
+class StaticTarget:
+    kind: ClassVar[str] = "static"
+    position_m: Vec2 = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ConstantVelocityTarget:
+    kind: ClassVar[str] = "constant_velocity"
+    velocity_mps: Vec2
+    position_m: Vec2 = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class CircleTarget:
+    """Moves on a circle about `position_m`, starting at angle 0 (centre + (radius, 0))."""
+
+    kind: ClassVar[str] = "circle"
+    radius_m: float
+    rate_rad_s: float
+    position_m: Vec2 = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class WaypointsTarget:
+    """Piecewise-linear through `xy` at constant speed; stops at the end unless `loop`."""
+
+    kind: ClassVar[str] = "waypoints"
+    xy: Points
+    speed_mps: float
+    loop: bool = False
+
+
+TargetSpec = StaticTarget | ConstantVelocityTarget | CircleTarget | WaypointsTarget
+
+
+@dataclass(frozen=True)
+class WindDisturbance:
+    kind: ClassVar[str] = "wind"
+    velocity_mps: Vec2
+
+
+@dataclass(frozen=True)
+class SinusoidDisturbance:
+    """A vector of constant magnitude turning at `frequency_hz`, seeded phase per robot."""
+
+    kind: ClassVar[str] = "sinusoid"
+    amplitude_mps: float
+    frequency_hz: float = 0.2
+
+
+@dataclass(frozen=True)
+class RandomDisturbance:
+    """Seeded smooth random field, |g_i| <= amplitude_mps always.
+
+    Per robot and axis a few sinusoids up to `max_frequency_hz`: the frequencies are
+    shared by all robots (that keeps the field cheap), phases and weights are per robot.
+    """
+
+    kind: ClassVar[str] = "random"
+    amplitude_mps: float
+    max_frequency_hz: float = 0.5
+
+
+@dataclass(frozen=True)
+class VortexDisturbance:
+    """Bounded swirl about `centre_m`: peak `strength_mps` at `core_radius_m`, CCW if > 0."""
+
+    kind: ClassVar[str] = "vortex"
+    strength_mps: float
+    core_radius_m: float
+    centre_m: Vec2 = (0.0, 0.0)
+
+
+DisturbanceSpec = WindDisturbance | SinusoidDisturbance | RandomDisturbance | VortexDisturbance
+
+
+@dataclass(frozen=True)
+class SensingSpec:
+    """Optional seeded Gaussian noise on every relative measurement."""
+
+    noise_std_m: float = 0.0
+    noise_std_mps: float = 0.0
+
+
+@dataclass(frozen=True)
+class MonitorSpec:
+    """What the world watches for while it runs (events and summary counts)."""
+
+    safety_distance_m: float = 1.0  # a pair closer than this is a safety violation
+    divergence_window_s: float = 2.0  # errors growing window after window means divergence
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One validated scenario; build it with `load_scenario` or `parse_scenario`."""
+
+    name: str
+    seed: int = 0
+    duration_s: float = 10.0
+    tick_hz: float = 100.0
+    mode: str = "lockstep"
+    deadline_ms: float = 1000.0  # lockstep: how long the world waits for a tick's commands
+    robots: RobotsSpec = RobotsSpec()
+    formation: Formation = UniformFormation()
+    control: ControlSpec = ControlSpec()
+    target: TargetSpec = StaticTarget()
+    disturbances: tuple[DisturbanceSpec, ...] = ()
+    sensing: SensingSpec = SensingSpec()
+    monitors: MonitorSpec = MonitorSpec()
+    faults: tuple[Fault, ...] = ()  # in file order
+    # Where it came from, for error messages; not part of what the scenario is.
+    source: str = dataclasses.field(default="<scenario>", compare=False, repr=False)
+
+    @property
+    def count(self) -> int:
+        return self.robots.count
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.tick_hz
+
+    @property
+    def ticks(self) -> int:
+        return round(self.duration_s * self.tick_hz)
+
+    @cached_property
+    def _slots(self) -> tuple[np.ndarray, np.ndarray]:
+        radii, gaps = self.formation.slots(self.count)
+        radii.flags.writeable = False
+        gaps.flags.writeable = False
+        return radii, gaps
+
+    @property
+    def radii_m(self) -> np.ndarray:
+        """R_i for every slot, (N,), read-only."""
+        return self._slots[0]
+
+    @property
+    def gaps_rad(self) -> np.ndarray:
+        """a*_i (CCW angle from slot i to slot i+1) for every slot, (N,), read-only; sums to 2π."""
+        return self._slots[1]
+
+    def goals(self, t_ns: int = 0, seq: int = 0) -> list[Goal]:
+        """Slot i's goal for robot i, with the scenario's gains and modes."""
+        c = self.control
+        radii, gaps = self.radii_m.tolist(), self.gaps_rad.tolist()
+        return [
+            Goal(seq=seq, t_ns=t_ns, radius_m=radii[i], gap_next_rad=gaps[i], gap_prev_rad=gaps[i - 1],
+                 k_r=c.k_r, k_theta=c.k_theta, k_w=c.k_w, omega0_rad_s=c.omega0,
+                 feedforward=c.feedforward, dob_tau_s=c.dob_tau_s, max_speed_mps=c.max_speed_mps)
+            for i in range(self.count)
+        ]
+
+    def rng(self, stream: str) -> np.random.Generator:
+        """An independent generator per named stream, reproducible from the scenario seed.
+
+        crc32, not hash(): Python salts str hashes per process.
+        """
+        key = zlib.crc32(stream.encode("utf-8"))
+        return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(key,)))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The validated scenario as plain TOML/JSON-able data (defaults filled in)."""
+        out = _plain(self)
+        del out["source"]
+        return out
+
+
+def _plain(value: Any) -> Any:
+    """Dataclasses to dicts (with their `kind`), tuples to lists, recursively."""
+    if hasattr(value, "plain") and callable(value.plain):
+        return value.plain()
+    if is_dataclass(value) and not isinstance(value, type):
+        out: dict[str, Any] = {}
+        kind = getattr(type(value), "kind", None)
+        if isinstance(kind, str):
+            out["kind"] = kind
+        for f in fields(value):
+            out[f.name] = _plain(getattr(value, f.name))
+        return out
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
