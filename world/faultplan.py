@@ -1,7 +1,7 @@
 """The fault plan: what goes wrong, when, to whom, as validated `Fault`s.
 
 Owns the fault kinds, `Fault` (with `describe` and `plain`), the parsing of a
-scenario's `[[faults]]`, and the delay-margin warning.
+scenario's `[[faults]]` and of a `zenform chaos` plan, and the delay-margin warning.
 Emulating the faults is elsewhere: link and sensor faults in `world.links`, process
 faults (kill, freeze, restart, babble) by whoever launched the processes.
 """
@@ -14,7 +14,7 @@ from typing import Any
 from .toml_reader import REQUIRED, Table
 
 __all__ = ["INSTANT_KINDS", "KEYS", "KINDS", "LINK_KINDS", "MAX_DELAY_MS", "PROCESS_KINDS", "SENSOR_KINDS",
-           "Fault", "delay_margin_warnings", "parse_fault", "parse_robot_set"]
+           "Fault", "delay_margin_warnings", "parse_chaos_plan", "parse_fault", "parse_robot_set"]
 
 LINK_KINDS = ("delay", "drop", "burst", "duplicate", "reorder")
 SENSOR_KINDS = ("noise", "bias", "occlude")
@@ -183,3 +183,27 @@ def delay_margin_warnings(faults: tuple[Fault, ...], k_r: float, k_theta: float)
                        f"margin k·delay < 0.36 of controller.md; expect the formation to diverge")
     return out
 
+
+def parse_chaos_plan(plan: object, robots: int, duration_s: float, now_s: float) -> list[Fault]:
+    """A `zenform chaos` plan (decoded JSON) as Faults for a run already at `now_s`.
+
+    The plan is a list of fault tables whose `start_s`/`end_s` count from now: they are
+    shifted by `now_s`, then each is checked like a scenario's `[[faults]]` entry, named
+    `chaos[i]` (source "chaos"). Raises ScenarioError for a refused field and ValueError
+    for a plan of the wrong shape or a time that is not a number.
+    """
+    if not isinstance(plan, list):
+        raise ValueError("expected a list of faults")
+    faults = []
+    for i, raw in enumerate(plan):
+        if not isinstance(raw, dict):
+            raise ValueError(f"fault {i} is not a table")
+        raw = dict(raw)
+        try:
+            raw["start_s"] = now_s + float(raw.get("start_s", 0.0))
+            if raw.get("end_s") is not None:
+                raw["end_s"] = now_s + float(raw["end_s"])
+        except (TypeError, ArithmeticError) as exc:  # float() of a table, or of a huge integer
+            raise ValueError(str(exc)) from None
+        faults.append(parse_fault(Table(raw, f"chaos[{i}]", "chaos"), robots, duration_s))
+    return faults

@@ -13,6 +13,7 @@ from .faultplan import (
     SENSOR_KINDS,
     Fault,
     delay_margin_warnings,
+    parse_chaos_plan,
     parse_fault,
     parse_robot_set,
 )
@@ -20,6 +21,6 @@ from .links import LinkEmulator, apply_sensor_faults
 
 __all__ = [
     "INSTANT_KINDS", "KEYS", "KINDS", "LINK_KINDS", "MAX_DELAY_MS", "PROCESS_KINDS", "SENSOR_KINDS",
-    "Fault", "LinkEmulator", "apply_sensor_faults", "delay_margin_warnings",
+    "Fault", "LinkEmulator", "apply_sensor_faults", "delay_margin_warnings", "parse_chaos_plan",
     "parse_fault", "parse_robot_set",
 ]
