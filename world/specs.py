@@ -2,8 +2,8 @@
 
 Owns what a scenario *is* (robots, formation, control, target, disturbances, sensing,
 monitors) and what follows from it alone (slots, goals, seeded streams, `to_dict`).
-Reading and checking a file is `world.scenario_file`; this module imports no other
-part of the world.
+Reading and checking a file is `world.scenario_file`; at run time this module imports
+no other part of the world.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 
 from protocol.messages import Goal
 
-if TYPE_CHECKING:  # only for the annotation of Scenario.faults: the fault plan needs no specs
+if TYPE_CHECKING:  # only to annotate Scenario.faults; at run time the specs stay a leaf
     from .faultplan import Fault
 
 TWO_PI = 2.0 * math.pi

@@ -2,7 +2,8 @@
 
 Owns `ScenarioError` and `Table`, the checked view of one (sub-)table that names the
 dotted field on failure and refuses unknown keys. What the tables of a scenario or a
-fault plan must contain is in `world.scenario_file` and `world.faultplan`.
+fault plan must contain is in `world.scenario_file` and `world.faultplan`; this module
+imports no other part of the world.
 """
 
 from __future__ import annotations
@@ -11,8 +12,6 @@ import math
 from typing import Any, NoReturn
 
 from protocol.errors import BadInput
-
-from .specs import Points, Vec2
 
 __all__ = ["REQUIRED", "ScenarioError", "Table", "type_name"]
 
@@ -119,14 +118,14 @@ class Table:
             self.fail(key, f"expected {length} entries (one per robot, robots.count = {length}), got {len(value)}")
         return tuple(_check_number(x, f"{self.field(key)}[{i}]", self.source, gt=gt) for i, x in enumerate(value))
 
-    def vec2(self, key: str, default: Any = REQUIRED) -> Vec2:
+    def vec2(self, key: str, default: Any = REQUIRED) -> tuple[float, float]:
         """[x, y], two finite numbers."""
         value = self.raw(key, default)
         if key not in self.data:
             return value
         return _check_vec2(value, self.field(key), self.source)
 
-    def points(self, key: str, *, length: int | None = None) -> Points:
+    def points(self, key: str, *, length: int | None = None) -> tuple[tuple[float, float], ...]:
         """A required non-empty array of [x, y] pairs, `length` of them if given."""
         value = self.raw(key)
         if not isinstance(value, list) or not value:
@@ -173,7 +172,7 @@ def _check_number(value: Any, field: str, source: str, *, gt: float | None = Non
     return x
 
 
-def _check_vec2(value: Any, field: str, source: str) -> Vec2:
+def _check_vec2(value: Any, field: str, source: str) -> tuple[float, float]:
     if not isinstance(value, list) or len(value) != 2:
         raise ScenarioError(source, field, "expected [x, y], two numbers")
     return (_check_number(value[0], f"{field}[0]", source), _check_number(value[1], f"{field}[1]", source))
