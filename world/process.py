@@ -28,12 +28,12 @@ import numpy as np
 from protocol import Cmd, Event, Keys, ProtocolError, WorldState, ZenformError
 from protocol.bus import Bus, EventLog
 
-from .faults import PROCESS_KINDS, Fault
+from .faultplan import PROCESS_KINDS, Fault
 from .inbox import LatestInbox, LockstepInbox, Outcome
-from .scenario import Scenario
 from .schedule import FaultSchedule, PlanRefused
 from .sim import Commands, Tick, WorldSim
 from .slots import Slots, query_params
+from .specs import Scenario
 from .summary import RunCounters, run_summary, run_timing
 
 CMD_RING_MIN = 256  # commands waiting for the world's callback, at least (realtime; see WorldNode)

@@ -26,7 +26,8 @@ from protocol import Keys, ProtocolError, WorldState
 from protocol.bus import Bus, EventLog
 from protocol.errors import BadInput
 
-from .scenario import Scenario, ScenarioError, parse_scenario
+from .scenario_file import ScenarioError, parse_scenario
+from .specs import Scenario
 from .transition import Sensors, State, Tick, geometry
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")

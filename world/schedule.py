@@ -14,8 +14,8 @@ import base64
 import json
 from collections.abc import Iterator
 
-from .faults import LINK_KINDS, PROCESS_KINDS, SENSOR_KINDS, Fault, parse_chaos_plan
-from .scenario import ScenarioError
+from .faultplan import LINK_KINDS, PROCESS_KINDS, SENSOR_KINDS, Fault, parse_chaos_plan
+from .toml_reader import ScenarioError
 
 # A `zenform chaos` plan (base64 JSON in the query's parameters): a few faults take a few hundred.
 MAX_FAULT_PLAN_CHARS = 64 * 1024

@@ -19,10 +19,10 @@ import numpy as np
 
 from protocol import Goal, Sense
 
-from .faults import PROCESS_KINDS, Fault
+from .faultplan import PROCESS_KINDS, Fault
 from .metrics import Metrics
 from .monitors import Monitors
-from .scenario import Scenario
+from .specs import Scenario
 from .transition import CommandLink, Commands, Model, Sensors, State, Tick, ring_goals
 
 __all__ = ["Commands", "Exchange", "State", "Tick", "WorldSim", "reference_run", "ring_goals"]

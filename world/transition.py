@@ -29,8 +29,10 @@ from protocol import Goal, Sense
 from protocol.messages import encode_senses
 
 from . import dynamics, sensing
-from .faults import LINK_KINDS, SENSOR_KINDS, Fault, LinkEmulator, apply_sensor_faults
-from .scenario import Scenario, initial_positions
+from .faultplan import LINK_KINDS, SENSOR_KINDS, Fault
+from .links import LinkEmulator, apply_sensor_faults
+from .placement import initial_positions
+from .specs import Scenario
 
 Commands = dict[int, tuple[float, float]]
 
