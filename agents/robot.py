@@ -8,6 +8,7 @@ announced as events; they never reach the control law.
 
 from __future__ import annotations
 
+import gc
 import json
 import secrets
 import threading
@@ -116,11 +117,15 @@ def run_robot(bus: Bus, keys: Keys, robot_id: int | None, stop: threading.Event,
         if on_wait:
             on_wait(f"joined as robot {robot_id}")
     node = RobotNode(bus, keys, robot_id, nonce)
+    frozen = False
     try:
         while not stop.is_set():
             if not node.fetch_goal():
                 stop.wait(0.2)
                 continue
+            if not frozen:  # start-up's objects never change again: the collector stops scanning them
+                gc.freeze()
+                frozen = True
             node.events.flush_rejections()
             stop.wait(0.5)
     finally:

@@ -21,6 +21,7 @@ from .keys import Keys
 from .messages import Event
 
 Callback = Callable[[str, bytes], None]
+BatchCallback = Callable[[list[tuple[str, bytes]]], None]
 LivelinessCallback = Callable[[str, bool], None]
 # A query handler answers with one payload (on the query's key), with (key, payload) pairs
 # (a wildcard query answered for several keys), or None (no answer).
@@ -48,13 +49,18 @@ class ZenohBus:
     def __init__(self, session: zenoh.Session) -> None:
         self.session = session
         self._keep: list[object] = []
+        self._takers: list[tuple[threading.Event, threading.Thread]] = []  # who empties each FIFO
 
     def publisher(self, key: str) -> Publisher:
         return self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def subscribe(self, key_expr: str, callback: Callback) -> object:
-        def on_sample(sample: zenoh.Sample) -> None:
-            callback(str(sample.key_expr), sample.payload.to_bytes())
+        if "*" in key_expr or "$" in key_expr:
+            def on_sample(sample: zenoh.Sample) -> None:
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+        else:  # one key: no KeyExpr to string per sample (a robot takes hundreds a second)
+            def on_sample(sample: zenoh.Sample) -> None:
+                callback(key_expr, sample.payload.to_bytes())
 
         sub = self.session.declare_subscriber(key_expr, on_sample)
         self._keep.append(sub)
@@ -81,6 +87,44 @@ class ZenohBus:
                           file=sys.stderr, flush=True)
 
         threading.Thread(target=take, name=f"ring {key_expr}", daemon=True).start()
+        self._keep.append(sub)
+        return sub
+
+    def subscribe_batches(self, key_expr: str, on_batch: BatchCallback, capacity: int = 1 << 16,
+                          max_batch: int = 4096, idle_s: float = 0.002) -> object:
+        """Like `subscribe`, for a receiver of many messages (the recorder): samples wait in a FIFO
+        inside Zenoh (Rust, no GIL) and a thread of its own takes them in bursts, so a burst costs
+        one Python wake-up and one callback instead of one each. A full FIFO holds Zenoh's delivery
+        back (and with it the publishers, which block): nothing is dropped. The thread looks again
+        `idle_s` after finding the FIFO empty; `stop_receiving` lets it empty the FIFO first."""
+        sub = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+        closing = threading.Event()
+
+        def take() -> None:
+            while True:
+                batch = []
+                try:
+                    while len(batch) < max_batch:
+                        sample = sub.try_recv()
+                        if sample is None:
+                            break
+                        batch.append((str(sample.key_expr), sample.payload.to_bytes()))
+                except Exception:  # undeclared: the session is closing
+                    return
+                if batch:
+                    try:
+                        on_batch(batch)
+                    except Exception as exc:  # as Zenoh does for a callback: report it, keep receiving
+                        print(f"zenform: error in the callback of {key_expr}: {type(exc).__name__}: {exc}",
+                              file=sys.stderr, flush=True)
+                    if len(batch) == max_batch:
+                        continue
+                if closing.wait(idle_s):
+                    return  # the FIFO was empty after the close began: everything was handed over
+
+        thread = threading.Thread(target=take, name=f"batches {key_expr}", daemon=True)
+        thread.start()
+        self._takers.append((closing, thread))
         self._keep.append(sub)
         return sub
 
@@ -120,7 +164,14 @@ class ZenohBus:
         return out
 
     def stop_receiving(self) -> None:
-        """Undeclare every subscriber, queryable and token: no callback runs after this."""
+        """Undeclare every subscriber, queryable and token: no callback runs after this (what
+        waited in a `subscribe_batches` FIFO has been handed to its callback when this returns)."""
+        # What waits in a FIFO is handed over first: its thread ends once it finds the FIFO empty.
+        for closing, _ in self._takers:
+            closing.set()
+        for _, thread in self._takers:
+            thread.join(10.0)
+        self._takers.clear()
         for entity in reversed(self._keep):
             try:
                 entity.undeclare()  # type: ignore[attr-defined]
@@ -189,6 +240,10 @@ class MemoryBus:
 
     def subscribe_latest(self, key_expr: str, callback: Callback, capacity: int) -> object:
         return self.subscribe(key_expr, callback)  # synchronous: nothing ever waits
+
+    def subscribe_batches(self, key_expr: str, on_batch: BatchCallback, capacity: int = 1 << 16,
+                          max_batch: int = 4096) -> object:
+        return self.subscribe(key_expr, lambda key, payload: on_batch([(key, payload)]))
 
     def declare_token(self, key: str) -> object:
         self.tokens.add(key)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import gc
 import json
 import sys
 import threading
@@ -315,6 +316,7 @@ class WorldNode:
         """The whole run: wait for the swarm, tick to the end (or until `stop`), summarise."""
         sc, sim, counters = self.sc, self.sim, self.counters
         self.wait_for_swarm(stop)
+        gc.freeze()  # start-up's objects never change again: the collector stops scanning them
         counters.ready_unix = time.time()
         wall0 = time.monotonic()
         self._started = True

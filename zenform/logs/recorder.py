@@ -1,7 +1,8 @@
 """The recorder: every message under `<ns>/**`, payload bytes unchanged, into MCAP.
 
-The Zenoh callback only enqueues (key, bytes, receive time); a writer thread does the
-MCAP work off the bus's critical path. It flushes (closes the open chunk and hands it
+Messages wait inside Zenoh and are taken in bursts (`Bus.subscribe_batches`); each burst
+is enqueued with its receive time, and a writer thread does the MCAP work off the bus's
+critical path. It flushes (closes the open chunk and hands it
 to the OS) at most `flush_interval_s` after the first message that is not on disk
 yet, whatever the traffic, so a SIGKILL loses at most that much plus what was still
 in the queue; `zenform.logs.read_messages` reads such a file and
@@ -299,11 +300,12 @@ class Recorder:
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
         self._thread.start()
         put = self._queue.put
-        def on_message(key: str, payload: bytes) -> None:
-            put((key, payload, time.time_ns()))
+
+        def on_batch(batch: list[tuple[str, bytes]]) -> None:
+            put((batch, time.time_ns()))  # one queue item a burst: the writer takes a burst at a time
 
         if sensing:
-            bus.subscribe(keys.all, on_message)
+            bus.subscribe_batches(keys.all, on_batch)
         else:
             # Everything but the robots' sensing, which then never crosses to this host for the
             # recorder (with sensing relays it is computed on the robots' hosts): `resim` and
@@ -311,7 +313,7 @@ class Recorder:
             # the key space is named part by part.
             for expr in (f"{keys.ns}/*", f"{keys.ns}/world/**", f"{keys.ns}/robot/*/cmd",
                          f"{keys.ns}/robot/*/goal", f"{keys.ns}/alive/**", f"{keys.ns}/replay/**"):
-                bus.subscribe(expr, on_message)
+                bus.subscribe_batches(expr, on_batch)
         bus.declare_token(keys.alive_recorder)
 
     @property
@@ -412,7 +414,10 @@ class Recorder:
                 if item is _STOP:
                     break
                 if item is not None:
-                    self._write(*item)
+                    batch, log_time_ns = item
+                    write = self._write
+                    for key, payload in batch:
+                        write(key, payload, log_time_ns)
                     if flush_due is None:
                         flush_due = time.monotonic() + interval
                 if flush_due is not None and time.monotonic() >= flush_due:

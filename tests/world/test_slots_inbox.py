@@ -1,0 +1,123 @@
+"""The world's slots, command inboxes and fault schedule: pure bookkeeping, no bus."""
+
+from __future__ import annotations
+
+import base64
+import json
+import threading
+import time
+
+import pytest
+
+from world.faultplan import Fault
+from world.inbox import LatestInbox, LockstepInbox, Outcome
+from world.schedule import FaultSchedule, PlanRefused
+from world.slots import Slots, query_params
+
+
+def test_incarnations_per_process():
+    slots = Slots(3)
+    assert slots.grant(1, "aaaa1111") == "1.0"
+    assert slots.grant(1, "aaaa1111") == "1.0"  # the same process asking again
+    assert slots.grant(1, "bbbb2222") == "1.1" and slots.incarnation[1] == "1.1"
+    assert slots.take_ready() == [(1, "1.0"), (1, "1.1")] and slots.take_ready() == []
+    assert slots.goal_delivered[1]
+
+
+def test_join_claims():
+    slots = Slots(2)
+    assert json.loads(slots.claim("short", 0.0)) == {"error": "a join request needs nonce=<8-64 letters or digits>"}
+    assert json.loads(slots.claim("nonce0001", 0.0))["slot"] == 0
+    assert json.loads(slots.claim("nonce0001", 1.0))["slot"] == 0
+    assert json.loads(slots.claim("nonce0002", 1.0))["slot"] == 1
+    assert "error" in json.loads(slots.claim("nonce0003", 1.0))
+    assert json.loads(slots.claim("nonce0003", 20.0))["slot"] == 0  # claims expire unless taken
+    slots.set_alive(1, True)
+    slots.set_alive(1, False)  # the claimant came and went: its slot is free again
+    assert json.loads(slots.claim("nonce0004", 20.0))["slot"] == 1
+
+
+def test_liveliness_and_resume():
+    slots = Slots(2)
+    slots.grant(0, "x" * 8)
+    assert slots.set_alive(0, True) and not slots.set_alive(0, True)
+    assert slots.ready_mask().tolist() == [True, False]
+    slots.set_alive(0, False)
+    assert not slots.goal_delivered[0]
+    assert slots.resumed(0) and not slots.resumed(0)
+    assert query_params("nonce=ab;x=1;nonce=cd") == {"nonce": "cd", "x": "1"}
+
+
+def test_lockstep_inbox_takes_first_answers():
+    lock = threading.Condition()
+    inbox = LockstepInbox(lock)
+    with lock:
+        inbox.open(5, {0, 1})
+        assert inbox.offer(0, 6, (1.0, 1.0), 0.1) is Outcome.AHEAD
+        assert inbox.offer(0, 5, (1.0, 2.0), 0.1) is Outcome.TAKEN
+        assert inbox.offer(0, 5, (9.0, 9.0), 0.1) is Outcome.LATE
+        assert inbox.offer(1, 4, (0.0, 0.0), 0.1) is Outcome.LATE_FIRST
+    received, missed, abandoned, ignored = inbox.wait(time.monotonic() + 0.05, threading.Event(), time.monotonic)
+    assert received == {0: (1.0, 2.0)} and missed == [1] and abandoned == [] and ignored == [(1, 4)]
+
+
+def test_lockstep_inbox_stops_waiting_for_the_lost():
+    lock = threading.Condition()
+    inbox = LockstepInbox(lock)
+    with lock:
+        inbox.open(0, {0, 1})
+        inbox.offer(0, 0, (1.0, 0.0), 0.1)
+
+    def lose() -> None:
+        time.sleep(0.05)
+        with lock:
+            inbox.robot_lost(1)
+
+    threading.Thread(target=lose).start()
+    t0 = time.monotonic()
+    received, missed, abandoned, _ = inbox.wait(t0 + 10.0, threading.Event(), time.monotonic)
+    assert time.monotonic() - t0 < 5.0 and received == {0: (1.0, 0.0)} and missed == [] and abandoned == [1]
+
+
+def test_latest_inbox_keeps_the_newest():
+    lock = threading.Condition()
+    inbox = LatestInbox(lock)
+    with lock:
+        inbox.open(10, set())
+        assert inbox.offer(2, 10, (1.0, 0.0), 1.0, 0.0) is Outcome.TAKEN
+        assert inbox.offer(2, 9, (5.0, 0.0), 1.0, 0.0) is Outcome.STALE
+        inbox.open(12, set())
+        assert inbox.offer(2, 11, (2.0, 0.0), 1.0, 0.0) is Outcome.LATE
+        inbox.robot_lost(3)
+    assert inbox.snapshot()[2][:2] == (11, (2.0, 0.0))
+
+
+def _plan(faults: object) -> str:
+    return "plan=" + base64.urlsafe_b64encode(json.dumps(faults).encode()).decode()
+
+
+def test_fault_schedule_announces_each_edge_once():
+    sched = FaultSchedule([Fault("drop", 1.0, 2.0, (0,), probability=0.5)], robots=3, duration_s=10.0)
+    assert list(sched.due(0.5)) == []
+    assert [(i, p) for i, _, p in sched.due(1.0)] == [(0, "start")]
+    assert list(sched.due(1.5)) == []
+    added = sched.parse(_plan([{"kind": "kill", "robots": [2], "start_s": 1.0}]), now_s=2.0)
+    assert sched.accept(added) == [1]
+    assert sched.take_pending() == added and sched.by_chaos == {1}
+    assert [(i, p) for i, _, p in sched.due(3.0)] == [(0, "end"), (1, "start")]
+
+
+@pytest.mark.parametrize("params, words", [
+    ("plan=" + "A" * 70_000, "longer than"),
+    (_plan({"kind": "drop"}), "list"),
+    (_plan([{"kind": "gremlin"}]), "chaos[0]"),
+])
+def test_fault_schedule_refuses_bad_plans(params, words):
+    with pytest.raises(PlanRefused, match=words.replace("[", r"\[").replace("]", r"\]")):
+        FaultSchedule([], robots=3, duration_s=10.0).parse(params, now_s=0.0)
+
+
+def test_relay_runs_refuse_sensing_faults():
+    sched = FaultSchedule([], robots=3, duration_s=10.0, relays=True)
+    with pytest.raises(PlanRefused, match="relays"):
+        sched.parse(_plan([{"kind": "noise", "std_m": 0.1}]), now_s=0.0)
