@@ -1,12 +1,13 @@
 """The zenform contract: keys, messages, Zenoh configuration, MCAP schemas."""
 
 from .errors import BadInput, ProtocolError, ZenformError
+from .events import EventKind, decode_event, typed
 from .keys import Keys, message_type_of_topic
 from .messages import DECODERS, VERSION, Cmd, Event, Goal, Sense, WorldState, peek_time_ns
 from .session import check_endpoint, open_session, zenoh_config
 
 __all__ = [
-    "BadInput", "DECODERS", "VERSION", "Cmd", "Event", "Goal", "Keys", "ProtocolError", "Sense", "WorldState",
-    "ZenformError", "check_endpoint", "message_type_of_topic", "open_session", "peek_time_ns",
-    "zenoh_config",
+    "BadInput", "DECODERS", "VERSION", "Cmd", "Event", "EventKind", "Goal", "Keys", "ProtocolError", "Sense",
+    "WorldState", "ZenformError", "check_endpoint", "decode_event", "message_type_of_topic", "open_session",
+    "peek_time_ns", "typed", "zenoh_config",
 ]

@@ -9,6 +9,7 @@ compact and cheap for thousands of robots.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -16,6 +17,7 @@ from typing import Any
 import msgpack
 
 from .errors import ProtocolError
+from .events import EventPayload, decode_data
 
 VERSION = 1
 FEEDFORWARD_MODES = ("known", "dob", "none")
@@ -141,6 +143,10 @@ class Sense:
     prev: Vec4 | None = None
     target_vel: Vec2 | None = None
 
+    # The fields `decode` requires and the ones it also accepts (besides `v`); the log's schemas too.
+    REQUIRED = ("tick", "t_ns", "target")
+    OPTIONAL = ("next", "prev", "target_vel")
+
     def encode(self) -> bytes:
         return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns, "target": list(self.target),
                       "next": None if self.next is None else list(self.next),
@@ -158,7 +164,7 @@ class Sense:
                     and (tv is None or _fast_vec(tv, 2))):
                 return cls(o["tick"], o["t_ns"], tuple(target), None if nxt is None else tuple(nxt),
                            None if prv is None else tuple(prv), None if tv is None else tuple(tv))
-        _check_keys(k, o, ("tick", "t_ns", "target"), ("next", "prev", "target_vel"))
+        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
         return cls(
             tick=_int(k, "tick", o["tick"]),
             t_ns=_int(k, "t_ns", o["t_ns"]),
@@ -232,6 +238,8 @@ class Goal:
 
     _FLOATS = ("radius_m", "gap_next_rad", "gap_prev_rad", "k_r", "k_theta", "k_w",
                "omega0_rad_s", "dob_tau_s", "max_speed_mps", "eps_rho_m")
+    REQUIRED = ("seq", "t_ns", *_FLOATS, "feedforward")
+    OPTIONAL = ("holder",)
 
     def encode(self) -> bytes:
         obj: dict[str, Any] = {"v": VERSION, "seq": self.seq, "t_ns": self.t_ns}
@@ -246,7 +254,7 @@ class Goal:
     def decode(cls, payload: bytes) -> Goal:
         k = "goal"
         o = _unpack(k, payload)
-        _check_keys(k, o, ("seq", "t_ns", *cls._FLOATS, "feedforward"), ("holder",))
+        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
         values = {name: _float(k, name, o[name]) for name in cls._FLOATS}
         for name in ("radius_m", "gap_next_rad", "gap_prev_rad", "k_r", "k_theta", "dob_tau_s", "eps_rho_m"):
             if values[name] <= 0:
@@ -276,6 +284,9 @@ class Cmd:
     u: Vec2
     inc: str = ""
 
+    REQUIRED = ("tick", "t_ns", "u")
+    OPTIONAL = ("inc",)
+
     def encode(self) -> bytes:
         return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns, "u": [self.u[0], self.u[1]],
                       "inc": self.inc})
@@ -289,7 +300,7 @@ class Cmd:
             if type(inc) is str and len(inc) <= 64:
                 u = o["u"]
                 return cls(o["tick"], o["t_ns"], (u[0], u[1]), inc)
-        _check_keys(k, o, ("tick", "t_ns", "u"), ("inc",))
+        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
         return cls(tick=_int(k, "tick", o["tick"]), t_ns=_int(k, "t_ns", o["t_ns"]),
                    u=_vec(k, "u", o["u"], 2), inc=_str(k, "inc", o.get("inc", ""), 64))  # type: ignore[arg-type]
 
@@ -328,6 +339,9 @@ class WorldState:
     target: Vec4  # x, y, vx, vy
     present: Any = None  # numpy (N,) bool
 
+    REQUIRED = ("tick", "t_ns", "pos", "vel", "alive", "target")
+    OPTIONAL = ("present",)
+
     def encode(self) -> bytes:
         import numpy as np
 
@@ -344,7 +358,7 @@ class WorldState:
     def decode(cls, payload: bytes) -> WorldState:
         k = "world_state"
         o = _unpack(k, payload)
-        _check_keys(k, o, ("tick", "t_ns", "pos", "vel", "alive", "target"), ("present",))
+        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
         pos = _array(k, "pos", o["pos"], "<f8", None, 2)
         n = pos.shape[0]
         vel = _array(k, "vel", o["vel"], "<f8", n, 2)
@@ -380,7 +394,11 @@ def _check_data(kind: str, value: Any, depth: int = 0) -> Any:
 
 @dataclass(frozen=True)
 class Event:
-    """Something that happened: a fault, a join or loss, a deadline miss, a rejection."""
+    """Something that happened: a fault, a join or loss, a deadline miss, a rejection.
+
+    `kind` is an `EventKind` value (or a kind this build does not know); `payload` is
+    `data` as the kind's typed payload (see protocol.events).
+    """
 
     t_ns: int
     kind: str
@@ -388,6 +406,17 @@ class Event:
     robot: int | None = None
     detail: str = ""
     data: dict[str, Any] = field(default_factory=dict)
+
+    REQUIRED = ("t_ns", "kind", "source")
+    OPTIONAL = ("robot", "detail", "data")
+
+    @functools.cached_property
+    def payload(self) -> EventPayload | None:
+        """`data` as this kind's typed payload, decoded once (None if the kind has none).
+
+        Raises ProtocolError naming the field if a known kind's data does not fit; an event
+        read with `protocol.events.decode_event` has been checked already."""
+        return decode_data(self.kind, self.data)
 
     def encode(self) -> bytes:
         return _pack({"v": VERSION, "t_ns": self.t_ns, "kind": self.kind, "source": self.source,
@@ -397,7 +426,7 @@ class Event:
     def decode(cls, payload: bytes) -> Event:
         k = "event"
         o = _unpack(k, payload)
-        _check_keys(k, o, ("t_ns", "kind", "source"), ("robot", "detail", "data"))
+        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
         robot = o.get("robot")
         data = o.get("data", {})
         if not isinstance(data, dict):
