@@ -26,8 +26,7 @@ def babble(bus: Bus, keys: Keys, robot_id: int, stop: threading.Event, rate_hz: 
     # Babble only once the world's subscription is known here: a declared Zenoh publisher drops
     # at the source what nobody subscribes to, and every message sent should reach the world.
     for _ in range(200):
-        status = getattr(own, "matching_status", None)
-        if status is None or status.matching or stop.wait(0.01):
+        if own.matching or stop.wait(0.01):
             break
     sent = 0
     tick = 0

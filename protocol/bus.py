@@ -1,8 +1,12 @@
 """The transport seam: the few bus operations zenform's processes use.
 
 `ZenohBus` is production; `MemoryBus` is an in-process loop for unit tests only
-(integration tests always use real Zenoh and real processes). Callbacks receive
-`(key, payload_bytes)`; liveliness watchers receive `(key, alive)`.
+(integration tests always use real Zenoh and real processes). Both implement all of
+`Bus` and are context managers (`with ZenohBus(session) as bus:` closes it).
+Callbacks receive `(key, payload_bytes)`; liveliness watchers receive `(key, alive)`.
+`subscribe_typed` decodes at the wire: its `on_message` gets the decoded message and
+its `on_reject` the `ProtocolError` of bytes that are not one, and no exception ever
+leaves it (one is reported on stderr, and the subscription keeps receiving).
 """
 
 from __future__ import annotations
@@ -12,36 +16,113 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import Protocol
+from typing import Any, Protocol, TypeVar
 
 import zenoh
 
 from .errors import ProtocolError
+from .events import EventKind
 from .keys import Keys
 from .messages import Event
 
+T = TypeVar("T")
 Callback = Callable[[str, bytes], None]
 LivelinessCallback = Callable[[str, bool], None]
+Decoder = Callable[[bytes], T]
+MessageCallback = Callable[[str, T], None]
+RejectCallback = Callable[[str, ProtocolError], None]  # EventLog.reject is one
 # A query handler answers with one payload (on the query's key), with (key, payload) pairs
 # (a wildcard query answered for several keys), or None (no answer).
-QueryHandler = Callable[[str, str], "bytes | list[tuple[str, bytes]] | None"]  # (key, parameters)
+Answer = bytes | list[tuple[str, bytes]] | None
+QueryHandler = Callable[[str, str], Answer]  # (key, parameters)
+PayloadQueryHandler = Callable[[str, str, bytes | None], Answer]  # (key, parameters, the query's payload)
 
 
 class Publisher(Protocol):
+    """Puts on one key."""
+
     def put(self, payload: bytes) -> None: ...
+
+    @property
+    def matching(self) -> bool:
+        """Whether a subscriber for this key is known (a declared Zenoh publisher drops at the
+        source what nobody subscribes to)."""
+        ...
 
 
 class Bus(Protocol):
+    """Everything zenform's processes do on the bus."""
+
     def publisher(self, key: str) -> Publisher: ...
     def subscribe(self, key_expr: str, callback: Callback) -> object: ...
+    def subscribe_latest(self, key_expr: str, callback: Callback, capacity: int) -> object: ...
+    def subscribe_typed(self, key_expr: str, decode: Decoder[T], on_message: MessageCallback[T],
+                        on_reject: RejectCallback, *, capacity: int | None = None) -> object: ...
     def declare_token(self, key: str) -> object: ...
     def watch_liveliness(self, key_expr: str, callback: LivelinessCallback) -> object: ...
-    def serve(self, key_expr: str, handler: QueryHandler) -> object: ...
-    def query(self, key: str, timeout_s: float, params: str = "") -> list[tuple[str, bytes]]: ...
-    def close(self) -> None: ...
+    def serve(self, key_expr: str, handler: QueryHandler | PayloadQueryHandler, *,
+              with_payload: bool = False) -> object: ...
+    def query(self, key: str, timeout_s: float, params: str = "",
+              payload: bytes | None = None) -> list[tuple[str, bytes]]: ...
+    def stop_receiving(self) -> None: ...
+    def close(self) -> bool: ...
+    def __enter__(self) -> Bus: ...
+    def __exit__(self, *exc: object) -> None: ...
 
 
-class ZenohBus:
+def report_callback_error(key_expr: str, exc: BaseException) -> None:
+    """What the buses do with an exception from a callback: one line on stderr (as Zenoh does)."""
+    print(f"zenform: error in the callback of {key_expr}: {type(exc).__name__}: {exc}",
+          file=sys.stderr, flush=True)
+
+
+def typed_delivery(key_expr: str, decode: Decoder[T], on_message: MessageCallback[T],
+                   on_reject: RejectCallback,
+                   report: Callable[[str, BaseException], None] = report_callback_error) -> Callback:
+    """The `(key, bytes)` callback behind `subscribe_typed`: decode once, then the message or the
+    rejection; nothing raises out of it (an exception goes to `report`)."""
+    def deliver(key: str, payload: bytes) -> None:
+        try:
+            try:
+                message = decode(payload)
+            except ProtocolError as err:
+                on_reject(key, err)
+                return
+            on_message(key, message)
+        except Exception as exc:
+            report(key_expr, exc)
+
+    return deliver
+
+
+def fixed_key(key_expr: str) -> str | None:
+    """The key itself if `key_expr` has no wildcard (every sample then has exactly that key), else None."""
+    return None if "*" in key_expr else key_expr
+
+
+class _Closing:
+    def __enter__(self) -> Any:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()  # type: ignore[attr-defined]
+
+
+class _ZenohPublisher:
+    """A declared Zenoh publisher; `put` is Zenoh's own (no Python frame in between)."""
+
+    __slots__ = ("_pub", "put")
+
+    def __init__(self, pub: zenoh.Publisher) -> None:
+        self._pub = pub
+        self.put = pub.put
+
+    @property
+    def matching(self) -> bool:
+        return self._pub.matching_status.matching
+
+
+class ZenohBus(_Closing):
     """A Bus over a zenoh session; publishers are declared and reliable-blocking so nothing is
     dropped between the world, the robots and the recorder."""
 
@@ -50,15 +131,10 @@ class ZenohBus:
         self._keep: list[object] = []
 
     def publisher(self, key: str) -> Publisher:
-        return self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        return _ZenohPublisher(self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK))
 
     def subscribe(self, key_expr: str, callback: Callback) -> object:
-        def on_sample(sample: zenoh.Sample) -> None:
-            callback(str(sample.key_expr), sample.payload.to_bytes())
-
-        sub = self.session.declare_subscriber(key_expr, on_sample)
-        self._keep.append(sub)
-        return sub
+        return self._declare(key_expr, callback, None)
 
     def subscribe_latest(self, key_expr: str, callback: Callback, capacity: int) -> object:
         """Like `subscribe`, but samples wait for the callback in a ring of `capacity` inside Zenoh
@@ -66,21 +142,40 @@ class ZenohBus:
         takes them (a flood of garbage), the oldest are dropped there, unseen: what the callback
         gets is never more than `capacity` messages old, and the link never backs up into a
         queue of seconds that real messages would wait behind."""
-        sub = self.session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity))
+        return self._declare(key_expr, callback, capacity)
 
-        def take() -> None:
-            while True:
-                try:
-                    sample = sub.recv()
-                except Exception:  # undeclared: the session is closing
-                    return
-                try:
-                    callback(str(sample.key_expr), sample.payload.to_bytes())
-                except Exception as exc:  # as Zenoh does for a callback: report it, keep receiving
-                    print(f"zenform: error in the callback of {key_expr}: {type(exc).__name__}: {exc}",
-                          file=sys.stderr, flush=True)
+    def subscribe_typed(self, key_expr: str, decode: Decoder[T], on_message: MessageCallback[T],
+                        on_reject: RejectCallback, *, capacity: int | None = None) -> object:
+        """Decoded messages to `on_message(key, message)`, bad bytes' ProtocolError to
+        `on_reject(key, error)`; through a ring of `capacity` as `subscribe_latest` if given."""
+        return self._declare(key_expr, typed_delivery(key_expr, decode, on_message, on_reject), capacity)
 
-        threading.Thread(target=take, name=f"ring {key_expr}", daemon=True).start()
+    def _declare(self, key_expr: str, callback: Callback, capacity: int | None) -> object:
+        key = fixed_key(key_expr)  # no str(sample.key_expr) a sample when every sample has this key
+        if key is None:
+            def on_sample(sample: zenoh.Sample) -> None:
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+        else:
+            def on_sample(sample: zenoh.Sample) -> None:
+                callback(key, sample.payload.to_bytes())
+
+        if capacity is None:
+            sub = self.session.declare_subscriber(key_expr, on_sample)
+        else:
+            sub = self.session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity))
+
+            def take() -> None:
+                while True:
+                    try:
+                        sample = sub.recv()
+                    except Exception:  # undeclared: the session is closing
+                        return
+                    try:
+                        on_sample(sample)
+                    except Exception as exc:  # as Zenoh does for a callback: report it, keep receiving
+                        report_callback_error(key_expr, exc)
+
+            threading.Thread(target=take, name=f"ring {key_expr}", daemon=True).start()
         self._keep.append(sub)
         return sub
 
@@ -97,13 +192,20 @@ class ZenohBus:
         self._keep.append(sub)
         return sub
 
-    def serve(self, key_expr: str, handler: QueryHandler) -> object:
+    def serve(self, key_expr: str, handler: QueryHandler | PayloadQueryHandler, *,
+              with_payload: bool = False) -> object:
+        """Answer queries on `key_expr` with `handler(key, parameters)`, or with
+        `handler(key, parameters, payload)` (the query's bytes, or None) if `with_payload`."""
         def on_query(query: zenoh.Query) -> None:
             key = str(query.key_expr)
-            answer = handler(key, str(query.parameters))
+            if with_payload:
+                payload = query.payload.to_bytes() if query.payload is not None else None
+                answer = handler(key, str(query.parameters), payload)  # type: ignore[call-arg]
+            else:
+                answer = handler(key, str(query.parameters))  # type: ignore[call-arg]
             if isinstance(answer, list):
-                for reply_key, payload in answer:
-                    query.reply(reply_key, payload)
+                for reply_key, reply in answer:
+                    query.reply(reply_key, reply)
             elif answer is not None:
                 query.reply(key, answer)
 
@@ -111,10 +213,11 @@ class ZenohBus:
         self._keep.append(q)
         return q
 
-    def query(self, key: str, timeout_s: float, params: str = "") -> list[tuple[str, bytes]]:
+    def query(self, key: str, timeout_s: float, params: str = "",
+              payload: bytes | None = None) -> list[tuple[str, bytes]]:
         out = []
         selector = zenoh.Selector(key, params) if params else key
-        for reply in self.session.get(selector, timeout=timeout_s):
+        for reply in self.session.get(selector, timeout=timeout_s, payload=payload):
             if reply.ok is not None:
                 out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
         return out
@@ -163,21 +266,30 @@ class _MemPublisher:
     def put(self, payload: bytes) -> None:
         self.bus.put(self.key, payload)
 
+    @property
+    def matching(self) -> bool:
+        return any(key_matches(expr, self.key) for expr, _cb in self.bus.subs)
 
-class MemoryBus:
-    """Synchronous in-memory bus for unit tests: a put runs matching callbacks inline."""
+
+class MemoryBus(_Closing):
+    """Synchronous in-memory bus for unit tests: a put runs matching callbacks inline.
+
+    An exception in a `subscribe_typed` callback does not reach the putter (as over Zenoh):
+    it is reported on stderr and kept in `errors`, for tests to assert there were none."""
 
     def __init__(self) -> None:
         self.subs: list[tuple[str, Callback]] = []
         self.tokens: set[str] = set()
         self.watchers: list[tuple[str, LivelinessCallback]] = []
-        self.queryables: list[tuple[str, QueryHandler]] = []
+        self.queryables: list[tuple[str, QueryHandler | PayloadQueryHandler, bool]] = []
         self.log: list[tuple[str, bytes]] = []
+        self.errors: list[BaseException] = []
 
     def publisher(self, key: str) -> Publisher:
         return _MemPublisher(self, key)
 
     def put(self, key: str, payload: bytes) -> None:
+        """Deliver one payload on `key` to every matching subscription, inline."""
         self.log.append((key, payload))
         for expr, cb in list(self.subs):
             if key_matches(expr, key):
@@ -190,6 +302,15 @@ class MemoryBus:
     def subscribe_latest(self, key_expr: str, callback: Callback, capacity: int) -> object:
         return self.subscribe(key_expr, callback)  # synchronous: nothing ever waits
 
+    def subscribe_typed(self, key_expr: str, decode: Decoder[T], on_message: MessageCallback[T],
+                        on_reject: RejectCallback, *, capacity: int | None = None) -> object:
+        """As ZenohBus.subscribe_typed (the ring is moot: delivery is synchronous)."""
+        return self.subscribe(key_expr, typed_delivery(key_expr, decode, on_message, on_reject, self._report))
+
+    def _report(self, key_expr: str, exc: BaseException) -> None:
+        self.errors.append(exc)
+        report_callback_error(key_expr, exc)
+
     def declare_token(self, key: str) -> object:
         self.tokens.add(key)
         for expr, cb in list(self.watchers):
@@ -198,6 +319,7 @@ class MemoryBus:
         return key
 
     def drop_token(self, key: str) -> None:
+        """Withdraw a liveliness token, as a process that dies does."""
         self.tokens.discard(key)
         for expr, cb in list(self.watchers):
             if key_matches(expr, key):
@@ -210,23 +332,33 @@ class MemoryBus:
                 callback(key, True)
         return callback
 
-    def serve(self, key_expr: str, handler: QueryHandler) -> object:
-        self.queryables.append((key_expr, handler))
+    def serve(self, key_expr: str, handler: QueryHandler | PayloadQueryHandler, *,
+              with_payload: bool = False) -> object:
+        self.queryables.append((key_expr, handler, with_payload))
         return handler
 
-    def query(self, key: str, timeout_s: float, params: str = "") -> list[tuple[str, bytes]]:
+    def query(self, key: str, timeout_s: float, params: str = "",
+              payload: bytes | None = None) -> list[tuple[str, bytes]]:
         out = []
-        for expr, handler in list(self.queryables):
+        for expr, handler, with_payload in list(self.queryables):
             if key_matches(expr, key) or key_matches(key, expr):
-                answer = handler(key, params)
+                answer = handler(key, params, payload) if with_payload else handler(key, params)  # type: ignore[call-arg]
                 if isinstance(answer, list):
                     out.extend(answer)
                 elif answer is not None:
                     out.append((key, answer))
         return out
 
-    def close(self) -> None:
-        pass
+    def stop_receiving(self) -> None:
+        """Forget every subscription, watcher, queryable and token declared on this bus."""
+        self.subs.clear()
+        self.watchers.clear()
+        self.queryables.clear()
+        self.tokens.clear()
+
+    def close(self) -> bool:
+        self.stop_receiving()
+        return True
 
 
 class EventLog:
@@ -245,7 +377,7 @@ class EventLog:
         self._lock = threading.Lock()
         self.sim_time_ns = 0  # the owner keeps this current so events carry sim time
 
-    def emit(self, kind: str, robot: int | None = None, detail: str = "", **data: object) -> None:
+    def emit(self, kind: EventKind | str, robot: int | None = None, detail: str = "", **data: object) -> None:
         try:
             self._pub.put(Event(self.sim_time_ns, kind, self.source, robot, detail[:4096], dict(data)).encode())
             self.published += 1
@@ -264,11 +396,11 @@ class EventLog:
                 return
             self._in_window += 1
             count, self._unannounced = self._unannounced, 0
-        self.emit("rejected_message", robot, f"{key}: {error}", key=key, count=count)
+        self.emit(EventKind.REJECTED_MESSAGE, robot, f"{key}: {error}", key=key, count=count)
 
     def flush_rejections(self) -> None:
         """Announce rejections still unannounced (called before a process stops)."""
         with self._lock:
             count, self._unannounced = self._unannounced, 0
         if count:
-            self.emit("rejected_message", None, f"{count} more rejected messages", count=count)
+            self.emit(EventKind.REJECTED_MESSAGE, None, f"{count} more rejected messages", count=count)
