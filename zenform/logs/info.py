@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import Counter
 
+from protocol import EventKind
 from world.metrics import Metrics
 
 from .reader import RunLog
@@ -29,17 +30,14 @@ def recompute_summary(run: RunLog) -> dict:
         "min_pair_distance_m": m["min_pair_distance_m"],
         "initial_min_pair_distance_m": m["initial_min_pair_distance_m"],
         "order_violations": m["order_violations"], "convergence_time_s": m["convergence_time_s"],
-        "deadline_misses": _count(run, "deadline_miss"), "rejected_messages": _count(run, "rejected_message"),
+        "deadline_misses": _count(run, EventKind.DEADLINE_MISS),
+        "rejected_messages": _count(run, EventKind.REJECTED_MESSAGE),
         "wall_time_s": round(wall, 3), "log_path": str(run.path),
     }
 
 
-def _count(run: RunLog, kind: str) -> int:
-    total = 0
-    for e in run.events_of(kind):
-        c = e.data.get("count", 1)
-        total += c if isinstance(c, int) and not isinstance(c, bool) else 1
-    return total
+def _count(run: RunLog, kind: EventKind) -> int:
+    return sum(e.payload.count for e in run.events_of(kind))
 
 
 def describe(run: RunLog) -> dict:

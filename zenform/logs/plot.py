@@ -165,22 +165,44 @@ def _goals(final_pos: np.ndarray, target_xy: np.ndarray, radii: np.ndarray, gaps
 
 
 def _convergence_time(run: RunLog) -> float | None:
-    for ev in run.events_of("run_end"):
-        summary = ev.data.get("summary")
-        t = summary.get("convergence_time_s") if isinstance(summary, dict) else None
+    from protocol import EventKind
+
+    for ev in run.events_of(EventKind.RUN_END):
+        t = ev.payload.summary.get("convergence_time_s")
         if isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t):
             return float(t)
     return None
 
 
+def _fault_of(ev) -> tuple[str | None, str | None]:
+    """(fault id, fault kind or None) of an event that names a fault, else (None, None).
+
+    The world's fault events by their typed payload; a kind this build does not know by its
+    raw `data["fault"]` and `data["fault_kind"]`, as a newer or older build may name faults."""
+    from protocol import EventKind, ProtocolError
+
+    kind = EventKind.of(ev.kind)
+    if kind in (EventKind.FAULT_START, EventKind.FAULT_END, EventKind.FAULT_SKIPPED):
+        try:
+            payload = ev.payload
+        except ProtocolError:
+            return None, None  # malformed (a RunLog never holds one)
+        return repr(payload.fault), getattr(payload, "fault_kind", None) or None
+    if kind is None and isinstance(ev.data, dict) and "fault" in ev.data:
+        what = ev.data.get("fault_kind")
+        return repr(ev.data["fault"]), what if isinstance(what, str) and what else None
+    return None, None
+
+
 def event_windows(events, end_s: float) -> list[Window]:
-    """Fault windows (`*_start` … `*_end` sharing `data["fault"]`, labelled by `data["fault_kind"]`
+    """Fault windows (`*_start` … `*_end` sharing a fault index, labelled by its `fault_kind`
     or the kind's prefix) and robot losses (`robot_lost` … `robot_alive`).
 
     A window never closed lasts to end_s, except an instant fault (a kill, a restart: no end by
     nature), which is a window of zero length, drawn as a line. A fault the world reported as
     `fault_skipped` did not happen and is left out.
     """
+    from protocol import EventKind
     from world.faults import INSTANT_KINDS
 
     faults: dict[str, tuple[float, str]] = {}
@@ -195,12 +217,11 @@ def event_windows(events, end_s: float) -> list[Window]:
 
     for ev in sorted(events, key=lambda e: e.t_ns):
         t = ev.t_ns * 1e-9
-        fid = repr(ev.data["fault"]) if isinstance(ev.data, dict) and "fault" in ev.data else None
-        if fid is not None and ev.kind == "fault_skipped":
+        fid, what = _fault_of(ev)
+        if fid is not None and ev.kind == EventKind.FAULT_SKIPPED:
             skipped.add(fid)
         elif fid is not None and ev.kind.endswith("_start"):
-            what = ev.data.get("fault_kind")  # the world's fault_start names the fault's kind
-            what = what if isinstance(what, str) and what else ev.kind[: -len("_start")]
+            what = what or ev.kind[: -len("_start")]
             if what in INSTANT_KINDS:
                 out.append(fault_window(fid, t, t, what))
             else:
@@ -208,9 +229,9 @@ def event_windows(events, end_s: float) -> list[Window]:
         elif fid is not None and ev.kind.endswith("_end") and fid in faults:
             t0, what = faults.pop(fid)
             out.append(fault_window(fid, t0, t, what))
-        elif ev.kind == "robot_lost" and ev.robot is not None:
+        elif ev.kind == EventKind.ROBOT_LOST and ev.robot is not None:
             lost.setdefault(ev.robot, t)
-        elif ev.kind == "robot_alive" and ev.robot in lost:
+        elif ev.kind == EventKind.ROBOT_ALIVE and ev.robot in lost:
             out.append((None, Window(lost.pop(ev.robot), t, "robot lost", LOST_COLOUR, ev.robot)))
     out += [fault_window(fid, t0, end_s, what) for fid, (t0, what) in faults.items()]
     out += [(None, Window(t0, end_s, "robot lost", LOST_COLOUR, rid)) for rid, t0 in lost.items()]
@@ -220,7 +241,9 @@ def event_windows(events, end_s: float) -> list[Window]:
 def event_marks(events) -> dict[str, np.ndarray]:
     """Times (s) of the instantaneous events drawn as thin vertical lines."""
     marks = {}
-    for kind, label in (("order_violation", "order violation"), ("deadline_miss", "deadline miss")):
+    from protocol import EventKind
+
+    for kind, label in ((EventKind.ORDER_VIOLATION, "order violation"), (EventKind.DEADLINE_MISS, "deadline miss")):
         times = np.array([e.t_ns * 1e-9 for e in events if e.kind == kind])
         if times.size:
             marks[label] = times

@@ -17,7 +17,7 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 
-from protocol import Cmd, Event, Goal, ProtocolError, WorldState
+from protocol import Cmd, Event, EventKind, Goal, ProtocolError, WorldState, decode_event
 from protocol.errors import BadInput
 from protocol.keys import message_type_of_topic
 
@@ -116,7 +116,8 @@ class RunLog:
     def topics(self) -> list[str]:
         return sorted(self.counts)
 
-    def events_of(self, kind: str) -> list[Event]:
+    def events_of(self, kind: EventKind | str) -> list[Event]:
+        """The run's events of one kind, in log order (each one's `payload` already checked)."""
         return [e for e in self.events if e.kind == kind]
 
     def scenario(self):
@@ -157,10 +158,10 @@ def load_run(path: str | Path, *, states: bool = True, cmds: bool = False) -> Ru
                     run.states.append(WorldState.decode(msg.data))
                     run.state_log_ns.append(msg.log_time_ns)
             elif kind == "event":
-                ev = Event.decode(msg.data)
+                ev = decode_event(msg.data)  # a known kind with malformed data is garbage too
                 run.events.append(ev)
-                if ev.kind == "run_start" and isinstance(ev.data.get("scenario_json"), str):
-                    run.scenario_dict = json.loads(ev.data["scenario_json"])
+                if ev.kind == EventKind.RUN_START:
+                    run.scenario_dict = json.loads(ev.payload.scenario_json)
             elif kind == "goal":
                 rid = int(msg.topic.split("/")[3])
                 run.goals[rid] = Goal.decode(msg.data)

@@ -47,8 +47,9 @@ import uuid
 from collections.abc import Callable
 from pathlib import Path
 
-from protocol import DECODERS, Event, Keys, peek_time_ns
+from protocol import DECODERS, Event, EventKind, Keys, peek_time_ns
 from protocol.bus import Bus
+from protocol.events import UnrecordedMessages
 from protocol.keys import message_type_of_topic
 from protocol.mcap_schemas import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, schema_for
 
@@ -366,9 +367,9 @@ class Recorder:
         counts, self._unannounced = self._unannounced, collections.Counter()
         total = sum(counts.values())
         top = dict(counts.most_common(10))
-        return Event(time.time_ns(), "unrecorded_messages", "recorder", None,
+        return Event(time.time_ns(), EventKind.UNRECORDED_MESSAGES, "recorder", None,
                      f"{total} invalid messages beyond {RECORD_UNCHECKED_PER_S}/s on a key not recorded "
-                     f"on {len(counts)} keys", {"count": total, "keys": top}).encode()
+                     f"on {len(counts)} keys", UnrecordedMessages(total, top).to_data()).encode()
 
     def _announce(self) -> None:
         now = time.monotonic()
