@@ -4,14 +4,24 @@ The world is rebuilt from the scenario in the log's run_start event (or another
 scenario, to ask "what would these same commands have done in that world?"),
 driven tick by tick with the commands the log shows were applied, and its states
 are compared with the logged `world/state`. A lockstep log must reproduce bit for bit.
+
+Which commands were applied: a log whose world says so (`commands_applied` events,
+one a tick, naming the robots whose command it applied) is taken at its word; each
+named robot's command is its first logged answer to that tick from the process then
+holding its slot (the latest `robot_ready` at or before the tick). An older log is
+read by inference: every first answer of a slot's holders, except those the world's
+events say it did not apply (`deadline_miss`, `tick_abandoned`, `robot_resumed`,
+`commands_ignored`).
 """
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
 
+from protocol import EventKind
 from world.scenario import Scenario
 from world.sim import WorldSim
 
@@ -25,6 +35,7 @@ class ResimResult:
     max_vel_diff_mps: float
     first_diff_tick: int | None
     identical: bool
+    applied_from: str = "inferred"  # or "commands_applied": the world logged what it applied
 
 
 def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
@@ -35,26 +46,10 @@ def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
     sim = WorldSim(sc)
     if sim.n != run.robots:
         raise LogError(f"{run.path}: the log has {run.robots} robots, the scenario {sim.n}")
-    missed: dict[int, set[int]] = {}
-    for e in run.events_of("deadline_miss") + run.events_of("tick_abandoned") + run.events_of("robot_resumed"):
-        robots = e.data.get("robots", [])
-        if isinstance(e.data.get("tick"), int) and isinstance(robots, list):
-            missed.setdefault(e.data["tick"], set()).update(r for r in robots if isinstance(r, int))
-    for e in run.events_of("commands_ignored"):  # first answers the world did not apply
-        for pair in e.data.get("commands", []):
-            if isinstance(pair, list) and len(pair) == 2 and all(isinstance(x, int) for x in pair):
-                missed.setdefault(pair[1], set()).add(pair[0])
-    holders: dict[int, set[str]] = {}  # the processes the world let command each slot
-    for e in run.events_of("robot_ready"):
-        if e.robot is not None and isinstance(e.data.get("inc"), str):
-            holders.setdefault(e.robot, set()).add(e.data["inc"])
-    applied: dict[int, dict[int, tuple[float, float]]] = {}
-    for rid, cmds in run.cmds.items():
-        for c in cmds:
-            if holders and c.inc not in holders.get(rid, set()):
-                continue  # refused by the world (a babbler, a stale process)
-            if c.tick not in missed or rid not in missed[c.tick]:
-                applied.setdefault(c.tick, {}).setdefault(rid, c.u)  # the first answer is the applied one
+    if run.events_of(EventKind.COMMANDS_APPLIED):
+        applied, source = logged_commands(run), "commands_applied"
+    else:
+        applied, source = inferred_commands(run), "inferred"
     max_pos = max_vel = 0.0
     first_diff = None
     for state in run.states:
@@ -69,4 +64,64 @@ def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
         max_pos, max_vel = max(max_pos, dp), max(max_vel, dv)
         sim.apply_commands(tick, {rid: u for rid, u in applied.get(k, {}).items() if 0 <= rid < sim.n})
         sim.advance(tick)
-    return ResimResult(run.states[-1].tick, max_pos, max_vel, first_diff, first_diff is None)
+    return ResimResult(run.states[-1].tick, max_pos, max_vel, first_diff, first_diff is None, source)
+
+
+Applied = dict[int, dict[int, tuple[float, float]]]  # tick -> robot -> the command applied
+
+
+def logged_commands(run: RunLog) -> Applied:
+    """The commands the world applied, as its `commands_applied` events name them."""
+    ready: dict[int, list[tuple[int, str]]] = {}  # robot -> (t_ns, incarnation), in time order
+    for e in run.events_of(EventKind.ROBOT_READY):
+        if e.robot is not None:
+            ready.setdefault(e.robot, []).append((e.t_ns, e.payload.inc))
+    for grants in ready.values():
+        grants.sort(key=lambda g: g[0])
+
+    def holder(rid: int, t_ns: int) -> str | None:
+        grants = ready.get(rid)
+        if not grants:
+            return None  # a log with no robot_ready: any process's answer
+        i = bisect.bisect_right([t for t, _ in grants], t_ns)
+        return grants[i - 1][1] if i else ""
+
+    wanted: dict[tuple[int, int], tuple[float, float] | None] = {}
+    for e in run.events_of(EventKind.COMMANDS_APPLIED):
+        for rid in e.payload.robots:
+            wanted[(rid, e.payload.tick)] = None
+    for rid, cmds in run.cmds.items():
+        for c in cmds:
+            key = (rid, c.tick)
+            if key in wanted and wanted[key] is None:
+                inc = holder(rid, c.t_ns)
+                if inc is None or c.inc == inc:
+                    wanted[key] = c.u  # the first answer of the holder is the applied one
+    applied: Applied = {}
+    for (rid, tick), u in wanted.items():
+        if u is not None:  # not in the log (a recording that lost it): the comparison will tell
+            applied.setdefault(tick, {})[rid] = u
+    return applied
+
+
+def inferred_commands(run: RunLog) -> Applied:
+    """The commands a log without `commands_applied` shows were applied (see the module doc)."""
+    missed: dict[int, set[int]] = {}
+    for kind in (EventKind.DEADLINE_MISS, EventKind.TICK_ABANDONED, EventKind.ROBOT_RESUMED):
+        for e in run.events_of(kind):
+            missed.setdefault(e.payload.tick, set()).update(e.payload.robots)
+    for e in run.events_of(EventKind.COMMANDS_IGNORED):  # first answers the world did not apply
+        for rid, tick in e.payload.commands:
+            missed.setdefault(tick, set()).add(rid)
+    holders: dict[int, set[str]] = {}  # the processes the world let command each slot
+    for e in run.events_of(EventKind.ROBOT_READY):
+        if e.robot is not None:
+            holders.setdefault(e.robot, set()).add(e.payload.inc)
+    applied: Applied = {}
+    for rid, cmds in run.cmds.items():
+        for c in cmds:
+            if holders and c.inc not in holders.get(rid, set()):
+                continue  # refused by the world (a babbler, a stale process)
+            if c.tick not in missed or rid not in missed[c.tick]:
+                applied.setdefault(c.tick, {}).setdefault(rid, c.u)  # the first answer is the applied one
+    return applied
