@@ -95,6 +95,20 @@ def typed_delivery(key_expr: str, decode: Decoder[T], on_message: MessageCallbac
     return deliver
 
 
+def query_typed(bus: Bus, key: str, timeout_s: float, decode: Decoder[T], params: str = "",
+                on_reject: RejectCallback | None = None) -> list[tuple[str, T]]:
+    """`bus.query`, each reply decoded: the (key, message) pairs of the good ones; a bad one's
+    ProtocolError goes to `on_reject` (or nowhere)."""
+    out = []
+    for reply_key, payload in bus.query(key, timeout_s, params):
+        try:
+            out.append((reply_key, decode(payload)))
+        except ProtocolError as err:
+            if on_reject is not None:
+                on_reject(reply_key, err)
+    return out
+
+
 def fixed_key(key_expr: str) -> str | None:
     """The key itself if `key_expr` has no wildcard (every sample then has exactly that key), else None."""
     return None if "*" in key_expr else key_expr

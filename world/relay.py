@@ -22,7 +22,7 @@ import threading
 
 import numpy as np
 
-from protocol import Keys, ProtocolError, WorldState
+from protocol import Keys, WorldState
 from protocol.bus import Bus, EventLog
 from protocol.errors import BadInput
 
@@ -77,15 +77,10 @@ class Relay:
 
     def start(self) -> None:
         """Subscribe to the state, then announce the relay: the world starts once it sees it."""
-        self.bus.subscribe(self.keys.world_state, self._on_state)
+        self.bus.subscribe_typed(self.keys.world_state, WorldState.decode, self._on_state, self.events.reject)
         self.bus.declare_token(self.keys.alive_relay(self.name))
 
-    def _on_state(self, key: str, payload: bytes) -> None:
-        try:
-            st = WorldState.decode(payload)
-        except ProtocolError as err:
-            self.events.reject(key, err)
-            return
+    def _on_state(self, key: str, st: WorldState) -> None:
         with self._lock:
             sc, sim = self.scenario, self.sim
             if sc is None or sim is None:

@@ -352,7 +352,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         return 0
     keys, bus = _session(args)
     try:
-        replayer = Replayer(bus.session, args.log, rate=args.rate, max_speed=args.max_speed, topics=args.topics,
+        replayer = Replayer(bus, args.log, rate=args.rate, max_speed=args.max_speed, topics=args.topics,
                             start_s=args.start, end_s=args.end, loop=args.loop, paused=args.paused,
                             wait_subscribers_s=args.wait_subscribers,
                             swarm=args.swarm if args.swarm != "default" else None)

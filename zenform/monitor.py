@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from protocol import Event, Goal, Keys, ProtocolError, WorldState
-from protocol.bus import Bus
+from protocol import Event, Goal, Keys, ProtocolError, WorldState, decode_event
+from protocol.bus import Bus, query_typed
 from world.metrics import min_pair_distance, radial_errors, spacing_errors
 from world.sensing import ring_order_ok
 
@@ -34,21 +34,20 @@ class SwarmView:
         self.events: collections.deque[Event] = collections.deque(maxlen=8)
         self.counts = collections.Counter()
         self._rate_window: list[tuple[float, collections.Counter]] = []
-        bus.subscribe(keys.world_state, self._on_state)
+        bus.subscribe_typed(keys.world_state, WorldState.decode, self._on_state, self._on_bad_state)
         bus.subscribe(keys.all_cmds, self._on_cmd)
-        bus.subscribe(keys.events, self._on_event)
-        bus.subscribe(keys.all_goals, self._on_goal)
+        bus.subscribe_typed(keys.events, decode_event, self._on_event, self._on_bad_event)
+        bus.subscribe_typed(keys.all_goals, Goal.decode, self._on_goal, _ignore)
         bus.watch_liveliness(keys.alive_all, self._on_alive)
 
-    def _on_state(self, key: str, payload: bytes) -> None:
+    def _on_state(self, key: str, state: WorldState) -> None:
         self.counts["world/state"] += 1
-        try:
-            state = WorldState.decode(payload)
-        except ProtocolError:
-            self.counts["rejected"] += 1
-            return
         with self._lock:
             self.state = state
+
+    def _on_bad_state(self, key: str, error: ProtocolError) -> None:
+        self.counts["world/state"] += 1
+        self.counts["rejected"] += 1
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
         self.counts["cmd"] += 1
@@ -56,22 +55,17 @@ class SwarmView:
         if rk is not None:
             self.last_cmd_s[rk[0]] = time.monotonic()
 
-    def _on_event(self, key: str, payload: bytes) -> None:
+    def _on_event(self, key: str, ev: Event) -> None:
         self.counts["events"] += 1
-        try:
-            ev = Event.decode(payload)
-        except ProtocolError:
-            self.counts["rejected"] += 1
-            return
         with self._lock:
             self.events.append(ev)
 
-    def _on_goal(self, key: str, payload: bytes) -> None:
+    def _on_bad_event(self, key: str, error: ProtocolError) -> None:
+        self.counts["events"] += 1
+        self.counts["rejected"] += 1
+
+    def _on_goal(self, key: str, goal: Goal) -> None:
         rk = self.keys.robot_of(key)
-        try:
-            goal = Goal.decode(payload)
-        except ProtocolError:
-            return
         if rk is not None:
             with self._lock:
                 self.goals[rk[0]] = goal
@@ -86,8 +80,8 @@ class SwarmView:
                 (self.alive.add if alive else self.alive.discard)(rk[0])
 
     def fetch_goals(self) -> None:
-        for key, payload in self.bus.query(self.keys.all_goals, 1.0):
-            self._on_goal(key, payload)
+        for key, goal in query_typed(self.bus, self.keys.all_goals, 1.0, Goal.decode):
+            self._on_goal(key, goal)
 
     def rates(self) -> dict[str, float]:
         """Messages per second over the last ~2 s, per stream."""
@@ -145,6 +139,10 @@ class SwarmView:
         for ev in events[-8:]:
             lines.append(f"  {ev.t_ns * 1e-9:8.2f} s  {ev.kind:<16} {ev.source:<10} {ev.detail}"[:width])
         return lines
+
+
+def _ignore(key: str, error: ProtocolError) -> None:
+    """A goal that is not one: the monitor only draws, it has nobody to tell."""
 
 
 def run_monitor(view: SwarmView, stop: threading.Event, *, duration_s: float | None, interval_s: float,

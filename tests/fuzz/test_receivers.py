@@ -240,7 +240,7 @@ def test_world_cmd_receiver(mode, case):
             assert w.late_commands == before[7] + 1 and w._inbox.received == {}
     _step_world(w)
     # A robot's proper command after it is still taken.
-    good = 1 if rid != 1 or mode == "realtime" else 2
+    good = 1 if rid != 1 else 2  # not the robot just commanded: its tick-5 command may already be held
     w._on_cmd(KEYS.cmd(good), Cmd(5, 0, (1.0, 2.0), f"{good}.0").encode())
     if mode == "lockstep":
         assert w._inbox.received.get(good) == (1.0, 2.0)
@@ -400,19 +400,19 @@ def test_monitor_view(messages):
     bus = MemoryBus()
     view = SwarmView(bus, KEYS)
     for i in range(9):
-        view._on_goal(KEYS.goal(i), GOAL.encode())
-    view._on_state(KEYS.world_state, _state(9))
+        bus.put(KEYS.goal(i), GOAL.encode())
+    bus.put(KEYS.world_state, _state(9))
     for what, key, payload in messages:
         if what == "alive":
             view._on_alive(key, payload)
             continue
         state, rejected = view.state, view.counts["rejected"]
-        {"state": view._on_state, "cmd": view._on_cmd, "event": view._on_event, "goal": view._on_goal}[what](
-            key, payload)
+        bus.put(key, payload)  # through the monitor's own subscriptions, decoded at the wire
         if what == "state" and is_bad("world_state", payload):
             assert view.state is state and view.counts["rejected"] == rejected + 1
         view.frame()  # what the user sees must draw whatever arrived
     assert all(isinstance(line, str) for line in view.frame())
+    assert bus.errors == []
 
 
 # --- zenform chaos: the events it acts on ---------------------------------------------------------
@@ -425,9 +425,12 @@ def test_chaos_event_receiver(payload):
     CASES["chaos on_event"] += 1
     # A swarm name no process has: a fault it acts on finds no local process to signal.
     actions = ProcessActions(Keys("fuzz-none-" + "x" * 20), [], {0: {"kind": "freeze", "robots": [1]}})
-    actions.on_event(KEYS.events, payload)
+    bus = MemoryBus()
+    actions.listen(bus)
+    bus.put(actions.keys.events, payload)
     if is_bad("event", payload):
         assert actions.log == [] and 0 in actions.pending
+    assert bus.errors == []
 
 
 # --- zenform replay: the control queryable and the puppet robots ---------------------------------
@@ -457,13 +460,16 @@ def test_puppet_robots_sense_receiver(key, payload):
     puppets.answered = puppets.unknown_ticks = 0
     puppets.incarnation = {rid: f"{rid}.0" for rid in range(4)}
     puppets._pubs = {rid: bus.publisher(KEYS.cmd(rid)) for rid in range(4)}
-    puppets._on_sense(key, payload)
+    # Every sense key to the puppets' receiver, so it sees near-miss ids too.
+    bus.subscribe_typed(f"{KEYS.ns}/robot/*/sense", Sense.decode, puppets._on_sense, lambda key, err: None)
+    bus.put(key, payload)
+    assert bus.errors == []
     rk = KEYS.robot_of(key)
     if is_bad("sense", payload) or rk is None or rk[0] not in puppets._pubs:
-        assert bus.log == [] and puppets.answered == 0
+        assert bus.log == [(key, payload)] and puppets.answered == 0
     else:
         assert puppets.answered + puppets.unknown_ticks == 1
-        for _, p in bus.log:
+        for _, p in bus.log[1:]:
             Cmd.decode(p)
 
 
@@ -529,18 +535,21 @@ def test_regression_chaos_event_with_a_list_as_fault_index():
     from zenform.host.chaos import ProcessActions
 
     actions = ProcessActions(Keys("fuzz-none"), [], {0: {"kind": "freeze", "robots": [1]}})
-    actions.on_event(KEYS.events, Event(0, "fault_start", "world", None, "", {"fault": [0]}).encode())
-    assert 0 in actions.pending
+    bus = MemoryBus()
+    actions.listen(bus)
+    bus.put(actions.keys.events, Event(0, "fault_start", "world", None, "", {"fault": [0]}).encode())
+    assert 0 in actions.pending and bus.errors == []
 
 
 def test_regression_monitor_goals_for_robots_beyond_the_state():
     from zenform.monitor import SwarmView
 
-    view = SwarmView(MemoryBus(), KEYS)
+    bus = MemoryBus()
+    view = SwarmView(bus, KEYS)
     for i in (0, 1, 50):
-        view._on_goal(KEYS.goal(i), GOAL.encode())
-    view._on_state(KEYS.world_state, _state(3))
-    assert view.frame()
+        bus.put(KEYS.goal(i), GOAL.encode())
+    bus.put(KEYS.world_state, _state(3))
+    assert view.frame() and bus.errors == []
 
 
 def test_regression_replay_control_payload_not_utf8():
@@ -614,3 +623,4 @@ def test_relay_state_receiver(payload):
     mark = len(bus.log)
     bus.put(KEYS.world_state, good.encode())
     assert {k for k, _ in _new_entries(bus, mark) if k.endswith("/sense")} == {KEYS.sense(0), KEYS.sense(1)}
+    assert bus.errors == []

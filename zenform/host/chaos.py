@@ -25,7 +25,8 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
-from protocol import Event, Keys, ProtocolError
+from protocol import Event, EventKind, Keys, ProtocolError, decode_event
+from protocol.bus import Bus
 from protocol.errors import BadInput, ZenformError
 
 _UNITS = {"ms": 1e-3, "s": 1.0, "min": 60.0, "": 1.0}
@@ -118,17 +119,22 @@ class ProcessActions:
         return subprocess.Popen([sys.executable, "-m", "zenform", *args, *common], stdin=subprocess.DEVNULL,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
 
-    def on_event(self, key: str, payload: bytes) -> None:
-        try:
-            ev = Event.decode(payload)
-        except ProtocolError:
+    def listen(self, bus: Bus) -> None:
+        """Act on the world's fault events from now on."""
+        bus.subscribe_typed(self.keys.events, decode_event, self.on_event, self.on_bad_event)
+
+    def on_bad_event(self, key: str, error: ProtocolError) -> None:
+        """Not an event, or a fault event without a fault index: nothing to act on."""
+
+    def on_event(self, key: str, ev: Event) -> None:
+        """A fault_start or fault_end of a pending process fault: carry it out on the local robots."""
+        if ev.kind not in (EventKind.FAULT_START, EventKind.FAULT_END):
             return
-        idx = ev.data.get("fault")
-        # A valid event may carry any JSON value here (a list is not even hashable): only ints index.
-        if ev.kind not in ("fault_start", "fault_end") or not isinstance(idx, int) or idx not in self.pending:
+        idx = ev.payload.fault
+        if idx not in self.pending:
             return
         f = self.pending[idx]
-        start = ev.kind == "fault_start"
+        start = ev.kind == EventKind.FAULT_START
         for rid in f["robots"]:
             pids = _robot_pids(self.keys.swarm, rid)
             if f["kind"] == "kill" or (f["kind"] == "restart" and start):
@@ -151,7 +157,7 @@ class ProcessActions:
             self.done.set()
 
 
-def run_chaos(bus, keys: Keys, plan: list[dict], connect: list[str], stop: threading.Event,
+def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: threading.Event,
               timeout_s: float, secure: str | None = None) -> list[str]:
     """Send the plan; carry out its process faults; returns what was accepted and done."""
     encoded = base64.urlsafe_b64encode(json.dumps(plan).encode()).decode().rstrip("=")
@@ -165,7 +171,7 @@ def run_chaos(bus, keys: Keys, plan: list[dict], connect: list[str], stop: threa
     process = {i: {**f, "robots": _ids(f["robots"])} for i, f in kinds.items()
                if f["kind"] in ("kill", "freeze", "restart", "babble")}
     actions = ProcessActions(keys, connect, process, secure)
-    bus.subscribe(keys.events, actions.on_event)
+    actions.listen(bus)
     while not actions.done.wait(0.1) and not stop.is_set():
         pass
     return [f"accepted at t = {answer['now_s']:.2f} s: {d}" for d in answer["accepted"]] + actions.log

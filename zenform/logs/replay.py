@@ -4,7 +4,9 @@ A reader thread decodes ahead into a bounded queue so the sender never waits on
 the file; the sender sleeps to each message's scheduled time (log time scaled by
 `rate`) and measures how late each send was. It first waits until the keys it will
 publish have subscribers, so a late joiner loses nothing. Pause, resume and step
-come from a Zenoh queryable (`<ns>/replay/control`) or the terminal.
+come from a queryable on the bus (`<ns>/replay/control`) or the terminal. It runs
+over the `Bus` only (publishers, their matching status, a queryable), so a unit
+test replays over the in-memory bus.
 
 `--into-world` is the other replay: the log's robots, as puppets. One process holds
 every logged robot's liveliness token and answers each sensing tick with the
@@ -24,6 +26,7 @@ import time
 from dataclasses import dataclass
 
 from protocol import Cmd, Goal, Keys, ProtocolError, Sense
+from protocol.bus import Bus, Publisher, query_typed
 from protocol.keys import message_type_of_topic
 
 from .reader import LogError, Message, load_run, read_messages
@@ -106,18 +109,20 @@ def _remap(topic: str, swarm: str | None) -> str:
 
 
 class Replayer:
-    def __init__(self, bus_session, path: str, *, rate: float = 1.0, max_speed: bool = False,
+    """Puts a log's messages back on a bus with their recorded timing (see the module doc)."""
+
+    def __init__(self, bus: Bus, path: str, *, rate: float = 1.0, max_speed: bool = False,
                  topics: list[str] | None = None, start_s: float = 0.0, end_s: float | None = None,
                  loop: bool = False, paused: bool = False, wait_subscribers_s: float = 10.0,
                  swarm: str | None = None, read_ahead: int = 20_000) -> None:
-        self.session = bus_session
+        self.bus = bus
         self.path = path
         self.rate, self.max_speed = rate, max_speed
         self.topics, self.start_s, self.end_s = topics, start_s, end_s
         self.loop, self.wait_subscribers_s, self.swarm = loop, wait_subscribers_s, swarm
         self.control = Control(paused)
         self.read_ahead = read_ahead
-        self._pubs: dict[str, object] = {}
+        self._pubs: dict[str, Publisher] = {}
         first = None
         keys: set[str] = set()
         for msg in read_messages(path):
@@ -129,19 +134,16 @@ class Replayer:
         self.first_log_ns = first
         self.keys = sorted(keys)
 
-    def _publishers(self) -> dict[str, object]:
-        import zenoh
-
+    def _publishers(self) -> dict[str, Publisher]:
         for topic in self.keys:
-            self._pubs[topic] = self.session.declare_publisher(
-                _remap(topic, self.swarm), congestion_control=zenoh.CongestionControl.BLOCK)
+            self._pubs[topic] = self.bus.publisher(_remap(topic, self.swarm))
         return self._pubs
 
     def wait_for_subscribers(self, stop: threading.Event) -> list[str]:
         """Wait until every key has a subscriber (or the timeout); returns the keys without one."""
         deadline = time.monotonic() + self.wait_subscribers_s
         while True:
-            missing = [t for t, p in self._pubs.items() if not p.matching_status.matching]
+            missing = [t for t, p in self._pubs.items() if not p.matching]
             if not missing or time.monotonic() >= deadline or stop.is_set():
                 return missing
             time.sleep(0.02)
@@ -162,9 +164,17 @@ class Replayer:
             out.put(_END)
 
     def run(self, stop: threading.Event) -> ReplayStats:
+        """Send the selected messages (looping if asked) until done, quit or `stop`; the figures."""
         # The reader thread decompresses in Python; a short GIL switch interval keeps it from
         # holding the sender past a due time (5 ms by default: the whole timing budget).
+        interval = sys.getswitchinterval()
         sys.setswitchinterval(0.0002)
+        try:
+            return self._run(stop)
+        finally:
+            sys.setswitchinterval(interval)
+
+    def _run(self, stop: threading.Event) -> ReplayStats:
         self._publishers()
         stats = ReplayStats(unmatched_keys=len(self.wait_for_subscribers(stop)))
         lateness: list[float] = []
@@ -211,11 +221,12 @@ class Replayer:
         return stats
 
     def serve_control(self, keys: Keys) -> object:
-        def on_query(query) -> None:
-            payload = query.payload.to_bytes() if query.payload is not None else None
-            query.reply(query.key_expr, self.control.answer(str(query.parameters.get("cmd") or ""), payload))
+        """Answer `<ns>/replay/control` queries (`?cmd=pause` or a payload naming the command)."""
+        def on_query(key: str, params: str, payload: bytes | None) -> bytes:
+            cmd = dict(p.partition("=")[::2] for p in params.split(";") if p).get("cmd", "")
+            return self.control.answer(cmd, payload).encode()
 
-        return self.session.declare_queryable(f"{keys.ns}/replay/control", on_query)
+        return self.bus.serve(f"{keys.ns}/replay/control", on_query, with_payload=True)
 
 
 def terminal_control(control: Control, stop: threading.Event) -> None:
@@ -255,7 +266,7 @@ def terminal_control(control: Control, stop: threading.Event) -> None:
 class PuppetRobots:
     """The log's robots, answering a live world's sensing with their logged commands."""
 
-    def __init__(self, bus, path: str, swarm: str | None = None) -> None:
+    def __init__(self, bus: Bus, path: str, swarm: str | None = None) -> None:
         run = load_run(path, states=False, cmds=True)
         self.keys = Keys(swarm or run.swarm or "default")
         self.commands: dict[tuple[int, int], tuple[float, float]] = {}
@@ -271,7 +282,7 @@ class PuppetRobots:
         self.incarnation: dict[int, str] = {}
         self._pubs = {rid: bus.publisher(self.keys.cmd(rid)) for rid in self.robots}
         for rid in self.robots:
-            bus.subscribe(self.keys.sense(rid), self._on_sense)
+            bus.subscribe_typed(self.keys.sense(rid), Sense.decode, self._on_sense, _ignore)
         for rid in self.robots:
             bus.declare_token(self.keys.alive_robot(rid))
         self.bus = bus
@@ -281,21 +292,15 @@ class PuppetRobots:
         pending = set(self.robots)
         while pending and not stop.is_set():
             for rid in sorted(pending):
-                for _key, payload in self.bus.query(self.keys.goal(rid), 0.5, f"nonce={self.nonce[rid]}"):
-                    try:
-                        self.incarnation[rid] = Goal.decode(payload).holder
-                        pending.discard(rid)
-                    except ProtocolError:
-                        pass
+                for _key, goal in query_typed(self.bus, self.keys.goal(rid), 0.5, Goal.decode,
+                                              f"nonce={self.nonce[rid]}"):
+                    self.incarnation[rid] = goal.holder
+                    pending.discard(rid)
             if pending:
                 stop.wait(0.2)
 
-    def _on_sense(self, key: str, payload: bytes) -> None:
+    def _on_sense(self, key: str, sense: Sense) -> None:
         rk = self.keys.robot_of(key)
-        try:
-            sense = Sense.decode(payload)
-        except ProtocolError:
-            return
         if rk is None:
             return
         u = self.commands.get((rk[0], sense.tick))
@@ -304,3 +309,7 @@ class PuppetRobots:
             return
         self._pubs[rk[0]].put(Cmd(sense.tick, sense.t_ns, u, self.incarnation.get(rk[0], "")).encode())
         self.answered += 1
+
+
+def _ignore(key: str, error: ProtocolError) -> None:
+    """Sensing that is not a message: a puppet answers only what its robot logged."""
