@@ -2,11 +2,22 @@
 
 Payloads are recorded unchanged with message encoding `msgpack`; each type's schema
 is a JSON Schema of the decoded map (msgpack's data model is JSON's plus bytes).
+
+The schemas are generated from the message definitions, so they cannot drift from
+what the decoders take: the properties are `v` plus the fields each decoder requires
+and accepts (`REQUIRED`, `OPTIONAL` in protocol/messages.py), `required` is `v` plus
+`REQUIRED`, and each property's type comes from the dataclass field's annotation
+(or, where an annotation says too little, such as a numpy array or an enumerated
+string, from `_DESCRIBED` below). A schema is informational for readers: zenform
+reads a log by its topics and its own decoders, whatever schema bytes it holds.
 """
 
 from __future__ import annotations
 
 import json
+from typing import Any
+
+from .messages import FEEDFORWARD_MODES, VERSION, Cmd, Event, Goal, Sense, WorldState
 
 MESSAGE_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
@@ -14,46 +25,64 @@ PROFILE = "zenform"
 
 _num = {"type": "number"}
 _int = {"type": "integer", "minimum": 0}
+_null = {"type": "null"}
+_vec2 = {"type": "array", "items": _num, "minItems": 2, "maxItems": 2}
 _vec4 = {"type": "array", "items": _num, "minItems": 4, "maxItems": 4}
-_opt_vec4 = {"oneOf": [_vec4, {"type": "null"}]}
 _f8_bytes = {"type": "string", "contentEncoding": "binary", "description": "little-endian float64, (N, 2) row-major"}
 
+# A field's schema from its dataclass annotation (a string: the messages module defers them).
+_BY_ANNOTATION: dict[str, dict[str, Any]] = {
+    "int": _int,
+    "float": _num,
+    "str": {"type": "string"},
+    "int | None": {"oneOf": [_int, _null]},
+    "Vec2": _vec2,
+    "Vec2 | None": {"oneOf": [_vec2, _null]},
+    "Vec4": _vec4,
+    "Vec4 | None": {"oneOf": [_vec4, _null]},
+    "dict[str, Any]": {"type": "object"},
+}
 
-def _schema(title: str, props: dict, required: list[str]) -> dict:
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title, "type": "object",
-            "properties": {"v": {"const": 1}, **props}, "required": ["v", *required],
-            "additionalProperties": False}
+# Fields whose annotation does not say what travels (numpy arrays as bytes, an enumerated string).
+_DESCRIBED: dict[str, dict[str, dict[str, Any]]] = {
+    "goal": {"feedforward": {"enum": list(FEEDFORWARD_MODES)}},
+    "cmd": {"inc": {"type": "string", "description": "the robot process's incarnation"}},
+    "world_state": {
+        "pos": _f8_bytes, "vel": _f8_bytes,
+        "alive": {"type": "string", "contentEncoding": "binary", "description": "uint8 per robot: process up"},
+        "present": {"type": "string", "contentEncoding": "binary", "description": "uint8 per robot: body on the plane"},
+    },
+}
+
+MESSAGE_CLASSES: dict[str, type] = {"sense": Sense, "goal": Goal, "cmd": Cmd, "world_state": WorldState,
+                                    "event": Event}
+
+
+def message_schema(message_type: str) -> dict[str, Any]:
+    """The JSON Schema of one message type's decoded map, generated from its class (see above)."""
+    cls = MESSAGE_CLASSES[message_type]
+    described = _DESCRIBED.get(message_type, {})
+    annotations = cls.__annotations__
+    props: dict[str, Any] = {"v": {"const": VERSION}}
+    for name in (*cls.REQUIRED, *cls.OPTIONAL):
+        if name in described:
+            props[name] = described[name]
+        elif annotations.get(name) in _BY_ANNOTATION:
+            props[name] = _BY_ANNOTATION[annotations[name]]
+        else:
+            raise TypeError(f"{cls.__name__}.{name}: annotation {annotations.get(name)!r} has no schema; "
+                            "describe the field in protocol/mcap_schemas.py")
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": cls.__name__, "type": "object",
+            "properties": props, "required": ["v", *cls.REQUIRED], "additionalProperties": False}
 
 
 SCHEMAS: dict[str, tuple[str, dict]] = {
-    "sense": ("zenform.Sense", _schema("Sense", {
-        "tick": _int, "t_ns": _int, "target": _vec4, "next": _opt_vec4, "prev": _opt_vec4,
-        "target_vel": {"oneOf": [{"type": "array", "items": _num, "minItems": 2, "maxItems": 2}, {"type": "null"}]},
-    }, ["tick", "t_ns", "target"])),
-    "goal": ("zenform.Goal", _schema("Goal", {
-        "seq": _int, "t_ns": _int, "radius_m": _num, "gap_next_rad": _num, "gap_prev_rad": _num,
-        "k_r": _num, "k_theta": _num, "k_w": _num, "omega0_rad_s": _num,
-        "feedforward": {"enum": ["known", "dob", "none"]}, "dob_tau_s": _num, "max_speed_mps": _num,
-        "eps_rho_m": _num, "holder": {"type": "string"},
-    }, ["seq", "t_ns", "radius_m", "gap_next_rad", "gap_prev_rad"])),
-    "cmd": ("zenform.Cmd", _schema("Cmd", {
-        "tick": _int, "t_ns": _int, "u": {"type": "array", "items": _num, "minItems": 2, "maxItems": 2},
-        "inc": {"type": "string", "description": "the robot process's incarnation"},
-    }, ["tick", "t_ns", "u"])),
-    "world_state": ("zenform.WorldState", _schema("WorldState", {
-        "tick": _int, "t_ns": _int, "pos": _f8_bytes, "vel": _f8_bytes,
-        "alive": {"type": "string", "contentEncoding": "binary", "description": "uint8 per robot: process up"},
-        "present": {"type": "string", "contentEncoding": "binary", "description": "uint8 per robot: body on the plane"},
-        "target": _vec4,
-    }, ["tick", "t_ns", "pos", "vel", "alive", "target"])),
-    "event": ("zenform.Event", _schema("Event", {
-        "t_ns": _int, "kind": {"type": "string"}, "source": {"type": "string"},
-        "robot": {"oneOf": [_int, {"type": "null"}]}, "detail": {"type": "string"}, "data": {"type": "object"},
-    }, ["t_ns", "kind", "source"])),
+    **{kind: (f"zenform.{cls.__name__}", message_schema(kind)) for kind, cls in MESSAGE_CLASSES.items()},
     "unknown": ("zenform.Unknown", {"title": "bytes on a zenform key that carries no known type"}),
 }
 
 
 def schema_for(message_type: str | None) -> tuple[str, bytes]:
+    """The schema name and bytes the recorder registers for a message type (None: unknown)."""
     name, schema = SCHEMAS.get(message_type or "unknown", SCHEMAS["unknown"])
     return name, json.dumps(schema, sort_keys=True).encode()
