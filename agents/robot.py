@@ -15,6 +15,7 @@ import threading
 
 from protocol import Cmd, Goal, Keys, ProtocolError, Sense
 from protocol.bus import Bus, EventLog
+from protocol.events import EventKind
 
 from .law import initial_state, step
 
@@ -35,7 +36,7 @@ class RobotNode:
         self.events = EventLog(bus, keys, self.source)
         self._cmd_pub = bus.publisher(keys.cmd(robot_id))
         bus.subscribe(keys.goal(robot_id), self._on_goal)
-        bus.subscribe(keys.sense(robot_id), self._on_sense)
+        bus.subscribe_typed(keys.sense(robot_id), Sense.decode, self.on_sense, self._reject)
         # Declared last: whoever sees the token can rely on the subscriptions above.
         bus.declare_token(keys.alive_robot(robot_id))
 
@@ -51,12 +52,11 @@ class RobotNode:
             if self.goal is None or goal.seq >= self.goal.seq:
                 self.goal = goal
 
-    def _on_sense(self, key: str, payload: bytes) -> None:
-        try:
-            sense = Sense.decode(payload)
-        except ProtocolError as err:
-            self.events.reject(key, err, self.id)
-            return
+    def _reject(self, key: str, err: ProtocolError) -> None:
+        self.events.reject(key, err, self.id)
+
+    def on_sense(self, key: str, sense: Sense) -> None:
+        """One valid sensing message: one command for the same tick, once the goal and slot are held."""
         with self._lock:
             if self.goal is None or not self.incarnation:
                 self.senses_without_goal += 1
@@ -75,7 +75,7 @@ class RobotNode:
 
     def close(self) -> None:
         self.events.flush_rejections()
-        self.events.emit("robot_exit", self.id, f"{self.source} stopping",
+        self.events.emit(EventKind.ROBOT_EXIT, self.id, f"{self.source} stopping",
                          published={"cmd": self.cmds_published}, rejected=self.events.rejected)
 
 

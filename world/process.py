@@ -28,6 +28,7 @@ import numpy as np
 
 from protocol import Cmd, Event, Keys, ProtocolError, WorldState, ZenformError
 from protocol.bus import Bus, EventLog
+from protocol.events import EventKind as K
 
 from .faultplan import PROCESS_KINDS, Fault
 from .inbox import LatestInbox, LockstepInbox, Outcome
@@ -153,7 +154,7 @@ class WorldNode:
         except ProtocolError as err:
             self.events.reject(key, err)
             return
-        if ev.kind == "rejected_message" and ev.source != "world":
+        if ev.kind == K.REJECTED_MESSAGE and ev.source != "world":
             count = ev.data.get("count", 1)
             if isinstance(count, int) and not isinstance(count, bool) and 0 < count < 1 << 40:
                 with self._lock:
@@ -254,7 +255,7 @@ class WorldNode:
         for f in added:
             self.sim.add_fault(f)
         for idx, f, phase in self.schedule.due(t_s):
-            self.events.emit(f"fault_{phase}", None, f.describe(), fault=idx, fault_kind=f.kind,
+            self.events.emit(K.FAULT_START if phase == "start" else K.FAULT_END, None, f.describe(), fault=idx, fault_kind=f.kind,
                              robots=list(f.robots))
             if f.kind in PROCESS_KINDS:
                 self._process_fault(idx, f, phase)
@@ -263,7 +264,7 @@ class WorldNode:
         if idx in self.schedule.by_chaos:
             return  # `zenform chaos` acts on the processes itself when it sees the fault_start event
         if self.process_faults is None:
-            self.events.emit("fault_skipped", None, f"{f.kind} needs a launcher (zenform run or zenform chaos) "
+            self.events.emit(K.FAULT_SKIPPED, None, f"{f.kind} needs a launcher (zenform run or zenform chaos) "
                              "to act on processes", fault=idx)
             return
         out, inp = self.process_faults
@@ -290,17 +291,17 @@ class WorldNode:
             ready = self.slots.take_ready()
             resumed, self._resumed = self._resumed, []
         for rid, tick in resumed:
-            self.events.emit("robot_resumed", rid, f"robot {rid} answers again (from tick {tick})", tick=tick,
+            self.events.emit(K.ROBOT_RESUMED, rid, f"robot {rid} answers again (from tick {tick})", tick=tick,
                              robots=[rid])
         for rid, inc in ready:  # the log says which process holds each slot (resim applies only those)
-            self.events.emit("robot_ready", rid, f"robot {rid} is process {inc}", inc=inc)
+            self.events.emit(K.ROBOT_READY, rid, f"robot {rid} is process {inc}", inc=inc)
         for rid, alive in changes:
             if alive:  # a robot that froze or was cut off keeps its goal; re-send it all the same
                 self._goal_pub[rid].put(self.sim.goals[rid].encode())
                 self.counters.published["goal"] += 1
             else:
                 self.counters.robots_lost += 1
-            self.events.emit("robot_alive" if alive else "robot_lost", rid,
+            self.events.emit(K.ROBOT_ALIVE if alive else K.ROBOT_LOST, rid,
                              f"robot {rid} {'is back' if alive else 'lost (liveliness token gone)'}"
                              f" at t = {t_s:.2f} s", policy=self.sc.robots.lost_policy)
 
@@ -309,7 +310,7 @@ class WorldNode:
             self._goal_pub[i].put(self.sim.goals[i].encode())
             self.counters.published["goal"] += 1
         if robots:
-            self.events.emit("goals_changed", None, f"goals re-sent to robots {robots}", robots=robots,
+            self.events.emit(K.GOALS_CHANGED, None, f"goals re-sent to robots {robots}", robots=robots,
                              present=[int(i) for i in np.flatnonzero(self.sim.present)])
 
     def run(self, stop: threading.Event) -> dict:
@@ -323,7 +324,7 @@ class WorldNode:
         for i, goal in enumerate(sim.goals):
             self._goal_pub[i].put(goal.encode())
             counters.published["goal"] += 1
-        self.events.emit("run_start", None, f"scenario {sc.name}: {self.n} robots, {sc.ticks} ticks",
+        self.events.emit(K.RUN_START, None, f"scenario {sc.name}: {self.n} robots, {sc.ticks} ticks",
                          scenario_json=json.dumps(sc.to_dict(), sort_keys=True))
         last_progress = 0.0
         loop_cpu0 = time.process_time()
@@ -343,7 +344,7 @@ class WorldNode:
             if sim.partitions:
                 for rid in np.flatnonzero(effective != prev_effective):
                     if sim.partitioned(t_s)[rid] or sim.partitioned(t_s - sc.dt_s)[rid]:
-                        self.events.emit("robot_alive" if effective[rid] else "robot_lost", int(rid),
+                        self.events.emit(K.ROBOT_ALIVE if effective[rid] else K.ROBOT_LOST, int(rid),
                                          f"robot {rid} {'reconnected' if effective[rid] else 'partitioned'}",
                                          reason="partition")
             prev_effective = effective
@@ -361,7 +362,7 @@ class WorldNode:
         time.sleep(END_PAUSE_S)
         self.events.flush_rejections()
         summary = self.summary(k, time.monotonic() - wall0)
-        self.events.emit("run_end", None, f"{k} ticks", summary=summary,
+        self.events.emit(K.RUN_END, None, f"{k} ticks", summary=summary,
                          published={**counters.published, "event": self.events.published + 1})
         return summary
 
@@ -371,9 +372,9 @@ class WorldNode:
         sim, counters = self.sim, self.counters
         self._resend_goals(changed)
         if tick.order_broken_now:
-            self.events.emit("order_violation", None, f"ring order broken at t = {tick.t_s:.2f} s")
+            self.events.emit(K.ORDER_VIOLATION, None, f"ring order broken at t = {tick.t_s:.2f} s")
         for kind, detail, data in tick.monitor_events:
-            self.events.emit(kind, None, f"{detail} at t = {tick.t_s:.2f} s", **data)
+            self.events.emit(K(kind), None, f"{detail} at t = {tick.t_s:.2f} s", **data)
         # The inbox opens for tick k before anything of tick k leaves: a relay answers the
         # state itself, so a command may come back before the sensing below is even sent.
         deliveries: list[list[bytes]] = []
@@ -420,7 +421,7 @@ class WorldNode:
                 missed.append(rid)
         if missed:
             self.counters.deadline_misses += len(missed)
-            self.events.emit("deadline_miss", missed[0] if len(missed) == 1 else None,
+            self.events.emit(K.DEADLINE_MISS, missed[0] if len(missed) == 1 else None,
                              f"robots {missed}: latest command older than two ticks at tick {tick.k}",
                              tick=tick.k, robots=missed, count=len(missed))
         return received
@@ -431,18 +432,20 @@ class WorldNode:
         deadline = time.monotonic() + self.sc.deadline_ms / 1000.0
         received, missed, abandoned, ignored = self.inbox.wait(deadline, stop, time.monotonic)
         if ignored:
-            self.events.emit("commands_ignored", None, f"{len(ignored)} answers came too late to be applied",
+            self.events.emit(K.COMMANDS_IGNORED, None, f"{len(ignored)} answers came too late to be applied",
                              commands=[[r, t] for r, t in ignored])
         if abandoned:  # their late answers are never applied: the log says so (resim relies on it)
-            self.events.emit("tick_abandoned", None, f"robots {abandoned} lost while tick {k} waited for them",
+            self.events.emit(K.TICK_ABANDONED, None, f"robots {abandoned} lost while tick {k} waited for them",
                              tick=k, robots=abandoned)
+        # The record of what this tick applied: resim replays exactly it (nothing inferred).
+        self.events.emit(K.COMMANDS_APPLIED, None, "", tick=k, robots=sorted(received))
         streak = self.miss_streak
         if received:
             streak[list(received)] = 0
         if missed:
             self.counters.deadline_misses += len(missed)
             streak[missed] += 1
-            self.events.emit("deadline_miss", missed[0] if len(missed) == 1 else None,
+            self.events.emit(K.DEADLINE_MISS, missed[0] if len(missed) == 1 else None,
                              f"robots {missed} missed tick {k}; they keep their last command",
                              tick=k, robots=missed, count=len(missed),
                              streaks=[int(streak[r]) for r in missed])
