@@ -9,7 +9,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from world.sensing import neighbours, relative_measurements, ring_order_ok
+from world.sensing import (
+    angles_about,
+    ccw_ring,
+    geometry,
+    neighbours,
+    relative_measurements,
+    ring_from_angles,
+    ring_is_ordered,
+    ring_order_ok,
+)
 
 
 def brute_force_neighbours(pos: np.ndarray, target: np.ndarray, alive: np.ndarray) -> tuple[list, list]:
@@ -136,3 +145,73 @@ def test_ring_order() -> None:
     assert not ring_order_ok(moved, np.zeros(2))
     assert ring_order_ok(pos[[1, 0]], np.zeros(2))  # two robots are always in order
     assert ring_order_ok(pos[:1], np.zeros(2))
+
+
+def plain_relative_measurements(pos, vel, target_pos, target_vel, next_idx, prev_idx, noise_rng=None,
+                                noise_std_m=0.0, noise_std_mps=0.0):
+    """relative_measurements as first written, on (N, 4) float rows: the reference for its bits."""
+    n = pos.shape[0]
+    me = np.concatenate([pos, vel], axis=1)
+    rel = np.empty((3, n, 4))
+    np.subtract(np.concatenate([target_pos, target_vel]), me, out=rel[0])
+    for k, idx in ((1, next_idx), (2, prev_idx)):
+        missing = idx < 0
+        rel[k] = me[np.where(missing, 0, idx)] - me
+        rel[k][missing] = np.nan
+    if noise_rng is not None:
+        if noise_std_m > 0.0:
+            rel[:, :, :2] += noise_rng.normal(0.0, noise_std_m, size=(3, n, 2))
+        if noise_std_mps > 0.0:
+            rel[:, :, 2:] += noise_rng.normal(0.0, noise_std_mps, size=(3, n, 2))
+    return rel[0], rel[1], rel[2]
+
+
+def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_relative_measurements_are_the_plain_differences_bit_for_bit(seed: int) -> None:
+    r = np.random.default_rng(seed)
+    n = int(r.integers(1, 300))
+    pos = r.normal(size=(n, 2)) * 10.0 ** float(r.integers(-3, 6))
+    vel = r.normal(size=(n, 2))
+    pos[r.random(n) < 0.05] = -0.0  # signed zeros must come out as they would
+    target, target_vel = r.normal(size=2), np.array([-0.0, 0.0])
+    alive = r.random(n) < 0.8
+    nxt, prv = neighbours(pos, target, alive)
+    noise = {} if seed % 2 else {"noise_std_m": 0.3, "noise_std_mps": 0.05}
+    got = relative_measurements(pos, vel, target, target_vel, nxt, prv,
+                                noise_rng=np.random.default_rng(seed), **noise)
+    ref = plain_relative_measurements(pos, vel, target, target_vel, nxt, prv,
+                                      noise_rng=np.random.default_rng(seed), **noise)
+    assert all(same_bits(a, b) for a, b in zip(got, ref, strict=True))
+    assert all(a.shape == (n, 4) for a in got)
+    fortran = np.asfortranarray(pos)  # any layout of the inputs
+    got = relative_measurements(fortran, vel[::1], target, target_vel, nxt, prv)
+    ref = plain_relative_measurements(pos, vel, target, target_vel, nxt, prv)
+    assert all(same_bits(a, b) for a, b in zip(got, ref, strict=True))
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_geometry_is_the_separate_functions(seed: int) -> None:
+    r = np.random.default_rng(seed)
+    n = int(r.integers(0, 60)) if seed < 15 else 2000
+    pos = r.normal(size=(n, 2)) * 50
+    if seed % 4 == 0:
+        pos = np.round(pos / 20)  # shared rays, robots on the target
+    target = np.zeros(2) if seed % 4 == 0 else r.normal(size=2)
+    for alive in (None, np.ones(n, dtype=bool), r.random(n) < 0.6, np.zeros(n, dtype=bool)):
+        g = geometry(pos, target, alive)
+        phi = angles_about(pos, target)
+        assert same_bits(g.phi, phi)
+        ref_ring = ccw_ring(pos, target, alive)
+        assert np.array_equal(g.ring, ref_ring)
+        nxt, prv = neighbours(pos, target, alive)
+        assert np.array_equal(g.next_idx, nxt) and np.array_equal(g.prev_idx, prv)
+        if n <= 60:
+            ref_n, ref_p = brute_force_neighbours(pos, target, np.ones(n, bool) if alive is None else alive)
+            assert g.next_idx.tolist() == ref_n and g.prev_idx.tolist() == ref_p
+        assert ring_is_ordered(g.ring) == ring_order_ok(pos, target, alive)
+        if alive is not None and alive.all() and n:
+            assert np.array_equal(ring_from_angles(phi, alive), np.argsort(phi, kind="stable"))
