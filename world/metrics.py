@@ -16,16 +16,26 @@ from .sensing import angles_about, ring_from_angles, ring_is_ordered
 TWO_PI = 2.0 * math.pi
 CONVERGED_RADIAL_REL = 1e-3  # radial error <= this × R_i
 CONVERGED_SPACING_RAD = 1e-3
-_PAIRWISE_MAX_N = 256  # above this, a grid search beats an N² distance matrix
 
 
-def _live(n: int, alive: np.ndarray | None) -> np.ndarray:
-    return np.ones(n, dtype=bool) if alive is None else np.asarray(alive, dtype=bool)
+def _mod_two_pi(x: np.ndarray) -> np.ndarray:
+    """np.mod(x, 2π), bit for bit, at a fraction of its cost for x in [-2π, 4π).
+
+    There np.mod's fmod is exact (x, x - 2π by Sterbenz's lemma) and the only rounding
+    left is its "+ 2π" for a negative x, which this repeats; "+ 0.0" turns -0.0 into
+    np.mod's +0.0. Anything else (out of range, NaN, a result that rounds to 2π) goes
+    through np.mod itself.
+    """
+    r = x - TWO_PI * (x >= TWO_PI)
+    r += TWO_PI * (x < 0.0)
+    if r.size and not (r.min() >= 0.0 and r.max() < TWO_PI):
+        return np.mod(x, TWO_PI)
+    return r
 
 
 def wrap_pi(x: np.ndarray) -> np.ndarray:
     """Angles wrapped into (-π, π]."""
-    return math.pi - np.mod(math.pi - x, TWO_PI)
+    return math.pi - _mod_two_pi(math.pi - x)
 
 
 def radial_errors(pos: np.ndarray, target_pos: np.ndarray, radii_m: np.ndarray,
@@ -37,13 +47,41 @@ def radial_errors(pos: np.ndarray, target_pos: np.ndarray, radii_m: np.ndarray,
     return err
 
 
-def _spacing_from_angles(phi: np.ndarray, gaps_rad: np.ndarray, live: np.ndarray) -> np.ndarray:
-    err = np.full(phi.shape[0], np.nan)
+def _desired_all(gaps_rad: np.ndarray) -> np.ndarray:
+    """The desired CCW angle from each slot to the next when every robot is live, as
+    `_spacing_from_angles` computes it (differences of the cumulative sum)."""
+    n = gaps_rad.shape[0]
+    cum = np.concatenate([[0.0], np.cumsum(gaps_rad)])
+    desired = np.empty(n)
+    np.subtract(cum[1:n], cum[:n - 1], out=desired[:n - 1])
+    if n:
+        desired[n - 1] = (cum[0] - cum[n - 1]) + cum[n]  # wraps past slot N-1
+    return desired
+
+
+def _spacing_from_angles(phi: np.ndarray, gaps_rad: np.ndarray, live: np.ndarray | None,
+                         desired_all: np.ndarray | None = None) -> np.ndarray:
+    """Spacing errors from the angles about the target; `live` None means every robot.
+
+    With every robot live, each one's next is the next id and the desired gaps are
+    fixed (`desired_all`, computed from the gaps when not given): same floats, without
+    the index arithmetic.
+    """
+    n = phi.shape[0]
+    if live is None or (n and live.all()):
+        if n == 0:
+            return np.empty(0)
+        alpha = np.empty(n)
+        np.subtract(phi[1:], phi[:-1], out=alpha[:-1])
+        alpha[-1] = phi[0] - phi[-1]
+        desired = _desired_all(gaps_rad) if desired_all is None else desired_all
+        return wrap_pi(_mod_two_pi(alpha) - desired)
+    err = np.full(n, np.nan)
     ids = np.flatnonzero(live)
     if ids.size == 0:
         return err
     nxt = np.roll(ids, -1)
-    alpha = np.mod(phi[nxt] - phi[ids], TWO_PI)
+    alpha = _mod_two_pi(phi[nxt] - phi[ids])
     cum = np.concatenate([[0.0], np.cumsum(gaps_rad)])
     desired = cum[nxt] - cum[ids]
     desired[nxt <= ids] += cum[-1]  # wraps past slot N-1 (or a lone robot: a full turn)
@@ -60,7 +98,11 @@ def spacing_errors(pos: np.ndarray, target_pos: np.ndarray, gaps_rad: np.ndarray
     their slots' a*, so a ring that merely lost members is not counted as wrong.
     """
     phi = angles_about(pos, np.asarray(target_pos, dtype=float))
-    return _spacing_from_angles(phi, gaps_rad, _live(pos.shape[0], alive))
+    return _spacing_from_angles(phi, np.asarray(gaps_rad, dtype=float),
+                                None if alive is None else np.asarray(alive, dtype=bool))
+
+
+_PAIRWISE_MAX_N = 256  # above this, a grid search beats an N² distance matrix
 
 
 def _grid_min_d2(pos: np.ndarray, bound_d2: float) -> float:
@@ -155,25 +197,32 @@ class Metrics:
         self.gaps_rad = np.asarray(gaps_rad, dtype=float)
         if self.radii_m.shape != self.gaps_rad.shape or self.radii_m.ndim != 1:
             raise ValueError("radii_m and gaps_rad must both be of shape (N,)")
+        self._desired_all = _desired_all(self.gaps_rad)
+        self._radial_tol = CONVERGED_RADIAL_REL * self.radii_m
 
     def record(self, t_s: float, pos: np.ndarray, target_pos: np.ndarray,
                alive: np.ndarray | None = None) -> bool:
         """Take one tick's truth into account; True when the ring order breaks at this tick."""
-        live = _live(pos.shape[0], alive)
+        live = None if alive is None else np.asarray(alive, dtype=bool)
+        everyone = live is None or bool(live.all())
         target_pos = np.asarray(target_pos, dtype=float)
-        phi = angles_about(pos, target_pos)  # shared by the spacing and the order checks
-        radial = np.abs(radial_errors(pos, target_pos, self.radii_m)[live])
-        spacing = np.abs(_spacing_from_angles(phi, self.gaps_rad, live)[live])
+        # The angles are shared by the spacing and the order checks.
+        phi = angles_about(pos, target_pos)
+        radial = np.abs(radial_errors(pos, target_pos, self.radii_m))
+        spacing = np.abs(_spacing_from_angles(phi, self.gaps_rad, None if everyone else live, self._desired_all))
+        tol = self._radial_tol
+        if not everyone:
+            radial, spacing, tol = radial[live], spacing[live], tol[live]
         self.radial_error_max_m = float(radial.max()) if radial.size else None
         self.spacing_error_max_rad = float(spacing.max()) if spacing.size else None
 
-        d_min = min_pair_distance(pos if alive is None else pos[live])
+        d_min = min_pair_distance(pos if everyone else pos[live])
         self.last_min_pair_distance_m = d_min
         if self.ticks == 0:
             self.initial_min_pair_distance_m = d_min
         self.min_pair_distance_m = min(self.min_pair_distance_m, d_min)
 
-        ok = ring_is_ordered(ring_from_angles(phi, None if alive is None else live))
+        ok = ring_is_ordered(ring_from_angles(phi, live))
         self.violation_started = self.order_ok and not ok
         if self.violation_started:
             self.order_violations += 1
@@ -181,8 +230,7 @@ class Metrics:
         self.order_violation_ticks += not ok
         self.order_ok = ok
 
-        converged = bool(np.all(radial <= CONVERGED_RADIAL_REL * self.radii_m[live])
-                         and np.all(spacing <= CONVERGED_SPACING_RAD))
+        converged = bool(np.all(radial <= tol) and np.all(spacing <= CONVERGED_SPACING_RAD))
         if not converged:
             self.converged_since_s = None
         elif self.converged_since_s is None:

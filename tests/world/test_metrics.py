@@ -7,8 +7,17 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from world.metrics import Metrics, min_pair_distance, radial_errors, spacing_errors, wrap_pi
+from world.metrics import (
+    Metrics,
+    _mod_two_pi,
+    min_pair_distance,
+    radial_errors,
+    spacing_errors,
+    wrap_pi,
+)
 from world.scenario import SpiralFormation
 
 TWO_PI = 2.0 * math.pi
@@ -161,3 +170,67 @@ def test_min_pair_distance_grid_matches_brute_force(seed: int) -> None:
 def test_summary_before_any_tick() -> None:
     s = Metrics(*uniform(3)).summary()
     assert set(s) == SUMMARY_KEYS and s["radial_error_max_m"] is None and s["order_violations"] == 0
+
+
+# --- the fast paths give the same floats as the plain formulas ----------------------------------
+
+def plain_spacing(phi: np.ndarray, gaps: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """The spacing errors as first written: np.mod, index arithmetic for every robot."""
+    err = np.full(phi.shape[0], np.nan)
+    ids = np.flatnonzero(live)
+    if ids.size == 0:
+        return err
+    nxt = np.roll(ids, -1)
+    alpha = np.mod(phi[nxt] - phi[ids], TWO_PI)
+    cum = np.concatenate([[0.0], np.cumsum(gaps)])
+    desired = cum[nxt] - cum[ids]
+    desired[nxt <= ids] += cum[-1]
+    err[ids] = math.pi - np.mod(math.pi - (alpha - desired), TWO_PI)
+    return err
+
+
+def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.shape == b.shape and np.array_equal(np.asarray(a, float).view(np.int64), np.asarray(b, float).view(np.int64))
+
+
+EDGES = [0.0, -0.0, TWO_PI, -TWO_PI, 2 * TWO_PI, -2 * TWO_PI, math.pi, -math.pi, 3 * math.pi, 1e-300, -1e-300,
+         5e-324, -5e-324, np.nextafter(TWO_PI, 0), np.nextafter(TWO_PI, 9), np.nextafter(-TWO_PI, 0),
+         np.nextafter(-TWO_PI, -9), np.nextafter(2 * TWO_PI, 0), -1e-17, 1e300, -1e300, np.inf, -np.inf, np.nan]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.one_of(st.floats(-3 * TWO_PI, 3 * TWO_PI), st.floats(allow_nan=True, allow_infinity=True),
+                          st.sampled_from(EDGES)), min_size=1, max_size=50))
+def test_fast_mod_is_np_mod_bit_for_bit(values: list[float]) -> None:
+    x = np.array(values, dtype=float)
+    with np.errstate(invalid="ignore"):  # np.mod(inf) is NaN, and says so
+        assert same_bits(_mod_two_pi(x), np.mod(x, TWO_PI))
+        for v in x:  # alone, each value takes whichever path it takes
+            assert same_bits(_mod_two_pi(np.array([v])), np.mod(np.array([v]), TWO_PI))
+        assert same_bits(wrap_pi(x), math.pi - np.mod(math.pi - x, TWO_PI))
+
+
+def test_fast_mod_on_many_angles() -> None:
+    r = np.random.default_rng(0)
+    x = np.concatenate([r.uniform(-TWO_PI, 2 * TWO_PI, 100_000), r.uniform(-1e-12, 1e-12, 1000),
+                        TWO_PI + r.uniform(-1e-12, 1e-12, 1000), -TWO_PI + r.uniform(-1e-12, 1e-12, 1000)])
+    assert same_bits(_mod_two_pi(x), np.mod(x, TWO_PI))
+    assert _mod_two_pi(np.empty(0)).shape == (0,)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_spacing_fast_path_is_the_plain_formula(seed: int) -> None:
+    r = np.random.default_rng(seed)
+    n = int(r.choice([1, 2, 3, 9, 100, 1000]))
+    radii, gaps = SpiralFormation(50.0, 10.0).slots(n) if seed % 2 else uniform(n)
+    pos = place(radii, gaps, offset_rad=float(r.uniform(-4, 4))) + r.normal(size=(n, 2)) * float(r.choice([0, 1e-3, 30]))
+    if seed % 3 == 0:
+        pos[r.integers(0, n, max(1, n // 10))] = [0.0, 0.0]  # on the target: atan2(±0, ±0)
+    target = np.zeros(2)
+    phi = np.arctan2(pos[:, 1], pos[:, 0])
+    everyone = np.ones(n, dtype=bool)
+    expected = plain_spacing(phi, gaps, everyone)
+    assert same_bits(spacing_errors(pos, target, gaps), expected)
+    assert same_bits(spacing_errors(pos, target, gaps, everyone), expected)
+    some = r.random(n) < 0.7
+    assert same_bits(spacing_errors(pos, target, gaps, some), plain_spacing(phi, gaps, some))
