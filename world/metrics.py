@@ -7,6 +7,7 @@ plots recompute exactly the same numbers from a log.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -102,74 +103,205 @@ def spacing_errors(pos: np.ndarray, target_pos: np.ndarray, gaps_rad: np.ndarray
                                 None if alive is None else np.asarray(alive, dtype=bool))
 
 
-_PAIRWISE_MAX_N = 256  # above this, a grid search beats an N² distance matrix
+# --- the closest pair -----------------------------------------------------------------------------
+#
+# Exact means: the smallest of fl(sqrt(dx*dx + dy*dy)) over all pairs, dx and dy the rounded
+# coordinate differences -- the number an N² matrix of those gives, bit for bit.
+
+_PAIRWISE_MAX_N = 256  # up to this, an N² matrix beats any search
+_CELLS_MAX = 1 << 20  # cells per axis at most: cell indices stay small and exact
+_INFLATE = 1.0 + 2.0**-20  # cells a hair wider than asked: rounding never splits a closer pair
+_TRIAL = 0.25  # a trial cell, in typical spacings, when no pair at hand bounds the minimum well
+_INT64_MAX = np.iinfo(np.int64).max
 
 
-def _grid_min_d2(pos: np.ndarray, bound_d2: float) -> float:
-    """Smallest squared pair distance, given an upper bound on it (> 0).
+def _consecutive_d2(x: np.ndarray, y: np.ndarray) -> float:
+    dx, dy = x[1:] - x[:-1], y[1:] - y[:-1]
+    return float((dx * dx + dy * dy).min())
 
-    Any closer pair lies in the same or in adjacent cells of a grid of side
-    sqrt(bound), so each point is compared only with the points of its own cell and of
-    four "forward" cells; with a tight bound a cell holds a handful of points.
+
+def _pairwise_min_d2(x: np.ndarray, y: np.ndarray) -> float:
+    dx = x[:, None] - x[None, :]
+    dy = y[:, None] - y[None, :]
+    d2 = dx * dx + dy * dy
+    d2[np.diag_indices(x.shape[0])] = np.inf
+    return float(d2.min())
+
+
+@dataclass
+class _Box:
+    """The points' bounding box, and their typical spacing (the side of a cell holding one
+    point on average)."""
+
+    x0: float
+    y0: float
+    w: float
+    h: float
+    typical: float
+
+    @classmethod
+    def of(cls, x: np.ndarray, y: np.ndarray) -> _Box | None:
+        """None when a coordinate is not finite."""
+        x0, x1, y0, y1 = float(x.min()), float(x.max()), float(y.min()), float(y.max())
+        w, h = x1 - x0, y1 - y0
+        if not (math.isfinite(w) and math.isfinite(h)):
+            return None
+        area = w * h
+        typical = math.sqrt(area / x.shape[0]) if area > 0.0 else max(w, h) / x.shape[0]
+        return cls(x0, y0, w, h, typical)
+
+
+class _Scan:
+    """What a grid scan found: the smallest d2 among its candidates and that pair, and the
+    candidate pairs (i, j) it was asked to keep."""
+
+    def __init__(self) -> None:
+        self.d2 = math.inf
+        self.best = (0, 1)
+        self.i: list[np.ndarray] = []
+        self.j: list[np.ndarray] = []
+
+    def consider(self, d2: np.ndarray, order: np.ndarray, a: np.ndarray | int, k: int) -> None:
+        """d2 of the pairs (order[a], order[a + k]); a an array, or 0 for all successive pairs."""
+        m = int(d2.argmin())
+        if d2[m] < self.d2:
+            self.d2 = float(d2[m])
+            first = m if isinstance(a, int) else int(a[m])
+            self.best = (int(order[first]), int(order[first + k]))
+
+    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The kept pairs, (i, j) arrays."""
+        return np.concatenate(self.i), np.concatenate(self.j)
+
+
+def _grid_scan(x: np.ndarray, y: np.ndarray, box: _Box, side: float, keep_d2: float | None = None) -> _Scan:
+    """A scan whose smallest d2 is over candidate pairs that include every pair with
+    d2 <= side²; with `keep_d2`, it keeps candidates (i, j) that include every pair with
+    d2 <= min(keep_d2, side²) (and only pairs with d2 <= keep_d2).
+
+    The plane is cut into vertical strips two cells wide (cell side >= `side`), twice:
+    the second cut shifted by one cell. Two points closer than a cell side share a strip
+    in one of the cuts and lie at most one cell row apart in it, so once each cut is
+    sorted by (strip, row), such a pair is within a run of successive points that stay
+    within the first point's row and the next: for each point, compare it with its
+    successors while they do. Pass k compares every point still in a run with its k-th
+    successor, all at once. Pass 1 takes every successive pair, in a run or not: any
+    pair's distance is a fair candidate for the minimum.
     """
-    n = pos.shape[0]
-    h = math.sqrt(bound_d2)
-    x, y = pos[:, 0], pos[:, 1]  # 1-D columns: fancy indexing them is much cheaper than rows
-    cx = np.floor((x - x.min()) / h).astype(np.int64)
-    cy = np.floor((y - y.min()) / h).astype(np.int64)
-    rows = int(cy.max()) + 3  # a margin so that cy ± 1 never aliases another column
-    key = cx * rows + cy
-    order = np.argsort(key)
-    key, x, y = key[order], x[order], y[order]
-    new_cell = np.concatenate([[True], key[1:] != key[:-1]])
-    first = np.flatnonzero(new_cell)  # each occupied cell's first point
-    cells, ends = key[first], np.append(first[1:], n)
-    cell_of = np.cumsum(new_cell) - 1
-    me = np.arange(n)
-    best2 = bound_d2
-    for offset in (0, 1, rows - 1, rows, rows + 1):  # same cell, then (0,1), (1,-1), (1,0), (1,1)
-        if offset == 0:
-            lo, hi = me + 1, ends[cell_of]
+    n = x.shape[0]
+    cell = max(side * _INFLATE, max(box.w, box.h) / _CELLS_MAX)
+    inv = 1.0 / cell
+    cx = ((x - box.x0) * inv).astype(np.int64)  # >= 0: truncation is floor
+    cy = ((y - box.y0) * inv).astype(np.int64)
+    rows = int(cy.max()) + 2  # a row above the top one, so that row + 1 never reaches the next strip
+    bits = n.bit_length()
+    packable = ((int(cx.max()) // 2 + 2) * rows) << bits < _INT64_MAX
+    if packable:  # (strip, row, index) in one int64: a plain sort, much cheaper than an argsort
+        low = (cy << bits) | np.arange(n, dtype=np.int64)
+        mask, stride = (1 << bits) - 1, rows << bits
+    scan = _Scan()
+    buf = np.empty(n + 1, dtype=np.int64)
+    keys = buf[:n]
+    for cut in (0, 1):
+        strip = (cx + 1) >> 1 if cut else cx >> 1
+        if packable:
+            np.multiply(strip, stride, out=keys)
+            keys += low
+            keys.sort()
+            order = keys & mask
+            keys >>= bits
         else:
-            j = np.minimum(np.searchsorted(cells, cells + offset), cells.size - 1)
-            found = cells[j] == cells + offset
-            lo = np.where(found, first[j], 0)[cell_of]
-            hi = np.where(found, ends[j], 0)[cell_of]
-        a = me[hi > lo]
-        b, end = lo[a], hi[a]
-        while a.size:  # the k-th point of the other cell, for every point at once
-            dx, dy = x[b] - x[a], y[b] - y[a]
-            best2 = min(best2, float((dx * dx + dy * dy).min()))
-            b = b + 1
-            keep = b < end
-            a, b, end = a[keep], b[keep], end[keep]
-    return best2
+            key = strip * rows + cy
+            order = np.argsort(key, kind="stable")
+            np.take(key, order, out=keys)
+        buf[n] = _INT64_MAX  # a sentinel: the run of the last point ends there
+        xs, ys = x[order], y[order]
+        # Only for the kept pairs: a pair within one column is in a run of the first cut too.
+        col = cx[order] if cut and keep_d2 is not None else None
+        dx, dy = xs[1:] - xs[:-1], ys[1:] - ys[:-1]
+        d2 = dx * dx + dy * dy
+        scan.consider(d2, order, 0, 1)
+        if keep_d2 is not None:
+            sel = d2 <= keep_d2
+            if col is not None:
+                sel &= col[1:] != col[:-1]
+            a = np.flatnonzero(sel)
+            scan.i.append(order[a])
+            scan.j.append(order[a + 1])
+        a = np.flatnonzero(buf[2:n] <= keys[:n - 2] + 1)  # still in its run at pass 2
+        lim = keys[a] + 1
+        k = 2
+        while a.size:
+            b = a + k
+            dx, dy = xs[b] - xs[a], ys[b] - ys[a]
+            d2 = dx * dx + dy * dy
+            scan.consider(d2, order, a, k)
+            if keep_d2 is not None:
+                sel = d2 <= keep_d2
+                if col is not None:
+                    sel &= col[b] != col[a]
+                scan.i.append(order[a[sel]])
+                scan.j.append(order[b[sel]])
+            k += 1
+            more = buf[a + k] <= lim
+            a, lim = a[more], lim[more]
+    return scan
 
 
-def min_pair_distance(pos: np.ndarray) -> float:
-    """The smallest distance between any two of the given points (inf for fewer than two).
+def _search_d2(x: np.ndarray, y: np.ndarray, box: _Box, bound_d2: float,
+               keep_ratio: float | None = None) -> tuple[_Scan, float]:
+    """(scan, keep_d2): a scan whose d2 is the exact smallest squared pair distance, given
+    an upper bound on it (> 0); with `keep_ratio` (>= 1), that kept every pair with
+    d2 <= keep_d2, where keep_d2 >= the minimum is about keep_ratio² × the bound.
 
-    Exact at any N. Up to a few hundred points, an N² matrix. Beyond, a grid search
-    (O(N log N) for spread-out points) bounded by the closest pair among consecutive
-    rows (ring neighbours, in a formation labelled CCW) and among x-sorted neighbours.
+    A bound above a fraction of the typical spacing would make the cells crowded: then
+    first try cells of that fraction, which is enough whenever they catch a pair closer
+    than their side (random layouts always have some); if not, the closest pair they
+    met is the bound of a second scan.
+    """
+    typ = box.typical
+    if 0.0 < typ and (_TRIAL * typ) ** 2 < bound_d2:
+        side = _TRIAL * typ
+        scan = _grid_scan(x, y, box, side, None if keep_ratio is None else side * side)
+        if scan.d2 <= side * side:
+            return scan, side * side
+        bound_d2 = min(bound_d2, scan.d2)
+    side = math.sqrt(bound_d2)
+    if keep_ratio is not None:
+        side *= keep_ratio
+    return _grid_scan(x, y, box, side, None if keep_ratio is None else side * side), side * side
+
+
+def _columns(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.ascontiguousarray(pos[:, 0], dtype=float), np.ascontiguousarray(pos[:, 1], dtype=float)
+
+
+def min_pair_distance(pos: np.ndarray, order: np.ndarray | None = None) -> float:
+    """The smallest distance between any two of the given points (inf for fewer than two,
+    NaN when a coordinate is not finite).
+
+    Exact at any N: the minimum an N² matrix of the distances would give, bit for bit.
+    Up to a few hundred points, that matrix. Beyond, a grid search whose cells come from
+    a bound on the minimum: the closest pair among consecutive rows, or among
+    consecutive entries of `order` (pass the CCW ring of a formation: its neighbours are
+    the close pairs), or else a fraction of the typical spacing. O(N log N) (two sorts)
+    on spread-out points.
     """
     n = pos.shape[0]
     if n < 2:
         return math.inf
+    x, y = _columns(pos)
+    box = _Box.of(x, y)
+    if box is None:
+        return math.nan
     if n <= _PAIRWISE_MAX_N:
-        diff = pos[:, None, :] - pos[None, :, :]
-        d2 = np.einsum("ijk,ijk->ij", diff, diff)
-        d2[np.diag_indices(n)] = np.inf
-        return float(math.sqrt(d2.min()))
-    x, y = pos[:, 0], pos[:, 1]
-    by_x = np.argsort(x)
-    bound = math.inf
-    for xs, ys in ((x, y), (x[by_x], y[by_x])):
-        dx, dy = xs[1:] - xs[:-1], ys[1:] - ys[:-1]
-        bound = min(bound, float((dx * dx + dy * dy).min()))
+        return math.sqrt(_pairwise_min_d2(x, y))
+    bound = _consecutive_d2(x, y)
+    if order is not None and order.size >= 2:
+        bound = min(bound, _consecutive_d2(x[order], y[order]))
     if bound == 0.0:
         return 0.0
-    return math.sqrt(_grid_min_d2(pos, bound))
+    return math.sqrt(_search_d2(x, y, box, bound)[0].d2)
 
 
 class Metrics:
