@@ -12,11 +12,12 @@ from typing import Any
 
 import numpy as np
 
-from .sensing import angles_about, ring_from_angles, ring_is_ordered
+from .sensing import Geometry, angles_about, ring_from_angles, ring_is_ordered
 
 TWO_PI = 2.0 * math.pi
 CONVERGED_RADIAL_REL = 1e-3  # radial error <= this × R_i
 CONVERGED_SPACING_RAD = 1e-3
+_PAIRWISE_MAX_N = 256  # above this, a grid search beats an N² distance matrix
 
 
 def _mod_two_pi(x: np.ndarray) -> np.ndarray:
@@ -285,7 +286,7 @@ def min_pair_distance(pos: np.ndarray, order: np.ndarray | None = None) -> float
     a bound on the minimum: the closest pair among consecutive rows, or among
     consecutive entries of `order` (pass the CCW ring of a formation: its neighbours are
     the close pairs), or else a fraction of the typical spacing. O(N log N) (two sorts)
-    on spread-out points.
+    on spread-out points; see `PairDistanceTracker` for a run's tick after tick.
     """
     n = pos.shape[0]
     if n < 2:
@@ -302,6 +303,138 @@ def min_pair_distance(pos: np.ndarray, order: np.ndarray | None = None) -> float
     if bound == 0.0:
         return 0.0
     return math.sqrt(_search_d2(x, y, box, bound)[0].d2)
+
+
+class PairDistanceTracker:
+    """`min_pair_distance` of a point set called again and again as its points move a little
+    (a run, tick after tick): the same exact value, most calls at a fraction of the cost.
+
+    A rebuild runs the grid search and lists every pair closer than R = (1 + skin) × the
+    minimum, keeping the positions as a reference. Later calls certify instead of
+    searching: moving every point by at most δ from its place in a rigid motion of the
+    reference (a common translation, or a translation and a rotation: neither changes a
+    distance) brings an unlisted pair no closer than R - 2δ, so when the closest listed
+    pair is closer than that (with a margin for rounding), it is the closest pair. If
+    not, rebuild. The points must stay the same points in the same rows between calls;
+    call `reset()` when the set changes (a robot leaves or returns).
+    """
+
+    def __init__(self, skin: float = 0.5) -> None:
+        if not skin > 0.0:
+            raise ValueError("skin must be > 0")
+        self.skin = skin
+        self.rebuilds = 0  # how many calls had to search (for tests and benchmarks)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the reference: the next call searches from scratch."""
+        self._n = -1
+        self._rx = self._ry = np.empty(0)
+        self._i = self._j = np.empty(0, dtype=np.int64)
+        self._radius = 0.0  # every pair closer than this at the reference is listed
+        self._scale = 0.0  # the reference's largest |coordinate|
+        self._best = (0, 1)  # the closest pair of the last call
+        self._u: tuple[np.ndarray, np.ndarray] | None = None  # the reference about its centroid
+        self._rigid_misses = 0  # calls in a row where the rotation did not save a rebuild
+        self._calls = 0
+
+    def min_distance(self, pos: np.ndarray) -> float:
+        """`min_pair_distance(pos)`, exactly."""
+        n = pos.shape[0]
+        if n <= _PAIRWISE_MAX_N:
+            self._n = -1
+            return min_pair_distance(pos)
+        pos = np.ascontiguousarray(pos, dtype=float)
+        if n == self._n:
+            d = self._certified(pos)
+            if d is not None:
+                return d
+        return self._rebuild(*_columns(pos))
+
+    def _certified(self, pos: np.ndarray) -> float | None:
+        x, y = pos[:, 0], pos[:, 1]
+        dx, dy = x - self._rx, y - self._ry
+        hi_x, lo_x, hi_y, lo_y = float(dx.max()), float(dx.min()), float(dy.max()), float(dy.min())
+        if not math.isfinite((hi_x - lo_x) + (hi_y - lo_y)):  # a NaN or infinite coordinate
+            return None
+        scale = self._scale + max(abs(hi_x), abs(lo_x), abs(hi_y), abs(lo_y))
+        # The translation to the middle of the displacements' range leaves each point within
+        # half the range, per axis, of where it would be.
+        margin = self._margin(math.hypot(0.5 * (hi_x - lo_x), 0.5 * (hi_y - lo_y)), scale)
+        d = None
+        if margin > 0.0:
+            d = self._listed(pos)
+            if d < margin:
+                return d
+        self._calls += 1
+        if self._rigid_misses >= 2 and self._calls % 16:
+            return None  # a rotation that did not help twice running is tried again every 16th call
+        margin = self._margin(self._rotated_delta(x, y), scale)
+        if margin > 0.0:
+            if d is None:
+                d = self._listed(pos)
+            if d < margin:
+                self._rigid_misses = 0
+                return d
+        self._rigid_misses += 1
+        return None
+
+    def _margin(self, delta: float, scale: float) -> float:
+        """How close the closest listed pair must be to be the closest pair, δ the largest
+        displacement from a rigid motion of the reference. Rounding (of coordinates,
+        differences and δ) is far below 2^-44 of the lengths involved."""
+        return self._radius - 2.0 * delta - 2.0**-44 * (self._radius + scale + delta)
+
+    def _rotated_delta(self, x: np.ndarray, y: np.ndarray) -> float:
+        """δ for the rotation that best maps the reference onto the points (any rotation
+        would be sound: δ is measured for the one used, the translation is the midrange)."""
+        if self._u is None:
+            self._u = (self._rx - self._rx.mean(), self._ry - self._ry.mean())
+        ux, uy = self._u
+        theta = math.atan2(float(ux @ y - uy @ x), float(ux @ x + uy @ y))  # Σu = 0: no need to centre x, y
+        c, s = math.cos(theta), math.sin(theta)
+        ex = x - c * ux
+        ex += s * uy
+        ey = y - s * ux
+        ey -= c * uy
+        delta = math.hypot(0.5 * (float(ex.max()) - float(ex.min())), 0.5 * (float(ey.max()) - float(ey.min())))
+        return delta if math.isfinite(delta) else math.inf
+
+    def _listed(self, pos: np.ndarray) -> float:
+        """The closest listed pair's distance now (and it becomes `_best`)."""
+        z = pos.view(np.complex128).ravel()  # a row as one item: one gather per end of a pair
+        dz = np.take(z, self._j)
+        dz -= np.take(z, self._i)  # dx, dy: the real and imaginary parts, rounded as floats would be
+        f = dz.view(np.float64)
+        f *= f
+        d2 = f[0::2] + f[1::2]
+        k = int(d2.argmin())
+        self._best = (int(self._i[k]), int(self._j[k]))
+        return math.sqrt(float(d2[k]))
+
+    def _rebuild(self, x: np.ndarray, y: np.ndarray) -> float:
+        self.rebuilds += 1
+        self._n = -1
+        n = x.shape[0]
+        box = _Box.of(x, y)
+        if box is None:
+            return math.nan
+        bound = _consecutive_d2(x, y)
+        i, j = self._best
+        if i < n and j < n:  # the last closest pair, usually still about as close
+            dx, dy = x[j] - x[i], y[j] - y[i]
+            bound = min(bound, float(dx * dx + dy * dy))
+        if bound == 0.0:
+            return 0.0
+        scan, keep_d2 = _search_d2(x, y, box, bound, 1.0 + self.skin)
+        self._i, self._j = scan.pairs()
+        self._best = scan.best
+        self._rx, self._ry = x.copy(), y.copy()
+        self._u = None
+        self._radius = math.sqrt(keep_d2)
+        self._scale = max(abs(box.x0), abs(box.x0 + box.w), abs(box.y0), abs(box.y0 + box.h))
+        self._n = n
+        return math.sqrt(scan.d2)
 
 
 class Metrics:
@@ -322,6 +455,8 @@ class Metrics:
         self.order_ok = True
         self.violation_started = False  # set by the last `record`
         self.converged_since_s: float | None = None
+        self._pairs = PairDistanceTracker()
+        self._pairs_live: np.ndarray | None = None  # the live mask the tracker's rows come from; None: all
 
     def set_goals(self, radii_m: np.ndarray, gaps_rad: np.ndarray) -> None:
         """Change the goals being measured against (a re-formed swarm)."""
@@ -333,13 +468,18 @@ class Metrics:
         self._radial_tol = CONVERGED_RADIAL_REL * self.radii_m
 
     def record(self, t_s: float, pos: np.ndarray, target_pos: np.ndarray,
-               alive: np.ndarray | None = None) -> bool:
-        """Take one tick's truth into account; True when the ring order breaks at this tick."""
+               alive: np.ndarray | None = None, geometry: Geometry | None = None) -> bool:
+        """Take one tick's truth into account; True when the ring order breaks at this tick.
+
+        `geometry`, when given, must be `sensing.geometry(pos, target_pos, alive)` of this
+        very tick (the sensing shares it): its angles and ring are used instead of being
+        computed again. Either way the numbers are the same.
+        """
         live = None if alive is None else np.asarray(alive, dtype=bool)
         everyone = live is None or bool(live.all())
         target_pos = np.asarray(target_pos, dtype=float)
         # The angles are shared by the spacing and the order checks.
-        phi = angles_about(pos, target_pos)
+        phi = angles_about(pos, target_pos) if geometry is None else geometry.phi
         radial = np.abs(radial_errors(pos, target_pos, self.radii_m))
         spacing = np.abs(_spacing_from_angles(phi, self.gaps_rad, None if everyone else live, self._desired_all))
         tol = self._radial_tol
@@ -348,13 +488,13 @@ class Metrics:
         self.radial_error_max_m = float(radial.max()) if radial.size else None
         self.spacing_error_max_rad = float(spacing.max()) if spacing.size else None
 
-        d_min = min_pair_distance(pos if everyone else pos[live])
+        d_min = self._min_pair_distance(pos, live, everyone)
         self.last_min_pair_distance_m = d_min
         if self.ticks == 0:
             self.initial_min_pair_distance_m = d_min
         self.min_pair_distance_m = min(self.min_pair_distance_m, d_min)
 
-        ok = ring_is_ordered(ring_from_angles(phi, live))
+        ok = ring_is_ordered(ring_from_angles(phi, live) if geometry is None else geometry.ring)
         self.violation_started = self.order_ok and not ok
         if self.violation_started:
             self.order_violations += 1
@@ -371,6 +511,19 @@ class Metrics:
         self.ticks += 1
         self.last_t_s = float(t_s)
         return self.violation_started
+
+    def _min_pair_distance(self, pos: np.ndarray, live: np.ndarray | None, everyone: bool) -> float:
+        """`min_pair_distance` of the live robots, through the tracker (rows: the live ones)."""
+        if everyone:
+            if self._pairs_live is not None:
+                self._pairs.reset()
+                self._pairs_live = None
+            return self._pairs.min_distance(pos)
+        assert live is not None
+        if self._pairs_live is None or not np.array_equal(self._pairs_live, live):
+            self._pairs.reset()
+            self._pairs_live = live.copy()
+        return self._pairs.min_distance(pos[live])
 
     def summary(self) -> dict[str, Any]:
         """The metric fields of the run summary (system.md), JSON-ready: None where undefined."""

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from world import sensing
 from world.metrics import (
     Metrics,
     _mod_two_pi,
@@ -234,3 +235,35 @@ def test_spacing_fast_path_is_the_plain_formula(seed: int) -> None:
     assert same_bits(spacing_errors(pos, target, gaps, everyone), expected)
     some = r.random(n) < 0.7
     assert same_bits(spacing_errors(pos, target, gaps, some), plain_spacing(phi, gaps, some))
+
+
+def record_all(m: Metrics) -> tuple:
+    return (m.radial_error_max_m, m.spacing_error_max_rad, m.last_min_pair_distance_m, m.min_pair_distance_m,
+            m.initial_min_pair_distance_m, m.order_ok, m.order_violations, m.order_violation_ticks,
+            tuple(m.order_violation_onsets_s), m.converged_since_s, m.violation_started)
+
+
+@pytest.mark.parametrize("n", [9, 400])
+def test_record_with_a_shared_geometry_is_record(n: int) -> None:
+    r = np.random.default_rng(n)
+    radii, gaps = uniform(n)
+    perfect = place(radii, gaps)
+    plain, shared, masked = Metrics(radii, gaps), Metrics(radii, gaps), Metrics(radii, gaps)
+    alive = np.ones(n, dtype=bool)
+    for k in range(60):
+        pos = perfect * (1 + 0.05 * math.exp(-k / 10)) + r.normal(size=(n, 2)) * (0.5 if k < 30 else 1e-4)
+        if k == 20:
+            pos[[1, 2]] = pos[[2, 1]]  # an order violation
+        if k == 40:
+            alive[[3, n - 1]] = False  # robots leave ...
+        if k == 50:
+            alive[3] = True  # ... and one comes back
+        target = np.array([0.01 * k, 0.0])
+        live = None if alive.all() else alive.copy()
+        plain.record(0.1 * k, pos, target, live)
+        shared.record(0.1 * k, pos, target, live, geometry=sensing.geometry(pos, target, live))
+        masked.record(0.1 * k, pos, target, alive.copy())  # an all-True mask is the same as None
+        assert record_all(plain) == record_all(shared) == record_all(masked)
+        rows = pos if live is None else pos[live]
+        assert plain.last_min_pair_distance_m == min_pair_distance(rows)
+    assert plain.order_violations >= 1

@@ -1,4 +1,4 @@
-"""The closest pair, exactly: the grid search against an N² reference."""
+"""The closest pair, exactly: the grid search and the tracker against an N² reference."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import world.metrics as metrics
-from world.metrics import min_pair_distance
+from world.metrics import PairDistanceTracker, min_pair_distance
 from world.scenario import SpiralFormation
 
 TWO_PI = 2.0 * math.pi
@@ -87,6 +87,9 @@ def test_grid_search_is_exact_on_small_integer_layouts(points: list[tuple[int, i
         mp.setattr(metrics, "_PAIRWISE_MAX_N", 1)
         assert min_pair_distance(pos) == brute_force(pos)
         assert min_pair_distance(pos, np.arange(len(pos))[::-1].copy()) == brute_force(pos)
+        tracker = PairDistanceTracker()
+        for shift in (0.0, 0.5 * scale, 1e-3 * scale):
+            assert tracker.min_distance(pos + shift) == brute_force(pos + shift)
 
 
 @pytest.mark.parametrize("kind", LAYOUTS)
@@ -114,3 +117,89 @@ def test_the_ring_order_is_only_a_hint() -> None:
     expected = brute_force(pos)
     for order in (np.arange(2000), r.permutation(2000), np.array([5, 9])):
         assert min_pair_distance(pos, order) == expected
+
+
+def moves(kind: str, pos: np.ndarray, rng: np.random.Generator, ticks: int) -> list[np.ndarray]:
+    """A sequence of layouts, as a run would produce them tick after tick."""
+    out, p = [], pos.copy()
+    c, s = math.cos(0.01), math.sin(0.01)
+    for _ in range(ticks):
+        if kind == "translate":
+            p = p + np.array([0.37, -0.21])
+        elif kind == "rotate":  # a rotating formation: every point moves, no distance changes
+            p = p @ np.array([[c, s], [-s, c]]) + np.array([0.05, 0.02])
+        elif kind == "jitter":
+            p = p + rng.normal(size=p.shape) * 1e-3
+        elif kind == "drift":  # each point its own slow way
+            p = p + 1e-2 * rng.normal(size=(1, 2)) + 1e-3 * np.column_stack([np.cos(np.arange(len(p))),
+                                                                            np.sin(np.arange(len(p)))])
+        elif kind == "jumps":  # a transient: large moves, the list useless
+            p = p + rng.normal(size=p.shape) * 5.0
+        elif kind == "collide":  # two points converge onto each other, then coincide
+            p = p.copy()
+            p[7] += 0.5 * (p[11] - p[7])
+        out.append(p)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["static", "translate", "rotate", "jitter", "drift", "jumps", "collide"])
+@pytest.mark.parametrize("shape", ["circle", "circle_jitter", "random", "spiral", "lattice"])
+def test_tracker_equals_the_search_call_after_call(kind: str, shape: str) -> None:
+    r = np.random.default_rng(11)
+    start = layout(shape, 700, r)
+    seq = [start] + moves(kind, start, r, 20)
+    tracker = PairDistanceTracker()
+    for p in seq:
+        assert tracker.min_distance(p) == brute_force(p)
+    if kind in ("static", "translate", "rotate"):  # rigid motions never need a second search
+        assert tracker.rebuilds == 1
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(LAYOUTS), st.integers(300, 1000), st.integers(0, 2**32 - 1),
+       st.lists(st.sampled_from(["translate", "rotate", "jitter", "drift", "jumps", "collide", "static"]),
+                min_size=1, max_size=6))
+def test_tracker_under_mixed_motions(kind: str, n: int, seed: int, phases: list[str]) -> None:
+    r = np.random.default_rng(seed)
+    p = layout(kind, n, r)
+    tracker = PairDistanceTracker(skin=float(r.choice([0.1, 0.5, 2.0])))
+    assert tracker.min_distance(p) == brute_force(p)
+    for phase in phases:
+        for q in moves(phase, p, r, 3):
+            assert tracker.min_distance(q) == brute_force(q)
+        p = q
+
+
+def test_tracker_when_the_point_set_changes() -> None:
+    r = np.random.default_rng(5)
+    pos = layout("random", 1000, r)
+    tracker = PairDistanceTracker()
+    assert tracker.min_distance(pos) == brute_force(pos)
+    assert tracker.min_distance(pos[:600]) == brute_force(pos[:600])  # fewer rows: a new search
+    assert tracker.min_distance(pos[:100]) == brute_force(pos[:100])  # the N² path
+    assert tracker.min_distance(pos[:1]) == math.inf
+    assert tracker.min_distance(pos) == brute_force(pos)
+    other = pos[::-1].copy()  # as many rows, other points: only reset() says so
+    tracker.reset()
+    assert tracker.min_distance(other) == brute_force(other)
+    broken = other.copy()
+    broken[500] = [np.nan, 1.0]
+    assert math.isnan(tracker.min_distance(broken))  # as min_pair_distance says
+    assert tracker.min_distance(other) == brute_force(other)
+    twins = other.copy()
+    twins[10] = twins[20]
+    assert tracker.min_distance(twins) == 0.0 and tracker.min_distance(twins) == 0.0
+    assert tracker.min_distance(other) == brute_force(other)
+    with pytest.raises(ValueError):
+        PairDistanceTracker(skin=0.0)
+
+
+def test_tracker_does_not_keep_a_view_of_the_caller_s_array() -> None:
+    pos = layout("circle", 1000, np.random.default_rng(1))
+    tracker = PairDistanceTracker()
+    tracker.min_distance(pos)
+    before = brute_force(pos)
+    pos[3] = pos[4] + 1e-6  # written in place after the call
+    assert tracker.min_distance(pos) == brute_force(pos) < before
+    fortran = np.asfortranarray(layout("random", 1000, np.random.default_rng(2)))
+    assert tracker.min_distance(fortran) == brute_force(fortran)
