@@ -114,6 +114,7 @@ _CELLS_MAX = 1 << 20  # cells per axis at most: cell indices stay small and exac
 _INFLATE = 1.0 + 2.0**-20  # cells a hair wider than asked: rounding never splits a closer pair
 _TRIAL = 0.25  # a trial cell, in typical spacings, when no pair at hand bounds the minimum well
 _INT64_MAX = np.iinfo(np.int64).max
+_PACK_LIMIT = 1 << 62  # (strip, row, index) packed in one int64 below this, else an argsort
 
 
 def _consecutive_d2(x: np.ndarray, y: np.ndarray) -> float:
@@ -196,7 +197,7 @@ def _grid_scan(x: np.ndarray, y: np.ndarray, box: _Box, side: float, keep_d2: fl
     cy = ((y - box.y0) * inv).astype(np.int64)
     rows = int(cy.max()) + 2  # a row above the top one, so that row + 1 never reaches the next strip
     bits = n.bit_length()
-    packable = ((int(cx.max()) // 2 + 2) * rows) << bits < _INT64_MAX
+    packable = ((int(cx.max()) // 2 + 2) * rows) << bits < _PACK_LIMIT
     if packable:  # (strip, row, index) in one int64: a plain sort, much cheaper than an argsort
         low = (cy << bits) | np.arange(n, dtype=np.int64)
         mask, stride = (1 << bits) - 1, rows << bits

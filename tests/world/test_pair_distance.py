@@ -98,6 +98,16 @@ def test_each_layout_at_a_few_thousand(kind: str) -> None:
     assert min_pair_distance(pos) == brute_force(pos)
 
 
+@pytest.mark.parametrize("kind", ["random", "circle", "lattice", "duplicates"])
+def test_the_argsort_path_when_keys_do_not_pack(kind: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(metrics, "_PACK_LIMIT", 0)  # as for millions of points in a million cells a side
+    pos = layout(kind, 1500, np.random.default_rng(4))
+    assert min_pair_distance(pos) == brute_force(pos)
+    tracker = PairDistanceTracker()
+    assert tracker.min_distance(pos) == brute_force(pos)
+    assert tracker.min_distance(pos + 0.01) == brute_force(pos + 0.01)
+
+
 def test_small_and_degenerate_sets() -> None:
     assert min_pair_distance(np.zeros((0, 2))) == math.inf
     assert min_pair_distance(np.zeros((1, 2))) == math.inf
