@@ -24,7 +24,9 @@ def ring_from_angles(phi: np.ndarray, alive: np.ndarray | None = None) -> np.nda
     A stable sort is also the fast one here: in a formation labelled CCW the angles
     by id are already a rotated sorted run.
     """
-    if alive is None or (alive.size and alive.all()):
+    if alive is not None:
+        alive = np.asarray(alive, dtype=bool)
+    if alive is None or (alive.size and alive.all()):  # everyone: the ids need no gathering
         return np.argsort(phi, kind="stable")
     ids = np.flatnonzero(alive)
     return ids[np.argsort(phi[ids], kind="stable")]

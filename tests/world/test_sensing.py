@@ -215,3 +215,5 @@ def test_geometry_is_the_separate_functions(seed: int) -> None:
         assert ring_is_ordered(g.ring) == ring_order_ok(pos, target, alive)
         if alive is not None and alive.all() and n:
             assert np.array_equal(ring_from_angles(phi, alive), np.argsort(phi, kind="stable"))
+        if alive is not None:  # a plain list of flags does too
+            assert np.array_equal(ring_from_angles(phi, alive.tolist()), ref_ring)
