@@ -15,6 +15,8 @@ from collections import deque
 from collections.abc import Callable
 from enum import Enum
 
+from .commands import CommandBuffer
+
 Vec2 = tuple[float, float]
 LATENCY_SAMPLES = 100_000  # the newest sense -> cmd latencies kept for the bench's percentiles
 
@@ -30,21 +32,27 @@ class Outcome(Enum):
 
 
 class LockstepInbox:
-    """Commands for the tick in progress (lockstep)."""
+    """Commands for the tick in progress (lockstep), written straight into a `CommandBuffer`."""
 
-    def __init__(self, lock: threading.Condition) -> None:
+    def __init__(self, lock: threading.Condition, n: int) -> None:
         self.lock = lock
         self.tick = -1
         self.waiting: set[int] = set()
-        self.received: dict[int, Vec2] = {}
+        self.commands = CommandBuffer(n)
         self.abandoned: set[int] = set()  # lost while the world waited for them
         self.answered_up_to: dict[int, int] = {}  # robot -> newest tick it answered
         self.ignored: list[tuple[int, int]] = []  # (robot, tick): first answers not applied
         self.latency_ms: deque[float] = deque(maxlen=LATENCY_SAMPLES)
 
+    @property
+    def received(self) -> dict[int, Vec2]:
+        """The answers taken for the tick in progress (a copy)."""
+        return self.commands.to_dict()
+
     def open(self, tick: int, expected: set[int]) -> None:
         """Tick `tick` waits for the robots `expected` (called under the lock)."""
-        self.tick, self.waiting, self.received, self.abandoned = tick, set(expected), {}, set()
+        self.tick, self.waiting, self.abandoned = tick, set(expected), set()
+        self.commands.clear()
 
     def offer(self, rid: int, tick: int, u: Vec2, latency_ms: float) -> Outcome:
         """One validated answer from the slot's holder (called under the lock)."""
@@ -60,7 +68,7 @@ class LockstepInbox:
             return Outcome.LATE
         self.answered_up_to[rid] = tick
         self.latency_ms.append(latency_ms)
-        self.received[rid] = u
+        self.commands.put(rid, u[0], u[1])
         self.waiting.discard(rid)
         if not self.waiting:
             self.lock.notify_all()
@@ -75,9 +83,10 @@ class LockstepInbox:
                 self.lock.notify_all()
 
     def wait(self, deadline: float, stop: threading.Event, clock: Callable[[], float]
-             ) -> tuple[dict[int, Vec2], list[int], list[int], list[tuple[int, int]]]:
-        """Until every awaited answer is in, the deadline passes or `stop` is set: (received,
-        missed, abandoned, ignored since the last call). Closes the tick."""
+             ) -> tuple[CommandBuffer, list[int], list[int], list[tuple[int, int]]]:
+        """Until every awaited answer is in, the deadline passes or `stop` is set: (the answers
+        taken, missed, abandoned, ignored since the last call). Closes the tick: the answers stay
+        in the buffer until the next `open`."""
         with self.lock:
             while self.waiting and not stop.is_set():
                 left = deadline - clock()
@@ -85,7 +94,7 @@ class LockstepInbox:
                     break
                 self.lock.wait(min(left, 0.1))
             missed, abandoned = sorted(self.waiting), sorted(self.abandoned)
-            received, self.waiting = self.received, set()
+            received, self.waiting = self.commands, set()
             ignored, self.ignored = self.ignored, []
         return received, missed, abandoned, ignored
 

@@ -30,6 +30,7 @@ from protocol import Cmd, Event, Keys, ProtocolError, WorldState, ZenformError
 from protocol.bus import Bus, EventLog
 from protocol.events import EventKind as K
 
+from .commands import CommandBuffer
 from .faultplan import PROCESS_KINDS, Fault
 from .inbox import LatestInbox, LockstepInbox, Outcome
 from .schedule import FaultSchedule, PlanRefused
@@ -71,7 +72,7 @@ class WorldNode:
         self._lock = threading.Condition()  # guards the slots, the inbox and what callbacks count
         self.slots = Slots(n)
         self.inbox: LockstepInbox | LatestInbox = (
-            LatestInbox(self._lock) if scenario.mode == "realtime" else LockstepInbox(self._lock))
+            LatestInbox(self._lock) if scenario.mode == "realtime" else LockstepInbox(self._lock, n))
         self.schedule = FaultSchedule(scenario.faults, n, scenario.duration_s, relays=bool(relays))
         self._started = False
         self._liveness_changes: list[tuple[int, bool]] = []
@@ -367,7 +368,7 @@ class WorldNode:
         return summary
 
     def _exchange(self, tick: Tick, changed: list[int], effective: np.ndarray, last: bool,
-                  stop: threading.Event) -> Commands | None:
+                  stop: threading.Event) -> Commands | CommandBuffer | None:
         """The world's part of a tick: its state and every robot's sensing out, the commands back."""
         sim, counters = self.sim, self.counters
         self._resend_goals(changed)
@@ -426,7 +427,7 @@ class WorldNode:
                              tick=tick.k, robots=missed, count=len(missed))
         return received
 
-    def _collect(self, k: int, stop: threading.Event) -> Commands:
+    def _collect(self, k: int, stop: threading.Event) -> CommandBuffer:
         """Lockstep: wait for every awaited robot's answer for tick k, up to the deadline."""
         assert isinstance(self.inbox, LockstepInbox)
         deadline = time.monotonic() + self.sc.deadline_ms / 1000.0
@@ -437,11 +438,11 @@ class WorldNode:
         if abandoned:  # their late answers are never applied: the log says so (resim relies on it)
             self.events.emit(K.TICK_ABANDONED, None, f"robots {abandoned} lost while tick {k} waited for them",
                              tick=k, robots=abandoned)
+        applied = received.ids()
         # The record of what this tick applied: resim replays exactly it (nothing inferred).
-        self.events.emit(K.COMMANDS_APPLIED, None, "", tick=k, robots=sorted(received))
+        self.events.emit(K.COMMANDS_APPLIED, None, "", tick=k, robots=applied.tolist())
         streak = self.miss_streak
-        if received:
-            streak[list(received)] = 0
+        streak[applied] = 0
         if missed:
             self.counters.deadline_misses += len(missed)
             streak[missed] += 1

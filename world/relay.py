@@ -27,8 +27,9 @@ from protocol.bus import Bus, EventLog
 from protocol.errors import BadInput
 
 from .scenario_file import ScenarioError, parse_scenario
+from .sensing import geometry
 from .specs import Scenario
-from .transition import Sensors, State, Tick, geometry
+from .transition import Sensors, State, Tick
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
@@ -108,9 +109,8 @@ class Relay:
             state = State(st.tick, pos, np.zeros_like(pos), np.array(st.alive), present, ())
             x, y, vx, vy = st.target
             target_pos = np.array([x, y])
-            phi, ring, nxt, prv = geometry(pos, target_pos, present)
             tick = Tick(st.tick, st.tick / sc.tick_hz, st.t_ns, target_pos, np.array([vx, vy]), np.array(st.vel),
-                        phi=phi, ring=ring, next_idx=nxt, prev_idx=prv)
+                        geometry=geometry(pos, target_pos, present))
             deliveries = sensors.payloads(state, tick)  # the bytes the world would have sent
             for i in self.robots:
                 for payload in deliveries[i]:

@@ -19,6 +19,7 @@ import numpy as np
 
 from protocol import Goal, Sense
 
+from .commands import CommandBuffer
 from .faultplan import PROCESS_KINDS, Fault
 from .metrics import Metrics
 from .monitors import Monitors
@@ -29,7 +30,7 @@ __all__ = ["Commands", "Exchange", "State", "Tick", "WorldSim", "reference_run",
 
 # The driver's part of a tick: given the tick observed and the robots whose goal changed, send
 # the sensing and return the commands that came back (None: the last tick, nothing to integrate).
-Exchange = Callable[[Tick, list[int]], "Commands | None"]
+Exchange = Callable[[Tick, list[int]], "Commands | CommandBuffer | None"]
 
 
 class WorldSim:
@@ -110,7 +111,7 @@ class WorldSim:
             self.state = dataclasses.replace(self.state, k=k)
         tick = self.model.observe(self.state)
         m = self.metrics
-        broken = m.record(tick.t_s, self.state.pos, tick.target_pos, self.state.present)
+        broken = m.record(tick.t_s, self.state.pos, tick.target_pos, self.state.present, geometry=tick.geometry)
         events = self.monitors.update(tick.t_s, m.radial_error_max_m, m.spacing_error_max_rad,
                                       m.last_min_pair_distance_m)
         return dataclasses.replace(tick, order_broken_now=broken, monitor_events=tuple(events))
@@ -127,7 +128,7 @@ class WorldSim:
         """`senses(tick)`, encoded (see `Sensors.payloads`)."""
         return self.sensors.payloads(self.state, tick)
 
-    def apply_commands(self, tick: Tick, received: Commands) -> None:
+    def apply_commands(self, tick: Tick, received: Commands | CommandBuffer) -> None:
         """The commands that reached the world for this tick, through the command link's faults;
         a robot whose command does not arrive keeps its last one (zero-order hold)."""
         self.state = dataclasses.replace(self.state, u=self.cmd_link.deliver(tick, received, self.state.u))

@@ -29,12 +29,13 @@ from protocol import Goal, Sense
 from protocol.messages import encode_senses
 
 from . import dynamics, sensing
+from .commands import CommandBuffer
 from .faultplan import LINK_KINDS, SENSOR_KINDS, Fault
 from .links import LinkEmulator, apply_sensor_faults
 from .placement import initial_positions
 from .specs import Scenario
 
-Commands = dict[int, tuple[float, float]]
+Commands = dict[int, tuple[float, float]]  # robot -> the command that reached the world
 
 
 @dataclass(frozen=True)
@@ -58,9 +59,9 @@ class State:
 class Tick:
     """What the world observes at tick k: time, target, the bodies' velocities, the CCW ring.
 
-    `next_idx`/`prev_idx` are every present robot's CCW neighbours around the target (-1 for
-    none), computed once and shared by the metrics and the sensing. `order_broken_now` and
-    `monitor_events` are what the metrics and monitors saw at this tick (set by the driver)."""
+    `geometry` (angles about the target, the CCW ring of the bodies present, each one's
+    neighbours) is computed once and shared by the metrics and the sensing. `order_broken_now`
+    and `monitor_events` are what the metrics and monitors saw at this tick (set by the driver)."""
 
     k: int
     t_s: float
@@ -70,10 +71,7 @@ class Tick:
     vel: np.ndarray
     order_broken_now: bool = False  # an order violation starts at this tick
     monitor_events: tuple[tuple[str, str, dict], ...] = ()
-    phi: np.ndarray | None = None  # each body's polar angle about the target
-    ring: np.ndarray | None = None  # present robots in CCW order
-    next_idx: np.ndarray | None = None
-    prev_idx: np.ndarray | None = None
+    geometry: sensing.Geometry | None = None
 
 
 def ring_goals(base: list[Goal] | tuple[Goal, ...], present: np.ndarray, seq: int) -> list[Goal]:
@@ -91,22 +89,6 @@ def ring_goals(base: list[Goal] | tuple[Goal, ...], present: np.ndarray, seq: in
         out[i] = dataclasses.replace(out[i], gap_next_rad=gap, seq=seq)
         out[j] = dataclasses.replace(out[j], gap_prev_rad=gap, seq=seq)
     return [dataclasses.replace(g, seq=seq) for g in out]
-
-
-def geometry(pos: np.ndarray, target_pos: np.ndarray, present: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(phi, ring, next_idx, prev_idx): polar angles about the target, the present robots in
-    CCW order (ties by id), and each one's CCW neighbours (-1 for none; of two, each is the
-    other's next and previous). One sort a tick, for the metrics and the sensing alike."""
-    phi = sensing.angles_about(pos, target_pos)
-    ring = sensing.ring_from_angles(phi, present)
-    n = pos.shape[0]
-    next_idx = np.full(n, -1, dtype=np.int64)
-    prev_idx = np.full(n, -1, dtype=np.int64)
-    if ring.size >= 2:
-        next_idx[ring] = np.roll(ring, -1)
-        prev_idx[ring] = np.roll(ring, 1)
-    return phi, ring, next_idx, prev_idx
 
 
 class Model:
@@ -150,9 +132,8 @@ class Model:
         tpos, tvel = np.asarray(tpos, dtype=float), np.asarray(tvel, dtype=float)
         vel = dynamics.velocity(state.pos, state.u, t_s, self.disturbance)
         vel[~state.alive] = 0.0
-        phi, ring, nxt, prv = geometry(state.pos, tpos, state.present)
-        return Tick(k, t_s, round(k * 1e9 / self.sc.tick_hz), tpos, tvel, vel, phi=phi, ring=ring,
-                    next_idx=nxt, prev_idx=prv)
+        return Tick(k, t_s, round(k * 1e9 / self.sc.tick_hz), tpos, tvel, vel,
+                    geometry=sensing.geometry(state.pos, tpos, state.present))
 
     def transition(self, state: State, tick: Tick, u: np.ndarray) -> State:
         """One tick later: r' = u + g(r, t) integrated over the tick with the commands `u` held;
@@ -195,9 +176,8 @@ class Sensors:
     def measure(self, state: State, tick: Tick) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every robot's view at this tick, vectorised: (target_rel, next_rel, prev_rel), each (N, 4),
         NaN rows for a neighbour not sensed; sensor faults applied."""
-        nxt, prv = tick.next_idx, tick.prev_idx
-        if nxt is None or prv is None:
-            nxt, prv = sensing.neighbours(state.pos, tick.target_pos, state.present)
+        g = tick.geometry or sensing.geometry(state.pos, tick.target_pos, state.present)
+        nxt, prv = g.next_idx, g.prev_idx
         noise = self.sc.sensing
         rel_t, rel_n, rel_p = sensing.relative_measurements(
             state.pos, tick.vel, tick.target_pos, tick.target_vel, nxt, prv, noise_rng=self.noise_rng,
@@ -259,10 +239,15 @@ class CommandLink:
         if fault.kind in LINK_KINDS and fault.link == "cmd":
             self.emulator.faults.append(fault)
 
-    def deliver(self, tick: Tick, received: Commands, u: np.ndarray) -> np.ndarray:
+    def deliver(self, tick: Tick, received: Commands | CommandBuffer, u: np.ndarray) -> np.ndarray:
         """The commands each body holds after this tick's answers (`received`) went through the
         link; a robot whose command does not arrive keeps its last one (zero-order hold)."""
         u = u.copy()
+        if isinstance(received, CommandBuffer):
+            if not self.emulator.faults:
+                received.take_into(u)  # one gather and one scatter
+                return u
+            received = received.to_dict()
         if not self.emulator.faults:
             if received:  # one scatter, not a numpy item assignment per robot
                 m = len(received)

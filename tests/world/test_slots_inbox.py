@@ -50,7 +50,7 @@ def test_liveliness_and_resume():
 
 def test_lockstep_inbox_takes_first_answers():
     lock = threading.Condition()
-    inbox = LockstepInbox(lock)
+    inbox = LockstepInbox(lock, 2)
     with lock:
         inbox.open(5, {0, 1})
         assert inbox.offer(0, 6, (1.0, 1.0), 0.1) is Outcome.AHEAD
@@ -58,12 +58,12 @@ def test_lockstep_inbox_takes_first_answers():
         assert inbox.offer(0, 5, (9.0, 9.0), 0.1) is Outcome.LATE
         assert inbox.offer(1, 4, (0.0, 0.0), 0.1) is Outcome.LATE_FIRST
     received, missed, abandoned, ignored = inbox.wait(time.monotonic() + 0.05, threading.Event(), time.monotonic)
-    assert received == {0: (1.0, 2.0)} and missed == [1] and abandoned == [] and ignored == [(1, 4)]
+    assert received.to_dict() == {0: (1.0, 2.0)} and missed == [1] and abandoned == [] and ignored == [(1, 4)]
 
 
 def test_lockstep_inbox_stops_waiting_for_the_lost():
     lock = threading.Condition()
-    inbox = LockstepInbox(lock)
+    inbox = LockstepInbox(lock, 2)
     with lock:
         inbox.open(0, {0, 1})
         inbox.offer(0, 0, (1.0, 0.0), 0.1)
@@ -76,7 +76,7 @@ def test_lockstep_inbox_stops_waiting_for_the_lost():
     threading.Thread(target=lose).start()
     t0 = time.monotonic()
     received, missed, abandoned, _ = inbox.wait(t0 + 10.0, threading.Event(), time.monotonic)
-    assert time.monotonic() - t0 < 5.0 and received == {0: (1.0, 0.0)} and missed == [] and abandoned == [1]
+    assert time.monotonic() - t0 < 5.0 and received.to_dict() == {0: (1.0, 0.0)} and missed == [] and abandoned == [1]
 
 
 def test_latest_inbox_keeps_the_newest():

@@ -11,8 +11,9 @@ import pytest
 
 from world.monitors import Monitors
 from world.scenario import load_scenario
+from world.sensing import geometry
 from world.sim import WorldSim, reference_run
-from world.transition import Model, Sensors, State, geometry, ring_goals
+from world.transition import Model, Sensors, State, ring_goals
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
@@ -76,7 +77,8 @@ def test_geometry_is_the_sensing_ring(circle):
     s0 = Model(circle).initial()
     present = np.ones(s0.n, dtype=bool)
     present[2] = False
-    phi, ring, nxt, prv = geometry(s0.pos, np.zeros(2), present)
+    g = geometry(s0.pos, np.zeros(2), present)
+    ring, nxt, prv = g.ring, g.next_idx, g.prev_idx
     assert 2 not in ring.tolist() and nxt[2] == -1 and prv[2] == -1
     for a, b in zip(ring.tolist(), np.roll(ring, -1).tolist(), strict=True):
         assert nxt[a] == b and prv[b] == a
