@@ -16,6 +16,7 @@ from pathlib import Path
 from protocol.errors import BadInput, ZenformError
 
 from . import secure
+from .args import duration, integer, number, robot_ids, start_after
 from .logs import recover
 from .logs.recorder import add_record_arguments, record_options
 
@@ -44,14 +45,16 @@ def _zenoh_args(p: argparse.ArgumentParser, *, listen: bool = False) -> None:
                        help="endpoint to listen on (repeatable)")
     g.add_argument("--swarm", default="default", help="swarm name: keys live under zenform/<swarm> (default: default)")
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file applied first")
-    g.add_argument("--lease-ms", type=_lease_ms, metavar="MS", help="Zenoh lease (loss detection of frozen peers)")
+    # Zenoh takes any integer here, and a session with a lease of -5 or 0 ms never comes up.
+    g.add_argument("--lease-ms", type=integer(1, 3_600_000), metavar="MS",
+                   help="Zenoh lease (loss detection of frozen peers)")
     _secure_args(g)
 
 
 def _secure_args(g) -> None:
     g.add_argument("--secure", metavar="DIR",
                    help="secure mode: mutual TLS, password and access control from DIR (zenform secure init)")
-    g.add_argument("--connect-timeout", type=_positive_float, metavar="S",
+    g.add_argument("--connect-timeout", type=duration(0, strict=True), metavar="S",
                    help="give up if no router accepts this process within S s (default: wait for it forever)")
 
 
@@ -66,50 +69,6 @@ def _zenoh_forward(args: argparse.Namespace) -> list[str]:
         if value is not None:
             out += [flag, str(value)]
     return out
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text}")
-    return value
-
-
-def _lease_ms(text: str) -> int:
-    # Zenoh takes any integer here, and a session with a lease of -5 or 0 ms never comes up.
-    value = _positive_int(text)
-    if not 1 <= value <= 3_600_000:
-        raise argparse.ArgumentTypeError(f"expected a lease of 1 to 3600000 ms, got {text}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
-    return value
-
-
-def _start_after(text: str) -> tuple[str, float]:
-    """`5` (robots) or `30s` (seconds)."""
-    try:
-        if text.endswith("s"):
-            value = float(text[:-1])
-            if value >= 0 and value != float("inf"):
-                return "seconds", value
-        else:
-            value = int(text)
-            if value >= 1:
-                return "robots", value
-    except ValueError:
-        pass
-    raise argparse.ArgumentTypeError(f"expected a number of robots (e.g. 5) or of seconds (e.g. 30s), got {text!r}")
 
 
 def _session(args: argparse.Namespace, mode: str = "client"):
@@ -228,9 +187,7 @@ def cmd_relay(args: argparse.Namespace) -> int:
     from protocol.process import stop_on_signals
     from world.relay import run_relay
 
-    from .host.robots import parse_ids
-
-    ids = parse_ids(args.robots, "--robots")
+    ids = list(args.robots.ids)
     stop = stop_on_signals()
     keys, bus = _session(args)
     try:
@@ -400,12 +357,6 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     from .host.chaos import build_plan, run_chaos
 
     plan = build_plan(args)
-    for ids in (args.kill, args.freeze, args.restart, args.babble, args.partition, args.robots):
-        if ids:
-            from world.faults import parse_robot_set
-
-            if isinstance(parse_robot_set(ids, 1 << 20), str):
-                raise BadInput(f"robot ids {ids!r}: expected e.g. 3, 0-4 or 1,3,5")
     stop = stop_on_signals()
     keys, bus = _session(args)
     try:
@@ -449,12 +400,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", help="scenario TOML file")
     r.add_argument("--out", default="runs", help="output directory for the MCAP log and process logs (default runs/)")
     r.add_argument("--summary-json", metavar="FILE", help="write the run summary as JSON")
-    r.add_argument("--robots", type=_positive_int, metavar="N", help="override the robot count")
-    r.add_argument("--duration", type=_positive_float, metavar="S", help="override the duration (s)")
-    r.add_argument("--seed", type=_positive_int, metavar="N", help="override the seed")
+    r.add_argument("--robots", type=integer(0), metavar="N", help="override the robot count")
+    r.add_argument("--duration", type=duration(0, strict=True), metavar="S", help="override the duration (s)")
+    r.add_argument("--seed", type=integer(0), metavar="N", help="override the seed")
     r.add_argument("--swarm", default="default", help="swarm name (default: default)")
     r.add_argument("--listen", metavar="EP", help="router endpoint (default: a free loopback port)")
-    r.add_argument("--start-timeout", type=_positive_float, default=60.0, metavar="S",
+    r.add_argument("--start-timeout", type=duration(0, strict=True), default=60.0, metavar="S",
                    help="how long to wait for every process to come up (default 60)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     r.add_argument("--relay", action="store_true",
@@ -465,18 +416,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     w = sub.add_parser("world", help="the world process: physics, sensors, tick loop")
     w.add_argument("scenario", help="scenario TOML file")
-    w.add_argument("--robots", type=_positive_int, metavar="N")
-    w.add_argument("--duration", type=_positive_float, metavar="S")
-    w.add_argument("--seed", type=_positive_int, metavar="N")
+    w.add_argument("--robots", type=integer(0), metavar="N")
+    w.add_argument("--duration", type=duration(0, strict=True), metavar="S")
+    w.add_argument("--seed", type=integer(0), metavar="N")
     w.add_argument("--summary-json", metavar="FILE")
     w.add_argument("--wait-recorder", action="store_true", help="start only once a recorder is alive")
-    w.add_argument("--start-timeout", type=_positive_float, default=60.0, metavar="S",
+    w.add_argument("--start-timeout", type=duration(0, strict=True), default=60.0, metavar="S",
                    help="give up if the robots are not all alive by then (default 60)")
     w.add_argument("--progress", action="store_true", help="write progress as JSON lines on stdout")
-    w.add_argument("--start-after", type=_start_after, action="append", default=[], metavar="N|Ss",
+    w.add_argument("--start-after", type=start_after, action="append", default=[], metavar="N|Ss",
                    help="start once N robots are up (e.g. 5), or after S seconds with those there (e.g. 30s); "
                         "both may be given, the first met wins (default: every robot)")
-    w.add_argument("--relays", type=_positive_int, default=0, metavar="N",
+    w.add_argument("--relays", type=integer(0), default=0, metavar="N",
                    help="sensing comes from N relays (zenform relay) on the robots' hosts; wait for them")
     w.add_argument("--process-faults", choices=("stdio", "none"), default="none",
                    help="stdio: hand process faults to a launcher on stdout and wait for it on stdin")
@@ -486,14 +437,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("robot", help="one robot process")
     who = b.add_mutually_exclusive_group(required=True)
-    who.add_argument("--id", type=_positive_int, help="this robot's slot id")
+    who.add_argument("--id", type=integer(0), help="this robot's slot id")
     who.add_argument("--join", action="store_true", help="no id: ask the world for a free slot")
     _zenoh_args(b)
     b.set_defaults(func=cmd_robot)
 
     rs = sub.add_parser("robots", help="this host's robots, one process each, supervised")
-    rs.add_argument("--ids", metavar="IDS", help="fixed slots, e.g. 0-4 or 0,2,5-7")
-    rs.add_argument("--count", type=_positive_int, metavar="N", help="this many robots (with --join)")
+    rs.add_argument("--ids", type=robot_ids(), metavar="IDS", help="fixed slots, e.g. 0-4 or 0,2,5-7")
+    rs.add_argument("--count", type=integer(1), metavar="N", help="this many robots (with --join)")
     rs.add_argument("--join", action="store_true", help="each robot asks the world for a free slot")
     rs.add_argument("--restart", choices=("no", "on-failure"), default="no",
                     help="on-failure: start a robot again when it crashes or is killed (default no)")
@@ -507,15 +458,15 @@ def build_parser() -> argparse.ArgumentParser:
     rs.set_defaults(func=cmd_robots)
 
     rl = sub.add_parser("relay", help="compute this host's robots' sensing from world/state (scale-out)")
-    rl.add_argument("--robots", required=True, metavar="IDS", help="the robots on this host, e.g. 0-4")
+    rl.add_argument("--robots", type=robot_ids(), required=True, metavar="IDS", help="the robots on this host, e.g. 0-4")
     rl.add_argument("--name", default=socket.gethostname().replace(".", "-") or "host",
                     help="this relay's name in liveliness (default: the host name)")
     _zenoh_args(rl)
     rl.set_defaults(func=cmd_relay)
 
     bb = sub.add_parser("babble", help="a babbling robot (fault injection): garbage and others' commands")
-    bb.add_argument("--id", type=_positive_int, required=True, help="the slot it babbles as")
-    bb.add_argument("--rate", type=_positive_float, default=200.0, metavar="HZ", help="messages per second")
+    bb.add_argument("--id", type=integer(0), required=True, help="the slot it babbles as")
+    bb.add_argument("--rate", type=number(0, strict=True), default=200.0, metavar="HZ", help="messages per second")
     _zenoh_args(bb)
     bb.set_defaults(func=cmd_babble)
 
@@ -539,14 +490,14 @@ def build_parser() -> argparse.ArgumentParser:
     y = sub.add_parser("replay", help="publish a log again with its recorded timing")
     y.add_argument("log", help="an MCAP file written by zenform")
     speed = y.add_mutually_exclusive_group()
-    speed.add_argument("--rate", type=_positive_float, default=1.0, metavar="X", help="speed factor (default 1)")
+    speed.add_argument("--rate", type=number(0, strict=True), default=1.0, metavar="X", help="speed factor (default 1)")
     speed.add_argument("--max-speed", action="store_true", help="as fast as possible, no timing")
     y.add_argument("--loop", action="store_true", help="start again at the end, until interrupted")
     y.add_argument("--topics", nargs="+", metavar="GLOB", help="only these topics (shell globs)")
-    y.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S seconds of the log")
-    y.add_argument("--end", type=float, metavar="S", help="stop at S seconds into the log")
+    y.add_argument("--start", type=duration(0), default=0.0, metavar="S", help="skip the first S seconds of the log")
+    y.add_argument("--end", type=duration(0), metavar="S", help="stop at S seconds into the log")
     y.add_argument("--paused", action="store_true", help="start paused (resume: space, or the control queryable)")
-    y.add_argument("--wait-subscribers", type=float, default=10.0, metavar="S",
+    y.add_argument("--wait-subscribers", type=duration(0), default=10.0, metavar="S",
                    help="wait up to S s until every key has a subscriber (default 10; 0: do not wait)")
     y.add_argument("--stats-json", metavar="FILE", help="write the timing figures as JSON")
     y.add_argument("--into-world", action="store_true",
@@ -555,8 +506,8 @@ def build_parser() -> argparse.ArgumentParser:
     y.set_defaults(func=cmd_replay)
 
     m = sub.add_parser("monitor", help="a live terminal view of a running swarm")
-    m.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S seconds")
-    m.add_argument("--interval", type=_positive_float, default=0.2, metavar="S", help="refresh period (default 0.2)")
+    m.add_argument("--duration", type=duration(0, strict=True), metavar="S", help="stop after S seconds")
+    m.add_argument("--interval", type=duration(0, strict=True), default=0.2, metavar="S", help="refresh period (default 0.2)")
     m.add_argument("--plain", action="store_true", help="print snapshots instead of redrawing the terminal")
     _zenoh_args(m)
     m.set_defaults(func=cmd_monitor)

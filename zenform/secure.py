@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from .args import integer
+
 
 def cmd_secure_init(args: argparse.Namespace) -> int:
     from protocol.secure import init_secure_dir
@@ -16,16 +18,6 @@ def cmd_secure_init(args: argparse.Namespace) -> int:
     return 0
 
 
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {text}")
-    return value
-
-
 def register(subparsers) -> argparse.ArgumentParser:
     """Adds `zenform secure init DIR --robots N` to the `zenform` verbs."""
     p = subparsers.add_parser("secure", help="secure mode: make the certificates, passwords and access rules")
@@ -33,7 +25,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     sub.required = True
     i = sub.add_parser("init", help="create a CA and one certificate + password per role and robot slot")
     i.add_argument("dir", help="directory to create (refused if it exists and is not empty, unless --force)")
-    i.add_argument("--robots", type=_count, required=True, metavar="N", help="robot slots 0..N-1")
+    i.add_argument("--robots", type=integer(1), required=True, metavar="N", help="robot slots 0..N-1")
     i.add_argument("--hosts", default="127.0.0.1,localhost", metavar="H,H",
                    help="names and addresses clients and routers dial a router at (the router certificate's "
                         "SANs; default 127.0.0.1,localhost)")

@@ -22,8 +22,8 @@ from tests.conftest import SCENARIOS, free_port
 from tests.fuzz import CASES
 from tests.fuzz.payloads import fuzz_settings
 from zenform import cli
-from zenform.host.chaos import parse_seconds
-from zenform.logs.recorder import parse_duration, parse_size
+from zenform.args import duration, integer, number, robot_ids, size
+from zenform.logs.recorder import MIN_SPLIT_SIZE
 
 PORT = free_port()  # nothing listens here: a verb that got past its checks would wait, not connect
 EP = f"tcp/127.0.0.1:{PORT}"
@@ -63,23 +63,22 @@ def _bad_for(parse) -> st.SearchStrategy[str]:
     return candidates.filter(lambda t: _refused(parse, t))
 
 
-def _int(text: str) -> int:
-    return int(text)
-
-
-# Per verb: (option, a parser that refuses the value) for its typed options.
+# Per verb: (option, a parser that refuses the value) for its typed options: the zenform.args types
+# each option is declared with.
+WHOLE, SECONDS, POSITIVE, AT_LEAST_0 = integer(0), duration(0, strict=True), number(0, strict=True), duration(0)
 TYPED = {
-    "run": [("--robots", cli._positive_int), ("--duration", cli._positive_float), ("--seed", cli._positive_int),
-            ("--start-timeout", cli._positive_float)],
-    "world": [("--robots", cli._positive_int), ("--duration", cli._positive_float), ("--seed", cli._positive_int),
-              ("--start-timeout", cli._positive_float)],
-    "robot": [("--id", cli._positive_int)],
-    "babble": [("--id", cli._positive_int), ("--rate", cli._positive_float)],
-    "record": [("--split-size", parse_size), ("--split-duration", parse_duration)],
-    "monitor": [("--duration", cli._positive_float), ("--interval", cli._positive_float)],
-    "chaos": [("--at", parse_seconds), ("--for", parse_seconds), ("--delay", parse_seconds),
-              ("--drop", float), ("--timeout", float)],
-    "replay": [("--rate", cli._positive_float), ("--start", float), ("--wait-subscribers", float)],
+    "run": [("--robots", WHOLE), ("--duration", SECONDS), ("--seed", WHOLE), ("--start-timeout", SECONDS)],
+    "world": [("--robots", WHOLE), ("--duration", SECONDS), ("--seed", WHOLE), ("--start-timeout", SECONDS),
+              ("--relays", WHOLE), ("--connect-timeout", SECONDS)],
+    "robot": [("--id", WHOLE), ("--connect-timeout", SECONDS)],
+    "babble": [("--id", WHOLE), ("--rate", POSITIVE)],
+    "record": [("--split-size", size(MIN_SPLIT_SIZE)), ("--split-duration", SECONDS)],
+    "monitor": [("--duration", SECONDS), ("--interval", SECONDS)],
+    "chaos": [("--at", AT_LEAST_0), ("--for", AT_LEAST_0), ("--delay", AT_LEAST_0), ("--jitter", AT_LEAST_0),
+              ("--drop", number(0, maximum=1)), ("--noise", number(0)), ("--timeout", AT_LEAST_0),
+              ("--kill", robot_ids(allow_all=True)), ("--robots", robot_ids(allow_all=True))],
+    "replay": [("--rate", POSITIVE), ("--start", AT_LEAST_0), ("--end", AT_LEAST_0),
+               ("--wait-subscribers", AT_LEAST_0)],
 }
 
 
@@ -194,6 +193,8 @@ def test_random_argv(argv):
     ["robot", "--id", "1", "--connect", EP, "--lease-ms", "-5"],  # was exit code 1 (Zenoh refused it)
     ["run", MISSING + "\n.toml"],  # was two lines
     ["robot", "--zz-a\nb"],  # was two lines
+    ["replay", MISSING + ".mcap", "--connect", EP, "--start", "nan"],  # was accepted (float("nan"))
+    ["chaos", "--connect", EP, "--kill", "03"],  # robot ids are canonical decimals
 ])
 def test_regression_cli_cases_the_fuzzing_found(argv):
     code, stderr = _main(argv)

@@ -168,7 +168,7 @@ def test_start_after_some_robots_lets_the_others_join_later(procs, tmp_path, swa
 @pytest.mark.parametrize(("argv", "needle"), [
     (["robots", "--ids", "0-2", "--connect", "tcp/nohost"], "expected tcp/HOST:PORT"),
     (["robots", "--ids", "0-2", "--connect", "carrier-pigeon"], "expected PROTO/HOST:PORT"),
-    (["robots", "--ids", "2-0"], "--ids '2-0'"),
+    (["robots", "--ids", "2-0"], "argument --ids: range '2-0' runs backwards"),
     (["robots", "--ids", "0-2", "--count", "3", "--join"], "either --ids"),
     (["robots", "--count", "3"], "add --join"),
     (["robots", "--count", "3", "--join", "--relay"], "--relay needs --ids"),
@@ -177,7 +177,7 @@ def test_start_after_some_robots_lets_the_others_join_later(procs, tmp_path, swa
     (["world", "scenarios/uniform_circle.toml", "--start-after", "0"], "expected a number of robots"),
     (["world", "scenarios/uniform_circle.toml", "--start-after", "soon"], "expected a number of robots"),
     (["world", "scenarios/uniform_circle.toml", "--start-after", "12"], "the scenario has 9 robots"),
-    (["relay", "--robots", "x"], "--robots 'x'"),
+    (["relay", "--robots", "x"], "argument --robots: expected robot ids such as 3, 0-4 or 0,2,5-7, got 'x'"),
 ])
 def test_bad_arguments_of_the_host_roles(procs, argv, needle):
     res = procs.run(*argv, timeout=60)

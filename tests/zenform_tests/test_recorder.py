@@ -21,13 +21,13 @@ from mcap.reader import make_reader
 from protocol import Event, Goal, Keys, WorldState, open_session, zenoh_config
 from protocol.bus import MemoryBus
 from tests.conftest import SCENARIOS, free_port, wait_until
+from zenform.args import duration, size
 from zenform.logs.foxglove import SCENE_TOPIC, SceneBuilder, scene_update_schema
 from zenform.logs.reader import LogError, is_complete, read_messages
 from zenform.logs.recorder import (
+    MIN_SPLIT_SIZE,
     McapLog,
     Recorder,
-    parse_duration,
-    parse_size,
     split_files,
     split_path,
 )
@@ -336,6 +336,7 @@ def test_scene_builder_decimates_on_the_receive_clock():
 
 
 def test_split_options_parse_units_and_refuse_nonsense():
+    parse_size, parse_duration = size(MIN_SPLIT_SIZE), duration(0, strict=True)  # as add_record_arguments
     assert parse_size("200000") == 200_000 and parse_size("200kB") == 200_000 and parse_size("50MB") == 50_000_000
     assert parse_size("1GiB") == 1 << 30 and parse_size("1.5k") == 1500
     assert parse_duration("30") == 30 and parse_duration("30s") == 30 and parse_duration("500ms") == 0.5

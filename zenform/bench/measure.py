@@ -37,23 +37,14 @@ from typing import TYPE_CHECKING
 
 from protocol.errors import ZenformError
 
+from ..args import duration, integer, integers, number
+
 if TYPE_CHECKING:
     from ..host.launch import Children
 # zenform.host.launch is imported where processes start: every robot builds the parser this module adds to.
 
 SECTIONS = ("throughput", "recorder", "startup", "realtime", "world-step", "replay")
 LATE_LIMIT = 0.01  # real time holds with fewer late commands than this fraction
-
-
-def _int_list(text: str) -> list[int]:
-    out = []
-    for part in text.split(","):
-        part = part.strip()
-        if not part.isdigit() or int(part) < 1:
-            raise argparse.ArgumentTypeError(f"expected robot counts >= 1 separated by commas, e.g. 9,50,100; "
-                                             f"got {text!r}")
-        out.append(int(part))
-    return sorted(set(out))
 
 
 def _sections(text: str) -> list[str]:
@@ -65,32 +56,16 @@ def _sections(text: str) -> list[str]:
     return names
 
 
-def _count(text: str) -> int:
-    if not text.isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return int(text)
-
-
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
-    return value
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robots", type=_int_list, default=[9, 50, 100, 200], metavar="N,N,...",
+    p.add_argument("--robots", type=integers(1), default=[9, 50, 100, 200], metavar="N,N,...",
                    help="robot counts for the process measurements (default 9,50,100,200)")
-    p.add_argument("--rounds", type=_count, default=500, metavar="R",
+    p.add_argument("--rounds", type=integer(1), default=500, metavar="R",
                    help="lockstep rounds per throughput measurement (default 500)")
-    p.add_argument("--seconds", type=_seconds, default=20.0, metavar="S",
+    p.add_argument("--seconds", type=duration(0, strict=True), default=20.0, metavar="S",
                    help="duration of each real-time measurement (default 20)")
-    p.add_argument("--realtime-hz", type=_seconds, default=50.0, metavar="HZ",
+    p.add_argument("--realtime-hz", type=number(0, strict=True), default=50.0, metavar="HZ",
                    help="tick rate real time must hold (default 50)")
-    p.add_argument("--world-robots", type=_int_list, default=[1000, 10000], metavar="N,N,...",
+    p.add_argument("--world-robots", type=integers(1), default=[1000, 10000], metavar="N,N,...",
                    help="robot counts for the in-process world step (default 1000,10000)")
     p.add_argument("--only", type=_sections, default=list(SECTIONS), metavar="SECTION,...",
                    help=f"run only these sections: {', '.join(SECTIONS)} (default all)")

@@ -13,7 +13,6 @@ import argparse
 import base64
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -28,14 +27,7 @@ except ModuleNotFoundError:  # Python 3.10
 from protocol import Event, Keys, ProtocolError
 from protocol.errors import BadInput, ZenformError
 
-_UNITS = {"ms": 1e-3, "s": 1.0, "min": 60.0, "": 1.0}
-
-
-def parse_seconds(text: str) -> float:
-    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*(ms|s|min|)\s*", text)
-    if not m:
-        raise argparse.ArgumentTypeError(f"expected a duration like 2s, 150ms or 1.5, got {text!r}")
-    return float(m.group(1)) * _UNITS[m.group(2)]
+from ..args import duration, number, robot_ids
 
 
 def build_plan(args: argparse.Namespace) -> list[dict]:
@@ -55,11 +47,11 @@ def build_plan(args: argparse.Namespace) -> list[dict]:
     window = {"start_s": args.at}
     if args.duration is not None:
         window["end_s"] = args.at + args.duration
-    robots = args.robots or "all"
+    robots = args.robots.text if args.robots else "all"
     for kind, ids in (("kill", args.kill), ("freeze", args.freeze), ("restart", args.restart),
                       ("babble", args.babble), ("partition", args.partition)):
         if ids:
-            f = {"kind": kind, "robots": ids, "start_s": args.at}
+            f = {"kind": kind, "robots": ids.text, "start_s": args.at}
             if kind in ("freeze", "babble", "partition"):
                 if args.duration is None:
                     raise BadInput(f"--{kind} needs --for DURATION")
@@ -181,19 +173,21 @@ def _ids(value) -> list[int]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    when, ids = duration(0), robot_ids(allow_all=True)
     p.add_argument("plan", nargs="?", help="a TOML file of [[faults]] tables (times relative to now)")
-    p.add_argument("--at", type=parse_seconds, default=0.0, metavar="T", help="start T from now (e.g. 2s)")
-    p.add_argument("--for", dest="duration", type=parse_seconds, metavar="D", help="how long (e.g. 5s)")
-    p.add_argument("--robots", metavar="IDS", help="which robots the link/sensor faults hit (e.g. 0-4; default all)")
-    p.add_argument("--kill", metavar="IDS", help="SIGKILL these robots' processes")
-    p.add_argument("--freeze", metavar="IDS", help="SIGSTOP, then SIGCONT after --for")
-    p.add_argument("--restart", metavar="IDS", help="kill and start a new process for these slots")
-    p.add_argument("--babble", metavar="IDS", help="a babbling process for these slots, for --for")
-    p.add_argument("--partition", metavar="IDS", help="cut these robots off from the world, for --for")
-    p.add_argument("--delay", type=parse_seconds, metavar="D", help="link delay (e.g. 150ms)")
-    p.add_argument("--jitter", type=parse_seconds, metavar="D", help="with --delay: jitter (std)")
-    p.add_argument("--drop", type=float, metavar="P", help="drop probability on the link")
+    p.add_argument("--at", type=when, default=0.0, metavar="T", help="start T from now (e.g. 2s)")
+    p.add_argument("--for", dest="duration", type=when, metavar="D", help="how long (e.g. 5s)")
+    p.add_argument("--robots", type=ids, metavar="IDS",
+                   help="which robots the link/sensor faults hit (e.g. 0-4; default all)")
+    p.add_argument("--kill", type=ids, metavar="IDS", help="SIGKILL these robots' processes")
+    p.add_argument("--freeze", type=ids, metavar="IDS", help="SIGSTOP, then SIGCONT after --for")
+    p.add_argument("--restart", type=ids, metavar="IDS", help="kill and start a new process for these slots")
+    p.add_argument("--babble", type=ids, metavar="IDS", help="a babbling process for these slots, for --for")
+    p.add_argument("--partition", type=ids, metavar="IDS", help="cut these robots off from the world, for --for")
+    p.add_argument("--delay", type=when, metavar="D", help="link delay (e.g. 150ms)")
+    p.add_argument("--jitter", type=when, metavar="D", help="with --delay: jitter (std)")
+    p.add_argument("--drop", type=number(0, maximum=1), metavar="P", help="drop probability on the link")
     p.add_argument("--link", choices=("sense", "cmd"), default="sense", help="which path (default sense)")
-    p.add_argument("--noise", type=float, metavar="M", help="Gaussian position noise std (m)")
+    p.add_argument("--noise", type=number(0), metavar="M", help="Gaussian position noise std (m)")
     p.add_argument("--occlude", choices=("next", "prev", "both"), help="hide a neighbour from the robots")
-    p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="how long to wait for the world")
+    p.add_argument("--timeout", type=when, default=10.0, metavar="S", help="how long to wait for the world")

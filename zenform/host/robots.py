@@ -34,15 +34,6 @@ class _Slot:
     codes: list[int] = field(default_factory=list)
 
 
-def parse_ids(text: str, flag: str = "--ids") -> list[int]:
-    from world.faults import parse_robot_set
-
-    ids = parse_robot_set(text, 1 << 20)
-    if isinstance(ids, str) or text.strip() == "all":
-        raise BadInput(f"{flag} {text!r}: expected ids like 0-4 or 0,2,5-7")
-    return list(ids)
-
-
 def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
     """Start the robots, keep them running as asked, stop them all on a signal."""
     if (args.ids is None) == (args.count is None):
@@ -63,17 +54,14 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     slots: list[_Slot] = []
     if args.ids is not None:
-        ids = parse_ids(args.ids)
-        slots = [_Slot(f"robot-{i}", zenform_argv("robot", "--id", str(i), *zenoh_argv)) for i in ids]
-        what = f"robots {args.ids}"
+        slots = [_Slot(f"robot-{i}", zenform_argv("robot", "--id", str(i), *zenoh_argv)) for i in args.ids.ids]
+        what = f"robots {args.ids.text}"
     else:
-        if args.count < 1:
-            raise BadInput("--count: expected at least 1 robot")
         slots = [_Slot(f"joiner-{k}", zenform_argv("robot", "--join", *zenoh_argv)) for k in range(args.count)]
         what = f"{args.count} robots that join a free slot"
     if args.relay:
         slots.append(_Slot(f"relay-{args.relay_name}", zenform_argv(
-            "relay", "--robots", args.ids, "--name", args.relay_name, *zenoh_argv)))
+            "relay", "--robots", args.ids.text, "--name", args.relay_name, *zenoh_argv)))
     try:
         children = Children(Path(args.log_dir))
     except OSError as exc:
