@@ -28,7 +28,6 @@ import json
 import math
 import os
 import platform
-import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -40,8 +39,8 @@ from protocol.errors import ZenformError
 from ..args import duration, integer, integers, number
 
 if TYPE_CHECKING:
-    from ..host.launch import Children
-# zenform.host.launch is imported where processes start: every robot builds the parser this module adds to.
+    from ..host.children import Children
+# zenform.host is imported where processes start: every robot builds the parser this module adds to.
 
 SECTIONS = ("throughput", "recorder", "startup", "realtime", "world-step", "replay")
 LATE_LIMIT = 0.01  # real time holds with fewer late commands than this fraction
@@ -218,7 +217,8 @@ class _Bench:
 
     def project(self, n: int, *, mode: str, tick_hz: float, duration_s: float, record: bool) -> dict:
         """One run of the real thing: the world as router, N robot processes, the recorder if asked."""
-        from ..host.launch import LEASE_MS, Children, _wait_for_port, free_port, zenform_argv
+        from ..host.children import Children, free_port, wait_for_port, zenform_argv
+        from ..host.launch import LEASE_MS
 
         self.runs += 1
         name = f"{mode}-{'rec' if record else 'norec'}-{n}"
@@ -236,7 +236,7 @@ class _Bench:
             world = children.start("world", zenform_argv(
                 "world", str(scenario), "--listen", ep, *common, "--timing-json", str(timing_path),
                 "--start-timeout", "120", *(["--wait-recorder"] if record else [])))
-            _wait_for_port(port, world, 30.0)
+            wait_for_port(port, world, 30.0)
             if record:
                 children.start("recorder", zenform_argv("record", "-o", str(mcap), "--connect", ep, *common))
             spawned = time.time()
@@ -258,7 +258,7 @@ class _Bench:
 
     def bare(self, n: int, rounds: int) -> dict:
         """The bare loop in the same topology: a router-mode world, N client robots, nothing else."""
-        from ..host.launch import Children, _wait_for_port, free_port
+        from ..host.children import Children, free_port, wait_for_port
 
         self.runs += 1
         name = f"bare-{n}"
@@ -273,7 +273,7 @@ class _Bench:
         try:
             world = children.start("world", [*bare, "world", "--listen", ep, "--robots", str(n), "--rounds",
                                              str(rounds), "--swarm", swarm, "--json", str(out)])
-            _wait_for_port(port, world, 30.0)
+            wait_for_port(port, world, 30.0)
             spawned = time.time()
             for i, robot in enumerate(robots):
                 children.start(robot, [*bare, "robot", "--id", str(i), "--connect", ep, "--swarm", swarm])
@@ -291,7 +291,7 @@ class _Bench:
 
     def replay(self, log: Path, swarm: str) -> dict:
         """`zenform replay --max-speed` of a bench log, into a recorder (every key has a subscriber)."""
-        from ..host.launch import Children, _wait_for_port, free_port, zenform_argv
+        from ..host.children import Children, free_port, wait_for_port, zenform_argv
 
         self.runs += 1
         port = free_port()
@@ -301,7 +301,7 @@ class _Bench:
         children = Children(self.out / "replay.logs")
         try:
             router = children.start("router", zenform_argv("router", "--listen", ep))
-            _wait_for_port(port, router, 30.0)
+            wait_for_port(port, router, 30.0)
             children.start("recorder", zenform_argv("record", "-o", str(self.out / "replayed.mcap"),
                                                     "--connect", ep, "--swarm", swarm))  # the log's swarm
             children.start("replay", zenform_argv("replay", str(log), "--max-speed", "--connect", ep,
@@ -521,13 +521,10 @@ def format_table(r: dict) -> str:
     return "\n".join(lines)
 
 
-def _interrupt(signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt
-
-
 def cmd_bench(args: argparse.Namespace) -> int:
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+    from ..host.children import interrupt_on_signals
+
+    interrupt_on_signals()
     result = run_bench(args)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")

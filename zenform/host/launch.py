@@ -10,120 +10,27 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
-from typing import IO
 
 from protocol.errors import BadInput, ZenformError
 
 from ..summary import format_summary
+from .children import (
+    Children,
+    free_port,
+    interrupt_on_signals,
+    signal_group,
+    wait_for_port,
+    zenform_argv,
+)
 
 LEASE_MS = 1000
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def zenform_argv(*args: str) -> list[str]:
-    return [sys.executable, "-m", "zenform", *args]
-
-
-class Children:
-    """Child processes, each in its own session; logs in `logdir/<name>.log`."""
-
-    def __init__(self, logdir: Path) -> None:
-        self.logdir = logdir
-        logdir.mkdir(parents=True, exist_ok=True)
-        self.procs: dict[str, subprocess.Popen] = {}
-        self._logs: list[IO] = []
-
-    def start(self, name: str, argv: list[str], capture_stdio: bool = False) -> subprocess.Popen:
-        log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close(); a restart appends
-        self._logs.append(log)
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        # No Ctrl-C between starting a child and knowing about it: a child we do not know
-        # about is one we cannot stop. (The child unblocks them before exec.)
-        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-        try:
-            proc = subprocess.Popen(argv, stdin=subprocess.PIPE if capture_stdio else subprocess.DEVNULL,
-                                    stdout=subprocess.PIPE if capture_stdio else log,
-                                    stderr=log, start_new_session=True, env=env, preexec_fn=_die_with_parent)
-            self.procs[name] = proc
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
-        return proc
-
-    def last_line(self, name: str) -> str:
-        try:
-            lines = (self.logdir / f"{name}.log").read_text(errors="replace").strip().splitlines()
-        except OSError:
-            return ""
-        return lines[-1] if lines else ""
-
-    def stop(self, names: list[str], timeout_s: float) -> None:
-        """SIGTERM the named children's groups, wait, then SIGKILL whatever is left."""
-        live = [self.procs[n] for n in names if n in self.procs and self.procs[n].poll() is None]
-        for p in live:
-            _signal_group(p, signal.SIGTERM)
-        deadline = time.monotonic() + timeout_s
-        for p in live:
-            try:
-                p.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-        for p in live:
-            if p.poll() is None:
-                _signal_group(p, signal.SIGKILL)
-                p.wait()
-
-    def close(self) -> None:
-        self.stop(list(self.procs), 2.0)
-        for log in self._logs:
-            log.close()
-
-
-_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
-
-
-def _die_with_parent() -> None:
-    """In the child, before exec: get SIGTERM if the launcher dies, even by SIGKILL (Linux)."""
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass  # not Linux: the launcher's own teardown is what stops the children
-
-
-def _signal_group(proc: subprocess.Popen, sig: int) -> None:
-    try:
-        os.killpg(proc.pid, sig)
-    except (ProcessLookupError, PermissionError):
-        pass
-
-
-def _wait_for_port(port: int, router: subprocess.Popen, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if router.poll() is not None:
-            raise ZenformError("the router exited at start-up")
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                return
-        except OSError:
-            time.sleep(0.05)
-    raise ZenformError(f"the router did not listen on port {port} within {timeout_s:g} s")
 
 
 class _Progress:
@@ -191,14 +98,14 @@ class _ProcessFaults:
                 proc = self.children.procs.get(name)
                 if kind == "kill" and proc is not None and proc.poll() is None:
                     self.intended_exits.add(name)
-                    _signal_group(proc, signal.SIGKILL)
+                    signal_group(proc, signal.SIGKILL)
                     proc.wait()
                 elif kind == "freeze" and proc is not None and proc.poll() is None:
-                    _signal_group(proc, signal.SIGSTOP if phase == "start" else signal.SIGCONT)
+                    signal_group(proc, signal.SIGSTOP if phase == "start" else signal.SIGCONT)
                 elif kind == "restart":
                     if proc is not None and proc.poll() is None:
                         self.intended_exits.add(name)
-                        _signal_group(proc, signal.SIGKILL)
+                        signal_group(proc, signal.SIGKILL)
                         proc.wait()
                     self.intended_exits.discard(name)
                     self.children.start(name, self.robot_argv(rid))
@@ -207,10 +114,6 @@ class _ProcessFaults:
                         self.children.start(f"babbler-{rid}", self.babble_argv(rid))
                     else:
                         self.children.stop([f"babbler-{rid}"], 5.0)
-
-
-def _interrupt(signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt
 
 
 def _check_secure_dir(directory: str, swarm: str, robots: int) -> None:
@@ -226,8 +129,7 @@ def run(args: argparse.Namespace) -> int:
 
     # Ctrl-C and SIGTERM stop the run cleanly, even where the caller started us with SIGINT
     # ignored (a non-interactive shell's background job, some CI runners).
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+    interrupt_on_signals()
     from world.faults import delay_margin_warnings
     from world.scenario import initial_positions, load_scenario
 
@@ -277,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         router = children.start("router", zenform_argv("router", "--listen", endpoint, "--swarm", keys.swarm,
                                                        "--lease-ms", str(LEASE_MS), *secure_args))
-        _wait_for_port(port, router, 10.0)
+        wait_for_port(port, router, 10.0)
         children.start("recorder", zenform_argv("record", "-o", str(log_path), *common))
         relays = ["--relays", "1"] if args.relay else []
         if args.relay:
@@ -314,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
         children.stop(["world"], 10.0)
     finally:
         for name in list(children.procs):  # a frozen robot must be thawed to hear SIGTERM
-            _signal_group(children.procs[name], signal.SIGCONT)
+            signal_group(children.procs[name], signal.SIGCONT)
         children.stop([n for n in children.procs if n.startswith(("robot-", "babbler-"))], 5.0)
         children.stop(["relay"], 5.0)
         children.stop(["recorder"], 30.0)

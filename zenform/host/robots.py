@@ -18,7 +18,7 @@ from pathlib import Path
 
 from protocol.errors import BadInput
 
-from .launch import Children, _interrupt, zenform_argv
+from .children import Children, interrupt_on_signals, zenform_argv
 
 MAX_BACKOFF_S = 10.0
 
@@ -44,14 +44,7 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
         raise BadInput("--join takes no ids: use --count N --join, or --ids without --join")
     if args.relay and args.ids is None:
         raise BadInput("--relay needs --ids: the relay must know which robots live on this host")
-    got: dict[str, int] = {}
-
-    def on_signal(signum: int, frame: object) -> None:
-        got["signal"] = signum
-        _interrupt(signum, frame)
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    got = interrupt_on_signals()
     slots: list[_Slot] = []
     if args.ids is not None:
         slots = [_Slot(f"robot-{i}", zenform_argv("robot", "--id", str(i), *zenoh_argv)) for i in args.ids.ids]
@@ -107,4 +100,4 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
         children.stop(list(children.procs), 5.0)
         children.close()
     say(f"stopped {len(slots)} processes")
-    return 130 if got.get("signal") == signal.SIGINT else 0
+    return 130 if got.signum == signal.SIGINT else 0
