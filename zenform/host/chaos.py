@@ -12,10 +12,6 @@ from __future__ import annotations
 import argparse
 import base64
 import json
-import os
-import signal
-import subprocess
-import sys
 import threading
 from pathlib import Path
 
@@ -72,43 +68,20 @@ def build_plan(args: argparse.Namespace) -> list[dict]:
     return plan
 
 
-def _robot_pids(swarm: str, robot: int) -> list[int]:
-    """Robot processes of this swarm on this host (by their command line)."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        args = [a.decode(errors="replace") for a in argv]
-        if "zenform" not in " ".join(args) or "robot" not in args or "--id" not in args:
-            continue
-        i = args.index("--id")
-        sw = args[args.index("--swarm") + 1] if "--swarm" in args else "default"
-        if i + 1 < len(args) and args[i + 1] == str(robot) and sw == swarm:
-            pids.append(int(entry.name))
-    return pids
-
-
 class ProcessActions:
     """Does a process fault to the local robot processes when the world says it starts or ends."""
 
     def __init__(self, keys: Keys, connect: list[str], pending: dict[int, dict], secure: str | None = None) -> None:
-        self.keys, self.connect, self.pending = keys, connect, pending
-        self.secure = secure  # a restarted or babbling robot joins a secure swarm with its slot's files
+        # Imported here: every robot process imports this module (its parser has the chaos verb).
+        from .faults import LocalRobots, ProcessFaults
+
+        self.keys, self.pending = keys, pending
+        # A restarted or babbling robot joins a secure swarm with its slot's files.
+        self.faults = ProcessFaults(LocalRobots(keys.swarm, connect, secure))
         self.done = threading.Event()
-        self.babblers: dict[int, subprocess.Popen] = {}
         self.log: list[str] = []
         if not pending:
             self.done.set()
-
-    def _spawn(self, *args: str) -> subprocess.Popen:
-        common = [a for ep in self.connect for a in ("--connect", ep)] + ["--swarm", self.keys.swarm]
-        common += ["--secure", self.secure] if self.secure else []
-        return subprocess.Popen([sys.executable, "-m", "zenform", *args, *common], stdin=subprocess.DEVNULL,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
 
     def on_event(self, key: str, payload: bytes) -> None:
         try:
@@ -121,22 +94,9 @@ class ProcessActions:
             return
         f = self.pending[idx]
         start = ev.kind == "fault_start"
-        for rid in f["robots"]:
-            pids = _robot_pids(self.keys.swarm, rid)
-            if f["kind"] == "kill" or (f["kind"] == "restart" and start):
-                for pid in pids:
-                    os.kill(pid, signal.SIGKILL)
-                if f["kind"] == "restart":
-                    self._spawn("robot", "--id", str(rid))
-            elif f["kind"] == "freeze":
-                for pid in pids:
-                    os.kill(pid, signal.SIGSTOP if start else signal.SIGCONT)
-            elif f["kind"] == "babble":
-                if start:
-                    self.babblers[rid] = self._spawn("babble", "--id", str(rid))
-                elif rid in self.babblers:
-                    self.babblers.pop(rid).terminate()
-            self.log.append(f"{ev.kind} {f['kind']} robot {rid}: {len(pids)} local process(es)")
+        found = self.faults.act(f["kind"], start, f["robots"])
+        for rid, n in zip(f["robots"], found, strict=True):
+            self.log.append(f"{ev.kind} {f['kind']} robot {rid}: {n} local process(es)")
         if not start or f["kind"] in ("kill", "restart"):
             self.pending.pop(idx, None)
         if not self.pending:

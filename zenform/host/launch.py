@@ -29,6 +29,7 @@ from .children import (
     wait_for_port,
     zenform_argv,
 )
+from .faults import ChildRobots, ProcessFaults
 
 LEASE_MS = 1000
 
@@ -79,41 +80,6 @@ class _Progress:
         if self._drawn:
             sys.stderr.write("\n")
             sys.stderr.flush()
-
-
-class _ProcessFaults:
-    """Kill, freeze, restart and babble, done to the robots' real OS processes."""
-
-    def __init__(self, children: Children, robot_argv, babble_argv) -> None:
-        self.children = children
-        self.robot_argv, self.babble_argv = robot_argv, babble_argv
-        self.intended_exits: set[str] = set()  # robots this launcher killed on purpose
-        self.lock = threading.Lock()
-
-    def __call__(self, fault: dict) -> None:
-        kind, phase = fault["kind"], fault["phase"]
-        with self.lock:
-            for rid in fault.get("robots", []):
-                name = f"robot-{rid}"
-                proc = self.children.procs.get(name)
-                if kind == "kill" and proc is not None and proc.poll() is None:
-                    self.intended_exits.add(name)
-                    signal_group(proc, signal.SIGKILL)
-                    proc.wait()
-                elif kind == "freeze" and proc is not None and proc.poll() is None:
-                    signal_group(proc, signal.SIGSTOP if phase == "start" else signal.SIGCONT)
-                elif kind == "restart":
-                    if proc is not None and proc.poll() is None:
-                        self.intended_exits.add(name)
-                        signal_group(proc, signal.SIGKILL)
-                        proc.wait()
-                    self.intended_exits.discard(name)
-                    self.children.start(name, self.robot_argv(rid))
-                elif kind == "babble":
-                    if phase == "start":
-                        self.children.start(f"babbler-{rid}", self.babble_argv(rid))
-                    else:
-                        self.children.stop([f"babbler-{rid}"], 5.0)
 
 
 def _check_secure_dir(directory: str, swarm: str, robots: int) -> None:
@@ -173,8 +139,8 @@ def run(args: argparse.Namespace) -> int:
         if value is not None:
             overrides += [flag, str(value)]
     robots = [f"robot-{i}" for i in range(scenario.count)]
-    faults = _ProcessFaults(children, lambda i: zenform_argv("robot", "--id", str(i), *common),
-                            lambda i: zenform_argv("babble", "--id", str(i), *common))
+    faults = ProcessFaults(ChildRobots(children, lambda i: zenform_argv("robot", "--id", str(i), *common),
+                                       lambda i: zenform_argv("babble", "--id", str(i), *common)))
     interrupted = False
     try:
         router = children.start("router", zenform_argv("router", "--listen", endpoint, "--swarm", keys.swarm,
