@@ -72,7 +72,6 @@ class ProcessActions:
     """Does a process fault to the local robot processes when the world says it starts or ends."""
 
     def __init__(self, keys: Keys, connect: list[str], pending: dict[int, dict], secure: str | None = None) -> None:
-        # Imported here: every robot process imports this module (its parser has the chaos verb).
         from .faults import LocalRobots, ProcessFaults
 
         self.keys, self.pending = keys, pending
@@ -106,6 +105,13 @@ class ProcessActions:
 def run_chaos(bus, keys: Keys, plan: list[dict], connect: list[str], stop: threading.Event,
               timeout_s: float, secure: str | None = None) -> list[str]:
     """Send the plan; carry out its process faults; returns what was accepted and done."""
+    # Imported before the plan goes out, not once the world has answered: a fault may start a
+    # fraction of a second after the answer, and its events are subscribed to only then. (Not at
+    # the top of this module: every robot process imports it, its parser has the chaos verb.)
+    import world.faults  # noqa: F401 - numpy, for _ids
+
+    from . import faults  # noqa: F401 - for ProcessActions
+
     encoded = base64.urlsafe_b64encode(json.dumps(plan).encode()).decode().rstrip("=")
     replies = bus.query(f"{keys.ns}/world/faults", timeout_s, f"plan={encoded}")
     if not replies:
