@@ -26,6 +26,8 @@ import zenoh
 from protocol.keys import Keys
 from protocol.session import zenoh_config
 
+from ..args import duration, integer
+
 LEASE_MS = 1000
 
 
@@ -146,13 +148,13 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="role", required=True)
     w = sub.add_parser("world")
     w.add_argument("--listen", action="append", required=True)
-    w.add_argument("--robots", type=int, required=True)
-    w.add_argument("--rounds", type=int, default=500)
+    w.add_argument("--robots", type=integer(1), required=True)
+    w.add_argument("--rounds", type=integer(1), default=500)
     w.add_argument("--swarm", default="bench")
     w.add_argument("--json")
-    w.add_argument("--start-timeout", type=float, default=120.0)
+    w.add_argument("--start-timeout", type=duration(0, strict=True), default=120.0)
     r = sub.add_parser("robot")
-    r.add_argument("--id", type=int, required=True)
+    r.add_argument("--id", type=integer(0), required=True)
     r.add_argument("--connect", action="append", required=True)
     r.add_argument("--swarm", default="bench")
     args = p.parse_args(argv)
