@@ -12,11 +12,6 @@ from __future__ import annotations
 import argparse
 import base64
 import json
-import os
-import re
-import signal
-import subprocess
-import sys
 import threading
 from pathlib import Path
 
@@ -29,14 +24,7 @@ from protocol import Event, EventKind, Keys, ProtocolError, decode_event
 from protocol.bus import Bus
 from protocol.errors import BadInput, ZenformError
 
-_UNITS = {"ms": 1e-3, "s": 1.0, "min": 60.0, "": 1.0}
-
-
-def parse_seconds(text: str) -> float:
-    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*(ms|s|min|)\s*", text)
-    if not m:
-        raise argparse.ArgumentTypeError(f"expected a duration like 2s, 150ms or 1.5, got {text!r}")
-    return float(m.group(1)) * _UNITS[m.group(2)]
+from ..args import duration, number, robot_ids
 
 
 def build_plan(args: argparse.Namespace) -> list[dict]:
@@ -56,11 +44,11 @@ def build_plan(args: argparse.Namespace) -> list[dict]:
     window = {"start_s": args.at}
     if args.duration is not None:
         window["end_s"] = args.at + args.duration
-    robots = args.robots or "all"
+    robots = args.robots.text if args.robots else "all"
     for kind, ids in (("kill", args.kill), ("freeze", args.freeze), ("restart", args.restart),
                       ("babble", args.babble), ("partition", args.partition)):
         if ids:
-            f = {"kind": kind, "robots": ids, "start_s": args.at}
+            f = {"kind": kind, "robots": ids.text, "start_s": args.at}
             if kind in ("freeze", "babble", "partition"):
                 if args.duration is None:
                     raise BadInput(f"--{kind} needs --for DURATION")
@@ -81,43 +69,19 @@ def build_plan(args: argparse.Namespace) -> list[dict]:
     return plan
 
 
-def _robot_pids(swarm: str, robot: int) -> list[int]:
-    """Robot processes of this swarm on this host (by their command line)."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        args = [a.decode(errors="replace") for a in argv]
-        if "zenform" not in " ".join(args) or "robot" not in args or "--id" not in args:
-            continue
-        i = args.index("--id")
-        sw = args[args.index("--swarm") + 1] if "--swarm" in args else "default"
-        if i + 1 < len(args) and args[i + 1] == str(robot) and sw == swarm:
-            pids.append(int(entry.name))
-    return pids
-
-
 class ProcessActions:
     """Does a process fault to the local robot processes when the world says it starts or ends."""
 
     def __init__(self, keys: Keys, connect: list[str], pending: dict[int, dict], secure: str | None = None) -> None:
-        self.keys, self.connect, self.pending = keys, connect, pending
-        self.secure = secure  # a restarted or babbling robot joins a secure swarm with its slot's files
+        from .faults import LocalRobots, ProcessFaults
+
+        self.keys, self.pending = keys, pending
+        # A restarted or babbling robot joins a secure swarm with its slot's files.
+        self.faults = ProcessFaults(LocalRobots(keys.swarm, connect, secure))
         self.done = threading.Event()
-        self.babblers: dict[int, subprocess.Popen] = {}
         self.log: list[str] = []
         if not pending:
             self.done.set()
-
-    def _spawn(self, *args: str) -> subprocess.Popen:
-        common = [a for ep in self.connect for a in ("--connect", ep)] + ["--swarm", self.keys.swarm]
-        common += ["--secure", self.secure] if self.secure else []
-        return subprocess.Popen([sys.executable, "-m", "zenform", *args, *common], stdin=subprocess.DEVNULL,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
 
     def listen(self, bus: Bus) -> None:
         """Act on the world's fault events from now on."""
@@ -134,23 +98,10 @@ class ProcessActions:
         if idx not in self.pending:
             return
         f = self.pending[idx]
-        start = ev.kind == EventKind.FAULT_START
-        for rid in f["robots"]:
-            pids = _robot_pids(self.keys.swarm, rid)
-            if f["kind"] == "kill" or (f["kind"] == "restart" and start):
-                for pid in pids:
-                    os.kill(pid, signal.SIGKILL)
-                if f["kind"] == "restart":
-                    self._spawn("robot", "--id", str(rid))
-            elif f["kind"] == "freeze":
-                for pid in pids:
-                    os.kill(pid, signal.SIGSTOP if start else signal.SIGCONT)
-            elif f["kind"] == "babble":
-                if start:
-                    self.babblers[rid] = self._spawn("babble", "--id", str(rid))
-                elif rid in self.babblers:
-                    self.babblers.pop(rid).terminate()
-            self.log.append(f"{ev.kind} {f['kind']} robot {rid}: {len(pids)} local process(es)")
+        start = ev.kind == "fault_start"
+        found = self.faults.act(f["kind"], start, f["robots"])
+        for rid, n in zip(f["robots"], found, strict=True):
+            self.log.append(f"{ev.kind} {f['kind']} robot {rid}: {n} local process(es)")
         if not start or f["kind"] in ("kill", "restart"):
             self.pending.pop(idx, None)
         if not self.pending:
@@ -160,6 +111,13 @@ class ProcessActions:
 def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: threading.Event,
               timeout_s: float, secure: str | None = None) -> list[str]:
     """Send the plan; carry out its process faults; returns what was accepted and done."""
+    # Imported before the plan goes out, not once the world has answered: a fault may start a
+    # fraction of a second after the answer, and its events are subscribed to only then. (Not at
+    # the top of this module: every robot process imports it, its parser has the chaos verb.)
+    import world.faults  # noqa: F401 - numpy, for _ids
+
+    from . import faults  # noqa: F401 - for ProcessActions
+
     encoded = base64.urlsafe_b64encode(json.dumps(plan).encode()).decode().rstrip("=")
     replies = bus.query(f"{keys.ns}/world/faults", timeout_s, f"plan={encoded}")
     if not replies:
@@ -187,19 +145,21 @@ def _ids(value) -> list[int]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    when, ids = duration(0), robot_ids(allow_all=True)
     p.add_argument("plan", nargs="?", help="a TOML file of [[faults]] tables (times relative to now)")
-    p.add_argument("--at", type=parse_seconds, default=0.0, metavar="T", help="start T from now (e.g. 2s)")
-    p.add_argument("--for", dest="duration", type=parse_seconds, metavar="D", help="how long (e.g. 5s)")
-    p.add_argument("--robots", metavar="IDS", help="which robots the link/sensor faults hit (e.g. 0-4; default all)")
-    p.add_argument("--kill", metavar="IDS", help="SIGKILL these robots' processes")
-    p.add_argument("--freeze", metavar="IDS", help="SIGSTOP, then SIGCONT after --for")
-    p.add_argument("--restart", metavar="IDS", help="kill and start a new process for these slots")
-    p.add_argument("--babble", metavar="IDS", help="a babbling process for these slots, for --for")
-    p.add_argument("--partition", metavar="IDS", help="cut these robots off from the world, for --for")
-    p.add_argument("--delay", type=parse_seconds, metavar="D", help="link delay (e.g. 150ms)")
-    p.add_argument("--jitter", type=parse_seconds, metavar="D", help="with --delay: jitter (std)")
-    p.add_argument("--drop", type=float, metavar="P", help="drop probability on the link")
+    p.add_argument("--at", type=when, default=0.0, metavar="T", help="start T from now (e.g. 2s)")
+    p.add_argument("--for", dest="duration", type=when, metavar="D", help="how long (e.g. 5s)")
+    p.add_argument("--robots", type=ids, metavar="IDS",
+                   help="which robots the link/sensor faults hit (e.g. 0-4; default all)")
+    p.add_argument("--kill", type=ids, metavar="IDS", help="SIGKILL these robots' processes")
+    p.add_argument("--freeze", type=ids, metavar="IDS", help="SIGSTOP, then SIGCONT after --for")
+    p.add_argument("--restart", type=ids, metavar="IDS", help="kill and start a new process for these slots")
+    p.add_argument("--babble", type=ids, metavar="IDS", help="a babbling process for these slots, for --for")
+    p.add_argument("--partition", type=ids, metavar="IDS", help="cut these robots off from the world, for --for")
+    p.add_argument("--delay", type=when, metavar="D", help="link delay (e.g. 150ms)")
+    p.add_argument("--jitter", type=when, metavar="D", help="with --delay: jitter (std)")
+    p.add_argument("--drop", type=number(0, maximum=1), metavar="P", help="drop probability on the link")
     p.add_argument("--link", choices=("sense", "cmd"), default="sense", help="which path (default sense)")
-    p.add_argument("--noise", type=float, metavar="M", help="Gaussian position noise std (m)")
+    p.add_argument("--noise", type=number(0), metavar="M", help="Gaussian position noise std (m)")
     p.add_argument("--occlude", choices=("next", "prev", "both"), help="hide a neighbour from the robots")
-    p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="how long to wait for the world")
+    p.add_argument("--timeout", type=when, default=10.0, metavar="S", help="how long to wait for the world")

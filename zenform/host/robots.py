@@ -18,7 +18,7 @@ from pathlib import Path
 
 from protocol.errors import BadInput
 
-from .launch import Children, _interrupt, zenform_argv
+from .children import Children, interrupt_on_signals, zenform_argv
 
 MAX_BACKOFF_S = 10.0
 
@@ -34,15 +34,6 @@ class _Slot:
     codes: list[int] = field(default_factory=list)
 
 
-def parse_ids(text: str, flag: str = "--ids") -> list[int]:
-    from world.faults import parse_robot_set
-
-    ids = parse_robot_set(text, 1 << 20)
-    if isinstance(ids, str) or text.strip() == "all":
-        raise BadInput(f"{flag} {text!r}: expected ids like 0-4 or 0,2,5-7")
-    return list(ids)
-
-
 def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
     """Start the robots, keep them running as asked, stop them all on a signal."""
     if (args.ids is None) == (args.count is None):
@@ -53,27 +44,17 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
         raise BadInput("--join takes no ids: use --count N --join, or --ids without --join")
     if args.relay and args.ids is None:
         raise BadInput("--relay needs --ids: the relay must know which robots live on this host")
-    got: dict[str, int] = {}
-
-    def on_signal(signum: int, frame: object) -> None:
-        got["signal"] = signum
-        _interrupt(signum, frame)
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    got = interrupt_on_signals()
     slots: list[_Slot] = []
     if args.ids is not None:
-        ids = parse_ids(args.ids)
-        slots = [_Slot(f"robot-{i}", zenform_argv("robot", "--id", str(i), *zenoh_argv)) for i in ids]
-        what = f"robots {args.ids}"
+        slots = [_Slot(f"robot-{i}", zenform_argv("robot", "--id", str(i), *zenoh_argv)) for i in args.ids.ids]
+        what = f"robots {args.ids.text}"
     else:
-        if args.count < 1:
-            raise BadInput("--count: expected at least 1 robot")
         slots = [_Slot(f"joiner-{k}", zenform_argv("robot", "--join", *zenoh_argv)) for k in range(args.count)]
         what = f"{args.count} robots that join a free slot"
     if args.relay:
         slots.append(_Slot(f"relay-{args.relay_name}", zenform_argv(
-            "relay", "--robots", args.ids, "--name", args.relay_name, *zenoh_argv)))
+            "relay", "--robots", args.ids.text, "--name", args.relay_name, *zenoh_argv)))
     try:
         children = Children(Path(args.log_dir))
     except OSError as exc:
@@ -119,4 +100,4 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
         children.stop(list(children.procs), 5.0)
         children.close()
     say(f"stopped {len(slots)} processes")
-    return 130 if got.get("signal") == signal.SIGINT else 0
+    return 130 if got.signum == signal.SIGINT else 0
