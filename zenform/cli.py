@@ -17,7 +17,7 @@ from protocol.errors import BadInput, ZenformError
 
 from . import secure
 from .logs import recover
-from .logs.recorder import add_record_arguments, record_options
+from .logs.record_args import add_record_arguments, record_options
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7447"

@@ -27,7 +27,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import signal
 import sys
 import time
@@ -386,6 +385,7 @@ def world_step(n: int, ticks: int = 40) -> dict:
 
 
 def _machine() -> dict:
+    import platform
     from importlib.metadata import PackageNotFoundError, version
 
     try:

@@ -15,18 +15,18 @@ import json
 import os
 import re
 import signal
-import subprocess
 import sys
 import threading
 from pathlib import Path
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
+from typing import TYPE_CHECKING
 
 from protocol import Event, Keys, ProtocolError
 from protocol.errors import BadInput, ZenformError
+
+if TYPE_CHECKING:
+    import subprocess
+# tomllib and subprocess are imported where used: every zenform process (a robot too) builds the
+# parser this module adds to.
 
 _UNITS = {"ms": 1e-3, "s": 1.0, "min": 60.0, "": 1.0}
 
@@ -42,6 +42,10 @@ def build_plan(args: argparse.Namespace) -> list[dict]:
     """The faults asked for, as scenario-style tables with times relative to now."""
     plan: list[dict] = []
     if args.plan:
+        try:
+            import tomllib
+        except ModuleNotFoundError:  # Python 3.10
+            import tomli as tomllib  # type: ignore[no-redef]
         try:
             data = tomllib.loads(Path(args.plan).read_text())
         except FileNotFoundError:
@@ -113,6 +117,8 @@ class ProcessActions:
             self.done.set()
 
     def _spawn(self, *args: str) -> subprocess.Popen:
+        import subprocess
+
         common = [a for ep in self.connect for a in ("--connect", ep)] + ["--swarm", self.keys.swarm]
         common += ["--secure", self.secure] if self.secure else []
         return subprocess.Popen([sys.executable, "-m", "zenform", *args, *common], stdin=subprocess.DEVNULL,
