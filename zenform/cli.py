@@ -11,6 +11,7 @@ import json
 import os
 import socket
 import sys
+import threading
 from pathlib import Path
 
 from protocol.errors import BadInput, ZenformError
@@ -202,17 +203,31 @@ def cmd_world(args: argparse.Namespace) -> int:
                          start_after_robots=robots_needed[-1] if robots_needed else None,
                          start_after_s=seconds[-1] if seconds else None, relays=args.relays)
         summary = node.run(stop)
+        if args.summary_json:
+            Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+        if args.timing_json:
+            Path(args.timing_json).write_text(json.dumps(node.timing(), indent=2) + "\n")
+        if args.process_faults == "stdio":
+            _hold_for_launcher()
     finally:
         _close(bus)
-    if args.summary_json:
-        Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
-    if args.timing_json:
-        Path(args.timing_json).write_text(json.dumps(node.timing(), indent=2) + "\n")
     if not args.progress:
         from .summary import format_summary
 
         print(format_summary(summary))
     return 0
+
+
+def _hold_for_launcher() -> None:
+    """The run is over and its summary written: say so on stdout, then keep this session open
+    until the launcher answers on stdin (a line, or EOF) or a signal comes. When the world is the
+    run's router, the robots' exit events and the recorder's last messages still need it."""
+    from protocol.process import stop_on_signals
+
+    released = stop_on_signals()  # a fresh flag: the run's own may already be set (SIGTERM ended it)
+    print(json.dumps({"finished": True}), flush=True)
+    threading.Thread(target=lambda: (sys.stdin.readline(), released.set()), daemon=True).start()
+    released.wait()
 
 
 def cmd_robots(args: argparse.Namespace) -> int:
@@ -445,7 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True
 
-    r = sub.add_parser("run", help="run a scenario: router, recorder, world and one process per robot")
+    r = sub.add_parser("run", help="run a scenario: world (the router), recorder and one process per robot")
     r.add_argument("scenario", help="scenario TOML file")
     r.add_argument("--out", default="runs", help="output directory for the MCAP log and process logs (default runs/)")
     r.add_argument("--summary-json", metavar="FILE", help="write the run summary as JSON")
@@ -454,6 +469,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=_positive_int, metavar="N", help="override the seed")
     r.add_argument("--swarm", default="default", help="swarm name (default: default)")
     r.add_argument("--listen", metavar="EP", help="router endpoint (default: a free loopback port)")
+    r.add_argument("--separate-router", action="store_true",
+                   help="a zenform router process between all the others (always in secure mode); "
+                        "by default the world's own session is the router")
     r.add_argument("--start-timeout", type=_positive_float, default=60.0, metavar="S",
                    help="how long to wait for every process to come up (default 60)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
@@ -479,7 +497,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--relays", type=_positive_int, default=0, metavar="N",
                    help="sensing comes from N relays (zenform relay) on the robots' hosts; wait for them")
     w.add_argument("--process-faults", choices=("stdio", "none"), default="none",
-                   help="stdio: hand process faults to a launcher on stdout and wait for it on stdin")
+                   help="stdio: hand process faults to a launcher on stdout and wait for it on stdin; "
+                        "at the end print {\"finished\": true} and keep the session open until a line or EOF "
+                        "on stdin")
     w.add_argument("--timing-json", metavar="FILE", help="write wall-clock figures of the run (zenform bench)")
     _zenoh_args(w, listen=True)
     w.set_defaults(func=cmd_world)

@@ -1,9 +1,13 @@
 """`zenform run`: a whole swarm on this machine, each role its own OS process.
 
-Start order: router, recorder (the world waits for it), world, robots. Stop order:
-robots (each announces its exit), recorder (closes the MCAP file), router. Every
-child runs in its own process group and is stopped by pid, whatever happens here:
-normal end, a crash of any child, or Ctrl-C.
+The world's own session is the run's router (`zenform world --listen`), as `zenform bench`
+measures; `--separate-router` (and secure mode, always) puts a `zenform router` in between.
+Start order: world (listening), recorder (the world waits for it), robots. At the end the
+world writes its summary, says `{"finished": true}` on stdout and keeps its session open;
+the launcher stops the robots (each announces its exit), then the recorder (closes the MCAP
+file), and only then tells the world on stdin to exit. Every child runs in its own process
+group and is stopped by pid, whatever happens here: normal end, a crash of any child, or
+Ctrl-C.
 """
 
 from __future__ import annotations
@@ -127,17 +131,31 @@ def _wait_for_port(port: int, router: subprocess.Popen, timeout_s: float) -> Non
 
 
 class _Progress:
-    """Reads the world's JSON lines: progress (drawn as one status line on a terminal) and
-    process faults, which `on_fault` carries out before the world is told to go on."""
+    """Reads the world's JSON lines: progress (drawn as one status line on a terminal), process
+    faults, which `on_fault` carries out before the world is told to go on, and the end of the
+    run (`finished`: the summary is written; the world keeps its session open until `release`)."""
 
     def __init__(self, world: subprocess.Popen, enabled: bool, on_fault) -> None:
         self.latest: dict = {}
         self.enabled = enabled
+        self.finished = threading.Event()
         self._on_fault = on_fault
         self._world = world
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
         self._drawn = False
+
+    def release(self, timeout_s: float) -> None:
+        """Tell the world it may close its session and exit (a line, then EOF); wait for it."""
+        try:
+            self._world.stdin.write(b"exit\n")
+            self._world.stdin.close()
+        except (BrokenPipeError, OSError, ValueError):
+            pass  # it has gone already
+        try:
+            self._world.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            pass  # the caller's stop() signals it
 
     def _read(self) -> None:
         for raw in self._world.stdout:
@@ -145,14 +163,18 @@ class _Progress:
                 line = json.loads(raw)
             except ValueError:
                 continue
-            if "process_fault" in line:
+            if not isinstance(line, dict):
+                continue
+            if line.get("finished") is True:
+                self.finished.set()
+            elif "process_fault" in line:
                 try:
                     self._on_fault(line["process_fault"])
                 finally:
                     try:
                         self._world.stdin.write(b"done\n")
                         self._world.stdin.flush()
-                    except (BrokenPipeError, OSError):
+                    except (BrokenPipeError, OSError, ValueError):  # ValueError: released meanwhile
                         pass
             else:
                 self.latest = line
@@ -263,9 +285,9 @@ def run(args: argparse.Namespace) -> int:
     summary_file = children.logdir / "summary.json"
     summary_file.unlink(missing_ok=True)
     # A short lease on every link, so a frozen process is noticed in about a second.
-    common = ["--connect", endpoint, "--swarm", keys.swarm, "--lease-ms", str(LEASE_MS)]
     secure_args = ["--secure", str(secure)] if secure else []
-    common += secure_args
+    link = ["--swarm", keys.swarm, "--lease-ms", str(LEASE_MS), *secure_args]
+    common = ["--connect", endpoint, *link]
     overrides = []
     for flag, value in (("--robots", args.robots), ("--duration", args.duration), ("--seed", args.seed)):
         if value is not None:
@@ -273,26 +295,44 @@ def run(args: argparse.Namespace) -> int:
     robots = [f"robot-{i}" for i in range(scenario.count)]
     faults = _ProcessFaults(children, lambda i: zenform_argv("robot", "--id", str(i), *common),
                             lambda i: zenform_argv("babble", "--id", str(i), *common))
+    # The world's own session is the router (one hop less per message, as `zenform bench` measures)
+    # unless asked otherwise, or in secure mode: there the router enforces the access rules with
+    # the router identity's certificate, which the world's does not carry.
+    separate_router = bool(getattr(args, "separate_router", False) or secure)
     interrupted = False
+    progress: _Progress | None = None
     try:
-        router = children.start("router", zenform_argv("router", "--listen", endpoint, "--swarm", keys.swarm,
-                                                       "--lease-ms", str(LEASE_MS), *secure_args))
-        _wait_for_port(port, router, 10.0)
-        children.start("recorder", zenform_argv("record", "-o", str(log_path), *common))
+        if separate_router:
+            router = children.start("router", zenform_argv("router", "--listen", endpoint, "--swarm", keys.swarm,
+                                                           "--lease-ms", str(LEASE_MS), *secure_args))
+            _wait_for_port(port, router, 10.0)
+            world_link = common
+        else:
+            world_link = ["--listen", endpoint, *link]
         relays = ["--relays", "1"] if args.relay else []
+        world = children.start("world", zenform_argv(
+            "world", str(args.scenario), *world_link, *overrides, *relays, "--wait-recorder", "--progress",
+            "--process-faults", "stdio", "--start-timeout", str(args.start_timeout),
+            "--summary-json", str(summary_file)), capture_stdio=True)
+        progress = _Progress(world, enabled=not args.quiet and sys.stderr.isatty(), on_fault=faults)
+        if not separate_router:
+            try:
+                _wait_for_port(port, world, 30.0)
+            except ZenformError:
+                if world.poll() is None:
+                    raise
+                raise ZenformError(f"the world exited at start-up ({children.last_line('world') or 'no message'}); "
+                                   f"logs in {children.logdir}") from None
+        children.start("recorder", zenform_argv("record", "-o", str(log_path), *common))
         if args.relay:
             children.start("relay", zenform_argv("relay", "--robots", f"0-{scenario.count - 1}", "--name", "local",
                                                  *common))
-        world = children.start("world", zenform_argv(
-            "world", str(args.scenario), *common, *overrides, *relays, "--wait-recorder", "--progress",
-            "--process-faults", "stdio", "--start-timeout", str(args.start_timeout),
-            "--summary-json", str(summary_file)), capture_stdio=True)
         for i, name in enumerate(robots):
             children.start(name, zenform_argv("robot", "--id", str(i), *common))
-        progress = _Progress(world, enabled=not args.quiet and sys.stderr.isatty(), on_fault=faults)
         warned: set[int] = set()
-        while world.poll() is None:
-            for name in ("router", "recorder", *(["relay"] if args.relay else [])):
+        others = [*(["router"] if separate_router else []), "recorder", *(["relay"] if args.relay else [])]
+        while world.poll() is None and not progress.finished.is_set():
+            for name in others:
                 if children.procs[name].poll() is not None:
                     raise ZenformError(f"the {name} exited ({children.last_line(name) or 'no message'}); "
                                        f"logs in {children.logdir}")
@@ -307,17 +347,30 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.1)
         progress.draw()
         progress.finish()
-        if world.returncode != 0:
+        if not progress.finished.is_set() and world.wait() != 0:
             raise ZenformError(f"the world failed: {children.last_line('world') or 'no message'}")
     except KeyboardInterrupt:
         interrupted = True
-        children.stop(["world"], 10.0)
+        world = children.procs.get("world")
+        if world is not None and world.poll() is None:  # it ends the run early and writes its summary
+            _signal_group(world, signal.SIGTERM)
+            deadline = time.monotonic() + 10.0
+            while (world.poll() is None and not (progress and progress.finished.is_set())
+                   and time.monotonic() < deadline):
+                time.sleep(0.05)
     finally:
+        # Stop order: robots (each announces its exit), relay, recorder (closes the MCAP file),
+        # then the world, which may be the router all of them still talk through.
         for name in list(children.procs):  # a frozen robot must be thawed to hear SIGTERM
             _signal_group(children.procs[name], signal.SIGCONT)
         children.stop([n for n in children.procs if n.startswith(("robot-", "babbler-"))], 5.0)
         children.stop(["relay"], 5.0)
         children.stop(["recorder"], 30.0)
+        if progress is not None:
+            if not progress.finished.is_set():  # an error here: the world ends its run early too
+                _signal_group(children.procs["world"], signal.SIGTERM)
+            progress.release(10.0)
+        children.stop(["world"], 5.0)
         children.stop(["router"], 5.0)
         children.close()
     if not summary_file.exists():
