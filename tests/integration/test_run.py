@@ -98,10 +98,12 @@ def _assert_log_is_whole(log: Path, swarm: str, summary: dict) -> None:
     assert end[0].data["summary"]["radial_error_max_m"] == summary["radial_error_max_m"]
 
 
-def test_lockstep_is_deterministic(procs, tmp_path, swarm):
+def test_lockstep_is_deterministic(procs, tmp_path, swarm, monkeypatch):
+    """Two runs of one seed, robots exec'd in one and forked from the fork server in the other."""
     keys = Keys(swarm)
     logs = []
-    for run in ("a", "b"):
+    for run, spawn in (("a", "exec"), ("b", "forkserver")):
+        monkeypatch.setenv("ZENFORM_SPAWN", spawn)
         (tmp_path / run).mkdir()
         _, log = run_scenario(procs, tmp_path / run, "uniform_circle.toml", swarm, "--seed", "7", "--duration", "3")
         logs.append(read_log(log))

@@ -242,7 +242,8 @@ class _Bench:
 
     def project(self, n: int, *, mode: str, tick_hz: float, duration_s: float, record: bool) -> dict:
         """One run of the real thing: the world as router, N robot processes, the recorder if asked."""
-        from ..host.launch import LEASE_MS, Children, _wait_for_port, free_port, zenform_argv
+        from ..host.launch import LEASE_MS, _wait_for_port, free_port, zenform_argv
+        from ..host.spawn import ForkingChildren
 
         self.runs += 1
         name = f"{mode}-{'rec' if record else 'norec'}-{n}"
@@ -254,9 +255,10 @@ class _Bench:
         common = ["--swarm", swarm, "--lease-ms", str(LEASE_MS)]
         timing_path, mcap = self.out / f"{name}.timing.json", self.out / f"{name}.mcap"
         timing_path.unlink(missing_ok=True)
-        children = Children(self.out / f"{name}.logs")
+        children = ForkingChildren(self.out / f"{name}.logs")  # robots forked, as `zenform run` starts them
         robots = [f"robot-{i}" for i in range(n)]
         try:
+            children.prestart()
             world = children.start("world", zenform_argv(
                 "world", str(scenario), "--listen", ep, *common, "--timing-json", str(timing_path),
                 "--start-timeout", "120", *(["--wait-recorder"] if record else [])))

@@ -278,8 +278,10 @@ def run(args: argparse.Namespace) -> int:
     if logdir.exists():
         for old in logdir.glob("*.log"):
             old.unlink()
+    from .spawn import ForkingChildren
+
     try:
-        children = Children(logdir)
+        children = ForkingChildren(logdir)  # robots (and their restarts) come from a fork server
     except OSError as exc:
         raise BadInput(f"--out {out}: cannot hold {logdir.name}/ ({exc.strerror})") from None
     summary_file = children.logdir / "summary.json"
@@ -302,6 +304,7 @@ def run(args: argparse.Namespace) -> int:
     interrupted = False
     progress: _Progress | None = None
     try:
+        children.prestart()  # it imports what a robot needs while the world starts
         if separate_router:
             router = children.start("router", zenform_argv("router", "--listen", endpoint, "--swarm", keys.swarm,
                                                            "--lease-ms", str(LEASE_MS), *secure_args))

@@ -4,7 +4,8 @@ Robots either have fixed slots (`--ids 0-4`) or join anonymously (`--count 5 --j
 each asks the world for a free slot). With `--restart on-failure` a robot that exits
 with an error (or is killed) is started again, with a growing pause, so a crash loop
 cannot spin the host. SIGINT or SIGTERM stops them all; nothing outlives the supervisor
-(each child gets PR_SET_PDEATHSIG).
+(each child gets PR_SET_PDEATHSIG). The robots are forked from a fork server
+(`zenform.host.spawn`; ZENFORM_SPAWN=exec starts them as plain subprocesses).
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from pathlib import Path
 
 from protocol.errors import BadInput
 
-from .launch import Children, _interrupt, zenform_argv
+from .launch import _interrupt, zenform_argv
+from .spawn import ForkingChildren
 
 MAX_BACKOFF_S = 10.0
 
@@ -75,12 +77,13 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
         slots.append(_Slot(f"relay-{args.relay_name}", zenform_argv(
             "relay", "--robots", args.ids, "--name", args.relay_name, *zenoh_argv)))
     try:
-        children = Children(Path(args.log_dir))
+        children = ForkingChildren(Path(args.log_dir))  # robots and their restarts come from a fork server
     except OSError as exc:
         raise BadInput(f"--log-dir {args.log_dir}: {exc.strerror}") from None
     policy = args.restart
     say = lambda line: print(f"zenform robots: {line}", file=sys.stderr, flush=True)  # noqa: E731
     try:
+        children.prestart()
         for s in slots:
             s.started_at = time.monotonic()
             children.start(s.name, s.argv)

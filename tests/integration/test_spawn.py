@@ -1,0 +1,87 @@
+"""Robots forked from the fork server (`zenform.host.spawn`) behave as exec'd `zenform robot`s do:
+exit codes, their own process group, a command line `zenform chaos` recognises, signals, and
+no process outlives a launcher that is SIGKILLed."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from protocol.errors import BadInput
+from tests.conftest import free_port, processes_matching, wait_until
+from zenform.host.chaos import _robot_pids
+from zenform.host.launch import zenform_argv
+from zenform.host.spawn import ForkedProcess, ForkingChildren, robot_args
+
+pytestmark = pytest.mark.integration
+
+
+def _state(pid: int) -> str:
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+
+
+def test_a_forked_robot_is_a_robot_process_of_its_own(procs, tmp_path, swarm, monkeypatch):
+    monkeypatch.delenv("ZENFORM_SPAWN", raising=False)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    procs.start("router", "--listen", endpoint, name="router")
+    children = ForkingChildren(tmp_path / "logs")
+    try:
+        children.prestart()
+        bad = children.start("bad", zenform_argv("robot", "--id", "x"))
+        assert isinstance(bad, ForkedProcess)
+        assert bad.wait(60) == 2  # argparse's exit code, as `zenform robot --id x`
+        assert "argument --id: expected a whole number" in (tmp_path / "logs" / "bad.log").read_text()
+
+        net = ["--connect", endpoint, "--swarm", swarm]
+        robot = children.start("robot-3", zenform_argv("robot", "--id", "3", *net))
+        assert os.getpgid(robot.pid) == robot.pid and os.getsid(robot.pid) == robot.pid
+        assert robot.poll() is None and robot.returncode is None
+        with pytest.raises(subprocess.TimeoutExpired):
+            robot.wait(0.1)
+        assert _robot_pids(swarm, 3) == [robot.pid]  # chaos finds it by its command line
+        assert wait_until(lambda: "robot --id 3 " in " ".join(processes_matching(swarm)) + " ", 5)
+        status = Path(f"/proc/{robot.pid}/status").read_text()
+        assert "SigBlk:\t0000000000000000" in status  # the launcher's blocked SIGINT/SIGTERM are not inherited
+        os.killpg(robot.pid, signal.SIGSTOP)
+        assert wait_until(lambda: _state(robot.pid) == "T", 5)
+        os.killpg(robot.pid, signal.SIGCONT)
+        assert wait_until(lambda: _state(robot.pid) != "T", 5)
+        os.killpg(robot.pid, signal.SIGTERM)
+        assert robot.wait(30) == 0  # a clean stop, as an exec'd robot's
+
+        killed = children.start("robot-4", zenform_argv("robot", "--id", "4", *net))
+        os.killpg(killed.pid, signal.SIGKILL)
+        assert killed.wait(30) == -signal.SIGKILL  # negative: killed by that signal, as Popen says
+    finally:
+        children.close()
+    assert not processes_matching(swarm)
+
+
+def test_only_robot_command_lines_are_forked(tmp_path, monkeypatch):
+    assert robot_args(zenform_argv("robot", "--id", "1")) == ["robot", "--id", "1"]
+    assert robot_args(zenform_argv("router", "--listen", "tcp/127.0.0.1:1")) is None
+    monkeypatch.setenv("ZENFORM_SPAWN", "exec")
+    assert not ForkingChildren(tmp_path / "a").fork
+    monkeypatch.setenv("ZENFORM_SPAWN", "vfork")
+    with pytest.raises(BadInput, match="ZENFORM_SPAWN='vfork': expected one of forkserver, exec"):
+        ForkingChildren(tmp_path / "b")
+
+
+@pytest.mark.parametrize("mode", ["forkserver", "exec"])
+def test_robots_do_not_outlive_a_supervisor_killed_by_sigkill(procs, tmp_path, swarm, monkeypatch, mode):
+    monkeypatch.setenv("ZENFORM_SPAWN", mode)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    procs.start("router", "--listen", endpoint, name="router")
+    sup = procs.start("robots", "--ids", "0-3", "--connect", endpoint, "--swarm", swarm, "--log-dir",
+                      str(tmp_path / "rl"), name="robots")
+
+    def robots() -> list[str]:
+        return [ln for ln in processes_matching(swarm) if " robot --id " in ln]
+
+    assert wait_until(lambda: len(robots()) == 4, 60), processes_matching(swarm)
+    os.kill(sup.pid, signal.SIGKILL)  # no teardown of its own: only PR_SET_PDEATHSIG is left
+    assert wait_until(lambda: not robots(), 15), robots()

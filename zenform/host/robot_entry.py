@@ -1,0 +1,108 @@
+"""A robot process forked by the fork server (`zenform.host.spawn`): from here on it is
+`zenform robot ARGS`, as if exec'd: the same parsing, signal handling and exit codes.
+
+The fork server has imported what a robot needs (zenoh, msgpack, protocol, the agent, the
+CLI) but opened no Zenoh session and started no thread, so forking it is safe; the
+session is opened here, in the child, by the robot itself.
+"""
+
+from __future__ import annotations
+
+import gc
+import io
+import os
+import signal
+import sys
+from pathlib import Path
+
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+PR_SET_PDEATHSIG, PR_SET_NAME = 1, 15
+
+
+def run(args: list[str], log_path: str, launcher_pid: int, title: list[str]) -> None:
+    """The fork server child's target: `args` are the `zenform` arguments (`robot --id 3 ...`)."""
+    # Only stdin, stdout and stderr, as an exec'd child has: the fork server hands each child its
+    # own end of the launcher's "alive" pipe, and a robot holding it would keep the fork server
+    # (and so itself, by PR_SET_PDEATHSIG) alive after the launcher is gone.
+    os.closerange(3, _fd_limit())
+    os.setsid()  # its own session and process group: the launcher signals it by pid, as an exec'd child
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # the launcher blocks them while it starts us
+    _die_with_parent(launcher_pid)
+    _redirect(log_path)
+    _set_title(title)
+    gc.freeze()  # what the fork server imported stays shared: no collection touches (and copies) it
+    from zenform.cli import main
+
+    sys.argv = [str(Path(sys.modules["zenform"].__file__).with_name("__main__.py")), *args]
+    sys.exit(main(args))
+
+
+def _fd_limit() -> int:
+    try:
+        return max(3, min(os.sysconf("SC_OPEN_MAX"), 1 << 20))
+    except (OSError, ValueError):
+        return 1 << 16
+
+
+def _die_with_parent(launcher_pid: int) -> None:
+    """SIGTERM when the fork server goes, which it does when the launcher does (Linux); and if the
+    launcher went before this process could ask for that, go now."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        return  # not Linux: the launcher's own teardown is what stops its children
+    if not _alive(launcher_pid):
+        os._exit(1)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_bytes().rsplit(b")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state not in (b"Z", b"X")
+
+
+def _redirect(log_path: str) -> None:
+    """stdin from /dev/null; stdout and stderr to the robot's log, unbuffered (PYTHONUNBUFFERED)."""
+    null = os.open(os.devnull, os.O_RDONLY)
+    log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    os.dup2(null, 0)
+    os.dup2(log, 1)
+    os.dup2(log, 2)
+    os.close(null)
+    os.close(log)
+    sys.stdin = sys.__stdin__ = open(0, closefd=False)  # noqa: SIM115 - fd 0 for the process's life
+    sys.stdout = sys.__stdout__ = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), encoding="utf-8",
+                                                   write_through=True, line_buffering=True)
+    sys.stderr = sys.__stderr__ = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), encoding="utf-8",
+                                                   errors="backslashreplace", write_through=True,
+                                                   line_buffering=True)
+
+
+def _set_title(words: list[str]) -> None:
+    """Show `python -m zenform robot --id 3 ...` in /proc/PID/cmdline (ps, pgrep -f, and `zenform chaos`,
+    which finds a swarm's robots by their command line): the fork server's own argv area is
+    overwritten in place, NUL-separated like a real argv, cut at an argument if it is too short."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(PR_SET_NAME, b"zenform robot", 0, 0, 0)
+        fields = Path("/proc/self/stat").read_bytes().rsplit(b")", 1)[1].split()
+        start, end = int(fields[45]), int(fields[46])  # arg_start, arg_end: fields 48 and 49 of stat(5)
+    except (OSError, AttributeError, IndexError, ValueError):
+        return
+    size = end - start
+    if start <= 0 or size <= 1:
+        return
+    pieces = [w.encode(errors="replace") + b"\0" for w in words]
+    if sum(map(len, pieces)) > size and pieces:  # too long: the interpreter's name without its directory
+        pieces[0] = os.path.basename(words[0]).encode(errors="replace") + b"\0"
+    blob = b""
+    for piece in pieces:
+        if len(blob) + len(piece) > size:
+            break
+        blob += piece
+    ctypes.memmove(start, blob.ljust(size, b"\0"), size)

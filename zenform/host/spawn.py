@@ -1,0 +1,201 @@
+"""Robot processes forked from a fork server instead of exec'd: cheap start-up, shared memory.
+
+An exec'd `zenform robot` pays for a fresh interpreter and its imports (zenoh, msgpack, the
+protocol, the agent, the CLI) before it opens its Zenoh session; with 100 robots on 2 cores
+that is most of the start-up. Here the stdlib's `multiprocessing` fork server (a process of
+its own, started once per launcher) imports all that once and forks a child per robot. Each
+robot is still its own OS process with its own Zenoh session; nothing forks once a session
+exists (the fork server imports zenoh, which starts no thread, and opens no session), and
+the child (`robot_entry.run`) then does what `zenform robot ARGS` does after exec: its own
+session and process group (so the launcher signals it by pid, as before), its log as stdout
+and stderr, SIGTERM when the launcher goes, the same parsing, signals and exit codes.
+
+`ForkingChildren` is the launcher's `Children` with `zenform robot` argvs started this way;
+everything else (router, world, recorder, relay, babblers) is exec'd as before. The
+environment variable ZENFORM_SPAWN=exec starts robots as plain subprocesses too.
+"""
+
+from __future__ import annotations
+
+import atexit
+import multiprocessing
+import multiprocessing.connection
+import multiprocessing.forkserver
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from protocol.errors import BadInput
+
+from . import robot_entry
+from .launch import Children
+
+SPAWN_ENV = "ZENFORM_SPAWN"
+MODES = ("forkserver", "exec")
+# What the fork server imports before it forks: everything `zenform robot` needs up to its session.
+PRELOAD = ["zenoh", "msgpack", "protocol", "protocol.process", "agents.robot", "zenform.cli",
+           "zenform.host.robot_entry"]
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+_lock = threading.Lock()  # one reader at a time of a child's exit status (multiprocessing polls it too)
+_context = None
+
+
+def spawn_mode() -> str:
+    mode = os.environ.get(SPAWN_ENV) or "forkserver"
+    if mode not in MODES:
+        raise BadInput(f"{SPAWN_ENV}={mode!r}: expected one of {', '.join(MODES)}")
+    return mode
+
+
+def _forkserver():
+    global _context
+    if _context is None:
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(PRELOAD)
+        _raise_fd_limit()  # before the fork server starts: it keeps one descriptor per live robot too
+        _context = ctx
+    return _context
+
+
+def _raise_fd_limit() -> None:
+    """Each forked robot costs the launcher two descriptors (its exit status pipe and a sentinel)."""
+    try:
+        import resource
+
+        soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+        want = hard if hard != resource.RLIM_INFINITY else 1 << 16
+        if soft != resource.RLIM_INFINITY and soft < want:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+    except (ImportError, OSError, ValueError):
+        pass
+
+
+def prestart() -> None:
+    """Start the fork server now (it imports in the background), so the first robot does not wait.
+
+    It starts with SIGINT and SIGTERM blocked (its children unblock them): a signal for the
+    launcher's process group must not take it down under the robots; it ends when the launcher
+    does (its pipe from the launcher closes), and the robots get SIGTERM then."""
+    _forkserver()
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        multiprocessing.forkserver.ensure_running()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+
+
+def robot_args(argv: list[str]) -> list[str] | None:
+    """`robot ...` if `argv` is a `python -m zenform robot ...` command line, else None."""
+    head = [sys.executable, "-m", "zenform", "robot"]
+    return argv[3:] if argv[:4] == head else None
+
+
+_started: list[ForkedProcess] = []
+
+
+@atexit.register  # after multiprocessing's own exit hook is registered, so before it runs
+def _kill_leftovers() -> None:
+    """Nothing forked outlives the launcher. (multiprocessing would SIGTERM and then wait for
+    each: a robot still waiting for its router does not hear SIGTERM, and the wait would hang.)"""
+    live = [proc for proc in _started if proc.poll() is None]
+    for proc in live:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    for proc in live:
+        try:
+            proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            pass
+
+
+class ForkedProcess:
+    """A robot forked by the fork server, with what `Children` uses of a `subprocess.Popen`: pid,
+    poll, wait, returncode (negative: killed by that signal).
+
+    The fork server hands back the pid before the child has made its own process group, so the
+    first read of `pid` (which every signal sent by pid group does) waits until it has, or is gone:
+    a signal sent to the group can never be lost to that race."""
+
+    stdin = stdout = stderr = None
+
+    def __init__(self, process: multiprocessing.process.BaseProcess, argv: list[str]) -> None:
+        self.args = argv
+        self._process = process
+        self._pid: int = process.pid  # type: ignore[assignment]
+        self._grouped = False
+
+    @classmethod
+    def start(cls, args: list[str], log_path: Path, argv: list[str]) -> ForkedProcess:
+        ctx = _forkserver()
+        process = ctx.Process(target=robot_entry.run, args=(args, str(log_path), os.getpid(), argv),
+                              name=log_path.stem, daemon=True)
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)  # if this starts the fork server
+        try:
+            with _lock:
+                process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        proc = cls(process, argv)
+        _started[:] = [p for p in _started if p.poll() is None]  # the dead ones' descriptors may go
+        _started.append(proc)
+        return proc
+
+    @property
+    def pid(self) -> int:
+        if not self._grouped:
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline and self.poll() is None:
+                try:
+                    if os.getpgid(self._pid) == self._pid:
+                        break
+                except ProcessLookupError:
+                    break
+                time.sleep(0.001)
+            self._grouped = True
+        return self._pid
+
+    @property
+    def returncode(self) -> int | None:
+        return self.poll()
+
+    def poll(self) -> int | None:
+        with _lock:
+            return self._process.exitcode
+
+    def wait(self, timeout: float | None = None) -> int:
+        multiprocessing.connection.wait([self._process.sentinel], timeout)
+        code = self.poll()
+        if code is None:
+            raise subprocess.TimeoutExpired(self.args, timeout or 0.0)
+        return code
+
+
+class ForkingChildren(Children):
+    """`Children` whose `zenform robot` children come from the fork server (ZENFORM_SPAWN=exec: exec'd)."""
+
+    def __init__(self, logdir: Path) -> None:
+        self.fork = spawn_mode() == "forkserver"  # a bad value is refused before any directory is made
+        super().__init__(logdir)
+
+    def prestart(self) -> None:
+        if self.fork:
+            prestart()
+
+    def start(self, name: str, argv: list[str], capture_stdio: bool = False):  # type: ignore[override]
+        args = robot_args(argv)
+        if not self.fork or capture_stdio or args is None:
+            return super().start(name, argv, capture_stdio)
+        # As in Children.start: no Ctrl-C between starting a child and knowing about it.
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        try:
+            proc = ForkedProcess.start(args, self.logdir / f"{name}.log", argv)
+            self.procs[name] = proc  # type: ignore[assignment]
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        return proc
