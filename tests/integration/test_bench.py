@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 import math
 
+from zenform.bench.measure import INDEPENDENT_BARE_LOOP
+
 from ..conftest import processes_matching
 
 
@@ -19,7 +21,7 @@ def _positive(value) -> bool:
 def test_bench_smoke(procs, tmp_path) -> None:
     out, result = tmp_path / "bench", tmp_path / "bench.json"
     r = procs.run("bench", "--robots", "3", "--rounds", "60", "--seconds", "1.5", "--world-robots", "50",
-                  "--out", str(out), "--json", str(result), timeout=150)
+                  "--out", str(out), "--json", str(result), timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]
     data = json.loads(result.read_text())
     assert data["machine"]["cores"] >= 1
@@ -32,20 +34,34 @@ def test_bench_smoke(procs, tmp_path) -> None:
             assert run["ticks"] == 60
             for key in ("round_p50_ms", "round_p99_ms", "startup_s", "rss_mb_mean"):
                 assert _positive(run[key]), (key, run)
+        # zenform run itself, twice (15 and 60 ticks), differenced; the launcher's clock may come out
+        # at or below zero at this size (start-up noise), the world's cannot.
+        run = row["run"]
+        assert [r["ticks"] for r in run["runs"]] == [15, 60]
+        assert all(_positive(r["process_wall_s"]) and _positive(r["world_wall_s"]) for r in run["runs"])
+        assert _positive(run["ticks_per_s"]) and row["run_ticks_per_s"] == run["ticks_per_s"]
+        assert _positive(row["run_over_project"])
+        if INDEPENDENT_BARE_LOOP.joinpath("world.py").is_file():
+            ind = row["bare_independent"]
+            assert ind["rounds"] == 60 and _positive(ind["rounds_per_s"]) and _positive(ind["startup_s"])
+            assert _positive(row["project_over_independent"]) and _positive(row["run_over_independent"])
+        else:
+            assert "bare_independent" not in row and "skipped" in data["bare_independent_note"]
     rt = data["realtime"]
     assert rt["runs"] and all(_positive(run["cmd_latency_p50_ms"]) for run in rt["runs"])
     assert all(0.0 <= run["late_fraction"] <= 1.0 for run in rt["runs"])
     (step,) = data["world_step"]
     assert step["robots"] == 50 and _positive(step["step_ms"]) and _positive(step["tick_with_messages_ms"])
     assert data["replay"]["messages"] > 100 and _positive(data["replay"]["messages_per_s"])
-    assert "lockstep (project" in r.stdout and "replay --max-speed" in r.stdout
+    assert "lockstep (project" in r.stdout and "replay --max-speed" in r.stdout and "zenform run: " in r.stdout
     swarm = f"bench{procs.procs[-1].pid}"
     assert processes_matching(swarm) == []
     assert processes_matching(str(out)) == []
 
 
 def test_bench_refuses_bad_arguments_in_one_line(procs) -> None:
-    for args in (("--robots", "9,x"), ("--only", "speed"), ("--rounds", "0"), ("--seconds", "nan")):
+    for args in (("--robots", "9,x"), ("--only", "speed"), ("--only", "run,bare"), ("--rounds", "0"),
+                 ("--seconds", "nan")):
         r = procs.run("bench", *args, timeout=30)
         assert r.returncode == 2, args
         assert r.stderr.startswith("zenform bench: error: ") and len(r.stderr.strip().splitlines()) == 1, r.stderr

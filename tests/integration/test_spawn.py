@@ -85,3 +85,20 @@ def test_robots_do_not_outlive_a_supervisor_killed_by_sigkill(procs, tmp_path, s
     assert wait_until(lambda: len(robots()) == 4, 60), processes_matching(swarm)
     os.kill(sup.pid, signal.SIGKILL)  # no teardown of its own: only PR_SET_PDEATHSIG is left
     assert wait_until(lambda: not robots(), 15), robots()
+
+
+def test_a_fork_request_that_fails_reads_as_a_robot_that_failed_at_start(tmp_path, monkeypatch):
+    import zenform.host.spawn as spawn
+
+    def broken():
+        raise OSError("no fork server here")
+
+    monkeypatch.setattr(spawn, "_forkserver", broken)
+    children = ForkingChildren(tmp_path / "logs")
+    children.fork = True
+    proc = children.start("robot-0", zenform_argv("robot", "--id", "0"))
+    assert proc.wait(10) == 1 and proc.poll() == 1 and proc.returncode == 1
+    with pytest.raises(ProcessLookupError):
+        proc.pid  # noqa: B018 - what os.killpg says of a process that is gone
+    assert "the fork server did not start this robot: no fork server here" in children.last_line("robot-0")
+    children.close()  # stops nothing, raises nothing

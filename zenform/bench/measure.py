@@ -13,7 +13,14 @@ Sections:
   project (recording on) against the bare loop;
 - recorder: lockstep throughput with recording on / off;
 - startup: seconds from spawning the first robot until the world sees all N alive
-  with their goals, and each robot process's memory (RSS and PSS);
+  with their goals, and each robot process's memory (RSS and PSS); the robots are
+  forked from the fork server, as `zenform run` starts them;
+- run: `zenform run` itself, lockstep with the recorder (its launcher, fork server
+  and topology): ticks/s from two runs of different lengths, differenced so that
+  start-up and teardown cancel;
+- bare-independent: the bare loop written apart from the project
+  (../shared/bench/bare_loop beside the repository; skipped with a note if absent),
+  so that project / independent bare is in the same table;
 - realtime: the largest N that holds the tick rate with < 1 % late commands, and
   the sense -> cmd latency the world sees;
 - world-step: the world's step (metrics, sensing, physics) in-process, no Zenoh,
@@ -27,6 +34,7 @@ import argparse
 import json
 import math
 import os
+import re
 import signal
 import sys
 import time
@@ -40,7 +48,10 @@ if TYPE_CHECKING:
     from ..host.launch import Children
 # zenform.host.launch is imported where processes start: every robot builds the parser this module adds to.
 
-SECTIONS = ("throughput", "recorder", "startup", "realtime", "world-step", "replay")
+SECTIONS = ("throughput", "recorder", "startup", "run", "bare-independent", "realtime", "world-step", "replay")
+LOCKSTEP_SECTIONS = ("throughput", "recorder", "startup", "run", "bare-independent")  # a row per N each
+# The bare loop written apart from the project, kept beside the repository (in CI too).
+INDEPENDENT_BARE_LOOP = Path(__file__).resolve().parents[2].parent / "shared" / "bench" / "bare_loop"
 LATE_LIMIT = 0.01  # real time holds with fewer late commands than this fraction
 
 
@@ -315,6 +326,73 @@ class _Bench:
         timing.update(memory)
         return timing
 
+    def run(self, n: int, rounds: int) -> dict:
+        """`zenform run` itself (its topology, the recorder, its fork server): ticks/s of a lockstep run,
+        start-up and teardown cancelled by running the scenario for two durations and differencing."""
+        from ..host.launch import Children, zenform_argv
+
+        self.runs += 1
+        name = f"run-{n}"
+        scenario = self.out / f"{name}.toml"
+        scenario.write_text(_scenario_toml(f"bench-{name}", n, "lockstep", 100.0, rounds / 100.0))
+        swarm = f"{self.swarm}u{self.runs}"
+        ticks = sorted({max(1, rounds // 4), max(2, rounds)})
+        runs = []
+        children = Children(self.out / f"{name}.logs")
+        try:
+            for k in ticks:
+                summary = self.out / f"{name}-{k}.summary.json"
+                summary.unlink(missing_ok=True)
+                t0 = time.monotonic()
+                children.start(f"run-{k}", zenform_argv(
+                    "run", str(scenario), "--duration", repr(k / 100.0), "--swarm", swarm, "--quiet",
+                    "--start-timeout", "120", "--out", str(self.out / f"{name}-{k}"),
+                    "--summary-json", str(summary)))
+                self._wait(children, f"run-{k}", [], 240.0 + 20 * k / 100.0)
+                wall = time.monotonic() - t0
+                s = json.loads(summary.read_text())
+                runs.append({"ticks": s["ticks"], "process_wall_s": wall, "world_wall_s": s["wall_time_s"]})
+        finally:
+            children.close()
+        (a, b) = runs if len(runs) == 2 else (runs[0], runs[0])
+        dt_ticks = b["ticks"] - a["ticks"]
+
+        def rate(key: str) -> float | None:
+            dt = b[key] - a[key]
+            return dt_ticks / dt if dt_ticks > 0 and dt > 0 else None
+
+        # The world's own wall time of each run (from all robots up to the end: its loop and a fixed
+        # 0.6 s), differenced: start-up is not in it, and the constant cancels. The launcher's wall
+        # time, differenced likewise, is the cross-check (start-up and teardown cancel only on average).
+        per_s = rate("world_wall_s")
+        return {"robots": n, "runs": runs, "ticks_per_s": per_s, "process_ticks_per_s": rate("process_wall_s"),
+                # What a run costs besides its ticks: start-up (world, fork server, recorder, robots) and teardown.
+                "overhead_s": b["process_wall_s"] - b["ticks"] / per_s if per_s else None}
+
+    def bare_independent(self, n: int, rounds: int) -> dict | None:
+        """The independent bare loop (../shared/bench/bare_loop/world.py beside the repository): its own
+        world starts its N robots; rounds/s as it prints them. None where it is not there."""
+        from ..host.launch import Children, free_port
+
+        script = INDEPENDENT_BARE_LOOP / "world.py"
+        if not script.is_file():
+            return None
+        self.runs += 1
+        name = f"bare-independent-{n}"
+        children = Children(self.out / f"{name}.logs")
+        try:
+            children.start("world", [sys.executable, str(script), str(n), str(rounds), str(free_port())])
+            self._wait(children, "world", [], 180.0 + rounds)
+        finally:
+            children.close()
+        text = (children.logdir / "world.log").read_text(errors="replace")
+        m = re.search(r"rounds/s ([0-9.]+)\s+round p50 ([0-9.]+) ms p99 ([0-9.]+) ms", text)
+        if not m:
+            raise ZenformError(f"bench: the independent bare loop printed no rounds/s; logs in {children.logdir}")
+        alive = re.search(r"all alive after ([0-9.]+)s", text)
+        return {"robots": n, "rounds": rounds, "rounds_per_s": float(m.group(1)), "round_p50_ms": float(m.group(2)),
+                "round_p99_ms": float(m.group(3)), "startup_s": float(alive.group(1)) if alive else None}
+
     def replay(self, log: Path, swarm: str) -> dict:
         """`zenform replay --max-speed` of a bench log, into a recorder (every key has a subscriber)."""
         from ..host.launch import Children, _wait_for_port, free_port, zenform_argv
@@ -402,6 +480,32 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return a / b if a and b else None
 
 
+def _row_ratios(row: dict, n: int) -> None:
+    """The derived figures of one lockstep row, from whichever of its measurements were taken."""
+    p, b, ind, run = row.get("project"), row.get("bare"), row.get("bare_independent"), row.get("run")
+    if p:
+        row["rounds_per_s"] = p["rounds_per_s"]
+        row["robot_steps_per_s"] = p["rounds_per_s"] * n if p["rounds_per_s"] else None
+        row["us_per_robot_step"] = 1e6 / row["robot_steps_per_s"] if row["robot_steps_per_s"] else None
+    if b:
+        row["bare_rounds_per_s"] = b["rounds_per_s"]
+        row["project_over_bare"] = _ratio(p and p["rounds_per_s"], b["rounds_per_s"])
+    if ind:
+        row["independent_rounds_per_s"] = ind["rounds_per_s"]
+        row["project_over_independent"] = _ratio(p and p["rounds_per_s"], ind["rounds_per_s"])
+        row["bare_over_independent"] = _ratio(b and b["rounds_per_s"], ind["rounds_per_s"])
+    if run:
+        row["run_ticks_per_s"] = run["ticks_per_s"]
+        row["run_over_project"] = _ratio(run["ticks_per_s"], p and p["rounds_per_s"])
+        row["run_over_independent"] = _ratio(run["ticks_per_s"], ind and ind["rounds_per_s"])
+    for name in ("bare", "project_norec", "project"):  # CPU of every role, per robot-step
+        c = (row.get(name) or {}).get("cpu_ms_per_round") or {}
+        if c and all(v is not None for v in c.values()):
+            row.setdefault("cpu_us_per_robot_step", {})[name] = sum(c.values()) * 1e3 / n
+    if p and "project_norec" in row:
+        row["recorder_on_over_off"] = _ratio(p["rounds_per_s"], row["project_norec"]["rounds_per_s"])
+
+
 def run_bench(args: argparse.Namespace) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -416,34 +520,33 @@ def run_bench(args: argparse.Namespace) -> dict:
     def note(text: str) -> None:
         print(f"zenform bench: {text}", file=sys.stderr, flush=True)
 
-    lockstep_runs = only & {"throughput", "recorder", "startup"}
-    if lockstep_runs:
+    if only & set(LOCKSTEP_SECTIONS):
         rows = []
+        independent = "bare-independent" in only and (INDEPENDENT_BARE_LOOP / "world.py").is_file()
+        if "bare-independent" in only and not independent:
+            result["bare_independent_note"] = (f"the independent bare loop was skipped: no "
+                                               f"{INDEPENDENT_BARE_LOOP / 'world.py'}")
+            note(result["bare_independent_note"])
         for n in args.robots:
             row: dict = {"robots": n}
             if "throughput" in only:
                 note(f"N = {n}: bare loop, {args.rounds} rounds")
                 row["bare"] = bench.bare(n, args.rounds)
+            if independent:
+                note(f"N = {n}: independent bare loop, {args.rounds} rounds")
+                row["bare_independent"] = bench.bare_independent(n, args.rounds)
             if "recorder" in only:
                 note(f"N = {n}: project, lockstep, recorder off")
                 row["project_norec"] = bench.project(n, mode="lockstep", tick_hz=100.0,
                                                      duration_s=args.rounds / 100.0, record=False)
-            note(f"N = {n}: project, lockstep, recorder on")
-            row["project"] = bench.project(n, mode="lockstep", tick_hz=100.0, duration_s=args.rounds / 100.0,
-                                           record=True)
-            p, b = row["project"], row.get("bare")
-            row["rounds_per_s"] = p["rounds_per_s"]
-            row["robot_steps_per_s"] = p["rounds_per_s"] * n if p["rounds_per_s"] else None
-            row["us_per_robot_step"] = 1e6 / row["robot_steps_per_s"] if row["robot_steps_per_s"] else None
-            if b:
-                row["bare_rounds_per_s"] = b["rounds_per_s"]
-                row["project_over_bare"] = _ratio(p["rounds_per_s"], b["rounds_per_s"])
-            for name in ("bare", "project_norec", "project"):  # CPU of every role, per robot-step
-                c = row.get(name, {}).get("cpu_ms_per_round") or {}
-                if c and all(v is not None for v in c.values()):
-                    row.setdefault("cpu_us_per_robot_step", {})[name] = sum(c.values()) * 1e3 / n
-            if "project_norec" in row:
-                row["recorder_on_over_off"] = _ratio(p["rounds_per_s"], row["project_norec"]["rounds_per_s"])
+            if only & {"throughput", "recorder", "startup"}:
+                note(f"N = {n}: project, lockstep, recorder on")
+                row["project"] = bench.project(n, mode="lockstep", tick_hz=100.0, duration_s=args.rounds / 100.0,
+                                               record=True)
+            if "run" in only:
+                note(f"N = {n}: zenform run, lockstep, {max(1, args.rounds // 4)} and {max(2, args.rounds)} ticks")
+                row["run"] = bench.run(n, args.rounds)
+            _row_ratios(row, n)
             rows.append(row)
         result["lockstep"] = rows
 
@@ -495,34 +598,55 @@ def format_table(r: dict) -> str:
              f"{r['bench_seconds']:.0f} s",
              f"topology: {r['settings']['topology']}"]
     if "lockstep" in r:
-        lines += ["", "lockstep (project = law + world + recorder)",
+        lines += ["", "lockstep (project = law + world + recorder; bare = zenform/bench/bare.py; indep = the "
+                      "independent bare loop; run = zenform run, start-up differenced out)",
                   f"{'N':>5} {'rounds/s':>9} {'steps/s':>8} {'us/step':>8} {'p50 ms':>7} {'p99 ms':>7} "
-                  f"{'bare r/s':>9} {'proj/bare':>9} {'rec on/off':>10} {'start s':>8} {'RSS MB':>7} {'PSS MB':>7}"]
+                  f"{'bare r/s':>9} {'proj/bare':>9} {'indep r/s':>9} {'proj/indep':>10} {'run t/s':>8} "
+                  f"{'rec on/off':>10} {'start s':>8} {'RSS MB':>7} {'PSS MB':>7}"]
         for row in r["lockstep"]:
-            p = row["project"]
-            lines.append(f"{row['robots']:>5} {_f(row['rounds_per_s']):>9} {_f(row['robot_steps_per_s']):>8} "
-                         f"{_f(row['us_per_robot_step']):>8} {_f(p['round_p50_ms'], '.2f'):>7} "
-                         f"{_f(p['round_p99_ms'], '.2f'):>7} {_f(row.get('bare_rounds_per_s')):>9} "
-                         f"{_f(row.get('project_over_bare'), '.2f'):>9} {_f(row.get('recorder_on_over_off'), '.2f'):>10} "
-                         f"{_f(p['startup_s'], '.2f'):>8} {_f(p['rss_mb_mean'], '.1f'):>7} "
-                         f"{_f(p['pss_mb_mean'], '.1f'):>7}")
-        lines.append("CPU ms per round (world / robots summed / recorder): " + "; ".join(
-            f"N = {row['robots']}: " + " vs ".join(
-                f"{label} " + "/".join(_f(c.get(k), '.2f') for k in ("world", "robots", "recorder") if k in c)
-                for label, c in (("bare", row.get("bare", {}).get("cpu_ms_per_round")),
-                                 ("no rec", row.get("project_norec", {}).get("cpu_ms_per_round")),
-                                 ("project", row["project"].get("cpu_ms_per_round"))) if c)
-            for row in r["lockstep"]))
-        lines.append("CPU us per robot-step, all processes (bare / no rec / project): " + "; ".join(
-            f"N = {row['robots']}: " + " / ".join(_f(row.get("cpu_us_per_robot_step", {}).get(k))
-                                                 for k in ("bare", "project_norec", "project"))
-            for row in r["lockstep"]))
+            p = row.get("project") or {}
+            lines.append(f"{row['robots']:>5} {_f(row.get('rounds_per_s')):>9} {_f(row.get('robot_steps_per_s')):>8} "
+                         f"{_f(row.get('us_per_robot_step')):>8} {_f(p.get('round_p50_ms'), '.2f'):>7} "
+                         f"{_f(p.get('round_p99_ms'), '.2f'):>7} {_f(row.get('bare_rounds_per_s')):>9} "
+                         f"{_f(row.get('project_over_bare'), '.2f'):>9} {_f(row.get('independent_rounds_per_s')):>9} "
+                         f"{_f(row.get('project_over_independent'), '.2f'):>10} {_f(row.get('run_ticks_per_s')):>8} "
+                         f"{_f(row.get('recorder_on_over_off'), '.2f'):>10} "
+                         f"{_f(p.get('startup_s'), '.2f'):>8} {_f(p.get('rss_mb_mean'), '.1f'):>7} "
+                         f"{_f(p.get('pss_mb_mean'), '.1f'):>7}")
+        project_rows = [row for row in r["lockstep"] if row.get("project")]
+        if project_rows:
+            lines.append("CPU ms per round (world / robots summed / recorder): " + "; ".join(
+                f"N = {row['robots']}: " + " vs ".join(
+                    f"{label} " + "/".join(_f(c.get(k), '.2f') for k in ("world", "robots", "recorder") if k in c)
+                    for label, c in (("bare", (row.get("bare") or {}).get("cpu_ms_per_round")),
+                                     ("no rec", (row.get("project_norec") or {}).get("cpu_ms_per_round")),
+                                     ("project", row["project"].get("cpu_ms_per_round"))) if c)
+                for row in project_rows))
+            lines.append("CPU us per robot-step, all processes (bare / no rec / project): " + "; ".join(
+                f"N = {row['robots']}: " + " / ".join(_f(row.get("cpu_us_per_robot_step", {}).get(k))
+                                                     for k in ("bare", "project_norec", "project"))
+                for row in project_rows))
         bare_rows = [row for row in r["lockstep"] if "bare" in row]
         if bare_rows:
             lines.append("bare loop: " + "; ".join(
                 f"N = {row['robots']}: p50 {_f(row['bare']['round_p50_ms'], '.2f')} ms, "
                 f"p99 {_f(row['bare']['round_p99_ms'], '.2f')} ms, start {_f(row['bare']['startup_s'], '.2f')} s, "
                 f"RSS {_f(row['bare']['rss_mb_mean'], '.1f')} MB" for row in bare_rows))
+        ind_rows = [row for row in r["lockstep"] if row.get("bare_independent")]
+        if ind_rows:
+            lines.append("independent bare loop: " + "; ".join(
+                f"N = {row['robots']}: p50 {_f(row['bare_independent']['round_p50_ms'], '.2f')} ms, "
+                f"p99 {_f(row['bare_independent']['round_p99_ms'], '.2f')} ms, "
+                f"start {_f(row['bare_independent']['startup_s'], '.2f')} s" for row in ind_rows))
+        if r.get("bare_independent_note"):
+            lines.append(r["bare_independent_note"])
+        run_rows = [row for row in r["lockstep"] if row.get("run")]
+        if run_rows:
+            lines.append("zenform run: " + "; ".join(
+                f"N = {row['robots']}: {_f(row['run']['ticks_per_s'])} ticks/s (by the launcher's clock "
+                f"{_f(row['run']['process_ticks_per_s'])}), run / project {_f(row.get('run_over_project'), '.2f')}, "
+                f"run / indep {_f(row.get('run_over_independent'), '.2f')}, start-up and teardown "
+                f"{_f(row['run']['overhead_s'], '.1f')} s" for row in run_rows))
     if "realtime" in r:
         rt = r["realtime"]
         lines += ["", f"real time at {rt['hz']:g} Hz for {rt['seconds']:g} s (recorder on): "

@@ -2,8 +2,9 @@
 `zenform robot ARGS`, as if exec'd: the same parsing, signal handling and exit codes.
 
 The fork server has imported what a robot needs (zenoh, msgpack, protocol, the agent, the
-CLI) but opened no Zenoh session and started no thread, so forking it is safe; the
-session is opened here, in the child, by the robot itself.
+CLI, and this module, which builds the CLI's parser) but opened no Zenoh session and
+started no thread, so forking it is safe; the session is opened here, in the child, by
+the robot itself.
 """
 
 from __future__ import annotations
@@ -17,6 +18,18 @@ from pathlib import Path
 
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 PR_SET_PDEATHSIG, PR_SET_NAME = 1, 15
+
+
+def _build_parser():
+    from zenform.cli import build_parser
+
+    return build_parser()
+
+
+# Built once, when the fork server imports this module: the CLI's parser, with everything it
+# imports on the way (the verbs' argument helpers, argparse's own lazy imports). Building it in
+# every child cost a robot about 20 ms of CPU at start-up; each child parses with this one.
+PARSER = _build_parser()
 
 
 def run(args: list[str], log_path: str, launcher_pid: int, title: list[str]) -> None:
@@ -34,7 +47,7 @@ def run(args: list[str], log_path: str, launcher_pid: int, title: list[str]) -> 
     from zenform.cli import main
 
     sys.argv = [str(Path(sys.modules["zenform"].__file__).with_name("__main__.py")), *args]
-    sys.exit(main(args))
+    sys.exit(main(args, PARSER))
 
 
 def _fd_limit() -> int:

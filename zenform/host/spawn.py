@@ -18,6 +18,7 @@ environment variable ZENFORM_SPAWN=exec starts robots as plain subprocesses too.
 from __future__ import annotations
 
 import atexit
+import concurrent.futures
 import multiprocessing
 import multiprocessing.connection
 import multiprocessing.forkserver
@@ -40,7 +41,7 @@ MODES = ("forkserver", "exec")
 PRELOAD = ["zenoh", "msgpack", "protocol", "protocol.process", "agents.robot", "zenform.cli",
            "zenform.host.robot_entry"]
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
-_lock = threading.Lock()  # one reader at a time of a child's exit status (multiprocessing polls it too)
+_lock = threading.Lock()  # one reader at a time of a child's exit status
 _context = None
 
 
@@ -95,6 +96,13 @@ def robot_args(argv: list[str]) -> list[str] | None:
 
 
 _started: list[ForkedProcess] = []
+_pool: concurrent.futures.ThreadPoolExecutor | None = None
+# Fork requests in flight at once. On a loaded machine every round trip to the fork server waits for
+# the scheduler (with autogroups, the launcher and the fork server share one group's share against
+# each robot's own session), so one at a time starts the robots of a large swarm a scheduler turn
+# apart. Measured, 200 robots at load 12-17 on 2 cores: all up in 9-13 s with 1, 5-11 s with 4,
+# 5.5-8 s with 8, 7 s with 16.
+IN_FLIGHT = 8
 
 
 @atexit.register  # after multiprocessing's own exit hook is registered, so before it runs
@@ -118,58 +126,90 @@ class ForkedProcess:
     """A robot forked by the fork server, with what `Children` uses of a `subprocess.Popen`: pid,
     poll, wait, returncode (negative: killed by that signal).
 
-    The fork server hands back the pid before the child has made its own process group, so the
-    first read of `pid` (which every signal sent by pid group does) waits until it has, or is gone:
-    a signal sent to the group can never be lost to that race."""
+    The fork request goes out from a small pool of threads, so several are in flight at once;
+    until it is answered the robot counts as running (poll is None) and `pid` waits for it. The
+    fork server hands back the pid before the child has made its own process group, so the first
+    read of `pid` (which every signal sent by pid group does) also waits until it has, or is gone:
+    a signal sent to the group can never be lost to either race. A fork request that fails is
+    written to the robot's log and reads as exit code 1."""
 
     stdin = stdout = stderr = None
 
-    def __init__(self, process: multiprocessing.process.BaseProcess, argv: list[str]) -> None:
+    def __init__(self, args: list[str], log_path: Path, argv: list[str]) -> None:
+        global _pool
         self.args = argv
-        self._process = process
-        self._pid: int = process.pid  # type: ignore[assignment]
+        self._log_path = log_path
         self._grouped = False
-
-    @classmethod
-    def start(cls, args: list[str], log_path: Path, argv: list[str]) -> ForkedProcess:
-        ctx = _forkserver()
-        process = ctx.Process(target=robot_entry.run, args=(args, str(log_path), os.getpid(), argv),
-                              name=log_path.stem, daemon=True)
-        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)  # if this starts the fork server
-        try:
-            with _lock:
-                process.start()
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
-        proc = cls(process, argv)
+        self._failed = False
+        if _pool is None:
+            _pool = concurrent.futures.ThreadPoolExecutor(IN_FLIGHT, thread_name_prefix="zenform-fork")
+        self._future = _pool.submit(self._launch, args, str(log_path), os.getpid(), argv)
         _started[:] = [p for p in _started if p.poll() is None]  # the dead ones' descriptors may go
-        _started.append(proc)
-        return proc
+        _started.append(self)
+
+    @staticmethod
+    def _launch(args: list[str], log_path: str, launcher_pid: int, argv: list[str]):
+        process = _forkserver().Process(target=robot_entry.run, args=(args, log_path, launcher_pid, argv),
+                                        name=Path(log_path).stem, daemon=True)
+        process.start()
+        # Out of multiprocessing's own list of children: its process._cleanup() (at every start) and
+        # its exit hook would read a child's exit status behind our lock, and wait for robots at exit.
+        multiprocessing.process._children.discard(process)  # type: ignore[attr-defined]
+        return process
+
+    def _started_process(self, timeout: float | None = None):
+        """The multiprocessing Process once forked (None if the request failed); TimeoutError if not yet."""
+        try:
+            return self._future.result(timeout)
+        except concurrent.futures.TimeoutError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - reported like a robot that failed at start
+            if not self._failed:
+                self._failed = True
+                with open(self._log_path, "a") as log:
+                    log.write(f"zenform: error: the fork server did not start this robot: {exc}\n")
+            return None
 
     @property
     def pid(self) -> int:
+        process = self._started_process()
+        if process is None:  # what os.killpg says of a process that is gone (callers expect it)
+            raise ProcessLookupError(f"{self._log_path.stem}: the fork server did not start it")
+        pid: int = process.pid
         if not self._grouped:
             deadline = time.monotonic() + 10.0
             while time.monotonic() < deadline and self.poll() is None:
                 try:
-                    if os.getpgid(self._pid) == self._pid:
+                    if os.getpgid(pid) == pid:
                         break
                 except ProcessLookupError:
                     break
                 time.sleep(0.001)
             self._grouped = True
-        return self._pid
+        return pid
 
     @property
     def returncode(self) -> int | None:
         return self.poll()
 
     def poll(self) -> int | None:
+        if not self._future.done():
+            return None
+        process = self._started_process()
+        if process is None:
+            return 1
         with _lock:
-            return self._process.exitcode
+            return process.exitcode
 
     def wait(self, timeout: float | None = None) -> int:
-        multiprocessing.connection.wait([self._process.sentinel], timeout)
+        deadline = None if timeout is None else time.monotonic() + timeout
+        try:
+            process = self._started_process(timeout)
+        except concurrent.futures.TimeoutError:
+            raise subprocess.TimeoutExpired(self.args, timeout or 0.0) from None
+        if process is not None:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            multiprocessing.connection.wait([process.sentinel], left)
         code = self.poll()
         if code is None:
             raise subprocess.TimeoutExpired(self.args, timeout or 0.0)
@@ -194,7 +234,7 @@ class ForkingChildren(Children):
         # As in Children.start: no Ctrl-C between starting a child and knowing about it.
         old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
         try:
-            proc = ForkedProcess.start(args, self.logdir / f"{name}.log", argv)
+            proc = ForkedProcess(args, self.logdir / f"{name}.log", argv)
             self.procs[name] = proc  # type: ignore[assignment]
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
