@@ -464,6 +464,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", help="scenario TOML file")
     r.add_argument("--out", default="runs", help="output directory for the MCAP log and process logs (default runs/)")
     r.add_argument("--summary-json", metavar="FILE", help="write the run summary as JSON")
+    r.add_argument("--timing-json", metavar="FILE",
+                   help="write the world's wall-clock figures of the run (ticks/s, tick time, latency; "
+                        "not reproducible, so not in the summary)")
     r.add_argument("--robots", type=_positive_int, metavar="N", help="override the robot count")
     r.add_argument("--duration", type=_positive_float, metavar="S", help="override the duration (s)")
     r.add_argument("--seed", type=_positive_int, metavar="N", help="override the seed")

@@ -34,12 +34,14 @@ def test_bench_smoke(procs, tmp_path) -> None:
             assert run["ticks"] == 60
             for key in ("round_p50_ms", "round_p99_ms", "startup_s", "rss_mb_mean"):
                 assert _positive(run[key]), (key, run)
-        # zenform run itself, twice (15 and 60 ticks), differenced; the launcher's clock may come out
-        # at or below zero at this size (start-up noise), the world's cannot.
+        # zenform run itself, twice (15 and 60 ticks); differenced by the launcher's clock, the rate
+        # may come out at or below zero (None) at this size: the start-ups differ more than 45 ticks take.
         run = row["run"]
         assert [r["ticks"] for r in run["runs"]] == [15, 60]
-        assert all(_positive(r["process_wall_s"]) and _positive(r["world_wall_s"]) for r in run["runs"])
+        assert all(_positive(r["process_wall_s"]) and _positive(r["loop_s"]) for r in run["runs"])
         assert _positive(run["ticks_per_s"]) and row["run_ticks_per_s"] == run["ticks_per_s"]
+        assert run["differenced_ticks_per_s"] is None or _positive(run["differenced_ticks_per_s"])
+        assert _positive(run["overhead_s"]) and _positive(run["round_p50_ms"])
         assert _positive(row["run_over_project"])
         if INDEPENDENT_BARE_LOOP.joinpath("world.py").is_file():
             ind = row["bare_independent"]

@@ -16,8 +16,9 @@ Sections:
   with their goals, and each robot process's memory (RSS and PSS); the robots are
   forked from the fork server, as `zenform run` starts them;
 - run: `zenform run` itself, lockstep with the recorder (its launcher, fork server
-  and topology): ticks/s from two runs of different lengths, differenced so that
-  start-up and teardown cancel;
+  and topology): the world's loop rate (its timing), and ticks/s from two runs of
+  different lengths by the launcher's clock, differenced so that start-up and
+  teardown cancel;
 - bare-independent: the bare loop written apart from the project
   (../shared/bench/bare_loop beside the repository; skipped with a note if absent),
   so that project / independent bare is in the same table;
@@ -327,8 +328,9 @@ class _Bench:
         return timing
 
     def run(self, n: int, rounds: int) -> dict:
-        """`zenform run` itself (its topology, the recorder, its fork server): ticks/s of a lockstep run,
-        start-up and teardown cancelled by running the scenario for two durations and differencing."""
+        """`zenform run` itself (its launcher, fork server, topology and recorder), lockstep: ticks/s of
+        the world's loop (its --timing-json), and the scenario run for two durations so that the
+        launcher's own wall clock, differenced, gives ticks/s with start-up and teardown cancelled."""
         from ..host.launch import Children, zenform_argv
 
         self.runs += 1
@@ -336,38 +338,36 @@ class _Bench:
         scenario = self.out / f"{name}.toml"
         scenario.write_text(_scenario_toml(f"bench-{name}", n, "lockstep", 100.0, rounds / 100.0))
         swarm = f"{self.swarm}u{self.runs}"
-        ticks = sorted({max(1, rounds // 4), max(2, rounds)})
         runs = []
         children = Children(self.out / f"{name}.logs")
         try:
-            for k in ticks:
-                summary = self.out / f"{name}-{k}.summary.json"
+            for k in sorted({max(1, rounds // 4), max(2, rounds)}):
+                summary, timing = self.out / f"{name}-{k}.summary.json", self.out / f"{name}-{k}.timing.json"
                 summary.unlink(missing_ok=True)
+                timing.unlink(missing_ok=True)
                 t0 = time.monotonic()
                 children.start(f"run-{k}", zenform_argv(
                     "run", str(scenario), "--duration", repr(k / 100.0), "--swarm", swarm, "--quiet",
                     "--start-timeout", "120", "--out", str(self.out / f"{name}-{k}"),
-                    "--summary-json", str(summary)))
+                    "--summary-json", str(summary), "--timing-json", str(timing)))
                 self._wait(children, f"run-{k}", [], 240.0 + 20 * k / 100.0)
                 wall = time.monotonic() - t0
-                s = json.loads(summary.read_text())
-                runs.append({"ticks": s["ticks"], "process_wall_s": wall, "world_wall_s": s["wall_time_s"]})
+                t = json.loads(timing.read_text())
+                runs.append({"ticks": json.loads(summary.read_text())["ticks"], "process_wall_s": wall,
+                             "loop_s": t["loop_s"], "ticks_per_s": t["rounds_per_s"],
+                             "round_p50_ms": t["round_p50_ms"], "round_p99_ms": t["round_p99_ms"]})
         finally:
             children.close()
-        (a, b) = runs if len(runs) == 2 else (runs[0], runs[0])
-        dt_ticks = b["ticks"] - a["ticks"]
-
-        def rate(key: str) -> float | None:
-            dt = b[key] - a[key]
-            return dt_ticks / dt if dt_ticks > 0 and dt > 0 else None
-
-        # The world's own wall time of each run (from all robots up to the end: its loop and a fixed
-        # 0.6 s), differenced: start-up is not in it, and the constant cancels. The launcher's wall
-        # time, differenced likewise, is the cross-check (start-up and teardown cancel only on average).
-        per_s = rate("world_wall_s")
-        return {"robots": n, "runs": runs, "ticks_per_s": per_s, "process_ticks_per_s": rate("process_wall_s"),
+        a, b = runs[0], runs[-1]
+        dt, dticks = b["process_wall_s"] - a["process_wall_s"], b["ticks"] - a["ticks"]
+        per_s = b["ticks_per_s"]
+        return {"robots": n, "runs": runs, "ticks_per_s": per_s,
+                "round_p50_ms": b["round_p50_ms"], "round_p99_ms": b["round_p99_ms"],
+                # By the launcher's clock: noisy where the two runs' start-ups differ by more than
+                # the ticks between them take (small N, few rounds); None if it came out <= 0.
+                "differenced_ticks_per_s": dticks / dt if dticks > 0 and dt > 0 else None,
                 # What a run costs besides its ticks: start-up (world, fork server, recorder, robots) and teardown.
-                "overhead_s": b["process_wall_s"] - b["ticks"] / per_s if per_s else None}
+                "overhead_s": b["process_wall_s"] - b["loop_s"]}
 
     def bare_independent(self, n: int, rounds: int) -> dict | None:
         """The independent bare loop (../shared/bench/bare_loop/world.py beside the repository): its own
@@ -643,8 +643,9 @@ def format_table(r: dict) -> str:
         run_rows = [row for row in r["lockstep"] if row.get("run")]
         if run_rows:
             lines.append("zenform run: " + "; ".join(
-                f"N = {row['robots']}: {_f(row['run']['ticks_per_s'])} ticks/s (by the launcher's clock "
-                f"{_f(row['run']['process_ticks_per_s'])}), run / project {_f(row.get('run_over_project'), '.2f')}, "
+                f"N = {row['robots']}: {_f(row['run']['ticks_per_s'])} ticks/s (differenced by the launcher's clock "
+                f"{_f(row['run']['differenced_ticks_per_s'])}), p50 {_f(row['run']['round_p50_ms'], '.2f')} ms, "
+                f"run / project {_f(row.get('run_over_project'), '.2f')}, "
                 f"run / indep {_f(row.get('run_over_independent'), '.2f')}, start-up and teardown "
                 f"{_f(row['run']['overhead_s'], '.1f')} s" for row in run_rows))
     if "realtime" in r:

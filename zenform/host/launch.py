@@ -316,7 +316,9 @@ def run(args: argparse.Namespace) -> int:
         world = children.start("world", zenform_argv(
             "world", str(args.scenario), *world_link, *overrides, *relays, "--wait-recorder", "--progress",
             "--process-faults", "stdio", "--start-timeout", str(args.start_timeout),
-            "--summary-json", str(summary_file)), capture_stdio=True)
+            "--summary-json", str(summary_file),
+            *(["--timing-json", str(args.timing_json)] if getattr(args, "timing_json", None) else [])),
+            capture_stdio=True)
         progress = _Progress(world, enabled=not args.quiet and sys.stderr.isatty(), on_fault=faults)
         if not separate_router:
             try:
