@@ -44,7 +44,11 @@ def assert_paper_bounds(s: dict, radial_m: float = 0.07, spacing_rad: float = 0.
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_uniform_circle_meets_paper_bounds(procs, tmp_path, swarm, seed):
-    summary, log = run_scenario(procs, tmp_path, "uniform_circle.toml", swarm, "--seed", str(seed))
+    # Seed 3 runs in the old topology, a zenform router between all the others (the world is
+    # the router otherwise): the same figures either way.
+    extra = ["--separate-router"] if seed == 3 else []
+    summary, log = run_scenario(procs, tmp_path, "uniform_circle.toml", swarm, "--seed", str(seed), *extra)
+    assert (log.parent / "uniform-circle.logs" / "router.log").exists() == (seed == 3)
     assert_paper_bounds(summary)
     assert summary["robots"] == 9 and summary["rejected_messages"] == 0
     # the distributed run computes exactly what the same code computes in one process
@@ -170,3 +174,22 @@ def test_malformed_messages_from_outside_are_rejected_counted_logged(procs, tmp_
     assert any("unknown version 42" in e.detail for e in rejected if e.source == "robot-3")
     # the garbage itself is in the log too: a recorder loses nothing
     assert sum(p in log[keys.cmd(3)] for p in bad_cmds) == len(bad_cmds)
+
+
+def test_a_world_that_dies_ends_the_run_without_hanging(procs, tmp_path, swarm):
+    """The world is the run's router: SIGKILLed mid-run, it takes the links down, and the launcher
+    must still stop the robots and the recorder, say what happened, and leave no process behind."""
+    import os
+    import signal
+
+    out = tmp_path / "out"
+    run = procs.start("run", str(SCENARIOS / "uniform_circle.toml"), "--out", str(out), "--duration", "120",
+                      "--swarm", swarm, "--quiet", name="run")
+    mcap = out / "uniform-circle.mcap"
+    assert wait_until(lambda: mcap.exists() and mcap.stat().st_size > 100_000, 120), "the run never started"
+    (world,) = [int(ln.split()[0]) for ln in processes_matching(swarm) if " world " in ln]
+    os.kill(world, signal.SIGKILL)
+    assert run.wait(60) == 1
+    err = (tmp_path / "run-0.log").read_text()
+    assert "zenform: error: the world failed" in err and "Traceback" not in err
+    assert wait_until(lambda: not processes_matching(swarm), 10), processes_matching(swarm)
