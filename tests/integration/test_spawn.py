@@ -43,6 +43,11 @@ def test_a_forked_robot_is_a_robot_process_of_its_own(procs, tmp_path, swarm, mo
         with pytest.raises(subprocess.TimeoutExpired):
             robot.wait(0.1)
         assert _robot_pids(swarm, 3) == [robot.pid]  # chaos finds it by its command line
+        # Its parent, the fork server, runs one thread: it has no Zenoh session (a session starts
+        # threads), so what it forks is a process with none, never a copy of a live one.
+        server = int(Path(f"/proc/{robot.pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+        assert server != os.getpid() and "multiprocessing.forkserver" in Path(f"/proc/{server}/cmdline").read_text()
+        assert os.listdir(f"/proc/{server}/task") == [str(server)]
         assert wait_until(lambda: "robot --id 3 " in " ".join(processes_matching(swarm)) + " ", 5)
         status = Path(f"/proc/{robot.pid}/status").read_text()
         assert "SigBlk:\t0000000000000000" in status  # the launcher's blocked SIGINT/SIGTERM are not inherited

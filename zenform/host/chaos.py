@@ -17,6 +17,7 @@ import re
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -161,7 +162,16 @@ def run_chaos(bus, keys: Keys, plan: list[dict], connect: list[str], stop: threa
               timeout_s: float, secure: str | None = None) -> list[str]:
     """Send the plan; carry out its process faults; returns what was accepted and done."""
     encoded = base64.urlsafe_b64encode(json.dumps(plan).encode()).decode().rstrip("=")
-    replies = bus.query(f"{keys.ns}/world/faults", timeout_s, f"plan={encoded}")
+    deadline = time.monotonic() + timeout_s
+    while True:
+        replies = bus.query(f"{keys.ns}/world/faults", max(0.1, deadline - time.monotonic()), f"plan={encoded}")
+        # An empty answer that comes back at once means no queryable matched: a client that has just
+        # connected to a world that is itself the router (zenform run) may not know the world's
+        # queryables yet (seen: 3 of 4 first queries). Asked again until the timeout; a query that
+        # reached the world and had no reply in time used up the whole timeout, so it is never resent.
+        if replies or stop.is_set() or time.monotonic() >= deadline - 0.2:
+            break
+        stop.wait(0.2)
     if not replies:
         raise ZenformError(f"no world answered on {keys.ns}/world/faults within {timeout_s:g} s")
     answer = json.loads(replies[0][1])

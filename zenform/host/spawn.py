@@ -68,7 +68,7 @@ def _raise_fd_limit() -> None:
         import resource
 
         soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
-        want = hard if hard != resource.RLIM_INFINITY else 1 << 16
+        want = 1 << 16 if hard == resource.RLIM_INFINITY else min(hard, 1 << 16)  # each child closes them all
         if soft != resource.RLIM_INFINITY and soft < want:
             resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
     except (ImportError, OSError, ValueError):
