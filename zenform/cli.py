@@ -11,6 +11,7 @@ import json
 import os
 import socket
 import sys
+import threading
 from pathlib import Path
 
 from protocol.errors import BadInput, ZenformError
@@ -18,7 +19,7 @@ from protocol.errors import BadInput, ZenformError
 from . import secure
 from .args import duration, integer, number, robot_ids, start_after
 from .logs import recover
-from .logs.recorder import add_record_arguments, record_options
+from .logs.record_args import add_record_arguments, record_options
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7447"
@@ -161,17 +162,31 @@ def cmd_world(args: argparse.Namespace) -> int:
                          start_after_robots=robots_needed[-1] if robots_needed else None,
                          start_after_s=seconds[-1] if seconds else None, relays=args.relays)
         summary = node.run(stop)
+        if args.summary_json:
+            Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+        if args.timing_json:
+            Path(args.timing_json).write_text(json.dumps(node.timing(), indent=2) + "\n")
+        if args.process_faults == "stdio":
+            _hold_for_launcher()
     finally:
         _close(bus)
-    if args.summary_json:
-        Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
-    if args.timing_json:
-        Path(args.timing_json).write_text(json.dumps(node.timing(), indent=2) + "\n")
     if not args.progress:
         from .summary import format_summary
 
         print(format_summary(summary))
     return 0
+
+
+def _hold_for_launcher() -> None:
+    """The run is over and its summary written: say so on stdout, then keep this session open
+    until the launcher answers on stdin (a line, or EOF) or a signal comes. When the world is the
+    run's router, the robots' exit events and the recorder's last messages still need it."""
+    from protocol.process import stop_on_signals
+
+    released = stop_on_signals()  # a fresh flag: the run's own may already be set (SIGTERM ended it)
+    print(json.dumps({"finished": True}), flush=True)
+    threading.Thread(target=lambda: (sys.stdin.readline(), released.set()), daemon=True).start()
+    released.wait()
 
 
 def cmd_robots(args: argparse.Namespace) -> int:
@@ -396,15 +411,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True
 
-    r = sub.add_parser("run", help="run a scenario: router, recorder, world and one process per robot")
+    r = sub.add_parser("run", help="run a scenario: world (the router), recorder and one process per robot")
     r.add_argument("scenario", help="scenario TOML file")
     r.add_argument("--out", default="runs", help="output directory for the MCAP log and process logs (default runs/)")
     r.add_argument("--summary-json", metavar="FILE", help="write the run summary as JSON")
+    r.add_argument("--timing-json", metavar="FILE",
+                   help="write the world's wall-clock figures of the run (ticks/s, tick time, latency; "
+                        "not reproducible, so not in the summary)")
     r.add_argument("--robots", type=integer(0), metavar="N", help="override the robot count")
     r.add_argument("--duration", type=duration(0, strict=True), metavar="S", help="override the duration (s)")
     r.add_argument("--seed", type=integer(0), metavar="N", help="override the seed")
     r.add_argument("--swarm", default="default", help="swarm name (default: default)")
     r.add_argument("--listen", metavar="EP", help="router endpoint (default: a free loopback port)")
+    r.add_argument("--separate-router", action="store_true",
+                   help="a zenform router process between all the others (always in secure mode); "
+                        "by default the world's own session is the router")
     r.add_argument("--start-timeout", type=duration(0, strict=True), default=60.0, metavar="S",
                    help="how long to wait for every process to come up (default 60)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
@@ -430,7 +451,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--relays", type=integer(0), default=0, metavar="N",
                    help="sensing comes from N relays (zenform relay) on the robots' hosts; wait for them")
     w.add_argument("--process-faults", choices=("stdio", "none"), default="none",
-                   help="stdio: hand process faults to a launcher on stdout and wait for it on stdin")
+                   help="stdio: hand process faults to a launcher on stdout and wait for it on stdin; "
+                        "at the end print {\"finished\": true} and keep the session open until a line or EOF "
+                        "on stdin")
     w.add_argument("--timing-json", metavar="FILE", help="write wall-clock figures of the run (zenform bench)")
     _zenoh_args(w, listen=True)
     w.set_defaults(func=cmd_world)
@@ -536,8 +559,9 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
+    """`parser`: one `build_parser()` made beforehand (the fork server builds it once for all robots)."""
+    args = (parser or build_parser()).parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except ZenformError as err:
