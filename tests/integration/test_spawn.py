@@ -13,8 +13,8 @@ import pytest
 
 from protocol.errors import BadInput
 from tests.conftest import free_port, processes_matching, wait_until
-from zenform.host.chaos import _robot_pids
-from zenform.host.launch import zenform_argv
+from zenform.host.children import zenform_argv
+from zenform.host.faults import robot_pids
 from zenform.host.spawn import ForkedProcess, ForkingChildren, robot_args
 
 pytestmark = pytest.mark.integration
@@ -42,7 +42,7 @@ def test_a_forked_robot_is_a_robot_process_of_its_own(procs, tmp_path, swarm, mo
         assert robot.poll() is None and robot.returncode is None
         with pytest.raises(subprocess.TimeoutExpired):
             robot.wait(0.1)
-        assert _robot_pids(swarm, 3) == [robot.pid]  # chaos finds it by its command line
+        assert robot_pids(swarm, 3) == [robot.pid]  # chaos finds it by its command line
         # Its parent, the fork server, runs one thread: it has no Zenoh session (a session starts
         # threads), so what it forks is a process with none, never a copy of a live one.
         server = int(Path(f"/proc/{robot.pid}/stat").read_text().rsplit(")", 1)[1].split()[1])

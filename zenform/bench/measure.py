@@ -307,7 +307,7 @@ class _Bench:
         """`zenform run` itself (its launcher, fork server, topology and recorder), lockstep: ticks/s of
         the world's loop (its --timing-json), and the scenario run for two durations so that the
         launcher's own wall clock, differenced, gives ticks/s with start-up and teardown cancelled."""
-        from ..host.launch import Children, zenform_argv
+        from ..host.children import Children, zenform_argv
 
         self.runs += 1
         name = f"run-{n}"
@@ -348,7 +348,7 @@ class _Bench:
     def bare_independent(self, n: int, rounds: int) -> dict | None:
         """The independent bare loop (../shared/bench/bare_loop/world.py beside the repository): its own
         world starts its N robots; rounds/s as it prints them. None where it is not there."""
-        from ..host.launch import Children, free_port
+        from ..host.children import Children, free_port
 
         script = INDEPENDENT_BARE_LOOP / "world.py"
         if not script.is_file():
