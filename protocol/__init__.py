@@ -1,7 +1,7 @@
 """The zenform contract: keys, messages, Zenoh configuration, MCAP schemas."""
 
 from .errors import BadInput, ProtocolError, ZenformError
-from .events import EventKind, decode_event, typed
+from .events import EventKind, decode_event, payload_as, typed
 from .keys import Keys, message_type_of_topic
 from .messages import DECODERS, VERSION, Cmd, Event, Goal, Sense, WorldState, peek_time_ns
 from .session import check_endpoint, open_session, zenoh_config
@@ -9,5 +9,5 @@ from .session import check_endpoint, open_session, zenoh_config
 __all__ = [
     "BadInput", "DECODERS", "VERSION", "Cmd", "Event", "EventKind", "Goal", "Keys", "ProtocolError", "Sense",
     "WorldState", "ZenformError", "check_endpoint", "decode_event", "message_type_of_topic", "open_session",
-    "peek_time_ns", "typed", "zenoh_config",
+    "payload_as", "peek_time_ns", "typed", "zenoh_config",
 ]

@@ -136,7 +136,8 @@ class _ZenohPublisher:
 
     @property
     def matching(self) -> bool:
-        return self._pub.matching_status.matching
+        # zenoh's stub says matching_status is a bool; it is a MatchingStatus (zenoh 1.10)
+        return self._pub.matching_status.matching  # type: ignore[attr-defined]
 
 
 class ZenohBus(_Closing):
@@ -177,15 +178,16 @@ class ZenohBus(_Closing):
             def on_sample(sample: zenoh.Sample) -> None:
                 callback(key, sample.payload.to_bytes())
 
+        sub: object
         if capacity is None:
             sub = self.session.declare_subscriber(key_expr, on_sample)
         else:
-            sub = self.session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity))
+            sub = ring = self.session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity))
 
             def take() -> None:
                 while True:
                     try:
-                        sample = sub.recv()
+                        sample = ring.recv()
                     except Exception:  # undeclared: the session is closing
                         return
                     try:
@@ -209,7 +211,7 @@ class ZenohBus(_Closing):
 
         def take() -> None:
             while True:
-                batch = []
+                batch: list[tuple[str, bytes]] = []
                 try:
                     while len(batch) < max_batch:
                         sample = sub.try_recv()

@@ -25,7 +25,7 @@ import dataclasses
 import enum
 import functools
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, get_type_hints
+from typing import TYPE_CHECKING, Any, TypeVar, get_type_hints
 
 from .errors import ProtocolError
 
@@ -104,17 +104,14 @@ def _plain(value: Any) -> Any:
     return value
 
 
-_frozen = dataclass(frozen=True, slots=True)
-
-
-@_frozen
+@dataclass(frozen=True, slots=True)
 class RunStart(EventPayload):
     """The world starts the run: the whole scenario, as sorted-key JSON."""
 
     scenario_json: str
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class RunEnd(EventPayload):
     """The world's run summary, and how many messages of each type it published."""
 
@@ -122,14 +119,14 @@ class RunEnd(EventPayload):
     published: dict[str, int]
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class RobotReady(EventPayload):
     """A process holds the event's robot slot: its incarnation, which its commands carry."""
 
     inc: str
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class RobotLiveness(EventPayload):
     """robot_alive / robot_lost: why (liveliness: the lost-robot policy; a partition: its reason)."""
 
@@ -137,7 +134,7 @@ class RobotLiveness(EventPayload):
     reason: str = ""
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class RobotResumed(EventPayload):
     """A robot back after a freeze or partition: its answer to `tick` was not applied."""
 
@@ -145,7 +142,7 @@ class RobotResumed(EventPayload):
     robots: tuple[int, ...]
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class GoalsChanged(EventPayload):
     """Goals re-sent to `robots` after the formation changed; `present`: the bodies on the plane."""
 
@@ -153,7 +150,7 @@ class GoalsChanged(EventPayload):
     present: tuple[int, ...]
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class CommandsApplied(EventPayload):
     """The robots whose command the world applied at `tick` (a tick without this event: none)."""
 
@@ -161,14 +158,14 @@ class CommandsApplied(EventPayload):
     robots: tuple[int, ...]
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class CommandsIgnored(EventPayload):
     """Robots' first answers the world did not apply, as (robot, tick) pairs."""
 
     commands: tuple[tuple[int, int], ...]
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class DeadlineMiss(EventPayload):
     """Robots with no command in time at `tick`; `count` is how many misses the event stands for."""
 
@@ -178,7 +175,7 @@ class DeadlineMiss(EventPayload):
     streaks: tuple[int, ...] = ()
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class TickAbandoned(EventPayload):
     """Robots lost while tick `tick` waited for them: their late answers were never applied."""
 
@@ -186,7 +183,7 @@ class TickAbandoned(EventPayload):
     robots: tuple[int, ...]
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class FaultWindow(EventPayload):
     """fault_start / fault_end: the fault's index in the run's plan, its kind and its robots."""
 
@@ -195,21 +192,21 @@ class FaultWindow(EventPayload):
     robots: tuple[int, ...] = ()
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class FaultSkipped(EventPayload):
     """A process fault the world could not carry out (no launcher): it did not happen."""
 
     fault: int
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class SafetyViolation(EventPayload):
     """Two robots closer than the safety distance."""
 
     distance_m: float
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class Divergence(EventPayload):
     """Errors growing window after window: the latest window's peaks."""
 
@@ -217,7 +214,7 @@ class Divergence(EventPayload):
     spacing_rad: float
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class RejectedMessage(EventPayload):
     """Messages refused on `key` since the last announcement (`count`; no key: a final tally)."""
 
@@ -225,7 +222,7 @@ class RejectedMessage(EventPayload):
     key: str = ""
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class RobotExit(EventPayload):
     """A robot process stopping: what it published, and how many messages it rejected."""
 
@@ -233,21 +230,21 @@ class RobotExit(EventPayload):
     rejected: int
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class RelayReady(EventPayload):
     """A sensing relay serving `robots`."""
 
     robots: tuple[int, ...]
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class RelayMissedTicks(EventPayload):
     """A stateful relay got `tick` out of turn: its seeded sensing is no longer the world's."""
 
     tick: int
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class RelayExit(EventPayload):
     """A sensing relay stopping: what it published, for whom, and the ticks it missed."""
 
@@ -256,7 +253,7 @@ class RelayExit(EventPayload):
     missed_ticks: int
 
 
-@_frozen
+@dataclass(frozen=True, slots=True)
 class UnrecordedMessages(EventPayload):
     """Invalid messages beyond the recorder's budget, left out of the log: in all and per key."""
 
@@ -358,8 +355,11 @@ _CHECKERS = {
 
 
 @functools.cache
-def _spec(cls: type[EventPayload]) -> tuple[tuple[str, Any, bool], ...]:
-    """(name, checker, required) for each field of a payload class, from its annotations."""
+def _spec(kind: EventKind) -> tuple[tuple[str, Any, bool], ...]:
+    """(name, checker, required) for each field of a kind's payload class, from its annotations.
+
+    Cached by kind, not by class: mypy does not see a `type[...]` as Hashable (python/mypy#11470)."""
+    cls = PAYLOADS[kind]
     hints = get_type_hints(cls)
     out = []
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]
@@ -373,18 +373,16 @@ def _spec(cls: type[EventPayload]) -> tuple[tuple[str, Any, bool], ...]:
 
 def fields_of(kind: EventKind) -> dict[str, bool]:
     """The data fields a kind's typed payload reads, each mapped to whether it is required."""
-    cls = PAYLOADS.get(kind)
-    return {} if cls is None else {name: required for name, _c, required in _spec(cls)}
+    return {name: required for name, _c, required in _spec(kind)} if kind in PAYLOADS else {}
 
 
 def decode_data(kind: str, data: dict[str, Any]) -> EventPayload | None:
     """The typed payload of a `kind` event's `data` (None if the kind has none); ProtocolError if malformed."""
     member = EventKind.of(kind)
-    cls = None if member is None else PAYLOADS.get(member)
-    if cls is None:
+    if member is None or member not in PAYLOADS:
         return None
     values = {}
-    for name, checker, required in _spec(cls):
+    for name, checker, required in _spec(member):
         if name not in data:
             if required:
                 raise ProtocolError("event", f"data.{name}", f"missing (a {kind} event)")
@@ -393,7 +391,7 @@ def decode_data(kind: str, data: dict[str, Any]) -> EventPayload | None:
             values[name] = checker(data[name])
         except _Bad as bad:
             raise ProtocolError("event", f"data.{name}", f"{bad} (a {kind} event)") from None
-    return cls(**values)
+    return PAYLOADS[member](**values)
 
 
 def typed(event: Event) -> EventPayload | None:
@@ -401,6 +399,20 @@ def typed(event: Event) -> EventPayload | None:
 
     Decoded once per event and kept: `event.payload` is the same thing."""
     return event.payload
+
+
+P = TypeVar("P", bound=EventPayload)
+
+
+def payload_as(event: Event, cls: type[P]) -> P:
+    """`event.payload` as the `cls` its kind has: how a reader of one kind's events gets typed fields.
+
+    TypeError if the kind's payload is not a `cls` (a reader asking for the wrong class);
+    ProtocolError, as `event.payload`, if a known kind's data does not fit."""
+    payload = event.payload
+    if not isinstance(payload, cls):
+        raise TypeError(f"a {event.kind} event's payload is {type(payload).__name__}, not {cls.__name__}")
+    return payload
 
 
 def decode_event(payload: bytes) -> Event:

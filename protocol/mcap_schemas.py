@@ -54,7 +54,7 @@ _DESCRIBED: dict[str, dict[str, dict[str, Any]]] = {
     },
 }
 
-MESSAGE_CLASSES: dict[str, type] = {"sense": Sense, "goal": Goal, "cmd": Cmd, "world_state": WorldState,
+MESSAGE_CLASSES: dict[str, type[Sense | Goal | Cmd | WorldState | Event]] = {"sense": Sense, "goal": Goal, "cmd": Cmd, "world_state": WorldState,
                                     "event": Event}
 
 

@@ -122,7 +122,7 @@ _SENSE_FIELDS = frozenset(("v", "tick", "t_ns", "target", "next", "prev", "targe
 _CMD_FIELDS = frozenset(("v", "tick", "t_ns", "u", "inc"))
 
 
-def _pack(obj: dict[str, Any]) -> bytes:
+def _pack(obj: Any) -> bytes:  # a message map, or one value of it (encode_senses)
     return msgpack.packb(obj, use_bin_type=True)
 
 
@@ -362,15 +362,17 @@ class WorldState:
         pos = _array(k, "pos", o["pos"], "<f8", None, 2)
         n = pos.shape[0]
         vel = _array(k, "vel", o["vel"], "<f8", n, 2)
-        flags = {}
-        for name in ("alive", "present"):
-            arr = _array(k, name, o[name], "u1", n, 1) if name in o else None
-            if arr is not None and (arr > 1).any():
+
+        def flags(name: str) -> Any:
+            arr = _array(k, name, o[name], "u1", n, 1)
+            if (arr > 1).any():
                 raise ProtocolError(k, name, "expected 0 or 1")
-            flags[name] = None if arr is None else arr.astype(bool)
-        present = flags["present"] if flags["present"] is not None else flags["alive"] | True
+            return arr.astype(bool)
+
+        alive = flags("alive")  # required: _check_keys has seen it
+        present = flags("present") if "present" in o else alive | True
         return cls(tick=_int(k, "tick", o["tick"]), t_ns=_int(k, "t_ns", o["t_ns"]), pos=pos, vel=vel,
-                   alive=flags["alive"], target=_vec(k, "target", o["target"], 4),  # type: ignore[arg-type]
+                   alive=alive, target=_vec(k, "target", o["target"], 4),  # type: ignore[arg-type]
                    present=present)
 
 

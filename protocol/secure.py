@@ -53,7 +53,7 @@ def _write(path: Path, data: bytes, private: bool = False) -> None:
 def _san(hosts: Sequence[str]):
     from cryptography import x509
 
-    names = []
+    names: list[x509.GeneralName] = []
     for host in hosts:
         try:
             names.append(x509.IPAddress(ip_address(host)))
