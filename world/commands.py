@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import operator
 from collections.abc import Iterable, Mapping
+from typing import cast
 
 import numpy as np
 
@@ -28,9 +29,10 @@ class CommandBuffer:
         self.n = n
         self.inbox = np.zeros((n, 2))  # (ux, uy) of robot i in row i, valid where `received`
         self.received = np.zeros(n, dtype=bool)
-        # Item writes through memoryviews cost a third of numpy's scalar assignments.
-        self._u = memoryview(self.inbox.reshape(-1))  # flat float64 items: 2 rid, 2 rid + 1
-        self._got = memoryview(self.received.view(np.uint8))
+        # Item writes through memoryviews cost a third of numpy's scalar assignments. `.data` is
+        # the array's memoryview; its items are floats ("d"), which no stub can tell from the array.
+        self._u = cast("memoryview[float]", self.inbox.reshape(-1).data)  # flat: 2 rid, 2 rid + 1
+        self._got = self.received.view(np.uint8).data
 
     def put(self, rid: int, ux: float, uy: float) -> None:
         """Robot `rid`'s command for this tick (IndexError outside 0..n-1)."""

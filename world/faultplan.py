@@ -84,17 +84,18 @@ KEYS: dict[str, tuple[str, ...]] = {
 
 
 def _ranges(ids: tuple[int, ...]) -> str:
-    out, start, prev = [], None, None
-    for i in sorted(ids):
-        if start is None:
-            start = prev = i
-        elif i == prev + 1:
+    ordered = sorted(ids)
+    if not ordered:
+        return ""
+    out: list[str] = []
+    start = prev = ordered[0]
+    for i in ordered[1:]:
+        if i == prev + 1:
             prev = i
         else:
             out.append(f"{start}-{prev}" if prev != start else f"{start}")
             start = prev = i
-    if start is not None:
-        out.append(f"{start}-{prev}" if prev != start else f"{start}")
+    out.append(f"{start}-{prev}" if prev != start else f"{start}")
     return ",".join(out)
 
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from .sensing import Geometry, angles_about, ring_from_angles, ring_is_ordered
 
@@ -468,7 +469,7 @@ class Metrics:
         self._desired_all = _desired_all(self.gaps_rad)
         self._radial_tol = CONVERGED_RADIAL_REL * self.radii_m
 
-    def record(self, t_s: float, pos: np.ndarray, target_pos: np.ndarray,
+    def record(self, t_s: float, pos: np.ndarray, target_pos: npt.ArrayLike,
                alive: np.ndarray | None = None, geometry: Geometry | None = None) -> bool:
         """Take one tick's truth into account; True when the ring order breaks at this tick.
 

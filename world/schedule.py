@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import base64
 import json
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 
 from .faultplan import LINK_KINDS, PROCESS_KINDS, SENSOR_KINDS, Fault, parse_chaos_plan
 from .toml_reader import ScenarioError
@@ -28,7 +28,7 @@ class PlanRefused(ValueError):
 class FaultSchedule:
     """Every fault of the run, in the order they became known, and their announced windows."""
 
-    def __init__(self, faults: list[Fault], robots: int, duration_s: float, relays: bool = False) -> None:
+    def __init__(self, faults: Sequence[Fault], robots: int, duration_s: float, relays: bool = False) -> None:
         self.faults: list[Fault] = list(faults)
         self.robots, self.duration_s, self.relays = robots, duration_s, relays
         self.pending: list[Fault] = []  # accepted from chaos, not yet in the run (guarded by the world's lock)
