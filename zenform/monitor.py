@@ -32,7 +32,7 @@ class SwarmView:
         self.world_alive = False
         self.last_cmd_s: dict[int, float] = {}
         self.events: collections.deque[Event] = collections.deque(maxlen=8)
-        self.counts = collections.Counter()
+        self.counts: collections.Counter[str] = collections.Counter()
         self._rate_window: list[tuple[float, collections.Counter]] = []
         bus.subscribe_typed(keys.world_state, WorldState.decode, self._on_state, self._on_bad_state)
         bus.subscribe(keys.all_cmds, self._on_cmd)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from collections import Counter
 
-from protocol import EventKind
+from protocol import EventKind, payload_as
+from protocol.events import DeadlineMiss, RejectedMessage
 from world.metrics import Metrics
 
 from .reader import RunLog
@@ -30,14 +31,14 @@ def recompute_summary(run: RunLog) -> dict:
         "min_pair_distance_m": m["min_pair_distance_m"],
         "initial_min_pair_distance_m": m["initial_min_pair_distance_m"],
         "order_violations": m["order_violations"], "convergence_time_s": m["convergence_time_s"],
-        "deadline_misses": _count(run, EventKind.DEADLINE_MISS),
-        "rejected_messages": _count(run, EventKind.REJECTED_MESSAGE),
+        "deadline_misses": _count(run, EventKind.DEADLINE_MISS, DeadlineMiss),
+        "rejected_messages": _count(run, EventKind.REJECTED_MESSAGE, RejectedMessage),
         "wall_time_s": round(wall, 3), "log_path": str(run.path),
     }
 
 
-def _count(run: RunLog, kind: EventKind) -> int:
-    return sum(e.payload.count for e in run.events_of(kind))
+def _count(run: RunLog, kind: EventKind, payload: type[DeadlineMiss | RejectedMessage]) -> int:
+    return sum(payload_as(e, payload).count for e in run.events_of(kind))
 
 
 def describe(run: RunLog) -> dict:

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
+    from matplotlib.artist import Artist
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
@@ -165,10 +166,11 @@ def _goals(final_pos: np.ndarray, target_xy: np.ndarray, radii: np.ndarray, gaps
 
 
 def _convergence_time(run: RunLog) -> float | None:
-    from protocol import EventKind
+    from protocol import EventKind, payload_as
+    from protocol.events import RunEnd
 
     for ev in run.events_of(EventKind.RUN_END):
-        t = ev.payload.summary.get("convergence_time_s")
+        t = payload_as(ev, RunEnd).summary.get("convergence_time_s")
         if isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t):
             return float(t)
     return None
@@ -320,11 +322,13 @@ def _trajectories_figure(series: RunSeries, colours: np.ndarray) -> Figure:
         ax.plot(pos[idx, i, 0], pos[idx, i, 1], color=colours[i], lw=0.7 if many else 1.2, zorder=2)
     first = _first_finite(pos)
     last = _first_finite(pos[::-1])
-    ax.scatter(first[:, 0], first[:, 1], s=dot, facecolors="none", edgecolors=colours, lw=1.2, zorder=4)
+    # an (N, 4) array of RGBA rows is a sequence of colours to matplotlib, not to its stubs
+    ax.scatter(first[:, 0], first[:, 1], s=dot, facecolors="none", edgecolors=colours,  # type: ignore[arg-type]
+               lw=1.2, zorder=4)
     ax.scatter(last[:, 0], last[:, 1], s=dot, c=colours, edgecolors="black", lw=0.5, zorder=5)
     extra = [Line2D([], [], ls="none", marker="o", mfc="none", mec="0.2", label="start"),
              Line2D([], [], ls="none", marker="o", mfc="0.2", mec="black", label="end")]
-    if series.goal_xy is not None:
+    if series.goal_xy is not None and series.goal_curve is not None:  # None together: nobody left
         ax.plot(series.goal_curve[:, 0], series.goal_curve[:, 1], ls="--", lw=1.0, color="0.45", zorder=1)
         ax.scatter(series.goal_xy[:, 0], series.goal_xy[:, 1], marker="x", s=dot * 1.7, c=colours,
                    lw=1.0 if many else 1.6, zorder=6)
@@ -420,6 +424,7 @@ def _error_figure(series: RunSeries, colours: np.ndarray, err: np.ndarray, *, ti
         bottom.plot(t, mag[:, i], color=colours[i], lw=lw)
     top.axhline(0.0, color="black", lw=0.6)
     lo, hi, label = threshold  # one convergence threshold, or a band of per-slot ones
+    threshold_key: Artist
     if lo == hi:
         bottom.axhline(lo, color="0.3", ls="--", lw=0.9)
         threshold_key = Line2D([], [], color="0.3", ls="--", lw=0.9, label=label)

@@ -19,6 +19,7 @@ from mcap.reader import NonSeekingReader, make_reader
 
 from protocol import Cmd, Event, EventKind, Goal, ProtocolError, WorldState, decode_event
 from protocol.errors import BadInput
+from protocol.events import RunStart, payload_as
 from protocol.keys import message_type_of_topic
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -161,7 +162,7 @@ def load_run(path: str | Path, *, states: bool = True, cmds: bool = False) -> Ru
                 ev = decode_event(msg.data)  # a known kind with malformed data is garbage too
                 run.events.append(ev)
                 if ev.kind == EventKind.RUN_START:
-                    run.scenario_dict = json.loads(ev.payload.scenario_json)
+                    run.scenario_dict = json.loads(payload_as(ev, RunStart).scenario_json)
             elif kind == "goal":
                 rid = int(msg.topic.split("/")[3])
                 run.goals[rid] = Goal.decode(msg.data)

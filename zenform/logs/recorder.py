@@ -83,7 +83,7 @@ def split_path(path: str | Path, index: int) -> Path:
 
 def split_files(path: str | Path) -> list[Path]:
     """The files of a split recording to `path`, in order (`<stem>_0`, `<stem>_1`, ... while they exist)."""
-    out = []
+    out: list[Path] = []
     while split_path(path, len(out)).exists():
         out.append(split_path(path, len(out)))
     return out
@@ -142,7 +142,8 @@ def _fast_writer_class():
             chunk.num_messages += 1
             buf.write(header.pack(opcode, 22 + len(data), channel_id, sequence, log_time, publish_time))
             buf.write(data)
-            self._Writer__maybe_finalize_chunk()
+            # mcap's Writer.__maybe_finalize_chunk, name-mangled: private, so not in its types
+            self._Writer__maybe_finalize_chunk()  # type: ignore[attr-defined]
 
     return FastWriter
 

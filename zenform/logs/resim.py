@@ -21,7 +21,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol import EventKind
+from protocol import EventKind, payload_as
+from protocol.events import (
+    CommandsApplied,
+    CommandsIgnored,
+    DeadlineMiss,
+    RobotReady,
+    RobotResumed,
+    TickAbandoned,
+)
 from world.scenario import Scenario
 from world.sim import WorldSim
 
@@ -80,7 +88,7 @@ def logged_commands(run: RunLog) -> Applied:
     ready: dict[int, list[tuple[int, str]]] = {}  # robot -> (t_ns, incarnation), in time order
     for e in run.events_of(EventKind.ROBOT_READY):
         if e.robot is not None:
-            ready.setdefault(e.robot, []).append((e.t_ns, e.payload.inc))
+            ready.setdefault(e.robot, []).append((e.t_ns, payload_as(e, RobotReady).inc))
     for grants in ready.values():
         grants.sort(key=lambda g: g[0])
 
@@ -93,8 +101,9 @@ def logged_commands(run: RunLog) -> Applied:
 
     wanted: dict[tuple[int, int], tuple[float, float] | None] = {}
     for e in run.events_of(EventKind.COMMANDS_APPLIED):
-        for rid in e.payload.robots:
-            wanted[(rid, e.payload.tick)] = None
+        done = payload_as(e, CommandsApplied)
+        for rid in done.robots:
+            wanted[(rid, done.tick)] = None
     for rid, cmds in run.cmds.items():
         for c in cmds:
             key = (rid, c.tick)
@@ -114,14 +123,16 @@ def inferred_commands(run: RunLog) -> Applied:
     missed: dict[int, set[int]] = {}
     for kind in (EventKind.DEADLINE_MISS, EventKind.TICK_ABANDONED, EventKind.ROBOT_RESUMED):
         for e in run.events_of(kind):
-            missed.setdefault(e.payload.tick, set()).update(e.payload.robots)
+            late = e.payload
+            assert isinstance(late, (DeadlineMiss, TickAbandoned, RobotResumed))  # these kinds' payloads
+            missed.setdefault(late.tick, set()).update(late.robots)
     for e in run.events_of(EventKind.COMMANDS_IGNORED):  # first answers the world did not apply
-        for rid, tick in e.payload.commands:
+        for rid, tick in payload_as(e, CommandsIgnored).commands:
             missed.setdefault(tick, set()).add(rid)
     holders: dict[int, set[str]] = {}  # the processes the world let command each slot
     for e in run.events_of(EventKind.ROBOT_READY):
         if e.robot is not None:
-            holders.setdefault(e.robot, set()).add(e.payload.inc)
+            holders.setdefault(e.robot, set()).add(payload_as(e, RobotReady).inc)
     applied: Applied = {}
     for rid, cmds in run.cmds.items():
         for c in cmds:
