@@ -9,6 +9,7 @@ traceback. Past this module nothing re-checks the scenario. Owns `load_scenario`
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -49,10 +50,10 @@ from .specs import (
 )
 from .toml_reader import REQUIRED, ScenarioError, Table, type_name
 
-try:
+if sys.version_info >= (3, 11):
     import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
+else:  # Python 3.10: the same parser, as the tomli package (a dependency there only)
+    import tomli as tomllib
 
 __all__ = ["ANGLE_SUM_TOL_RAD", "MAX_ROBOTS", "MAX_TICK_HZ", "ScenarioError", "load_scenario", "parse_scenario"]
 
