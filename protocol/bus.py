@@ -42,7 +42,8 @@ PayloadQueryHandler = Callable[[str, str, bytes | None], Answer]  # (key, parame
 class Publisher(Protocol):
     """Puts on one key."""
 
-    def put(self, payload: bytes) -> None: ...
+    def put(self, payload: bytes) -> None:
+        """Send one payload on this publisher's key."""
 
     @property
     def matching(self) -> bool:
@@ -54,21 +55,43 @@ class Publisher(Protocol):
 class Bus(Protocol):
     """Everything zenform's processes do on the bus."""
 
-    def publisher(self, key: str) -> Publisher: ...
-    def subscribe(self, key_expr: str, callback: Callback) -> object: ...
-    def subscribe_latest(self, key_expr: str, callback: Callback, capacity: int) -> object: ...
+    def publisher(self, key: str) -> Publisher:
+        """A publisher for `key`, declared once and reused for every put."""
+
+    def subscribe(self, key_expr: str, callback: Callback) -> object:
+        """Call `callback(key, payload)` for every sample on `key_expr`."""
+
+    def subscribe_latest(self, key_expr: str, callback: Callback, capacity: int) -> object:
+        """As `subscribe`, keeping at most `capacity` samples waiting (the oldest are dropped)."""
+
     def subscribe_batches(self, key_expr: str, on_batch: BatchCallback, capacity: int = ...,
-                          max_batch: int = ...) -> object: ...
+                          max_batch: int = ...) -> object:
+        """As `subscribe`, the samples handed over in lists of up to `max_batch`, none dropped."""
+
     def subscribe_typed(self, key_expr: str, decode: Decoder[T], on_message: MessageCallback[T],
-                        on_reject: RejectCallback, *, capacity: int | None = None) -> object: ...
-    def declare_token(self, key: str) -> object: ...
-    def watch_liveliness(self, key_expr: str, callback: LivelinessCallback) -> object: ...
+                        on_reject: RejectCallback, *, capacity: int | None = None) -> object:
+        """Decoded messages to `on_message`, bytes that are not one to `on_reject`; nothing raises."""
+
+    def declare_token(self, key: str) -> object:
+        """Hold a liveliness token on `key` while this process lives (or until `stop_receiving`)."""
+
+    def watch_liveliness(self, key_expr: str, callback: LivelinessCallback) -> object:
+        """Call `callback(key, alive)` for every token on `key_expr`, those already there included."""
+
     def serve(self, key_expr: str, handler: QueryHandler | PayloadQueryHandler, *,
-              with_payload: bool = False) -> object: ...
+              with_payload: bool = False) -> object:
+        """Answer queries on `key_expr` with what `handler` returns (see `ZenohBus.serve`)."""
+
     def query(self, key: str, timeout_s: float, params: str = "",
-              payload: bytes | None = None) -> list[tuple[str, bytes]]: ...
-    def stop_receiving(self) -> None: ...
-    def close(self) -> bool: ...
+              payload: bytes | None = None) -> list[tuple[str, bytes]]:
+        """The (key, payload) replies to a query on `key`, gathered for up to `timeout_s`."""
+
+    def stop_receiving(self) -> None:
+        """Undeclare everything declared on this bus: no callback runs once it returns."""
+
+    def close(self) -> bool:
+        """Stop receiving and release the transport; False if it did not close in time."""
+
     def __enter__(self) -> Bus: ...
     def __exit__(self, *exc: object) -> None: ...
 
@@ -150,9 +173,11 @@ class ZenohBus(_Closing):
         self._takers: list[tuple[threading.Event, threading.Thread]] = []  # who empties each FIFO
 
     def publisher(self, key: str) -> Publisher:
+        """A Zenoh publisher on `key` that blocks rather than drops when the link is congested."""
         return _ZenohPublisher(self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK))
 
     def subscribe(self, key_expr: str, callback: Callback) -> object:
+        """A Zenoh callback subscriber: `callback` runs on Zenoh's thread for every sample."""
         return self._declare(key_expr, callback, None)
 
     def subscribe_latest(self, key_expr: str, callback: Callback, capacity: int) -> object:
@@ -238,11 +263,13 @@ class ZenohBus(_Closing):
         return sub
 
     def declare_token(self, key: str) -> object:
+        """A Zenoh liveliness token on `key`, withdrawn when the session closes or the process dies."""
         token = self.session.liveliness().declare_token(key)
         self._keep.append(token)
         return token
 
     def watch_liveliness(self, key_expr: str, callback: LivelinessCallback) -> object:
+        """A liveliness subscriber with history: the tokens present now, then every change."""
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
@@ -273,6 +300,7 @@ class ZenohBus(_Closing):
 
     def query(self, key: str, timeout_s: float, params: str = "",
               payload: bytes | None = None) -> list[tuple[str, bytes]]:
+        """The ok replies of a Zenoh get on `key` (with `params` and `payload`), within `timeout_s`."""
         out = []
         selector = zenoh.Selector(key, params) if params else key
         for reply in self.session.get(selector, timeout=timeout_s, payload=payload):
@@ -351,6 +379,7 @@ class MemoryBus(_Closing):
         self.errors: list[BaseException] = []
 
     def publisher(self, key: str) -> Publisher:
+        """A publisher whose puts go straight to `put`."""
         return _MemPublisher(self, key)
 
     def put(self, key: str, payload: bytes) -> None:
@@ -361,14 +390,17 @@ class MemoryBus(_Closing):
                 cb(key, payload)
 
     def subscribe(self, key_expr: str, callback: Callback) -> object:
+        """Register `callback` for every later put on a key matching `key_expr`."""
         self.subs.append((key_expr, callback))
         return callback
 
     def subscribe_latest(self, key_expr: str, callback: Callback, capacity: int) -> object:
+        """As `subscribe`: delivery is synchronous, so nothing waits and nothing is dropped."""
         return self.subscribe(key_expr, callback)  # synchronous: nothing ever waits
 
     def subscribe_batches(self, key_expr: str, on_batch: BatchCallback, capacity: int = 1 << 16,
                           max_batch: int = 4096) -> object:
+        """As `subscribe`, each put handed over as a batch of one."""
         return self.subscribe(key_expr, lambda key, payload: on_batch([(key, payload)]))
 
     def subscribe_typed(self, key_expr: str, decode: Decoder[T], on_message: MessageCallback[T],
@@ -381,6 +413,7 @@ class MemoryBus(_Closing):
         report_callback_error(key_expr, exc)
 
     def declare_token(self, key: str) -> object:
+        """Add a liveliness token, telling the watchers of matching keys at once."""
         self.tokens.add(key)
         for expr, cb in list(self.watchers):
             if key_matches(expr, key):
@@ -395,6 +428,7 @@ class MemoryBus(_Closing):
                 cb(key, False)
 
     def watch_liveliness(self, key_expr: str, callback: LivelinessCallback) -> object:
+        """Register `callback` for token changes; it is called at once for matching tokens held now."""
         self.watchers.append((key_expr, callback))
         for key in sorted(self.tokens):
             if key_matches(key_expr, key):
@@ -403,11 +437,13 @@ class MemoryBus(_Closing):
 
     def serve(self, key_expr: str, handler: QueryHandler | PayloadQueryHandler, *,
               with_payload: bool = False) -> object:
+        """Register `handler` for the queries on keys that `key_expr` matches."""
         self.queryables.append((key_expr, handler, with_payload))
         return handler
 
     def query(self, key: str, timeout_s: float, params: str = "",
               payload: bytes | None = None) -> list[tuple[str, bytes]]:
+        """The answers of every queryable whose key expression meets `key`, asked inline."""
         out = []
         for expr, handler, with_payload in list(self.queryables):
             if key_matches(expr, key) or key_matches(key, expr):
@@ -426,6 +462,7 @@ class MemoryBus(_Closing):
         self.tokens.clear()
 
     def close(self) -> bool:
+        """Forget everything declared (see `stop_receiving`); closing in memory always succeeds."""
         self.stop_receiving()
         return True
 
@@ -447,6 +484,7 @@ class EventLog:
         self.sim_time_ns = 0  # the owner keeps this current so events carry sim time
 
     def emit(self, kind: EventKind | str, robot: int | None = None, detail: str = "", **data: object) -> None:
+        """Publish one event stamped with the owner's sim time; never raises (an event must not stop its publisher)."""
         try:
             self._pub.put(Event(self.sim_time_ns, kind, self.source, robot, detail[:4096], dict(data)).encode())
             self.published += 1

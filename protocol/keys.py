@@ -15,6 +15,7 @@ _ID_RE = re.compile(r"0|[1-9][0-9]{0,17}")
 
 
 def check_swarm(name: str) -> str:
+    """`name` itself if it is a valid swarm name (it becomes a key chunk); BadInput naming the rule if not."""
     if not _SWARM_RE.match(name):
         raise BadInput(
             f"swarm name {name!r}: expected 1-64 characters of letters, digits, '_' or '-'"
@@ -33,49 +34,62 @@ class Keys:
 
     @property
     def ns(self) -> str:
+        """`zenform/<swarm>`: the prefix of every key of this swarm."""
         return f"{ROOT}/{self.swarm}"
 
     @property
     def all(self) -> str:
+        """`<ns>/**`: every key of this swarm (what the recorder subscribes to)."""
         return f"{self.ns}/**"
 
     def sense(self, robot: int) -> str:
+        """Where the world (or a relay) puts robot `robot`'s sensing, once a tick."""
         return f"{self.ns}/robot/{robot}/sense"
 
     def goal(self, robot: int) -> str:
+        """Where the world puts robot `robot`'s goal and answers its goal query."""
         return f"{self.ns}/robot/{robot}/goal"
 
     def cmd(self, robot: int) -> str:
+        """Where robot `robot` puts its velocity command for the world."""
         return f"{self.ns}/robot/{robot}/cmd"
 
     @property
     def all_cmds(self) -> str:
+        """Every robot's command key: what the world subscribes to."""
         return f"{self.ns}/robot/*/cmd"
 
     @property
     def all_goals(self) -> str:
+        """Every robot's goal key: the world's goal queryable, and what monitors read."""
         return f"{self.ns}/robot/*/goal"
 
     def alive_robot(self, robot: int) -> str:
+        """Robot `robot`'s liveliness token, held by its process while it runs."""
         return f"{self.ns}/alive/robot/{robot}"
 
     @property
     def alive_all(self) -> str:
+        """Every liveliness token of this swarm: what the world and `zenform monitor` watch."""
         return f"{self.ns}/alive/**"
 
     @property
     def alive_recorder(self) -> str:
+        """The recorder's liveliness token (a world told to wait for the recorder starts once it is up)."""
         return f"{self.ns}/alive/recorder"
 
     @property
     def alive_world(self) -> str:
+        """The world's liveliness token (how `zenform monitor` knows the world is up)."""
         return f"{self.ns}/alive/world"
 
     def alive_relay(self, name: str) -> str:
+        """The liveliness token of the sensing relay called `name` (the world counts them up before the run)."""
         return f"{self.ns}/alive/relay/{name}"
 
     @property
     def alive_relays(self) -> str:
+        """The key expression of every relay's liveliness token."""
         return f"{self.ns}/alive/relay/*"
 
     @property
@@ -95,10 +109,12 @@ class Keys:
 
     @property
     def world_state(self) -> str:
+        """Where the world puts its truth (positions, velocities, liveness) once a tick."""
         return f"{self.ns}/world/state"
 
     @property
     def events(self) -> str:
+        """Where every process puts its events (faults, losses, rejections) for the log."""
         return f"{self.ns}/events"
 
     def robot_of(self, key: str) -> tuple[int, str] | None:

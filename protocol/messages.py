@@ -148,6 +148,7 @@ class Sense:
     OPTIONAL = ("next", "prev", "target_vel")
 
     def encode(self) -> bytes:
+        """The msgpack bytes of this sense, as `decode` reads them back."""
         return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns, "target": list(self.target),
                       "next": None if self.next is None else list(self.next),
                       "prev": None if self.prev is None else list(self.prev),
@@ -155,6 +156,7 @@ class Sense:
 
     @classmethod
     def decode(cls, payload: bytes) -> Sense:
+        """A sense from the wire: a world's own map in one pass, anything else checked field by field; ProtocolError if bad."""
         k = "sense"
         o = _unpack(k, payload)
         # The hot path: what the world sends, checked in one pass; anything else takes the full check.
@@ -242,6 +244,7 @@ class Goal:
     OPTIONAL = ("holder",)
 
     def encode(self) -> bytes:
+        """The msgpack bytes of this goal (every gain as a float; `holder` only when set)."""
         obj: dict[str, Any] = {"v": VERSION, "seq": self.seq, "t_ns": self.t_ns}
         for name in self._FLOATS:
             obj[name] = float(getattr(self, name))
@@ -252,6 +255,7 @@ class Goal:
 
     @classmethod
     def decode(cls, payload: bytes) -> Goal:
+        """A goal from the wire, each field checked (gains > 0, a known feed-forward); ProtocolError if bad."""
         k = "goal"
         o = _unpack(k, payload)
         _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
@@ -288,11 +292,13 @@ class Cmd:
     OPTIONAL = ("inc",)
 
     def encode(self) -> bytes:
+        """The msgpack bytes of this command."""
         return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns, "u": [self.u[0], self.u[1]],
                       "inc": self.inc})
 
     @classmethod
     def decode(cls, payload: bytes) -> Cmd:
+        """A command from the wire: a robot's own map in one pass, anything else checked field by field; ProtocolError if bad."""
         k = "cmd"
         o = _unpack(k, payload)
         if o.keys() == _CMD_FIELDS and _fast_count(o["tick"]) and _fast_count(o["t_ns"]) and _fast_vec(o["u"], 2):
@@ -343,6 +349,7 @@ class WorldState:
     OPTIONAL = ("present",)
 
     def encode(self) -> bytes:
+        """The msgpack bytes of this state, arrays as raw little-endian bytes (`present` all True if None)."""
         import numpy as np
 
         return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns,
@@ -356,6 +363,7 @@ class WorldState:
 
     @classmethod
     def decode(cls, payload: bytes) -> WorldState:
+        """A world state from the wire, arrays checked for shape and finiteness; ProtocolError if bad."""
         k = "world_state"
         o = _unpack(k, payload)
         _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
@@ -421,11 +429,13 @@ class Event:
         return decode_data(self.kind, self.data)
 
     def encode(self) -> bytes:
+        """The msgpack bytes of this event (`data` as given: `Event.decode` checks it on the way in)."""
         return _pack({"v": VERSION, "t_ns": self.t_ns, "kind": self.kind, "source": self.source,
                       "robot": self.robot, "detail": self.detail, "data": self.data})
 
     @classmethod
     def decode(cls, payload: bytes) -> Event:
+        """An event from the wire with its `data` checked JSON-like; `payload` is decoded on first use."""
         k = "event"
         o = _unpack(k, payload)
         _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)

@@ -36,6 +36,7 @@ VALID_DAYS = 825
 
 
 def robot_identity(robot_id: int) -> str:
+    """The certificate common name and user name of robot slot `robot_id`."""
     return f"robot-{robot_id}"
 
 
@@ -284,33 +285,41 @@ class SecureProfile:
 
     @property
     def ca(self) -> Path:
+        """The DIR's CA certificate, which every identity's certificate is checked against."""
         return self.directory / "ca.crt"
 
     @property
     def certificate(self) -> Path:
+        """This identity's certificate (its common name is the identity)."""
         return self.directory / f"{self.identity}.crt"
 
     @property
     def private_key(self) -> Path:
+        """This identity's private key (written 0600)."""
         return self.directory / f"{self.identity}.key"
 
     @property
     def password_file(self) -> Path:
+        """The file holding this identity's usrpwd password (written 0600)."""
         return self.directory / f"{self.identity}.password"
 
     @property
     def dictionary(self) -> Path:
+        """The router's usrpwd dictionary: every identity's user name and password."""
         return self.directory / DICTIONARY_FILE
 
     @property
     def acl(self) -> Path:
+        """The router's access-control rules (see `access_control`)."""
         return self.directory / ACL_FILE
 
     def password(self) -> str:
+        """This identity's usrpwd password, as Zenoh sends it when it connects."""
         return _read_text(self.password_file).strip()
 
     @classmethod
     def load(cls, directory: str | Path, identity: str, swarm: str) -> SecureProfile:
+        """The profile of `identity` in DIR, refused with one line if DIR was made for another swarm or lacks the slot."""
         d = Path(directory)
         if not d.is_dir():
             raise BadInput(f"--secure {d}: no such directory (create one with `zenform secure init {d} --robots N`)")
