@@ -74,6 +74,7 @@ class RobotNode:
         return self.goal is not None and bool(self.incarnation)
 
     def close(self) -> None:
+        """Announce this robot's exit: the rejections not yet announced, then what it published and rejected."""
         self.events.flush_rejections()
         self.events.emit(EventKind.ROBOT_EXIT, self.id, f"{self.source} stopping",
                          published={"cmd": self.cmds_published}, rejected=self.events.rejected)

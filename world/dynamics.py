@@ -140,6 +140,7 @@ class Disturbance:
         self.empty = self._basis is None and not self._vortices
 
     def __call__(self, pos: np.ndarray, t_s: float) -> np.ndarray:
+        """The field at each robot's position at time `t_s`: (N, 2) m/s added to its commanded velocity."""
         if pos.shape != (self.count, 2):
             raise ValueError(f"expected positions of shape ({self.count}, 2), got {pos.shape}")
         if self._basis is None:

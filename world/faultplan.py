@@ -59,6 +59,7 @@ class Fault:
         return out
 
     def describe(self) -> str:
+        """The fault in one line (kind, its parameters, its robots and window), as events and chaos replies print it."""
         who = "all robots" if not self.robots else f"robots {_ranges(self.robots)}"
         extra = {k: getattr(self, k) for k in KEYS[self.kind]}
         args = ", ".join(f"{k}={list(v) if isinstance(v, tuple) else v}" for k, v in extra.items())

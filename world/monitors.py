@@ -14,6 +14,7 @@ GROWTH = 1.25  # each window's peak at least this much above the previous one's
 
 @dataclass
 class Monitors:
+    """The run's live watchers: count safety violations and divergence, and say when each starts."""
     safety_distance_m: float
     window_s: float
     safety_violations: int = 0

@@ -118,6 +118,7 @@ class Relay:
                     self.published += 1
 
     def describe(self) -> str:
+        """One line on what this relay did: states in, sensing messages out, ticks missed."""
         return (f"relay {self.name} for robots {self.robots}: {self.states} states in, "
                 f"{self.published} sensing messages out, {self.missed_ticks} ticks missed")
 

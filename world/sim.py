@@ -53,30 +53,37 @@ class WorldSim:
     # The state, read-only: drivers change it only through the methods below.
     @property
     def pos(self) -> np.ndarray:
+        """(N, 2) body positions at the current tick, m."""
         return self.state.pos
 
     @property
     def u(self) -> np.ndarray:
+        """(N, 2) the command each body holds, m/s."""
         return self.state.u
 
     @property
     def alive(self) -> np.ndarray:
+        """(N,) robots whose commands move their bodies."""
         return self.state.alive
 
     @property
     def present(self) -> np.ndarray:
+        """(N,) bodies on the plane (a lost robot under "remove" is not)."""
         return self.state.present
 
     @property
     def goals(self) -> list[Goal]:
+        """Every robot's current goal, as re-sent after the formation last changed."""
         return list(self.state.goals)
 
     @property
     def base_goals(self) -> list[Goal]:
+        """The scenario's goals for the full formation, before any robot was lost."""
         return list(self.model.base_goals)
 
     @property
     def disturbance(self):
+        """The scenario's disturbance field (see `world.dynamics.Disturbance`)."""
         return self.model.disturbance
 
     def add_fault(self, fault: Fault) -> None:

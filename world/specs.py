@@ -54,6 +54,7 @@ InitialSpec = RandomInitial | PointsInitial
 
 @dataclass(frozen=True)
 class RobotsSpec:
+    """How many robots, where they start, and what becomes of a lost robot's body."""
     count: int = 9
     initial: InitialSpec = RandomInitial()
     lost_policy: str = "hold"  # a lost robot's body stays ("hold") or leaves the ring ("remove")
@@ -98,6 +99,7 @@ class SpacingsFormation:
     radii_m: tuple[float, ...]
 
     def slots(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """(R_i, a*_i) for slots 0..count-1, as the scenario lists them."""
         return np.array(self.radii_m, dtype=float), np.array(self.angles_rad, dtype=float)
 
 
@@ -141,6 +143,7 @@ class SpiralFormation:
         return theta
 
     def slots(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """(R_i, a*_i) for slots 0..count-1: radii on the spiral, gaps between the slots' angles."""
         theta = self.slot_angles_rad(count)
         return self.a_m + self.b_m_per_rad * theta, np.diff(np.append(theta, TWO_PI))
 
@@ -153,6 +156,7 @@ class PointsFormation:
     xy: Points
 
     def slots(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """(R_i, a*_i) for slots 0..count-1: each point's distance from the target and the CCW gap to the next."""
         rel = np.array(self.xy, dtype=float).reshape(-1, 2)
         gaps, _ = ccw_gaps(rel)
         return np.hypot(rel[:, 0], rel[:, 1]), gaps
@@ -176,12 +180,14 @@ class ControlSpec:
 
 @dataclass(frozen=True)
 class StaticTarget:
+    """A target that stays at `position_m`."""
     kind: ClassVar[str] = "static"
     position_m: Vec2 = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
 class ConstantVelocityTarget:
+    """A target moving at `velocity_mps` from `position_m`."""
     kind: ClassVar[str] = "constant_velocity"
     velocity_mps: Vec2
     position_m: Vec2 = (0.0, 0.0)
@@ -212,6 +218,7 @@ TargetSpec = StaticTarget | ConstantVelocityTarget | CircleTarget | WaypointsTar
 
 @dataclass(frozen=True)
 class WindDisturbance:
+    """A constant, uniform velocity added to every robot."""
     kind: ClassVar[str] = "wind"
     velocity_mps: Vec2
 
@@ -290,14 +297,17 @@ class Scenario:
 
     @property
     def count(self) -> int:
+        """How many robots (slots) the scenario has."""
         return self.robots.count
 
     @property
     def dt_s(self) -> float:
+        """The tick length, s."""
         return 1.0 / self.tick_hz
 
     @property
     def ticks(self) -> int:
+        """How many ticks the run lasts (`duration_s` at `tick_hz`, rounded)."""
         return round(self.duration_s * self.tick_hz)
 
     @cached_property

@@ -103,7 +103,7 @@ class Table:
         return self.string("kind", default, choices, what="unknown kind")
 
     def boolean(self, key: str, default: Any = REQUIRED) -> bool:
-        """true or false."""
+        """A boolean: `true` or `false`, nothing that merely reads as one."""
         value = self.raw(key, default)
         if not isinstance(value, bool):
             self.fail(key, f"expected true or false, got {type_name(value)}")

@@ -52,6 +52,7 @@ class State:
 
     @property
     def n(self) -> int:
+        """How many bodies (slots) the state holds."""
         return self.pos.shape[0]
 
 
@@ -232,6 +233,7 @@ class CommandLink:
 
     @property
     def faults(self) -> list[Fault]:
+        """The command link's faults, those added while running included."""
         return self.emulator.faults
 
     def add_fault(self, fault: Fault) -> None:
