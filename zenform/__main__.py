@@ -1,3 +1,5 @@
+"""`python -m zenform`: the `zenform` command, exiting with its code."""
+
 import sys
 
 from .cli import main

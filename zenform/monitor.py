@@ -80,6 +80,7 @@ class SwarmView:
                 (self.alive.add if alive else self.alive.discard)(rk[0])
 
     def fetch_goals(self) -> None:
+        """Ask the world for every robot's goal (what the error lines need), waiting up to 1 s."""
         for key, goal in query_typed(self.bus, self.keys.all_goals, 1.0, Goal.decode):
             self._on_goal(key, goal)
 
@@ -94,6 +95,7 @@ class SwarmView:
         return {k: (self.counts[k] - c0[k]) / dt for k in ("world/state", "cmd", "events")} if dt > 0 else {}
 
     def frame(self, width: int = 100) -> list[str]:
+        """The view as terminal lines: the world, the errors, the rates, a row per robot (40 at most), the latest events (cut at `width`)."""
         with self._lock:
             state, goals, alive = self.state, dict(self.goals), set(self.alive)
             events = list(self.events)
@@ -147,6 +149,7 @@ def _ignore(key: str, error: ProtocolError) -> None:
 
 def run_monitor(view: SwarmView, stop: threading.Event, *, duration_s: float | None, interval_s: float,
                 plain: bool) -> None:
+    """Redraw `view` every `interval_s` until `stop` or `duration_s`, in place on a terminal (plain lines if `plain`)."""
     tty = sys.stdout.isatty() and not plain
     end = None if duration_s is None else time.monotonic() + duration_s
     out = sys.stdout

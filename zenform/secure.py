@@ -8,6 +8,7 @@ from .args import integer
 
 
 def cmd_secure_init(args: argparse.Namespace) -> int:
+    """`zenform secure init DIR`: write the secure-mode files and print what was made in one line."""
     from protocol.secure import init_secure_dir
 
     hosts = [h for h in args.hosts.split(",") if h.strip()]

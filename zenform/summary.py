@@ -4,6 +4,7 @@ from __future__ import annotations
 
 
 def format_summary(s: dict) -> str:
+    """The run summary `s` as the lines `zenform run` and `zenform info` print, optional figures only when present."""
     conv = "never" if s["convergence_time_s"] is None else f"{s['convergence_time_s']:.2f} s"
     lines = [
         f"{s['scenario']}: {s['robots']} robots, {s['ticks']} ticks ({s['sim_time_s']:.2f} s simulated) "

@@ -189,6 +189,7 @@ def scene_update_schema() -> dict:
 
 
 def scene_schema_bytes() -> bytes:
+    """The scene-update JSON Schema as the bytes the recorder registers for the scene channel."""
     return json.dumps(scene_update_schema(), sort_keys=True).encode()
 
 
@@ -282,6 +283,7 @@ class SceneBuilder:
         self.skipped = 0
 
     def observe(self, topic: str, payload: bytes, log_time_ns: int) -> tuple[bytes, int] | None:
+        """The scene for a world state that opens a new bucket, as (JSON, publish time), else None; never raises (a bad one is counted in `skipped`)."""
         try:
             return self._observe(topic, payload, log_time_ns)
         except Exception:  # whatever the bytes, the recording goes on; this state is not drawn

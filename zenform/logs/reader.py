@@ -31,6 +31,7 @@ class LogError(BadInput):
 
 @dataclass(frozen=True)
 class Message:
+    """One MCAP message: its topic, the recorder's receive time, the sender's time, its bytes."""
     topic: str
     log_time_ns: int
     publish_time_ns: int
@@ -111,10 +112,12 @@ class RunLog:
 
     @property
     def robots(self) -> int:
+        """How many robots the run had: from the first world state, else from the goals seen."""
         return int(self.states[0].pos.shape[0]) if self.states else len(self.goals)
 
     @property
     def topics(self) -> list[str]:
+        """The topics the log has messages on, sorted."""
         return sorted(self.counts)
 
     def events_of(self, kind: EventKind | str) -> list[Event]:
@@ -134,9 +137,11 @@ class RunLog:
         return np.stack([s.pos for s in self.states]) if self.states else np.empty((0, 0, 2))
 
     def targets(self) -> np.ndarray:
+        """(ticks + 1, 4) the target's x, y, vx, vy from the world states."""
         return np.array([s.target for s in self.states]) if self.states else np.empty((0, 4))
 
     def times_s(self) -> np.ndarray:
+        """(ticks + 1,) the world states' sim times, s."""
         return np.array([s.t_ns for s in self.states], dtype=float) * 1e-9
 
 

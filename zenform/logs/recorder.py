@@ -107,9 +107,9 @@ def _remove_stale_splits(path: Path) -> None:
 
 @functools.cache
 def _fast_writer_class():
-    """mcap's Writer with an add_message that writes the Message record with one struct.pack instead
-    of a dataclass and six small writes (the same bytes: tests/zenform_tests/test_recorder.py checks
-    it). It relies on Writer's private state; if that is not what it expects, the stock method runs."""
+    """A subclass of mcap's Writer whose add_message writes the Message record with one struct.pack
+    instead of a dataclass and six small writes (the same bytes: tests/zenform_tests/test_recorder.py
+    checks it). It relies on Writer's private state; if that is not what it expects, the stock method runs."""
     import struct
 
     from mcap.records import MessageIndex
@@ -210,6 +210,7 @@ class McapLog:
 
     @property
     def current_path(self) -> Path:
+        """The file being written now (the last split)."""
         return self.paths[-1]
 
     def bytes_written(self) -> int:
@@ -258,13 +259,16 @@ class McapLog:
         return publish
 
     def write_scene(self, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        """Record one Foxglove scene update on the scene topic."""
         self._add(SCENE_TOPIC, SCENE_MESSAGE_ENCODING, _scene_schema, data, log_time_ns, publish_time_ns)
 
     def flush(self) -> None:
+        """Close the open chunk and write out everything buffered (no fsync), then see whether the file is due to split."""
         self._writer.flush()
         self._check_size()
 
     def close(self) -> None:
+        """Finish the current file (its open chunk, summary section and footer) and close it."""
         self._finish_file()
 
 

@@ -146,6 +146,7 @@ def recover(src: str | Path, dst: str | Path) -> dict:
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
+    """`zenform recover LOG -o FIXED`: rewrite the log and print what was recovered in one line."""
     result = recover(args.log, args.output)
     state = "truncated" if result["truncated"] else "complete"
     channels = f"{result['channels']} channel{'' if result['channels'] == 1 else 's'}"

@@ -36,6 +36,7 @@ _END = object()
 
 @dataclass
 class ReplayStats:
+    """What a replay did: messages sent, over how long, how late the sends were, and keys nobody subscribed to."""
     messages: int = 0
     duration_s: float = 0.0
     late_p50_ms: float = 0.0
@@ -46,6 +47,7 @@ class ReplayStats:
     loops: int = 0
 
     def as_dict(self) -> dict:
+        """The stats as a plain dict (the `--json` output)."""
         return dict(vars(self))
 
 
@@ -60,6 +62,7 @@ class Control:
         self.sent = 0
 
     def command(self, what: str) -> dict:
+        """Apply one control command (pause, resume, toggle, step, quit, status); returns the status, or an error for anything else."""
         with self._cond:
             if what == "pause":
                 self.paused = True

@@ -38,6 +38,7 @@ from .reader import LogError, RunLog
 
 @dataclass(frozen=True)
 class ResimResult:
+    """How a resimulation compared with the log: the largest position and velocity gaps, and the first tick that differed."""
     ticks: int
     max_pos_diff_m: float
     max_vel_diff_mps: float
