@@ -62,7 +62,7 @@ def describe(run: RunLog) -> dict:
 
 
 def format_info(info: dict) -> str:
-    """The info of `log_info` as the lines `zenform info` prints (the summary too, when the log has one)."""
+    """`describe(run)` as the lines `zenform info` prints (with the recomputed summary, when the log names its scenario)."""
     lines = [
         f"{info['path']}{'' if info['complete'] else '  (truncated: no summary section; read by linear scan)'}",
         f"  swarm {info['swarm']}, {info['robots']} robots, {info['messages']} messages over "
