@@ -47,7 +47,7 @@ class ReplayStats:
     loops: int = 0
 
     def as_dict(self) -> dict:
-        """The stats as a plain dict (the `--json` output)."""
+        """The stats as a plain dict, as `zenform replay --stats-json` writes them."""
         return dict(vars(self))
 
 
