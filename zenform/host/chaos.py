@@ -13,12 +13,8 @@ import argparse
 import base64
 import json
 import threading
+import time
 from pathlib import Path
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
 
 from protocol import Event, EventKind, Keys, ProtocolError, decode_event
 from protocol.bus import Bus
@@ -26,11 +22,18 @@ from protocol.errors import BadInput, ZenformError
 
 from ..args import duration, number, robot_ids
 
+# tomllib is imported where used: every zenform process (a robot too) builds the parser this
+# module adds to.
+
 
 def build_plan(args: argparse.Namespace) -> list[dict]:
     """The faults asked for, as scenario-style tables with times relative to now."""
     plan: list[dict] = []
     if args.plan:
+        try:
+            import tomllib
+        except ModuleNotFoundError:  # Python 3.10
+            import tomli as tomllib  # type: ignore[no-redef]
         try:
             data = tomllib.loads(Path(args.plan).read_text())
         except FileNotFoundError:
@@ -119,7 +122,16 @@ def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: 
     from . import faults  # noqa: F401 - for ProcessActions
 
     encoded = base64.urlsafe_b64encode(json.dumps(plan).encode()).decode().rstrip("=")
-    replies = bus.query(f"{keys.ns}/world/faults", timeout_s, f"plan={encoded}")
+    deadline = time.monotonic() + timeout_s
+    while True:
+        replies = bus.query(f"{keys.ns}/world/faults", max(0.1, deadline - time.monotonic()), f"plan={encoded}")
+        # An empty answer that comes back at once means no queryable matched: a client that has just
+        # connected to a world that is itself the router (zenform run) may not know the world's
+        # queryables yet (seen: 3 of 4 first queries). Asked again until the timeout; a query that
+        # reached the world and had no reply in time used up the whole timeout, so it is never resent.
+        if replies or stop.is_set() or time.monotonic() >= deadline - 0.2:
+            break
+        stop.wait(0.2)
     if not replies:
         raise ZenformError(f"no world answered on {keys.ns}/world/faults within {timeout_s:g} s")
     answer = json.loads(replies[0][1])

@@ -36,7 +36,6 @@ written into the log as such an event at close.
 
 from __future__ import annotations
 
-import argparse
 import collections
 import functools
 import math
@@ -54,7 +53,6 @@ from protocol.events import UnrecordedMessages
 from protocol.keys import message_type_of_topic
 from protocol.mcap_schemas import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, schema_for
 
-from ..args import duration, size
 from .foxglove import (
     DEFAULT_MAX_HZ,
     SCENE_MESSAGE_ENCODING,
@@ -64,11 +62,11 @@ from .foxglove import (
     SceneBuilder,
     scene_schema_bytes,
 )
+from .record_args import MIN_SPLIT_SIZE
 
 _STOP = object()
 _MAGIC = b"\x89MCAP0\r\n"
 DEFAULT_CHUNK_SIZE = 512 * 1024
-MIN_SPLIT_SIZE = 1000
 # Per key and second, what is recorded unchecked; beyond it only valid messages are (see above).
 # A real key carries one message a tick: a lockstep run of the shipped scenarios ticks at a few
 # hundred a second, so normal traffic is never decoded here (the writer keeps up as before).
@@ -442,24 +440,3 @@ class Recorder:
             self.log.write(self.keys.events, self._unrecorded_event(), time.time_ns())
         self.log.close()
         return dict(self.log.counts)
-
-
-# --- command-line options (wired into `zenform record` by cli.py) ---
-
-def add_record_arguments(parser: argparse.ArgumentParser) -> None:
-    """`--split-size` and `--split-duration` for `zenform record` (values land in args.split_size,
-    args.split_duration; pass them with `record_options(args)`)."""
-    parser.add_argument("--skip-sensing", action="store_true",
-                        help="do not record the robots' sensing (with sensing relays, it would cross to this "
-                             "host only for the recorder; resim and info need only states and commands)")
-    g = parser.add_argument_group("splitting (files <stem>_0.mcap, <stem>_1.mcap, ...)")
-    g.add_argument("--split-size", type=size(MIN_SPLIT_SIZE), metavar="BYTES",
-                   help="start the next file once this one passes BYTES (e.g. 50MB, 200kB, 1GiB)")
-    g.add_argument("--split-duration", type=duration(0, strict=True), metavar="S",
-                   help="start the next file once its first message is older than S (e.g. 30s, 500ms, 5min)")
-
-
-def record_options(args: argparse.Namespace) -> dict:
-    """The Recorder keyword arguments the options of `add_record_arguments` gave."""
-    return {"split_size": getattr(args, "split_size", None), "split_duration_s": getattr(args, "split_duration", None),
-            "sensing": not getattr(args, "skip_sensing", False)}
