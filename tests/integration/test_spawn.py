@@ -13,7 +13,7 @@ import pytest
 
 from protocol.errors import BadInput
 from tests.conftest import free_port, processes_matching, wait_until
-from zenform.host.chaos import _robot_pids
+from zenform.host.faults import robot_pids as _robot_pids
 from zenform.host.launch import zenform_argv
 from zenform.host.spawn import ForkedProcess, ForkingChildren, robot_args
 
