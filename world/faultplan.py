@@ -59,6 +59,7 @@ class Fault:
         return out
 
     def describe(self) -> str:
+        """The fault in one line (kind, its parameters, its robots and window), as events and chaos replies print it."""
         who = "all robots" if not self.robots else f"robots {_ranges(self.robots)}"
         extra = {k: getattr(self, k) for k in KEYS[self.kind]}
         args = ", ".join(f"{k}={list(v) if isinstance(v, tuple) else v}" for k, v in extra.items())
@@ -84,17 +85,18 @@ KEYS: dict[str, tuple[str, ...]] = {
 
 
 def _ranges(ids: tuple[int, ...]) -> str:
-    out, start, prev = [], None, None
-    for i in sorted(ids):
-        if start is None:
-            start = prev = i
-        elif i == prev + 1:
+    ordered = sorted(ids)
+    if not ordered:
+        return ""
+    out: list[str] = []
+    start = prev = ordered[0]
+    for i in ordered[1:]:
+        if i == prev + 1:
             prev = i
         else:
             out.append(f"{start}-{prev}" if prev != start else f"{start}")
             start = prev = i
-    if start is not None:
-        out.append(f"{start}-{prev}" if prev != start else f"{start}")
+    out.append(f"{start}-{prev}" if prev != start else f"{start}")
     return ",".join(out)
 
 

@@ -82,7 +82,7 @@ def split_path(path: str | Path, index: int) -> Path:
 
 def split_files(path: str | Path) -> list[Path]:
     """The files of a split recording to `path`, in order (`<stem>_0`, `<stem>_1`, ... while they exist)."""
-    out = []
+    out: list[Path] = []
     while split_path(path, len(out)).exists():
         out.append(split_path(path, len(out)))
     return out
@@ -105,9 +105,9 @@ def _remove_stale_splits(path: Path) -> None:
 
 @functools.cache
 def _fast_writer_class():
-    """mcap's Writer with an add_message that writes the Message record with one struct.pack instead
-    of a dataclass and six small writes (the same bytes: tests/zenform_tests/test_recorder.py checks
-    it). It relies on Writer's private state; if that is not what it expects, the stock method runs."""
+    """A subclass of mcap's Writer whose add_message writes the Message record with one struct.pack
+    instead of a dataclass and six small writes (the same bytes: tests/zenform_tests/test_recorder.py
+    checks it). It relies on Writer's private state; if that is not what it expects, the stock method runs."""
     import struct
 
     from mcap.records import MessageIndex
@@ -141,7 +141,8 @@ def _fast_writer_class():
             chunk.num_messages += 1
             buf.write(header.pack(opcode, 22 + len(data), channel_id, sequence, log_time, publish_time))
             buf.write(data)
-            self._Writer__maybe_finalize_chunk()
+            # mcap's Writer.__maybe_finalize_chunk, name-mangled: private, so not in its types
+            self._Writer__maybe_finalize_chunk()  # type: ignore[attr-defined]
 
     return FastWriter
 
@@ -207,6 +208,7 @@ class McapLog:
 
     @property
     def current_path(self) -> Path:
+        """The file being written now (the last split)."""
         return self.paths[-1]
 
     def bytes_written(self) -> int:
@@ -255,13 +257,16 @@ class McapLog:
         return publish
 
     def write_scene(self, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        """Record one Foxglove scene update on the scene topic."""
         self._add(SCENE_TOPIC, SCENE_MESSAGE_ENCODING, _scene_schema, data, log_time_ns, publish_time_ns)
 
     def flush(self) -> None:
+        """Close the open chunk and write out everything buffered (no fsync), then see whether the file is due to split."""
         self._writer.flush()
         self._check_size()
 
     def close(self) -> None:
+        """Finish the current file (its open chunk, summary section and footer) and close it."""
         self._finish_file()
 
 
