@@ -185,7 +185,12 @@ def _hold_for_launcher() -> None:
 
     released = stop_on_signals()  # a fresh flag: the run's own may already be set (SIGTERM ended it)
     print(json.dumps({"finished": True}), flush=True)
-    threading.Thread(target=lambda: (sys.stdin.readline(), released.set()), daemon=True).start()
+
+    def release_on_answer() -> None:
+        sys.stdin.readline()
+        released.set()
+
+    threading.Thread(target=release_on_answer, daemon=True).start()
     released.wait()
 
 

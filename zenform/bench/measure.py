@@ -191,7 +191,7 @@ class _Bench:
     out: Path
     swarm: str = field(default_factory=lambda: f"bench{os.getpid()}")
     runs: int = 0
-    logs: list[Path] = field(default_factory=list)
+    logs: list[tuple[Path, str]] = field(default_factory=list)
 
     def _wait(self, children: Children, main: str, robots: list[str], timeout_s: float) -> None:
         proc = children.procs[main]

@@ -12,13 +12,15 @@ from __future__ import annotations
 import argparse
 import base64
 import json
+import sys
 import threading
 import time
 from pathlib import Path
 
-from protocol import Event, EventKind, Keys, ProtocolError, decode_event
+from protocol import Event, EventKind, Keys, ProtocolError, decode_event, payload_as
 from protocol.bus import Bus
 from protocol.errors import BadInput, ZenformError
+from protocol.events import FaultWindow
 
 from ..args import duration, number, robot_ids
 
@@ -30,10 +32,10 @@ def build_plan(args: argparse.Namespace) -> list[dict]:
     """The faults asked for, as scenario-style tables with times relative to now."""
     plan: list[dict] = []
     if args.plan:
-        try:
+        if sys.version_info >= (3, 11):
             import tomllib
-        except ModuleNotFoundError:  # Python 3.10
-            import tomli as tomllib  # type: ignore[no-redef]
+        else:  # Python 3.10: the same parser, as the tomli package (a dependency there only)
+            import tomli as tomllib
         try:
             data = tomllib.loads(Path(args.plan).read_text())
         except FileNotFoundError:
@@ -97,7 +99,7 @@ class ProcessActions:
         """A fault_start or fault_end of a pending process fault: carry it out on the local robots."""
         if ev.kind not in (EventKind.FAULT_START, EventKind.FAULT_END):
             return
-        idx = ev.payload.fault
+        idx = payload_as(ev, FaultWindow).fault
         if idx not in self.pending:
             return
         f = self.pending[idx]

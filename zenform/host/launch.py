@@ -47,7 +47,10 @@ class _Progress:
         self.enabled = enabled
         self.finished = threading.Event()
         self._on_fault = on_fault
+        if world.stdout is None or world.stdin is None:
+            raise ValueError("the world must be started with capture_stdio=True: progress and faults come on its pipes")
         self._world = world
+        self._from_world, self._to_world = world.stdout, world.stdin
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
         self._drawn = False
@@ -55,8 +58,8 @@ class _Progress:
     def release(self, timeout_s: float) -> None:
         """Tell the world it may close its session and exit (a line, then EOF); wait for it."""
         try:
-            self._world.stdin.write(b"exit\n")
-            self._world.stdin.close()
+            self._to_world.write(b"exit\n")
+            self._to_world.close()
         except (BrokenPipeError, OSError, ValueError):
             pass  # it has gone already
         try:
@@ -65,7 +68,7 @@ class _Progress:
             pass  # the caller's stop() signals it
 
     def _read(self) -> None:
-        for raw in self._world.stdout:
+        for raw in self._from_world:
             try:
                 line = json.loads(raw)
             except ValueError:
@@ -79,8 +82,8 @@ class _Progress:
                     self._on_fault(line["process_fault"])
                 finally:
                     try:
-                        self._world.stdin.write(b"done\n")
-                        self._world.stdin.flush()
+                        self._to_world.write(b"done\n")
+                        self._to_world.flush()
                     except (BrokenPipeError, OSError, ValueError):  # ValueError: released meanwhile
                         pass
             else:

@@ -46,7 +46,7 @@ def run(args: list[str], log_path: str, launcher_pid: int, title: list[str]) -> 
     gc.freeze()  # what the fork server imported stays shared: no collection touches (and copies) it
     from zenform.cli import main
 
-    sys.argv = [str(Path(sys.modules["zenform"].__file__).with_name("__main__.py")), *args]
+    sys.argv = [str(Path(__file__).parent.parent / "__main__.py"), *args]  # zenform/__main__.py
     sys.exit(main(args, PARSER))
 
 
@@ -87,10 +87,11 @@ def _redirect(log_path: str) -> None:
     os.dup2(log, 2)
     os.close(null)
     os.close(log)
-    sys.stdin = sys.__stdin__ = open(0, closefd=False)  # noqa: SIM115 - fd 0 for the process's life
-    sys.stdout = sys.__stdout__ = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), encoding="utf-8",
+    # typeshed makes sys.__stdin__ and co. Final; a forked robot rebinds them on purpose
+    sys.stdin = sys.__stdin__ = open(0, closefd=False)  # type: ignore[misc]  # noqa: SIM115 - fd 0 for the process's life
+    sys.stdout = sys.__stdout__ = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), encoding="utf-8",  # type: ignore[misc]
                                                    write_through=True, line_buffering=True)
-    sys.stderr = sys.__stderr__ = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), encoding="utf-8",
+    sys.stderr = sys.__stderr__ = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), encoding="utf-8",  # type: ignore[misc]
                                                    errors="backslashreplace", write_through=True,
                                                    line_buffering=True)
 

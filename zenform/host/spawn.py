@@ -227,7 +227,7 @@ class ForkingChildren(Children):
         if self.fork:
             prestart()
 
-    def start(self, name: str, argv: list[str], capture_stdio: bool = False):  # type: ignore[override]
+    def start(self, name: str, argv: list[str], capture_stdio: bool = False):
         args = robot_args(argv)
         if not self.fork or capture_stdio or args is None:
             return super().start(name, argv, capture_stdio)
