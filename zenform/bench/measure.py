@@ -401,8 +401,11 @@ class _Bench:
 def world_step(n: int, ticks: int = 40) -> dict:
     """The world's tick in-process (no Zenoh), best of `ticks` for each part (the machine may be shared):
     observe (target, velocities, metrics and monitors), sensing (neighbours from one sort, relative
-    measurements, vectorised), commands (held commands from every robot), physics (integration);
-    messages = every robot's Sense payload and the world state, encoded (`WorldSim.sense_payloads`)."""
+    measurements, vectorised), commands (every robot's command applied from the lockstep inbox's
+    CommandBuffer, as the world process applies them; each command was written into it by the
+    command callback as it arrived, while the world waited, about 0.1 us each, not counted here),
+    physics (integration); messages = every robot's Sense payload and the world state, encoded
+    (`WorldSim.sense_payloads`)."""
     import tomllib
 
     from protocol import WorldState
@@ -411,7 +414,10 @@ def world_step(n: int, ticks: int = 40) -> dict:
 
     data = tomllib.loads(_scenario_toml(f"bench-step-{n}", n, "lockstep", 100.0, ticks / 100.0 + 1.0))
     sim = WorldSim(parse_scenario(data, "<bench>"))
-    commands = {i: (0.1 * math.cos(i), 0.1 * math.sin(i)) for i in range(n)}
+    from world.commands import CommandBuffer
+
+    commands = CommandBuffer(n)
+    commands.put_many({i: (0.1 * math.cos(i), 0.1 * math.sin(i)) for i in range(n)})
     best = dict.fromkeys(("observe", "sensing", "commands", "physics", "sensing_and_messages"), math.inf)
     steps = []
     clock = time.perf_counter
