@@ -3,14 +3,22 @@
 from __future__ import annotations
 
 
+def _fixed(value: float | None, digits: int, unit: str) -> str:
+    """A figure to `digits` decimals with its unit, or "none" where the run has none (one robot
+    has no pair distance; no live robot, no error)."""
+    return "none" if value is None else f"{value:.{digits}f} {unit}"
+
+
 def format_summary(s: dict) -> str:
     """The run summary `s` as the lines `zenform run` and `zenform info` print, optional figures only when present."""
     conv = "never" if s["convergence_time_s"] is None else f"{s['convergence_time_s']:.2f} s"
     lines = [
         f"{s['scenario']}: {s['robots']} robots, {s['ticks']} ticks ({s['sim_time_s']:.2f} s simulated) "
         f"in {s['wall_time_s']:.2f} s",
-        f"  radial error    {s['radial_error_max_m']:.4f} m     spacing error  {s['spacing_error_max_rad']:.4f} rad",
-        f"  min distance    {s['min_pair_distance_m']:.2f} m (initially {s['initial_min_pair_distance_m']:.2f} m)"
+        f"  radial error    {_fixed(s['radial_error_max_m'], 4, 'm')}     "
+        f"spacing error  {_fixed(s['spacing_error_max_rad'], 4, 'rad')}",
+        f"  min distance    {_fixed(s['min_pair_distance_m'], 2, 'm')} "
+        f"(initially {_fixed(s['initial_min_pair_distance_m'], 2, 'm')})"
         f"     order violations {s['order_violations']}",
         f"  converged       {conv}     deadline misses {s['deadline_misses']}     "
         f"rejected messages {s['rejected_messages']}",

@@ -45,3 +45,16 @@ def test_bad_log_gives_one_line(tmp_path, bad_files, verb, case):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1, res.stderr
     assert str(bad_files[case].name) in lines[0] or case == "missing" and "no such file" in lines[0]
+
+
+def test_summary_of_one_robot_has_no_pair_distance():
+    """One robot has no pair: the summary says "none" instead of raising (issue 17's traceback)."""
+    from zenform.summary import format_summary
+
+    s = {"scenario": "solo", "robots": 1, "ticks": 10, "sim_time_s": 0.1, "wall_time_s": 0.5,
+         "radial_error_max_m": 0.25, "spacing_error_max_rad": None, "min_pair_distance_m": None,
+         "initial_min_pair_distance_m": None, "order_violations": 0, "convergence_time_s": None,
+         "deadline_misses": 0, "rejected_messages": 0}
+    text = format_summary(s)
+    assert "min distance    none (initially none)" in text and "spacing error  none" in text
+    assert "radial error    0.2500 m" in text
