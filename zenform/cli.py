@@ -123,6 +123,8 @@ def _close(bus) -> None:
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
+    """`zenform robot`: one robot process, running the control law for its slot (`--id`, or a slot
+    the world hands it with `--join`) until a signal stops it."""
     from agents.robot import run_robot
     from protocol.process import stop_on_signals
 
@@ -140,6 +142,9 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
 
 def cmd_world(args: argparse.Namespace) -> int:
+    """`zenform world`: load the scenario, run its tick loop (physics, sensing, faults) to the end,
+    write the summary and timing files asked for, and print the summary unless progress went to
+    stdout."""
     from protocol.process import stop_on_signals
     from world.faults import delay_margin_warnings
     from world.process import WorldNode, stdio_process_faults
@@ -195,6 +200,9 @@ def _hold_for_launcher() -> None:
 
 
 def cmd_robots(args: argparse.Namespace) -> int:
+    """`zenform robots`: start and supervise this host's robot processes (and a relay), handing each
+    this process's Zenoh arguments; the swarm name and endpoints are refused here if bad, before any
+    robot starts."""
     from .host.robots import supervise
 
     keys_check(args.swarm)
@@ -204,6 +212,8 @@ def cmd_robots(args: argparse.Namespace) -> int:
 
 
 def cmd_relay(args: argparse.Namespace) -> int:
+    """`zenform relay`: compute the sensing of this host's robots from world/state, so the world
+    need not, until a signal stops it; prints its counts at the end."""
     from protocol.process import stop_on_signals
     from world.relay import run_relay
 
@@ -219,18 +229,23 @@ def cmd_relay(args: argparse.Namespace) -> int:
 
 
 def keys_check(swarm: str) -> None:
+    """Refuse a bad swarm name now, before robot processes are started with it (protocol is imported
+    only when called)."""
     from protocol.keys import check_swarm
 
     check_swarm(swarm)
 
 
 def check_endpoint(ep: str) -> None:
+    """Refuse a malformed endpoint now, before robot processes are started to connect to it."""
     from protocol.session import check_endpoint as check
 
     check(ep)
 
 
 def cmd_babble(args: argparse.Namespace) -> int:
+    """`zenform babble`: a faulty robot for slot `--id` that sends garbage and others' commands at
+    `--rate` until stopped; prints how many it sent."""
     from agents.babbler import babble
     from protocol.process import stop_on_signals
 
@@ -245,6 +260,8 @@ def cmd_babble(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    """`zenform record`: write every message of the swarm to an MCAP file until a signal stops it or
+    writing fails; the file is complete before the session closes."""
     from protocol.process import stop_on_signals
 
     from .logs.recorder import Recorder
@@ -267,6 +284,8 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
+    """`zenform router`: a Zenoh router session on `--listen` (default the standard local endpoint)
+    for the other processes to connect through, until a signal stops it."""
     from protocol.process import stop_on_signals
 
     if not args.listen:
@@ -282,6 +301,8 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
+    """`zenform info`: print what a log holds and the run's metrics recomputed from it, as text or
+    `--json`."""
     from .logs.info import describe, format_info
     from .logs.reader import load_run
 
@@ -291,6 +312,8 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_resim(args: argparse.Namespace) -> int:
+    """`zenform resim`: rebuild a run's world from its log, drive it with the logged commands and
+    report the largest difference; exits 1 if a lockstep run does not reproduce bit for bit."""
     from world.scenario import load_scenario
 
     from .logs.reader import load_run
@@ -307,6 +330,8 @@ def cmd_resim(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    """`zenform replay`: publish a log again with its recorded timing (or `--max-speed`), or with
+    `--into-world` act as its robots and answer a live world's sensing with the logged commands."""
     from protocol.process import stop_on_signals
 
     from .logs.reader import load_run
@@ -358,6 +383,8 @@ def _log_keys(path: str):
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
+    """`zenform monitor`: a live terminal view of a running swarm, redrawn every `--interval` (or
+    printed as snapshots with `--plain`)."""
     from protocol.process import stop_on_signals
 
     from .monitor import SwarmView, run_monitor
@@ -372,6 +399,8 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def cmd_chaos(args: argparse.Namespace) -> int:
+    """`zenform chaos`: inject the faults of a plan file or of the flags into a running swarm, then
+    print what was done."""
     from protocol.process import stop_on_signals
 
     from .host.chaos import build_plan, run_chaos
@@ -406,12 +435,16 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    """`zenform run`: a whole run on this machine (world, recorder, one process per robot); the
+    launcher is imported only by this verb, not by every robot that builds the parser."""
     from .host.launch import run
 
     return run(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `zenform` parser: one subcommand per verb, each setting `func` to its `cmd_*`; nothing
+    heavy (numpy for plot) is imported, since every robot process builds it."""
     p = _Parser(prog="zenform", description="Formation control of anonymous robots as a real swarm over Zenoh.")
     sub = p.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
     sub.required = True

@@ -36,6 +36,8 @@ def _open(mode: str, listen: list[str], connect: list[str]) -> zenoh.Session:
 
 
 def robot(robot_id: int, connect: list[str], swarm: str) -> int:
+    """A bare robot: answer every sense message with a fixed command (no law, no checks) until
+    SIGTERM or SIGINT; its liveliness token says it is up."""
     keys = Keys(swarm)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -62,6 +64,9 @@ def robot(robot_id: int, connect: list[str], swarm: str) -> int:
 
 def world(listen: list[str], n: int, rounds: int, swarm: str, json_path: str | None,
           start_timeout_s: float) -> int:
+    """The bare world: wait for `n` robots, run `rounds` lockstep rounds (a sense message to each,
+    then every reply) and write round rates and latencies as JSON; 1 if robots or replies are
+    missing."""
     keys = Keys(swarm)
     session = _open("router", listen, [])
     lock = threading.Condition()
@@ -144,6 +149,8 @@ def _pct(values: list[float], q: float) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`python -m zenform.bench.bare world|robot`: the bare loop's two roles, each its own process
+    as `zenform bench` starts them."""
     p = argparse.ArgumentParser(prog="python -m zenform.bench.bare")
     sub = p.add_subparsers(dest="role", required=True)
     w = sub.add_parser("world")

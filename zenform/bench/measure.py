@@ -68,6 +68,8 @@ def _sections(text: str) -> list[str]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The `zenform bench` arguments: robot counts, rounds and durations of the measurements, which
+    sections to run, and where results and files go."""
     p.add_argument("--robots", type=integers(1), default=[9, 50, 100, 200], metavar="N,N,...",
                    help="robot counts for the process measurements (default 9,50,100,200)")
     p.add_argument("--rounds", type=integer(1), default=500, metavar="R",
@@ -488,6 +490,8 @@ def _row_ratios(row: dict, n: int) -> None:
 
 
 def run_bench(args: argparse.Namespace) -> dict:
+    """Run the chosen sections (each starting its own processes, files under `--out`) and return
+    their results with the machine and settings, as `--json` writes them."""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     only = set(args.only)
@@ -573,6 +577,7 @@ def _f(value: float | None, fmt: str = ".0f") -> str:
 
 
 def format_table(r: dict) -> str:
+    """The results of `run_bench` as the text tables `zenform bench` prints, one per section run."""
     m = r["machine"]
     lines = [f"zenform bench: {m['cores']} cores, {m['platform']}, Python {m['python']}, zenoh {m['zenoh']}; "
              f"load average {m['load_avg_start'][0]:.1f} at start, {m['load_avg_end'][0]:.1f} at end; "
@@ -655,6 +660,8 @@ def format_table(r: dict) -> str:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    """`zenform bench`: run the measurements (Ctrl-C and SIGTERM stop them cleanly), write them as
+    JSON if asked, and print the tables."""
     from ..host.children import interrupt_on_signals
 
     interrupt_on_signals()

@@ -159,6 +159,8 @@ def _ids(value) -> list[int]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The `zenform chaos` arguments: a TOML plan of faults, or one fault from the flags (when, for
+    how long, which robots, and which process, link or sensor fault)."""
     when, ids = duration(0), robot_ids(allow_all=True)
     p.add_argument("plan", nargs="?", help="a TOML file of [[faults]] tables (times relative to now)")
     p.add_argument("--at", type=when, default=0.0, metavar="T", help="start T from now (e.g. 2s)")

@@ -43,6 +43,8 @@ class Children:
         self._logs: list[IO] = []
 
     def start(self, name: str, argv: list[str], capture_stdio: bool = False) -> subprocess.Popen:
+        """Start `argv` as child `name` in its own session, stderr (and stdout unless
+        `capture_stdio`) appended to `<name>.log`; the child gets SIGTERM if the launcher dies."""
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close(); a restart appends
         self._logs.append(log)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -59,6 +61,7 @@ class Children:
         return proc
 
     def last_line(self, name: str) -> str:
+        """The last line of child `name`'s log ("" if none), to say in an error why it exited."""
         try:
             lines = (self.logdir / f"{name}.log").read_text(errors="replace").strip().splitlines()
         except OSError:
@@ -82,6 +85,7 @@ class Children:
                 p.wait()
 
     def close(self) -> None:
+        """Stop every child (SIGTERM, SIGKILL after 2 s) and close their log files."""
         self.stop(list(self.procs), 2.0)
         for log in self._logs:
             log.close()

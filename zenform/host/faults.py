@@ -42,11 +42,14 @@ class RobotProcesses(Protocol):
     def signal(self, process: Any, sig: int) -> None:
         """Send `sig` to one process found by `find`."""
 
-    def start_robot(self, rid: int) -> None: ...
+    def start_robot(self, rid: int) -> None:
+        """Start a fresh robot process for slot `rid` (the second half of a restart)."""
 
-    def start_babbler(self, rid: int) -> None: ...
+    def start_babbler(self, rid: int) -> None:
+        """Start a babbling process for slot `rid` (a babble fault's start)."""
 
-    def stop_babbler(self, rid: int) -> None: ...
+    def stop_babbler(self, rid: int) -> None:
+        """Stop slot `rid`'s babbling process, if there is one (a babble fault's end)."""
 
 
 class ProcessFaults:
@@ -103,23 +106,29 @@ class ChildRobots:
         self.robot_argv, self.babble_argv = robot_argv, babble_argv
 
     def find(self, rid: int) -> list[subprocess.Popen]:
+        """The child `robot-<rid>` if it is still running, else nothing."""
         proc = self.children.procs.get(robot_name(rid))
         return [proc] if proc is not None and proc.poll() is None else []
 
     def kill(self, process: subprocess.Popen) -> None:
+        """SIGKILL the child's whole process group and reap it."""
         signal_group(process, signal.SIGKILL)
         process.wait()
 
     def signal(self, process: subprocess.Popen, sig: int) -> None:
+        """Send `sig` to the child's process group (the robot and anything it started)."""
         signal_group(process, sig)
 
     def start_robot(self, rid: int) -> None:
+        """Start `robot-<rid>` again among the children (its log is appended to)."""
         self.children.start(robot_name(rid), self.robot_argv(rid))
 
     def start_babbler(self, rid: int) -> None:
+        """Start `babbler-<rid>` as a child of this launcher."""
         self.children.start(f"babbler-{rid}", self.babble_argv(rid))
 
     def stop_babbler(self, rid: int) -> None:
+        """Stop `babbler-<rid>` (SIGTERM, then SIGKILL after 5 s)."""
         self.children.stop([f"babbler-{rid}"], 5.0)
 
 
@@ -153,21 +162,27 @@ class LocalRobots:
         self.babblers: dict[int, subprocess.Popen] = {}
 
     def find(self, rid: int) -> list[int]:
+        """The pids of slot `rid`'s robot processes of this swarm, read from /proc."""
         return robot_pids(self.swarm, rid)
 
     def kill(self, process: int) -> None:
+        """SIGKILL the pid (not our child: nothing to reap)."""
         os.kill(process, signal.SIGKILL)
 
     def signal(self, process: int, sig: int) -> None:
+        """Send `sig` to the pid."""
         os.kill(process, sig)
 
     def start_robot(self, rid: int) -> None:
+        """Start a detached `zenform robot --id <rid>` connected to the swarm."""
         self._spawn("robot", "--id", str(rid))
 
     def start_babbler(self, rid: int) -> None:
+        """Start a detached babbler for slot `rid`, kept so the fault's end can stop it."""
         self.babblers[rid] = self._spawn("babble", "--id", str(rid))
 
     def stop_babbler(self, rid: int) -> None:
+        """SIGTERM the babbler this started for slot `rid`, if any."""
         if rid in self.babblers:
             self.babblers.pop(rid).terminate()
 

@@ -115,6 +115,9 @@ def _check_secure_dir(directory: str, swarm: str, robots: int) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """`zenform run`: check the scenario, start the world (the router unless `--separate-router` or
+    secure mode), recorder, relay and one process per robot, carry out the world's process faults,
+    stop everything in order and print the summary; 130 if interrupted."""
     from protocol import Keys, check_endpoint
 
     # Ctrl-C and SIGTERM stop the run cleanly, even where the caller started us with SIGINT

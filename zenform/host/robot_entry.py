@@ -79,7 +79,7 @@ def _alive(pid: int) -> bool:
 
 
 def _redirect(log_path: str) -> None:
-    """stdin from /dev/null; stdout and stderr to the robot's log, unbuffered (PYTHONUNBUFFERED)."""
+    """Stdin from /dev/null; stdout and stderr to the robot's log, unbuffered (PYTHONUNBUFFERED)."""
     null = os.open(os.devnull, os.O_RDONLY)
     log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
     os.dup2(null, 0)

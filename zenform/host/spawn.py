@@ -46,6 +46,8 @@ _context = None
 
 
 def spawn_mode() -> str:
+    """How robots are started, from ZENFORM_SPAWN: `forkserver` (the default) or `exec`; any other
+    value is refused."""
     mode = os.environ.get(SPAWN_ENV) or "forkserver"
     if mode not in MODES:
         raise BadInput(f"{SPAWN_ENV}={mode!r}: expected one of {', '.join(MODES)}")
@@ -108,7 +110,7 @@ IN_FLIGHT = 8
 @atexit.register  # after multiprocessing's own exit hook is registered, so before it runs
 def _kill_leftovers() -> None:
     """Nothing forked outlives the launcher. (multiprocessing would SIGTERM and then wait for
-    each: a robot still waiting for its router does not hear SIGTERM, and the wait would hang.)"""
+    each: a robot still waiting for its router does not hear SIGTERM, and the wait would hang)."""
     live = [proc for proc in _started if proc.poll() is None]
     for proc in live:
         try:
@@ -172,6 +174,8 @@ class ForkedProcess:
 
     @property
     def pid(self) -> int:
+        """The robot's pid once forked; the first read also waits until the robot leads its own
+        process group (ProcessLookupError if the fork failed)."""
         process = self._started_process()
         if process is None:  # what os.killpg says of a process that is gone (callers expect it)
             raise ProcessLookupError(f"{self._log_path.stem}: the fork server did not start it")
@@ -190,9 +194,13 @@ class ForkedProcess:
 
     @property
     def returncode(self) -> int | None:
+        """As `Popen.returncode`: the exit code (negative: the killing signal), None while
+        running."""
         return self.poll()
 
     def poll(self) -> int | None:
+        """The exit code if the robot has ended, else None; a fork request in flight counts as
+        running, a failed one as exit code 1."""
         if not self._future.done():
             return None
         process = self._started_process()
@@ -202,6 +210,8 @@ class ForkedProcess:
             return process.exitcode
 
     def wait(self, timeout: float | None = None) -> int:
+        """Wait up to `timeout` s for the robot to end and return its exit code
+        (`subprocess.TimeoutExpired` if it has not)."""
         deadline = None if timeout is None else time.monotonic() + timeout
         try:
             process = self._started_process(timeout)
@@ -224,10 +234,14 @@ class ForkingChildren(Children):
         super().__init__(logdir)
 
     def prestart(self) -> None:
+        """Start the fork server now when robots are forked, so it imports while the world
+        starts."""
         if self.fork:
             prestart()
 
     def start(self, name: str, argv: list[str], capture_stdio: bool = False):
+        """As `Children.start`, but a `zenform robot` argv is forked from the fork server; anything
+        else (or ZENFORM_SPAWN=exec) is exec'd."""
         args = robot_args(argv)
         if not self.fork or capture_stdio or args is None:
             return super().start(name, argv, capture_stdio)
