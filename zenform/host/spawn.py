@@ -84,6 +84,13 @@ def prestart() -> None:
     launcher's process group must not take it down under the robots; it ends when the launcher
     does (its pipe from the launcher closes), and the robots get SIGTERM then."""
     _forkserver()
+    # multiprocessing's resource tracker first, on its own: starting it blocks SIGINT and SIGTERM
+    # and then *unblocks* them (SIG_UNBLOCK, not the mask it found), which inside the window below
+    # would let a Ctrl-C reach the fork server while it imports (seen: "Fatal Python error:
+    # init_import_site ... KeyboardInterrupt" on the launcher's stderr).
+    import multiprocessing.resource_tracker
+
+    multiprocessing.resource_tracker.ensure_running()
     old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
     try:
         multiprocessing.forkserver.ensure_running()
