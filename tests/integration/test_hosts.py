@@ -47,11 +47,14 @@ def test_anonymous_robots_get_distinct_slots_and_a_newcomer_takes_a_freed_one(pr
     # Robots before their world: they ask for a slot until a world answers.
     joiners = [procs.start("robot", "--join", *common, name=f"joiner{k}") for k in range(9)]
     recorder = procs.start("record", *common, "-o", str(tmp_path / "join.mcap"), name="recorder")
-    world = procs.start("world", str(realtime_scenario(tmp_path, 60.0)), *common, "--wait-recorder",
+    world = procs.start("world", str(realtime_scenario(tmp_path, 60.0)), *common, "--wait-recorder", "--progress",
                         "--summary-json", str(tmp_path / "s.json"), name="world")
     assert wait_until(lambda: all(joined_slot(p) is not None for p in joiners), 60)
     slots = sorted(joined_slot(p) for p in joiners)
     assert slots == list(range(9)), slots
+    # Kill slot 4's robot once the run is under way (its first progress line): a robot gone
+    # before the start is no loss to the world, it simply waits for a robot in that slot.
+    assert wait_until(lambda: '"tick"' in log_text(world), 60), log_text(world)
     victim = next(p for p in joiners if joined_slot(p) == 4)
     os.killpg(victim.pid, signal.SIGKILL)
     newcomer = procs.start("robot", "--join", *common, name="newcomer")
