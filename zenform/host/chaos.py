@@ -117,12 +117,27 @@ def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: 
               timeout_s: float, secure: str | None = None) -> list[str]:
     """Send the plan; carry out its process faults; returns what was accepted and done."""
     # Imported before the plan goes out, not once the world has answered: a fault may start a
-    # fraction of a second after the answer, and its events are subscribed to only then. (Not at
-    # the top of this module: every robot process imports it, its parser has the chaos verb.)
+    # fraction of a second after the answer. (Not at the top of this module: every robot process
+    # imports it, its parser has the chaos verb.)
     import world.faults  # noqa: F401 - numpy, for _ids
 
     from . import faults  # noqa: F401 - for ProcessActions
 
+    # Subscribed before the plan goes out: a fault that starts at once is announced right after the
+    # world's answer, before a subscription made then would be in place. Events that come before the
+    # answer names the plan's indices wait here, and are handed over once it does.
+    early: list[tuple[str, Event]] = []
+    holder: list[ProcessActions] = []
+    lock = threading.Lock()
+
+    def on_event(key: str, ev: Event) -> None:
+        with lock:
+            if not holder:
+                early.append((key, ev))
+                return
+        holder[0].on_event(key, ev)
+
+    bus.subscribe_typed(keys.events, decode_event, on_event, lambda key, error: None)
     encoded = base64.urlsafe_b64encode(json.dumps(plan).encode()).decode().rstrip("=")
     deadline = time.monotonic() + timeout_s
     while True:
@@ -143,7 +158,11 @@ def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: 
     process = {i: {**f, "robots": _ids(f["robots"])} for i, f in kinds.items()
                if f["kind"] in ("kill", "freeze", "restart", "babble")}
     actions = ProcessActions(keys, connect, process, secure)
-    actions.listen(bus)
+    with lock:
+        holder.append(actions)
+        waiting, early[:] = list(early), []
+    for key, ev in waiting:
+        actions.on_event(key, ev)
     while not actions.done.wait(0.1) and not stop.is_set():
         pass
     return [f"accepted at t = {answer['now_s']:.2f} s: {d}" for d in answer["accepted"]] + actions.log
