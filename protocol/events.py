@@ -106,9 +106,11 @@ def _plain(value: Any) -> Any:
 
 @dataclass(frozen=True, slots=True)
 class RunStart(EventPayload):
-    """The world starts the run: the whole scenario, as sorted-key JSON."""
+    """The world starts the run: the whole scenario, as sorted-key JSON; a resumed world says
+    where it took over (`resumed_from`: the crashed world's log, the tick, the gap in s)."""
 
     scenario_json: str
+    resumed_from: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True)

@@ -33,6 +33,7 @@ from protocol.events import EventKind as K
 from .commands import CommandBuffer
 from .faultplan import PROCESS_KINDS, Fault
 from .inbox import LatestInbox, LockstepInbox, Outcome
+from .resume import ResumePoint
 from .schedule import FaultSchedule, PlanRefused
 from .sim import Commands, Tick, WorldSim
 from .slots import Slots, query_params
@@ -50,9 +51,11 @@ class WorldNode:
                  start_timeout_s: float = 60.0, progress: bool = False,
                  process_faults: tuple[IO[str], IO[str]] | None = None,
                  start_after_robots: int | None = None, start_after_s: float | None = None,
-                 relays: int = 0) -> None:
+                 relays: int = 0, resume: ResumePoint | None = None) -> None:
         self.bus, self.keys, self.sc = bus, keys, scenario
         n = self.n = scenario.count
+        if resume is not None and start_after_robots is None:
+            start_after_robots = int(np.count_nonzero(resume.alive))  # those alive when the world died
         self.wait_recorder = wait_recorder
         self.start_timeout_s = start_timeout_s
         # Start with every robot, or with this many, or with whoever is there after this long.
@@ -65,12 +68,14 @@ class WorldNode:
         self.recorder_alive = False
         self.progress = progress
         self.process_faults = process_faults  # (to the launcher, from the launcher) or None
-        self.sim = WorldSim(scenario)
+        self.sim = WorldSim(scenario, resume)  # a resumed world starts at the crashed one's last state
         self.counters = RunCounters()
         self.miss_streak = np.zeros(n, dtype=np.int64)
 
         self._lock = threading.Condition()  # guards the slots, the inbox and what callbacks count
         self.slots = Slots(n)
+        if resume is not None:
+            self.slots.restore(resume.holders)
         self.inbox: LockstepInbox | LatestInbox = (
             LatestInbox(self._lock) if scenario.mode == "realtime" else LockstepInbox(self._lock, n))
         self.schedule = FaultSchedule(scenario.faults, n, scenario.duration_s, relays=bool(relays))
@@ -325,16 +330,26 @@ class WorldNode:
         for i, goal in enumerate(sim.goals):
             self._goal_pub[i].put(goal.encode())
             counters.published["goal"] += 1
-        self.events.emit(K.RUN_START, None, f"scenario {sc.name}: {self.n} robots, {sc.ticks} ticks",
-                         scenario_json=json.dumps(sc.to_dict(), sort_keys=True))
+        k0 = sim.first_tick
+        resumed = sim.resumed_from
+        if resumed is None:
+            self.events.emit(K.RUN_START, None, f"scenario {sc.name}: {self.n} robots, {sc.ticks} ticks",
+                             scenario_json=json.dumps(sc.to_dict(), sort_keys=True))
+        else:
+            gap_s = max(0.0, (time.time_ns() - resumed.log_end_unix_ns) * 1e-9) if resumed.log_end_unix_ns else 0.0
+            self.events.emit(K.RUN_START, None, f"scenario {sc.name}: {self.n} robots, resumed at tick {k0} of "
+                             f"{sc.ticks} after {gap_s:.1f} s without a world",
+                             scenario_json=json.dumps(sc.to_dict(), sort_keys=True),
+                             resumed_from={"log": resumed.log, "tick": k0, "gap_s": round(gap_s, 3),
+                                           "log_end_unix_ns": resumed.log_end_unix_ns})
         last_progress = 0.0
         loop_cpu0 = time.process_time()
-        prev_effective = np.ones(self.n, dtype=bool)
-        k = 0
-        for k in range(sc.ticks + 1):
+        prev_effective = sim.alive.copy() if resumed is not None else np.ones(self.n, dtype=bool)
+        k = k0
+        for k in range(k0, sc.ticks + 1):
             t_s = k / sc.tick_hz
             if sc.mode == "realtime":
-                due = wall0 + t_s
+                due = wall0 + (k - k0) / sc.tick_hz
                 time.sleep(max(0.0, due - time.monotonic()))
                 counters.tick_jitter_ms.append((time.monotonic() - due) * 1e3)
             counters.tick_started.append(time.monotonic())

@@ -23,6 +23,7 @@ from .commands import CommandBuffer
 from .faultplan import PROCESS_KINDS, Fault
 from .metrics import Metrics
 from .monitors import Monitors
+from .resume import ResumePoint
 from .specs import Scenario
 from .transition import CommandLink, Commands, Model, Sensors, State, Tick, ring_goals
 
@@ -38,13 +39,18 @@ class WorldSim:
     `present` marks bodies on the plane, `alive` the robots whose commands move them (a lost
     robot's body is held where it is)."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, resume: ResumePoint | None = None) -> None:
         self.sc = scenario
         self.n = scenario.count
         self.model = Model(scenario)
-        self.state: State = self.model.initial()
-        self.sensors = Sensors(scenario)
-        self.cmd_link = CommandLink(scenario)
+        # A resumed world starts at the last state of a crashed one's log, with new seeded
+        # segments of the random streams (see `world.resume`).
+        self.resumed_from = resume
+        self.first_tick = 0 if resume is None else resume.tick
+        self.state: State = self.model.initial() if resume is None else resume.state(self.model)
+        segment = None if resume is None else resume.tick
+        self.sensors = Sensors(scenario, segment=segment)
+        self.cmd_link = CommandLink(scenario, segment=segment)
         self.partitions: list[Fault] = [f for f in scenario.faults if f.kind == "partition"]
         self.metrics = Metrics(scenario.radii_m, scenario.gaps_rad)
         m = scenario.monitors

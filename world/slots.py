@@ -49,6 +49,19 @@ class Slots:
         self.goal_delivered[rid] = True
         return inc
 
+    def restore(self, holders: dict[int, str]) -> None:
+        """A resumed world: the processes that held the slots when the crashed world died keep
+        them (they still have their goals and carry their incarnations); each is ready once its
+        liveliness token reaches this world, and the log is told again who holds what."""
+        for rid, inc in sorted(holders.items()):
+            if not 0 <= rid < self.n:
+                continue
+            self.incarnation[rid] = inc
+            _, _, count = inc.partition(".")
+            self._grants[rid] = max(self._grants.get(rid, 0), int(count) + 1 if count.isdigit() else 1)
+            self.goal_delivered[rid] = True
+            self.ready.append((rid, inc))
+
     @property
     def claims(self) -> dict[str, int]:
         """Pending and held join claims: nonce -> slot."""

@@ -338,13 +338,17 @@ class Scenario:
             for i in range(self.count)
         ]
 
-    def rng(self, stream: str) -> np.random.Generator:
+    def rng(self, stream: str, segment: int | None = None) -> np.random.Generator:
         """An independent generator per named stream, reproducible from the scenario seed.
 
+        `segment` (a resumed world's first tick) starts a new seeded segment of the stream: a
+        world that resumes a crashed run cannot continue the old generators bit for bit, so
+        its noise and fault draws come from streams of their own, as reproducible.
         crc32, not hash(): Python salts str hashes per process.
         """
         key = zlib.crc32(stream.encode("utf-8"))
-        return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(key,)))
+        spawn_key = (key,) if segment is None else (key, segment)
+        return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=spawn_key))
 
     def to_dict(self) -> dict[str, Any]:
         """The validated scenario as plain TOML/JSON-able data (defaults filled in)."""

@@ -151,15 +151,15 @@ class Sensors:
     and the link's delays, drops and duplicates. Its random streams advance with every tick it
     senses, so the world and a relay that sense the same ticks send the same bytes."""
 
-    def __init__(self, scenario: Scenario, faults: list[Fault] | None = None) -> None:
+    def __init__(self, scenario: Scenario, faults: list[Fault] | None = None, segment: int | None = None) -> None:
         self.sc = scenario
         self.n = scenario.count
         faults = list(scenario.faults if faults is None else faults)
-        self.noise_rng = scenario.rng("sensing")
-        self.fault_rng = scenario.rng("faults.sensor")
+        self.noise_rng = scenario.rng("sensing", segment)
+        self.fault_rng = scenario.rng("faults.sensor", segment)
         self.sensor_faults = [f for f in faults if f.kind in SENSOR_KINDS]
         self.link = LinkEmulator([f for f in faults if f.kind in LINK_KINDS and f.link == "sense"], self.n,
-                                 scenario.tick_hz, scenario.rng("faults.sense"))
+                                 scenario.tick_hz, scenario.rng("faults.sense", segment))
 
     def add_fault(self, fault: Fault) -> None:
         """A fault added while running (`zenform chaos`)."""
@@ -225,11 +225,11 @@ class Sensors:
 class CommandLink:
     """The command link (robot -> world) with its faults: which commands reach the bodies."""
 
-    def __init__(self, scenario: Scenario, faults: list[Fault] | None = None) -> None:
+    def __init__(self, scenario: Scenario, faults: list[Fault] | None = None, segment: int | None = None) -> None:
         faults = list(scenario.faults if faults is None else faults)
         self.n = scenario.count
         self.emulator = LinkEmulator([f for f in faults if f.kind in LINK_KINDS and f.link == "cmd"], self.n,
-                                     scenario.tick_hz, scenario.rng("faults.cmd"))
+                                     scenario.tick_hz, scenario.rng("faults.cmd", segment))
 
     @property
     def faults(self) -> list[Fault]:

@@ -157,6 +157,14 @@ def cmd_world(args: argparse.Namespace) -> int:
     seconds = [v for kind, v in args.start_after if kind == "seconds"]
     if robots_needed and robots_needed[-1] > scenario.count:
         raise BadInput(f"--start-after {robots_needed[-1]}: the scenario has {scenario.count} robots")
+    resume = None
+    if args.resume:  # read and checked before anything connects: a bad log is refused in one line
+        if args.relays:
+            raise BadInput("--resume with --relays: a relay's seeded sensing streams cannot follow a resumed world")
+        from .logs.resume import read_resume_point
+
+        resume = read_resume_point(args.resume, scenario, args.swarm)
+        print(f"zenform world: resuming {args.resume} at tick {resume.tick} of {scenario.ticks}", file=sys.stderr)
     stop = stop_on_signals()
     # With --listen the world's own session is the router (no hop through a separate one).
     keys, bus = _session(args, mode="router" if args.listen else "client")
@@ -165,7 +173,7 @@ def cmd_world(args: argparse.Namespace) -> int:
                          start_timeout_s=args.start_timeout, progress=args.progress,
                          process_faults=stdio_process_faults() if args.process_faults == "stdio" else None,
                          start_after_robots=robots_needed[-1] if robots_needed else None,
-                         start_after_s=seconds[-1] if seconds else None, relays=args.relays)
+                         start_after_s=seconds[-1] if seconds else None, relays=args.relays, resume=resume)
         summary = node.run(stop)
         if args.summary_json:
             Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
@@ -467,6 +475,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--start-timeout", type=duration(0, strict=True), default=60.0, metavar="S",
                    help="how long to wait for every process to come up (default 60)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    r.add_argument("--restart-world", choices=("no", "on-failure"), default="no",
+                   help="on-failure: a world that dies mid-run is restarted from the last state its log holds "
+                        "(zenform world --resume), recorded to NAME.resumed-K.mcap; the robots carry on")
     r.add_argument("--relay", action="store_true",
                    help="sensing from a relay process fed by world/state (as on a robot host), not from the world")
     r.add_argument("--secure", metavar="DIR", help="secure mode for every process: tls/ links, mutual TLS, "
@@ -493,6 +504,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "at the end print {\"finished\": true} and keep the session open until a line or EOF "
                         "on stdin")
     w.add_argument("--timing-json", metavar="FILE", help="write wall-clock figures of the run (zenform bench)")
+    w.add_argument("--resume", metavar="LOG",
+                   help="take over a crashed world's run: start from the last state LOG holds (tick, positions, "
+                        "velocities, goals, slot holders); the robots carry on")
     _zenoh_args(w, listen=True)
     w.set_defaults(func=cmd_world)
 

@@ -35,6 +35,33 @@ from .children import (
 from .faults import ChildRobots, ProcessFaults
 
 LEASE_MS = 1000
+MAX_WORLD_RESTARTS = 5  # --restart-world on-failure: a world that keeps dying is given up on
+
+
+def _supervise(world, progress, children, faults, robots: list[str], others: list[str], warned: set[int]) -> None:
+    """Until the world ends its run or exits: the other children must live; a robot that exits
+    is a warning (the run goes on); progress is drawn."""
+    while world.poll() is None and not progress.finished.is_set():
+        for name in others:
+            if children.procs[name].poll() is not None:
+                raise ZenformError(f"the {name} exited ({children.last_line(name) or 'no message'}); "
+                                   f"logs in {children.logdir}")
+        with faults.lock:
+            for name in robots:
+                proc = children.procs[name]
+                if proc.poll() is not None and name not in faults.intended_exits and id(proc) not in warned:
+                    warned.add(id(proc))
+                    print(f"\nzenform: warning: {name} exited with code {proc.returncode}; "
+                          f"the run goes on (log: {children.logdir / (name + '.log')})", file=sys.stderr)
+        progress.draw()
+        time.sleep(0.1)
+
+
+def _may_restart(args: argparse.Namespace, world: subprocess.Popen, log_paths: list[Path]) -> bool:
+    """`--restart-world on-failure`: a world that died mid-run (not one that refused its input,
+    exit code 2) is restarted, up to MAX_WORLD_RESTARTS times."""
+    return (getattr(args, "restart_world", "no") == "on-failure" and world.returncode not in (0, 2)
+            and len(log_paths) <= MAX_WORLD_RESTARTS)
 
 
 class _Progress:
@@ -131,6 +158,8 @@ def run(args: argparse.Namespace) -> int:
     for warning in delay_margin_warnings(scenario.faults, scenario.control.k_r, scenario.control.k_theta):
         print(f"zenform: warning: {warning}", file=sys.stderr)
     keys = Keys(args.swarm)
+    if args.relay and getattr(args, "restart_world", "no") != "no":
+        raise BadInput("--restart-world with --relay: a relay's seeded sensing streams cannot follow a resumed world")
     secure = getattr(args, "secure", None)
     proto = "tls" if secure else "tcp"
     if secure:
@@ -147,6 +176,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     stem = re.sub(r"[^A-Za-z0-9_.-]+", "-", scenario.name) or "run"
     log_path = out / f"{stem}.mcap"
+    log_paths = [log_path]  # and one more for each time a world took over a crashed one's run
+    for old_log in out.glob(f"{stem}.resumed-*.mcap"):  # a former run's: they would read as this run's
+        old_log.unlink()
     logdir = out / f"{stem}.logs"
     if logdir.exists():
         for old in logdir.glob("*.log"):
@@ -186,22 +218,28 @@ def run(args: argparse.Namespace) -> int:
         else:
             world_link = ["--listen", endpoint, *link]
         relays = ["--relays", "1"] if args.relay else []
-        world = children.start("world", zenform_argv(
-            "world", str(args.scenario), *world_link, *overrides, *relays, "--wait-recorder", "--progress",
-            "--process-faults", "stdio", "--start-timeout", str(args.start_timeout),
-            "--summary-json", str(summary_file),
-            *(["--timing-json", str(args.timing_json)] if getattr(args, "timing_json", None) else [])),
-            capture_stdio=True)
-        progress = _Progress(world, enabled=not args.quiet and sys.stderr.isatty(), on_fault=faults)
-        if not separate_router:
-            try:
-                wait_for_port(port, world, 30.0)
-            except ZenformError:
-                if world.poll() is None:
-                    raise
-                raise ZenformError(f"the world exited at start-up ({children.last_line('world') or 'no message'}); "
-                                   f"logs in {children.logdir}") from None
-        children.start("recorder", zenform_argv("record", "-o", str(log_path), *common))
+
+        def start_world(resume: Path | None) -> tuple[subprocess.Popen, _Progress]:
+            """The world (listening, unless a separate router runs), then the recorder it waits for."""
+            world = children.start("world", zenform_argv(
+                "world", str(args.scenario), *world_link, *overrides, *relays, "--wait-recorder", "--progress",
+                "--process-faults", "stdio", "--start-timeout", str(args.start_timeout),
+                "--summary-json", str(summary_file), *(["--resume", str(resume)] if resume else []),
+                *(["--timing-json", str(args.timing_json)] if getattr(args, "timing_json", None) else [])),
+                capture_stdio=True)
+            progress = _Progress(world, enabled=not args.quiet and sys.stderr.isatty(), on_fault=faults)
+            if not separate_router:
+                try:
+                    wait_for_port(port, world, 30.0)
+                except ZenformError:
+                    if world.poll() is None:
+                        raise
+                    raise ZenformError(f"the world exited at start-up ({children.last_line('world') or 'no message'})"
+                                       f"; logs in {children.logdir}") from None
+            children.start("recorder", zenform_argv("record", "-o", str(log_paths[-1]), *common))
+            return world, progress
+
+        world, progress = start_world(None)
         if args.relay:
             children.start("relay", zenform_argv("relay", "--robots", f"0-{scenario.count - 1}", "--name", "local",
                                                  *common))
@@ -209,31 +247,30 @@ def run(args: argparse.Namespace) -> int:
             children.start(name, zenform_argv("robot", "--id", str(i), *common))
         warned: set[int] = set()
         others = [*(["router"] if separate_router else []), "recorder", *(["relay"] if args.relay else [])]
-        while world.poll() is None and not progress.finished.is_set():
-            for name in others:
-                if children.procs[name].poll() is not None:
-                    raise ZenformError(f"the {name} exited ({children.last_line(name) or 'no message'}); "
-                                       f"logs in {children.logdir}")
-            with faults.lock:
-                for name in robots:
-                    proc = children.procs[name]
-                    if proc.poll() is not None and name not in faults.intended_exits and id(proc) not in warned:
-                        warned.add(id(proc))
-                        print(f"\nzenform: warning: {name} exited with code {proc.returncode}; "
-                              f"the run goes on (log: {children.logdir / (name + '.log')})", file=sys.stderr)
-            progress.draw()
-            time.sleep(0.1)
+        while True:
+            _supervise(world, progress, children, faults, robots, others, warned)
+            if progress.finished.is_set() or world.returncode == 0 or not _may_restart(args, world, log_paths):
+                break
+            # The world died mid-run: close its log (the recorder stops cleanly), then a new world
+            # takes over from the last state in it, recorded to a file of its own; the robots,
+            # still running, reconnect and carry on (see world.resume).
+            print(f"\nzenform: warning: the world died (exit code {world.returncode}); restarting it from "
+                  f"{log_paths[-1].name} (restart {len(log_paths)} of {MAX_WORLD_RESTARTS})", file=sys.stderr)
+            progress.finish()
+            children.stop(["recorder"], 30.0)
+            log_paths.append(out / f"{stem}.resumed-{len(log_paths)}.mcap")
+            world, progress = start_world(log_paths[-2])
         progress.draw()
         progress.finish()
         if not progress.finished.is_set() and world.wait() != 0:
             raise ZenformError(f"the world failed: {children.last_line('world') or 'no message'}")
     except KeyboardInterrupt:
         interrupted = True
-        world = children.procs.get("world")
-        if world is not None and world.poll() is None:  # it ends the run early and writes its summary
-            signal_group(world, signal.SIGTERM)
+        current = children.procs.get("world")
+        if current is not None and current.poll() is None:  # it ends the run early and writes its summary
+            signal_group(current, signal.SIGTERM)
             deadline = time.monotonic() + 10.0
-            while (world.poll() is None and not (progress and progress.finished.is_set())
+            while (current.poll() is None and not (progress and progress.finished.is_set())
                    and time.monotonic() < deadline):
                 time.sleep(0.05)
     finally:
@@ -257,6 +294,10 @@ def run(args: argparse.Namespace) -> int:
         raise ZenformError(f"the world wrote no summary; logs in {children.logdir}")
     summary = json.loads(summary_file.read_text())
     summary["log_path"] = str(log_path)
+    if len(log_paths) > 1:
+        summary["log_paths"] = [str(p) for p in log_paths]
+        print(f"zenform: the world was restarted {len(log_paths) - 1} times; the run's logs, read as one: "
+              f"{' '.join(str(p) for p in log_paths)}", file=sys.stderr)
     if args.summary_json:
         Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
     print(format_summary(summary))

@@ -28,8 +28,10 @@ from protocol.events import (
     DeadlineMiss,
     RobotReady,
     RobotResumed,
+    RunStart,
     TickAbandoned,
 )
+from world.resume import ResumePoint
 from world.scenario import Scenario
 from world.sim import WorldSim
 
@@ -52,7 +54,7 @@ def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
     sc = scenario or run.scenario()
     if not run.states:
         raise LogError(f"{run.path}: no world/state messages to compare with")
-    sim = WorldSim(sc)
+    sim = WorldSim(sc, _resumed_at(run, sc))
     if sim.n != run.robots:
         raise LogError(f"{run.path}: the log has {run.robots} robots, the scenario {sim.n}")
     if run.events_of(EventKind.COMMANDS_APPLIED):
@@ -79,6 +81,19 @@ def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
         # The bodies alive and present as the log has them; then the one tick order of WorldSim.
         sim.step(k, state.alive, compare_then_apply, present=state.present)
     return ResimResult(last, max_pos, max_vel, first_diff, first_diff is None, source)
+
+
+def _resumed_at(run: RunLog, sc: Scenario) -> ResumePoint | None:
+    """A resumed world's log starts at the state it resumed from (see `world.resume`): rebuild that
+    world from the log's first state, as the resumed world built it from the crashed one's last."""
+    starts = [payload_as(e, RunStart) for e in run.events_of(EventKind.RUN_START)]
+    if not starts or not starts[0].resumed_from:
+        return None
+    first = run.states[0]
+    if first.pos.shape[0] != sc.count:
+        return None  # the robot count check below says so
+    return ResumePoint(first.tick, first.pos, first.vel, first.alive,
+                       first.alive.copy() if first.present is None else first.present, tuple(sc.goals()))
 
 
 Applied = dict[int, dict[int, tuple[float, float]]]  # tick -> robot -> the command applied
