@@ -470,8 +470,11 @@ class WorldNode:
     def summary(self, ticks: int, wall_s: float) -> dict:
         """The run summary (see `world.summary.run_summary`)."""
         sim = self.sim
-        return run_summary(self.sc.name, self.n, ticks, self.sc.tick_hz, wall_s, sim.metrics, sim.monitors,
-                           self.counters, self.events.rejected, len(self.schedule.faults))
+        summary = run_summary(self.sc.name, self.n, ticks, self.sc.tick_hz, wall_s, sim.metrics, sim.monitors,
+                              self.counters, self.events.rejected, len(self.schedule.faults))
+        if sim.resumed_from is not None:  # its metrics cover the ticks from there (see world.resume)
+            summary["resumed_at_tick"] = sim.first_tick
+        return summary
 
     def timing(self) -> dict:
         """Wall-clock figures of the run for `zenform bench` (not reproducible: not in the summary)."""

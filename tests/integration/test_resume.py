@@ -75,7 +75,7 @@ def test_lockstep_world_killed_mid_run_resumes_and_both_logs_resim(procs, tmp_pa
     assert "the world died (exit code -9)" in stderr
     resumed_log = out / "uniform-circle.resumed-1.mcap"
     assert summary["log_paths"] == [str(first_log), str(resumed_log)]
-    assert summary["ticks"] == 3000
+    assert summary["ticks"] == 3000 and summary["resumed_at_tick"] >= 600
     assert summary["radial_error_max_m"] <= 0.07 and summary["spacing_error_max_rad"] <= 0.10, summary
     assert summary["order_violations"] == 0 and summary["deadline_misses"] == 0
 
