@@ -621,3 +621,9 @@ def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None =
         return err.exit_code
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # `zenform info LOG | head`: the reader has all it wanted
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - the interpreter's final flush must not fail too
+        except OSError:
+            pass
+        return 141
