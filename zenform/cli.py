@@ -93,7 +93,7 @@ def _session(args: argparse.Namespace, mode: str = "client"):
 
 # Whose certificate and password a verb uses in secure mode (robot and babble: robot-<--id>).
 _IDENTITIES = {"router": "router", "world": "world", "record": "recorder", "relay": "relay",
-               "monitor": "operator", "chaos": "operator"}
+               "monitor": "operator", "chaos": "operator", "foxglove": "operator"}
 
 
 def _secure_profile(args: argparse.Namespace):
@@ -338,6 +338,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from .logs.replay import PuppetRobots, Replayer, terminal_control
 
     load_run(args.log, states=False)  # a bad file is refused before any connection is tried
+    if args.foxglove is not None:
+        return _replay_to_foxglove(args)
     stop = stop_on_signals()
     if args.into_world:
         keys, bus = _session(args)
@@ -374,6 +376,34 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _replay_to_foxglove(args: argparse.Namespace) -> int:
+    """`zenform replay LOG --foxglove PORT`: serve the log to Foxglove as `zenform foxglove` serves
+    a live swarm (no Zenoh session), paced at `--rate` (or `--max-speed`)."""
+    from protocol.process import stop_on_signals
+
+    _need_foxglove()
+    from .logs.reader import read_messages
+    from .viz.live import FoxgloveServer, serve_log
+
+    keys = _log_keys(args.log)
+    server = FoxgloveServer(args.foxglove_host, args.foxglove)
+    stop = stop_on_signals()
+    print(f"zenform replay: serving {args.log} on ws://{args.foxglove_host}:{server.port} "
+          "(Foxglove: Open connection)", file=sys.stderr, flush=True)
+    try:
+        while True:
+            messages = ((m.topic, m.data, m.log_time_ns) for m in read_messages(args.log, log_time_order=True))
+            served = serve_log(messages, keys, server, stop, rate=0.0 if args.max_speed else args.rate)
+            if not args.loop or stop.is_set():
+                break
+        if args.hold and not stop.is_set():
+            stop.wait()  # keep the last frame up for clients that are still looking
+    finally:
+        server.stop()
+    print(f"served {served.scenes} scenes, {served.rows} plot rows, {served.events} events", file=sys.stderr)
+    return 0
+
+
 def _log_keys(path: str):
     from protocol import Keys
 
@@ -395,6 +425,37 @@ def cmd_monitor(args: argparse.Namespace) -> int:
         run_monitor(SwarmView(bus, keys), stop, duration_s=args.duration, interval_s=args.interval, plain=args.plain)
     finally:
         _close(bus)
+    return 0
+
+
+def _need_foxglove() -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("foxglove") is None:
+        raise BadInput("the Foxglove server needs foxglove-sdk: pip install 'zenform[foxglove]'")
+
+
+def cmd_foxglove(args: argparse.Namespace) -> int:
+    """`zenform foxglove`: a Foxglove WebSocket server fed from the bus (the scene, plot channels,
+    events), until a signal or `--duration`."""
+    from protocol.process import stop_on_signals
+
+    _need_foxglove()
+    from .viz.live import FoxgloveServer, serve_bus
+
+    server = FoxgloveServer(args.host, args.port)  # a port in use is refused before connecting
+    stop = stop_on_signals()
+    try:
+        keys, bus = _session(args)
+        print(f"zenform foxglove: serving swarm {keys.swarm} on ws://{args.host}:{server.port} "
+              "(Foxglove: Open connection)", file=sys.stderr, flush=True)
+        try:
+            served = serve_bus(bus, keys, server, stop, rate_hz=args.rate, duration_s=args.duration)
+        finally:
+            _close(bus)
+    finally:
+        server.stop()
+    print(f"served {served.scenes} scenes, {served.rows} plot rows, {served.events} events", file=sys.stderr)
     return 0
 
 
@@ -563,6 +624,11 @@ def build_parser() -> argparse.ArgumentParser:
     y.add_argument("--stats-json", metavar="FILE", help="write the timing figures as JSON")
     y.add_argument("--into-world", action="store_true",
                    help="act as the log's robots: answer a live world's sensing with the logged commands")
+    y.add_argument("--foxglove", type=integer(1, 65535), nargs="?", const=8765, metavar="PORT",
+                   help="serve the log to Foxglove on this WebSocket port (default 8765) instead of the bus")
+    y.add_argument("--foxglove-host", default="127.0.0.1", metavar="ADDR",
+                   help="address the Foxglove server listens on (default 127.0.0.1)")
+    y.add_argument("--hold", action="store_true", help="with --foxglove: keep serving the last frame until a signal")
     _zenoh_args(y)
     y.set_defaults(func=cmd_replay)
 
@@ -572,6 +638,15 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--plain", action="store_true", help="print snapshots instead of redrawing the terminal")
     _zenoh_args(m)
     m.set_defaults(func=cmd_monitor)
+
+    fx = sub.add_parser("foxglove", help="watch a running swarm in Foxglove (a WebSocket server fed from the bus)")
+    fx.add_argument("--port", type=integer(1, 65535), default=8765, metavar="PORT", help="default 8765")
+    fx.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; 0.0.0.0 for all)")
+    fx.add_argument("--rate", type=number(0, strict=True), default=20.0, metavar="HZ",
+                    help="frames a second (default 20)")
+    fx.add_argument("--duration", type=duration(0, strict=True), metavar="S", help="stop after S seconds")
+    _zenoh_args(fx)
+    fx.set_defaults(func=cmd_foxglove)
 
     ch = sub.add_parser("chaos", help="inject faults into a running swarm (zenform run or by hand)")
     from .host.chaos import add_arguments as chaos_arguments

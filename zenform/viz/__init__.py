@@ -1,0 +1,1 @@
+"""Foxglove views of a swarm: the scene and plot channels (`scene`), the live server (`live`)."""

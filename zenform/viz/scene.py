@@ -1,0 +1,252 @@
+"""What Foxglove shows of a swarm, built with Foxglove's own SDK types (`foxglove-sdk`).
+
+`SwarmScene` takes in what an observer sees on the bus (world states, goals, events,
+commands, liveliness) and, when asked, gives:
+
+- `scene()`: a `foxglove.messages.SceneUpdate` for the 3D panel: each robot a sphere
+  (blue alive, red lost, translucent grey off the plane) with its id, a short trail
+  of where it went, the target (orange), and the goal formation as a green loop
+  around the target (slot i at robot 0's bearing plus the gaps of the slots before it);
+- `errors()`: a JSON row for the Plot panel: the largest radial and spacing errors,
+  the closest pair, and each robot's radial and spacing error (`radial_error_m[3]`);
+- `latency()`: each robot's command age (time since its last command) and the largest;
+- `events`: the events seen since the last call, as JSON rows for the Table panel.
+
+The JSON channels' schemas are here too (`ERRORS_SCHEMA`, ...), so the live server
+and a log's channels cannot drift apart. Nothing here raises on bus input: a message
+that does not decode is counted in `skipped` and not drawn.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from foxglove.messages import (
+    Color,
+    KeyValuePair,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    TextPrimitive,
+    Timestamp,
+    Vector3,
+)
+
+from protocol import Event, Goal, Keys, WorldState
+from world.metrics import min_pair_distance, radial_errors, spacing_errors
+
+SCENE_TOPIC = "/foxglove/scene"
+ERRORS_TOPIC = "/zenform/errors"
+LATENCY_TOPIC = "/zenform/latency"
+EVENTS_TOPIC = "/zenform/events"
+FRAME_ID = "world"
+QUIET_EVENTS = frozenset({"commands_applied"})  # one a tick, for resim: not something to look at
+TRAIL_S = 3.0  # how much of each robot's path the scene draws
+TRAIL_POINTS = 30  # sampled evenly over TRAIL_S
+
+ALIVE = Color(r=0.12, g=0.47, b=0.71, a=1.0)
+LOST = Color(r=0.84, g=0.15, b=0.16, a=1.0)
+ABSENT = Color(r=0.5, g=0.5, b=0.5, a=0.3)
+TARGET = Color(r=1.0, g=0.5, b=0.05, a=1.0)
+FORMATION = Color(r=0.17, g=0.63, b=0.17, a=0.8)
+TRAIL = Color(r=0.12, g=0.47, b=0.71, a=0.35)
+LABEL = Color(r=1.0, g=1.0, b=1.0, a=1.0)
+
+_NUMBER = {"type": ["number", "null"]}
+_NUMBERS = {"type": "array", "items": _NUMBER}
+ERRORS_SCHEMA: dict[str, Any] = {
+    "title": "zenform.Errors", "type": "object", "description": "Formation errors at one world tick",
+    "properties": {"tick": {"type": "integer"}, "t_s": {"type": "number"}, "alive": {"type": "integer"},
+                   "radial_error_max_m": _NUMBER, "spacing_error_max_rad": _NUMBER,
+                   "min_pair_distance_m": _NUMBER, "radial_error_m": _NUMBERS, "spacing_error_rad": _NUMBERS}}
+LATENCY_SCHEMA: dict[str, Any] = {
+    "title": "zenform.Latency", "type": "object", "description": "Each robot's command age, ms",
+    "properties": {"cmd_age_ms": _NUMBERS, "cmd_age_max_ms": _NUMBER}}
+EVENTS_SCHEMA: dict[str, Any] = {
+    "title": "zenform.Event", "type": "object", "description": "One zenform event",
+    "properties": {"t_s": {"type": "number"}, "kind": {"type": "string"}, "source": {"type": "string"},
+                   "robot": {"type": ["integer", "null"]}, "detail": {"type": "string"}}}
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _pose(x: float, y: float) -> Pose:
+    return Pose(position=Vector3(x=float(x), y=float(y), z=0.0), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
+
+
+def _stamp(ns: int) -> Timestamp:
+    return Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def formation_points(target_xy: tuple[float, float], robot0_xy: tuple[float, float],
+                     goals: list[Goal]) -> list[tuple[float, float]]:
+    """Goal points of slots 0..N-1 about the target: slot i at robot 0's bearing plus the
+    cumulative gap_next_rad of the slots before it, at slot i's radius_m."""
+    tx, ty = target_xy
+    theta = math.atan2(robot0_xy[1] - ty, robot0_xy[0] - tx)
+    points = []
+    for goal in goals:
+        points.append((tx + goal.radius_m * math.cos(theta), ty + goal.radius_m * math.sin(theta)))
+        theta += goal.gap_next_rad
+    return points
+
+
+class SwarmScene:
+    """The latest of a swarm as Foxglove draws and plots it (see the module docstring)."""
+
+    def __init__(self, keys: Keys) -> None:
+        self.keys = keys
+        self._lock = threading.Lock()
+        self.state: WorldState | None = None
+        self.goals: dict[int, Goal] = {}
+        self.last_cmd_s: dict[int, float] = {}
+        self.states_seen = 0
+        self.skipped = 0
+        self._trail: collections.deque[tuple[float, np.ndarray]] = collections.deque()
+        self._events: list[Event] = []
+
+    # --- what comes in (bus callbacks: short, never raising) ------------------------------
+    def on_state(self, state: WorldState) -> None:
+        """A world state: the newest one is drawn; a sample of them makes the trails."""
+        with self._lock:
+            self.state = state
+            self.states_seen += 1
+            t = state.t_ns * 1e-9
+            trail = self._trail
+            if trail and (t < trail[-1][0] or len(trail[-1][1]) != len(state.pos)):
+                trail.clear()  # a new run, or the world resumed earlier: start the trail again
+            if not trail or t - trail[-1][0] >= TRAIL_S / TRAIL_POINTS:
+                trail.append((t, np.array(state.pos, dtype=float)))
+            while trail and t - trail[0][0] > TRAIL_S:
+                trail.popleft()
+
+    def on_goal(self, robot: int, goal: Goal) -> None:
+        """A robot's goal (for the formation loop and the errors)."""
+        with self._lock:
+            if robot not in self.goals or goal.seq >= self.goals[robot].seq:
+                self.goals[robot] = goal
+
+    def on_cmd(self, robot: int, at_s: float | None = None) -> None:
+        """A robot's command was seen (its age is measured from here)."""
+        self.last_cmd_s[robot] = time.monotonic() if at_s is None else at_s
+
+    def on_event(self, event: Event) -> None:
+        """An event, for the Table panel (not the world's per-tick `commands_applied` record)."""
+        if event.kind in QUIET_EVENTS:
+            return
+        with self._lock:
+            self._events.append(event)
+            del self._events[:-1000]  # nobody took them: keep the newest
+
+    # --- what goes out ----------------------------------------------------------------------
+    def take_events(self) -> list[dict[str, Any]]:
+        """The events seen since the last call, as rows of `EVENTS_SCHEMA`."""
+        with self._lock:
+            events, self._events = self._events, []
+        return [{"t_s": e.t_ns * 1e-9, "kind": str(e.kind), "source": e.source, "robot": e.robot,
+                 "detail": e.detail} for e in events]
+
+    def _snapshot(self) -> tuple[WorldState | None, dict[int, Goal], list[tuple[float, np.ndarray]]]:
+        with self._lock:
+            return self.state, dict(self.goals), list(self._trail)
+
+    def _goal_arrays(self, n: int, goals: dict[int, Goal]) -> tuple[np.ndarray, np.ndarray] | None:
+        if n == 0 or any(i not in goals for i in range(n)):
+            return None
+        return (np.array([goals[i].radius_m for i in range(n)]),
+                np.array([goals[i].gap_next_rad for i in range(n)]))
+
+    def errors(self) -> dict[str, Any] | None:
+        """The newest state's errors as a row of `ERRORS_SCHEMA` (None before the first state)."""
+        state, goals, _ = self._snapshot()
+        if state is None:
+            return None
+        n = len(state.alive)
+        present = np.ones(n, bool) if state.present is None else np.asarray(state.present, bool)
+        tpos = np.asarray(state.target[:2], dtype=float)
+        row: dict[str, Any] = {"tick": state.tick, "t_s": state.t_ns * 1e-9, "alive": int(np.count_nonzero(state.alive)),
+                               "radial_error_max_m": None, "spacing_error_max_rad": None,
+                               "min_pair_distance_m": _finite(min_pair_distance(state.pos[present]))
+                               if present.sum() > 1 else None,
+                               "radial_error_m": [], "spacing_error_rad": []}
+        arrays = self._goal_arrays(n, goals)
+        if arrays is not None:
+            rad = radial_errors(state.pos, tpos, arrays[0], present)
+            spc = spacing_errors(state.pos, tpos, arrays[1], present) if n > 1 else np.full(n, np.nan)
+            row["radial_error_m"] = [_finite(x) for x in rad.tolist()]
+            row["spacing_error_rad"] = [_finite(x) for x in spc.tolist()]
+            if np.isfinite(rad).any():
+                row["radial_error_max_m"] = float(np.nanmax(np.abs(rad)))
+            if np.isfinite(spc).any():
+                row["spacing_error_max_rad"] = float(np.nanmax(np.abs(spc)))
+        return row
+
+    def latency(self, now_s: float | None = None) -> dict[str, Any] | None:
+        """Each robot's command age, as a row of `LATENCY_SCHEMA` (None before the first state)."""
+        state = self.state
+        if state is None:
+            return None
+        now = time.monotonic() if now_s is None else now_s
+        ages = [None if i not in self.last_cmd_s else (now - self.last_cmd_s[i]) * 1e3 for i in range(len(state.alive))]
+        known = [a for a in ages if a is not None]
+        return {"cmd_age_ms": ages, "cmd_age_max_ms": max(known) if known else None}
+
+    def scene(self, stamp_ns: int | None = None) -> SceneUpdate | None:
+        """The 3D scene of the newest state (None before the first state)."""
+        state, goals, trail = self._snapshot()
+        if state is None:
+            return None
+        ts = _stamp(time.time_ns() if stamp_ns is None else stamp_ns)
+        n = len(state.alive)
+        tx, ty = float(state.target[0]), float(state.target[1])
+        known = [goals[i] for i in range(n) if i in goals]
+        if known:
+            scale = max(g.radius_m for g in known)
+        else:
+            scale = max((math.hypot(float(x) - tx, float(y) - ty) for x, y in state.pos), default=1.0)
+        d = min(max(0.04 * scale, 0.1), 50.0)
+        alive = state.alive.tolist()
+        present = [True] * n if state.present is None else state.present.tolist()
+        spheres, texts = [], []
+        for i, (x, y) in enumerate(state.pos.tolist()):
+            color = ALIVE if alive[i] else LOST if present[i] else ABSENT
+            spheres.append(SpherePrimitive(pose=_pose(x, y), size=Vector3(x=d, y=d, z=d), color=color))
+            label = str(i) if alive[i] else f"{i} lost" if present[i] else f"{i} gone"
+            texts.append(TextPrimitive(pose=_pose(x, y + 0.9 * d), billboard=True, font_size=14.0,
+                                       scale_invariant=True, color=LABEL, text=label))
+        robots = SceneEntity(timestamp=ts, frame_id=FRAME_ID, id="robots", spheres=spheres, texts=texts,
+                             metadata=[KeyValuePair(key="tick", value=str(state.tick)),
+                                       KeyValuePair(key="t_s", value=f"{state.t_ns * 1e-9:.3f}"),
+                                       KeyValuePair(key="alive", value=f"{sum(alive)}/{n}")])
+        td = 1.5 * d
+        target = SceneEntity(timestamp=ts, frame_id=FRAME_ID, id="target",
+                             spheres=[SpherePrimitive(pose=_pose(tx, ty), size=Vector3(x=td, y=td, z=td), color=TARGET)])
+        lines = []
+        if n and len(known) == n:
+            pts = formation_points((tx, ty), (float(state.pos[0][0]), float(state.pos[0][1])), known)
+            lines.append(LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=_pose(0.0, 0.0), thickness=2.0,
+                                       scale_invariant=True, points=[Point3(x=x, y=y, z=0.0) for x, y in pts],
+                                       color=FORMATION))
+        formation = SceneEntity(timestamp=ts, frame_id=FRAME_ID, id="formation", lines=lines)
+        paths = []
+        if len(trail) > 1:
+            stack = np.stack([p for _, p in trail] + [np.asarray(state.pos, dtype=float)])  # (T, N, 2)
+            for i in range(n):
+                if present[i]:
+                    paths.append(LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=_pose(0.0, 0.0),
+                                               thickness=1.0, scale_invariant=True, color=TRAIL,
+                                               points=[Point3(x=x, y=y, z=0.0) for x, y in stack[:, i].tolist()]))
+        trails = SceneEntity(timestamp=ts, frame_id=FRAME_ID, id="trails", lines=paths)
+        return SceneUpdate(entities=[robots, target, formation, trails])
