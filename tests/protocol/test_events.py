@@ -101,7 +101,8 @@ def test_each_required_field_missing_is_named(kind):
             with pytest.raises(ProtocolError, match=rf"^event\.data\.{name}: missing \(a {kind} event\)$"):
                 decode_event(Event(0, kind, "world", None, "", rest).encode())
         else:
-            default = next(f.default for f in dataclasses.fields(PAYLOADS[kind]) if f.name == name)
+            f = next(f for f in dataclasses.fields(PAYLOADS[kind]) if f.name == name)
+            default = f.default_factory() if f.default is dataclasses.MISSING else f.default  # type: ignore[misc]
             assert getattr(decode_data(kind, rest), name) == default
 
 
