@@ -1,8 +1,11 @@
 """`zenform monitor`: a live terminal view of a running swarm.
 
 It listens to what an observer may see (world/state, commands, events, liveliness)
-and asks the world for the goals, then redraws in place a few times a second: on a
-terminal in the alternate screen without flicker, elsewhere as plain snapshots.
+and asks the world for the goals, then redraws a few times a second. On a terminal it
+is a `rich` Live display in the alternate screen, fitted to the terminal's size at
+every frame: the header (world, errors, rates) always shows; the robot table gets the
+rows left after the header and the latest events, and says how many robots it leaves
+out. Elsewhere (or `--plain`) it prints plain snapshots.
 """
 
 from __future__ import annotations
@@ -94,53 +97,117 @@ class SwarmView:
         dt = now - t0
         return {k: (self.counts[k] - c0[k]) / dt for k in ("world/state", "cmd", "events")} if dt > 0 else {}
 
-    def frame(self, width: int = 100) -> list[str]:
-        """The view as terminal lines: the world, the errors, the rates, a row per robot (40 at most), the latest events (cut at `width`)."""
+    def _snapshot(self):
         with self._lock:
-            state, goals, alive = self.state, dict(self.goals), set(self.alive)
-            events = list(self.events)
-        now = time.monotonic()
+            return self.state, dict(self.goals), set(self.alive), list(self.events)
+
+    def header_lines(self) -> list[str]:
+        """The lines that always show: the world, the tick, the errors, the rates."""
+        state, goals, alive, _ = self._snapshot()
         rates = self.rates()
         lines = [f"zenform monitor  {self.keys.ns}   world {'up' if self.world_alive else 'down'}   "
                  f"robots alive {len(alive)}" + (f"/{len(state.alive)}" if state is not None else "")]
         if state is None:
             lines.append("waiting for world/state …")
+            return lines
+        n = len(state.alive)
+        tpos = np.asarray(state.target[:2])
+        present = np.asarray(state.present, dtype=bool)
+        order = ring_order_ok(state.pos, tpos, state.present)
+        closest = f"{min_pair_distance(state.pos[present]):8.2f} m" if present.sum() > 1 else "-"
+        lines.append(f"tick {state.tick}   t = {state.t_ns * 1e-9:8.2f} s   "
+                     f"min pair distance {closest}   order {'ok' if order else 'BROKEN'}")
+        errors = self._errors(state, goals)
+        if errors is None:
+            lines.append("goals not known yet (asking the world)")
         else:
+            rad, spc = errors
+            rmax = f"{np.nanmax(np.abs(rad)):9.4f} m" if np.isfinite(rad).any() else "-"
+            smax = f"{np.nanmax(np.abs(spc)):8.4f} rad" if n > 1 and np.isfinite(spc).any() else "-"
+            lines.append(f"radial error max {rmax}   spacing error max {smax}")
+        lines.append("rates: " + "   ".join(f"{k} {v:7.1f}/s" for k, v in rates.items()))
+        return lines
+
+    @staticmethod
+    def _errors(state: WorldState, goals: dict[int, Goal]) -> tuple[np.ndarray, np.ndarray] | None:
+        n = len(state.alive)
+        # Not len(): goals may name robots beyond n. A state of no robot has no error to show.
+        if n == 0 or not all(i in goals for i in range(n)):
+            return None
+        tpos = np.asarray(state.target[:2])
+        rad = radial_errors(state.pos, tpos, np.array([goals[i].radius_m for i in range(n)]), state.present)
+        spc = spacing_errors(state.pos, tpos, np.array([goals[i].gap_next_rad for i in range(n)]), state.present)
+        return rad, spc
+
+    def robot_rows(self, limit: int | None = None) -> list[tuple[str, str, str, str, str]]:
+        """Per robot (the first `limit`): id, alive, radial error, spacing error, command age."""
+        state, goals, _, _ = self._snapshot()
+        if state is None:
+            return []
+        n = len(state.alive)
+        errors = self._errors(state, goals)
+        now = time.monotonic()
+        out = []
+        for i in range(n if limit is None else min(n, limit)):
+            age = now - self.last_cmd_s[i] if i in self.last_cmd_s else None
+            r = f"{errors[0][i]:+.4f}" if errors is not None and np.isfinite(errors[0][i]) else "-"
+            sp = f"{errors[1][i]:+.4f}" if errors is not None and n > 1 and np.isfinite(errors[1][i]) else "-"
+            out.append((str(i), "yes" if bool(state.alive[i]) else "NO", r, sp,
+                        f"{age * 1e3:.0f}" if age is not None else "-"))
+        return out
+
+    def frame(self, width: int = 100, max_robots: int = 40, max_events: int = 8) -> list[str]:
+        """The view as plain lines (`--plain`, or no terminal): the header, a row per robot
+        (`max_robots` at most), the latest events (cut at `width`)."""
+        lines = self.header_lines()
+        state = self.state
+        if state is not None:
             n = len(state.alive)
-            tpos = np.asarray(state.target[:2])
-            # Not len(): goals may name robots beyond n. A state of no robot has no error to show.
-            have_goals = n > 0 and all(i in goals for i in range(n))
-            if have_goals:
-                radii = np.array([goals[i].radius_m for i in range(n)])
-                gaps = np.array([goals[i].gap_next_rad for i in range(n)])
-                rad = radial_errors(state.pos, tpos, radii, state.present)
-                spc = spacing_errors(state.pos, tpos, gaps, state.present)
-            order = ring_order_ok(state.pos, tpos, state.present)
-            lines.append(f"tick {state.tick}   t = {state.t_ns * 1e-9:8.2f} s   "
-                         f"min pair distance {min_pair_distance(state.pos[state.present]):8.2f} m   "
-                         f"order {'ok' if order else 'BROKEN'}")
-            if have_goals:
-                lines.append(f"radial error max {np.nanmax(np.abs(rad)):9.4f} m   "
-                             f"spacing error max {np.nanmax(np.abs(spc)):8.4f} rad")
-            else:
-                lines.append("goals not known yet (asking the world)")
-            lines.append("rates: " + "   ".join(f"{k} {v:7.1f}/s" for k, v in rates.items()))
-            lines.append("")
-            lines.append(" id  alive   radial m   spacing rad   cmd age ms")
-            shown = range(min(n, 40))
-            for i in shown:
-                age = now - self.last_cmd_s[i] if i in self.last_cmd_s else None
-                r = f"{rad[i]:+10.4f}" if have_goals and np.isfinite(rad[i]) else f"{'-':>10}"
-                s = f"{spc[i]:+12.4f}" if have_goals and np.isfinite(spc[i]) else f"{'-':>12}"
-                a = f"{age * 1e3:11.0f}" if age is not None else f"{'-':>11}"
-                lines.append(f"{i:3d}  {'yes' if bool(state.alive[i]) else 'NO ':>5}  {r}  {s}  {a}")
-            if n > len(shown):
-                lines.append(f"… and {n - len(shown)} more robots")
-        lines.append("")
-        lines.append("recent events:")
-        for ev in events[-8:]:
+            lines += ["", " id  alive   radial m   spacing rad   cmd age ms"]
+            for i, alive, r, sp, age in self.robot_rows(limit=max_robots):
+                lines.append(f"{int(i):3d}  {'yes' if alive == 'yes' else 'NO ':>5}  {r:>10}  {sp:>12}  {age:>11}")
+            if n > max_robots:
+                lines.append(f"… and {n - max_robots} more robots")
+        lines += ["", "recent events:"]
+        for ev in self._snapshot()[3][-max_events:] if max_events else []:
             lines.append(f"  {ev.t_ns * 1e-9:8.2f} s  {ev.kind:<16} {ev.source:<10} {ev.detail}"[:width])
         return lines
+
+    def render(self, width: int, height: int):
+        """The view as a `rich` renderable that fits `width` × `height`: the header always, then as
+        many robot rows as fit above the latest events (a line says how many are left out)."""
+        from rich.console import Group
+        from rich.table import Table
+        from rich.text import Text
+
+        header = self.header_lines()
+        state = self.state
+        n = len(state.alive) if state is not None else 0
+        events = self._snapshot()[3]
+        # Below the header: a blank, the table's header, its rows, a "… more" line; a blank,
+        # "recent events:", the events. The events give way first (down to a third of the
+        # room), then the robots.
+        free = max(0, height - len(header))
+        shown_events = min(len(events), 8, free // 3)
+        room = free - (2 + shown_events if shown_events else 0)
+        parts: list = [Text(ln, overflow="ellipsis", no_wrap=True) for ln in header]
+        if n and room >= 3:
+            rows = room - 2 if n <= room - 2 else room - 3  # the blank and the table's header; "… more"
+            table = Table(box=None, pad_edge=False, show_edge=False, padding=(0, 1), header_style="bold")
+            for name in ("id", "alive", "radial m", "spacing rad", "cmd age ms"):
+                table.add_column(name, justify="right", no_wrap=True)
+            for row in self.robot_rows(limit=rows):
+                table.add_row(*row, style=None if row[1] == "yes" else "bold red")
+            parts += [Text(""), table]
+            if rows < n:
+                parts.append(Text(f"… and {n - rows} more robots (a taller terminal shows them)", style="dim",
+                                  no_wrap=True, overflow="ellipsis"))
+        if shown_events:
+            parts += [Text(""), Text("recent events:", style="bold")]
+            for ev in events[-shown_events:]:
+                parts.append(Text(f"  {ev.t_ns * 1e-9:8.2f} s  {ev.kind:<16} {ev.source:<10} {ev.detail}",
+                                  overflow="ellipsis", no_wrap=True))
+        return Group(*parts)
 
 
 def _ignore(key: str, error: ProtocolError) -> None:
@@ -149,12 +216,18 @@ def _ignore(key: str, error: ProtocolError) -> None:
 
 def run_monitor(view: SwarmView, stop: threading.Event, *, duration_s: float | None, interval_s: float,
                 plain: bool) -> None:
-    """Redraw `view` every `interval_s` until `stop` or `duration_s`, in place on a terminal (plain lines if `plain`)."""
+    """Redraw `view` every `interval_s` until `stop` or `duration_s`: a `rich` Live display fitted
+    to the terminal, or plain snapshots (`plain`, or stdout not a terminal)."""
     tty = sys.stdout.isatty() and not plain
     end = None if duration_s is None else time.monotonic() + duration_s
-    out = sys.stdout
+    live = None
     if tty:
-        out.write("\x1b[?1049h\x1b[?25l")  # alternate screen, hidden cursor
+        from rich.console import Console
+        from rich.live import Live
+
+        console = Console()
+        live = Live(console=console, screen=True, auto_refresh=False, vertical_overflow="crop")
+        live.start()
     try:
         view.fetch_goals()
         last_goal_ask = time.monotonic()
@@ -163,14 +236,13 @@ def run_monitor(view: SwarmView, stop: threading.Event, *, duration_s: float | N
                     time.monotonic() - last_goal_ask > 2.0:
                 view.fetch_goals()
                 last_goal_ask = time.monotonic()
-            frame = view.frame()
-            if tty:
-                out.write("\x1b[H" + "\x1b[K\n".join(frame) + "\x1b[K\n\x1b[J")  # redraw in place: no flicker
+            if live is not None:
+                width, height = live.console.size
+                live.update(view.render(width, height), refresh=True)
             else:
-                out.write("\n".join(frame) + "\n\n")
-            out.flush()
+                sys.stdout.write("\n".join(view.frame()) + "\n\n")
+                sys.stdout.flush()
             stop.wait(interval_s)
     finally:
-        if tty:
-            out.write("\x1b[?25h\x1b[?1049l")
-            out.flush()
+        if live is not None:
+            live.stop()

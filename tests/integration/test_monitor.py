@@ -26,3 +26,60 @@ def test_monitor_shows_a_running_swarm(procs, tmp_path, swarm):
     rate = float(text.split("world/state")[1].split("/s")[0])
     assert rate > 10
     procs.stop(run, timeout=30)
+
+
+def _monitor_in_a_terminal(procs, endpoint: str, swarm: str, cols: int = 80, rows: int = 24) -> list[str]:
+    """`zenform monitor` on a pseudo-terminal of cols × rows, as a user's terminal shows it (pyte
+    plays the terminal: cursor moves, the alternate screen, clears); the screen's last frame."""
+    import fcntl
+    import os
+    import struct
+    import subprocess
+    import sys
+    import termios
+    import time
+
+    import pyte
+
+    master, slave = os.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
+    p = subprocess.Popen([sys.executable, "-m", "zenform", "monitor", "--connect", endpoint, "--swarm", swarm,
+                          "--duration", "8", "--interval", "0.25"], stdin=slave, stdout=slave, stderr=subprocess.PIPE,
+                         start_new_session=True, env={**os.environ, "TERM": "xterm-256color"})
+    procs.procs.append(p)
+    os.close(slave)
+    screen = pyte.Screen(cols, rows)
+    stream = pyte.ByteStream(screen)
+    last: list[str] = []
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            data = os.read(master, 65536)
+        except OSError:  # the monitor exited: the pty is closed
+            break
+        if not data:
+            break
+        stream.feed(data)
+        if any(line.startswith("zenform monitor") for line in screen.display):
+            last = list(screen.display)  # the alternate screen's content before the monitor leaves it
+    os.close(master)
+    assert p.wait(30) == 0, p.stderr.read().decode()
+    assert b"Traceback" not in p.stderr.read()
+    return last
+
+
+@pytest.mark.parametrize("robots", [9, 50])
+def test_monitor_fits_an_80x24_terminal(procs, tmp_path, swarm, robots):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    run = procs.start("run", str(SCENARIOS / "uniform_circle.toml"), "--out", str(tmp_path), "--listen", endpoint,
+                      "--swarm", swarm, "--duration", "600", "--robots", str(robots), "--quiet", name="run")
+    screen = _monitor_in_a_terminal(procs, endpoint, swarm)
+    assert screen, "the monitor never drew its header"
+    assert screen[0].startswith("zenform monitor") and f"robots alive {robots}/{robots}" in screen[0]
+    assert screen[1].startswith("tick ") and screen[2].startswith("radial error max")
+    rows = [ln for ln in screen if ln.strip()[:1].isdigit() and " yes " in f"{ln} "]
+    if robots == 9:
+        assert len(rows) == 9
+    else:
+        assert 5 <= len(rows) < 24 and any(f"… and {robots - len(rows)} more robots" in ln for ln in screen)
+    procs.stop(run, timeout=30)
