@@ -69,6 +69,7 @@ class EventKind(str, enum.Enum):
     RELAY_EXIT = "relay_exit"
     # the recorder
     UNRECORDED_MESSAGES = "unrecorded_messages"
+    RECORDER_FAILED = "recorder_failed"
 
     # A str enum hashes by name unless told otherwise: by value, a member finds the plain
     # string's dict entries and set members, and the plain string finds the member's.
@@ -261,6 +262,21 @@ class UnrecordedMessages(EventPayload):
     keys: dict[str, int]
 
 
+@dataclass(frozen=True, slots=True)
+class RecorderFailed(EventPayload):
+    """The recorder can no longer write its file: `reason` is "disk full", "log directory gone",
+    "read-only" or another OS error's name; `written`: messages the file holds (what it keeps).
+
+    The recorder stays up (it counts what it no longer writes); the world acts on the scenario's
+    `recorder.on_failure` policy."""
+
+    reason: str
+    path: str
+    written: int
+    error: str = ""
+    recording_id: str = ""
+
+
 # The typed payload of each kind that has one (order_violation and relay_error carry no data).
 K = EventKind
 PAYLOADS: dict[EventKind, type[EventPayload]] = {
@@ -273,7 +289,7 @@ PAYLOADS: dict[EventKind, type[EventPayload]] = {
     K.SAFETY_VIOLATION: SafetyViolation, K.DIVERGENCE: Divergence,
     K.REJECTED_MESSAGE: RejectedMessage, K.ROBOT_EXIT: RobotExit,
     K.RELAY_READY: RelayReady, K.RELAY_MISSED_TICKS: RelayMissedTicks, K.RELAY_EXIT: RelayExit,
-    K.UNRECORDED_MESSAGES: UnrecordedMessages,
+    K.UNRECORDED_MESSAGES: UnrecordedMessages, K.RECORDER_FAILED: RecorderFailed,
 }
 del K
 

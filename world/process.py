@@ -160,6 +160,17 @@ class WorldNode:
             if isinstance(count, int) and not isinstance(count, bool) and 0 < count < 1 << 40:
                 with self._lock:
                     self.counters.robot_rejections += count
+        # The recorder can no longer write (disk full, log directory gone, read-only): the scenario's
+        # recorder.on_failure says whether the run goes on or ends at the next tick, as if stopped.
+        if ev.kind == K.RECORDER_FAILED and ev.source == "recorder" and not getattr(self, "_recorder_failed", False):
+            self._recorder_failed = True
+            policy, stop = self.sc.recorder.on_failure, getattr(self, "_run_stop", None)
+            reason = str(ev.data.get("reason", "?"))[:80].replace("\n", " ")
+            print(f"zenform world: the recorder failed ({reason}); recorder.on_failure = {policy}: "
+                  f"{'the run ends at the next tick' if policy == 'stop' else 'the run goes on'}",
+                  file=sys.stderr, flush=True)
+            if policy == "stop" and stop is not None:
+                stop.set()
 
     def on_goal_query(self, key: str, params: str = "") -> bytes | list[tuple[str, bytes]] | None:
         """A robot asking for its own goal takes its slot (and is ready once answered); an
@@ -317,6 +328,7 @@ class WorldNode:
     def run(self, stop: threading.Event) -> dict:
         """The whole run: wait for the swarm, tick to the end (or until `stop`), summarise."""
         sc, sim, counters = self.sc, self.sim, self.counters
+        self._run_stop = stop  # what a recorder failure sets under recorder.on_failure = "stop" (on_event)
         self.wait_for_swarm(stop)
         gc.freeze()  # start-up's objects never change again: the collector stops scanning them
         counters.ready_unix = time.time()

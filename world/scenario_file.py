@@ -22,6 +22,7 @@ from .placement import target_start_m
 from .specs import (
     LOST_POLICIES,
     MODES,
+    RECORDER_FAILURE_POLICIES,
     TWO_PI,
     CircleTarget,
     ConstantVelocityTarget,
@@ -34,6 +35,7 @@ from .specs import (
     PointsInitial,
     RandomDisturbance,
     RandomInitial,
+    RecorderSpec,
     RobotsSpec,
     Scenario,
     SensingSpec,
@@ -222,6 +224,9 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *, robots: 
     monitors = MonitorSpec(safety_distance_m=mt.number("safety_distance_m", 1.0, ge=0.0),
                            divergence_window_s=mt.number("divergence_window_s", 2.0, gt=0.0))
     mt.finish()
+    rec = top.table("recorder")
+    recorder = RecorderSpec(on_failure=rec.string("on_failure", "continue", RECORDER_FAILURE_POLICIES))
+    rec.finish()
     faults = [parse_fault(ft, count, duration) for ft in top.tables("faults")]
     top.finish()
 
@@ -229,7 +234,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *, robots: 
                     deadline_ms=deadline_ms,
                     robots=RobotsSpec(count=count, initial=initial, lost_policy=lost_policy),
                     formation=formation, control=control, target=target, disturbances=disturbances,
-                    sensing=sensing, monitors=monitors, faults=tuple(faults), source=source)
+                    sensing=sensing, monitors=monitors, recorder=recorder, faults=tuple(faults), source=source)
 
 
 def load_scenario(path: str | Path, *, robots: int | None = None, duration_s: float | None = None,

@@ -25,6 +25,7 @@ if TYPE_CHECKING:  # only to annotate Scenario.faults; at run time the specs sta
 TWO_PI = 2.0 * math.pi
 MODES = ("lockstep", "realtime")
 LOST_POLICIES = ("hold", "remove")
+RECORDER_FAILURE_POLICIES = ("continue", "stop")
 RNG_STREAMS = ("initial", "disturbance", "sensing")
 
 Vec2 = tuple[float, float]
@@ -275,6 +276,15 @@ class MonitorSpec:
 
 
 @dataclass(frozen=True)
+class RecorderSpec:
+    """What the world does when the recorder announces it can no longer write (disk full,
+    log directory gone, read-only): the swarm runs on ("continue") or the run ends at the
+    next tick, cleanly, as if stopped ("stop")."""
+
+    on_failure: str = "continue"
+
+
+@dataclass(frozen=True)
 class Scenario:
     """One validated scenario; build it with `load_scenario` or `parse_scenario`."""
 
@@ -291,6 +301,7 @@ class Scenario:
     disturbances: tuple[DisturbanceSpec, ...] = ()
     sensing: SensingSpec = SensingSpec()
     monitors: MonitorSpec = MonitorSpec()
+    recorder: RecorderSpec = RecorderSpec()
     faults: tuple[Fault, ...] = ()  # in file order
     # Where it came from, for error messages; not part of what the scenario is.
     source: str = dataclasses.field(default="<scenario>", compare=False, repr=False)

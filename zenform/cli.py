@@ -304,9 +304,9 @@ def cmd_info(args: argparse.Namespace) -> int:
     """`zenform info`: print what a log holds and the run's metrics recomputed from it, as text or
     `--json`."""
     from .logs.info import describe, format_info
-    from .logs.reader import load_run
+    from .logs.multi import load_runs
 
-    info = describe(load_run(args.log))
+    info = describe(load_runs(args.log))
     print(json.dumps(info, indent=2) if args.json else format_info(info))
     return 0
 
@@ -316,15 +316,16 @@ def cmd_resim(args: argparse.Namespace) -> int:
     report the largest difference; exits 1 if a lockstep run does not reproduce bit for bit."""
     from world.scenario import load_scenario
 
-    from .logs.reader import load_run
-    from .logs.resim import resimulate
+    from .logs.multi import load_runs
+    from .logs.resim import resimulate, whole_across_seams
 
-    run = load_run(args.log, cmds=True)
+    run = load_runs(args.log, cmds=True)
+    whole_across_seams(run)
     scenario = load_scenario(args.scenario) if args.scenario else None
     res = resimulate(run, scenario)
     mode = (scenario or run.scenario()).mode
     verdict = "reproduces bit for bit" if res.identical else f"differs from tick {res.first_diff_tick}"
-    print(f"{args.log}: {res.ticks} ticks re-simulated; largest difference {res.max_pos_diff_m:.3g} m in position, "
+    print(f"{' + '.join(args.log)}: {res.ticks} ticks re-simulated; largest difference {res.max_pos_diff_m:.3g} m in position, "
           f"{res.max_vel_diff_mps:.3g} m/s in velocity: {verdict}")
     return 0 if res.identical or mode != "lockstep" else 1
 
@@ -422,9 +423,9 @@ def _register_plot(sub) -> None:
     # zenform.logs.plot imports numpy (0.5 s and ~15 MB a process): only `zenform plot` may pay for it, not
     # every robot process that builds this parser. Same arguments as zenform.logs.plot.register.
     p = sub.add_parser("plot", help="the paper's figures from a log: trajectories, errors, separation")
-    p.add_argument("log", help="an MCAP file written by zenform")
+    p.add_argument("log", nargs="+", help="an MCAP file written by zenform, or several files of one run")
     p.add_argument("--out", metavar="DIR",
-                   help="directory for the PNG figures (default: <log stem>-plots/ next to the log)")
+                   help="directory for the PNG figures (default: <log stem>-plots/ next to the (first) log)")
     p.set_defaults(func=_cmd_plot)
 
 
@@ -538,12 +539,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_record)
 
     i = sub.add_parser("info", help="what a log holds, and the run's metrics recomputed from it")
-    i.add_argument("log", help="an MCAP file written by zenform")
+    i.add_argument("log", nargs="+", help="an MCAP file written by zenform, or several files of one run")
     i.add_argument("--json", action="store_true", help="print JSON instead of text")
     i.set_defaults(func=cmd_info)
 
     s = sub.add_parser("resim", help="rebuild a run's world from its log and check it reproduces")
-    s.add_argument("log", help="an MCAP file written by zenform")
+    s.add_argument("log", nargs="+", help="an MCAP file written by zenform, or several files of one run")
     s.add_argument("--scenario", metavar="FILE",
                    help="drive this world instead of the logged one with the logged commands (reports the difference)")
     s.set_defaults(func=cmd_resim)

@@ -22,6 +22,7 @@ from protocol.events import (
     FaultSkipped,
     FaultWindow,
     GoalsChanged,
+    RecorderFailed,
     RejectedMessage,
     RelayExit,
     RelayMissedTicks,
@@ -76,6 +77,7 @@ EXAMPLES = {
     EventKind.RELAY_MISSED_TICKS: RelayMissedTicks(12),
     EventKind.RELAY_EXIT: RelayExit({"sense": 900}, (0, 1), 0),
     EventKind.UNRECORDED_MESSAGES: UnrecordedMessages(5, {"zenform/x/robot/1/cmd": 5}),
+    EventKind.RECORDER_FAILED: RecorderFailed("disk full", "runs/x.mcap", 1200, "No space left on device", "ab12"),
 }
 
 

@@ -1,4 +1,9 @@
-"""`zenform info`: what a log holds, and the run's metrics recomputed from the log alone."""
+"""`zenform info`: what a log holds, and the run's metrics recomputed from the log alone.
+
+Several files of one run (a split recording, a recorder restarted mid-run, a world
+resumed) are described as one run, with each file and each seam (`zenform.logs.multi`);
+what the publishers say they sent is set against what the files hold.
+"""
 
 from __future__ import annotations
 
@@ -57,14 +62,26 @@ def describe(run: RunLog) -> dict:
         "robots": run.robots, "messages": sum(run.counts.values()), "channels": channels,
         "events": dict(sorted(events.items())), "undecodable_messages": run.undecodable,
     }
-    out["summary"] = recompute_summary(run) if run.scenario_dict is not None else None
+    if run.files:
+        from .multi import reconcile
+
+        out["paths"] = [str(f.path) for f in run.files]
+        out["files"] = [f.as_dict() for f in run.files]
+        out["seams"] = [s.as_dict() for s in run.seams]
+        out["published_vs_recorded"] = reconcile(run)
+    out["summary"] = recompute_summary(run) if run.scenario_dict is not None and run.states else None
     return out
 
 
 def format_info(info: dict) -> str:
     """`describe(run)` as the lines `zenform info` prints (with the recomputed summary, when the log names its scenario)."""
+    paths = info.get("paths") or [info["path"]]
+    if len(paths) > 1:
+        head = " + ".join(paths) + f"  (one run, {len(paths)} files)"
+    else:
+        head = f"{info['path']}{'' if info['complete'] else '  (truncated: no summary section; read by linear scan)'}"
     lines = [
-        f"{info['path']}{'' if info['complete'] else '  (truncated: no summary section; read by linear scan)'}",
+        head,
         f"  swarm {info['swarm']}, {info['robots']} robots, {info['messages']} messages over "
         f"{info['duration_s']:.2f} s",
         "  channels:",
@@ -76,12 +93,53 @@ def format_info(info: dict) -> str:
     lines.append("  events: " + (", ".join(f"{k} {v}" for k, v in info["events"].items()) or "none"))
     if info["undecodable_messages"]:
         lines.append(f"  undecodable messages kept as recorded: {info['undecodable_messages']}")
+    lines.extend(_files_and_seams(info))
+    lines.extend(_published_vs_recorded(info.get("published_vs_recorded")))
     s = info["summary"]
     if s is None:
-        lines.append("  no run_start event: metrics cannot be recomputed")
+        lines.append("  no run_start event and no scenario from the recorder: metrics cannot be recomputed"
+                     if info["robots"] else "  no world states: metrics cannot be recomputed")
     else:
         from ..summary import format_summary
 
         lines.append("  metrics recomputed from the log:")
         lines.extend("    " + line for line in format_summary(s).splitlines())
     return "\n".join(lines)
+
+
+def _files_and_seams(info: dict) -> list[str]:
+    files, seams = info.get("files") or [], info.get("seams") or []
+    lines = []
+    if len(files) > 1:
+        lines.append("  files, in run order:")
+        for f in files:
+            ticks = "no world states" if f["first_tick"] is None else f"ticks {f['first_tick']}-{f['last_tick']}"
+            state = "complete" if f["complete"] else "truncated"
+            how = ", recorder stopped cleanly" if f["closed_cleanly"] else ""
+            lines.append(f"    {f['path']}  ({state}{how}): {ticks}, {f['messages']} messages")
+    if seams:
+        from .multi import Seam
+
+        for i, seam in enumerate(seams, 1):
+            lines.append(f"  seam {i}: {Seam(**seam).describe()}")
+    return lines
+
+
+def _published_vs_recorded(rec: dict | None) -> list[str]:
+    if rec is None:
+        return []
+    parts = []
+    for kind, c in rec["world"].items():
+        if kind == "sense" and not rec["sensing_recorded"]:
+            parts.append(f"sense {c['published']} (not recorded: --skip-sensing)")
+            continue
+        parts.append(f"{kind} {c['recorded']}/{c['published']}" + (f" ({c['missing']} missing)" if c["missing"] else ""))
+    robots = rec["robots_cmd"]
+    if robots:
+        pub = sum(r["published"] for r in robots.values())
+        got = sum(r["recorded"] for r in robots.values())
+        unknown = [rid for rid, r in robots.items() if not r["complete"]]
+        parts.append(f"cmd {got}/{pub} from {len(robots)} robots' robot_exit"
+                     + (f" ({pub - got} missing)" if pub != got else "")
+                     + (f"; robots {', '.join(unknown)} died without one" if unknown else ""))
+    return ["  recorded/published (run_end, robot_exit): " + ", ".join(parts)]

@@ -132,7 +132,8 @@ def run_series(run: RunLog) -> RunSeries:
     return RunSeries(
         name=sc.name, n=n, t_s=t_s, pos=pos, target=target, radial_m=radial, spacing_rad=spacing,
         min_distance_m=d_min, radii_m=radii, goal_xy=goal_xy, goal_curve=goal_curve,
-        convergence_time_s=_convergence_time(run), windows=event_windows(run.events, float(t_s[-1])),
+        convergence_time_s=_convergence_time(run),
+        windows=sorted(event_windows(run.events, float(t_s[-1])) + seam_windows(run), key=lambda w: w.start_s),
         marks=event_marks(run.events))
 
 
@@ -238,6 +239,29 @@ def event_windows(events, end_s: float) -> list[Window]:
     out += [fault_window(fid, t0, end_s, what) for fid, (t0, what) in faults.items()]
     out += [(None, Window(t0, end_s, "robot lost", LOST_COLOUR, rid)) for rid, t0 in lost.items()]
     return sorted((w for fid, w in out if fid not in skipped), key=lambda w: w.start_s)
+
+
+SEAM_COLOUR = "tab:gray"
+
+
+def seam_windows(run: RunLog) -> list[Window]:
+    """The seams of a run read from several files (`zenform.logs.multi`): the ticks no file
+    holds, shaded; a seam that lost nothing (an overlap, a split), and a world resumed, as a line."""
+    out = []
+    hz = float(run.scenario().tick_hz) if run.scenario_dict is not None else None
+    for seam in run.seams:
+        if seam.kind == "world":
+            if hz is not None and seam.tick_after is not None:
+                t = seam.tick_after / hz
+                out.append(Window(t, t, "world resumed", "tab:brown"))
+            continue
+        if seam.kind == "split" or seam.t_before_s is None or seam.t_after_s is None:
+            continue
+        if seam.lost_ticks:
+            out.append(Window(seam.t_before_s, seam.t_after_s, "not recorded (recorder restarted)", SEAM_COLOUR))
+        else:
+            out.append(Window(seam.t_after_s, seam.t_after_s, "recorder restarted", SEAM_COLOUR))
+    return out
 
 
 def event_marks(events) -> dict[str, np.ndarray]:
@@ -500,21 +524,28 @@ def _min_distance_figure(series: RunSeries) -> Figure:
 
 # --- the verb ---------------------------------------------------------------------------------
 def register(subparsers) -> argparse.ArgumentParser:
-    """Add `plot LOG [--out DIR]` to the `zenform` command's subparsers."""
+    """Add `plot LOG... [--out DIR]` to the `zenform` command's subparsers."""
     p = subparsers.add_parser("plot", help="the paper's figures from a log: trajectories, errors, separation")
-    p.add_argument("log", help="an MCAP file written by zenform")
+    p.add_argument("log", nargs="+", help="an MCAP file written by zenform, or several files of one run")
     p.add_argument("--out", metavar="DIR",
-                   help="directory for the PNG figures (default: <log stem>-plots/ next to the log)")
+                   help="directory for the PNG figures (default: <log stem>-plots/ next to the (first) log)")
     p.set_defaults(func=cmd_plot)
     return p
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    """Load the log, draw its figures, print each written path on its own line."""
-    from .reader import load_run
+    """Load the log (or the files of one run), draw its figures, print each written path on its
+    own line; the seams between files go to stderr, one line each."""
+    import sys
 
-    log = Path(args.log)
-    out_dir = Path(args.out) if args.out else log.with_name(f"{log.stem}-plots")
-    for path in plot_run(load_run(log), out_dir):
+    from .multi import load_runs
+
+    logs = [Path(p) for p in (args.log if isinstance(args.log, list) else [args.log])]
+    run = load_runs(logs)
+    first = run.files[0].path if run.files else logs[0]
+    out_dir = Path(args.out) if args.out else first.with_name(f"{first.stem}-plots")
+    for i, seam in enumerate(run.seams, 1):
+        print(f"seam {i}: {seam.describe()}", file=sys.stderr)
+    for path in plot_run(run, out_dir):
         print(path)
     return 0

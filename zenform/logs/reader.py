@@ -1,8 +1,11 @@
 """Reading zenform MCAP logs: whole or truncated, with one-line errors for anything else.
 
 `read_messages` yields every complete message of a file, including the ones a
-crashed recorder left without a footer; `load_run` rebuilds what a run was (its
-scenario, goals, world states, commands and events) from the log alone.
+crashed recorder left without a footer; `read_metadata` gives its metadata records
+(what the recorder says the file is); `load_run` rebuilds what a run was (its
+scenario, goals, world states, commands and events) from the log alone. Several
+files of one run (a split recording, a recorder restarted mid-run, a world resumed)
+are read as one by `zenform.logs.multi.load_runs`, which builds the same `RunLog`.
 """
 
 from __future__ import annotations
@@ -15,7 +18,11 @@ from pathlib import Path
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader, make_reader
+from mcap.reader import make_reader
+from mcap.records import Channel as McapChannel
+from mcap.records import Message as McapMessage
+from mcap.records import Metadata as McapMetadata
+from mcap.stream_reader import StreamReader
 
 from protocol import Cmd, Event, EventKind, Goal, ProtocolError, WorldState, decode_event
 from protocol.errors import BadInput
@@ -66,30 +73,70 @@ def is_complete(path: str | Path) -> bool:
         return False
 
 
+@dataclass(frozen=True)
+class Metadata:
+    """One MCAP metadata record: its name and its string map."""
+    name: str
+    data: dict[str, str]
+
+
+def _scan(path: Path, complete: bool, validate_crcs: bool, log_time_order: bool) -> Iterator[Message | Metadata]:
+    """The messages and metadata records of a file, in one pass: a clean file through its index
+    (its metadata first), a truncated one record by record in file order, up to the first
+    incomplete or corrupt record (the torn tail of a crashed recording)."""
+    with open(path, "rb") as f:
+        if complete:
+            reader = make_reader(f, validate_crcs=validate_crcs)
+            try:
+                metadata = [Metadata(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+                it = reader.iter_messages(log_time_order=log_time_order)
+            except Exception as exc:  # noqa: BLE001 - any reader error on a file that claims to be whole
+                raise LogError(f"{path}: corrupt MCAP data ({type(exc).__name__}: {exc})") from None
+            yield from metadata
+            while True:
+                try:
+                    _schema, channel, message = next(it)
+                except StopIteration:
+                    return
+                except Exception as exc:  # noqa: BLE001 - a decompressor's own error types too
+                    raise LogError(f"{path}: corrupt MCAP data ({type(exc).__name__}: {exc})") from None
+                yield Message(channel.topic, message.log_time, message.publish_time, message.data)
+        records = StreamReader(f, validate_crcs=validate_crcs, record_size_limit=1 << 30).records
+        topics: dict[int, str] = {}
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                return
+            except Exception:  # noqa: BLE001 - the truncated tail (EndOfFile, a torn chunk, a bad CRC)
+                return
+            if isinstance(record, McapMessage):
+                topic = topics.get(record.channel_id)
+                if topic is not None:
+                    yield Message(topic, record.log_time, record.publish_time, record.data)
+            elif isinstance(record, McapChannel):
+                topics[record.id] = record.topic
+            elif isinstance(record, McapMetadata):
+                yield Metadata(record.name, dict(record.metadata))
+
+
 def read_messages(path: str | Path, validate_crcs: bool = True, log_time_order: bool = False) -> Iterator[Message]:
     """Every complete message, in file order (or log-time order). A clean file is read through its
     index; a truncated one by a linear scan that stops at the first incomplete record (what a
     SIGKILL leaves), in file order."""
     path = Path(path)
     complete = is_complete(path)
-    with open(path, "rb") as f:
-        reader = make_reader(f, validate_crcs=validate_crcs) if complete else NonSeekingReader(
-            f, validate_crcs=validate_crcs)
-        it = reader.iter_messages(log_time_order=log_time_order and complete)
-        while True:
-            try:
-                _schema, channel, message = next(it)
-            except StopIteration:
-                return
-            except (McapError, EOFError, ValueError, OSError, KeyError) as exc:
-                if complete:
-                    raise LogError(f"{path}: corrupt MCAP data ({type(exc).__name__}: {exc})") from None
-                return  # the truncated tail of a crashed recording
-            except Exception as exc:  # a decompressor's own error types on a torn chunk
-                if complete:
-                    raise LogError(f"{path}: corrupt MCAP data ({type(exc).__name__})") from None
-                return
-            yield Message(channel.topic, message.log_time, message.publish_time, message.data)
+    for item in _scan(path, complete, validate_crcs, log_time_order and complete):
+        if isinstance(item, Message):
+            yield item
+
+
+def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """A file's metadata records by name (the last of a name wins): `zenform` (swarm, recording
+    id, start), `zenform_scenario`, `zenform_recorder_end` (see `zenform.logs.recorder`)."""
+    path = Path(path)
+    complete = is_complete(path)
+    return {m.name: m.data for m in _scan(path, complete, True, False) if isinstance(m, Metadata)}
 
 
 @dataclass
@@ -109,6 +156,10 @@ class RunLog:
     cmds: dict[int, list[Cmd]] = field(default_factory=dict)
     events: list[Event] = field(default_factory=list)
     undecodable: int = 0
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    # Read from several files (zenform.logs.multi): each file's facts and the seams between them.
+    files: list = field(default_factory=list)
+    seams: list = field(default_factory=list)
 
     @property
     def robots(self) -> int:
@@ -145,22 +196,31 @@ class RunLog:
         return np.array([s.t_ns for s in self.states], dtype=float) * 1e-9
 
 
-def load_run(path: str | Path, *, states: bool = True, cmds: bool = False) -> RunLog:
-    """Read a zenform log; `states`/`cmds` decode those (large) channels too."""
-    path = Path(path)
-    run = RunLog(path, complete=is_complete(path))
-    for msg in read_messages(path):
+class RunBuilder:
+    """Builds a RunLog message by message (what `load_run` does for one file, and
+    `zenform.logs.multi.load_runs` for the merged messages of several)."""
+
+    def __init__(self, run: RunLog, *, states: bool = True, cmds: bool = False) -> None:
+        self.run, self.states, self.cmds = run, states, cmds
+
+    def metadata(self, item: Metadata) -> None:
+        """Keep a metadata record (the last of a name wins)."""
+        self.run.metadata[item.name] = item.data
+
+    def add(self, msg: Message) -> None:
+        """Take one message into the run."""
+        run = self.run
         kind = message_type_of_topic(msg.topic)
         run.counts[msg.topic] += 1
         run.first_log_ns.setdefault(msg.topic, msg.log_time_ns)
         run.last_log_ns[msg.topic] = msg.log_time_ns
         if kind is None:
-            continue
+            return
         if run.swarm is None:
             run.swarm = msg.topic.split("/")[1]
         try:
             if kind == "world_state":
-                if states:
+                if self.states:
                     run.states.append(WorldState.decode(msg.data))
                     run.state_log_ns.append(msg.log_time_ns)
             elif kind == "event":
@@ -171,11 +231,38 @@ def load_run(path: str | Path, *, states: bool = True, cmds: bool = False) -> Ru
             elif kind == "goal":
                 rid = int(msg.topic.split("/")[3])
                 run.goals[rid] = Goal.decode(msg.data)
-            elif kind == "cmd" and cmds:
+            elif kind == "cmd" and self.cmds:
                 rid = int(msg.topic.split("/")[3])
                 run.cmds.setdefault(rid, []).append(Cmd.decode(msg.data))
         except (ProtocolError, ValueError):
             run.undecodable += 1  # recorded garbage (the recorder keeps everything): not part of the run
-    if run.swarm is None:
-        raise LogError(f"{path}: no zenform channels in this MCAP file")
-    return run
+
+    def finish(self) -> RunLog:
+        """The run, once every message is in: refused if nothing in it is zenform's; a log with no
+        run_start (a recorder started mid-run) takes its scenario from the recorder's metadata."""
+        run = self.run
+        if run.swarm is None:
+            raise LogError(f"{run.path}: no zenform channels in this MCAP file")
+        if run.scenario_dict is None:
+            asked = run.metadata.get("zenform_scenario", {}).get("scenario_json")
+            if asked is not None:
+                try:
+                    scenario = json.loads(asked)
+                    if isinstance(scenario, dict):
+                        run.scenario_dict = scenario
+                except ValueError:
+                    pass
+        return run
+
+
+def load_run(path: str | Path, *, states: bool = True, cmds: bool = False) -> RunLog:
+    """Read a zenform log; `states`/`cmds` decode those (large) channels too."""
+    path = Path(path)
+    run = RunLog(path, complete=is_complete(path))
+    builder = RunBuilder(run, states=states, cmds=cmds)
+    for item in _scan(path, run.complete, True, False):
+        if isinstance(item, Message):
+            builder.add(item)
+        else:
+            builder.metadata(item)
+    return builder.finish()

@@ -32,24 +32,47 @@ valid message is ever left out). The same holds for keys never seen before beyon
 `RECORD_NEW_KEYS_PER_S` of them a second (a flood on random keys). What is left out is counted per key, announced once a
 second in an `unrecorded_messages` event (source `recorder`), and the remainder is
 written into the log as such an event at close.
+
+When the file can no longer be written (the disk is full, the log directory is gone, the
+filesystem turned read-only), the recorder keeps what it has and stops writing: it cuts
+the file back to the end of its last complete record (a clean prefix that every log verb
+reads and `zenform recover` completes), or, if the directory merely vanished from its
+path (moved, lazily unmounted), finishes the file complete where it now lives. It says
+so in one line on stderr and in one `recorder_failed` event on the bus (the world acts
+on the scenario's `recorder.on_failure`), then stays up, counting per key what it no
+longer writes, until it is stopped (`Recorder.error` is then the failure).
+
+What a file is, for reading several files of one run together (`zenform.logs.multi`):
+the `zenform` metadata record names the swarm, the recording (`recording_id`), its start
+time, host and pid; `zenform_scenario` holds the scenario the world answered on
+`world/scenario` when the recorder came up (a recorder started mid-run has no
+`run_start` event); a clean close adds `zenform_recorder_end` with the per-key counts
+written.
 """
 
 from __future__ import annotations
 
 import collections
+import errno
 import functools
+import json
 import math
+import os
 import queue
 import re
+import socket
+import sys
 import threading
 import time
 import uuid
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from protocol import DECODERS, Event, EventKind, Keys, peek_time_ns
 from protocol.bus import Bus
-from protocol.events import UnrecordedMessages
+from protocol.errors import BadInput, ZenformError
+from protocol.events import RecorderFailed, UnrecordedMessages
 from protocol.keys import message_type_of_topic
 from protocol.mcap_schemas import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, schema_for
 
@@ -147,9 +170,91 @@ def _fast_writer_class():
     return FastWriter
 
 
+def failure_reason(exc: OSError) -> str:
+    """What an OS error means for a recording, in the words `recorder_failed` uses."""
+    code = exc.errno
+    if code in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+        return "disk full"
+    if code in (errno.EROFS, errno.EACCES, errno.EPERM):
+        return "read-only"
+    if code in (errno.ENOENT, errno.ENOTDIR, errno.ESTALE):
+        return "log directory gone"
+    if code == errno.EIO:
+        return "I/O error"
+    return exc.strerror or type(exc).__name__
+
+
+class _RecordFile:
+    """The recorder's output stream: unbuffered, each `write` all of its bytes or an OSError.
+
+    mcap's Writer hands each `write` one or more whole records, so every offset between
+    two writes is a record boundary: `McapLog` notes one after each operation that
+    succeeded and cuts the file back to it when a write fails (a torn record would stop
+    every reader there anyway; this also gives back the space a failed write took)."""
+
+    def __init__(self, path: Path) -> None:
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
+        self.pos = 0
+        self.closed = False
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        view = memoryview(data).cast("B")
+        total = len(view)
+        while view:
+            n = os.write(self.fd, view)
+            self.pos += n
+            view = view[n:]
+        return total
+
+    def tell(self) -> int:
+        return self.pos
+
+    def flush(self) -> None:
+        pass
+
+    def cut(self, offset: int) -> bool:
+        """Truncate the file to `offset` (a record boundary); False if the filesystem refuses."""
+        try:
+            os.ftruncate(self.fd, offset)
+            self.pos = offset
+            os.lseek(self.fd, offset, os.SEEK_SET)
+            return True
+        except OSError:
+            return False
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            try:
+                os.close(self.fd)
+            except OSError:
+                pass
+
+
+@dataclass(frozen=True)
+class LogFailure:
+    """Why a recording stopped writing: when, the file, the reason and what the files keep."""
+
+    reason: str  # "disk full", "log directory gone", "read-only", ... (see failure_reason)
+    error: str  # the OS's words, e.g. "[Errno 28] No space left on device"
+    path: Path  # the file being written when it happened
+    written: int  # messages the recording's files hold
+    at_unix_ns: int
+    kept: str  # what became of the file: "cut to its last complete record", "finished", ...
+
+    def line(self) -> str:
+        """The failure as one line (what the recorder prints, and what `zenform record` exits with)."""
+        return (f"{self.path}: {self.reason} ({self.error}); recording stopped after {self.written} messages, "
+                f"file {self.kept}")
+
+
 class McapLog:
     """An MCAP writer that registers a schema per message type and a channel per key, and
-    splits the recording into several complete files when asked to."""
+    splits the recording into several complete files when asked to.
+
+    A write that fails with an OS error (disk full, read-only, ...) does not raise: the
+    log records a `LogFailure` in `failure`, cuts the file back to its last complete
+    record, and from then on only counts what it is given (`unwritten`, per topic)."""
 
     def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, *,
                  split_size: int | None = None, split_duration_s: float | None = None) -> None:
@@ -158,21 +263,37 @@ class McapLog:
         if split_duration_s is not None and not (split_duration_s > 0 and math.isfinite(split_duration_s)):
             raise ValueError(f"split_duration_s must be a finite number > 0, got {split_duration_s}")
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BadInput(f"{self.path}: cannot create its directory ({exc.strerror or exc})") from None
         self.split_size = split_size
         self.split_duration_ns = None if split_duration_s is None else int(split_duration_s * 1e9)
         self.splitting = split_size is not None or split_duration_s is not None
         self._chunk_size = DEFAULT_CHUNK_SIZE if split_size is None else max(
             4096, min(DEFAULT_CHUNK_SIZE, split_size // 4))
         self._metadata = dict(metadata or {})
+        self._metadata.setdefault("recording_id", uuid.uuid4().hex)
+        self._extra_metadata: dict[str, dict[str, str]] = {}  # added later, repeated in every split
         if self.splitting:
-            self._metadata.setdefault("recording_id", uuid.uuid4().hex)
             _remove_stale_splits(self.path)
         self.paths: list[Path] = []
         self._sequence: dict[str, int] = {}  # per topic, across files
         self.counts: dict[str, int] = {}
+        self.added = 0  # messages handed to the writer, every file
+        self.in_files = 0  # of those, how many are in complete records on disk
+        self.failure: LogFailure | None = None
+        self.unwritten: collections.Counter[str] = collections.Counter()  # per topic, after a failure
         self._rotate_pending = False
-        self._open_file()
+        self._file: _RecordFile | None = None
+        self._guard(self._open_file)
+        if self.failure is not None:  # not even a file: that is bad output, refused like one
+            raise BadInput(f"{self.failure.path}: cannot write ({self.failure.reason}: {self.failure.error})")
+
+    @property
+    def recording_id(self) -> str:
+        """This recording's id (the same in every split file's metadata)."""
+        return self._metadata["recording_id"]
 
     # --- files ---
 
@@ -183,27 +304,34 @@ class McapLog:
         Writer = _fast_writer_class()  # noqa: N806
 
         path = split_path(self.path, len(self.paths)) if self.splitting else self.path
-        self._file = open(path, "wb")  # noqa: SIM115 - closed in _finish_file()
+        self._opening = path
+        self._file = _RecordFile(path)
         self.paths.append(path)
+        self._committed = 0  # the file's last record boundary after a successful operation
         self._writer = Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD,
                               enable_data_crcs=True)
         self._writer.start(profile=PROFILE, library="zenform")
         metadata = dict(self._metadata)
         if self.splitting:
             metadata["split_index"] = str(len(self.paths) - 1)
-        if metadata:
-            self._writer.add_metadata("zenform", metadata)
+        self._writer.add_metadata("zenform", metadata)
+        for name, data in self._extra_metadata.items():
+            self._writer.add_metadata(name, data)
+        st = os.fstat(self._file.fd)
+        self._identity = (st.st_dev, st.st_ino)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._first_log_ns: int | None = None
         self._rotate_pending = False
 
     def _finish_file(self) -> None:
+        assert self._file is not None
         self._writer.finish()
         self._file.close()
 
     def _rotate(self) -> None:
         self._finish_file()
+        self._commit()
         self._open_file()
 
     @property
@@ -213,7 +341,72 @@ class McapLog:
 
     def bytes_written(self) -> int:
         """Bytes of the current file handed to the stream so far (the open chunk excluded)."""
-        return self._file.tell()
+        return self._file.tell() if self._file is not None else 0
+
+    # --- failures ---
+
+    def _open_chunk_messages(self) -> int:
+        chunk = getattr(self._writer, "_Writer__chunk_builder", None)
+        return int(getattr(chunk, "num_messages", 0)) if chunk is not None else 0
+
+    def _commit(self) -> None:
+        """After an operation that succeeded: the stream is at a record boundary."""
+        if self._file is not None and not self._file.closed:
+            self._committed = self._file.tell()
+            self.in_files = self.added - self._open_chunk_messages()
+        else:
+            self.in_files = self.added
+
+    def _guard(self, operation: Callable[[], object]) -> bool:
+        """Run a writing operation; on an OS error, fail the log (see `_fail`). True if it succeeded."""
+        try:
+            operation()
+        except OSError as exc:
+            self._fail(exc)
+            return False
+        self._commit()
+        return True
+
+    def _fail(self, exc: OSError, reason: str | None = None) -> None:
+        file = self._file
+        path = self.paths[-1] if self.paths else self.path
+        kept = "not created"
+        if file is not None and not file.closed:
+            if file.cut(self._committed):
+                kept = f"cut to its last complete record ({self._committed} bytes)"
+            else:
+                kept = "left as the filesystem has it"
+            file.close()
+            kept += "; zenform recover completes it"
+        elif len(self.paths) > 1 or (file is not None and file.closed):
+            kept = "not created; the earlier files are complete"
+            path = getattr(self, "_opening", path)
+        self.failure = LogFailure(reason or failure_reason(exc), str(exc), path, self.in_files, time.time_ns(),
+                                  kept)
+
+    def check_path(self) -> None:
+        """Is the file still where it was written (its directory not removed, moved or unmounted)?
+        If not, finish it where it now lives (the open descriptor still reaches it) and fail the log."""
+        if self.failure is not None or self._file is None or self._file.closed:
+            return
+        path = self.paths[-1]
+        try:
+            st = os.stat(path)
+            if (st.st_dev, st.st_ino) == self._identity:
+                return
+            gone = "log file replaced"
+        except OSError:
+            gone = "log directory gone" if not path.parent.is_dir() else "log file gone"
+        error = "the path no longer leads to the file being written"
+        try:
+            linked = os.fstat(self._file.fd).st_nlink > 0
+            self._finish_file()
+            self.in_files = self.added
+            kept = ("finished complete where it now is (moved away, or on a detached filesystem)" if linked
+                    else "deleted (with its directory): nothing is kept")
+            self.failure = LogFailure(gone, error, path, self.in_files if linked else 0, time.time_ns(), kept)
+        except OSError as exc:
+            self._fail(exc, gone)
 
     # --- writing ---
 
@@ -230,22 +423,33 @@ class McapLog:
 
     def _add(self, topic: str, encoding: str, schema: Callable[[], tuple[str, str, bytes]], data: bytes,
              log_time_ns: int, publish_time_ns: int) -> None:
-        if self.splitting:
-            if self._rotate_pending or (
-                    self.split_duration_ns is not None and self._first_log_ns is not None
-                    and log_time_ns - self._first_log_ns >= self.split_duration_ns):
-                self._rotate()
-            if self._first_log_ns is None:
-                self._first_log_ns = log_time_ns
-        cid = self._channel(topic, encoding, schema)
-        seq = self._sequence[topic] = self._sequence.get(topic, 0) + 1
-        self._writer.add_message(cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns,
-                                 sequence=seq)
+        if self.failure is not None:
+            self.unwritten[topic] += 1
+            return
+        try:
+            if self.splitting:
+                if self._rotate_pending or (
+                        self.split_duration_ns is not None and self._first_log_ns is not None
+                        and log_time_ns - self._first_log_ns >= self.split_duration_ns):
+                    self._rotate()
+                if self._first_log_ns is None:
+                    self._first_log_ns = log_time_ns
+            cid = self._channel(topic, encoding, schema)
+            seq = self._sequence.get(topic, 0) + 1
+            self.added += 1
+            self._writer.add_message(cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns,
+                                     sequence=seq)
+        except OSError as exc:
+            self._fail(exc)
+            self.unwritten[topic] += 1
+            return
+        self._sequence[topic] = seq
         self.counts[topic] = self.counts.get(topic, 0) + 1
+        self._commit()
         self._check_size()
 
     def _check_size(self) -> None:
-        if self.split_size is not None and self._file.tell() >= self.split_size:
+        if self.split_size is not None and self._file is not None and self._file.tell() >= self.split_size:
             self._rotate_pending = True  # the next message opens the next file: no empty file at close
 
     def write(self, topic: str, payload: bytes, log_time_ns: int) -> int:
@@ -260,14 +464,29 @@ class McapLog:
         """Record one Foxglove scene update on the scene topic."""
         self._add(SCENE_TOPIC, SCENE_MESSAGE_ENCODING, _scene_schema, data, log_time_ns, publish_time_ns)
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """A metadata record in the current file, repeated in every later split file."""
+        self._extra_metadata[name] = dict(data)
+        if self.failure is None:
+            self._guard(lambda: self._writer.add_metadata(name, dict(data)))
+
     def flush(self) -> None:
         """Close the open chunk and write out everything buffered (no fsync), then see whether the file is due to split."""
-        self._writer.flush()
-        self._check_size()
+        if self.failure is None and self._guard(self._writer.flush):
+            self._check_size()
 
-    def close(self) -> None:
-        """Finish the current file (its open chunk, summary section and footer) and close it."""
-        self._finish_file()
+    def close(self, end_metadata: dict[str, str] | None = None) -> None:
+        """Finish the current file (its open chunk, summary section and footer) and close it;
+        `end_metadata` goes in first, as the `zenform_recorder_end` metadata record."""
+        if self.failure is not None:
+            return
+
+        def finish() -> None:
+            if end_metadata is not None:
+                self._writer.add_metadata("zenform_recorder_end", end_metadata)
+            self._finish_file()
+
+        self._guard(finish)
 
 
 @functools.cache
@@ -281,20 +500,41 @@ def _scene_schema() -> tuple[str, str, bytes]:
     return SCENE_SCHEMA_NAME, SCENE_SCHEMA_ENCODING, scene_schema_bytes()
 
 
+class RecordingFailed(ZenformError):
+    """The recording stopped writing before the recorder was stopped (see `LogFailure`)."""
+
+
+@dataclass(frozen=True)
+class _Metadata:
+    """A queue item: a metadata record for the writer thread to add."""
+
+    name: str
+    data: dict[str, str]
+
+
+SCENARIO_ASK_INTERVAL_S = 1.0  # how often a recorder without the run's scenario asks the world for it
+
+
 class Recorder:
     """Subscribes to the whole namespace and writes it to MCAP from a thread of its own."""
 
     def __init__(self, bus: Bus, keys: Keys, path: str | Path, flush_interval_s: float = 0.5, *,
                  split_size: int | None = None, split_duration_s: float | None = None,
-                 scene: bool = True, scene_max_hz: float = DEFAULT_MAX_HZ, sensing: bool = True) -> None:
-        self.log = McapLog(path, {"swarm": keys.swarm, "started_unix_ns": str(time.time_ns())},
+                 scene: bool = True, scene_max_hz: float = DEFAULT_MAX_HZ, sensing: bool = True,
+                 ask_scenario: bool = True, path_check_s: float = 0.5) -> None:
+        self.log = McapLog(path, {"swarm": keys.swarm, "started_unix_ns": str(time.time_ns()),
+                                  "host": socket.gethostname(), "pid": str(os.getpid()),
+                                  "sensing": "true" if sensing else "false"},
                            split_size=split_size, split_duration_s=split_duration_s)
         self.scene = SceneBuilder(scene_max_hz) if scene else None
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._flush_interval_s = flush_interval_s
+        self._path_check_s = path_check_s
         self.flushes = 0
         self.error: BaseException | None = None
+        self.failure: LogFailure | None = None  # set (and announced) once the log stops writing
         self.keys = keys
+        self._bus = bus
         self._events_pub = bus.publisher(keys.events)
         self._window: dict[str, tuple[int, int]] = {}  # key -> (second, messages seen in it)
         self._new_keys = [0, 0]  # second, keys first seen in it
@@ -302,6 +542,8 @@ class Recorder:
         self._unannounced: collections.Counter[str] = collections.Counter()
         self._announce_due = 0.0
         self._own_events: set[bytes] = set()
+        self._closing = threading.Event()
+        self._run_started = threading.Event()  # a run_start passed: the file names its scenario itself
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
         self._thread.start()
         put = self._queue.put
@@ -320,16 +562,42 @@ class Recorder:
                          f"{keys.ns}/robot/*/goal", f"{keys.ns}/alive/**", f"{keys.ns}/replay/**"):
                 bus.subscribe_batches(expr, on_batch)
         bus.declare_token(keys.alive_recorder)
+        if ask_scenario:
+            threading.Thread(target=self._ask_scenario, name="ask-scenario", daemon=True).start()
 
     @property
     def paths(self) -> list[Path]:
         """The files written so far (one unless splitting)."""
         return list(self.log.paths)
 
+    @property
+    def recording_id(self) -> str:
+        """This recording's id, in every file's `zenform` metadata."""
+        return self.log.recording_id
+
     def describe_output(self) -> str:
         """Where the recording went, for a one-line report: the file, or `N files FIRST ... LAST`."""
         paths = self.log.paths
         return str(paths[0]) if len(paths) == 1 else f"{len(paths)} files {paths[0]} ... {paths[-1].name}"
+
+    def _ask_scenario(self) -> None:
+        """Ask the world which scenario runs, until it answers or a run_start passes (a recorder
+        started mid-run has no run_start: the answer lets its file be read, and matched, alone)."""
+        while not (self._closing.is_set() or self._run_started.is_set()):
+            try:
+                answers = self._bus.query(self.keys.world_scenario, 2.0)
+            except Exception:  # a session closing, a denied query: nothing to record
+                answers = []
+            for _key, payload in answers:
+                try:
+                    text = payload.decode("utf-8")
+                    if isinstance(json.loads(text), dict):
+                        self._queue.put(_Metadata("zenform_scenario", {
+                            "scenario_json": text, "asked_unix_ns": str(time.time_ns())}))
+                        return
+                except (UnicodeDecodeError, ValueError):
+                    continue
+            self._closing.wait(SCENARIO_ASK_INTERVAL_S)
 
     def _admit(self, key: str, payload: bytes, log_time_ns: int) -> bool:
         """Record this message? Yes within the key's unchecked budget, else only if it is valid.
@@ -377,31 +645,51 @@ class Recorder:
                      f"{total} invalid messages beyond {RECORD_UNCHECKED_PER_S}/s on a key not recorded "
                      f"on {len(counts)} keys", UnrecordedMessages(total, top).to_data()).encode()
 
+    def _publish_own(self, event: bytes) -> None:
+        """Put one of the recorder's own events on the bus; the copy that comes back is not recorded."""
+        self._own_events.add(event)
+        try:
+            self._events_pub.put(event)
+        except Exception:
+            self._own_events.discard(event)
+
     def _announce(self) -> None:
         now = time.monotonic()
         if self._unannounced and now >= self._announce_due:
             self._announce_due = now + 1.0
             event = self._unrecorded_event()
             # Into the log directly (exact, even if the bus closes now), and on the bus for the
-            # world and monitors; the copy that comes back from the bus is not recorded again.
+            # world and monitors.
             self.log.write(self.keys.events, event, time.time_ns())
-            self._own_events.add(event)
-            try:
-                self._events_pub.put(event)
-            except Exception:
-                pass
+            self._publish_own(event)
+
+    def _check_failure(self) -> None:
+        """Once the log has stopped writing: one line on stderr, one recorder_failed event on the bus."""
+        failure = self.log.failure
+        if failure is None or self.failure is not None:
+            return
+        self.failure = failure
+        print(f"zenform record: error: {failure.line()}; the recorder stays up and counts what it cannot write",
+              file=sys.stderr, flush=True)
+        payload = RecorderFailed(failure.reason, str(failure.path), failure.written, failure.error,
+                                 self.recording_id)
+        self._publish_own(Event(time.time_ns(), EventKind.RECORDER_FAILED, "recorder", None,
+                                f"recording to {failure.path} stopped: {failure.reason}", payload.to_data()).encode())
 
     def _write(self, key: str, payload: bytes, log_time_ns: int) -> None:
-        if key == self.keys.events and payload in self._own_events:
-            self._own_events.discard(payload)
-            return
+        if key == self.keys.events:
+            if payload in self._own_events:
+                self._own_events.discard(payload)
+                return
+            if not self._run_started.is_set() and b"run_start" in payload:
+                self._run_started.set()  # (a false positive only stops asking the world for the scenario)
         admitted = self._admit(key, payload, log_time_ns)
         if self._unannounced:
             self._announce()
         if not admitted:
             return
         self.log.write(key, payload, log_time_ns)
-        if self.scene is not None:
+        if self.scene is not None and self.failure is None:
             scene = self.scene.observe(key, payload, log_time_ns)
             if scene is not None:
                 self.log.write_scene(scene[0], log_time_ns, scene[1])
@@ -409,34 +697,61 @@ class Recorder:
     def _drain(self) -> None:
         interval = self._flush_interval_s
         flush_due: float | None = None  # when the oldest message not yet on disk must be flushed
+        check_due = time.monotonic() + self._path_check_s  # when to see the file is still where it was
         try:
             while True:
-                timeout = None if flush_due is None else max(0.0, flush_due - time.monotonic())
+                now = time.monotonic()
+                wake = check_due if flush_due is None else min(flush_due, check_due)
                 try:
-                    item = self._queue.get(timeout=timeout)
+                    item = self._queue.get(timeout=max(0.0, wake - now))
                 except queue.Empty:
                     item = None
                 if item is _STOP:
                     break
-                if item is not None:
+                if isinstance(item, _Metadata):
+                    self.log.add_metadata(item.name, item.data)
+                elif item is not None:
                     batch, log_time_ns = item
                     write = self._write
                     for key, payload in batch:
                         write(key, payload, log_time_ns)
                     if flush_due is None:
                         flush_due = time.monotonic() + interval
-                if flush_due is not None and time.monotonic() >= flush_due:
+                now = time.monotonic()
+                if flush_due is not None and now >= flush_due:
                     self.log.flush()
                     self.flushes += 1
                     flush_due = None
-        except BaseException as exc:  # a disk error must surface, not vanish in a thread
+                if now >= check_due:
+                    check_due = now + self._path_check_s
+                    self.log.check_path()
+                if self.failure is None and self.log.failure is not None:
+                    self._check_failure()
+        except BaseException as exc:  # not an OS error (the log handles those): a bug must surface
             self.error = exc
 
     def close(self) -> dict[str, int]:
-        """Stop after everything already received is written; returns counts per topic."""
+        """Stop after everything already received is written; returns counts per topic.
+
+        If the log stopped writing before (see `failure`), `error` is then a RecordingFailed
+        saying what the files keep and how many messages were not written."""
+        self._closing.set()
         self._queue.put(_STOP)
         self._thread.join()
-        if self._unannounced and self.error is None:  # the bus is closed by now: into the log directly
-            self.log.write(self.keys.events, self._unrecorded_event(), time.time_ns())
-        self.log.close()
+        if self.error is None:
+            if self._unannounced and self.log.failure is None:  # the bus is closed by now: into the log directly
+                self.log.write(self.keys.events, self._unrecorded_event(), time.time_ns())
+            self.log.check_path()
+            counts = dict(self.log.counts)
+            self.log.close({"stopped_unix_ns": str(time.time_ns()), "messages": str(sum(counts.values())),
+                            "counts_json": json.dumps(counts, sort_keys=True),
+                            "unrecorded": str(sum(self.unrecorded.values()))})
+            self._check_failure()
+        failure = self.failure
+        if failure is not None and self.error is None:
+            unwritten = sum(self.log.unwritten.values())
+            at = time.strftime("%H:%M:%S", time.localtime(failure.at_unix_ns / 1e9))
+            self.error = RecordingFailed(
+                f"{failure.reason} ({failure.error}) at {at}: the file keeps {failure.written} messages "
+                f"({failure.kept}); {unwritten} received after were not written")
         return dict(self.log.counts)

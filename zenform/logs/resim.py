@@ -47,6 +47,19 @@ class ResimResult:
     applied_from: str = "inferred"  # or "commands_applied": the world logged what it applied
 
 
+def whole_across_seams(run: RunLog) -> None:
+    """Refuse, in one line, a run read from several files that resim cannot drive through: ticks
+    that no file holds at a seam, or a world that resumed (its state there was not the tick order's)."""
+    for seam in run.seams:
+        if seam.kind == "world":
+            raise LogError(f"{seam.after}: the world resumed there (at tick {seam.tick_after}): resim the files "
+                           "before and after it apart")
+        if seam.lost_ticks or seam.lost:
+            first = (seam.tick_before or 0) + 1
+            raise LogError(f"{seam.after}: ticks {first}-{first + max(seam.lost_ticks, 1) - 1} are in no file "
+                           f"(the seam after {seam.before}): resim needs every tick")
+
+
 def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
     """Replay the logged commands into a fresh WorldSim; compare with the logged states."""
     sc = scenario or run.scenario()
