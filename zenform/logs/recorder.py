@@ -367,11 +367,25 @@ class McapLog:
         self._commit()
         return True
 
+    def _take_back_open_chunk(self) -> None:
+        """The messages of the chunk that was never written (or is cut off): not in the file after all."""
+        chunk = getattr(getattr(self, "_writer", None), "_Writer__chunk_builder", None)
+        topics = {cid: topic for topic, cid in getattr(self, "_channels", {}).items()}
+        for cid, index in (getattr(chunk, "message_indices", None) or {}).items():
+            topic, n = topics.get(cid), len(getattr(index, "records", ()))
+            if topic is None or not n:
+                continue
+            self.counts[topic] -= n
+            self.unwritten[topic] += n
+            if self.counts[topic] <= 0:
+                del self.counts[topic]
+
     def _fail(self, exc: OSError, reason: str | None = None) -> None:
         file = self._file
         path = self.paths[-1] if self.paths else self.path
         kept = "not created"
         if file is not None and not file.closed:
+            self._take_back_open_chunk()
             if file.cut(self._committed):
                 kept = f"cut to its last complete record ({self._committed} bytes)"
             else:
@@ -426,6 +440,7 @@ class McapLog:
         if self.failure is not None:
             self.unwritten[topic] += 1
             return
+        handed = False
         try:
             if self.splitting:
                 if self._rotate_pending or (
@@ -437,14 +452,16 @@ class McapLog:
             cid = self._channel(topic, encoding, schema)
             seq = self._sequence.get(topic, 0) + 1
             self.added += 1
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+            handed = True  # from here on the message is in the open chunk, even if writing that chunk fails
             self._writer.add_message(cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns,
                                      sequence=seq)
         except OSError as exc:
-            self._fail(exc)
-            self.unwritten[topic] += 1
+            self._fail(exc)  # takes the open chunk's messages (this one too, if handed) back out of `counts`
+            if not handed:
+                self.unwritten[topic] += 1
             return
         self._sequence[topic] = seq
-        self.counts[topic] = self.counts.get(topic, 0) + 1
         self._commit()
         self._check_size()
 
@@ -752,6 +769,6 @@ class Recorder:
             unwritten = sum(self.log.unwritten.values())
             at = time.strftime("%H:%M:%S", time.localtime(failure.at_unix_ns / 1e9))
             self.error = RecordingFailed(
-                f"{failure.reason} ({failure.error}) at {at}: the file keeps {failure.written} messages "
-                f"({failure.kept}); {unwritten} received after were not written")
+                f"{failure.reason} ({failure.error}) at {at}: the file keeps {failure.written} messages; "
+                f"{unwritten} were not written")
         return dict(self.log.counts)
