@@ -17,8 +17,8 @@ and `run.seams` (a `Seam` each). A seam says where it is (the world ticks on eac
 in ticks and simulated seconds, and the wall-clock gap or overlap), how many messages
 per key each side holds, how many were doubled (both files hold them: the merge keeps
 one and counts the other) and how many were lost in the gap (per key whose messages
-carry a tick: `world/state`, `sense`, `cmd`, the ticks missing on that key inside the
-world's gap). `reconcile(run)` sets what the publishers say they sent (the world's
+carry a tick: `world/state`, `sense`, `cmd`, the ticks missing on that key at the seam,
+counted where the world's states are missing too, give or take `LAG_TICKS`). `reconcile(run)` sets what the publishers say they sent (the world's
 `run_end`, each robot's `robot_exit`) against what the files hold, so what no tick
 counts (events, goals) is counted too.
 
@@ -55,6 +55,7 @@ from .reader import LogError, Message, Metadata, RunBuilder, RunLog, _scan, chec
 
 SLACK_NS = 2_000_000_000  # how far apart two recorders' receive times of one message may be
 TICKED = ("world_state", "sense", "cmd")  # message types that carry the world tick they belong to
+LAG_TICKS = 5  # how far a key's hole at a seam may reach past the world's gap (see Seam.lost)
 
 
 @dataclass
@@ -108,7 +109,7 @@ class Seam:
     messages_before: dict[str, int] = field(default_factory=dict)  # per key, the file before
     messages_after: dict[str, int] = field(default_factory=dict)  # per key, the file after
     doubled: dict[str, int] = field(default_factory=dict)  # per key: in both files, kept once
-    lost: dict[str, int] = field(default_factory=dict)  # per ticked key: ticks missing in the gap
+    lost: dict[str, int] = field(default_factory=dict)  # per ticked key: its ticks missing at the seam
     lost_ticks: int = 0  # world ticks of which no file holds the state
     resumed_from: dict[str, Any] | None = None  # a world seam: the run_start's resumed_from
 
@@ -423,11 +424,14 @@ class RunFiles:
         a_w, b_w = seam.tick_before, world_after
         if a_w is not None and b_w is not None and b_w > a_w + 1:
             seam.lost_ticks = b_w - a_w - 1
+            # Each key's own hole at the seam (a command trails its tick's state, so its hole may
+            # begin or end a tick or two off the world's), within LAG_TICKS of the world's gap: a
+            # publisher that was down long before the seam is not the seam's loss.
             for key, b_k in first_after.items():
                 a_k = ticks_before.get(key)
                 if a_k is None:
                     continue
-                n = min(b_k, b_w) - max(a_k, a_w) - 1
+                n = min(b_k, b_w + LAG_TICKS) - max(a_k, a_w - LAG_TICKS) - 1
                 if n > 0:
                     seam.lost[key] = n
 
