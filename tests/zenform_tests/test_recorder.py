@@ -168,7 +168,9 @@ def test_sigkill_loses_at_most_a_second_and_recover_makes_the_file_whole(procs, 
         sequences[c.topic].append(m.sequence)
     assert all(seq == list(range(1, len(seq) + 1)) for seq in sequences.values())
     with open(fixed, "rb") as f:
-        assert [m.name for m in make_reader(f).iter_metadata()] == ["zenform"]
+        names = [m.name for m in make_reader(f).iter_metadata()]
+    # (zenform_scenario: if the world answered the recorder's question before its run_start passed)
+    assert names in (["zenform"], ["zenform", "zenform_scenario"])
     assert is_complete(fixed)
     again = recover(fixed, tmp_path / "again.mcap")  # a complete file goes through unchanged
     assert again["truncated"] is False and again["messages"] == len(scanned)

@@ -69,7 +69,7 @@ def describe(run: RunLog) -> dict:
         out["files"] = [f.as_dict() for f in run.files]
         out["seams"] = [s.as_dict() for s in run.seams]
         out["published_vs_recorded"] = reconcile(run)
-    out["summary"] = recompute_summary(run) if run.scenario_dict is not None and run.states else None
+    out["summary"] = recompute_summary(run) if run.scenario_dict is not None else None
     return out
 
 
@@ -97,8 +97,7 @@ def format_info(info: dict) -> str:
     lines.extend(_published_vs_recorded(info.get("published_vs_recorded")))
     s = info["summary"]
     if s is None:
-        lines.append("  no run_start event and no scenario from the recorder: metrics cannot be recomputed"
-                     if info["robots"] else "  no world states: metrics cannot be recomputed")
+        lines.append("  no run_start event (nor the scenario in the recorder's metadata): metrics cannot be recomputed")
     else:
         from ..summary import format_summary
 

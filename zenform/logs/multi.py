@@ -241,6 +241,8 @@ class RunFiles:
         self.files = _ordered(heads)
         self.seams: list[Seam] = []
         self.scenario: dict | None = None  # the run's, from its run_start (or a recorder's metadata)
+        self._started_in: Path | None = None  # the file of the run's (first) run_start
+        self._ended_in: Path | None = None  # the file of the run's run_end
 
     @property
     def label(self) -> Path:
@@ -258,8 +260,7 @@ class RunFiles:
         prefix_last_log: int | None = None
         prefix_last_tick: int | None = None
         run_first_log: int | None = None
-        self._started_in: Path | None = None  # the file of the run's (first) run_start
-        self._ended_in: Path | None = None  # the file of the run's run_end
+        self._started_in = self._ended_in = None
         segment = 0  # world segments: each resumed run_start begins the next
         for i, f in enumerate(files):
             later = [g.first_log_ns for g in files[i + 1:] if g.first_log_ns is not None]
@@ -460,9 +461,10 @@ def reconcile(run: RunLog) -> dict | None:
 
     The world's `run_end` counts its goals, states, sensing and events; each robot's
     `robot_exit` its commands (a robot process that was killed says nothing: its slot is
-    then marked incomplete). None without a run_end (a run whose world never finished)."""
+    then marked incomplete). None without a run_end (a run whose world never finished), and for
+    a run whose world resumed (each world counts only what it published itself)."""
     ends = [e for e in run.events_of(EventKind.RUN_END) if e.source == "world"]
-    if not ends:
+    if not ends or any(s.kind == "world" for s in run.seams):
         return None
     published = payload_as(ends[-1], RunEnd).published
     ns = run.swarm
