@@ -286,6 +286,7 @@ class McapLog:
         self.unwritten: collections.Counter[str] = collections.Counter()  # per topic, after a failure
         self._rotate_pending = False
         self._file: _RecordFile | None = None
+        self._chunk = None
         self._guard(self._open_file)
         if self.failure is not None:  # not even a file: that is bad output, refused like one
             raise BadInput(f"{self.failure.path}: cannot write ({self.failure.reason}: {self.failure.error})")
@@ -317,6 +318,7 @@ class McapLog:
         self._writer.add_metadata("zenform", metadata)
         for name, data in self._extra_metadata.items():
             self._writer.add_metadata(name, data)
+        self._chunk = getattr(self._writer, "_Writer__chunk_builder", None)  # mcap's, private: see _commit
         st = os.fstat(self._file.fd)
         self._identity = (st.st_dev, st.st_ino)
         self._schemas: dict[str, int] = {}
@@ -346,8 +348,7 @@ class McapLog:
     # --- failures ---
 
     def _open_chunk_messages(self) -> int:
-        chunk = getattr(self._writer, "_Writer__chunk_builder", None)
-        return int(getattr(chunk, "num_messages", 0)) if chunk is not None else 0
+        return int(getattr(self._chunk, "num_messages", 0)) if self._chunk is not None else 0
 
     def _commit(self) -> None:
         """After an operation that succeeded: the stream is at a record boundary."""
@@ -462,8 +463,9 @@ class McapLog:
                 self.unwritten[topic] += 1
             return
         self._sequence[topic] = seq
-        self._commit()
-        self._check_size()
+        if self._chunk is None or not self._chunk.num_messages:  # the chunk went to the file: a new boundary
+            self._commit()
+            self._check_size()
 
     def _check_size(self) -> None:
         if self.split_size is not None and self._file is not None and self._file.tell() >= self.split_size:
