@@ -161,8 +161,11 @@ def test_a_world_seam_is_reported_from_resumed_from(tmp_path):
     world = run.seams[1]
     assert world.describe() == f"world resumed at tick 50 after a gap of 3.00 s (resumed from runs/a.mcap), in {b}"
     assert "world resumed at tick 50 after a gap of 3.00 s" in format_info(describe(run))
+    assert world.states_before is True
     both = write(tmp_path / "both.mcap", first + resumed)  # one recorder saw the world die and resume
     assert [s.kind for s in load_runs([both]).seams] == ["world"]
+    (alone,) = load_runs([b]).seams  # the resumed world's own log: it says so, and resims alone
+    assert alone.kind == "world" and alone.states_before is False
 
 
 def test_files_of_other_swarms_or_runs_are_refused(tmp_path, capsys):

@@ -112,6 +112,7 @@ class Seam:
     lost: dict[str, int] = field(default_factory=dict)  # per ticked key: its ticks missing at the seam
     lost_ticks: int = 0  # world ticks of which no file holds the state
     resumed_from: dict[str, Any] | None = None  # a world seam: the run_start's resumed_from
+    states_before: bool = True  # a world seam: the files read hold states of the world before it
 
     def as_dict(self) -> dict:
         """JSON-able."""
@@ -262,6 +263,7 @@ class RunFiles:
         run_first_log: int | None = None
         self._started_in = self._ended_in = None
         segment = 0  # world segments: each resumed run_start begins the next
+        states_seen = False
         for i, f in enumerate(files):
             later = [g.first_log_ns for g in files[i + 1:] if g.first_log_ns is not None]
             keep_from = (min(later) - SLACK_NS) if later else None  # what the next seam may double
@@ -315,6 +317,7 @@ class RunFiles:
                     world = self._run_event(f, msg)
                     if world is not None:
                         world.at_s = (msg.log_time_ns - run_first_log) * 1e-9
+                        world.states_before = states_seen
                         world_seams.append(world)
                         resumed_here = True
                         segment += 1
@@ -334,6 +337,7 @@ class RunFiles:
                                 raise LogError(f"{f.path}: its ticks begin at {tick}, back before tick "
                                                f"{prefix_last_tick} of {files[i - 1].path}, with no resume: "
                                                "not one run")
+                    states_seen = True
                 if seam is not None and tick is not None and msg.topic not in first_after:
                     first_after[msg.topic] = tick
                 yield msg

@@ -51,7 +51,7 @@ def whole_across_seams(run: RunLog) -> None:
     """Refuse, in one line, a run read from several files that resim cannot drive through: ticks
     that no file holds at a seam, or a world that resumed (its state there was not the tick order's)."""
     for seam in run.seams:
-        if seam.kind == "world":
+        if seam.kind == "world" and seam.states_before:  # (a resumed world's own log alone: it resims)
             raise LogError(f"{seam.after}: the world resumed there (at tick {seam.tick_after}): resim the files "
                            "before and after it apart")
         if seam.lost_ticks or seam.lost:
