@@ -589,6 +589,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     _register_plot(sub)
     recover.register(sub)
+    from .study.cli import register as register_sweep
+
+    register_sweep(sub)
     secure.register(sub)
 
     o = sub.add_parser("router", help="a Zenoh router (Python, mode router)")

@@ -21,8 +21,13 @@ import numpy as np
 
 from protocol.messages import MAX_MAGNITUDE
 from world import dynamics
-from world.metrics import CONVERGED_RADIAL_REL, CONVERGED_SPACING_RAD, min_pair_distance, radial_errors, \
-    spacing_errors
+from world.metrics import (
+    CONVERGED_RADIAL_REL,
+    CONVERGED_SPACING_RAD,
+    min_pair_distance,
+    radial_errors,
+    spacing_errors,
+)
 from world.placement import initial_positions
 from world.scenario import ConstantVelocityTarget, Scenario, StaticTarget
 from world.sensing import geometry, ring_is_ordered
@@ -232,9 +237,9 @@ class _Group:
         if n == 1:
             nxt[:] = -1
             prv[:] = -1
-        partial = None
+        partial: np.ndarray | None = None
         if self.any_events and not self.present.all():
-            partial = ~self.present.all(axis=1)
+            partial = np.asarray(~self.present.all(axis=1))
             for j in np.flatnonzero(partial):
                 g = geometry(self.pos[j], tp[j], self.present[j])
                 nxt[j], prv[j] = g.next_idx, g.prev_idx
@@ -450,8 +455,8 @@ class _Group:
             r = np.zeros(mask.shape)
             r[mask] = rng.random(int(mask.sum()))
             drop = self.link_drop[j]
-            cols = drop >= 0.0
-            lost = ((r[:, cols] < drop[cols]) & mask[:, cols]).any(axis=1)
+            is_drop = drop >= 0.0
+            lost = ((r[:, is_drop] < drop[is_drop]) & mask[:, is_drop]).any(axis=1)
             sent[j, np.flatnonzero(self.alive[j])[lost]] = False
         slot = k % self.depth
         self.hist_t[:, slot], self.hist_n[:, slot], self.hist_p[:, slot] = rel_t, rel_n, rel_p
@@ -460,11 +465,11 @@ class _Group:
         self.hist_tns[slot] = t_ns
         src = k - self.delay  # (P, N): the tick each robot's arriving sense was measured at
         valid = src >= 0
-        s = np.where(valid, src, 0) % self.depth
+        slots = np.where(valid, src, 0) % self.depth
         rows, cols = np.arange(p)[:, None], np.arange(n)[None, :]
-        get = valid & self.hist_sent[rows, s, cols] & self.alive
-        return (get, self.hist_t[rows, s, cols], self.hist_n[rows, s, cols], self.hist_p[rows, s, cols],
-                self.hist_tns[s], self.hist_tv[rows, s])
+        get = valid & self.hist_sent[rows, slots, cols] & self.alive
+        return (get, self.hist_t[rows, slots, cols], self.hist_n[rows, slots, cols], self.hist_p[rows, slots, cols],
+                self.hist_tns[slots], self.hist_tv[rows, slots])
 
 
 def run_fast(points: list[tuple[Scenario, StopRule]]) -> list[dict[str, Any]]:

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from protocol.errors import BadInput
-from world.scenario import ScenarioError, Scenario, load_scenario, parse_scenario
+from world.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -39,6 +39,7 @@ METRICS = ("radial_error_max_m", "spacing_error_max_rad", "min_pair_distance_m",
            "radial_error_tail_max_m", "spacing_error_tail_max_rad", "tail_ratio", "diverged")
 ALIASES = {"robots": "robots.count", "seeds": "seed", "duration": "duration_s"}
 STOP_UNTIL = ("end", "converged")
+OVERLAYS = ("radial_closed_form", "delay_margin", "order_boundary")
 MAX_POINTS = 100_000
 _RANGE = re.compile(r"\s*(-?\d+)\s*\.\.\s*(-?\d+)\s*$")
 _SPEC_KEYS = {"values", "from", "to", "num", "log", "fields"}
@@ -91,6 +92,8 @@ class FigureSpec:
     fit: str | None = None  # line: "power" fits y = a x^b and prints b
     overlay: str | None = None  # a theory curve (docs/studies.md: radial_closed_form, delay_margin)
     title: str = ""
+    xlabel: str = ""
+    ylabel: str = ""
 
 
 @dataclass(frozen=True)
@@ -199,7 +202,7 @@ def _axis_values(path: Path, name: str, raw: Any) -> tuple[tuple[str, ...] | Non
             f = raw["fields"]
             if not isinstance(f, list) or not f or not all(isinstance(x, str) for x in f):
                 raise _fail(path, f"{where}.fields: expected a non-empty array of field names")
-            fields_ = tuple(ALIASES.get(x, x) for x in f)
+            fields_ = tuple(ALIASES.get(str(x), str(x)) for x in f)
         if "values" in raw:
             if set(raw) - {"values", "fields"}:
                 raise _fail(path, f"{where}: give values, or from/to/num, not both")
@@ -302,7 +305,7 @@ def _parse_figure(path: Path, i: int, t: Any, axes: list[str]) -> FigureSpec:
     if not isinstance(t, dict):
         raise _fail(path, f"{where}: expected a table")
     _unknown(path, t, {"kind", "x", "y", "file", "series", "facet", "value", "logx", "logy", "logc", "fit",
-                       "overlay", "title"}, where)
+                       "overlay", "title", "xlabel", "ylabel"}, where)
     kind = _string(path, t, "kind", where, "line", FIGURE_KINDS) or "line"
     for key in ("x", "y", "file"):
         if key not in t:
@@ -330,13 +333,15 @@ def _parse_figure(path: Path, i: int, t: Any, axes: list[str]) -> FigureSpec:
     if not re.fullmatch(r"[A-Za-z0-9_.-]+\.png", file):
         raise _fail(path, f"{where}.file: expected a file name ending in .png, got {file!r}")
     fit = _string(path, t, "fit", where, None, ("power",))
-    overlay = _string(path, t, "overlay", where, None, ("radial_closed_form", "delay_margin"))
+    overlay = _string(path, t, "overlay", where, None, OVERLAYS)
     return FigureSpec(kind=kind, x=ALIASES.get(x, x), y=ALIASES.get(y, y) if kind == "heatmap" else y, file=file,
                       series=None if series is None else ALIASES.get(series, series),
                       facet=None if facet is None else ALIASES.get(facet, facet), value=value,
                       logx=_boolean(path, t, "logx", where), logy=_boolean(path, t, "logy", where),
                       logc=_boolean(path, t, "logc", where), fit=fit, overlay=overlay,
-                      title=_string(path, t, "title", where, "") or "")
+                      title=_string(path, t, "title", where, "") or "",
+                      xlabel=_string(path, t, "xlabel", where, "") or "",
+                      ylabel=_string(path, t, "ylabel", where, "") or "")
 
 
 def load_study(path: str | Path, executor: str | None = None) -> Study:
@@ -374,7 +379,8 @@ def load_study(path: str | Path, executor: str | None = None) -> Study:
     fixed = data.get("set", {})
     if not isinstance(fixed, dict):
         raise _fail(path, "set: expected a table of field = value")
-    for fname, value in _flatten(fixed, "", lambda v: False):
+    # A table with a `kind` (robots.initial, formation, target, ...) replaces the scenario's whole.
+    for fname, value in _flatten(fixed, "", lambda v: "kind" in v):
         parts = _check_field(path, "set:", ALIASES.get(fname, fname), doc)
         _assign(doc, parts, value)
     if stop.max_s is not None:
@@ -385,14 +391,14 @@ def load_study(path: str | Path, executor: str | None = None) -> Study:
         raise _fail(path, "axes: expected a table of axis = values")
     axes: list[Axis] = []
     for aname, raw in _flatten(raw_axes, "", lambda v: bool(set(v) & _SPEC_KEYS)):
-        fields_, values = _axis_values(path, aname, raw)
+        given, axis_values = _axis_values(path, aname, raw)
         canonical = ALIASES.get(aname, aname)
         if canonical in (a.name for a in axes):
             raise _fail(path, f"axes.{aname}: a second axis of that name")
-        fields_ = fields_ or (canonical,)
-        for f in fields_:
+        names = given or (canonical,)
+        for f in names:
             _check_field(path, f"axes.{aname}:", f, doc)
-        axes.append(Axis(canonical, fields_, values))
+        axes.append(Axis(canonical, names, axis_values))
     taken = [f for a in axes for f in a.fields]
     if len(set(taken)) != len(taken):
         raise _fail(path, "axes: two axes set the same field")
@@ -406,14 +412,13 @@ def load_study(path: str | Path, executor: str | None = None) -> Study:
     figures = [_parse_figure(path, i, t, [a.name for a in axes]) for i, t in enumerate(figures_raw)]
 
     points: list[Point] = []
-    parsed = [(a, [_parse_path(f) for f in a.fields]) for a in axes]
+    parsed = [(a, [_check_field(path, "axes:", f, doc) for f in a.fields]) for a in axes]
     for index, combo in enumerate(itertools.product(*(a.values for a in axes))):
         point_doc = copy.deepcopy(doc)
         values: dict[str, Any] = {}
         for (axis, parts_list), value in zip(parsed, combo, strict=True):
             values[axis.name] = value
             for parts in parts_list:
-                assert parts is not None
                 _assign(point_doc, parts, value)
         desc = ", ".join(f"{k}={v}" for k, v in values.items()) or "the base scenario"
         try:
