@@ -177,6 +177,16 @@ def _clock(s: float) -> str:
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
 
 
+def _drop_partial_row(path: Path) -> None:
+    """A row cut short (the process was killed mid-write) is removed: that point runs again."""
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with path.open("r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
+
+
 def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -235,6 +245,7 @@ def run_points(study: Study, out_dir: Path, *, executor: str, jobs: int, dask: s
         if (old.get("digest"), old.get("executor")) != (study.digest, executor):
             what = "another executor" if old.get("digest") == study.digest else "another version of the study"
             raise BadInput(f"{results_path}: computed by {what}; give another --out, or --fresh to start again")
+    _drop_partial_row(results_path)
     done = {r["point"] for r in load_results(out_dir, study)}
     pending = [p for p in study.points if p.key not in done]
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
