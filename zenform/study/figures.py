@@ -149,6 +149,16 @@ def _line(study: Study, spec: FigureSpec, rows: list[dict[str, Any]], path: Path
             ax.plot(xa, pred, ":", color="k", lw=1.5,
                     label="closed form max|ρ0−R|(1+kt)e^{−kt}" if s_i == 0 else None)
             facts.setdefault("closed_form", []).append(pred)
+        if spec.overlay == "n_squared" and s_i == 0:
+            ref = np.array(med[-1]) * (xa / xa[-1]) ** 2
+            ax.plot(xa, ref, ":", color="k", lw=1.5, label=f"∝ {_label(study, spec.x)}² (theory), through the last median")
+        if spec.logx and s_i == 0:
+            from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+            ax.set_xscale("log")
+            ax.set_xticks(xa)
+            ax.xaxis.set_major_formatter(ScalarFormatter())
+            ax.xaxis.set_minor_formatter(NullFormatter())
         if spec.overlay == "order_boundary" and spec.series == "control.k_theta":
             ax.axvline(float(skey[0]) / 2.0, color=colour, ls=":", lw=1.2,
                        label="k_w = k_θ/2" if s_i == 0 else None)

@@ -39,7 +39,7 @@ METRICS = ("radial_error_max_m", "spacing_error_max_rad", "min_pair_distance_m",
            "radial_error_tail_max_m", "spacing_error_tail_max_rad", "tail_ratio", "diverged")
 ALIASES = {"robots": "robots.count", "seeds": "seed", "duration": "duration_s"}
 STOP_UNTIL = ("end", "converged")
-OVERLAYS = ("radial_closed_form", "delay_margin", "order_boundary")
+OVERLAYS = ("radial_closed_form", "delay_margin", "order_boundary", "n_squared")
 MAX_POINTS = 100_000
 _RANGE = re.compile(r"\s*(-?\d+)\s*\.\.\s*(-?\d+)\s*$")
 _SPEC_KEYS = {"values", "from", "to", "num", "log", "fields"}
