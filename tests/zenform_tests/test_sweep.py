@@ -152,6 +152,20 @@ def test_fast_agrees_with_exact_on_every_shipped_scenario(name):
     assert_fast_agrees(run_exact(sc, stop), run_fast([(sc, stop)])[0], sc.dt_s, name)
 
 
+@pytest.mark.parametrize("name", sorted(p.stem for p in STUDIES.glob("*.toml")))
+def test_fast_agrees_with_exact_on_every_shipped_study(name):
+    """The first and the last point of each shipped study of the first point's robot count,
+    cut to 3 s (the delay study's last point has a 1 s delay), together in one vectorised run."""
+    study = load_study(STUDIES / f"{name}.toml")
+    same = [p for p in study.points if p.scenario.count == study.points[0].scenario.count]
+    picked = [same[0], same[-1]]
+    scens = [dataclasses.replace(p.scenario, duration_s=3.0) for p in picked]
+    stop = dataclasses.replace(study.stop, max_s=3.0, hold_s=0.0, tail_s=min(study.stop.tail_s, 1.0))
+    fast = run_fast([(sc, stop) for sc in scens])
+    for p, sc, r in zip(picked, scens, fast, strict=True):
+        assert_fast_agrees(run_exact(sc, stop), r, sc.dt_s, f"{name} {p.describe()}")
+
+
 def test_fast_vectorised_points_each_agree_with_exact():
     """Points of one robot count with different gains, modes, limits, noise and targets, run at once."""
     base = load_scenario(SCENARIOS / "uniform_circle.toml").to_dict()

@@ -72,7 +72,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             for fit in facts.get("fits", []):
                 extra += f"  fitted exponent {fit['exponent']:.3f}"
             if "boundary" in facts:
-                kd = [b["k_delay"] for b in facts["boundary"]]
-                extra += "  divergence at k·delay " + (", ".join(f"{x:.2f}" for x in kd) if kd else "never")
+                kd = [f"{b['last_stable_k_delay'] or 0:.3f}-{b['k_delay']:.3f} (k = {b['k']:g})"
+                      for b in facts["boundary"]]
+                extra += "  stable up to / diverged from k·delay " + (", ".join(kd) if kd else "never")
             say(f"figure {path}{extra}")
     return 0

@@ -326,8 +326,9 @@ class _Group:
         qx, qy = -rel_t[..., 2], -rel_t[..., 3]
         has_n = ~np.isnan(rel_n[..., 0])
         has_p = ~np.isnan(rel_p[..., 0])
-        dnx, dny, vnx, vny = (np.where(has_n, rel_n[..., c], 0.0) for c in range(4))
-        dpx, dpy, vpx, vpy = (np.where(has_p, rel_p[..., c], 0.0) for c in range(4))
+        every_n, every_p = bool(has_n.all()), bool(has_p.all())
+        dnx, dny, vnx, vny = (rel_n[..., c] if every_n else np.where(has_n, rel_n[..., c], 0.0) for c in range(4))
+        dpx, dpy, vpx, vpy = (rel_p[..., c] if every_p else np.where(has_p, rel_p[..., c], 0.0) for c in range(4))
         known, dob = self.mode == 0, self.mode == 1
 
         dt = np.where(self.has_t, (s_tns - self.t_ns).astype(float) * 1e-9, 0.0)
@@ -341,10 +342,14 @@ class _Group:
         advance = dt > 0.0
         tvx, tvy = s_tv[..., 0], s_tv[..., 1]
         with np.errstate(all="ignore"):
-            dob_x = d_old[..., 0] + dt * (w_old[..., 0] - qx) / self.tau
-            dob_y = d_old[..., 1] + dt * (w_old[..., 1] - qy) / self.tau
-            dx = np.where(known, tvx, np.where(dob & advance, dob_x, np.where(dob & ~first, d_old[..., 0], 0.0)))
-            dy = np.where(known, tvy, np.where(dob & advance, dob_y, np.where(dob & ~first, d_old[..., 1], 0.0)))
+            if dob.any():
+                dob_x = d_old[..., 0] + dt * (w_old[..., 0] - qx) / self.tau
+                dob_y = d_old[..., 1] + dt * (w_old[..., 1] - qy) / self.tau
+                dx = np.where(known, tvx, np.where(dob & advance, dob_x, np.where(dob & ~first, d_old[..., 0], 0.0)))
+                dy = np.where(known, tvy, np.where(dob & advance, dob_y, np.where(dob & ~first, d_old[..., 1], 0.0)))
+            else:
+                dx = np.where(known, tvx, 0.0)
+                dy = np.where(known, tvy, 0.0)
 
             # frame: rho and e_r (regularised on the target, as agents.law.frame)
             rho = np.hypot(px, py)
@@ -367,20 +372,24 @@ class _Group:
 
             sx, sy = px + dnx, py + dny
             wx, wy = qx + vnx, qy + vny
-            a_next = np.where(has_n, _ccw(erx, ery, sx, sy), 0.0)
-            r_next = np.where(has_n, (sx * wy - sy * wx) / np.maximum(sx * sx + sy * sy, eps2) - omega, 0.0)
+            a_next = _ccw(erx, ery, sx, sy)
+            r_next = (sx * wy - sy * wx) / np.maximum(sx * sx + sy * sy, eps2) - omega
+            if not every_n:
+                a_next, r_next = np.where(has_n, a_next, 0.0), np.where(has_n, r_next, 0.0)
             sx, sy = px + dpx, py + dpy
             wx, wy = qx + vpx, qy + vpy
-            a_prev = np.where(has_p, _ccw(sx, sy, erx, ery), 0.0)
-            r_prev = np.where(has_p, omega - (sx * wy - sy * wx) / np.maximum(sx * sx + sy * sy, eps2), 0.0)
+            a_prev = _ccw(sx, sy, erx, ery)
+            r_prev = omega - (sx * wy - sy * wx) / np.maximum(sx * sx + sy * sy, eps2)
+            if not every_p:
+                a_prev, r_prev = np.where(has_p, a_prev, 0.0), np.where(has_p, r_prev, 0.0)
             wrap = has_n & has_p & (a_next + a_prev > TWO_PI + WRAP_TOLERANCE_RAD)
             next_wraps = wrap & (a_next >= a_prev)
             a_prev = np.where(wrap & ~next_wraps, a_prev - TWO_PI, a_prev)
             a_next = np.where(next_wraps, a_next - TWO_PI, a_next)
 
             gn, gp = self.gap_next, self.gap_prev
-            e_next = np.where(has_n, a_next - gn, 0.0)
-            e_prev = np.where(has_p, a_prev - gp, 0.0)
+            e_next = a_next - gn if every_n else np.where(has_n, a_next - gn, 0.0)
+            e_prev = a_prev - gp if every_p else np.where(has_p, a_prev - gp, 0.0)
             gsum = gp + gn
             d_alpha = (gp * e_next - gn * e_prev) / gsum
             d_alpha_dot = (gp * r_next - gn * r_prev) / gsum

@@ -235,9 +235,11 @@ def _heatmap(study: Study, spec: FigureSpec, rows: list[dict[str, Any]], path: P
             ax.set_ylim(ye[0], ye[-1])
             boundary = _boundary(rows, spec, xs, ys)
             if boundary:
-                bx, by = zip(*boundary, strict=True)
+                bx, by = zip(*[(d, k) for d, k, _ in boundary], strict=True)
                 ax.plot(bx, by, "rs", ms=4, label="first diverged delay (measured)")
-            facts["boundary"] = [{"k": k, "delay_ms": d, "k_delay": k * d * 1e-3} for d, k in boundary]
+            facts["boundary"] = [{"k": k, "delay_ms": d, "k_delay": k * d * 1e-3,
+                                  "last_stable_k_delay": None if ok is None else k * ok * 1e-3}
+                                 for d, k, ok in boundary]
             ax.legend(fontsize=7, loc="upper right")
         ax.set_xlabel(spec.xlabel or _label(study, spec.x))
         if spec.facet:
@@ -251,16 +253,20 @@ def _heatmap(study: Study, spec: FigureSpec, rows: list[dict[str, Any]], path: P
     return facts
 
 
-def _boundary(rows: list[dict[str, Any]], spec: FigureSpec, xs: list[Any], ys: list[Any]) -> list[tuple[float, float]]:
-    """For each y (k), the smallest x (delay) at which the median run diverged."""
+def _boundary(rows: list[dict[str, Any]], spec: FigureSpec, xs: list[Any],
+              ys: list[Any]) -> list[tuple[float, float, float | None]]:
+    """For each y (k): the smallest x (delay) at which the median run diverged, and the
+    largest x below it (None if there is none)."""
     out = []
     groups = _groups(rows, [spec.x, spec.y])
     for y in ys:
+        below = None
         for x in xs:
             v = _values(groups.get((x, y), []), "diverged")
             if v.size and np.median(v) >= 0.5:
-                out.append((float(x), float(y)))
+                out.append((float(x), float(y), below))
                 break
+            below = float(x)
     return out
 
 
