@@ -111,6 +111,7 @@ def _line(study: Study, spec: FigureSpec, rows: list[dict[str, Any]], path: Path
     series = _groups(rows, [spec.series]) if spec.series else {(): rows}
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     by_index = {p.index: p for p in study.points}
+    all_x: set[Any] = set()
     for s_i, (skey, members) in enumerate(sorted(series.items(), key=lambda kv: _order(kv[0]))):
         colour = colours[s_i % len(colours)]
         xs, med, lo, hi, counts = [], [], [], [], []
@@ -152,17 +153,17 @@ def _line(study: Study, spec: FigureSpec, rows: list[dict[str, Any]], path: Path
         if spec.overlay == "n_squared" and s_i == 0:
             ref = np.array(med[-1]) * (xa / xa[-1]) ** 2
             ax.plot(xa, ref, ":", color="k", lw=1.5, label=f"∝ {_label(study, spec.x)}² (theory), through the last median")
-        if spec.logx and s_i == 0:
-            from matplotlib.ticker import NullFormatter, ScalarFormatter
-
-            ax.set_xscale("log")
-            ax.set_xticks(xa)
-            ax.xaxis.set_major_formatter(ScalarFormatter())
-            ax.xaxis.set_minor_formatter(NullFormatter())
+        all_x.update(xs)
         if spec.overlay == "order_boundary" and spec.series == "control.k_theta":
             ax.axvline(float(skey[0]) / 2.0, color=colour, ls=":", lw=1.2,
                        label="k_w = k_θ/2" if s_i == 0 else None)
     _axes(ax, study, spec)
+    if spec.logx and all_x and _numeric(list(all_x)) and len(all_x) <= 12:
+        from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+        ax.set_xticks(sorted(all_x))  # the axis's own values, in plain numbers
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
@@ -257,7 +258,7 @@ def _boundary(rows: list[dict[str, Any]], spec: FigureSpec, xs: list[Any],
               ys: list[Any]) -> list[tuple[float, float, float | None]]:
     """For each y (k): the smallest x (delay) at which the median run diverged, and the
     largest x below it (None if there is none)."""
-    out = []
+    out: list[tuple[float, float, float | None]] = []
     groups = _groups(rows, [spec.x, spec.y])
     for y in ys:
         below = None
