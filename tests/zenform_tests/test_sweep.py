@@ -43,8 +43,10 @@ def sweep(capsys, *args: str) -> tuple[int, str, str]:
 
 
 @pytest.mark.parametrize(("body", "expected"), [
-    ('[axes]\n"control.k_gain" = [1, 2]\n', "axes.control.k_gain: 'control.k_gain': the scenario has no such field"),
-    ('[axes]\n"faults[0].delay_ms" = [1, 2]\n', "the scenario has no such field"),
+    ('[axes]\n"control.k_gain" = [1, 2]\n', "study.toml: axes.control.k_gain: the scenario has no field 'control.k_gain'"),
+    ('[axes]\n"faults[0].delay_ms" = [1, 2]\n', "the scenario has no field 'faults[0].delay_ms'"),
+    ('[axes]\nk = { fields = ["control.k_r", "control.kr"], values = [1] }\n', "axes.k: the scenario has no field 'control.kr'"),
+    ('[set]\ncontrol.gain = 2\n', "set.control.gain: the scenario has no field 'control.gain'"),
     ("[axes]\nseed = []\n", "axes.seed: the axis is empty"),
     ('[axes]\nseed = "5..2"\n', "is empty (it runs backwards)"),
     ("[axes]\nrobots = [5, 0, 9]\n", "point 1 (robots.count=0): robots.count: must be >= 1, got 0"),

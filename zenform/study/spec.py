@@ -180,12 +180,13 @@ def _assign(doc: Any, parts: list[str | int], value: Any) -> None:
     doc[parts[-1]] = copy.deepcopy(value)
 
 
-def _check_field(path: Path, what: str, name: str, base: dict[str, Any]) -> list[str | int]:
+def _check_field(path: Path, where: str, name: str, base: dict[str, Any]) -> list[str | int]:
+    """The parsed path of a scenario field, or StudyError naming `where` (e.g. `axes.k`)."""
     parts = _parse_path(name)
     if parts is None:
-        raise _fail(path, f"{what} {name!r}: not a scenario field path (e.g. control.k_theta, faults[0].delay_ms)")
+        raise _fail(path, f"{where}: {name!r} is not a scenario field path (e.g. control.k_theta, faults[0].delay_ms)")
     if not _exists(base, parts):
-        raise _fail(path, f"{what} {name!r}: the scenario has no such field")
+        raise _fail(path, f"{where}: the scenario has no field {name!r}")
     return parts
 
 
@@ -381,7 +382,7 @@ def load_study(path: str | Path, executor: str | None = None) -> Study:
         raise _fail(path, "set: expected a table of field = value")
     # A table with a `kind` (robots.initial, formation, target, ...) replaces the scenario's whole.
     for fname, value in _flatten(fixed, "", lambda v: "kind" in v):
-        parts = _check_field(path, "set:", ALIASES.get(fname, fname), doc)
+        parts = _check_field(path, f"set.{fname}", ALIASES.get(fname, fname), doc)
         _assign(doc, parts, value)
     if stop.max_s is not None:
         doc["duration_s"] = stop.max_s
@@ -397,7 +398,7 @@ def load_study(path: str | Path, executor: str | None = None) -> Study:
             raise _fail(path, f"axes.{aname}: a second axis of that name")
         names = given or (canonical,)
         for f in names:
-            _check_field(path, f"axes.{aname}:", f, doc)
+            _check_field(path, f"axes.{aname}", f, doc)
         axes.append(Axis(canonical, names, axis_values))
     taken = [f for a in axes for f in a.fields]
     if len(set(taken)) != len(taken):
@@ -412,7 +413,7 @@ def load_study(path: str | Path, executor: str | None = None) -> Study:
     figures = [_parse_figure(path, i, t, [a.name for a in axes]) for i, t in enumerate(figures_raw)]
 
     points: list[Point] = []
-    parsed = [(a, [_check_field(path, "axes:", f, doc) for f in a.fields]) for a in axes]
+    parsed = [(a, [_check_field(path, f"axes.{a.name}", f, doc) for f in a.fields]) for a in axes]
     for index, combo in enumerate(itertools.product(*(a.values for a in axes))):
         point_doc = copy.deepcopy(doc)
         values: dict[str, Any] = {}
