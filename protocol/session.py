@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import json
 import re
+import sys
+import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -15,6 +18,7 @@ from typing import TYPE_CHECKING
 import zenoh
 
 from .errors import BadInput, ZenformError
+from .process import WAITING, Stopped, catch_stop_signals
 
 if TYPE_CHECKING:
     from .secure import SecureProfile
@@ -93,16 +97,74 @@ def zenoh_config(
     return cfg
 
 
-def open_session(cfg: zenoh.Config, *, secure: bool = False) -> zenoh.Session:
-    """`zenoh.open`, with its failures turned into one readable line."""
-    try:
-        return zenoh.open(cfg)
-    except Exception as exc:
+NOTICE_AFTER_S = 1.0  # a router that has not answered by then is one the user should hear about
+
+
+def open_session(cfg: zenoh.Config, *, secure: bool = False, who: str = "zenform",
+                 notice_after_s: float = NOTICE_AFTER_S) -> zenoh.Session:
+    """`zenoh.open`, with its failures turned into one readable line, and a wait for the router
+    that a user can see and stop.
+
+    A client waits for its router (forever, unless `connect/timeout_ms` says otherwise) inside
+    `zenoh.open`, in Rust, where Python sees no signal. So the open runs on a thread of its own
+    while the calling thread watches: if no router has answered after `notice_after_s`, it says
+    once on stderr `<who>: waiting for a router at <endpoints> …` (and, if one answers later, when
+    it did; not with a connect timeout, whose end says so); SIGINT or SIGTERM in the meantime raises `Stopped` (exit code 130 or 143) at once.
+    Every zenform process opens its session here, so every role behaves the same.
+    """
+    listed = _config_value(cfg, "connect/endpoints")
+    endpoints = [str(ep) for ep in listed] if isinstance(listed, list) else []
+    timeout_ms = _config_value(cfg, "connect/timeout_ms")
+    # With a connect timeout the wait is bounded, and its end is a line of its own: nothing to add.
+    quiet = isinstance(timeout_ms, int | float) and timeout_ms >= 0
+    result: dict[str, object] = {}
+    done = threading.Event()
+
+    def run_open() -> None:
+        try:
+            result["session"] = zenoh.open(cfg)
+        except BaseException as exc:  # noqa: BLE001 - handed to the waiting thread, which raises it
+            result["error"] = exc
+        finally:
+            done.set()
+
+    where = ", ".join(endpoints)
+    with catch_stop_signals() as caught:
+        t0 = time.monotonic()
+        threading.Thread(target=run_open, name="zenoh-open", daemon=True).start()
+        told = False
+        while not done.wait(0.05):
+            if caught is not None and caught.first is not None:
+                raise Stopped(caught.first, f"waiting for a router at {where}" if endpoints
+                              else "opening its zenoh session")
+            if not told and not quiet and endpoints and time.monotonic() - t0 >= notice_after_s:
+                told = True
+                hint = " (secure mode: it may also be refusing this certificate or password)" if secure else ""
+                _say(f"{who}: {WAITING} {where} …{hint}")
+        if told and "session" in result:
+            _say(f"{who}: a router answered after {time.monotonic() - t0:.1f} s")
+    if "error" in result:
+        exc = result["error"]
+        assert isinstance(exc, BaseException)
         # A router that refuses a certificate or a password just closes the link: to the client
         # it looks exactly like a router that is not there.
         hint = " (secure mode: the router may have refused this certificate or password)" if secure else ""
         reason = re.sub(r" at /\S+", "", _first_line(exc))  # the Rust source location helps no user
         raise ZenformError(f"cannot open zenoh session: {reason}{hint}") from None
+    session = result["session"]
+    assert isinstance(session, zenoh.Session)
+    return session
+
+
+def _config_value(cfg: zenoh.Config, key: str) -> object:
+    try:
+        return json.loads(cfg.get_json(key))
+    except Exception:  # a key this Zenoh does not know: nothing to say about it
+        return None
+
+
+def _say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
 
 
 def _first_line(exc: BaseException) -> str:

@@ -75,6 +75,7 @@ def _zenoh_forward(args: argparse.Namespace) -> list[str]:
 def _session(args: argparse.Namespace, mode: str = "client"):
     from protocol import Keys, open_session, zenoh_config
     from protocol.bus import ZenohBus
+    from protocol.process import Stopped
 
     keys = Keys(args.swarm)
     secure = _secure_profile(args)
@@ -84,7 +85,9 @@ def _session(args: argparse.Namespace, mode: str = "client"):
                        config_file=args.zenoh_config, lease_ms=args.lease_ms, secure=secure,
                        connect_timeout_ms=-1 if timeout_s is None else max(1, round(timeout_s * 1000)))
     try:
-        return keys, ZenohBus(open_session(cfg, secure=secure is not None))
+        return keys, ZenohBus(open_session(cfg, secure=secure is not None, who=f"zenform {args.verb}"))
+    except Stopped:
+        raise
     except ZenformError as err:
         if timeout_s is not None and mode == "client" and secure is None:
             raise ZenformError(f"no router answered at {', '.join(connect)} within {timeout_s:g} s") from None
@@ -599,9 +602,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
     """`parser`: one `build_parser()` made beforehand (the fork server builds it once for all robots)."""
+    from protocol.process import Stopped
+
     args = (parser or build_parser()).parse_args(argv)
     try:
         return int(args.func(args) or 0)
+    except Stopped as stopped:  # a signal before the work began (waiting for a router): no error, its code
+        print(f"zenform {args.verb}: {_one_line(str(stopped))}", file=sys.stderr, flush=True)
+        return stopped.exit_code
     except ZenformError as err:
         print(f"zenform: error: {_one_line(str(err))}", file=sys.stderr, flush=True)
         return err.exit_code

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from protocol.errors import BadInput
+from protocol.process import WAITING
 
 from .children import interrupt_on_signals, zenform_argv
 from .spawn import ForkingChildren
@@ -63,14 +64,23 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
         raise BadInput(f"--log-dir {args.log_dir}: {exc.strerror}") from None
     policy = args.restart
     say = lambda line: print(f"zenform robots: {line}", file=sys.stderr, flush=True)  # noqa: E731
+    first_log = children.logdir / f"{slots[0].name}.log"
+    first_log_start = first_log.stat().st_size if first_log.exists() else 0  # logs append across runs
     try:
         children.prestart()
         for s in slots:
             s.started_at = time.monotonic()
             children.start(s.name, s.argv)
         say(f"started {what}{' and a sensing relay' if args.relay else ''}; logs in {children.logdir}")
+        told_waiting, next_look = False, time.monotonic() + 1.0
         while True:
             now = time.monotonic()
+            if not told_waiting and now >= next_look:  # the robots' own "waiting for a router", said here once
+                next_look = now + 1.0
+                waiting = _waiting_line(first_log, first_log_start)
+                if waiting:
+                    told_waiting = True
+                    say(f"{slots[0].name}: {waiting}")
             for s in slots:
                 proc = children.procs[s.name]
                 if s.done or s.restart_at is not None or proc.poll() is None:
@@ -102,5 +112,23 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
     finally:
         children.stop(list(children.procs), 5.0)
         children.close()
+    # A robot stopped while it still waited for its router exits 143 (128 + SIGTERM, which it got from
+    # here): then this supervisor never got going either, and says so with its own signal's code.
+    waited = any(p.returncode == 128 + signal.SIGTERM for p in children.procs.values())
+    if waited and got.signum is not None:
+        say(f"stopped {len(slots)} processes by {signal.Signals(got.signum).name} while they waited for a router")
+        return 128 + got.signum
     say(f"stopped {len(slots)} processes")
     return 130 if got.signum == signal.SIGINT else 0
+
+
+def _waiting_line(log: Path, start: int) -> str:
+    """What a robot said of its wait for a router in its log since `start` ("" if nothing)."""
+    try:
+        with open(log, "rb") as f:
+            f.seek(start)
+            text = f.read(65536).decode(errors="replace")
+    except OSError:
+        return ""
+    said = [ln.partition(": ")[2] for ln in text.splitlines()]
+    return next((ln for ln in said if ln.startswith(WAITING)), "")
