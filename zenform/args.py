@@ -15,13 +15,21 @@ The grammars, the same for every flag:
 - robot ids: ids and `low-high` ranges separated by commas (`3`, `0-4`, `0,2,5-7`), each id
   a canonical ASCII decimal (`3`, never `03`, `٣` or `+3`) below `MAX_ROBOT_ID`; `all` where
   the flag allows it.
+- output paths (`output_file`, `output_dir`): every file or directory a verb writes is checked
+  when the command line is parsed, before anything connects or starts, so that a run is never
+  lost at its end to a path it could not write. Missing directories on the way are fine (the
+  writers create them) as long as the nearest one that exists is a directory this process may
+  write in.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import math
+import os
 import re
+import stat
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
@@ -188,3 +196,70 @@ def robot_ids(*, allow_all: bool = False) -> Callable[[str], RobotIds]:
             ids.update(range(a, b + 1))
         return RobotIds(text, tuple(sorted(ids)))
     return _typed("robot_ids", parse)
+
+
+
+def _writable_dir(d: str) -> str | None:
+    """Why this process may not create files in directory `d`, or None."""
+    if os.access(d, os.W_OK | os.X_OK):  # the kernel's answer for us: a read-only mount even for root
+        return None
+    try:
+        read_only = bool(os.statvfs(d).f_flag & os.ST_RDONLY)
+    except OSError:
+        read_only = False
+    return f"{d} is on a read-only file system" if read_only else f"no permission to write in {d}"
+
+
+def _nearest_dir(path: str) -> str | None:
+    """Why `path` cannot be created, or None: its nearest existing ancestor must be a directory
+    this process may write in (the directories between are made by the writer)."""
+    parent = os.path.dirname(os.path.abspath(path))
+    while True:
+        try:
+            st = os.stat(parent)
+        except OSError as exc:
+            if exc.errno not in (errno.ENOENT, errno.ENOTDIR):  # ENOTDIR: a file further up, found next
+                return f"{parent}: {os.strerror(exc.errno or errno.EIO)}"
+            parent = os.path.dirname(parent)  # the root always exists: this ends
+            continue
+        if not stat.S_ISDIR(st.st_mode):
+            return f"{parent} is not a directory"
+        return _writable_dir(parent)
+
+
+def _check_output(text: str, want_dir: bool) -> str:
+    what = "directory" if want_dir else "file"
+    if not text.strip() or "\0" in text:
+        raise argparse.ArgumentTypeError(f"expected the path of a {what} to write, got {text!r}")
+    try:
+        st: os.stat_result | None = os.stat(text)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:  # ENOTDIR (a file on the way), ELOOP, ENAMETOOLONG, EACCES
+        st = None
+        if exc.errno != errno.ENOTDIR:
+            raise argparse.ArgumentTypeError(f"cannot write {text!r}: {os.strerror(exc.errno or errno.EIO)}") from None
+    if st is None:
+        why = _nearest_dir(text)
+    elif want_dir:
+        why = _writable_dir(text) if stat.S_ISDIR(st.st_mode) else "it is a file, not a directory"
+    elif stat.S_ISDIR(st.st_mode):
+        why = "it is a directory"
+    else:  # replaced in place, or beside it (a split, a recovered file's temporary): both need its directory
+        why = _writable_dir(os.path.dirname(os.path.abspath(text))) or (
+            None if os.access(text, os.W_OK) else f"no permission to write {text}")
+    if why:
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: {why}")
+    return text
+
+
+def output_file(text: str) -> str:
+    """The path of a file a verb will write (made, or replaced), checked now: not a directory,
+    and in a directory that exists or can be made, writable by this process. Returned as given."""
+    return _check_output(text, want_dir=False)
+
+
+def output_dir(text: str) -> str:
+    """The path of a directory a verb will write in (made if missing), checked now: not a file,
+    and writable, or creatable, by this process. Returned as given."""
+    return _check_output(text, want_dir=True)

@@ -17,7 +17,7 @@ from pathlib import Path
 from protocol.errors import BadInput, ZenformError
 
 from . import secure
-from .args import duration, integer, number, robot_ids, start_after
+from .args import duration, integer, number, output_dir, output_file, robot_ids, start_after
 from .logs import recover
 from .logs.record_args import add_record_arguments, record_options
 
@@ -171,9 +171,9 @@ def cmd_world(args: argparse.Namespace) -> int:
                          start_after_s=seconds[-1] if seconds else None, relays=args.relays)
         summary = node.run(stop)
         if args.summary_json:
-            Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+            write_json(args.summary_json, summary)
         if args.timing_json:
-            Path(args.timing_json).write_text(json.dumps(node.timing(), indent=2) + "\n")
+            write_json(args.timing_json, node.timing())
         if args.process_faults == "stdio":
             _hold_for_launcher()
     finally:
@@ -183,6 +183,14 @@ def cmd_world(args: argparse.Namespace) -> int:
 
         print(format_summary(summary))
     return 0
+
+
+def write_json(path: str, data: object) -> None:
+    """Write `data` as indented JSON to `path` (checked when parsed: see `args.output_file`),
+    making the directories on the way."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(data, indent=2) + "\n")
 
 
 def _hold_for_launcher() -> None:
@@ -368,7 +376,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     finally:
         _close(bus)
     if args.stats_json:
-        Path(args.stats_json).write_text(json.dumps(stats.as_dict(), indent=2) + "\n")
+        write_json(args.stats_json, stats.as_dict())
     timing = "" if args.max_speed else (f"; send time vs schedule p50 {stats.late_p50_ms:.3f} ms, "
                                          f"p99 {stats.late_p99_ms:.3f} ms, max {stats.late_max_ms:.3f} ms")
     print(f"replayed {stats.messages} messages in {stats.duration_s:.2f} s ({stats.messages_per_s:.0f} msg/s)"
@@ -426,7 +434,7 @@ def _register_plot(sub) -> None:
     # every robot process that builds this parser. Same arguments as zenform.logs.plot.register.
     p = sub.add_parser("plot", help="the paper's figures from a log: trajectories, errors, separation")
     p.add_argument("log", help="an MCAP file written by zenform")
-    p.add_argument("--out", metavar="DIR",
+    p.add_argument("--out", metavar="DIR", type=output_dir,
                    help="directory for the PNG figures (default: <log stem>-plots/ next to the log)")
     p.set_defaults(func=_cmd_plot)
 
@@ -454,9 +462,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a scenario: world (the router), recorder and one process per robot")
     r.add_argument("scenario", help="scenario TOML file")
-    r.add_argument("--out", default="runs", help="output directory for the MCAP log and process logs (default runs/)")
-    r.add_argument("--summary-json", metavar="FILE", help="write the run summary as JSON")
-    r.add_argument("--timing-json", metavar="FILE",
+    r.add_argument("--out", default="runs", type=output_dir, help="output directory for the MCAP log and process logs (default runs/)")
+    r.add_argument("--summary-json", type=output_file, metavar="FILE", help="write the run summary as JSON")
+    r.add_argument("--timing-json", type=output_file, metavar="FILE",
                    help="write the world's wall-clock figures of the run (ticks/s, tick time, latency; "
                         "not reproducible, so not in the summary)")
     r.add_argument("--robots", type=integer(0), metavar="N", help="override the robot count")
@@ -481,7 +489,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--robots", type=integer(0), metavar="N")
     w.add_argument("--duration", type=duration(0, strict=True), metavar="S")
     w.add_argument("--seed", type=integer(0), metavar="N")
-    w.add_argument("--summary-json", metavar="FILE")
+    w.add_argument("--summary-json", type=output_file, metavar="FILE", help="write the run summary as JSON")
     w.add_argument("--wait-recorder", action="store_true", help="start only once a recorder is alive")
     w.add_argument("--start-timeout", type=duration(0, strict=True), default=60.0, metavar="S",
                    help="give up if the robots are not all alive by then (default 60)")
@@ -495,7 +503,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stdio: hand process faults to a launcher on stdout and wait for it on stdin; "
                         "at the end print {\"finished\": true} and keep the session open until a line or EOF "
                         "on stdin")
-    w.add_argument("--timing-json", metavar="FILE", help="write wall-clock figures of the run (zenform bench)")
+    w.add_argument("--timing-json", type=output_file, metavar="FILE", help="write wall-clock figures of the run (zenform bench)")
     _zenoh_args(w, listen=True)
     w.set_defaults(func=cmd_world)
 
@@ -516,7 +524,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also run a sensing relay for these robots (the world needs --relays)")
     rs.add_argument("--relay-name", default=socket.gethostname().replace(".", "-") or "host", metavar="NAME",
                     help="the relay's name (default: this host's name)")
-    rs.add_argument("--log-dir", default="zenform-robots.logs", metavar="DIR",
+    rs.add_argument("--log-dir", default="zenform-robots.logs", type=output_dir, metavar="DIR",
                     help="one log file a robot (default zenform-robots.logs)")
     _zenoh_args(rs)
     rs.set_defaults(func=cmd_robots)
@@ -535,7 +543,8 @@ def build_parser() -> argparse.ArgumentParser:
     bb.set_defaults(func=cmd_babble)
 
     c = sub.add_parser("record", help="record every message of a swarm to MCAP")
-    c.add_argument("--output", "-o", required=True, metavar="FILE")
+    c.add_argument("--output", "-o", required=True, type=output_file, metavar="FILE",
+                   help="the MCAP file (with splitting, <stem>_0.mcap, <stem>_1.mcap, ... beside it)")
     add_record_arguments(c)
     _zenoh_args(c)
     c.set_defaults(func=cmd_record)
@@ -563,7 +572,7 @@ def build_parser() -> argparse.ArgumentParser:
     y.add_argument("--paused", action="store_true", help="start paused (resume: space, or the control queryable)")
     y.add_argument("--wait-subscribers", type=duration(0), default=10.0, metavar="S",
                    help="wait up to S s until every key has a subscriber (default 10; 0: do not wait)")
-    y.add_argument("--stats-json", metavar="FILE", help="write the timing figures as JSON")
+    y.add_argument("--stats-json", type=output_file, metavar="FILE", help="write the timing figures as JSON")
     y.add_argument("--into-world", action="store_true",
                    help="act as the log's robots: answer a live world's sensing with the logged commands")
     _zenoh_args(y)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .args import integer
+from .args import integer, output_dir
 
 
 def cmd_secure_init(args: argparse.Namespace) -> int:
@@ -25,7 +25,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="secure_verb", metavar="ACTION", parser_class=type(p))
     sub.required = True
     i = sub.add_parser("init", help="create a CA and one certificate + password per role and robot slot")
-    i.add_argument("dir", help="directory to create (refused if it exists and is not empty, unless --force)")
+    i.add_argument("dir", type=output_dir, help="directory to create (refused if it exists and is not empty, unless --force)")
     i.add_argument("--robots", type=integer(1), required=True, metavar="N", help="robot slots 0..N-1")
     i.add_argument("--hosts", default="127.0.0.1,localhost", metavar="H,H",
                    help="names and addresses clients and routers dial a router at (the router certificate's "

@@ -45,7 +45,7 @@ from typing import TYPE_CHECKING
 
 from protocol.errors import ZenformError
 
-from ..args import duration, integer, integers, number
+from ..args import duration, integer, integers, number, output_dir, output_file
 
 if TYPE_CHECKING:
     from ..host.children import Children
@@ -82,8 +82,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="robot counts for the in-process world step (default 1000,10000)")
     p.add_argument("--only", type=_sections, default=list(SECTIONS), metavar="SECTION,...",
                    help=f"run only these sections: {', '.join(SECTIONS)} (default all)")
-    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
-    p.add_argument("--out", default="runs/bench", metavar="DIR",
+    p.add_argument("--json", type=output_file, metavar="FILE", help="write the results as JSON")
+    p.add_argument("--out", default="runs/bench", type=output_dir, metavar="DIR",
                    help="where the bench's scenarios, logs and MCAP files go (default runs/bench)")
 
 
@@ -667,6 +667,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     interrupt_on_signals()
     result = run_bench(args)
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)  # checked when parsed (args.output_file)
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     print(format_table(result))
     return 0

@@ -258,6 +258,7 @@ def run(args: argparse.Namespace) -> int:
     summary = json.loads(summary_file.read_text())
     summary["log_path"] = str(log_path)
     if args.summary_json:
+        Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)  # checked when parsed (args.output_file)
         Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
     print(format_summary(summary))
     rec = children.procs.get("recorder")

@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..args import output_dir
+
 if TYPE_CHECKING:
     from matplotlib.artist import Artist
     from matplotlib.axes import Axes
@@ -503,7 +505,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     """Add `plot LOG [--out DIR]` to the `zenform` command's subparsers."""
     p = subparsers.add_parser("plot", help="the paper's figures from a log: trajectories, errors, separation")
     p.add_argument("log", help="an MCAP file written by zenform")
-    p.add_argument("--out", metavar="DIR",
+    p.add_argument("--out", metavar="DIR", type=output_dir,
                    help="directory for the PNG figures (default: <log stem>-plots/ next to the log)")
     p.set_defaults(func=cmd_plot)
     return p

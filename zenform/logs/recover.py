@@ -22,6 +22,8 @@ import argparse
 import os
 from pathlib import Path
 
+from ..args import output_file
+
 
 def _log_error(message: str) -> Exception:
     from .reader import LogError
@@ -159,6 +161,6 @@ def register(subparsers) -> argparse.ArgumentParser:
     """Adds `zenform recover LOG -o FIXED` to the `zenform` verbs."""
     p = subparsers.add_parser("recover", help="rewrite a crashed (truncated) log as a complete, indexed MCAP file")
     p.add_argument("log", help="an MCAP file, e.g. what a killed recorder left")
-    p.add_argument("--output", "-o", required=True, metavar="FIXED", help="the recovered file (not the source)")
+    p.add_argument("--output", "-o", required=True, type=output_file, metavar="FIXED", help="the recovered file (not the source)")
     p.set_defaults(func=cmd_recover)
     return p
