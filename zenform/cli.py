@@ -357,11 +357,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
             print(f"replaying the commands of robots {puppets.robots} into a world on {puppets.keys.ns}",
                   file=sys.stderr, flush=True)
             puppets.fetch_goals(stop)
-            stop.wait()
+            why = puppets.wait_done(stop)
         finally:
             _close(bus)
-        print(f"answered {puppets.answered} sensing messages; {puppets.unknown_ticks} had no logged command",
-              file=sys.stderr)
+        end = {"run_end": "the world's run ended", "used up": "the log's commands are used up",
+               "stopped": "stopped"}[why]
+        print(f"answered {puppets.answered} sensing messages; {puppets.unknown_ticks} had no logged command "
+              f"({end})", file=sys.stderr)
         return 0
     keys, bus = _session(args)
     try:

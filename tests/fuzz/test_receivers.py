@@ -453,7 +453,7 @@ def test_replay_control_queryable(cmd, payload):
 @given(st.one_of(st.integers(0, 3).map(KEYS.sense), ID_CHUNKS.map(lambda c: f"{KEYS.ns}/robot/{c}/sense")),
        payloads("sense", sense_messages()))
 def test_puppet_robots_sense_receiver(key, payload):
-    from zenform.logs.replay import PuppetRobots
+    from zenform.logs.replay import CommandsLeft, PuppetRobots
 
     CASES["replay PuppetRobots _on_sense"] += 1
     bus = MemoryBus()
@@ -463,6 +463,7 @@ def test_puppet_robots_sense_receiver(key, payload):
     puppets.answered = puppets.unknown_ticks = 0
     puppets.incarnation = {rid: f"{rid}.0" for rid in range(4)}
     puppets._pubs = {rid: bus.publisher(KEYS.cmd(rid)) for rid in range(4)}
+    puppets.progress = CommandsLeft({rid: [10_000] for rid in range(4)})
     # Every sense key to the puppets' receiver, so it sees near-miss ids too.
     bus.subscribe_typed(f"{KEYS.ns}/robot/*/sense", Sense.decode, puppets._on_sense, lambda key, err: None)
     bus.put(key, payload)

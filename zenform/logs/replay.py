@@ -11,7 +11,9 @@ test replays over the in-memory bus.
 `--into-world` is the other replay: the log's robots, as puppets. One process holds
 every logged robot's liveliness token and answers each sensing tick with the
 command that robot logged for it, so a fresh world (perhaps a changed one) is
-driven by the same commands.
+driven by the same commands. The puppets stop when the world announces `run_end`, or
+once every robot's last logged command has been asked for and sent (then after a short
+grace for the world's `run_end`, so that the run ends before its robots leave).
 """
 
 from __future__ import annotations
@@ -25,13 +27,14 @@ import threading
 import time
 from dataclasses import dataclass
 
-from protocol import Cmd, Goal, Keys, ProtocolError, Sense
+from protocol import Cmd, Event, EventKind, Goal, Keys, ProtocolError, Sense, decode_event
 from protocol.bus import Bus, Publisher, query_typed
 from protocol.keys import message_type_of_topic
 
 from .reader import LogError, Message, load_run, read_messages
 
 _END = object()
+USED_UP_GRACE_S = 2.0  # the log's commands are used up: how long the puppets still wait for run_end
 
 
 @dataclass
@@ -266,6 +269,27 @@ def terminal_control(control: Control, stop: threading.Event) -> None:
     atexit.register(restore)
 
 
+class CommandsLeft:
+    """Which robots still have logged commands ahead: a robot's are used up once the world has
+    asked for the tick of its last one (or a later tick); `used_up` is set when all are."""
+
+    def __init__(self, ticks: dict[int, list[int]]) -> None:
+        self._last = {rid: max(t) for rid, t in ticks.items() if t}
+        self._left = set(self._last)
+        self._lock = threading.Lock()
+        self.used_up = threading.Event()
+        if not self._left:
+            self.used_up.set()
+
+    def asked(self, robot: int, tick: int) -> None:
+        """The world asked `robot` for its command of `tick`."""
+        if robot in self._left and tick >= self._last[robot]:
+            with self._lock:
+                self._left.discard(robot)
+                if not self._left:
+                    self.used_up.set()
+
+
 class PuppetRobots:
     """The log's robots, answering a live world's sensing with their logged commands."""
 
@@ -283,12 +307,28 @@ class PuppetRobots:
         self.unknown_ticks = 0
         self.nonce = {rid: secrets.token_hex(8) for rid in self.robots}
         self.incarnation: dict[int, str] = {}
+        self.progress = CommandsLeft({rid: [c.tick for c in run.cmds.get(rid, [])] for rid in self.robots})
+        self.run_ended = threading.Event()
         self._pubs = {rid: bus.publisher(self.keys.cmd(rid)) for rid in self.robots}
         for rid in self.robots:
             bus.subscribe_typed(self.keys.sense(rid), Sense.decode, self._on_sense, _ignore)
+        bus.subscribe_typed(self.keys.events, decode_event, self._on_event, _ignore)
         for rid in self.robots:
             bus.declare_token(self.keys.alive_robot(rid))
         self.bus = bus
+
+    def wait_done(self, stop: threading.Event, grace_s: float = USED_UP_GRACE_S) -> str:
+        """Until the world's run ends, the log's commands are used up (and `grace_s` more has passed
+        without a `run_end`), or `stop`; says which: "run_end", "used up" or "stopped"."""
+        give_up: float | None = None
+        while not stop.is_set():
+            if self.run_ended.wait(0.1):
+                return "run_end"
+            if self.progress.used_up.is_set():
+                give_up = give_up or time.monotonic() + grace_s
+                if time.monotonic() >= give_up:
+                    return "used up"
+        return "stopped"
 
     def fetch_goals(self, stop: threading.Event) -> None:
         """Take each robot's goal from the world (the world starts once every robot has one)."""
@@ -306,12 +346,18 @@ class PuppetRobots:
         rk = self.keys.robot_of(key)
         if rk is None:
             return
-        u = self.commands.get((rk[0], sense.tick))
+        rid = rk[0]
+        u = self.commands.get((rid, sense.tick))
         if u is None:
             self.unknown_ticks += 1
-            return
-        self._pubs[rk[0]].put(Cmd(sense.tick, sense.t_ns, u, self.incarnation.get(rk[0], "")).encode())
-        self.answered += 1
+        else:
+            self._pubs[rid].put(Cmd(sense.tick, sense.t_ns, u, self.incarnation.get(rid, "")).encode())
+            self.answered += 1
+        self.progress.asked(rid, sense.tick)
+
+    def _on_event(self, key: str, event: Event) -> None:
+        if event.kind == EventKind.RUN_END and event.source == "world":
+            self.run_ended.set()
 
 
 def _ignore(key: str, error: ProtocolError) -> None:
