@@ -52,6 +52,9 @@ from protocol.bus import Bus
 from protocol.events import UnrecordedMessages
 from protocol.keys import message_type_of_topic
 from protocol.mcap_schemas import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, schema_for
+from protocol.process import (
+    steady_time_ns,  # log times never jump with the wall clock: replay paces by them
+)
 
 from .foxglove import (
     DEFAULT_MAX_HZ,
@@ -307,7 +310,7 @@ class Recorder:
         put = self._queue.put
 
         def on_batch(batch: list[tuple[str, bytes]]) -> None:
-            put((batch, time.time_ns()))  # one queue item a burst: the writer takes a burst at a time
+            put((batch, steady_time_ns()))  # one queue item a burst: the writer takes a burst at a time
 
         if sensing:
             bus.subscribe_batches(keys.all, on_batch)
@@ -373,7 +376,7 @@ class Recorder:
         counts, self._unannounced = self._unannounced, collections.Counter()
         total = sum(counts.values())
         top = dict(counts.most_common(10))
-        return Event(time.time_ns(), EventKind.UNRECORDED_MESSAGES, "recorder", None,
+        return Event(steady_time_ns(), EventKind.UNRECORDED_MESSAGES, "recorder", None,
                      f"{total} invalid messages beyond {RECORD_UNCHECKED_PER_S}/s on a key not recorded "
                      f"on {len(counts)} keys", UnrecordedMessages(total, top).to_data()).encode()
 
@@ -384,7 +387,7 @@ class Recorder:
             event = self._unrecorded_event()
             # Into the log directly (exact, even if the bus closes now), and on the bus for the
             # world and monitors; the copy that comes back from the bus is not recorded again.
-            self.log.write(self.keys.events, event, time.time_ns())
+            self.log.write(self.keys.events, event, steady_time_ns())
             self._own_events.add(event)
             try:
                 self._events_pub.put(event)
@@ -437,6 +440,6 @@ class Recorder:
         self._queue.put(_STOP)
         self._thread.join()
         if self._unannounced and self.error is None:  # the bus is closed by now: into the log directly
-            self.log.write(self.keys.events, self._unrecorded_event(), time.time_ns())
+            self.log.write(self.keys.events, self._unrecorded_event(), steady_time_ns())
         self.log.close()
         return dict(self.log.counts)
