@@ -140,3 +140,62 @@ def test_ctrl_c_during_start_up_even_with_sigint_ignored_by_the_caller(tmp_path,
             p.wait()
         for line in processes_matching(swarm):
             os.kill(int(line.split()[0]), signal.SIGKILL)
+
+
+# --- output paths: refused before anything connects or starts --------------------------------------
+
+def _dead_endpoint() -> list[str]:
+    from tests.conftest import free_port
+
+    return ["--connect", f"tcp/127.0.0.1:{free_port()}"]  # nobody listens: a connection attempt would wait
+
+
+@pytest.mark.parametrize("argv", [
+    ["record", "-o", "{f}/sub.mcap", "@"],
+    ["record", "-o", "{d}", "@"],
+    ["world", str(SCENARIOS / "uniform_circle.toml"), "--summary-json", "{f}/s.json", "@"],
+    ["world", str(SCENARIOS / "uniform_circle.toml"), "--timing-json", "{f}/t.json", "@"],
+    ["replay", "{f}", "--stats-json", "{f}/x.json", "@"],
+    ["robots", "--ids", "0-1", "--log-dir", "{f}/logs", "@"],
+    ["run", str(SCENARIOS / "uniform_circle.toml"), "--out", "{f}"],
+    ["run", str(SCENARIOS / "uniform_circle.toml"), "--out", "{d}/out", "--summary-json", "{f}/s.json"],
+    ["plot", "{f}", "--out", "{f}/plots"],
+    ["recover", "{f}", "-o", "{f}/fixed.mcap"],
+    ["secure", "init", "{f}/sec", "--robots", "2"],
+    ["bench", "--json", "{f}/b.json", "--only", "world"],
+], ids=lambda argv: " ".join(a for a in argv[:3] if not a.startswith(("{", "/"))))
+def test_a_bad_output_path_is_refused_before_anything_starts(procs, tmp_path, argv):
+    """A path under a regular file, or a directory where a file goes: one line, exit 2, at once:
+    no router is waited for (nobody listens at the endpoint), no run is started."""
+    a_file = tmp_path / "a-file"
+    a_file.write_text("a regular file\n")
+    args = [a.format(f=a_file, d=tmp_path) for a in argv]
+    args = [x for a in args for x in (_dead_endpoint() if a == "@" else [a])]
+    res = procs.run(*args, timeout=30)
+    _one_clean_line(res, "cannot write")
+    assert str(a_file) in res.stderr or str(tmp_path) in res.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"], "nothing may be written"
+
+
+@pytest.mark.parametrize("argv", [["record", "-o", "{ro}/run.mcap", "@"],
+                                  ["run", str(SCENARIOS / "uniform_circle.toml"), "--out", "{ro}/runs"]])
+def test_an_output_path_on_a_read_only_mount_is_refused(tmp_path, argv):
+    """Root may write anywhere the permission bits say no, but not on a read-only mount: one made for
+    this test only, in a mount namespace of its own (it goes with the process)."""
+    import shutil
+    import subprocess
+
+    from tests.conftest import ROOT, zenform
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    args = [x for a in argv for x in (_dead_endpoint() if a == "@" else [a.format(ro=ro)])]
+    namespace = ["unshare", "--mount", "--propagation", "private", "sh", "-c",
+                 'mount -t tmpfs -o ro,size=1m tmpfs "$0" && exec "$@"', str(ro)]
+    if shutil.which("unshare") is None:
+        pytest.skip("no unshare here")
+    probe = subprocess.run([*namespace, "true"], capture_output=True, text=True, timeout=30)
+    if probe.returncode != 0:
+        pytest.skip(f"cannot make a read-only mount in a namespace here: {probe.stderr.strip()}")
+    res = subprocess.run([*namespace, *zenform(*args)], capture_output=True, text=True, cwd=ROOT, timeout=30)
+    _one_clean_line(res, "cannot write", "read-only file system")

@@ -3,11 +3,24 @@
 from __future__ import annotations
 
 import argparse
+import os
+from pathlib import Path
 
 import pytest
 
 from zenform import cli
-from zenform.args import RobotIds, duration, integer, integers, number, robot_ids, size, start_after
+from zenform.args import (
+    RobotIds,
+    duration,
+    integer,
+    integers,
+    number,
+    output_dir,
+    output_file,
+    robot_ids,
+    size,
+    start_after,
+)
 
 
 def _refused(parse, text: str) -> str:
@@ -114,3 +127,77 @@ def test_values_refused_by_argparse(argv, capsys):
     assert exc.value.code == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and "error: argument" in lines[0], lines
+
+
+@pytest.fixture
+def a_file(tmp_path: Path) -> Path:
+    f = tmp_path / "file"
+    f.write_text("not a directory\n")
+    return f
+
+
+def test_output_paths_that_can_be_written(tmp_path, a_file):
+    for parse in (output_file, output_dir):
+        assert parse(str(tmp_path / "new")) == str(tmp_path / "new")
+        assert parse(str(tmp_path / "a" / "b" / "new")) == str(tmp_path / "a" / "b" / "new")  # made by the writer
+    assert output_file(str(a_file)) == str(a_file)  # replaced
+    assert output_dir(str(tmp_path)) == str(tmp_path)
+    assert output_file("relative.json") == "relative.json" and output_dir("runs") == "runs"
+    assert not (tmp_path / "a").exists() and not (tmp_path / "new").exists()  # checking makes nothing
+
+
+@pytest.mark.parametrize("parse", [output_file, output_dir])
+def test_output_paths_under_a_regular_file(parse, a_file):
+    assert f"{a_file} is not a directory" in _refused(parse, str(a_file / "sub.mcap"))
+    assert f"{a_file} is not a directory" in _refused(parse, str(a_file / "deeper" / "sub.mcap"))
+
+
+def test_output_paths_of_the_wrong_kind(tmp_path, a_file):
+    assert "it is a directory" in _refused(output_file, str(tmp_path))
+    assert "it is a file, not a directory" in _refused(output_dir, str(a_file))
+    for parse in (output_file, output_dir):
+        assert "expected the path" in _refused(parse, "")
+        assert "expected the path" in _refused(parse, "a\0b")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes whatever the permission bits say")
+def test_output_paths_without_permission(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    try:
+        assert "no permission to write in" in _refused(output_file, str(locked / "x.mcap"))
+        assert "no permission to write in" in _refused(output_dir, str(locked / "out"))
+    finally:
+        locked.chmod(0o700)
+
+
+@pytest.mark.parametrize("argv", [
+    ["record", "-o", "{f}/sub.mcap"],
+    ["record", "--output", "{d}"],
+    ["run", "x.toml", "--out", "{f}"],
+    ["run", "x.toml", "--summary-json", "{f}/s.json"],
+    ["run", "x.toml", "--timing-json", "{f}/t.json"],
+    ["world", "x.toml", "--summary-json", "{f}/s.json"],
+    ["world", "x.toml", "--timing-json", "{d}"],
+    ["replay", "x.mcap", "--stats-json", "{f}/x.json"],
+    ["robots", "--ids", "0", "--log-dir", "{f}/logs"],
+    ["plot", "x.mcap", "--out", "{f}"],
+    ["recover", "x.mcap", "-o", "{f}/fixed.mcap"],
+    ["secure", "init", "{f}/sec", "--robots", "2"],
+    ["bench", "--json", "{f}/b.json"],
+    ["bench", "--out", "{f}/bench"],
+])
+def test_every_output_path_is_checked_when_parsed(argv, tmp_path, a_file, capsys):
+    with pytest.raises(SystemExit) as exc:
+        _parse(*(a.format(f=a_file, d=tmp_path) for a in argv))
+    assert exc.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "error: argument" in lines[0] and "cannot write" in lines[0], lines
+
+
+def test_default_output_paths_are_checked_too(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs").write_text("a file where run's default output directory goes\n")
+    with pytest.raises(SystemExit):
+        _parse("run", "x.toml")
+    assert "argument --out: cannot write 'runs': it is a file" in capsys.readouterr().err

@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from protocol import Cmd, Event, Keys, WorldState
+from protocol import Cmd, Event, Keys, Sense, WorldState
 from protocol.bus import MemoryBus
 from tests.conftest import wait_until
 from zenform.logs.recorder import McapLog
-from zenform.logs.replay import Replayer
+from zenform.logs.replay import CommandsLeft, PuppetRobots, Replayer
 
 KEYS = Keys("rp")
 MS = 1_000_000
@@ -111,3 +111,51 @@ def test_pause_step_resume_through_the_control_queryable(log):
     finally:
         replayer.control.command("quit")
         runner.join(5)
+
+
+# --- --into-world: the puppets and when they stop --------------------------------------------------
+
+def _sense(bus: MemoryBus, robot: int, tick: int) -> None:
+    bus.put(KEYS.sense(robot), Sense(tick, tick * 10 * MS, (1.0, 0.0, 0.0, 0.0)).encode())
+
+
+def test_puppets_answer_with_the_logged_commands_and_know_when_they_are_used_up(log):
+    path, _ = log
+    bus = MemoryBus()
+    answers = _listen(bus, f"{KEYS.ns}/robot/*/cmd")
+    puppets = PuppetRobots(bus, str(path))
+    assert puppets.robots == [0, 1]
+    for tick in range(10):
+        for rid in (0, 1):
+            assert not puppets.progress.used_up.is_set()
+            _sense(bus, rid, tick)
+    assert puppets.answered == 20 and puppets.unknown_ticks == 0
+    assert [Cmd.decode(p).u for k, p in answers if k == KEYS.cmd(1)] == [(float(k), 1.0) for k in range(10)]
+    assert puppets.progress.used_up.is_set()  # tick 9 was the last logged for both
+    assert puppets.wait_done(threading.Event(), grace_s=0.05) == "used up"
+
+
+def test_puppets_stop_at_the_worlds_run_end_only(log):
+    path, _ = log
+    bus = MemoryBus()
+    puppets = PuppetRobots(bus, str(path))
+    stop = threading.Event()
+    bus.put(KEYS.events, Event(0, "run_end", "robot", 0, "", {"summary": {}, "published": {}}).encode())
+    bus.put(KEYS.events, b"\x00 not an event")
+    assert not puppets.run_ended.is_set()
+    threading.Timer(0.2, stop.set).start()
+    assert puppets.wait_done(stop) == "stopped"
+    bus.put(KEYS.events, Event(0, "run_end", "world", None, "", {"summary": {}, "published": {}}).encode())
+    assert puppets.wait_done(threading.Event()) == "run_end"
+    assert bus.errors == []
+
+
+def test_commands_left_counts_a_later_tick_and_ignores_strangers():
+    left = CommandsLeft({0: [0, 1, 2], 1: [5], 2: []})
+    left.asked(7, 100)  # not a logged robot
+    left.asked(0, 1)
+    assert not left.used_up.is_set()
+    left.asked(0, 40)  # a later tick than the last logged one: nothing more to come for robot 0
+    left.asked(1, 5)
+    assert left.used_up.is_set()
+    assert CommandsLeft({}).used_up.is_set() and CommandsLeft({3: []}).used_up.is_set()
