@@ -107,10 +107,12 @@ def open_session(cfg: zenoh.Config, *, secure: bool = False, who: str = "zenform
 
     A client waits for its router (forever, unless `connect/timeout_ms` says otherwise) inside
     `zenoh.open`, in Rust, where Python sees no signal. So the open runs on a thread of its own
-    while the calling thread watches: if no router has answered after `notice_after_s`, it says
-    once on stderr `<who>: waiting for a router at <endpoints> …` (and, if one answers later, when
-    it did; not with a connect timeout, whose end says so); SIGINT or SIGTERM in the meantime raises `Stopped` (exit code 130 or 143) at once.
-    Every zenform process opens its session here, so every role behaves the same.
+    while the calling thread watches. If no router has answered after `notice_after_s`, it says
+    once on stderr `<who>: waiting for a router at <endpoints> …`, and when one answers later
+    (not with a connect timeout: its end has a line of its own). SIGINT or SIGTERM meanwhile
+    raises `Stopped` (exit code 130 or 143) at once; a signal that comes as the session opens
+    goes on to the handler the caller had. Every zenform process opens its session here, so
+    every role behaves the same.
     """
     listed = _config_value(cfg, "connect/endpoints")
     endpoints = [str(ep) for ep in listed] if isinstance(listed, list) else []
