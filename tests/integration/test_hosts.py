@@ -222,4 +222,4 @@ def test_an_output_directory_that_is_a_file_is_one_line(procs, tmp_path):
                  ["robots", "--ids", "0-1", "--log-dir", str(blocker / "logs")]):
         res = procs.run(*argv, timeout=60)
         lines = res.stderr.strip().splitlines()
-        assert res.returncode == 2 and len(lines) == 1 and "zenform: error:" in lines[0], res.stderr
+        assert res.returncode == 2 and len(lines) == 1 and "error:" in lines[0] and str(blocker) in lines[0], res.stderr

@@ -115,8 +115,8 @@ def test_every_role_says_it_waits_for_its_router_and_stops_at_once_on_a_signal(p
         assert f"stopped {'3 processes ' if role == 'robots' else ''}by {sig.name} while" in lines[-1], (role, text)
         assert "waiting for a router" in lines[-1] or "waited for a router" in lines[-1], (role, text)
     for robot_log in (tmp_path / "robots-logs").glob("*.log"):  # the supervisor's robots and relay
-        text = robot_log.read_text()
-        assert said in text and "stopped by SIGTERM while waiting" in text and "Traceback" not in text, text
+        text = robot_log.read_text()  # (one that started late may be stopped before its own 1 s notice)
+        assert "stopped by SIGTERM while waiting for a router" in text and "Traceback" not in text, text
     assert not (tmp_path / "never.mcap").exists()  # the recorder had not begun: no file to leave behind
     assert not processes_matching(swarm)
 
