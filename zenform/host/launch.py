@@ -299,6 +299,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"zenform: the world was restarted {len(log_paths) - 1} times; the run's logs, read as one: "
               f"{' '.join(str(p) for p in log_paths)}", file=sys.stderr)
     if args.summary_json:
+        Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)  # checked when parsed (args.output_file)
         Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
     print(format_summary(summary))
     rec = children.procs.get("recorder")

@@ -75,6 +75,9 @@ from protocol.errors import BadInput, ZenformError
 from protocol.events import RecorderFailed, UnrecordedMessages
 from protocol.keys import message_type_of_topic
 from protocol.mcap_schemas import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, schema_for
+from protocol.process import (
+    steady_time_ns,  # log times never jump with the wall clock: replay paces by them
+)
 
 from .foxglove import (
     DEFAULT_MAX_HZ,
@@ -568,7 +571,7 @@ class Recorder:
         put = self._queue.put
 
         def on_batch(batch: list[tuple[str, bytes]]) -> None:
-            put((batch, time.time_ns()))  # one queue item a burst: the writer takes a burst at a time
+            put((batch, steady_time_ns()))  # one queue item a burst: the writer takes a burst at a time
 
         if sensing:
             bus.subscribe_batches(keys.all, on_batch)
@@ -660,7 +663,7 @@ class Recorder:
         counts, self._unannounced = self._unannounced, collections.Counter()
         total = sum(counts.values())
         top = dict(counts.most_common(10))
-        return Event(time.time_ns(), EventKind.UNRECORDED_MESSAGES, "recorder", None,
+        return Event(steady_time_ns(), EventKind.UNRECORDED_MESSAGES, "recorder", None,
                      f"{total} invalid messages beyond {RECORD_UNCHECKED_PER_S}/s on a key not recorded "
                      f"on {len(counts)} keys", UnrecordedMessages(total, top).to_data()).encode()
 
@@ -679,7 +682,7 @@ class Recorder:
             event = self._unrecorded_event()
             # Into the log directly (exact, even if the bus closes now), and on the bus for the
             # world and monitors.
-            self.log.write(self.keys.events, event, time.time_ns())
+            self.log.write(self.keys.events, event, steady_time_ns())
             self._publish_own(event)
 
     def _check_failure(self) -> None:
@@ -759,7 +762,7 @@ class Recorder:
         self._thread.join()
         if self.error is None:
             if self._unannounced and self.log.failure is None:  # the bus is closed by now: into the log directly
-                self.log.write(self.keys.events, self._unrecorded_event(), time.time_ns())
+                self.log.write(self.keys.events, self._unrecorded_event(), steady_time_ns())
             self.log.check_path()
             counts = dict(self.log.counts)
             self.log.close({"stopped_unix_ns": str(time.time_ns()), "messages": str(sum(counts.values())),
