@@ -61,6 +61,7 @@ __all__ = ["ANGLE_SUM_TOL_RAD", "MAX_ROBOTS", "MAX_TICK_HZ", "ScenarioError", "l
 
 ANGLE_SUM_TOL_RAD = 1e-6
 MAX_ROBOTS = 100_000
+MAX_TICKS = 10**12  # a run's tick count stays an exact integer (and a year at 10 kHz is 3e11)
 MAX_TICK_HZ = 10_000.0
 # The densest packing of equal discs in the plane (hexagonal) covers this fraction.
 _DISC_PACKING_DENSITY = math.pi / (2.0 * math.sqrt(3.0))
@@ -202,6 +203,8 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *, robots: 
     seed_value = top.integer("seed", 0, ge=0)
     duration = top.number("duration_s", 10.0, gt=0.0)
     tick_hz = top.number("tick_hz", 100.0, gt=0.0, le=MAX_TICK_HZ)
+    if not duration * tick_hz <= MAX_TICKS:  # also inf: 1e308 s would overflow the tick count
+        top.fail("duration_s", f"{duration:g} s at tick_hz = {tick_hz:g} is more than {MAX_TICKS:.0e} ticks")
     if round(duration * tick_hz) < 1:
         top.fail("duration_s", f"shorter than one tick ({1.0 / tick_hz:g} s at tick_hz = {tick_hz:g})")
     mode = top.string("mode", "lockstep", MODES)
