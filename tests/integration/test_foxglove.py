@@ -108,3 +108,49 @@ def test_a_port_in_use_is_refused_in_one_line(procs, tmp_path):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and f"--port {port}" in lines[0] and "in use" in lines[0], r.stderr
+
+
+def _protobuf_class(schema_data: bytes, name: str):
+    """The message class of `name` from a FileDescriptorSet, with Google's protobuf runtime."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    fds = descriptor_pb2.FileDescriptorSet.FromString(schema_data)
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+
+
+def test_a_recorded_run_holds_the_live_channels(procs, tmp_path, swarm):
+    """The recorder writes what `zenform foxglove` serves: the SDK's protobuf scene (decoded here with
+    Google's protobuf runtime from the schema in the file), the plot channels and the events."""
+    pytest.importorskip("foxglove", reason="foxglove-sdk is not installed (pip install 'zenform[foxglove]')")
+    pytest.importorskip("google.protobuf", reason="protobuf is not installed")
+    from mcap.reader import make_reader
+
+    from zenform.logs.reader import read_messages
+
+    out = tmp_path / "out"
+    res = procs.run("run", str(SCENARIOS / "uniform_circle.toml"), "--duration", "3", "--swarm", swarm,
+                    "--out", str(out), "--quiet")
+    assert res.returncode == 0, res.stderr
+    log = out / "uniform-circle.mcap"
+    with open(log, "rb") as f:
+        summary = make_reader(f).get_summary()
+    channels = {c.topic: c for c in summary.channels.values()}
+    scene = channels["/foxglove/scene"]
+    schema = summary.schemas[scene.schema_id]
+    assert (scene.message_encoding, schema.name, schema.encoding) == ("protobuf", "foxglove.SceneUpdate", "protobuf")
+    for topic in ("/zenform/errors", "/zenform/latency", "/zenform/events"):
+        assert channels[topic].message_encoding == "json"
+        assert summary.schemas[channels[topic].schema_id].encoding == "jsonschema"
+    SceneUpdate = _protobuf_class(schema.data, "foxglove.SceneUpdate")
+    messages = list(read_messages(log))
+    scenes = [SceneUpdate.FromString(m.data) for m in messages if m.topic == "/foxglove/scene"]
+    assert len(scenes) >= 20  # about 20 a second of the recorder's clock
+    last = {e.id: e for e in scenes[-1].entities}
+    assert len(last["robots"].spheres) == 9 and len(last["formation"].lines[0].points) == 9
+    errors = [json.loads(m.data) for m in messages if m.topic == "/zenform/errors"]
+    assert len(errors) == len(scenes) and errors[-1]["alive"] == 9 and len(errors[-1]["radial_error_m"]) == 9
+    kinds = {json.loads(m.data)["kind"] for m in messages if m.topic == "/zenform/events"}
+    assert {"run_start", "run_end", "robot_ready"} <= kinds and "commands_applied" not in kinds

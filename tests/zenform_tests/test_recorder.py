@@ -186,9 +186,11 @@ def test_scene_channel_and_split_files_match_an_unsplit_recorder(procs, tmp_path
     ref, by_size, by_time = tmp_path / "ref.mcap", tmp_path / "size" / "run.mcap", tmp_path / "time" / "run.mcap"
     procs.start("router", "--listen", endpoint, name="router")
     recorders = [
-        start_recorder(procs, *common, "-o", str(ref), name="rec-ref"),
-        start_recorder(procs, *common, "-o", str(by_size), "--split-size", "200kB", name="rec-size"),
-        start_recorder(procs, *common, "-o", str(by_time), "--split-duration", "1s", name="rec-time"),
+        start_recorder(procs, *common, "-o", str(ref), "--scene", "json", name="rec-ref"),
+        start_recorder(procs, *common, "-o", str(by_size), "--split-size", "200kB", "--scene", "json",
+                       name="rec-size"),
+        start_recorder(procs, *common, "-o", str(by_time), "--split-duration", "1s", "--scene", "json",
+                       name="rec-time"),
     ]
     files = [ref, split_path(by_size, 0), split_path(by_time, 0)]
     assert wait_until(lambda: all(f.exists() for f in files), 30), "a recorder did not come up"
@@ -303,7 +305,7 @@ def test_writer_flushes_on_time_under_steady_traffic(tmp_path):
 def test_bad_world_state_is_recorded_unchanged_and_not_drawn(tmp_path):
     bus, keys = MemoryBus(), Keys("bad")
     path = tmp_path / "bad.mcap"
-    rec = Recorder(bus, keys, path)
+    rec = Recorder(bus, keys, path, scene_format="json")
     goal = Goal(seq=1, t_ns=0, radius_m=10.0, gap_next_rad=math.pi, gap_prev_rad=math.pi)
     bus.put(keys.goal(0), goal.encode())
     bus.put(keys.goal(1), b"\xc1 not a goal")

@@ -8,9 +8,13 @@ yet, whatever the traffic, so a SIGKILL loses at most that much plus what was st
 in the queue; `zenform.logs.read_messages` reads such a file and
 `zenform.logs.recover.recover` rewrites it complete and indexed.
 
-Next to the msgpack channels the recorder writes a Foxglove viewing channel,
-`/foxglove/scene` (json, schema `foxglove.SceneUpdate`), derived from the world
-states and the goals (see `zenform.logs.foxglove`); `scene=False` turns it off.
+Next to the msgpack channels the recorder writes Foxglove's viewing channels, derived
+from the world states, goals, commands and events: with foxglove-sdk installed
+(`scene_format` "auto" or "protobuf"), the channels `zenform foxglove` serves live,
+built by the same code (`zenform.viz.scene.LogViews`): `/foxglove/scene` as the SDK's
+protobuf `foxglove.SceneUpdate`, and `/zenform/errors`, `/zenform/latency`,
+`/zenform/events` as json; without it (or "json"), `/foxglove/scene` alone as json
+with a JSON Schema (`zenform.logs.foxglove`). `scene=False` turns them off.
 
 Splitting (`split_size` bytes and/or `split_duration_s` seconds), named as ros2 bag
 names its files: recording to `runs/run.mcap` writes `runs/run_0.mcap`,
@@ -482,6 +486,12 @@ class McapLog:
                   log_time_ns, publish)
         return publish
 
+    def write_view(self, topic: str, schema: tuple[str, str, bytes], data: bytes, log_time_ns: int,
+                   publish_time_ns: int) -> None:
+        """Record one Foxglove viewing message (`schema` = name, encoding, data: `protobuf` or `jsonschema`)."""
+        encoding = "protobuf" if schema[1] == "protobuf" else "json"
+        self._add(topic, encoding, lambda: schema, data, log_time_ns, publish_time_ns)
+
     def write_scene(self, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
         """Record one Foxglove scene update on the scene topic."""
         self._add(SCENE_TOPIC, SCENE_MESSAGE_ENCODING, _scene_schema, data, log_time_ns, publish_time_ns)
@@ -522,6 +532,20 @@ def _scene_schema() -> tuple[str, str, bytes]:
     return SCENE_SCHEMA_NAME, SCENE_SCHEMA_ENCODING, scene_schema_bytes()
 
 
+def _log_views(keys: Keys, max_hz: float, scene_format: str):
+    """The SDK's viewing channels (`LogViews`), or None for the JSON scene ("json", or "auto"
+    without foxglove-sdk); "protobuf" without the SDK is refused in one line."""
+    if scene_format == "json":
+        return None
+    try:
+        from ..viz.scene import LogViews
+    except ImportError:
+        if scene_format == "protobuf":
+            raise BadInput("--scene protobuf needs foxglove-sdk: pip install 'zenform[foxglove]'") from None
+        return None
+    return LogViews(keys, max_hz)
+
+
 class RecordingFailed(ZenformError):
     """The recording stopped writing before the recorder was stopped (see `LogFailure`)."""
 
@@ -543,12 +567,19 @@ class Recorder:
     def __init__(self, bus: Bus, keys: Keys, path: str | Path, flush_interval_s: float = 0.5, *,
                  split_size: int | None = None, split_duration_s: float | None = None,
                  scene: bool = True, scene_max_hz: float = DEFAULT_MAX_HZ, sensing: bool = True,
-                 ask_scenario: bool = True, path_check_s: float = 0.5) -> None:
+                 ask_scenario: bool = True, path_check_s: float = 0.5, scene_format: str = "auto") -> None:
         self.log = McapLog(path, {"swarm": keys.swarm, "started_unix_ns": str(time.time_ns()),
                                   "host": socket.gethostname(), "pid": str(os.getpid()),
                                   "sensing": "true" if sensing else "false"},
                            split_size=split_size, split_duration_s=split_duration_s)
-        self.scene = SceneBuilder(scene_max_hz) if scene else None
+        # Foxglove's channels: the SDK's protobuf scene and the plot channels of `zenform foxglove`
+        # (zenform.viz.scene.LogViews) when foxglove-sdk is installed, else the JSON scene alone.
+        self.scene: SceneBuilder | None = None
+        self.views = None
+        if scene:
+            self.views = _log_views(keys, scene_max_hz, scene_format)
+            if self.views is None:
+                self.scene = SceneBuilder(scene_max_hz)
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._flush_interval_s = flush_interval_s
         self._path_check_s = path_check_s
@@ -711,6 +742,9 @@ class Recorder:
         if not admitted:
             return
         self.log.write(key, payload, log_time_ns)
+        if self.views is not None and self.failure is None:
+            for topic, schema, data, publish_ns in self.views.observe(key, payload, log_time_ns):
+                self.log.write_view(topic, schema, data, log_time_ns, publish_ns)
         if self.scene is not None and self.failure is None:
             scene = self.scene.observe(key, payload, log_time_ns)
             if scene is not None:

@@ -250,3 +250,83 @@ class SwarmScene:
                                                points=[Point3(x=x, y=y, z=0.0) for x, y in stack[:, i].tolist()]))
         trails = SceneEntity(timestamp=ts, frame_id=FRAME_ID, id="trails", lines=paths)
         return SceneUpdate(entities=[robots, target, formation, trails])
+
+
+class LogViews:
+    """What the recorder writes for Foxglove next to the msgpack channels, when `foxglove-sdk` is
+    installed: the same scene and plot channels `zenform foxglove` serves live, built by the same
+    `SwarmScene`, so a recorded run opens in Foxglove with the same panels (docs/foxglove-layout.json).
+
+    `observe(topic, payload, log_time_ns)` returns the records to write for this message, each
+    `(topic, schema, data, publish_time_ns)` with `schema = (name, encoding, bytes)` and the
+    message encoding implied (`protobuf` for the scene, `json` for the rest): on the first world
+    state of every 1/max_hz bucket of the receive clock the scene, the errors and the command
+    ages; on every event (but the per-tick `commands_applied`) its row. It never raises.
+    """
+
+    SCENE_ENCODING = "protobuf"
+
+    def __init__(self, keys: Keys, max_hz: float = 20.0) -> None:
+        import json
+
+        from foxglove.messages import SceneUpdate as _SceneUpdate
+
+        if not max_hz > 0:
+            raise ValueError(f"max_hz must be > 0, got {max_hz}")
+        self.keys = keys
+        self.view = SwarmScene(keys)
+        self.bucket_ns = max(1, int(round(1e9 / max_hz)))
+        self._last_bucket: int | None = None
+        sdk = _SceneUpdate.get_schema()
+        self.scene_schema = (sdk.name, sdk.encoding, bytes(sdk.data))
+        self.json_schemas = {topic: (schema["title"], "jsonschema", json.dumps(schema, sort_keys=True).encode())
+                             for topic, schema in ((ERRORS_TOPIC, ERRORS_SCHEMA), (LATENCY_TOPIC, LATENCY_SCHEMA),
+                                                   (EVENTS_TOPIC, EVENTS_SCHEMA))}
+        self._dumps = json.dumps
+        self.scenes = 0
+        self.skipped = 0
+
+    def observe(self, topic: str, payload: bytes, log_time_ns: int) -> list[tuple[str, tuple[str, str, bytes], bytes, int]]:
+        """The records to write for this recorded message (usually none); never raises."""
+        try:
+            return self._observe(topic, payload, log_time_ns)
+        except Exception:  # whatever the bytes, the recording goes on; this one is not drawn
+            self.skipped += 1
+            return []
+
+    def _json(self, topic: str, row: dict[str, Any], publish_ns: int) -> tuple[str, tuple[str, str, bytes], bytes, int]:
+        return topic, self.json_schemas[topic], self._dumps(row, separators=(",", ":"), allow_nan=False).encode(), publish_ns
+
+    def _observe(self, topic: str, payload: bytes, log_time_ns: int) -> list[tuple[str, tuple[str, str, bytes], bytes, int]]:
+        keys, view = self.keys, self.view
+        if topic == keys.world_state:
+            bucket = log_time_ns // self.bucket_ns
+            if bucket == self._last_bucket:
+                return []  # most states: one division
+            state = WorldState.decode(payload)
+            view.on_state(state)
+            self._last_bucket = bucket
+            out = []
+            scene = view.scene(log_time_ns)
+            if scene is not None:
+                out.append((SCENE_TOPIC, self.scene_schema, scene.encode(), state.t_ns))
+                self.scenes += 1
+            for t, row in ((ERRORS_TOPIC, view.errors()), (LATENCY_TOPIC, view.latency(log_time_ns * 1e-9))):
+                if row is not None:
+                    out.append(self._json(t, row, state.t_ns))
+            return out
+        if topic == keys.events:
+            from protocol import decode_event
+
+            ev = decode_event(payload)
+            if ev.kind in QUIET_EVENTS:
+                return []
+            view.on_event(ev)
+            return [self._json(EVENTS_TOPIC, row, ev.t_ns) for row in view.take_events()]
+        rk = keys.robot_of(topic)
+        if rk is not None:
+            if rk[1] == "cmd":
+                view.on_cmd(rk[0], log_time_ns * 1e-9)
+            elif rk[1] == "goal":
+                view.on_goal(rk[0], Goal.decode(payload))
+        return []
