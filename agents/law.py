@@ -118,13 +118,20 @@ def rates(
         wx, wy = qx + dv_prev[0], qy + dv_prev[1]
         alpha_prev = ccw(sx, sy, erx, ery)
         rate_prev = omega - (sx * wy - sy * wx) / max(sx * sx + sy * sy, eps2)
-    if has_next and has_prev and alpha_next + alpha_prev > TWO_PI + WRAP_TOLERANCE_RAD:
-        # The ring's arc from i- through me to i+ is < 2π: the larger angle wrapped past 0,
-        # so it is really a small negative one (order momentarily broken).
-        if alpha_next >= alpha_prev:
-            alpha_next -= TWO_PI
-        else:
-            alpha_prev -= TWO_PI
+    excess = alpha_next + alpha_prev - TWO_PI
+    if has_next and has_prev and excess > WRAP_TOLERANCE_RAD:
+        # Going CCW from me, P- comes before P+: the order is broken somewhere. Either the
+        # larger angle wrapped past my ray (that neighbour is really 2π - larger clockwise of
+        # me, a small negative angle), or P- and P+ are `excess` out of order between
+        # themselves, far from my ray: as for N = 2, where they are one robot measured twice
+        # with different noise. Take the smaller break; unwrapping the second case would
+        # throw a whole turn into dA.
+        larger = max(alpha_next, alpha_prev)
+        if TWO_PI - larger < excess:
+            if alpha_next >= alpha_prev:
+                alpha_next -= TWO_PI
+            else:
+                alpha_prev -= TWO_PI
 
     gap_next, gap_prev = goal.gap_next_rad, goal.gap_prev_rad
     e_next = alpha_next - gap_next if has_next else 0.0
