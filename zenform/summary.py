@@ -9,11 +9,16 @@ def _fixed(value: float | None, digits: int, unit: str) -> str:
     return "none" if value is None else f"{value:.{digits}f} {unit}"
 
 
+def robots_word(n: int) -> str:
+    """How many robots, in words that read right for one: "1 robot", "9 robots"."""
+    return f"{n} robot" if n == 1 else f"{n} robots"
+
+
 def format_summary(s: dict) -> str:
     """The run summary `s` as the lines `zenform run` and `zenform info` print, optional figures only when present."""
     conv = "never" if s["convergence_time_s"] is None else f"{s['convergence_time_s']:.2f} s"
     lines = [
-        f"{s['scenario']}: {s['robots']} robots, {s['ticks']} ticks ({s['sim_time_s']:.2f} s simulated) "
+        f"{s['scenario']}: {robots_word(s['robots'])}, {s['ticks']} ticks ({s['sim_time_s']:.2f} s simulated) "
         f"in {s['wall_time_s']:.2f} s",
         f"  radial error    {_fixed(s['radial_error_max_m'], 4, 'm')}     "
         f"spacing error  {_fixed(s['spacing_error_max_rad'], 4, 'rad')}",

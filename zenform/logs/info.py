@@ -12,6 +12,7 @@ from collections import Counter
 from protocol import EventKind, payload_as
 from protocol.events import DeadlineMiss, RejectedMessage
 from world.metrics import Metrics
+from zenform.summary import robots_word
 
 from .reader import RunLog
 
@@ -82,7 +83,7 @@ def format_info(info: dict) -> str:
         head = f"{info['path']}{'' if info['complete'] else '  (truncated: no summary section; read by linear scan)'}"
     lines = [
         head,
-        f"  swarm {info['swarm']}, {info['robots']} robots, {info['messages']} messages over "
+        f"  swarm {info['swarm']}, {robots_word(info['robots'])}, {info['messages']} messages over "
         f"{info['duration_s']:.2f} s",
         "  channels:",
     ]
