@@ -243,21 +243,22 @@ def record_all(m: Metrics) -> tuple:
             tuple(m.order_violation_onsets_s), m.converged_since_s, m.violation_started)
 
 
-@pytest.mark.parametrize("n", [9, 400])
+@pytest.mark.parametrize("n", [1, 2, 3, 9, 400])
 def test_record_with_a_shared_geometry_is_record(n: int) -> None:
     r = np.random.default_rng(n)
     radii, gaps = uniform(n)
     perfect = place(radii, gaps)
     plain, shared, masked = Metrics(radii, gaps), Metrics(radii, gaps), Metrics(radii, gaps)
     alive = np.ones(n, dtype=bool)
+    leaver = min(3, n - 1)  # with one robot: the ring empties, and fills again
     for k in range(60):
         pos = perfect * (1 + 0.05 * math.exp(-k / 10)) + r.normal(size=(n, 2)) * (0.5 if k < 30 else 1e-4)
-        if k == 20:
-            pos[[1, 2]] = pos[[2, 1]]  # an order violation
+        if k == 20 and n >= 3:
+            pos[[1, 2]] = pos[[2, 1]]  # an order violation (one or two robots cannot break an order)
         if k == 40:
-            alive[[3, n - 1]] = False  # robots leave ...
+            alive[[leaver, n - 1]] = False  # robots leave ...
         if k == 50:
-            alive[3] = True  # ... and one comes back
+            alive[leaver] = True  # ... and one comes back
         target = np.array([0.01 * k, 0.0])
         live = None if alive.all() else alive.copy()
         plain.record(0.1 * k, pos, target, live)
@@ -266,4 +267,4 @@ def test_record_with_a_shared_geometry_is_record(n: int) -> None:
         assert record_all(plain) == record_all(shared) == record_all(masked)
         rows = pos if live is None else pos[live]
         assert plain.last_min_pair_distance_m == min_pair_distance(rows)
-    assert plain.order_violations >= 1
+    assert plain.order_violations >= 1 if n >= 3 else plain.order_violations == 0

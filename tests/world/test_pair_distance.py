@@ -71,14 +71,15 @@ def layout(kind: str, n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.sampled_from(LAYOUTS), st.integers(2, 2000), st.integers(0, 2**32 - 1))
+# One robot has no pair (inf); two and three are the smallest swarms (issue 17): drawn often.
+@given(st.sampled_from(LAYOUTS), st.integers(1, 3) | st.integers(2, 2000), st.integers(0, 2**32 - 1))
 def test_min_pair_distance_is_exact(kind: str, n: int, seed: int) -> None:
     pos = layout(kind, n, np.random.default_rng(seed))
     assert min_pair_distance(pos) == brute_force(pos)
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.integers(-4, 4), st.integers(-4, 4)), min_size=2, max_size=120),
+@given(st.lists(st.tuples(st.integers(-4, 4), st.integers(-4, 4)), min_size=1, max_size=120),
        st.sampled_from([1.0, 0.1, 1e-9, 1e9, 3.7]))
 def test_grid_search_is_exact_on_small_integer_layouts(points: list[tuple[int, int]], scale: float) -> None:
     # Ties, duplicates, points exactly on cell boundaries; the grid forced even for a few points.

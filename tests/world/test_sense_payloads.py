@@ -9,7 +9,7 @@ import pytest
 
 from protocol import Sense
 from protocol.messages import encode_senses
-from world.scenario import load_scenario
+from world.scenario import ScenarioError, load_scenario
 from world.sim import WorldSim
 
 from ..conftest import SCENARIOS
@@ -32,12 +32,25 @@ def test_encode_senses_matches_sense_encode_row_by_row() -> None:
             assert Sense.decode(out[i]).tick == tick
 
 
+def _load(path, robots: int | None):
+    """The scenario, at `robots` robots when its fields allow that many (else None)."""
+    if robots is None:
+        return load_scenario(path)
+    try:
+        return load_scenario(path, robots=robots)
+    except ScenarioError:  # points for nine, faults naming robot 3: refused at this size
+        return None
+
+
+@pytest.mark.parametrize("robots", [None, 1, 2, 3], ids=lambda n: "as-shipped" if n is None else f"n{n}")
 @pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.stem)
-def test_world_payloads_equal_encoded_senses(path) -> None:
-    scenario = load_scenario(path)
+def test_world_payloads_equal_encoded_senses(path, robots) -> None:
+    scenario = _load(path, robots)
+    if scenario is None:
+        pytest.skip(f"{path.name} needs more than {robots} robots")
     fast, slow = WorldSim(scenario), WorldSim(scenario)
     for k in range(min(scenario.ticks, 40)):
-        if k == 10 and scenario.count > 2:  # a robot lost, and with "remove" a ring with a gap
+        if k == 10 and scenario.count > 1:  # a robot lost, and with "remove" a ring with a gap
             alive = np.ones(scenario.count, dtype=bool)
             alive[1] = False
             fast.set_alive(alive)
