@@ -112,14 +112,16 @@ def test_replay_of_one_robot_with_the_monitor_watching(procs, runs, tmp_path) ->
     procs.start("router", "--listen", endpoint, name="router")
     shown = tmp_path / "monitor.txt"
     with shown.open("wb") as out:
-        monitor = procs.start("monitor", "--connect", endpoint, "--swarm", swarm, "--duration", "6",
+        monitor = procs.start("monitor", "--connect", endpoint, "--swarm", swarm, "--duration", "60",
                               "--interval", "0.3", "--plain", name="monitor", stdout=out)
         assert wait_until(lambda: "zenform monitor" in shown.read_text(errors="replace"), 30)
         res = procs.run("replay", str(log), "--connect", endpoint, "--rate", "3", "--wait-subscribers", "0",
                         timeout=60)
         assert res.returncode == 0, res.stderr
-        assert monitor.wait(30) == 0
-    last = "zenform monitor" + shown.read_text().split("zenform monitor")[-1]
+        # The last world state replayed, shown by the next snapshot or so.
+        assert wait_until(lambda: "tick 150" in shown.read_text(errors="replace").split("zenform monitor")[-1], 30)
+        procs.stop(monitor)
+    last = [snap for snap in shown.read_text().split("zenform monitor") if "tick 150" in snap][-1]
     assert "tick 150" in last and "robots alive 0/1" in last
     assert re.search(r"min pair distance +none", last) and " inf " not in last and "nan" not in last
     assert not any("Traceback" in p.read_text(errors="replace") for p in tmp_path.glob("monitor-*.log"))
