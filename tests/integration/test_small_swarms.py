@@ -123,7 +123,9 @@ def test_replay_of_one_robot_with_the_monitor_watching(procs, runs, tmp_path) ->
         procs.stop(monitor)
     last = [snap for snap in shown.read_text().split("zenform monitor") if "tick 150" in snap][-1]
     assert "tick 150" in last and "robots alive 0/1" in last
-    assert re.search(r"min pair distance +none", last) and " inf " not in last and "nan" not in last
+    # One robot: no pair distance and no spacing error to show ("-"), never "inf" or "nan".
+    assert re.search(r"min pair distance +- ", last) and re.search(r"spacing error max +-", last)
+    assert " inf " not in last and "nan" not in last
     assert not any("Traceback" in p.read_text(errors="replace") for p in tmp_path.glob("monitor-*.log"))
 
 
