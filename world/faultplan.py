@@ -114,7 +114,8 @@ def parse_robot_set(value: Any, count: int) -> tuple[int, ...] | str:
         for part in value.split(","):
             part = part.strip()
             lo, _, hi = part.partition("-")
-            if not lo.isdigit() or (hi and not hi.isdigit()):
+            # ASCII digits only: "¹".isdigit() is True, and int("¹") raised out of the parser.
+            if not (lo.isascii() and lo.isdigit()) or (hi and not (hi.isascii() and hi.isdigit())):
                 return f"expected ids like [0, 3], \"0-4\" or \"all\", got {value!r}"
             a, b = int(lo), int(hi) if hi else int(lo)
             if b < a:

@@ -85,6 +85,8 @@ def test_robot_sets(value, ids):
     ("5-2", "range '5-2' runs backwards"),
     ("0-99999999999", "robot 99999999999 does not exist (robots.count = 9: ids 0-8)"),
     ("x", "expected ids like [0, 3], \"0-4\" or \"all\", got 'x'"),
+    ("\u00b9", "expected ids like [0, 3], \"0-4\" or \"all\", got '\u00b9'"),  # a digit to isdigit(), not to int()
+    ("0-\u0663", "expected ids like [0, 3], \"0-4\" or \"all\", got '0-\u0663'"),
     ([], "expected a non-empty list of robot ids, a range string like \"0-4\", or \"all\""),
     ([True], "expected integer robot ids, got True"),
     ([-1], "robot -1 does not exist (robots.count = 9: ids 0-8)"),
