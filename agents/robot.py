@@ -32,11 +32,18 @@ class RobotNode:
         self.state = initial_state()
         self.cmds_published = 0
         self.senses_without_goal = 0
+        # A sense that came before the goal's reply: the world grants the slot when it answers the
+        # query, so its next tick's sense can overtake the answer on the way here. Answered once the
+        # goal is held (lockstep waits for it), so a restart lands on the same tick in every run.
+        self._waiting_sense: Sense | None = None
         self._lock = threading.Lock()
         self.events = EventLog(bus, keys, self.source)
         self._cmd_pub = bus.publisher(keys.cmd(robot_id))
-        bus.subscribe(keys.goal(robot_id), self._on_goal)
-        bus.subscribe_typed(keys.sense(robot_id), Sense.decode, self.on_sense, self._reject)
+        # Inline, both: a goal the world re-sends before a tick's sensing is taken before that
+        # sensing (on threads of their own, the sense could win, and the same lockstep run give
+        # another command at that tick; zenoh's default).
+        bus.subscribe(keys.goal(robot_id), self._on_goal, inline=True)
+        bus.subscribe_typed(keys.sense(robot_id), Sense.decode, self.on_sense, self._reject, inline=True)
         # Declared last: whoever sees the token can rely on the subscriptions above.
         bus.declare_token(keys.alive_robot(robot_id))
 
@@ -51,6 +58,11 @@ class RobotNode:
                 self.incarnation = goal.holder
             if self.goal is None or goal.seq >= self.goal.seq:
                 self.goal = goal
+            waiting, self._waiting_sense = self._waiting_sense, None
+            if waiting is not None and self.incarnation:
+                self._answer(waiting)
+            elif waiting is not None:
+                self._waiting_sense = waiting
 
     def _reject(self, key: str, err: ProtocolError) -> None:
         self.events.reject(key, err, self.id)
@@ -60,11 +72,17 @@ class RobotNode:
         with self._lock:
             if self.goal is None or not self.incarnation:
                 self.senses_without_goal += 1
+                self._waiting_sense = sense  # the newest: answered once the goal is here
                 return
-            self.events.sim_time_ns = sense.t_ns
-            u, self.state = step(sense, self.goal, self.state)
-            self._cmd_pub.put(Cmd(sense.tick, sense.t_ns, u, self.incarnation).encode())
-            self.cmds_published += 1
+            self._answer(sense)
+
+    def _answer(self, sense: Sense) -> None:
+        """The law's command for `sense`, published (under the lock, goal and slot held)."""
+        assert self.goal is not None
+        self.events.sim_time_ns = sense.t_ns
+        u, self.state = step(sense, self.goal, self.state)
+        self._cmd_pub.put(Cmd(sense.tick, sense.t_ns, u, self.incarnation).encode())
+        self.cmds_published += 1
 
     def fetch_goal(self, timeout_s: float = 0.5) -> bool:
         """Ask the world for this robot's goal and slot; True once both are held."""

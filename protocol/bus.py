@@ -58,8 +58,9 @@ class Bus(Protocol):
     def publisher(self, key: str) -> Publisher:
         """A publisher for `key`, declared once and reused for every put."""
 
-    def subscribe(self, key_expr: str, callback: Callback) -> object:
-        """Call `callback(key, payload)` for every sample on `key_expr`."""
+    def subscribe(self, key_expr: str, callback: Callback, *, inline: bool = False) -> object:
+        """Call `callback(key, payload)` for every sample on `key_expr`; `inline`: in the order the
+        link delivered them across every inline subscription (see ZenohBus.subscribe)."""
 
     def subscribe_latest(self, key_expr: str, callback: Callback, capacity: int) -> object:
         """As `subscribe`, keeping at most `capacity` samples waiting (the oldest are dropped)."""
@@ -69,7 +70,7 @@ class Bus(Protocol):
         """As `subscribe`, the samples handed over in lists of up to `max_batch`, none dropped."""
 
     def subscribe_typed(self, key_expr: str, decode: Decoder[T], on_message: MessageCallback[T],
-                        on_reject: RejectCallback, *, capacity: int | None = None) -> object:
+                        on_reject: RejectCallback, *, capacity: int | None = None, inline: bool = False) -> object:
         """Decoded messages to `on_message`, bytes that are not one to `on_reject`; nothing raises."""
 
     def declare_token(self, key: str) -> object:
@@ -176,9 +177,13 @@ class ZenohBus(_Closing):
         """A Zenoh publisher on `key` that blocks rather than drops when the link is congested."""
         return _ZenohPublisher(self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK))
 
-    def subscribe(self, key_expr: str, callback: Callback) -> object:
-        """A Zenoh callback subscriber: `callback` runs on Zenoh's thread for every sample."""
-        return self._declare(key_expr, callback, None)
+    def subscribe(self, key_expr: str, callback: Callback, *, inline: bool = False) -> object:
+        """A Zenoh callback subscriber. By default Zenoh hands each subscription's samples to a
+        thread of that subscription's own, so two subscriptions' samples may be handled in another
+        order than they came (a robot's new goal after the sense that followed it). `inline`: the
+        callback runs on Zenoh's receive thread itself, in the order the link delivered the samples,
+        across every inline subscription; it must be short and never block."""
+        return self._declare(key_expr, callback, None, inline)
 
     def subscribe_latest(self, key_expr: str, callback: Callback, capacity: int) -> object:
         """Like `subscribe`, but samples wait for the callback in a ring of `capacity` inside Zenoh
@@ -189,12 +194,13 @@ class ZenohBus(_Closing):
         return self._declare(key_expr, callback, capacity)
 
     def subscribe_typed(self, key_expr: str, decode: Decoder[T], on_message: MessageCallback[T],
-                        on_reject: RejectCallback, *, capacity: int | None = None) -> object:
+                        on_reject: RejectCallback, *, capacity: int | None = None, inline: bool = False) -> object:
         """Decoded messages to `on_message(key, message)`, bad bytes' ProtocolError to
-        `on_reject(key, error)`; through a ring of `capacity` as `subscribe_latest` if given."""
-        return self._declare(key_expr, typed_delivery(key_expr, decode, on_message, on_reject), capacity)
+        `on_reject(key, error)`; through a ring of `capacity` as `subscribe_latest` if given;
+        `inline` as for `subscribe`."""
+        return self._declare(key_expr, typed_delivery(key_expr, decode, on_message, on_reject), capacity, inline)
 
-    def _declare(self, key_expr: str, callback: Callback, capacity: int | None) -> object:
+    def _declare(self, key_expr: str, callback: Callback, capacity: int | None, inline: bool = False) -> object:
         key = fixed_key(key_expr)  # no str(sample.key_expr) a sample when every sample has this key
         if key is None:
             def on_sample(sample: zenoh.Sample) -> None:
@@ -205,7 +211,8 @@ class ZenohBus(_Closing):
 
         sub: object
         if capacity is None:
-            sub = self.session.declare_subscriber(key_expr, on_sample)
+            sub = self.session.declare_subscriber(
+                key_expr, zenoh.handlers.Callback(on_sample, indirect=False) if inline else on_sample)
         else:
             sub = ring = self.session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity))
 
@@ -389,8 +396,8 @@ class MemoryBus(_Closing):
             if key_matches(expr, key):
                 cb(key, payload)
 
-    def subscribe(self, key_expr: str, callback: Callback) -> object:
-        """Register `callback` for every later put on a key matching `key_expr`."""
+    def subscribe(self, key_expr: str, callback: Callback, *, inline: bool = False) -> object:
+        """Register `callback` for every later put on a key matching `key_expr` (always inline)."""
         self.subs.append((key_expr, callback))
         return callback
 
@@ -404,8 +411,8 @@ class MemoryBus(_Closing):
         return self.subscribe(key_expr, lambda key, payload: on_batch([(key, payload)]))
 
     def subscribe_typed(self, key_expr: str, decode: Decoder[T], on_message: MessageCallback[T],
-                        on_reject: RejectCallback, *, capacity: int | None = None) -> object:
-        """As ZenohBus.subscribe_typed (the ring is moot: delivery is synchronous)."""
+                        on_reject: RejectCallback, *, capacity: int | None = None, inline: bool = False) -> object:
+        """As ZenohBus.subscribe_typed (the ring is moot: delivery is synchronous, always inline)."""
         return self.subscribe(key_expr, typed_delivery(key_expr, decode, on_message, on_reject, self._report))
 
     def _report(self, key_expr: str, exc: BaseException) -> None:

@@ -37,7 +37,10 @@ def test_robot_fetches_goal_and_answers_each_sense():
     bus.put(KEYS.sense(2), _sense(0))  # before the goal: nothing to do yet
     assert cmds == [] and node.senses_without_goal == 1
     assert node.fetch_goal()
-    for tick in range(3):
+    # ... and once the goal is here, that sense is answered: the world granted the slot when it
+    # answered, so the sense of the tick it then waits for may have overtaken the answer.
+    assert [c.tick for c in cmds] == [0]
+    for tick in range(1, 3):
         bus.put(KEYS.sense(2), _sense(tick))
     assert [c.tick for c in cmds] == [0, 1, 2]
     assert all(c.t_ns == c.tick * 10_000_000 and c.inc == "2.0" for c in cmds)
