@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 import re
+import signal
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -93,16 +95,48 @@ def zenoh_config(
     return cfg
 
 
+class Stopped(ZenformError):
+    """A stop signal came while the session was still waiting for its router: exit 128 + signal."""
+
+    def __init__(self, signum: int) -> None:
+        self.exit_code = 128 + signum
+        super().__init__(f"stopped by {signal.Signals(signum).name} before a router answered")
+
+
 def open_session(cfg: zenoh.Config, *, secure: bool = False) -> zenoh.Session:
-    """`zenoh.open`, with its failures turned into one readable line."""
-    try:
-        return zenoh.open(cfg)
-    except Exception as exc:
+    """`zenoh.open`, with its failures turned into one readable line.
+
+    A client waits for its router inside `zenoh.open`, where no Python signal handler runs:
+    the open runs in a thread, and a SIGINT or SIGTERM that sets the process's stop flag
+    (`protocol.process.stop_on_signals`) meanwhile raises `Stopped` instead of going unheard
+    until a router appears (`docker stop` waited out its grace period, then killed).
+    """
+    from .process import stop_signal
+
+    box: dict[str, object] = {}
+
+    def target() -> None:
+        try:
+            box["session"] = zenoh.open(cfg)
+        except Exception as exc:
+            box["error"] = exc
+
+    opener = threading.Thread(target=target, name="zenoh-open", daemon=True)
+    opener.start()
+    while opener.is_alive():
+        opener.join(0.1)
+        if opener.is_alive() and (signum := stop_signal()) is not None:
+            raise Stopped(signum)
+    if "session" in box:
+        return box["session"]  # type: ignore[return-value]
+    exc = box.get("error")
+    if isinstance(exc, BaseException):
         # A router that refuses a certificate or a password just closes the link: to the client
         # it looks exactly like a router that is not there.
         hint = " (secure mode: the router may have refused this certificate or password)" if secure else ""
         reason = re.sub(r" at /\S+", "", _first_line(exc))  # the Rust source location helps no user
         raise ZenformError(f"cannot open zenoh session: {reason}{hint}") from None
+    raise ZenformError("cannot open zenoh session: zenoh.open returned nothing")
 
 
 def _first_line(exc: BaseException) -> str:
