@@ -511,8 +511,14 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     """Load the log, draw its figures, print each written path on its own line."""
+    import importlib.util
+
+    from protocol.errors import ZenformError
+
     from .reader import load_run
 
+    if importlib.util.find_spec("matplotlib") is None:  # the slim image, or `pip install zenform`
+        raise ZenformError("zenform plot needs matplotlib, which is not installed: pip install 'zenform[plot]'")
     log = Path(args.log)
     out_dir = Path(args.out) if args.out else log.with_name(f"{log.stem}-plots")
     for path in plot_run(load_run(log), out_dir):
