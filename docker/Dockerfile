@@ -1,10 +1,16 @@
 # zenform in a container: one image for every role (router, world, recorder, robot, relay).
-#   docker build -f docker/Dockerfile -t zenform .        (from the repository root)
+#   docker build -f docker/Dockerfile -t zenform:latest .                          (from the repository root)
+#   docker build -f docker/Dockerfile --build-arg EXTRAS= -t zenform-robot:latest .   (slim: no `zenform plot`)
+# EXTRAS are the project's optional dependencies to install: `plot` (matplotlib, for `zenform plot`)
+# by default; empty for a robot host, which needs only the core (docs/containers.md, measured).
 FROM python:3.11-slim
+
+ARG EXTRAS=plot
 
 ENV PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_ROOT_USER_ACTION=ignore
 
 WORKDIR /opt/zenform
 COPY pyproject.toml README.md ./
@@ -13,7 +19,8 @@ COPY agents ./agents
 COPY world ./world
 COPY zenform ./zenform
 COPY scenarios ./scenarios
-RUN pip install . \
+RUN pip install ".${EXTRAS:+[$EXTRAS]}" \
+ && rm -rf build ./*.egg-info \
  && useradd --create-home --uid 10001 zenform \
  && mkdir -p /data \
  && chown zenform /data

@@ -1,15 +1,21 @@
 # The paper's uniform circle as containers: a router, a recorder, the world and N robots that
 # each take a free slot (--join). Explicit endpoints, multicast scouting off (zenform's default).
+# docker compose or podman-compose (>= 1.6 for --scale), from the repository root:
 #
 #   docker compose -f docker/compose.yaml up --build --scale robot=9 --abort-on-container-exit --exit-code-from world
-#   ROBOTS=50 docker compose -f docker/compose.yaml up --scale robot=50 --abort-on-container-exit --exit-code-from world
+#   ROBOTS=50 podman-compose -f docker/compose.yaml up --scale robot=50 --abort-on-container-exit --exit-code-from world
 #
-# The log lands in the `runs` volume (/data/run.mcap); robots on other machines can join the same
-# swarm through the published port: zenform robots --count 20 --join --connect tcp/<this-host>:7447
+# Variables: IMAGE (default zenform:latest; a registry image works the same, e.g.
+# IMAGE=registry.example.org/zenform:0.1), ROBOTS (the world's robot count, default 9: scale
+# `robot` to match), SCENARIO (a path inside the container, default the uniform circle),
+# ROUTER_PORT (the host port the router is published on, default 7447;
+# 127.0.0.1:7447 keeps it on loopback). The log lands in the `runs` volume (/data/run.mcap,
+# /data/summary.json). Robots on other machines join through the published port: a robot host
+# runs compose.robots.yaml with UPSTREAM=tcp/<this-host>:7447 (docs/containers.md).
 name: zenform
 
 x-zenform: &zenform
-  image: zenform:latest
+  image: ${IMAGE:-zenform:latest}
   build:
     context: ..
     dockerfile: docker/Dockerfile
@@ -21,7 +27,7 @@ services:
     <<: *zenform
     command: ["router", "--listen", "tcp/0.0.0.0:7447", "--lease-ms", "1000"]
     ports:
-      - "7447:7447"
+      - "${ROUTER_PORT:-7447}:7447"
 
   recorder:
     <<: *zenform
@@ -33,7 +39,7 @@ services:
 
   world:
     <<: *zenform
-    command: ["world", "/opt/zenform/scenarios/uniform_circle.toml", "--robots", "${ROBOTS:-9}",
+    command: ["world", "${SCENARIO:-/opt/zenform/scenarios/uniform_circle.toml}", "--robots", "${ROBOTS:-9}",
               "--connect", "tcp/router:7447", "--lease-ms", "1000", "--wait-recorder",
               "--summary-json", "/data/summary.json"]
     volumes:
