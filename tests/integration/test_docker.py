@@ -426,7 +426,7 @@ def test_a_crashed_robot_container_is_restarted_and_the_world_logs_its_loss_and_
     summary = p.data(tmp_path / "data")
     evs = [e for e in events(read_log(tmp_path / "data" / "run.mcap"), "default") if e.robot == slot]
     kinds = [(e.kind, e.data.get("inc")) for e in evs if e.kind in ("robot_ready", "robot_lost", "robot_alive")]
-    figures(f"robot {slot} crashed at {back_at:.1f} s or before, back by then", summary)
+    figures(f"robot {slot} crashed after 2 s simulated, back by {back_at:.1f} s", summary)
     print(f"slot {slot}'s events:", kinds)
     # lost once, then back: its liveliness (robot_alive) and its slot's next incarnation (robot_ready)
     assert kinds[:2] == [("robot_ready", f"{slot}.0"), ("robot_lost", None)], kinds
