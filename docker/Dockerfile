@@ -13,13 +13,21 @@ ENV PYTHONUNBUFFERED=1 \
     PIP_ROOT_USER_ACTION=ignore
 
 WORKDIR /opt/zenform
-COPY pyproject.toml README.md ./
+# The dependencies first, from pyproject.toml alone: a layer that a change to the code keeps.
+COPY pyproject.toml ./
+RUN python -c "import tomllib, sys; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
+print('\n'.join(p['dependencies'] + [r for e in sys.argv[1:] for r in p['optional-dependencies'][e]]))" \
+      $(echo "$EXTRAS" | tr ',' ' ') > /tmp/requirements.txt \
+ && pip install -r /tmp/requirements.txt \
+ && rm /tmp/requirements.txt
+COPY README.md ./
 COPY protocol ./protocol
 COPY agents ./agents
 COPY world ./world
 COPY zenform ./zenform
 COPY scenarios ./scenarios
-RUN pip install ".${EXTRAS:+[$EXTRAS]}" \
+RUN pip install --no-deps ".${EXTRAS:+[$EXTRAS]}" \
+ && pip check \
  && rm -rf build ./*.egg-info \
  && useradd --create-home --uid 10001 zenform \
  && mkdir -p /data \

@@ -94,7 +94,7 @@ def test_dockerfile_is_slim_non_root_and_copies_what_exists():
     entry = json.loads(next(arg for w, arg in steps if w == "ENTRYPOINT"))
     assert entry == ["zenform"]
     assert ("ARG", "EXTRAS=plot") in steps  # the full image by default; EXTRAS= is the slim one
-    assert any(w == "RUN" and 'pip install ".${EXTRAS:+[$EXTRAS]}"' in arg for w, arg in steps)
+    assert any(w == "RUN" and 'pip install --no-deps ".${EXTRAS:+[$EXTRAS]}"' in arg for w, arg in steps)
 
 
 @pytest.mark.parametrize("name", ["compose.yaml", "compose.secure.yaml", "compose.robots.yaml"])
