@@ -538,9 +538,15 @@ def register(subparsers) -> argparse.ArgumentParser:
 def cmd_plot(args: argparse.Namespace) -> int:
     """Load the log (or the files of one run), draw its figures, print each written path on its
     own line; the seams between files go to stderr, one line each."""
+    import importlib.util
     import sys
 
+    from protocol.errors import ZenformError
+
     from .multi import load_runs
+
+    if importlib.util.find_spec("matplotlib") is None:  # the slim image, or `pip install zenform`
+        raise ZenformError("zenform plot needs matplotlib, which is not installed: pip install 'zenform[plot]'")
 
     logs = [Path(p) for p in (args.log if isinstance(args.log, list) else [args.log])]
     run = load_runs(logs)
