@@ -413,6 +413,9 @@ def _replay_to_foxglove(args: argparse.Namespace) -> int:
     print(f"zenform replay: serving {args.log} on ws://{args.foxglove_host}:{server.port} "
           "(Foxglove: Open connection)", file=sys.stderr, flush=True)
     try:
+        if args.wait_subscribers > 0 and not server.wait_for_client(args.wait_subscribers, stop):
+            print(f"zenform replay: no Foxglove client within {args.wait_subscribers:g} s; serving anyway",
+                  file=sys.stderr, flush=True)
         while True:
             messages = ((m.topic, m.data, m.log_time_ns) for m in read_messages(args.log, log_time_order=True))
             served = serve_log(messages, keys, server, stop, rate=0.0 if args.max_speed else args.rate)
@@ -649,7 +652,8 @@ def build_parser() -> argparse.ArgumentParser:
     y.add_argument("--end", type=duration(0), metavar="S", help="stop at S seconds into the log")
     y.add_argument("--paused", action="store_true", help="start paused (resume: space, or the control queryable)")
     y.add_argument("--wait-subscribers", type=duration(0), default=10.0, metavar="S",
-                   help="wait up to S s until every key has a subscriber (default 10; 0: do not wait)")
+                   help="wait up to S s until every key has a subscriber (with --foxglove: until a client "
+                        "subscribes) (default 10; 0: do not wait)")
     y.add_argument("--stats-json", type=output_file, metavar="FILE", help="write the timing figures as JSON")
     y.add_argument("--into-world", action="store_true",
                    help="act as the log's robots: answer a live world's sensing with the logged commands")

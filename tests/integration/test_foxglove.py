@@ -90,8 +90,10 @@ def test_a_log_is_served_as_a_live_swarm(procs, tmp_path, swarm, client):
                     "--out", str(out), "--quiet")
     assert res.returncode == 0, res.stderr
     ws = free_port()
-    procs.start("replay", str(out / "uniform-circle.mcap"), "--foxglove", str(ws), "--rate", "0.5", "--hold",
-                name="replay")
+    # It waits for a client to subscribe before it starts (--wait-subscribers, 10 s by default): a
+    # 2 s log served at once would be over before a client on a loaded machine looked.
+    procs.start("replay", str(out / "uniform-circle.mcap"), "--foxglove", str(ws), "--wait-subscribers", "60",
+                "--hold", name="replay")
     assert wait_until(lambda: _listening(ws), 30)
     got = _by_topic(_watch(procs, client, ws, ["/foxglove/scene", "/zenform/errors", "/zenform/events"], 2))
     assert got["/zenform/errors"][0]["message"]["tick"] >= 0

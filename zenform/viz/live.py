@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import foxglove
 from foxglove.channels import SceneUpdateChannel
+from foxglove.websocket import ServerListener
 
 from protocol import Goal, Keys, ProtocolError, WorldState, decode_event
 from protocol.bus import Bus, query_typed
@@ -61,14 +62,32 @@ class Served:
     events: int = 0
 
 
+class _Subscriptions(ServerListener):
+    """The server's listener: which topics clients subscribe to (SDK threads: a set under a lock)."""
+
+    def __init__(self) -> None:
+        self.topics: set[str] = set()
+        self.changed = threading.Condition()
+
+    def on_subscribe(self, client, channel) -> None:
+        with self.changed:
+            self.topics.add(channel.topic)
+            self.changed.notify_all()
+
+    def on_unsubscribe(self, client, channel) -> None:
+        pass  # a topic once watched stays counted: this is for waiting, not for routing
+
+
 class FoxgloveServer:
     """The WebSocket server and its four channels, in a context of its own."""
 
     def __init__(self, host: str, port: int, name: str = "zenform") -> None:
         check_port_free(host, port)
         self.context = foxglove.Context()
+        self.subscriptions = _Subscriptions()
         try:
-            self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context)
+            self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
+                                                server_listener=self.subscriptions)
         except Exception as exc:  # the SDK's own error on a port taken meanwhile
             raise BadInput(f"--port {port}: cannot start the Foxglove server ({exc})") from None
         self.scene = SceneUpdateChannel(SCENE_TOPIC, context=self.context)
@@ -79,6 +98,19 @@ class FoxgloveServer:
         self.events = foxglove.Channel(EVENTS_TOPIC, schema=EVENTS_SCHEMA, message_encoding="json",
                                        context=self.context)
         self.served = Served()
+
+    def wait_for_client(self, timeout_s: float, stop: threading.Event, settle_s: float = 0.5) -> bool:
+        """Until a client subscribes (then `settle_s` more, for its other subscriptions), `timeout_s`
+        or `stop`; True if one did. A log served at once would be over before a viewer looked."""
+        deadline = time.monotonic() + timeout_s
+        subs = self.subscriptions
+        with subs.changed:
+            while not subs.topics and not stop.is_set() and time.monotonic() < deadline:
+                subs.changed.wait(0.1)
+            seen = bool(subs.topics)
+        if seen:
+            stop.wait(settle_s)
+        return seen
 
     @property
     def port(self) -> int:
