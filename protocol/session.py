@@ -2,6 +2,10 @@
 
 Defaults follow what works across hosts, containers and CI: explicit endpoints,
 multicast scouting off, clients that wait (and keep retrying) for their router.
+
+Zenoh's own logs go to stderr as `RUST_LOG` says (e.g. `RUST_LOG=debug`,
+`RUST_LOG=zenoh::net=trace`); without it, only its errors: `init_zenoh_logs` runs once a
+process, before its config is built (`zenoh_config`) and its session opened.
 """
 
 from __future__ import annotations
@@ -61,6 +65,7 @@ def zenoh_config(
     TLS with that identity's certificate and password, and a router enforces the DIR's
     access control; only `tls/` endpoints are accepted.
     """
+    init_zenoh_logs()
     if mode not in MODES:
         raise BadInput(f"mode {mode!r}: expected one of {', '.join(MODES)}")
     for ep in (*connect, *listen):
@@ -97,6 +102,23 @@ def zenoh_config(
     return cfg
 
 
+_LOGS_READY = False
+
+
+def init_zenoh_logs() -> None:
+    """`zenoh.init_log_from_env_or("error")`, once a process: Zenoh logs on stderr at the level
+    `RUST_LOG` names, errors only without it. Every zenform process builds its Zenoh config through
+    `zenoh_config`, which calls this first."""
+    global _LOGS_READY
+    if _LOGS_READY:
+        return
+    _LOGS_READY = True
+    try:
+        zenoh.init_log_from_env_or("error")
+    except Exception as exc:  # noqa: BLE001 - a RUST_LOG that does not parse: say so, run on without logs
+        _say(f"zenform: warning: RUST_LOG {_first_line(exc)}")
+
+
 NOTICE_AFTER_S = 1.0  # a router that has not answered by then is one the user should hear about
 
 
@@ -114,6 +136,7 @@ def open_session(cfg: zenoh.Config, *, secure: bool = False, who: str = "zenform
     goes on to the handler the caller had. Every zenform process opens its session here, so
     every role behaves the same.
     """
+    init_zenoh_logs()
     listed = _config_value(cfg, "connect/endpoints")
     endpoints = [str(ep) for ep in listed] if isinstance(listed, list) else []
     timeout_ms = _config_value(cfg, "connect/timeout_ms")
