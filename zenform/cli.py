@@ -19,9 +19,12 @@ from protocol.errors import BadInput, ZenformError
 from . import secure
 from .args import duration, integer, number, output_dir, output_file, robot_ids, start_after
 from .logs import recover
-from .logs.record_args import add_record_arguments, record_options
+from .logs.record_args import add_record_arguments, key_expression, record_options
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+LOG_HELP = ("a log: an MCAP file, a split recording's name (runs/run.mcap for run_0.mcap, run_1.mcap, ...), "
+            "a directory, or several files of one run")
+QUIET_HELP = "no progress bar (one is drawn only when stderr is a terminal)"
 DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7447"
 
 
@@ -325,7 +328,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     from .logs.info import describe, format_info
     from .logs.multi import load_runs
 
-    info = describe(load_runs(args.log))
+    info = describe(load_runs(args.log, progress="info: reading", quiet=args.quiet))
     print(json.dumps(info, indent=2) if args.json else format_info(info))
     return 0
 
@@ -338,10 +341,10 @@ def cmd_resim(args: argparse.Namespace) -> int:
     from .logs.multi import load_runs
     from .logs.resim import resimulate, whole_across_seams
 
-    run = load_runs(args.log, cmds=True)
+    run = load_runs(args.log, cmds=True, progress="resim: reading", quiet=args.quiet)
     whole_across_seams(run)
     scenario = load_scenario(args.scenario) if args.scenario else None
-    res = resimulate(run, scenario)
+    res = resimulate(run, scenario, quiet=args.quiet)
     mode = (scenario or run.scenario()).mode
     verdict = "reproduces bit for bit" if res.identical else f"differs from tick {res.first_diff_tick}"
     print(f"{' + '.join(args.log)}: {res.ticks} ticks re-simulated; largest difference {res.max_pos_diff_m:.3g} m in position, "
@@ -354,10 +357,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     `--into-world` act as its robots and answer a live world's sensing with the logged commands."""
     from protocol.process import stop_on_signals
 
-    from .logs.reader import load_run
+    from .logs.multi import load_runs
     from .logs.replay import PuppetRobots, Replayer, terminal_control
 
-    load_run(args.log, states=False)  # a bad file is refused before any connection is tried
+    load_runs(args.log, states=False)  # a bad file or set is refused before any connection is tried
     if args.foxglove is not None:
         return _replay_to_foxglove(args)
     stop = stop_on_signals()
@@ -381,7 +384,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         replayer = Replayer(bus, args.log, rate=args.rate, max_speed=args.max_speed, topics=args.topics,
                             start_s=args.start, end_s=args.end, loop=args.loop, paused=args.paused,
                             wait_subscribers_s=args.wait_subscribers,
-                            swarm=args.swarm if args.swarm != "default" else None)
+                            swarm=args.swarm if args.swarm != "default" else None, quiet=args.quiet)
         control = replayer.serve_control(keys if args.swarm != "default" else _log_keys(args.log))
         terminal_control(replayer.control, stop)
         stats = replayer.run(stop)
@@ -404,20 +407,20 @@ def _replay_to_foxglove(args: argparse.Namespace) -> int:
     from protocol.process import stop_on_signals
 
     _need_foxglove()
-    from .logs.reader import read_messages
+    from .logs.multi import iter_messages
     from .viz.live import FoxgloveServer, serve_log
 
     keys = _log_keys(args.log)
     server = FoxgloveServer(args.foxglove_host, args.foxglove)
     stop = stop_on_signals()
-    print(f"zenform replay: serving {args.log} on ws://{args.foxglove_host}:{server.port} "
+    print(f"zenform replay: serving {' + '.join(args.log)} on ws://{args.foxglove_host}:{server.port} "
           "(Foxglove: Open connection)", file=sys.stderr, flush=True)
     try:
         if args.wait_subscribers > 0 and not server.wait_for_client(args.wait_subscribers, stop):
             print(f"zenform replay: no Foxglove client within {args.wait_subscribers:g} s; serving anyway",
                   file=sys.stderr, flush=True)
         while True:
-            messages = ((m.topic, m.data, m.log_time_ns) for m in read_messages(args.log, log_time_order=True))
+            messages = ((m.topic, m.data, m.log_time_ns) for m in iter_messages(args.log, log_time_order=True))
             served = serve_log(messages, keys, server, stop, rate=0.0 if args.max_speed else args.rate)
             if not args.loop or stop.is_set():
                 break
@@ -429,12 +432,12 @@ def _replay_to_foxglove(args: argparse.Namespace) -> int:
     return 0
 
 
-def _log_keys(path: str):
+def _log_keys(paths: list[str]):
     from protocol import Keys
 
-    from .logs.reader import load_run
+    from .logs.multi import load_runs
 
-    return Keys(load_run(path, states=False).swarm or "default")
+    return Keys(load_runs(paths, states=False).swarm or "default")
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
@@ -508,9 +511,10 @@ def _register_plot(sub) -> None:
     # zenform.logs.plot imports numpy (0.5 s and ~15 MB a process): only `zenform plot` may pay for it, not
     # every robot process that builds this parser. Same arguments as zenform.logs.plot.register.
     p = sub.add_parser("plot", help="the paper's figures from a log: trajectories, errors, separation")
-    p.add_argument("log", nargs="+", help="an MCAP file written by zenform, or several files of one run")
+    p.add_argument("log", nargs="+", help=LOG_HELP)
     p.add_argument("--out", metavar="DIR", type=output_dir,
                    help="directory for the PNG figures (default: <log stem>-plots/ next to the (first) log)")
+    p.add_argument("--quiet", "-q", action="store_true", help=QUIET_HELP)
     p.set_defaults(func=_cmd_plot)
 
 
@@ -552,7 +556,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "by default the world's own session is the router")
     r.add_argument("--start-timeout", type=duration(0, strict=True), default=60.0, metavar="S",
                    help="how long to wait for every process to come up (default 60)")
-    r.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    r.add_argument("--quiet", "-q", action="store_true", help=QUIET_HELP)
     r.add_argument("--restart-world", choices=("no", "on-failure"), default="no",
                    help="on-failure: a world that dies mid-run is restarted from the last state its log holds "
                         "(zenform world --resume), recorded to NAME.resumed-K.mcap; the robots carry on")
@@ -631,23 +635,27 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_record)
 
     i = sub.add_parser("info", help="what a log holds, and the run's metrics recomputed from it")
-    i.add_argument("log", nargs="+", help="an MCAP file written by zenform, or several files of one run")
+    i.add_argument("log", nargs="+", help=LOG_HELP)
     i.add_argument("--json", action="store_true", help="print JSON instead of text")
+    i.add_argument("--quiet", "-q", action="store_true", help=QUIET_HELP)
     i.set_defaults(func=cmd_info)
 
     s = sub.add_parser("resim", help="rebuild a run's world from its log and check it reproduces")
-    s.add_argument("log", nargs="+", help="an MCAP file written by zenform, or several files of one run")
+    s.add_argument("log", nargs="+", help=LOG_HELP)
     s.add_argument("--scenario", metavar="FILE",
                    help="drive this world instead of the logged one with the logged commands (reports the difference)")
+    s.add_argument("--quiet", "-q", action="store_true", help=QUIET_HELP)
     s.set_defaults(func=cmd_resim)
 
     y = sub.add_parser("replay", help="publish a log again with its recorded timing")
-    y.add_argument("log", help="an MCAP file written by zenform")
+    y.add_argument("log", nargs="+", help=LOG_HELP)
     speed = y.add_mutually_exclusive_group()
     speed.add_argument("--rate", type=number(0, strict=True), default=1.0, metavar="X", help="speed factor (default 1)")
     speed.add_argument("--max-speed", action="store_true", help="as fast as possible, no timing")
     y.add_argument("--loop", action="store_true", help="start again at the end, until interrupted")
-    y.add_argument("--topics", nargs="+", metavar="GLOB", help="only these topics (shell globs)")
+    y.add_argument("--topics", nargs="+", type=key_expression, metavar="KEYEXPR",
+                   help="only the keys these Zenoh key expressions include (e.g. 'zenform/*/world/state' '**/cmd')")
+    y.add_argument("--quiet", "-q", action="store_true", help=QUIET_HELP)
     y.add_argument("--start", type=duration(0), default=0.0, metavar="S", help="skip the first S seconds of the log")
     y.add_argument("--end", type=duration(0), metavar="S", help="stop at S seconds into the log")
     y.add_argument("--paused", action="store_true", help="start paused (resume: space, or the control queryable)")

@@ -99,7 +99,7 @@ def test_replay_delivers_every_message_on_schedule(procs, recorded, tmp_path):
         # Timing is a figure to report (zenform replay prints it), not something a loaded CI can assert.
         assert 0 <= figures["late_p50_ms"] <= figures["late_p99_ms"] <= figures["late_max_ms"]
         counts.clear()
-        res = procs.run("replay", str(log), "--connect", endpoint, "--max-speed", "--topics", "*/world/state",
+        res = procs.run("replay", str(log), "--connect", endpoint, "--max-speed", "--topics", "zenform/*/world/state",
                         "--start", "1", timeout=120)
         assert res.returncode == 0 and "msg/s" in res.stderr
         assert wait_until(lambda: 0 < sum(counts.values()) < 1001, 10)
@@ -114,7 +114,7 @@ def test_replay_pause_step_resume_over_zenoh(procs, recorded):
     procs.start("router", "--listen", endpoint, name="router")
     session, _sub, counts = _subscribe_counts(endpoint, swarm)
     try:
-        replay = procs.start("replay", str(log), "--connect", endpoint, "--paused", "--topics", "*/world/state",
+        replay = procs.start("replay", str(log), "--connect", endpoint, "--paused", "--topics", "zenform/*/world/state",
                              name="replay")
         control = f"zenform/{swarm}/replay/control"
 

@@ -85,6 +85,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", type=output_file, metavar="FILE", help="write the results as JSON")
     p.add_argument("--out", default="runs/bench", type=output_dir, metavar="DIR",
                    help="where the bench's scenarios, logs and MCAP files go (default runs/bench)")
+    p.add_argument("--quiet", "-q", action="store_true",
+                   help="no progress bar of the stages (one is drawn only when stderr is a terminal)")
 
 
 # --- helpers --------------------------------------------------------------------------------------
@@ -502,12 +504,42 @@ def run_bench(args: argparse.Namespace) -> dict:
         "realtime_hz": args.realtime_hz, "world_robots": args.world_robots, "sections": sorted(only),
         "topology": "world is the Zenoh router; robots and recorder are its clients, loopback TCP"}}
 
-    def note(text: str) -> None:
-        print(f"zenform bench: {text}", file=sys.stderr, flush=True)
+    from ..progress import bar
 
+    independent = "bare-independent" in only and (INDEPENDENT_BARE_LOOP / "world.py").is_file()
+    with bar("bench", _stages(args, only, independent), quiet=getattr(args, "quiet", False)) as stages:
+        def note(text: str) -> None:
+            """A stage begins: its line, and the bar counts the one before as done."""
+            print(f"zenform bench: {text}", file=sys.stderr, flush=True)
+            if stages.description != "bench":
+                stages.advance()
+            stages.update(description=f"bench: {text}")
+
+        _sections_run(args, only, independent, bench, result, note)
+        stages.update(stages.total)
+    result["machine"]["load_avg_end"] = list(os.getloadavg())
+    result["bench_seconds"] = time.monotonic() - t0
+    return result
+
+
+def _stages(args: argparse.Namespace, only: set[str], independent: bool) -> int:
+    """How many stages (lines of `note`) the chosen sections run, for the bar's total."""
+    n = 0
+    if only & set(LOCKSTEP_SECTIONS):
+        per = (("throughput" in only) + independent + ("recorder" in only)
+               + bool(only & {"throughput", "recorder", "startup"}) + ("run" in only))
+        n += per * len(args.robots)
+    n += len(args.robots) if "realtime" in only else 0
+    n += len(args.world_robots) if "world-step" in only else 0
+    if "replay" in only:
+        n += 1 + (not (only & {"throughput", "recorder", "startup", "realtime"}))
+    return n
+
+
+def _sections_run(args: argparse.Namespace, only: set[str], independent: bool, bench, result: dict, note) -> None:
+    """Every chosen section in turn, its results into `result`."""
     if only & set(LOCKSTEP_SECTIONS):
         rows = []
-        independent = "bare-independent" in only and (INDEPENDENT_BARE_LOOP / "world.py").is_file()
         if "bare-independent" in only and not independent:
             result["bare_independent_note"] = (f"the independent bare loop was skipped: no "
                                                f"{INDEPENDENT_BARE_LOOP / 'world.py'}")
@@ -566,10 +598,6 @@ def run_bench(args: argparse.Namespace) -> dict:
         log, swarm = bench.logs[-1]  # the largest lockstep log
         note(f"replay --max-speed of {log}")
         result["replay"] = bench.replay(log, swarm)
-
-    result["machine"]["load_avg_end"] = list(os.getloadavg())
-    result["bench_seconds"] = time.monotonic() - t0
-    return result
 
 
 def _f(value: float | None, fmt: str = ".0f") -> str:

@@ -80,6 +80,9 @@ class _Progress:
         self._from_world, self._to_world = world.stdout, world.stdin
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
+        from ..progress import Bar
+
+        self._bar = Bar("run", quiet=not enabled)  # drawn (rich, on stderr) from the first progress line
         self._drawn = False
 
     def release(self, timeout_s: float) -> None:
@@ -117,20 +120,25 @@ class _Progress:
                 self.latest = line
 
     def draw(self) -> None:
+        """The world's last progress line as the bar: ticks done of the run's, sim time, ticks/s."""
         p = self.latest
         if not self.enabled or not p:
             return
-        frac = p["tick"] / max(1, p["ticks"])
-        bar = "#" * int(30 * frac)
-        rate = p["tick"] / p["wall_s"] if p["wall_s"] > 0 else 0.0
-        sys.stderr.write(f"\r  [{bar:<30}] t = {p['sim_time_s']:7.2f} s  {rate:7.0f} ticks/s ")
-        sys.stderr.flush()
-        self._drawn = True
+        try:
+            tick, ticks, wall_s, sim_s = int(p["tick"]), int(p["ticks"]), float(p["wall_s"]), float(p["sim_time_s"])
+        except (KeyError, TypeError, ValueError):
+            return
+        if not self._drawn:
+            self._bar.total = ticks
+            self._bar.__enter__()
+            self._drawn = True
+        rate = tick / wall_s if wall_s > 0 else 0.0
+        self._bar.update(tick, total=ticks if ticks != self._bar.total else None,
+                         description=f"run: t = {sim_s:7.2f} s {rate:7.0f} ticks/s")
 
     def finish(self) -> None:
-        if self._drawn:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+        """Leave the bar as it last was, on a line of its own."""
+        self._bar.close()
 
 
 def _check_secure_dir(directory: str, swarm: str, robots: int) -> None:

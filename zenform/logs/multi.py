@@ -27,7 +27,13 @@ A message is doubled when the next file holds the same bytes on the same key wit
 host, or on hosts whose clocks agree that well). Identical bytes recur legitimately only
 for re-sent goals; each copy is matched once, nearest in time, so they are kept.
 
-Refused in one line (`LogError`, exit 2): a file that is not a zenform log, the same file
+What is given may be files, directories (every `.mcap` file in one) and stems: the name a
+split recording was made to (`runs/run.mcap`, which the recorder never writes itself) stands
+for its parts `runs/run_0.mcap`, `runs/run_1.mcap`, ... (`resolve_logs`). Each part also reads
+alone: every file carries the swarm, the recording and the scenario in its metadata.
+
+Refused in one line (`LogError`, exit 2): a file that is not a zenform log, a split recording
+with a part missing between the parts given or found (the line names it), the same file
 twice, files of different swarms, and files of different runs: two `run_start` events
 that are not one world resuming the other, world states of one tick that differ, ticks
 that go back with no resume, a file that starts after the run in the files before it
@@ -38,11 +44,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from collections import Counter, defaultdict
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgpack
 
@@ -51,7 +58,21 @@ from protocol.errors import ProtocolError
 from protocol.events import RobotExit, RunEnd
 from protocol.keys import message_type_of_topic
 
-from .reader import LogError, Message, Metadata, RunBuilder, RunLog, _scan, check_file, is_complete
+from .reader import (
+    LogError,
+    Message,
+    Metadata,
+    RunBuilder,
+    RunLog,
+    _scan,
+    check_file,
+    is_complete,
+    message_count,
+    read_messages,
+)
+
+if TYPE_CHECKING:
+    from ..progress import Bar
 
 SLACK_NS = 2_000_000_000  # how far apart two recorders' receive times of one message may be
 TICKED = ("world_state", "sense", "cmd")  # message types that carry the world tick they belong to
@@ -210,6 +231,80 @@ def _read_head(path: Path) -> LogFile:
     return facts
 
 
+_PART = re.compile(r"^(?P<stem>.+)_(?P<index>\d+)(?P<suffix>\.[^.]*)?$")
+
+
+def _split_parts(stem: Path) -> dict[int, Path]:
+    """The files `<stem>_<n><suffix>` beside `stem`, by n (any n, so a hole shows)."""
+    suffix = stem.suffix or ".mcap"
+    pattern = re.compile(rf"^{re.escape(stem.stem)}_(\d+){re.escape(suffix)}$")
+    parts: dict[int, Path] = {}
+    if stem.parent.is_dir():
+        for p in stem.parent.iterdir():
+            m = pattern.match(p.name)
+            if m and p.is_file():
+                parts[int(m.group(1))] = p
+    return parts
+
+
+def _missing_part(parts: dict[int, Path], stem: str) -> None:
+    """Refuse split parts with a hole (0 ... max): the line names the first part missing."""
+    for k in range(max(parts) + 1):
+        if k not in parts:
+            have = ", ".join(str(i) for i in sorted(parts))
+            named = next(iter(parts.values()))
+            missing = named.with_name(_PART.sub(rf"\g<stem>_{k}\g<suffix>", named.name))
+            raise LogError(f"{missing}: missing: part {k} of the split recording {stem} (found parts {have})")
+
+
+def resolve_logs(specs: Sequence[str | Path]) -> list[Path]:
+    """The files that `specs` name: a file is itself; a directory, every `.mcap` file in it; a
+    name that is no file but has split parts beside it (`run.mcap` for `run_0.mcap`,
+    `run_1.mcap`, ...), all of them, in order, refused if one is missing before the last."""
+    out: list[Path] = []
+    for spec in map(Path, specs):
+        if spec.is_dir():
+            found = sorted((p for p in spec.iterdir() if p.suffix == ".mcap" and p.is_file()
+                            and not p.name.startswith(".")), key=_natural)
+            if not found:
+                raise LogError(f"{spec}: a directory with no .mcap file in it")
+            out += found
+        elif spec.exists():
+            out.append(spec)
+        else:
+            parts = _split_parts(spec)
+            if not parts:
+                out.append(spec)  # refused as "no such file" when read
+                continue
+            _missing_part(parts, str(spec))
+            out += [parts[k] for k in sorted(parts)]
+    return out
+
+
+def _natural(p: Path) -> tuple:
+    """`run_2` before `run_10`."""
+    return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name))
+
+
+def _check_parts(heads: list[LogFile]) -> None:
+    """The split parts of one recording given together must have no hole between them."""
+    by_recording: dict[str, dict[int, Path]] = defaultdict(dict)
+    for h in heads:
+        if h.recording_id is not None and h.split_index is not None:
+            by_recording[h.recording_id][h.split_index] = h.path
+    for parts in by_recording.values():
+        hole = next((k for k in range(min(parts), max(parts)) if k not in parts), None)
+        if hole is None:
+            continue
+        named = parts[min(parts)]
+        m = _PART.match(named.name)
+        suffix = (m["suffix"] or "") if m else ""
+        missing = named.with_name(f"{m['stem']}_{hole}{suffix}") if m else f"part {hole}"
+        stem = named.with_name(f"{m['stem']}{suffix}") if m else named
+        have = ", ".join(str(i) for i in sorted(parts))
+        raise LogError(f"{missing}: missing: part {hole} of the split recording {stem} (given parts {have})")
+
+
 def _ordered(files: list[LogFile]) -> list[LogFile]:
     """By first receive time (a file with no message: by its recorder's start), split index next."""
     def when(f: LogFile) -> int:
@@ -221,9 +316,11 @@ def _ordered(files: list[LogFile]) -> list[LogFile]:
 class RunFiles:
     """Several files of one run, checked and ordered; `messages()` merges them (see the module doc)."""
 
-    def __init__(self, paths: Sequence[str | Path]) -> None:
+    def __init__(self, paths: Sequence[str | Path], progress: Bar | None = None) -> None:
+        self.progress = progress  # advanced once a message read (doubled ones too)
         if not paths:
             raise LogError("no log files given")
+        paths = resolve_logs(paths)
         resolved: dict[tuple[int, int], Path] = {}
         heads = []
         for p in map(Path, paths):
@@ -234,6 +331,7 @@ class RunFiles:
                 raise LogError(f"{p}: given twice (also as {twin})")
             resolved[(st.st_dev, st.st_ino)] = p
             heads.append(head)
+        _check_parts(heads)
         swarms = {h.swarm for h in heads}
         if len(swarms) > 1:
             a = heads[0]
@@ -244,6 +342,16 @@ class RunFiles:
         self.scenario: dict | None = None  # the run's, from its run_start (or a recorder's metadata)
         self._started_in: Path | None = None  # the file of the run's (first) run_start
         self._ended_in: Path | None = None  # the file of the run's run_end
+
+    def message_total(self) -> int | None:
+        """How many messages the files hold, from their summaries (None if one has none: truncated)."""
+        total = 0
+        for f in self.files:
+            n = message_count(f.path) if f.complete else None
+            if n is None:
+                return None
+            total += n
+        return total
 
     @property
     def label(self) -> Path:
@@ -296,6 +404,8 @@ class RunFiles:
                     yield item
                     continue
                 msg = item
+                if self.progress is not None:
+                    self.progress.advance()
                 f.counts[msg.topic] += 1
                 f.last_log_ns = msg.log_time_ns
                 kind = message_type_of_topic(msg.topic)
@@ -441,11 +551,36 @@ class RunFiles:
                     seam.lost[key] = n
 
 
-def load_runs(paths: Sequence[str | Path], *, states: bool = True, cmds: bool = False) -> RunLog:
-    """Read one or several files of one run as one `RunLog` (with `files` and `seams`).
+def load_runs(paths: Sequence[str | Path], *, states: bool = True, cmds: bool = False,
+              progress: str | None = None, quiet: bool = False) -> RunLog:
+    """Read one or several files of one run as one `RunLog` (with `files` and `seams`); `paths`
+    as `resolve_logs` takes them (files, directories, split stems).
 
-    One file gives what `load_run` gives (plus a world seam, if the world resumed inside it)."""
+    One file gives what `load_run` gives (plus a world seam, if the world resumed inside it).
+    `progress`: a label for a bar of the messages read (on a terminal, unless `quiet`)."""
     files = RunFiles(paths)
+    if progress is None:
+        return _build(files, states, cmds)
+    from ..progress import bar
+
+    with bar(progress, files.message_total(), quiet=quiet) as b:
+        files.progress = b
+        return _build(files, states, cmds)
+
+
+def iter_messages(paths: Sequence[str | Path], *, log_time_order: bool = False) -> Iterator[Message]:
+    """Every message of the files `paths` name (see `resolve_logs`), once, as one run: one file as
+    `read_messages` reads it, several merged by `RunFiles` (file after file, in file order)."""
+    files = resolve_logs(paths)
+    if len(files) == 1:
+        yield from read_messages(files[0], log_time_order=log_time_order)
+        return
+    for item in RunFiles(files).messages():
+        if isinstance(item, Message):
+            yield item
+
+
+def _build(files: RunFiles, states: bool, cmds: bool) -> RunLog:
     first = files.files[0]
     run = RunLog(first.path, complete=all(f.complete for f in files.files))
     builder = RunBuilder(run, states=states, cmds=cmds)

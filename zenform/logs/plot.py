@@ -69,9 +69,12 @@ class RunSeries:
     marks: dict[str, np.ndarray] = field(default_factory=dict)  # label -> event times (s)
 
 
-def plot_run(run: RunLog, out_dir: Path) -> list[Path]:
-    """Write the run's figures (FIGURES) into out_dir and return their paths, in that order."""
+def plot_run(run: RunLog, out_dir: Path, *, quiet: bool = True) -> list[Path]:
+    """Write the run's figures (FIGURES) into out_dir and return their paths, in that order (with a
+    bar of the figures on a terminal, unless `quiet`)."""
     from protocol.errors import BadInput
+
+    from ..progress import bar
 
     series = run_series(run)
     out_dir = Path(out_dir)
@@ -91,13 +94,14 @@ def plot_run(run: RunLog, out_dir: Path) -> list[Path]:
         "min_distance.png": _min_distance_figure(series),
     }
     paths = []
-    for name in FIGURES:
-        path = out_dir / name
-        try:
-            figures[name].savefig(path, dpi=DPI)
-        except OSError as exc:
-            raise BadInput(f"{path}: cannot write ({exc.strerror or exc})") from None
-        paths.append(path)
+    with bar("plot: figures", len(FIGURES), quiet=quiet) as shown:
+        for name in shown.track(FIGURES):
+            path = out_dir / name
+            try:
+                figures[name].savefig(path, dpi=DPI)  # matplotlib draws here: the slow part
+            except OSError as exc:
+                raise BadInput(f"{path}: cannot write ({exc.strerror or exc})") from None
+            paths.append(path)
     return paths
 
 
@@ -531,6 +535,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("log", nargs="+", help="an MCAP file written by zenform, or several files of one run")
     p.add_argument("--out", metavar="DIR", type=output_dir,
                    help="directory for the PNG figures (default: <log stem>-plots/ next to the (first) log)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_plot)
     return p
 
@@ -549,11 +554,14 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise ZenformError("zenform plot needs matplotlib, which is not installed: pip install 'zenform[plot]'")
 
     logs = [Path(p) for p in (args.log if isinstance(args.log, list) else [args.log])]
-    run = load_runs(logs)
+    quiet = getattr(args, "quiet", False)
+    run = load_runs(logs, progress="plot: reading", quiet=quiet)
     first = run.files[0].path if run.files else logs[0]
+    if len(logs) == 1 and not logs[0].is_file():  # a split recording's name or a directory names the run
+        first = logs[0]
     out_dir = Path(args.out) if args.out else first.with_name(f"{first.stem}-plots")
     for i, seam in enumerate(run.seams, 1):
         print(f"seam {i}: {seam.describe()}", file=sys.stderr)
-    for path in plot_run(run, out_dir):
+    for path in plot_run(run, out_dir, quiet=quiet):
         print(path)
     return 0

@@ -73,6 +73,17 @@ def is_complete(path: str | Path) -> bool:
         return False
 
 
+def message_count(path: str | Path) -> int | None:
+    """How many messages a complete file holds, from its summary's statistics (None without)."""
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:  # noqa: BLE001 - truncated or corrupt: no count
+        return None
+    stats = summary.statistics if summary is not None else None
+    return None if stats is None else int(stats.message_count)
+
+
 @dataclass(frozen=True)
 class Metadata:
     """One MCAP metadata record: its name and its string map."""

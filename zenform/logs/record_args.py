@@ -1,18 +1,80 @@
 """`zenform record`'s options, apart from the recorder: every zenform process builds the CLI's
-parser (a robot too), and none but `zenform record` should import the recorder for it."""
+parser (a robot too), and none but `zenform record` should import the recorder for it.
+
+`--topics` and `--exclude` (and `zenform replay --topics`) take Zenoh key expressions, matched
+as Zenoh matches them (`zenoh.KeyExpr.includes`): `*` is one chunk between slashes, `**` any
+number of chunks, `$*` part of a chunk. So `zenform/*/robot/*/cmd` is every robot's commands and
+`**/world/state` the world's states in any swarm. A pattern that is not a key expression is
+refused in one line (exit 2).
+"""
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 
 from ..args import duration, size
 
 MIN_SPLIT_SIZE = 1000  # bytes: a smaller split limit would give a file per message
 
 
+def key_expression(text: str) -> str:
+    """Argparse type: a Zenoh key expression (checked by `zenoh.KeyExpr`, imported only when one is given)."""
+    import zenoh
+
+    try:
+        zenoh.KeyExpr(text)
+    except Exception as exc:  # noqa: BLE001 - zenoh.ZError; its text names the rule broken
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        reason = reason.split(" at /")[0]  # the Rust source location helps no user
+        raise argparse.ArgumentTypeError(f"{text!r} is not a Zenoh key expression ({reason}); "
+                                         "e.g. zenform/*/robot/*/cmd or **/world/state") from None
+    return text
+
+
+class TopicFilter:
+    """Which topics pass: those some `topics` expression includes (all, if none given) and no
+    `exclude` expression includes (Zenoh's key-expression semantics). A topic that is not a Zenoh
+    key (a viewing channel such as `/foxglove/scene`) never passes. Answers are cached per topic."""
+
+    CACHE = 65_536  # distinct topics remembered (a flood on random keys must not grow it unbounded)
+
+    def __init__(self, topics: Sequence[str] | None = None, exclude: Sequence[str] | None = None) -> None:
+        import zenoh
+
+        self._zenoh = zenoh
+        self.include = [zenoh.KeyExpr(t) for t in topics or ()]
+        self.exclude = [zenoh.KeyExpr(t) for t in exclude or ()]
+        self._seen: dict[str, bool] = {}
+
+    def __call__(self, topic: str) -> bool:
+        """Does `topic` pass?"""
+        hit = self._seen.get(topic)
+        if hit is None:
+            hit = self._decide(topic)
+            if len(self._seen) >= self.CACHE:
+                self._seen.clear()
+            self._seen[topic] = hit
+        return hit
+
+    def _decide(self, topic: str) -> bool:
+        try:
+            key = self._zenoh.KeyExpr(topic)
+        except Exception:  # noqa: BLE001 - not a Zenoh key
+            return False
+        if self.include and not any(k.includes(key) for k in self.include):
+            return False
+        return not any(k.includes(key) for k in self.exclude)
+
+
 def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     """`--split-size` and `--split-duration` for `zenform record` (values land in args.split_size,
-    args.split_duration; pass them with `record_options(args)`)."""
+    args.split_duration; pass them with `record_options(args)`), and `--topics`/`--exclude`."""
+    parser.add_argument("--topics", nargs="+", type=key_expression, metavar="KEYEXPR",
+                        help="record only the keys these Zenoh key expressions include "
+                             "(e.g. 'zenform/*/world/**' '**/cmd'; default: every key of the swarm)")
+    parser.add_argument("--exclude", nargs="+", type=key_expression, metavar="KEYEXPR",
+                        help="do not record the keys these Zenoh key expressions include (e.g. '**/sense')")
     parser.add_argument("--skip-sensing", action="store_true",
                         help="do not record the robots' sensing (with sensing relays, it would cross to this "
                              "host only for the recorder; resim and info need only states and commands)")
@@ -29,6 +91,8 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
 
 def record_options(args: argparse.Namespace) -> dict:
     """The Recorder keyword arguments the options of `add_record_arguments` gave."""
+    topics, exclude = getattr(args, "topics", None), getattr(args, "exclude", None)
     return {"split_size": getattr(args, "split_size", None), "split_duration_s": getattr(args, "split_duration", None),
             "sensing": not getattr(args, "skip_sensing", False),
-            "scene": getattr(args, "scene", "auto") != "none", "scene_format": getattr(args, "scene", "auto")}
+            "scene": getattr(args, "scene", "auto") != "none", "scene_format": getattr(args, "scene", "auto"),
+            "select": TopicFilter(topics, exclude) if topics or exclude else None}

@@ -567,7 +567,9 @@ class Recorder:
     def __init__(self, bus: Bus, keys: Keys, path: str | Path, flush_interval_s: float = 0.5, *,
                  split_size: int | None = None, split_duration_s: float | None = None,
                  scene: bool = True, scene_max_hz: float = DEFAULT_MAX_HZ, sensing: bool = True,
-                 ask_scenario: bool = True, path_check_s: float = 0.5, scene_format: str = "auto") -> None:
+                 ask_scenario: bool = True, path_check_s: float = 0.5, scene_format: str = "auto",
+                 select: Callable[[str], bool] | None = None) -> None:
+        self._select = select  # `record --topics/--exclude`: the keys to record (None: all)
         self.log = McapLog(path, {"swarm": keys.swarm, "started_unix_ns": str(time.time_ns()),
                                   "host": socket.gethostname(), "pid": str(os.getpid()),
                                   "sensing": "true" if sensing else "false"},
@@ -736,6 +738,8 @@ class Recorder:
                 return
             if not self._run_started.is_set() and b"run_start" in payload:
                 self._run_started.set()  # (a false positive only stops asking the world for the scenario)
+        if self._select is not None and not self._select(key):
+            return
         admitted = self._admit(key, payload, log_time_ns)
         if self._unannounced:
             self._announce()

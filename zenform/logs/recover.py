@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import argparse
 import os
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from ..args import output_file
 
@@ -48,73 +50,139 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
-def recover(src: str | Path, dst: str | Path) -> dict:
+def recover(src: str | Path | Sequence[str | Path], dst: str | Path, *, quiet: bool = True) -> dict:
     """Rewrite every complete record of `src` (complete or truncated) into a new complete,
     indexed MCAP file `dst`. Returns counts: messages, channels, schemas, metadata,
     attachments, per-topic messages, whether the source was truncated (no footer reached)
-    and, if the scan stopped early, why."""
-    from mcap.records import Attachment, Channel, DataEnd, Footer, Header, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+    and, if the scan stopped early, why.
+
+    `src` may name several files of one run (a split recording's name, a directory, files: see
+    `zenform.logs.multi.resolve_logs`): they are rewritten, in order, into the one file `dst`,
+    with the schemas and channels they share registered once. A bar of the bytes read is drawn
+    on a terminal unless `quiet`."""
     from mcap.writer import CompressionType, Writer
 
-    src, dst = Path(src), Path(dst)
-    _check_source(src)
-    if _same_file(src, dst):
-        raise _log_error(f"{dst}: is the source file; give another output path (the source is never overwritten)")
+    from ..progress import bar
+    from .multi import resolve_logs
+
+    sources = resolve_logs([src] if isinstance(src, (str, Path)) else list(src))
+    dst = Path(dst)
+    for one in sources:
+        _check_source(one)
+        if _same_file(one, dst):
+            raise _log_error(f"{dst}: is the source file; give another output path (the source is never overwritten)")
     if dst.is_dir():
         raise _log_error(f"{dst}: is a directory")
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(f".{dst.name}.recovering")
-
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
-    topics: dict[int, str] = {}
-    per_topic: dict[str, int] = {}
-    counts = {"messages": 0, "metadata": 0, "attachments": 0}
-    reached_footer = False
-    in_data = True
-    stopped: str | None = None
-    header: Header | None = None
-    writer: Writer | None = None
-
-    def start(profile: str = "") -> Writer:
-        w = Writer(out, chunk_size=1024 * 1024, compression=CompressionType.ZSTD, enable_data_crcs=True)
-        w.start(profile=profile, library="zenform recover")
-        return w
+    state = _Rewrite()
 
     try:
-        with open(src, "rb") as f, open(tmp, "wb") as out:
+        with open(tmp, "wb") as out, bar("recover", sum(p.stat().st_size for p in sources), unit="bytes",
+                                          quiet=quiet) as shown:
+            def start(profile: str = "") -> Writer:
+                w = Writer(out, chunk_size=1024 * 1024, compression=CompressionType.ZSTD, enable_data_crcs=True)
+                w.start(profile=profile, library="zenform recover")
+                return w
+
+            for one in sources:
+                state.copy(one, start, shown)
+            if state.writer is None:
+                state.writer = start()
+            state.writer.finish()
+        os.replace(tmp, dst)
+    except OSError as exc:
+        raise _log_error(f"{dst}: cannot write ({exc.strerror or exc})") from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    label = str(sources[0]) if len(sources) == 1 else " + ".join(map(str, sources))
+    return {"source": label, "output": str(dst), "messages": state.messages, "channels": len(state.channels),
+            "schemas": len(state.schemas), "metadata": state.metadata, "attachments": state.attachments,
+            "truncated": state.truncated, "stopped_at": state.stopped,
+            "profile": state.header.profile if state.header else None, "topics": state.per_topic,
+            "files": len(sources)}
+
+
+class _Rewrite:
+    """What `recover` has written so far, over one or several source files."""
+
+    def __init__(self) -> None:
+        self.writer: Any = None
+        self.header: Any = None
+        self.schemas: dict[tuple, int] = {}  # (name, encoding, data) -> id in the output
+        self.channels: dict[tuple, int] = {}  # (topic, encoding, schema id, metadata) -> id in the output
+        self.per_topic: dict[str, int] = {}
+        self.messages = self.metadata = self.attachments = 0
+        self.truncated = False
+        self.stopped: str | None = None
+        self._metadata_seen: set[tuple] = set()
+
+    def copy(self, src: Path, start, shown) -> None:
+        """Every complete record of `src`, up to its end or its first torn or corrupt one."""
+        from mcap.records import (
+            Attachment,
+            Channel,
+            DataEnd,
+            Footer,
+            Header,
+            Message,
+            Metadata,
+            Schema,
+        )
+        from mcap.stream_reader import StreamReader
+
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        topics: dict[int, str] = {}
+        reached_footer = False
+        in_data = True
+        read = 0
+        with open(src, "rb") as f:
             records = StreamReader(f, validate_crcs=True, record_size_limit=1 << 30).records
+            n = 0
             while True:
                 try:
                     record = next(records)
                 except StopIteration:
                     break
                 except Exception as exc:  # torn tail (EndOfFile), bad CRC, garbage: keep what came before
-                    stopped = f"{type(exc).__name__}: {exc}".strip().rstrip(":")
+                    self.stopped = f"{type(exc).__name__}: {exc}".strip().rstrip(":")
                     break
+                n += 1
+                if n % 256 == 0:
+                    pos = f.tell()
+                    shown.advance(pos - read)
+                    read = pos
                 if isinstance(record, Footer):
                     reached_footer = True
                     continue
                 if not in_data:
                     continue  # the summary section repeats what the data section already gave
                 if isinstance(record, Header):
-                    header = record
-                    if writer is None:
-                        writer = start(record.profile)
+                    self.header = self.header or record
+                    if self.writer is None:
+                        self.writer = start(record.profile)
                     continue
-                if writer is None:
-                    writer = start()
+                if self.writer is None:
+                    self.writer = start()
+                writer = self.writer
                 if isinstance(record, DataEnd):
                     in_data = False
                 elif isinstance(record, Schema):
                     if record.id not in schema_ids:
-                        schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+                        skey = (record.name, record.encoding, bytes(record.data))
+                        if skey not in self.schemas:
+                            self.schemas[skey] = writer.register_schema(record.name, record.encoding, record.data)
+                        schema_ids[record.id] = self.schemas[skey]
                 elif isinstance(record, Channel):
                     if record.id not in channel_ids:
                         sid = schema_ids.get(record.schema_id, 0) if record.schema_id else 0
-                        channel_ids[record.id] = writer.register_channel(
-                            record.topic, record.message_encoding, sid, dict(record.metadata))
+                        ckey = (record.topic, record.message_encoding, sid, tuple(sorted(record.metadata.items())))
+                        if ckey not in self.channels:
+                            self.channels[ckey] = writer.register_channel(
+                                record.topic, record.message_encoding, sid, dict(record.metadata))
+                        channel_ids[record.id] = self.channels[ckey]
                         topics[record.id] = record.topic
                 elif isinstance(record, Message):
                     cid = channel_ids.get(record.channel_id)
@@ -122,37 +190,30 @@ def recover(src: str | Path, dst: str | Path) -> dict:
                         continue  # a message whose channel record was lost: nothing can decode it
                     writer.add_message(cid, log_time=record.log_time, data=record.data,
                                        publish_time=record.publish_time, sequence=record.sequence)
-                    counts["messages"] += 1
+                    self.messages += 1
                     topic = topics[record.channel_id]
-                    per_topic[topic] = per_topic.get(topic, 0) + 1
+                    self.per_topic[topic] = self.per_topic.get(topic, 0) + 1
                 elif isinstance(record, Metadata):
-                    writer.add_metadata(record.name, dict(record.metadata))
-                    counts["metadata"] += 1
+                    mkey = (record.name, tuple(sorted(record.metadata.items())))
+                    if mkey not in self._metadata_seen:  # the parts of a split recording repeat some
+                        self._metadata_seen.add(mkey)
+                        writer.add_metadata(record.name, dict(record.metadata))
+                        self.metadata += 1
                 elif isinstance(record, Attachment):
                     writer.add_attachment(record.create_time, record.log_time, record.name, record.media_type,
                                           record.data)
-                    counts["attachments"] += 1
-            if writer is None:
-                writer = start()
-            writer.finish()
-        os.replace(tmp, dst)
-    except OSError as exc:
-        raise _log_error(f"{dst}: cannot write ({exc.strerror or exc})") from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return {"source": str(src), "output": str(dst), "messages": counts["messages"], "channels": len(channel_ids),
-            "schemas": len(schema_ids), "metadata": counts["metadata"], "attachments": counts["attachments"],
-            "truncated": not reached_footer, "stopped_at": stopped, "profile": header.profile if header else None,
-            "topics": per_topic}
+                    self.attachments += 1
+            shown.advance(src.stat().st_size - read)
+        self.truncated = self.truncated or not reached_footer
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
     """`zenform recover LOG -o FIXED`: rewrite the log and print what was recovered in one line."""
-    result = recover(args.log, args.output)
+    result = recover(args.log, args.output, quiet=args.quiet)
     state = "truncated" if result["truncated"] else "complete"
     channels = f"{result['channels']} channel{'' if result['channels'] == 1 else 's'}"
-    print(f"recovered {result['messages']} messages on {channels} from {args.log} "
+    files = f" ({result['files']} files)" if result["files"] > 1 else ""
+    print(f"recovered {result['messages']} messages on {channels} from {' + '.join(args.log)}{files} "
           f"({state}) to {args.output}")
     return 0
 
@@ -160,7 +221,10 @@ def cmd_recover(args: argparse.Namespace) -> int:
 def register(subparsers) -> argparse.ArgumentParser:
     """Adds `zenform recover LOG -o FIXED` to the `zenform` verbs."""
     p = subparsers.add_parser("recover", help="rewrite a crashed (truncated) log as a complete, indexed MCAP file")
-    p.add_argument("log", help="an MCAP file, e.g. what a killed recorder left")
+    p.add_argument("log", nargs="+", help="an MCAP file, e.g. what a killed recorder left; or a split recording's "
+                   "name (runs/run.mcap for run_0.mcap, ...), a directory, or several files of one run: "
+                   "rewritten into one file")
     p.add_argument("--output", "-o", required=True, type=output_file, metavar="FIXED", help="the recovered file (not the source)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar (one is drawn only when stderr is a terminal)")
     p.set_defaults(func=cmd_recover)
     return p

@@ -18,7 +18,6 @@ grace for the world's `run_end`, so that the run ends before its robots leave).
 
 from __future__ import annotations
 
-import fnmatch
 import json
 import queue
 import secrets
@@ -29,9 +28,10 @@ from dataclasses import dataclass
 
 from protocol import Cmd, Event, EventKind, Goal, Keys, ProtocolError, Sense, decode_event
 from protocol.bus import Bus, Publisher, query_typed
-from protocol.keys import message_type_of_topic
 
-from .reader import LogError, Message, load_run, read_messages
+from .multi import iter_messages, load_runs
+from .reader import LogError, Message
+from .record_args import TopicFilter
 
 _END = object()
 USED_UP_GRACE_S = 2.0  # the log's commands are used up: how long the puppets still wait for run_end
@@ -101,10 +101,10 @@ class Control:
         return time.perf_counter() - t0
 
 
-def _selected(topic: str, globs: list[str] | None) -> bool:
-    if message_type_of_topic(topic) is None and not topic.startswith("zenform/"):
-        return False  # viewing channels (e.g. /foxglove/scene) are not Zenoh keys
-    return not globs or any(fnmatch.fnmatchcase(topic, g) for g in globs)
+def _selector(topics: list[str] | None):
+    """`--topics` as Zenoh key expressions (see `record_args.TopicFilter`); viewing channels
+    (e.g. /foxglove/scene) are not Zenoh keys and are never put on the bus."""
+    return TopicFilter(topics)
 
 
 def _remap(topic: str, swarm: str | None) -> str:
@@ -117,27 +117,31 @@ def _remap(topic: str, swarm: str | None) -> str:
 class Replayer:
     """Puts a log's messages back on a bus with their recorded timing (see the module doc)."""
 
-    def __init__(self, bus: Bus, path: str, *, rate: float = 1.0, max_speed: bool = False,
+    def __init__(self, bus: Bus, path: str | list[str], *, rate: float = 1.0, max_speed: bool = False,
                  topics: list[str] | None = None, start_s: float = 0.0, end_s: float | None = None,
                  loop: bool = False, paused: bool = False, wait_subscribers_s: float = 10.0,
-                 swarm: str | None = None, read_ahead: int = 20_000) -> None:
+                 swarm: str | None = None, read_ahead: int = 20_000, quiet: bool = True) -> None:
         self.bus = bus
-        self.path = path
+        self.paths = [path] if isinstance(path, str) else list(path)  # one run's files (see multi.resolve_logs)
+        self.path = " + ".join(self.paths)
+        self.quiet = quiet  # no progress bar (one draws only on a terminal anyway)
+        self._selected = _selector(topics)
         self.rate, self.max_speed = rate, max_speed
         self.topics, self.start_s, self.end_s = topics, start_s, end_s
         self.loop, self.wait_subscribers_s, self.swarm = loop, wait_subscribers_s, swarm
         self.control = Control(paused)
         self.read_ahead = read_ahead
         self._pubs: dict[str, Publisher] = {}
-        first = None
+        first = last = None
         keys: set[str] = set()
-        for msg in read_messages(path):
-            if _selected(msg.topic, topics):
+        for msg in iter_messages(self.paths):
+            if self._selected(msg.topic):
                 keys.add(msg.topic)
                 first = msg.log_time_ns if first is None else min(first, msg.log_time_ns)
-        if first is None:
-            raise LogError(f"{path}: no messages on the selected topics")
-        self.first_log_ns = first
+                last = msg.log_time_ns if last is None else max(last, msg.log_time_ns)
+        if first is None or last is None:
+            raise LogError(f"{self.path}: no messages on the selected topics")
+        self.first_log_ns, self.last_log_ns = first, last
         self.keys = sorted(keys)
 
     def _publishers(self) -> dict[str, Publisher]:
@@ -158,10 +162,10 @@ class Replayer:
         lo = self.first_log_ns + int(self.start_s * 1e9)
         hi = None if self.end_s is None else self.first_log_ns + int(self.end_s * 1e9)
         try:
-            for msg in read_messages(self.path, log_time_order=True):
+            for msg in iter_messages(self.paths, log_time_order=True):
                 if stop.is_set():
                     break
-                if not _selected(msg.topic, self.topics) or msg.log_time_ns < lo:
+                if not self._selected(msg.topic) or msg.log_time_ns < lo:
                     continue
                 if hi is not None and msg.log_time_ns >= hi:
                     break
@@ -185,11 +189,27 @@ class Replayer:
         stats = ReplayStats(unmatched_keys=len(self.wait_for_subscribers(stop)))
         lateness: list[float] = []
         t_begin = time.perf_counter()
+        from ..progress import bar
+
+        log0 = self.first_log_ns + int(self.start_s * 1e9)
+        log_end = self.last_log_ns if self.end_s is None else min(self.last_log_ns,
+                                                                  self.first_log_ns + int(self.end_s * 1e9))
+        with bar("replay (log time)", max(0.0, (log_end - log0) * 1e-9), unit="s", quiet=self.quiet) as shown:
+            self._send_all(stop, stats, lateness, log0, shown)
+        stats.duration_s = time.perf_counter() - t_begin
+        if lateness:
+            late = sorted(abs(x) * 1e3 for x in lateness)
+            stats.late_p50_ms = late[len(late) // 2]
+            stats.late_p99_ms = late[min(len(late) - 1, int(0.99 * len(late)))]
+            stats.late_max_ms = late[-1]
+        stats.messages_per_s = stats.messages / stats.duration_s if stats.duration_s > 0 else 0.0
+        return stats
+
+    def _send_all(self, stop: threading.Event, stats: ReplayStats, lateness: list[float], log0: int, shown) -> None:
         while not stop.is_set() and not self.control.quit:
             q: queue.Queue = queue.Queue(maxsize=self.read_ahead)
             threading.Thread(target=self._read, args=(q, stop), daemon=True).start()
             wall0 = None
-            log0 = self.first_log_ns + int(self.start_s * 1e9)
             while not stop.is_set() and not self.control.quit:
                 item = q.get()
                 if item is _END:
@@ -214,17 +234,10 @@ class Replayer:
                     self._pubs[msg.topic].put(msg.data)
                 stats.messages += 1
                 self.control.sent = stats.messages
+                shown.update(max(0.0, (msg.log_time_ns - log0) * 1e-9))
             stats.loops += 1
             if not self.loop:
                 break
-        stats.duration_s = time.perf_counter() - t_begin
-        if lateness:
-            late = sorted(abs(x) * 1e3 for x in lateness)
-            stats.late_p50_ms = late[len(late) // 2]
-            stats.late_p99_ms = late[min(len(late) - 1, int(0.99 * len(late)))]
-            stats.late_max_ms = late[-1]
-        stats.messages_per_s = stats.messages / stats.duration_s if stats.duration_s > 0 else 0.0
-        return stats
 
     def serve_control(self, keys: Keys) -> object:
         """Answer `<ns>/replay/control` queries (`?cmd=pause` or a payload naming the command)."""
@@ -293,8 +306,10 @@ class CommandsLeft:
 class PuppetRobots:
     """The log's robots, answering a live world's sensing with their logged commands."""
 
-    def __init__(self, bus: Bus, path: str, swarm: str | None = None) -> None:
-        run = load_run(path, states=False, cmds=True)
+    def __init__(self, bus: Bus, path: str | list[str], swarm: str | None = None) -> None:
+        paths = [path] if isinstance(path, str) else list(path)
+        path = " + ".join(paths)
+        run = load_runs(paths, states=False, cmds=True)
         self.keys = Keys(swarm or run.swarm or "default")
         self.commands: dict[tuple[int, int], tuple[float, float]] = {}
         for rid, cmds in run.cmds.items():

@@ -62,8 +62,11 @@ def whole_across_seams(run: RunLog) -> None:
                            f"(the seam after {seam.before}): resim needs every tick")
 
 
-def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
-    """Replay the logged commands into a fresh WorldSim; compare with the logged states."""
+def resimulate(run: RunLog, scenario: Scenario | None = None, *, quiet: bool = True) -> ResimResult:
+    """Replay the logged commands into a fresh WorldSim; compare with the logged states (with a
+    bar of the ticks on a terminal, unless `quiet`)."""
+    from ..progress import bar
+
     sc = scenario or run.scenario()
     if not run.states:
         raise LogError(f"{run.path}: no world/state messages to compare with")
@@ -77,22 +80,23 @@ def resimulate(run: RunLog, scenario: Scenario | None = None) -> ResimResult:
     max_pos = max_vel = 0.0
     first_diff = None
     last = run.states[-1].tick
-    for state in run.states:
-        k = state.tick
+    with bar("resim: ticks", len(run.states), quiet=quiet) as shown:
+        for state in shown.track(run.states):
+            k = state.tick
 
-        def compare_then_apply(tick, _changed, state=state):
-            nonlocal max_pos, max_vel, first_diff
-            dp = float(np.max(np.abs(sim.pos - state.pos))) if sim.n else 0.0
-            dv = float(np.max(np.abs(tick.vel - state.vel))) if sim.n else 0.0
-            if (dp or dv) and first_diff is None:
-                first_diff = tick.k
-            max_pos, max_vel = max(max_pos, dp), max(max_vel, dv)
-            if tick.k == last:
-                return None
-            return {rid: u for rid, u in applied.get(tick.k, {}).items() if 0 <= rid < sim.n}
+            def compare_then_apply(tick, _changed, state=state):
+                nonlocal max_pos, max_vel, first_diff
+                dp = float(np.max(np.abs(sim.pos - state.pos))) if sim.n else 0.0
+                dv = float(np.max(np.abs(tick.vel - state.vel))) if sim.n else 0.0
+                if (dp or dv) and first_diff is None:
+                    first_diff = tick.k
+                max_pos, max_vel = max(max_pos, dp), max(max_vel, dv)
+                if tick.k == last:
+                    return None
+                return {rid: u for rid, u in applied.get(tick.k, {}).items() if 0 <= rid < sim.n}
 
-        # The bodies alive and present as the log has them; then the one tick order of WorldSim.
-        sim.step(k, state.alive, compare_then_apply, present=state.present)
+            # The bodies alive and present as the log has them; then the one tick order of WorldSim.
+            sim.step(k, state.alive, compare_then_apply, present=state.present)
     return ResimResult(last, max_pos, max_vel, first_diff, first_diff is None, source)
 
 
