@@ -366,8 +366,9 @@ def test_recover_refuses_missing_non_mcap_and_its_own_source(tmp_path, capsys):
     with pytest.raises(LogError) as err:
         recover(text, tmp_path / "out.mcap")
     assert "not an MCAP file" in str(err.value) and "\n" not in str(err.value)
-    with pytest.raises(LogError) as err:
-        recover(tmp_path, tmp_path / "out.mcap")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(LogError) as err:  # a directory is read as one run's files: it has none
+        recover(tmp_path / "empty", tmp_path / "out.mcap")
     assert "directory" in str(err.value)
     # a file torn mid-chunk, through the verb
     log = McapLog(tmp_path / "whole.mcap", {"swarm": "x"})

@@ -69,7 +69,7 @@ def test_topics_start_and_another_swarm(log):
     path, sent = log
     bus = MemoryBus()
     got = _listen(bus, "zenform/other/**")
-    stats = Replayer(bus, str(path), max_speed=True, topics=["*/world/state"], start_s=0.0045,
+    stats = Replayer(bus, str(path), max_speed=True, topics=["zenform/*/world/state"], start_s=0.0045,
                      swarm="other").run(threading.Event())
     states = [p for t, p in sent if t == KEYS.world_state]
     assert got == [("zenform/other/world/state", p) for p in states[5:]] and stats.messages == 5
@@ -87,7 +87,7 @@ def test_pause_step_resume_through_the_control_queryable(log):
     path, sent = log
     bus = MemoryBus()
     got = _listen(bus, KEYS.world_state)
-    replayer = Replayer(bus, str(path), max_speed=True, topics=["*/world/state"], paused=True)
+    replayer = Replayer(bus, str(path), max_speed=True, topics=["zenform/*/world/state"], paused=True)
     replayer.serve_control(KEYS)
     control = f"{KEYS.ns}/replay/control"
 
