@@ -136,9 +136,21 @@ class _Progress:
         self._bar.update(tick, total=ticks if ticks != self._bar.total else None,
                          description=f"run: t = {sim_s:7.2f} s {rate:7.0f} ticks/s")
 
-    def finish(self) -> None:
-        """Leave the bar as it last was, on a line of its own."""
+    def finish(self, ticks_run: int | None = None) -> None:
+        """Leave the bar on a line of its own, at `ticks_run` (the summary's: the world reports its
+        progress every 0.2 s, not at its last tick) or as it last was."""
+        if ticks_run is not None and self._drawn:
+            self._bar.update(ticks_run)
         self._bar.close()
+
+
+def _ticks_run(summary_file: Path) -> int | None:
+    """The ticks the world's summary says it ran (None if it cannot be read)."""
+    try:
+        ticks = json.loads(summary_file.read_text()).get("ticks")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return ticks if isinstance(ticks, int) else None
 
 
 def _check_secure_dir(directory: str, swarm: str, robots: int) -> None:
@@ -269,7 +281,7 @@ def run(args: argparse.Namespace) -> int:
             log_paths.append(out / f"{stem}.resumed-{len(log_paths)}.mcap")
             world, progress = start_world(log_paths[-2])
         progress.draw()
-        progress.finish()
+        progress.finish(_ticks_run(summary_file) if progress.finished.is_set() else None)
         if not progress.finished.is_set() and world.wait() != 0:
             raise ZenformError(f"the world failed: {children.last_line('world') or 'no message'}")
     except KeyboardInterrupt:
