@@ -736,8 +736,9 @@ class Recorder:
             if payload in self._own_events:
                 self._own_events.discard(payload)
                 return
-            if not self._run_started.is_set() and b"run_start" in payload:
+            if b"run_start" in payload:
                 self._run_started.set()  # (a false positive only stops asking the world for the scenario)
+                self._note_scenario(payload)
         if self._select is not None and not self._select(key):
             return
         admitted = self._admit(key, payload, log_time_ns)
@@ -753,6 +754,20 @@ class Recorder:
             scene = self.scene.observe(key, payload, log_time_ns)
             if scene is not None:
                 self.log.write_scene(scene[0], log_time_ns, scene[1])
+
+    def _note_scenario(self, payload: bytes) -> None:
+        """A run_start's scenario into the metadata, so that every later split file names it too
+        (a file after the first holds no run_start, and is read alone by its metadata)."""
+        from protocol import decode_event
+
+        try:
+            event = decode_event(payload)
+            scenario_json = event.data.get("scenario_json") if event.kind == EventKind.RUN_START else None
+        except Exception:  # noqa: BLE001 - recorded garbage: nothing to note
+            return
+        if isinstance(scenario_json, str):
+            self.log.add_metadata("zenform_scenario", {"scenario_json": scenario_json, "from": "run_start",
+                                                       "noted_unix_ns": str(time.time_ns())})
 
     def _drain(self) -> None:
         interval = self._flush_interval_s
