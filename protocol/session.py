@@ -5,7 +5,8 @@ multicast scouting off, clients that wait (and keep retrying) for their router.
 
 Zenoh's own logs go to stderr as `RUST_LOG` says (e.g. `RUST_LOG=debug`,
 `RUST_LOG=zenoh::net=trace`); without it, only its errors: `init_zenoh_logs` runs once a
-process, before its config is built (`zenoh_config`) and its session opened.
+process, before its config is built (`zenoh_config`) and its session opened, and keeps
+Zenoh's lines off the process's stdout.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
@@ -103,20 +104,54 @@ def zenoh_config(
 
 
 _LOGS_READY = False
+_OLD_STDOUT: list[object] = []  # the stream sys.stdout was before `_zenoh_stdout_to_stderr` (kept open)
 
 
 def init_zenoh_logs() -> None:
-    """`zenoh.init_log_from_env_or("error")`, once a process: Zenoh logs on stderr at the level
-    `RUST_LOG` names, errors only without it. Every zenform process builds its Zenoh config through
-    `zenoh_config`, which calls this first."""
+    """`zenoh.init_log_from_env_or("error")`, once a process: Zenoh logs at the level `RUST_LOG`
+    names, errors only without it. Every zenform process builds its Zenoh config through
+    `zenoh_config`, which calls this first.
+
+    Zenoh writes its logs to file descriptor 1 (Rust's stdout), where a zenform process keeps
+    its own output (a summary, `--json`, the world's progress lines to `zenform run`). So in a
+    process whose stdout and stderr differ, descriptor 1 is pointed at stderr first and Python's
+    `sys.stdout` moved to a copy of the real stdout: Zenoh's lines go to stderr, the process's
+    own output where it always went."""
     global _LOGS_READY
     if _LOGS_READY:
         return
     _LOGS_READY = True
+    _zenoh_stdout_to_stderr()
     try:
         zenoh.init_log_from_env_or("error")
     except Exception as exc:  # noqa: BLE001 - a RUST_LOG that does not parse: say so, run on without logs
         _say(f"zenform: warning: RUST_LOG {_first_line(exc)}")
+
+
+def _zenoh_stdout_to_stderr() -> None:
+    """Descriptor 1 to stderr, `sys.stdout` to a duplicate of the old descriptor 1 (see above);
+    nothing when stdout is not this process's own (a test's capture) or already is stderr."""
+    import io
+    import os
+
+    out: Any = sys.stdout
+    if out is None or id(out) != id(sys.__stdout__):  # (id: no narrowing to the Optional type)
+        return
+    try:
+        if out.fileno() != 1:
+            return
+        a, b = os.fstat(1), os.fstat(2)
+        if (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino):
+            return  # one file, one terminal: nothing to keep apart
+        out.flush()
+        saved = os.dup(1)
+        os.dup2(2, 1)
+    except (OSError, ValueError, io.UnsupportedOperation):
+        return
+    _OLD_STDOUT.append(out)
+    new = io.TextIOWrapper(io.FileIO(saved, "w", closefd=True), encoding=out.encoding, errors=out.errors,
+                           line_buffering=out.line_buffering, write_through=getattr(out, "write_through", False))
+    sys.stdout = new
 
 
 NOTICE_AFTER_S = 1.0  # a router that has not answered by then is one the user should hear about

@@ -138,20 +138,33 @@ def test_a_robot_process_does_not_import_rich():
 
 
 def test_zenoh_logs_follow_rust_log(procs):
-    """RUST_LOG=debug: Zenoh's own log lines on a real process's stderr; by default, none."""
-    def router_stderr(env_extra: dict) -> str:
+    """RUST_LOG=debug: Zenoh's own log lines on a real process's stderr (never on its stdout, which
+    Zenoh itself would write them to); by default, none."""
+    def router_output(env_extra: dict) -> tuple[str, str]:
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         env = {k: v for k, v in os.environ.items() if k != "RUST_LOG"} | env_extra
         p = subprocess.Popen([sys.executable, "-m", "zenform", "router", "--listen", endpoint],
-                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              start_new_session=True, cwd=ROOT, env=env)
         procs.procs.append(p)
         time.sleep(2.0)
         procs.stop(p)
-        return p.stderr.read().decode(errors="replace") if p.stderr else ""
+        out, err = p.communicate(timeout=10)
+        return out.decode(errors="replace"), err.decode(errors="replace")
 
-    debug = router_stderr({"RUST_LOG": "debug"})
-    assert "zenoh::" in debug and "DEBUG" in debug, debug[:2000]
-    quiet = router_stderr({})
-    assert "zenoh::" not in quiet and "DEBUG" not in quiet, quiet[:2000]
-    assert "listening on" in quiet
+    out, err = router_output({"RUST_LOG": "debug"})
+    assert "zenoh::" in err and "DEBUG" in err, err[:2000]
+    assert "zenoh::" not in out, out[:2000]
+    out, err = router_output({})
+    assert "zenoh::" not in err + out and "DEBUG" not in err, err[:2000]
+    assert "listening on" in err
+
+
+def test_zenoh_logs_keep_off_the_summary_on_stdout(procs, tmp_path, monkeypatch):
+    monkeypatch.setenv("RUST_LOG", "info")  # procs.run's process inherits it, and its children
+    res = procs.run("run", str(SCENARIOS / "uniform_circle.toml"), "--out", str(tmp_path), "--duration", "0.5",
+                    "--robots", "2", "--swarm", f"rl{free_port()}", timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("uniform-circle: 2 robots, 50 ticks") and "zenoh::" not in res.stdout, res.stdout
+    logs = tmp_path / "uniform-circle.logs"
+    assert all("zenoh::" in (logs / f"{name}.log").read_text() for name in ("world", "recorder", "robot-0"))
