@@ -6,7 +6,9 @@ the file; the sender sleeps to each message's scheduled time (log time scaled by
 publish have subscribers, so a late joiner loses nothing. Pause, resume and step
 come from a queryable on the bus (`<ns>/replay/control`) or the terminal. It runs
 over the `Bus` only (publishers, their matching status, a queryable), so a unit
-test replays over the in-memory bus.
+test replays over the in-memory bus. The log may be several files of one run (a split
+recording's name, a directory, the files: `zenform.logs.multi.iter_messages`), sent as one;
+`topics` are Zenoh key expressions (`zenform.logs.record_args.TopicFilter`).
 
 `--into-world` is the other replay: the log's robots, as puppets. One process holds
 every logged robot's liveliness token and answers each sensing tick with the
