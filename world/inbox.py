@@ -11,11 +11,11 @@ on it), and the world's command callback calls `offer` under it.
 from __future__ import annotations
 
 import threading
-from collections import deque
 from collections.abc import Callable
 from enum import Enum
 
 from .commands import CommandBuffer
+from .summary import Samples
 
 Vec2 = tuple[float, float]
 LATENCY_SAMPLES = 100_000  # the newest sense -> cmd latencies kept for the bench's percentiles
@@ -42,7 +42,7 @@ class LockstepInbox:
         self.abandoned: set[int] = set()  # lost while the world waited for them
         self.answered_up_to: dict[int, int] = {}  # robot -> newest tick it answered
         self.ignored: list[tuple[int, int]] = []  # (robot, tick): first answers not applied
-        self.latency_ms: deque[float] = deque(maxlen=LATENCY_SAMPLES)
+        self.latency_ms = Samples(LATENCY_SAMPLES)
 
     @property
     def received(self) -> dict[int, Vec2]:
@@ -106,7 +106,7 @@ class LatestInbox:
         self.lock = lock
         self.tick = -1
         self.latest: dict[int, tuple[int, Vec2, float]] = {}  # robot -> tick, u, received at
-        self.latency_ms: deque[float] = deque(maxlen=LATENCY_SAMPLES)
+        self.latency_ms = Samples(LATENCY_SAMPLES)
 
     def open(self, tick: int, expected: set[int]) -> None:
         """The world's tick is now `tick` (called under the lock)."""

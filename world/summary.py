@@ -8,8 +8,8 @@ figures of `--timing-json` (for `zenform bench`: not reproducible, so not in the
 
 from __future__ import annotations
 
-from collections import deque
-from collections.abc import Iterable
+import math
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,8 +20,57 @@ from .monitors import Monitors
 SAMPLES = 100_000  # the newest command ages and tick jitters kept for the p99s
 
 
+class Samples:
+    """A float series of which the first value and the newest `capacity` are kept, in an array
+    allocated (and touched) at once: a long run holds the same memory for its percentiles at the
+    end as at the start. A deque of floats costs 32 bytes a value and grows to its cap over the
+    first minutes; a list of every tick's start grew without end.
+
+    It reads as the sequence of every value appended: `len` counts them all, `[0]` is the
+    first, `[-k]` the k-th newest while kept; iterating gives the kept ones, oldest first."""
+
+    __slots__ = ("_a", "_first", "count")
+
+    def __init__(self, capacity: int = SAMPLES) -> None:
+        self._a = np.full(max(1, capacity), np.nan)  # full, not empty: its pages count from the start
+        self._first = math.nan
+        self.count = 0
+
+    def append(self, value: float) -> None:
+        """Add one value (the oldest kept one goes once `capacity` are)."""
+        if self.count == 0:
+            self._first = value
+        self._a[self.count % self._a.size] = value
+        self.count += 1
+
+    def values(self) -> np.ndarray:
+        """The kept values, oldest first (a copy)."""
+        size = self._a.size
+        if self.count <= size:
+            return self._a[:self.count].copy()
+        cut = self.count % size
+        return np.concatenate((self._a[cut:], self._a[:cut]))
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __iter__(self) -> Iterator[float]:
+        return iter(self.values().tolist())
+
+    def __getitem__(self, index: int) -> float:
+        i = index + self.count if index < 0 else index
+        if i == 0 and self.count:
+            return self._first
+        if not self.count - self._a.size <= i < self.count or i < 0:
+            raise IndexError(f"sample {index} of {self.count} is not kept")
+        return float(self._a[i % self._a.size])
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        return self.values() if dtype is None else self.values().astype(dtype)
+
+
 def _p99(values: Iterable[float]) -> float | None:
-    a = np.asarray(list(values), dtype=float)
+    a = values.values() if isinstance(values, Samples) else np.asarray(list(values), dtype=float)
     return None if a.size == 0 else float(np.percentile(a, 99))
 
 
@@ -40,9 +89,9 @@ class RunCounters:
     robots_lost: int = 0
     published: dict[str, int] = field(default_factory=lambda: {"sense": 0, "goal": 0, "world_state": 0,
                                                               "event": 0})
-    command_ages_ms: deque[float] = field(default_factory=lambda: deque(maxlen=SAMPLES))
-    tick_jitter_ms: deque[float] = field(default_factory=lambda: deque(maxlen=SAMPLES))
-    tick_started: list[float] = field(default_factory=list)  # monotonic time each tick began
+    command_ages_ms: Samples = field(default_factory=Samples)
+    tick_jitter_ms: Samples = field(default_factory=Samples)
+    tick_started: Samples = field(default_factory=Samples)  # monotonic time each tick began
     ready_unix: float = 0.0
     loop_s: float = 0.0
     loop_cpu_s: float = 0.0  # this process's CPU time (all threads) over the tick loop
@@ -76,9 +125,11 @@ def run_summary(name: str, robots: int, ticks: int, tick_hz: float, wall_s: floa
 def run_timing(mode: str, robots: int, tick_hz: float, counters: RunCounters, latency_ms: Iterable[float]) -> dict:
     """Wall-clock figures of the run for `zenform bench` (not reproducible: not in the summary)."""
     c = counters
-    starts = np.asarray(c.tick_started)
-    rounds_ms = np.diff(starts)[5:] * 1e3 if starts.size > 6 else np.diff(starts) * 1e3
-    lat = np.asarray(list(latency_ms), dtype=float)
+    starts = c.tick_started.values()
+    # The first five rounds are left out of the percentiles (start-up), while they are kept.
+    skip = 5 if c.tick_started.count == starts.size and starts.size > 6 else 0
+    rounds_ms = np.diff(starts)[skip:] * 1e3
+    lat = latency_ms.values() if isinstance(latency_ms, Samples) else np.asarray(list(latency_ms), dtype=float)
     ticks = max(0, len(c.tick_started) - 1)  # the last one only observes
     return {"mode": mode, "robots": robots, "tick_hz": tick_hz, "ticks": ticks,
             "ready_unix": c.ready_unix, "loop_s": c.loop_s, "loop_cpu_s": c.loop_cpu_s,

@@ -418,6 +418,14 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_soak(args: argparse.Namespace) -> int:
+    """`zenform soak`: a realtime swarm under continual seeded chaos, and the report of what it
+    lost and kept (exit code 1 if anything failed)."""
+    from .host.soak import run_soak
+
+    return run_soak(args)
+
+
 def _register_plot(sub) -> None:
     # zenform.logs.plot imports numpy (0.5 s and ~15 MB a process): only `zenform plot` may pay for it, not
     # every robot process that builds this parser. Same arguments as zenform.logs.plot.register.
@@ -579,6 +587,12 @@ def build_parser() -> argparse.ArgumentParser:
     chaos_arguments(ch)
     _zenoh_args(ch)
     ch.set_defaults(func=cmd_chaos)
+
+    sk = sub.add_parser("soak", help="a realtime swarm under continual random chaos, and what it lost and kept")
+    from .host.soak import add_arguments as soak_arguments
+
+    soak_arguments(sk)
+    sk.set_defaults(func=cmd_soak)
 
     from .bench.measure import add_arguments as bench_arguments
     from .bench.measure import cmd_bench

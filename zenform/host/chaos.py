@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from protocol import Event, EventKind, Keys, ProtocolError, decode_event, payload_as
 from protocol.bus import Bus
@@ -23,6 +24,9 @@ from protocol.errors import BadInput, ZenformError
 from protocol.events import FaultWindow
 
 from ..args import duration, number, robot_ids
+
+if TYPE_CHECKING:
+    from .faults import ProcessFaults
 
 # tomllib is imported where used: every zenform process (a robot too) builds the parser this
 # module adds to.
@@ -77,12 +81,14 @@ def build_plan(args: argparse.Namespace) -> list[dict]:
 class ProcessActions:
     """Does a process fault to the local robot processes when the world says it starts or ends."""
 
-    def __init__(self, keys: Keys, connect: list[str], pending: dict[int, dict], secure: str | None = None) -> None:
+    def __init__(self, keys: Keys, connect: list[str], pending: dict[int, dict], secure: str | None = None,
+                 faults: ProcessFaults | None = None) -> None:
         from .faults import LocalRobots, ProcessFaults
 
         self.keys, self.pending = keys, pending
-        # A restarted or babbling robot joins a secure swarm with its slot's files.
-        self.faults = ProcessFaults(LocalRobots(keys.swarm, connect, secure))
+        # This host's robot processes, found by pid (a restarted or babbling robot joins a secure
+        # swarm with its slot's files); or a launcher's own children (`zenform soak`).
+        self.faults = faults or ProcessFaults(LocalRobots(keys.swarm, connect, secure))
         self.done = threading.Event()
         self.log: list[str] = []
         if not pending:
@@ -113,6 +119,29 @@ class ProcessActions:
             self.done.set()
 
 
+def send_plan(bus: Bus, keys: Keys, plan: list[dict], stop: threading.Event, timeout_s: float) -> dict:
+    """Hand a plan to the world's `<ns>/world/faults` queryable; returns its answer (`accepted`, the
+    faults described, `indices`, their indices in the run, and `now_s`, the world's time they count
+    from). ZenformError if no world answers within `timeout_s`, BadInput if it refuses the plan."""
+    encoded = base64.urlsafe_b64encode(json.dumps(plan).encode()).decode().rstrip("=")
+    deadline = time.monotonic() + timeout_s
+    while True:
+        replies = bus.query(f"{keys.ns}/world/faults", max(0.1, deadline - time.monotonic()), f"plan={encoded}")
+        # An empty answer that comes back at once means no queryable matched: a client that has just
+        # connected to a world that is itself the router (zenform run) may not know the world's
+        # queryables yet (seen: 3 of 4 first queries). Asked again until the timeout; a query that
+        # reached the world and had no reply in time used up the whole timeout, so it is never resent.
+        if replies or stop.is_set() or time.monotonic() >= deadline - 0.2:
+            break
+        stop.wait(0.2)
+    if not replies:
+        raise ZenformError(f"no world answered on {keys.ns}/world/faults within {timeout_s:g} s")
+    answer = json.loads(replies[0][1])
+    if "error" in answer:
+        raise BadInput(f"the world refused the plan: {answer['error']}")
+    return answer
+
+
 def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: threading.Event,
               timeout_s: float, secure: str | None = None) -> list[str]:
     """Send the plan; carry out its process faults; returns what was accepted and done."""
@@ -138,22 +167,7 @@ def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: 
         holder[0].on_event(key, ev)
 
     bus.subscribe_typed(keys.events, decode_event, on_event, lambda key, error: None)
-    encoded = base64.urlsafe_b64encode(json.dumps(plan).encode()).decode().rstrip("=")
-    deadline = time.monotonic() + timeout_s
-    while True:
-        replies = bus.query(f"{keys.ns}/world/faults", max(0.1, deadline - time.monotonic()), f"plan={encoded}")
-        # An empty answer that comes back at once means no queryable matched: a client that has just
-        # connected to a world that is itself the router (zenform run) may not know the world's
-        # queryables yet (seen: 3 of 4 first queries). Asked again until the timeout; a query that
-        # reached the world and had no reply in time used up the whole timeout, so it is never resent.
-        if replies or stop.is_set() or time.monotonic() >= deadline - 0.2:
-            break
-        stop.wait(0.2)
-    if not replies:
-        raise ZenformError(f"no world answered on {keys.ns}/world/faults within {timeout_s:g} s")
-    answer = json.loads(replies[0][1])
-    if "error" in answer:
-        raise BadInput(f"the world refused the plan: {answer['error']}")
+    answer = send_plan(bus, keys, plan, stop, timeout_s)
     kinds = dict(zip(answer["indices"], plan, strict=True))
     process = {i: {**f, "robots": _ids(f["robots"])} for i, f in kinds.items()
                if f["kind"] in ("kill", "freeze", "restart", "babble")}
