@@ -62,6 +62,7 @@ RESOURCE_WARMUP_S, RESOURCE_WARMUP_FRACTION = 60.0, 0.4
 RECONNECT_S = 5.0  # the clients are back on a restarted router within this long of its start
 START_TIMEOUT_S = 120.0
 FREEZE_MARGIN_TICKS = 50  # around a freeze window: what the frozen process had in hand
+OUTAGE_MARGIN_TICKS = 500  # around a router outage: how late a loaded robot may answer
 
 
 # --- the plan --------------------------------------------------------------------------------
@@ -303,6 +304,7 @@ class SoakRecord:
     errors: list[str] = field(default_factory=list)
     actions_log: list[str] = field(default_factory=list)
     carried_out: dict[str, list[str]] = field(default_factory=dict)  # fault index -> window edges acted on
+    liveliness: list[tuple[float, str, bool]] = field(default_factory=list)  # (wall, token, alive) seen here
     left_pending: list[dict] = field(default_factory=list)
     leftovers: list[str] = field(default_factory=list)
     babblers: list[dict] = field(default_factory=list)  # slot, start/stop wall, count
@@ -524,6 +526,9 @@ class Soak:
             wait_for_port(self.port, router, 30.0)
             bus = ZenohBus(open_session(zenoh_config(mode="client", connect=[endpoint], lease_ms=LEASE_MS)))
             bus.subscribe_typed(keys.events, decode_event, self._on_event, lambda key, error: None)
+            prefix = keys.ns + "/alive/"
+            bus.watch_liveliness(keys.alive_all, lambda key, alive: rec.liveliness.append(
+                (round(time.time(), 3), key.removeprefix(prefix), alive)))
             worker.start()
             world = children.start("world", zenform_argv(
                 "world", str(self.scenario_path), *common, "--wait-recorder", "--progress",
@@ -723,10 +728,15 @@ def analyse(rec: SoakRecord, log_path: Path, scenario, steps: list[ChaosStep]) -
     """The report: the log read against what the soak did and what every process said it sent."""
     from protocol import Keys
 
+    from ..logs.reader import is_complete
+
     keys = Keys(rec.swarm)
     n, hz = scenario.count, scenario.tick_hz
     t = _tally(log_path, keys, n, hz)
     failures: list[str] = []
+    complete = is_complete(log_path)  # the recorder is stopped last but the world and router: nothing cut
+    if not complete:
+        failures.append(f"{log_path} has no summary section: the recorder did not close it")
     ev_by_kind: defaultdict[str, list] = defaultdict(list)
     for ev in t.events:
         ev_by_kind[ev.kind].append(ev)
@@ -759,14 +769,20 @@ def analyse(rec: SoakRecord, log_path: Path, scenario, steps: list[ChaosStep]) -
         hi = (after or 2**62) * 1e-9
         hit = [o for o in outages if lo <= o["up_wall"] + RECONNECT_S and o["killed_wall"] - 1.0 <= hi]
         gaps.append({"ticks": [first, last], "count": last - first + 1,
-                     "outage_step": hit[0]["step"] if hit else None})
+                     "outage_step": hit[0]["step"] if hit else None, "log_span": [lo, min(hi, 2**61 * 1e-9)]})
     gap_ticks = sum(g["count"] for g in gaps)
     unexplained_gaps = [g for g in gaps if g["outage_step"] is None]
+    for g in unexplained_gaps:  # what the soak's own session saw then: whose link to the router went?
+        lo, hi = g["log_span"]
+        gone = sorted({k for w, k, alive in rec.liveliness if not alive and lo - 2.0 <= w <= hi + 1.0})
+        g["tokens_gone"] = gone
     ws_pub = published.get("world_state")
     row("world", "world/state", ws_pub, len(state_ticks),
         (f"{gap_ticks} ticks missing, all while the router was down ({len(gaps)} gaps)" if gaps and not unexplained_gaps
          else "exact" if not gaps and not doubled else
-         f"{doubled} doubled; ticks missing with no router outage: {[g['ticks'] for g in unexplained_gaps]}"),
+         f"{doubled} doubled; ticks missing with no router outage: "
+         + "; ".join(f"{g['ticks'][0]}-{g['ticks'][1]} (liveliness tokens gone then: "
+                     f"{', '.join(g['tokens_gone']) or 'none'})" for g in unexplained_gaps)),
         ws_pub == len(state_ticks) + gap_ticks and not doubled and not unexplained_gaps if ws_pub is not None
         else False)
     # Sensing and goals: the world counts what it sent, and what the recorder missed of it went out
@@ -851,25 +867,28 @@ def analyse(rec: SoakRecord, log_path: Path, scenario, steps: list[ChaosStep]) -
             if diff == 0:
                 row(process, f"robot/{rid}/cmd", pub, logged, "exact", True)
                 continue
-            # Commands computed (and counted) but never delivered: a frozen process's last ones, its
-            # link closed while it was stopped; or those put while the router was down. Each answers
-            # a sensing message the log holds, of a tick in such a window, that has no command of
-            # this process in the log.
+            # Commands computed (and counted) but never delivered. A frozen process's last ones: its
+            # link was closed while it was stopped; each answers a sensing message the log holds (the
+            # router was up), of a tick around the freeze, with no command of this process in the
+            # log. And those put while the router was down, or before every client was back on the
+            # new one: at most one a tick, in the ticks around the outage where the log has none of
+            # this process's commands (a loaded robot answers late, so the window reaches back).
             frozen = [(a, b) for a, b in freezes[rid] if b * 1e9 / hz >= ready_ns]
-            down = [(g["ticks"][0], g["ticks"][1]) for g in gaps if g["outage_step"] is not None]
-            sense = t.sense_ticks.get(rid, array("q"))
             answered = set(logged_ticks)
-            in_freeze, in_outage = _unanswered(sense, answered, frozen), _unanswered(sense, answered, down)
+            life = (min(logged_ticks), max(logged_ticks)) if logged_ticks else (0, -1)
+            down = [(max(life[0], g["ticks"][0] - OUTAGE_MARGIN_TICKS), g["ticks"][1] + OUTAGE_MARGIN_TICKS)
+                    for g in gaps if g["outage_step"] is not None and g["ticks"][1] >= life[0]]
+            in_freeze = _unanswered(t.sense_ticks.get(rid, array("q")), answered, frozen)
+            in_outage = {k for a, b in down for k in range(a, b + 1) if k not in answered}
             unanswered = in_freeze | in_outage
-            mine = frozen + down
-            why = " and ".join(x for x in (f"frozen ({len(in_freeze)} unanswered sensings around "
-                                           f"{len(frozen)} freeze(s))" if in_freeze else "",
-                                           f"the router was down ({len(in_outage)} around its restarts)"
-                                           if in_outage else "") if x) or "no unanswered sensing around them"
-            if mine and 0 < diff <= len(unanswered):
+            why = " and ".join(x for x in (
+                f"frozen ({len(in_freeze)} unanswered sensings around {len(frozen)} freeze(s))" if in_freeze else "",
+                f"the router was down ({len(in_outage)} ticks without its command around {len(down)} restart(s))"
+                if in_outage else "") if x) or "neither frozen nor cut off by a router restart"
+            if 0 < diff <= len(unanswered):
                 row(process, f"robot/{rid}/cmd", pub, logged, f"never delivered: {why}", True)
             else:
-                row(process, f"robot/{rid}/cmd", pub, logged, "unexplained" + (f" ({why})" if mine else ""), False)
+                row(process, f"robot/{rid}/cmd", pub, logged, f"unexplained ({why})", False)
     stray = sorted(inc for inc in t.inc_ticks if inc not in {i for r in ready.values() for i, _ in r})
     for inc in stray:
         row(f"unknown ({inc})", f"robot/{t.inc_slot[inc]}/cmd", None, len(t.inc_ticks[inc]),
@@ -889,7 +908,10 @@ def analyse(rec: SoakRecord, log_path: Path, scenario, steps: list[ChaosStep]) -
         logged = sum(t.babble_inc[i] for i in incs) + bad
         pub = b.get("published")
         process = f"babbler-{b['slot']}"
-        if pub is None:
+        if pub is None and logged == 0:
+            row(process, "robot/*/cmd", 0, 0, "stopped before it began (no count in its log, none of its "
+                "messages in the log)", True)
+        elif pub is None:
             row(process, "robot/*/cmd", None, logged, "it left no count in its log", False)
         else:
             row(process, "robot/*/cmd", pub, logged, "exact" if pub == logged else "unexplained", pub == logged)
@@ -1008,7 +1030,7 @@ def analyse(rec: SoakRecord, log_path: Path, scenario, steps: list[ChaosStep]) -
         "verdict": "pass" if not failures else "fail",
         "failures": failures,
         "swarm": rec.swarm, "robots": n, "duration_s": scenario.duration_s, "ticks": ticks,
-        "log": str(log_path),
+        "log": str(log_path), "log_complete": complete,
         "faults": {"applied": sum(kinds_applied.values()), "survived": sum(kinds_survived.values()),
                    "by_kind": {k: [kinds_applied[k], kinds_survived[k]] for k in KINDS if kinds_applied[k]},
                    "steps": faults_out},
