@@ -88,7 +88,7 @@ class ChaosStep:
             extra = (f" {f['link']} {f['delay_ms']:.0f}±{f['jitter_ms']:.0f} ms" if self.kind == "delay"
                      else f" {f['link']} p={f['probability']:.2f}")
         length = {"kill": f", restarted after {self.duration_s:.1f} s", "restart": "",
-                  "router": f", down {self.duration_s:.1f} s"}.get(self.kind, f" for {self.duration_s:.1f} s")
+                  "router": f", a new one started {self.duration_s:.1f} s later"}.get(self.kind, f" for {self.duration_s:.1f} s")
         return f"{self.kind}{who}{extra}{length}"
 
 
@@ -747,9 +747,12 @@ def analyse(rec: SoakRecord, log_path: Path, scenario, steps: list[ChaosStep]) -
     ticks = int(run_end.data["summary"]["ticks"]) if run_end else (max(t.state_ticks) if t.state_ticks else 0)
     rows: list[dict] = []
 
-    def row(process: str, key: str, pub: int | None, logged: int, explanation: str, ok: bool) -> None:
-        rows.append({"process": process, "key": key, "published": pub, "logged": logged,
-                     "difference": None if pub is None else pub - logged, "explanation": explanation, "ok": ok})
+    def row(process: str, key: str, pub: int | None, logged: int, explanation: str, ok: bool,
+            unexplained: int | None = None) -> None:
+        diff = None if pub is None else pub - logged
+        rows.append({"process": process, "key": key, "published": pub, "logged": logged, "difference": diff,
+                     "explanation": explanation, "ok": ok,
+                     "unexplained": 0 if ok else (abs(diff or 0) if unexplained is None else unexplained)})
         if not ok:
             failures.append(f"{process} {key}: published {pub}, logged {logged}: {explanation}")
 
@@ -784,7 +787,7 @@ def analyse(rec: SoakRecord, log_path: Path, scenario, steps: list[ChaosStep]) -
          + "; ".join(f"{g['ticks'][0]}-{g['ticks'][1]} (liveliness tokens gone then: "
                      f"{', '.join(g['tokens_gone']) or 'none'})" for g in unexplained_gaps)),
         ws_pub == len(state_ticks) + gap_ticks and not doubled and not unexplained_gaps if ws_pub is not None
-        else False)
+        else False, unexplained=doubled + sum(g["count"] for g in unexplained_gaps) if ws_pub is not None else None)
     # Sensing and goals: the world counts what it sent, and what the recorder missed of it went out
     # in the ticks whose state it missed too: at most one sensing message a robot a tick (no
     # duplicate fault, and no delay near an outage, in a soak), and one goal for each robot
@@ -1043,7 +1046,7 @@ def analyse(rec: SoakRecord, log_path: Path, scenario, steps: list[ChaosStep]) -
                            for o in rec.outages],
         "messages": {"rows": rows, "log_topics": dict(t.counts),
                      "lost": sum(r["difference"] for r in rows if r["difference"]),
-                     "lost_unexplained": sum(r["difference"] or 0 for r in rows if not r["ok"])},
+                     "lost_unexplained": sum(r["unexplained"] for r in rows)},
         "resources": resources,
         "load_average": {"start": rec.load[0][1:] if rec.load else None, "end": rec.load[-1][1:] if rec.load else None,
                          "max_1min": max(loads) if loads else None},
