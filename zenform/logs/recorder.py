@@ -104,6 +104,29 @@ RECORD_UNCHECKED_PER_S = 1000
 RECORD_NEW_KEYS_PER_S = 100  # keys seen for the first time, a second (each costs a channel)
 
 
+TRIM_INTERVAL_S = 10.0  # how often the writer hands freed heap back to the OS (see _release_free_heap)
+
+
+@functools.cache
+def _malloc_trim():
+    import ctypes
+    import ctypes.util
+
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc: nothing to trim
+        return None
+
+
+def _release_free_heap() -> None:
+    """Glibc's `malloc_trim(0)`: the heap a reconnection or a burst freed goes back to the OS. A
+    recorder lives as long as the run and sees every process come and go; without it glibc kept
+    130-200 kB of freed heap per restarted process or router restart (a 10-minute soak: +29 % RSS)."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
 def split_path(path: str | Path, index: int) -> Path:
     """File `index` of a split recording to `path`: `<stem>_<index><suffix>` (ros2 bag style)."""
     path = Path(path)
@@ -307,7 +330,7 @@ class McapLog:
 
     def _open_file(self) -> None:
         # imported here, so that `zenform robot` (whose parser knows the record options) never loads mcap
-        from mcap.writer import CompressionType
+        from mcap.writer import CompressionType, IndexType
 
         Writer = _fast_writer_class()  # noqa: N806
 
@@ -316,8 +339,11 @@ class McapLog:
         self._file = _RecordFile(path)
         self.paths.append(path)
         self._committed = 0  # the file's last record boundary after a successful operation
+        # No message indexes: the writer keeps every chunk's index in memory until the summary, and
+        # with them each held an offset per channel (2.6 kB a chunk at 30 robots: 5 MB in a 10-minute
+        # soak, its memory growth). Readers scan a chunk instead (at most 512 kB); chunk indexes stay.
         self._writer = Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD,
-                              enable_data_crcs=True)
+                              enable_data_crcs=True, index_types=IndexType.ALL & ~IndexType.MESSAGE)
         self._writer.start(profile=PROFILE, library="zenform")
         metadata = dict(self._metadata)
         if self.splitting:
@@ -495,6 +521,10 @@ class McapLog:
     def write_scene(self, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
         """Record one Foxglove scene update on the scene topic."""
         self._add(SCENE_TOPIC, SCENE_MESSAGE_ENCODING, _scene_schema, data, log_time_ns, publish_time_ns)
+
+    def metadata(self, name: str) -> dict[str, str] | None:
+        """The metadata record `name` the current and later files carry (None if none yet)."""
+        return self._extra_metadata.get(name)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """A metadata record in the current file, repeated in every later split file."""
@@ -765,7 +795,8 @@ class Recorder:
             scenario_json = event.data.get("scenario_json") if event.kind == EventKind.RUN_START else None
         except Exception:  # noqa: BLE001 - recorded garbage: nothing to note
             return
-        if isinstance(scenario_json, str):
+        noted = self.log.metadata("zenform_scenario")
+        if isinstance(scenario_json, str) and (noted is None or noted.get("scenario_json") != scenario_json):
             self.log.add_metadata("zenform_scenario", {"scenario_json": scenario_json, "from": "run_start",
                                                        "noted_unix_ns": str(time.time_ns())})
 
@@ -773,6 +804,7 @@ class Recorder:
         interval = self._flush_interval_s
         flush_due: float | None = None  # when the oldest message not yet on disk must be flushed
         check_due = time.monotonic() + self._path_check_s  # when to see the file is still where it was
+        trim_due = time.monotonic() + TRIM_INTERVAL_S
         try:
             while True:
                 now = time.monotonic()
@@ -800,6 +832,9 @@ class Recorder:
                 if now >= check_due:
                     check_due = now + self._path_check_s
                     self.log.check_path()
+                    if now >= trim_due:
+                        trim_due = now + TRIM_INTERVAL_S
+                        _release_free_heap()
                 if self.failure is None and self.log.failure is not None:
                     self._check_failure()
         except BaseException as exc:  # not an OS error (the log handles those): a bug must surface
