@@ -149,7 +149,8 @@ def test_a_recorded_run_holds_the_live_channels(procs, tmp_path, swarm):
     SceneUpdate = _protobuf_class(schema.data, "foxglove.SceneUpdate")
     messages = list(read_messages(log))
     scenes = [SceneUpdate.FromString(m.data) for m in messages if m.topic == "/foxglove/scene"]
-    assert len(scenes) >= 20  # about 20 a second of the recorder's clock
+    state_log = [m.log_time_ns for m in messages if m.topic == f"zenform/{swarm}/world/state"]
+    assert len(scenes) == len({t // 50_000_000 for t in state_log}) >= 3  # one per 50 ms of receive time
     last = {e.id: e for e in scenes[-1].entities}
     assert len(last["robots"].spheres) == 9 and len(last["formation"].lines[0].points) == 9
     errors = [json.loads(m.data) for m in messages if m.topic == "/zenform/errors"]
