@@ -45,6 +45,8 @@ from foxglove.messages import (
 from protocol import Event, Goal, Keys, WorldState
 from world.metrics import min_pair_distance, radial_errors, spacing_errors
 
+from ..logs.foxglove import formation_points  # the JSON scene's geometry: one definition for both
+
 SCENE_TOPIC = "/foxglove/scene"
 ERRORS_TOPIC = "/zenform/errors"
 LATENCY_TOPIC = "/zenform/latency"
@@ -88,19 +90,6 @@ def _pose(x: float, y: float) -> Pose:
 
 def _stamp(ns: int) -> Timestamp:
     return Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
-
-
-def formation_points(target_xy: tuple[float, float], robot0_xy: tuple[float, float],
-                     goals: list[Goal]) -> list[tuple[float, float]]:
-    """Goal points of slots 0..N-1 about the target: slot i at robot 0's bearing plus the
-    cumulative gap_next_rad of the slots before it, at slot i's radius_m."""
-    tx, ty = target_xy
-    theta = math.atan2(robot0_xy[1] - ty, robot0_xy[0] - tx)
-    points = []
-    for goal in goals:
-        points.append((tx + goal.radius_m * math.cos(theta), ty + goal.radius_m * math.sin(theta)))
-        theta += goal.gap_next_rad
-    return points
 
 
 class SwarmScene:
