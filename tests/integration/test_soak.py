@@ -51,7 +51,9 @@ def test_a_minute_of_chaos_loses_nothing_unexplained(procs, tmp_path, swarm):
     rows = r["messages"]["rows"]
     assert all(row["ok"] for row in rows) and r["messages"]["lost_unexplained"] == 0
     explained = " ".join(row["explanation"] for row in rows)
-    assert "SIGKILLed by the soak" in explained and "frozen" in explained and "router was down" in explained
+    # (A freeze loses a command only when one was in flight as the process stopped: timing, so a
+    # frozen process's row is exact or explained, but "frozen" need not appear. CI saw both.)
+    assert "SIGKILLed by the soak" in explained and "router was down" in explained
     babbler = [row for row in rows if row["process"].startswith("babbler-")]
     assert len(babbler) == 1 and babbler[0]["published"] == babbler[0]["logged"] > 100
 
