@@ -58,11 +58,9 @@ class RobotNode:
                 self.incarnation = goal.holder
             if self.goal is None or goal.seq >= self.goal.seq:
                 self.goal = goal
-            waiting, self._waiting_sense = self._waiting_sense, None
-            if waiting is not None and self.incarnation:
+            if self._waiting_sense is not None and self.incarnation:
+                waiting, self._waiting_sense = self._waiting_sense, None
                 self._answer(waiting)
-            elif waiting is not None:
-                self._waiting_sense = waiting
 
     def _reject(self, key: str, err: ProtocolError) -> None:
         self.events.reject(key, err, self.id)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocol import Goal
+from protocol import Goal, WorldState
 
 from . import dynamics
 from .transition import Model, State
@@ -43,6 +43,12 @@ class ResumePoint:
     holders: dict[int, str] = field(default_factory=dict)  # slot -> the incarnation holding it
     log: str = ""  # the log it came from
     log_end_unix_ns: int = 0  # when the recorder received the log's last message (wall clock)
+
+    @classmethod
+    def of_state(cls, state: WorldState, goals: tuple[Goal, ...], **more) -> ResumePoint:
+        """The point at a logged world state (absent `present` means every body alive is present)."""
+        present = state.alive.copy() if state.present is None else state.present
+        return cls(state.tick, state.pos, state.vel, state.alive, present, goals, **more)
 
     @property
     def goal_seq(self) -> int:

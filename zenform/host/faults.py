@@ -64,6 +64,18 @@ class ProcessFaults:
         self.intended_exits: set[str] = set()
         self.lock = threading.Lock()
 
+    def unexpected_exits(self, procs: dict, names: list[str], warned: set[int]) -> list[str]:
+        """The robots of `names` (keys of `procs`, name -> Popen) that exited and were not killed on
+        purpose, each process told once (`warned` keeps who was)."""
+        out = []
+        with self.lock:
+            for name in names:
+                proc = procs[name]
+                if proc.poll() is not None and name not in self.intended_exits and id(proc) not in warned:
+                    warned.add(id(proc))
+                    out.append(name)
+        return out
+
     def act(self, kind: str, start: bool, robots: Iterable[int]) -> list[int]:
         """Do the start (or end) of one fault of `kind` to each robot; returns, per robot, how
         many of its processes were found."""

@@ -46,13 +46,9 @@ def _supervise(world, progress, children, faults, robots: list[str], others: lis
             if children.procs[name].poll() is not None:
                 raise ZenformError(f"the {name} exited ({children.last_line(name) or 'no message'}); "
                                    f"logs in {children.logdir}")
-        with faults.lock:
-            for name in robots:
-                proc = children.procs[name]
-                if proc.poll() is not None and name not in faults.intended_exits and id(proc) not in warned:
-                    warned.add(id(proc))
-                    print(f"\nzenform: warning: {name} exited with code {proc.returncode}; "
-                          f"the run goes on (log: {children.logdir / (name + '.log')})", file=sys.stderr)
+        for name in faults.unexpected_exits(children.procs, robots, warned):
+            print(f"\nzenform: warning: {name} exited with code {children.procs[name].returncode}; "
+                  f"the run goes on (log: {children.logdir / (name + '.log')})", file=sys.stderr)
         progress.draw()
         time.sleep(0.1)
 

@@ -559,14 +559,10 @@ class Soak:
                 if children.procs["recorder"].poll() is not None:
                     raise ZenformError(f"the recorder exited ({children.last_line('recorder') or 'no message'}); "
                                        f"logs in {self.logdir}")
-                with faults.lock:
-                    for name in robots:
-                        proc = children.procs[name]
-                        if proc.poll() is not None and name not in faults.intended_exits and id(proc) not in warned:
-                            warned.add(id(proc))
-                            rec.unexpected_exits.append(f"{name} exited with code {proc.returncode} "
-                                                        f"(log: {self.logdir / (name + '.log')})")
-                            self.say(f"warning: {rec.unexpected_exits[-1]}")
+                for name in faults.unexpected_exits(children.procs, robots, warned):
+                    rec.unexpected_exits.append(f"{name} exited with code {children.procs[name].returncode} "
+                                                f"(log: {self.logdir / (name + '.log')})")
+                    self.say(f"warning: {rec.unexpected_exits[-1]}")
                 if time.monotonic() >= next_sample:
                     next_sample += SAMPLE_EVERY_S
                     self._sample(time.monotonic() - t_start)

@@ -109,8 +109,7 @@ def _resumed_at(run: RunLog, sc: Scenario) -> ResumePoint | None:
     first = run.states[0]
     if first.pos.shape[0] != sc.count:
         return None  # the robot count check below says so
-    return ResumePoint(first.tick, first.pos, first.vel, first.alive,
-                       first.alive.copy() if first.present is None else first.present, tuple(sc.goals()))
+    return ResumePoint.of_state(first, tuple(sc.goals()))
 
 
 Applied = dict[int, dict[int, tuple[float, float]]]  # tick -> robot -> the command applied

@@ -98,8 +98,6 @@ def read_resume_point(path: str | Path, scenario: Scenario, swarm: str) -> Resum
     if state.pos.shape[0] != n:
         raise LogError(f"{path}: world states of {state.pos.shape[0]} robots, the scenario has {n}")
     base = scenario.goals()
-    return ResumePoint(
-        tick=state.tick, pos=state.pos, vel=state.vel, alive=state.alive,
-        present=state.alive.copy() if state.present is None else state.present,
-        goals=tuple(goals.get(i, base[i]) for i in range(n)), holders=holders,
+    return ResumePoint.of_state(
+        state, tuple(goals.get(i, base[i]) for i in range(n)), holders=holders,
         log=str(path), log_end_unix_ns=last_log_ns)
