@@ -51,6 +51,8 @@ _DESCRIBED: dict[str, dict[str, dict[str, Any]]] = {
         "pos": _f8_bytes, "vel": _f8_bytes,
         "alive": {"type": "string", "contentEncoding": "binary", "description": "uint8 per robot: process up"},
         "present": {"type": "string", "contentEncoding": "binary", "description": "uint8 per robot: body on the plane"},
+        "heading": {"type": "string", "contentEncoding": "binary",
+                    "description": "little-endian float64 per robot: heading, rad (models with one)"},
     },
 }
 

@@ -335,6 +335,9 @@ class WorldState:
 
     `alive`: the robot's process is up; `present`: its body is on the plane (a lost
     robot under policy "hold" is present but not alive). Absent `present` means all.
+    `heading`: each body's heading in rad, for robot models that have one (a unicycle's);
+    None (and absent on the wire) for kinematic points. `pos` and `vel` are always those
+    of each robot's reference point, the point it senses from and is sensed at.
     """
 
     tick: int
@@ -344,22 +347,27 @@ class WorldState:
     alive: Any  # numpy (N,) bool
     target: Vec4  # x, y, vx, vy
     present: Any = None  # numpy (N,) bool
+    heading: Any = None  # numpy (N,) rad, or None: a model without a heading
 
     REQUIRED = ("tick", "t_ns", "pos", "vel", "alive", "target")
-    OPTIONAL = ("present",)
+    OPTIONAL = ("present", "heading")
 
     def encode(self) -> bytes:
-        """The msgpack bytes of this state, arrays as raw little-endian bytes (`present` all True if None)."""
+        """The msgpack bytes of this state, arrays as raw little-endian bytes (`present` all True if None;
+        `heading` only when set, so a point model's state is the same bytes as before headings)."""
         import numpy as np
 
-        return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns,
-                      "pos": np.ascontiguousarray(self.pos, dtype="<f8").tobytes(),
-                      "vel": np.ascontiguousarray(self.vel, dtype="<f8").tobytes(),
-                      "alive": np.ascontiguousarray(self.alive, dtype="u1").tobytes(),
-                      "present": np.ascontiguousarray(
-                          np.ones(len(self.alive), bool) if self.present is None else self.present,
-                          dtype="u1").tobytes(),
-                      "target": [float(x) for x in self.target]})
+        obj = {"v": VERSION, "tick": self.tick, "t_ns": self.t_ns,
+               "pos": np.ascontiguousarray(self.pos, dtype="<f8").tobytes(),
+               "vel": np.ascontiguousarray(self.vel, dtype="<f8").tobytes(),
+               "alive": np.ascontiguousarray(self.alive, dtype="u1").tobytes(),
+               "present": np.ascontiguousarray(
+                   np.ones(len(self.alive), bool) if self.present is None else self.present,
+                   dtype="u1").tobytes(),
+               "target": [float(x) for x in self.target]}
+        if self.heading is not None:
+            obj["heading"] = np.ascontiguousarray(self.heading, dtype="<f8").tobytes()
+        return _pack(obj)
 
     @classmethod
     def decode(cls, payload: bytes) -> WorldState:
@@ -379,9 +387,10 @@ class WorldState:
 
         alive = flags("alive")  # required: _check_keys has seen it
         present = flags("present") if "present" in o else alive | True
+        heading = _array(k, "heading", o["heading"], "<f8", n, 1) if o.get("heading") is not None else None
         return cls(tick=_int(k, "tick", o["tick"]), t_ns=_int(k, "t_ns", o["t_ns"]), pos=pos, vel=vel,
                    alive=alive, target=_vec(k, "target", o["target"], 4),  # type: ignore[arg-type]
-                   present=present)
+                   present=present, heading=heading)
 
 
 def _check_data(kind: str, value: Any, depth: int = 0) -> Any:

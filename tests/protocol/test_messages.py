@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import msgpack
@@ -137,6 +138,23 @@ def test_world_state_shape_mismatch():
         WorldState.decode(msgpack.packb(msg, use_bin_type=True))
     msg["vel"] = np.full((3, 2), np.nan).tobytes()
     with pytest.raises(ProtocolError, match="world_state.vel: not finite"):
+        WorldState.decode(msgpack.packb(msg, use_bin_type=True))
+
+
+def test_world_state_heading():
+    """A point model's state carries no heading (the same bytes as before headings); a heading
+    travels as (N,) float64 and is checked for count and finiteness like the other arrays."""
+    base = WorldState(1, 1, np.zeros((3, 2)), np.zeros((3, 2)), np.ones(3, bool), (0.0, 0.0, 0.0, 0.0))
+    assert "heading" not in msgpack.unpackb(base.encode())
+    assert WorldState.decode(base.encode()).heading is None
+    with_heading = dataclasses.replace(base, heading=np.array([0.0, 1.5, -3.0]))
+    assert np.array_equal(WorldState.decode(with_heading.encode()).heading, [0.0, 1.5, -3.0])
+    msg = msgpack.unpackb(with_heading.encode())
+    msg["heading"] = msg["heading"][:-8]
+    with pytest.raises(ProtocolError, match="world_state.heading: expected 3 robots"):
+        WorldState.decode(msgpack.packb(msg, use_bin_type=True))
+    msg["heading"] = np.array([0.0, np.inf, 0.0]).tobytes()
+    with pytest.raises(ProtocolError, match="world_state.heading: not finite"):
         WorldState.decode(msgpack.packb(msg, use_bin_type=True))
 
 
