@@ -127,3 +127,63 @@ def wait_until(predicate, timeout: float, interval: float = 0.05) -> bool:
             return True
         time.sleep(interval)
     return predicate()
+
+
+def on_a_terminal(procs: Procs, args: list[str], *, cols: int, rows: int, timeout: float, stdout_too: bool = False,
+                  on_frame=None, cwd: Path | None = None) -> tuple[subprocess.Popen, bytes, list[str]]:
+    """`zenform ARGS` with stderr (and stdout, with `stdout_too`) on a pseudo-terminal of cols × rows, as
+    a user's terminal shows it: pyte plays the terminal (cursor moves, the alternate screen, clears).
+    Reads until the process closes the terminal or `timeout` s; `on_frame(display)` sees the screen
+    after each read. Returns the process (stdout on a pipe unless `stdout_too`), every byte the
+    terminal got and the screen's last frame."""
+    import fcntl
+    import struct
+    import termios
+
+    import pyte
+
+    master, slave = os.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
+    p = subprocess.Popen([sys.executable, "-m", "zenform", *args], stdin=slave if stdout_too else subprocess.DEVNULL,
+                         stdout=slave if stdout_too else subprocess.PIPE,
+                         stderr=subprocess.PIPE if stdout_too else slave, start_new_session=True, cwd=cwd,
+                         env={**os.environ, "TERM": "xterm-256color", "COLUMNS": str(cols)})
+    procs.procs.append(p)
+    os.close(slave)
+    screen = pyte.Screen(cols, rows)
+    stream = pyte.ByteStream(screen)
+    raw = b""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            data = os.read(master, 65536)
+        except OSError:  # the process exited: the pty is closed
+            break
+        if not data:
+            break
+        raw += data
+        stream.feed(data)
+        if on_frame is not None:
+            on_frame(screen.display)
+    os.close(master)
+    return p, raw, list(screen.display)
+
+
+def key_counter(endpoint: str, swarm: str):
+    """A Zenoh session on `endpoint` counting the samples on each key of the swarm: (session,
+    subscriber, counts); keep the subscriber referenced while counting."""
+    import threading
+    from collections import Counter
+
+    from protocol.session import open_session, zenoh_config
+
+    counts: Counter = Counter()
+    lock = threading.Lock()
+    session = open_session(zenoh_config(connect=[endpoint]))
+
+    def on_sample(sample) -> None:
+        with lock:
+            counts[str(sample.key_expr)] += 1
+
+    sub = session.declare_subscriber(f"zenform/{swarm}/**", on_sample)
+    return session, sub, counts

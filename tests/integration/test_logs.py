@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import json
-import threading
 import time
-from collections import Counter
 from pathlib import Path
 
 import pytest
 
-from protocol import Keys, WorldState, open_session, zenoh_config
-from tests.conftest import SCENARIOS, Procs, free_port, processes_matching, wait_until
+from protocol import Keys, WorldState
+from tests.conftest import SCENARIOS, Procs, free_port, key_counter, processes_matching, wait_until
 from tests.integration.mcaplog import read_log
 
 pytestmark = pytest.mark.integration
@@ -70,24 +68,11 @@ def test_resim_reproduces_bit_for_bit_and_sees_a_changed_world(procs, recorded, 
     assert diff > 0.1, res.stdout
 
 
-def _subscribe_counts(endpoint: str, swarm: str):
-    counts: Counter = Counter()
-    lock = threading.Lock()
-    session = open_session(zenoh_config(connect=[endpoint]))
-
-    def on_sample(sample) -> None:
-        with lock:
-            counts[str(sample.key_expr)] += 1
-
-    sub = session.declare_subscriber(f"zenform/{swarm}/**", on_sample)
-    return session, sub, counts
-
-
 def test_replay_delivers_every_message_on_schedule(procs, recorded, tmp_path):
     log, _, swarm = recorded
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     procs.start("router", "--listen", endpoint, name="router")
-    session, _sub, counts = _subscribe_counts(endpoint, swarm)
+    session, _sub, counts = key_counter(endpoint, swarm)
     try:
         stats = tmp_path / "stats.json"
         res = procs.run("replay", str(log), "--connect", endpoint, "--stats-json", str(stats), timeout=120)
@@ -112,7 +97,7 @@ def test_replay_pause_step_resume_over_zenoh(procs, recorded):
     log, _, swarm = recorded
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     procs.start("router", "--listen", endpoint, name="router")
-    session, _sub, counts = _subscribe_counts(endpoint, swarm)
+    session, _sub, counts = key_counter(endpoint, swarm)
     try:
         replay = procs.start("replay", str(log), "--connect", endpoint, "--paused", "--topics", "zenform/*/world/state",
                              name="replay")

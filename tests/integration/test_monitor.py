@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.conftest import SCENARIOS, free_port
+from tests.conftest import SCENARIOS, free_port, on_a_terminal
 
 pytestmark = pytest.mark.integration
 
@@ -29,40 +29,17 @@ def test_monitor_shows_a_running_swarm(procs, tmp_path, swarm):
 
 
 def _monitor_in_a_terminal(procs, endpoint: str, swarm: str, cols: int = 80, rows: int = 24) -> list[str]:
-    """`zenform monitor` on a pseudo-terminal of cols × rows, as a user's terminal shows it (pyte
-    plays the terminal: cursor moves, the alternate screen, clears); the screen's last frame."""
-    import fcntl
-    import os
-    import struct
-    import subprocess
-    import sys
-    import termios
-    import time
-
-    import pyte
-
-    master, slave = os.openpty()
-    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
-    p = subprocess.Popen([sys.executable, "-m", "zenform", "monitor", "--connect", endpoint, "--swarm", swarm,
-                          "--duration", "8", "--interval", "0.25"], stdin=slave, stdout=slave, stderr=subprocess.PIPE,
-                         start_new_session=True, env={**os.environ, "TERM": "xterm-256color"})
-    procs.procs.append(p)
-    os.close(slave)
-    screen = pyte.Screen(cols, rows)
-    stream = pyte.ByteStream(screen)
+    """`zenform monitor` on a pseudo-terminal of cols × rows, as a user's terminal shows it; the
+    screen's last frame of the monitor (the alternate screen's content before the monitor leaves it)."""
     last: list[str] = []
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            data = os.read(master, 65536)
-        except OSError:  # the monitor exited: the pty is closed
-            break
-        if not data:
-            break
-        stream.feed(data)
-        if any(line.startswith("zenform monitor") for line in screen.display):
-            last = list(screen.display)  # the alternate screen's content before the monitor leaves it
-    os.close(master)
+
+    def keep(display: list[str]) -> None:
+        if any(line.startswith("zenform monitor") for line in display):
+            last[:] = display
+
+    p, _raw, _screen = on_a_terminal(procs, ["monitor", "--connect", endpoint, "--swarm", swarm, "--duration", "8",
+                                             "--interval", "0.25"], cols=cols, rows=rows, timeout=60,
+                                     stdout_too=True, on_frame=keep)
     assert p.wait(30) == 0, p.stderr.read().decode()
     assert b"Traceback" not in p.stderr.read()
     return last

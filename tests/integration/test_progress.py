@@ -3,17 +3,14 @@ on a pipe, or with --quiet, none; stdout stays the verb's own lines."""
 
 from __future__ import annotations
 
-import fcntl
 import os
-import struct
 import subprocess
 import sys
-import termios
 import time
 
 import pytest
 
-from tests.conftest import ROOT, SCENARIOS, free_port
+from tests.conftest import ROOT, SCENARIOS, free_port, on_a_terminal
 
 pytestmark = pytest.mark.integration
 
@@ -23,31 +20,9 @@ BAR = "━"  # rich's bar character
 def _on_a_terminal(procs, *args: str, cols: int = 120, rows: int = 40, timeout: float = 180):
     """`zenform ARGS` with stderr on a pseudo-terminal (pyte plays the terminal) and stdout on a pipe:
     (exit code, the screen's lines, stdout, every byte the terminal got)."""
-    import pyte
-
-    master, slave = os.openpty()
-    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
-    p = subprocess.Popen([sys.executable, "-m", "zenform", *args], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                         stderr=slave, start_new_session=True, cwd=ROOT,
-                         env={**os.environ, "TERM": "xterm-256color", "COLUMNS": str(cols)})
-    procs.procs.append(p)
-    os.close(slave)
-    screen = pyte.Screen(cols, rows)
-    stream = pyte.ByteStream(screen)
-    raw = b""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            data = os.read(master, 65536)
-        except OSError:  # the process exited: the pty is closed
-            break
-        if not data:
-            break
-        raw += data
-        stream.feed(data)
-    os.close(master)
+    p, raw, screen = on_a_terminal(procs, list(args), cols=cols, rows=rows, timeout=timeout, cwd=ROOT)
     out = p.stdout.read().decode() if p.stdout else ""
-    return p.wait(30), list(screen.display), out, raw
+    return p.wait(30), screen, out, raw
 
 
 @pytest.fixture(scope="module")

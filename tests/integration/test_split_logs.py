@@ -7,15 +7,13 @@ from __future__ import annotations
 import json
 import shutil
 import signal
-import threading
 import time
 from collections import Counter
 from pathlib import Path
 
 import pytest
 
-from protocol import open_session, zenoh_config
-from tests.conftest import SCENARIOS, Procs, free_port, wait_until
+from tests.conftest import SCENARIOS, Procs, free_port, key_counter, wait_until
 from zenform.logs.reader import read_messages
 from zenform.logs.recorder import split_files, split_path
 
@@ -106,15 +104,7 @@ def test_replay_of_the_set_puts_every_message_back(procs, recording):
     expected = Counter(m.topic for p in split_files(stem) for m in read_messages(p) if m.topic.startswith("zenform/"))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     procs.start("router", "--listen", endpoint, name="router")
-    counts: Counter = Counter()
-    lock = threading.Lock()
-    session = open_session(zenoh_config(connect=[endpoint]))
-
-    def on_sample(sample) -> None:
-        with lock:
-            counts[str(sample.key_expr)] += 1
-
-    sub = session.declare_subscriber(f"zenform/{swarm}/**", on_sample)
+    session, sub, counts = key_counter(endpoint, swarm)
     try:
         res = procs.run("replay", str(stem), "--connect", endpoint, "--max-speed", timeout=180)
         assert res.returncode == 0, res.stderr
