@@ -77,7 +77,9 @@ def test_processes_executor_runs_real_swarms_and_agrees_with_exact(procs, tmp_pa
 
 
 def test_ctrl_c_keeps_finished_points_and_a_second_run_resumes(procs, tmp_path):
-    study = write_study(tmp_path, 'executor = "exact"\n[axes]\nseed = "1..8"\n[stop]\nmax_s = 6\n')
+    # Points long enough (1-3 s each) that the whole sweep cannot finish between the first
+    # row and the Ctrl-C, however slowly this test's process is scheduled.
+    study = write_study(tmp_path, 'executor = "exact"\n[axes]\nseed = "1..8"\n[stop]\nmax_s = 10\n')
     out = tmp_path / "out"
     log = tmp_path / "sweep.out"
     with log.open("wb") as f:
