@@ -108,14 +108,17 @@ def test_compose_services_are_real_zenform_invocations(name):
         argv = [_defaults(a) for a in svc["command"]]
         assert argv[0] in ROLES, svc_name
         args = parser.parse_args(argv)  # exits (fails the test) on an argument zenform does not take
+        # compose.yaml's robots dial the router of their node, which dials the world host's router
+        dials = "node-router" if name == "compose.yaml" and svc_name == "robot" else router
         if svc_name != router:
-            assert args.connect == [f"{scheme}/{router}:7447"], f"{svc_name}: explicit endpoint expected"
+            assert args.connect == [f"{scheme}/{dials}:7447"], f"{svc_name}: explicit endpoint expected"
         assert "--zenoh-config" not in argv  # no hidden config: multicast stays off (zenform's default)
         assert (args.secure == "/run/secrets/zenform") == secure, svc_name
         assert svc["image"].startswith("${IMAGE:-")  # a registry image instead of a local one
     assert services[router]["command"][:3] == ["router", "--listen", f"{scheme}/0.0.0.0:7447"]
     if name == "compose.yaml":
-        assert set(services) == {"router", "recorder", "world", "robot"}
+        assert set(services) == {"router", "node-router", "recorder", "world", "robot"}
+        assert services["node-router"]["command"][3:5] == ["--connect", "tcp/router:7447"]
         assert "--join" in services["robot"]["command"] and services["robot"]["restart"] == "on-failure"
         assert any(v.endswith(":/data") for v in services["recorder"]["volumes"])
         assert "runs" in c["volumes"]
@@ -127,12 +130,16 @@ def test_compose_services_are_real_zenform_invocations(name):
         assert services["robot"]["build"]["args"] == {"EXTRAS": ""}  # a robot host: the slim image
 
 
-def _local(argv: list[str], port: int, data: Path) -> list[str]:
-    """A service's arguments with the container names mapped to this machine."""
+def _local(argv: list[str], ports: dict[str, int], listen: str, data: Path) -> list[str]:
+    """A service's arguments with the container names mapped to this machine: each router
+    service (`ports`: name -> a free port) on a loopback port, `listen` the one this service is."""
     out = []
     for a in argv:
-        a = _defaults(a).replace("tcp/router:7447", f"tcp/127.0.0.1:{port}")
-        a = a.replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}")
+        a = _defaults(a)
+        for name, port in ports.items():
+            a = a.replace(f"tcp/{name}:7447", f"tcp/127.0.0.1:{port}")
+        if listen:
+            a = a.replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{ports[listen]}")
         out.append(a.replace("/opt/zenform/scenarios", str(SCENARIOS)).replace("/data/", f"{data}/"))
     return out
 
@@ -141,9 +148,11 @@ def test_compose_commands_run_a_swarm_outside_containers(procs, tmp_path):
     if _find_engine() is not None:
         pytest.skip("a container engine is here: the tests below run these commands in containers")
     services = compose_file()["services"]
-    port = free_port()
-    cmd = {name: _local(svc["command"], port, tmp_path) for name, svc in services.items()}
+    ports = {"router": free_port(), "node-router": free_port()}
+    cmd = {name: _local(svc["command"], ports, name if name in ports else "", tmp_path)
+           for name, svc in services.items()}
     procs.start(*cmd["router"], name="router")
+    procs.start(*cmd["node-router"], name="node-router")
     recorder = procs.start(*cmd["recorder"], name="recorder")
     robots = [procs.start(*cmd["robot"], name=f"robot{k}") for k in range(9)]  # --scale robot=9
     world = procs.start(*cmd["world"], name="world")
