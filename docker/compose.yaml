@@ -65,7 +65,8 @@ services:
       <<: *world-node
       mode: replicated
       replicas: 1
-      restart_policy: {condition: on-failure, delay: 1s}
+      # Not restarted: a new `record -o /data/run.mcap` would open the file anew, losing what it holds.
+      restart_policy: {condition: none}
 
   world:
     <<: *zenform

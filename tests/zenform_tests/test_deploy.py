@@ -24,6 +24,7 @@ import contextlib
 import io
 import json
 import re
+import shlex
 import shutil
 import subprocess
 from dataclasses import dataclass
@@ -47,6 +48,8 @@ COMPOSE_SCHEMA = ROOT / "tests" / "schemas" / "compose-spec.json"
 COMPOSE_FILES = ("compose.yaml", "compose.robots.yaml", "compose.secure.yaml")
 # internalTrafficPolicy (the router Service) is GA since 1.26; kubernetes-validate 1.37.0 ships up to 1.37.
 K8S_VERSIONS = ("1.26.0", "1.37.0")
+# Manifests applied by hand, outside the kustomizations (deploy/kubernetes/*.yaml).
+EXTRA_MANIFESTS = "*.yaml"
 WORKLOADS = {"Deployment", "DaemonSet", "StatefulSet", "Job"}
 # What `docker stack deploy` takes in these fields (the JSON schemas leave them free strings).
 DEPLOY_MODES = {"replicated", "global", "replicated-job", "global-job"}
@@ -199,6 +202,7 @@ def deployment_commands(root: Path = ROOT) -> dict[str, list[Command]]:
     out = {name: compose_commands(root / "docker" / name) for name in COMPOSE_FILES}
     out["kubernetes"] = [c for f in manifests(kube / "base") for c in manifest_commands(f)]
     out["kubernetes-secure"] = patch_commands(kube / "secure")
+    out["kubernetes-tools"] = [c for f in sorted(kube.glob(EXTRA_MANIFESTS)) for c in manifest_commands(f)]
     return out
 
 
@@ -219,10 +223,10 @@ def problems(cmd: Command, parser, data_dir: Path) -> list[str]:
         message = err.getvalue().strip().splitlines()[-1] if err.getvalue().strip() else f"exit {exc.code}"
         return [f"{_locate(cmd, message)}: {cmd.role}: {message}"]
     found = []
-    for ep in [*args.connect, *getattr(args, "listen", [])]:
+    for ep in [*getattr(args, "connect", []), *getattr(args, "listen", [])]:
         try:
             check_endpoint(ep)
-            if args.secure and not ep.startswith("tls/"):
+            if getattr(args, "secure", None) and not ep.startswith("tls/"):
                 raise BadInput(f"endpoint {ep!r}: secure mode links are TLS only")
         except BadInput as exc:
             found.append(f"{_locate(cmd, ep)}: {cmd.role}: {exc}")
@@ -256,6 +260,7 @@ def test_every_container_command_is_one_zenform_takes(tmp_path):
     assert roles["compose.yaml"] == ["record", "robot", "router", "router", "world"]
     assert roles["kubernetes"] == ["record", "robot", "router", "router", "world"]
     assert roles["kubernetes-secure"] == ["record", "robots", "router", "router", "world"]
+    assert roles["kubernetes-tools"] == ["info"]
 
 
 def _bad_copy(tmp_path: Path, rel: str, old: str, new: str) -> tuple[Path, int]:
@@ -385,7 +390,26 @@ def test_every_manifest_parses_and_validates_strictly():
         assert docs, f
         errors += _k8s_errors(docs, _rel(f))
     errors += _k8s_errors(render(KUBE / "secure"), "deploy/kubernetes/secure (rendered)")
+    for f in sorted(KUBE.glob(EXTRA_MANIFESTS)):
+        errors += _k8s_errors([d for d in yaml.safe_load_all(f.read_text()) if d], _rel(f))
     assert not errors, "\n".join(errors)
+
+
+def test_no_yaml_file_under_deploy_escapes_the_checks():
+    k = yaml.safe_load((KUBE / "secure" / "kustomization.yaml").read_text())
+    checked = {*manifests(KUBE / "base"), *KUBE.glob(EXTRA_MANIFESTS), KUBE / "base" / "kustomization.yaml",
+               KUBE / "secure" / "kustomization.yaml", *((KUBE / "secure" / p["path"]).resolve() for p in k["patches"])}
+    assert set(KUBE.rglob("*.y*ml")) == {p.resolve() for p in checked}
+
+
+def test_the_log_reader_mounts_the_recorders_claim():
+    [pod] = [d for d in yaml.safe_load_all((KUBE / "read-log.yaml").read_text()) if d]
+    [sts] = [d for d in render(KUBE / "base") if d["kind"] == "StatefulSet"]
+    [tpl] = sts["spec"]["volumeClaimTemplates"]
+    claim = f"{tpl['metadata']['name']}-{sts['metadata']['name']}-0"  # how a StatefulSet names its claims
+    assert pod["spec"]["volumes"][0]["persistentVolumeClaim"]["claimName"] == claim
+    [rec] = [c for c in deployment_commands()["kubernetes"] if c.argv[0] == "record"]
+    assert pod["spec"]["containers"][0]["args"][1] == rec.argv[rec.argv.index("-o") + 1]
 
 
 def test_strict_validation_refuses_an_unknown_field_and_a_wrong_type():
@@ -473,3 +497,56 @@ def test_the_secret_the_docs_make_holds_every_file_the_secure_roles_read(tmp_pat
                           "--dry-run=client", "-o", "json"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     assert sorted(json.loads(res.stdout)["data"]) == sorted(f.name for f in sec.iterdir())
+
+
+# the docs' command sets ----------------------------------------------------------------------------
+
+DOCS = ROOT / "docs" / "across-machines.md"
+
+
+def _doc_commands() -> list[tuple[int, list[str]]]:
+    """(line, argv) of every command in the page's sh blocks, env assignments left out."""
+    out, in_block = [], False
+    for n, line in enumerate(DOCS.read_text().splitlines(), 1):
+        if line.startswith("```"):
+            in_block = line.strip() == "```sh"
+            continue
+        if in_block and line.strip() and not line.startswith("#"):
+            for part in re.split(r"\s&&\s", line.split("  #")[0]):
+                argv = shlex.split(part)
+                while argv and re.fullmatch(r"[A-Z_]+=\S*", argv[0]):
+                    argv.pop(0)
+                out.append((n, argv))
+    return out
+
+
+def test_every_command_of_the_per_host_sets_is_one_the_tools_take(tmp_path):
+    parser = build_parser()
+    services = {name: set(yaml.safe_load((DOCKER / name).read_text())["services"]) for name in COMPOSE_FILES}
+    k8s = {(d["kind"].lower(), d["metadata"]["name"]) for d in render(KUBE / "base")} | {("pod", "zenform-read-log")}
+    seen = set()
+    for n, argv in _doc_commands():
+        where = f"docs/across-machines.md:{n}: {shlex.join(argv)}"
+        seen.add(argv[0])
+        if argv[0] == "zenform":
+            local = [a.replace("runs/", f"{tmp_path}/runs/") for a in argv[1:]]
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err):
+                try:
+                    parser.parse_args(local)
+                except SystemExit:
+                    pytest.fail(f"{where}: {err.getvalue().strip()}")
+        elif argv[0] == "kubectl":
+            for a in argv:
+                if a.startswith("deploy/"):
+                    assert (ROOT / a).exists(), where
+                m = re.fullmatch(r"(?:job|pod|deployment|daemonset|statefulset)/([\w-]+)", a)
+                if m:
+                    assert (a.split("/")[0], m.group(1)) in k8s, where
+        elif argv[0] == "docker" and "compose" in argv:
+            file = argv[argv.index("-f") + 1]
+            assert file.startswith("docker/") and (ROOT / file).exists(), where
+            verb = next(a for a in argv if a in ("build", "up", "stop", "down"))
+            named = [a for a in argv[argv.index(verb) + 1:] if not a.startswith("-") and "=" not in a]
+            assert set(named) <= services[Path(file).name], where
+    assert {"zenform", "kubectl", "docker"} <= seen
