@@ -216,8 +216,11 @@ def role_permissions(keys: Keys, identity: str) -> dict[str, dict[str, list[str]
                        "query": served},
         }
     if identity == "recorder":
+        # Its one put: its own events (recorder_failed), so that the world can act on
+        # `[recorder] on_failure = "stop"`; nothing else it could send moves a robot.
         return {
-            "ingress": {"declare_subscriber": [keys.all],
+            "ingress": {"put": [keys.events],
+                        "declare_subscriber": [keys.all],
                         "liveliness_token": [keys.alive_recorder],
                         **liveliness_watch},
             "egress": {"put": [keys.all]},

@@ -16,6 +16,7 @@ from protocol import Cmd, Keys
 from protocol.secure import init_secure_dir
 from tests.conftest import ROOT, SCENARIOS, free_port, wait_until
 from tests.integration.mcaplog import read_log
+from tests.integration.test_recorder_faults import scenario_file, tmpfs  # noqa: F401
 from tests.integration.test_run import assert_paper_bounds, run_scenario
 from world import load_scenario, reference_run
 
@@ -186,3 +187,24 @@ def test_the_sensing_relay_works_under_the_acl(procs, tmp_path, swarm):
         assert s[key] == reference[key], key
     msgs = read_log(log_path)
     assert all(len(msgs[keys.sense(i)]) == 200 and len(msgs[keys.cmd(i)]) == 200 for i in range(4))
+
+
+def test_a_secure_recorders_failure_reaches_the_world_which_stops_the_run(procs, tmp_path, tmpfs, swarm):
+    """The recorder's one put under the ACL: its recorder_failed event. The recording fills a
+    400 kB tmpfs a third of the way in; with `[recorder] on_failure = "stop"` the world, told
+    through the router's access rules, ends the run early (before, the put was denied and the
+    swarm ran on to the end without a log)."""
+    d = init_secure_dir(tmp_path / "sec", robots=9, swarm=swarm)
+    out = tmpfs("400k")
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (out / "uniform-circle.logs").symlink_to(logs)  # only the MCAP file on the small disk
+    res = procs.run("run", str(scenario_file(tmp_path, on_failure="stop")), "--out", str(out), "--swarm", swarm,
+                    "--secure", str(d), "--quiet", timeout=240)
+    assert res.returncode == 1 and "disk full" in res.stderr.splitlines()[-1], res.stderr
+    world_said = [line for line in (logs / "world.log").read_text().splitlines() if "recorder failed" in line]
+    assert world_said == ["zenform world: the recorder failed (disk full); recorder.on_failure = stop: "
+                          "the run ends at the next tick"], (logs / "world.log").read_text()[-2000:]
+    ticks = json.loads((logs / "summary.json").read_text())["ticks"]
+    assert ticks < 1000, ticks  # ended early, as if stopped
+    print(f"\nsecure, disk full, on_failure = stop: the world stopped the run at tick {ticks} of 1000")

@@ -163,7 +163,9 @@ def test_the_acl_gives_each_robot_only_its_own_keys():
         own = {keys.cmd(i), keys.sense(i), keys.goal(i), keys.alive_robot(i), keys.events}
         assert set(rule["key_exprs"]) <= own, rule
     recorder = role_permissions(keys, "recorder")
-    assert "put" not in recorder["ingress"] and "query" not in recorder["ingress"]
+    # its one put is its own events (recorder_failed reaches the world); it never queries
+    assert recorder["ingress"]["put"] == [keys.events] and "query" not in recorder["ingress"]
+    assert "delete" not in recorder["ingress"] and "reply" not in recorder["ingress"]
     subjects = {s["id"]: s for s in acl["subjects"]}
     assert subjects["robot-5"] == {"id": "robot-5", "cert_common_names": ["robot-5"], "usernames": ["robot-5"]}
     assert subjects["router"] == {"id": "router", "cert_common_names": ["router"]}  # a dialled router has no user
