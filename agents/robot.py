@@ -15,6 +15,7 @@ import threading
 
 from protocol import Cmd, Goal, Keys, ProtocolError, Sense
 from protocol.bus import Bus, EventLog
+from protocol.errors import BadInput
 from protocol.events import EventKind
 
 from .law import initial_state, step
@@ -86,6 +87,8 @@ class RobotNode:
         """Ask the world for this robot's goal and slot; True once both are held."""
         if not self.incarnation:
             for key, payload in self.bus.query(self.keys.goal(self.id), timeout_s, f"nonce={self.nonce}"):
+                if payload.startswith(b'{"refused"'):  # the slot is another process's: this one must go
+                    raise BadInput(str(json.loads(payload)["refused"])[:200])
                 self._on_goal(key, payload, reply=True)
         return self.goal is not None and bool(self.incarnation)
 

@@ -184,7 +184,13 @@ class WorldNode:
         if rid is not None:
             nonce = query_params(params).get("nonce", "")
             with self._lock:
-                inc = self.slots.grant(rid, nonce)
+                inc = self.slots.grant(rid, nonce, time.monotonic())
+                if inc is None:  # a joined robot's slot: the asker (--id) is refused, and exits
+                    for slot, _ in self.slots.take_refused():
+                        print(f"zenform world: robot {slot} is a joined robot's slot: refused a process "
+                              f"asking for it by id (--id {slot})", file=sys.stderr, flush=True)
+                    return json.dumps({"refused": f"robot {rid} is a joined robot's slot (zenform robot --join); "
+                                                  f"ask again once it is gone, or start with --join"}).encode()
                 return dataclasses.replace(self.sim.goals[rid], holder=inc).encode()
         if key == self.keys.all_goals:
             return [(self.keys.goal(i), g.encode()) for i, g in enumerate(self.sim.goals)]

@@ -4,8 +4,15 @@ Slot i is robot i of the scenario. A process takes a slot when it asks for the s
 goal; the world then grants it the slot's next incarnation (`"3.0"`, then `"3.1"` after a
 restart), and applies commands on the slot only from that incarnation, so a babbling or
 stale process cannot move another robot. `zenform robot --join` first claims the lowest
-slot with no live process and no pending claim. Liveliness tokens say which slots are
-alive. Not thread-safe: the world calls it under its lock.
+slot with no live process, no pending claim and no process granted it that has yet to show
+its liveliness token. Liveliness tokens say which slots are alive.
+
+One process a slot, between joiners and fixed ids alike: a joiner is never handed a slot
+that a process started with `--id` has just been granted, and a process asking for a slot
+by id while a joiner's claim on it stands is refused (the world answers `{"refused": ...}`,
+and the robot exits with one line and code 2: two processes behind one slot's liveliness
+token would hide either one's loss). A second process asking for a slot by id is a restart:
+it takes the slot over, as before. Not thread-safe: the world calls it under its lock.
 """
 
 from __future__ import annotations
@@ -14,7 +21,7 @@ import json
 
 import numpy as np
 
-JOIN_CLAIM_S = 10.0  # a join claim not followed by the claimant's liveliness token expires
+JOIN_CLAIM_S = 10.0  # a join claim, or a grant, not followed by the process's liveliness token expires
 
 
 def query_params(params: str) -> dict[str, str]:
@@ -33,19 +40,35 @@ class Slots:
         self._grants: dict[int, int] = {}  # processes that took each slot so far
         self._granted: dict[tuple[int, str], str] = {}  # (slot, request nonce) -> incarnation
         self._claims: dict[str, tuple[int, float]] = {}  # join nonce -> (slot, claim expires at)
+        # slots granted to a process whose liveliness token has not come yet -> until when that
+        # grant keeps joiners off the slot (cleared when the slot's liveliness goes)
+        self._granted_until: dict[int, float] = {}
+        self._refused: set[tuple[int, str]] = set()  # (slot, nonce) asked for by id under a joiner's claim
+        self._refused_new: list[tuple[int, str]] = []  # of those, the ones not yet taken (told)
         self.ready: list[tuple[int, str]] = []  # (slot, incarnation) granted since the last take
 
-    def grant(self, rid: int, nonce: str) -> str:
-        """A process asks for slot `rid`'s goal: its incarnation (a new one for a new nonce).
+    def grant(self, rid: int, nonce: str, now: float = 0.0) -> str | None:
+        """A process asks for slot `rid`'s goal at `now` (monotonic s): its incarnation (a new one
+        for a new nonce), or None if a joiner with another nonce has claimed the slot (the asker,
+        started with `--id`, is refused; `take_refused` gives each such asker once).
         The robot is ready once answered."""
         inc = self._granted.get((rid, nonce))
-        if inc is None:  # a new process takes the slot: grant it the next incarnation
+        if inc is None:
+            joiner = next((n for n, (slot, _) in self._claims.items() if slot == rid), None)
+            if joiner is not None and joiner != nonce:
+                if (rid, nonce) not in self._refused:
+                    self._refused.add((rid, nonce))
+                    self._refused_new.append((rid, nonce))
+                return None
+            # a new process takes the slot: grant it the next incarnation
             count = self._grants.get(rid, 0)
             inc = f"{rid}.{count}"
             self._grants[rid] = count + 1
             self._granted[(rid, nonce)] = inc
             self.incarnation[rid] = inc
             self.ready.append((rid, inc))
+            if not self.alive[rid]:  # its token is on the way: no joiner may claim the slot meanwhile
+                self._granted_until[rid] = now + JOIN_CLAIM_S
         self.goal_delivered[rid] = True
         return inc
 
@@ -67,6 +90,11 @@ class Slots:
         """Pending and held join claims: nonce -> slot."""
         return {nonce: slot for nonce, (slot, _) in self._claims.items()}
 
+    def take_refused(self) -> list[tuple[int, str]]:
+        """(slot, nonce) of the processes refused a joiner's slot since the last call, each once."""
+        refused, self._refused_new = self._refused_new, []
+        return refused
+
     def take_ready(self) -> list[tuple[int, str]]:
         """The grants since the last call (the log says which process holds each slot)."""
         ready, self.ready = self.ready, []
@@ -84,6 +112,7 @@ class Slots:
         if mine is not None:
             return json.dumps({"slot": mine[0], "robots": self.n}).encode()
         claimed = {slot for slot, _ in self._claims.values()}
+        claimed |= {slot for slot, until in self._granted_until.items() if until >= now}
         free = [i for i in range(self.n) if not self.alive[i] and i not in claimed]
         if not free:
             return json.dumps({"error": f"all {self.n} slots are taken"}).encode()
@@ -97,6 +126,7 @@ class Slots:
         if bool(self.alive[rid]) == alive:
             return False
         self.alive[rid] = alive
+        self._granted_until.pop(rid, None)  # its process showed up, or is gone: liveliness rules now
         if not alive:
             self.goal_delivered[rid] = False
             for nonce, (slot, _) in list(self._claims.items()):

@@ -189,7 +189,7 @@ def test_the_sensing_relay_works_under_the_acl(procs, tmp_path, swarm):
     assert all(len(msgs[keys.sense(i)]) == 200 and len(msgs[keys.cmd(i)]) == 200 for i in range(4))
 
 
-def test_a_secure_recorders_failure_reaches_the_world_which_stops_the_run(procs, tmp_path, tmpfs, swarm):
+def test_a_secure_recorders_failure_reaches_the_world_which_stops_the_run(procs, tmp_path, tmpfs, swarm):  # noqa: F811
     """The recorder's one put under the ACL: its recorder_failed event. The recording fills a
     400 kB tmpfs a third of the way in; with `[recorder] on_failure = "stop"` the world, told
     through the router's access rules, ends the run early (before, the put was denied and the

@@ -121,3 +121,32 @@ def test_relay_runs_refuse_sensing_faults():
     sched = FaultSchedule([], robots=3, duration_s=10.0, relays=True)
     with pytest.raises(PlanRefused, match="relays"):
         sched.parse(_plan([{"kind": "noise", "std_m": 0.1}]), now_s=0.0)
+
+
+def test_a_joiner_never_gets_a_slot_granted_by_id_before_its_token_comes():
+    slots = Slots(2)
+    assert slots.grant(0, "fixed000", now=100.0) == "0.0"  # `robot --id 0`: goal answered, token on its way
+    assert json.loads(slots.claim("joiner01", 100.5))["slot"] == 1  # not 0
+    assert "error" in json.loads(slots.claim("joiner02", 100.5))
+    slots.set_alive(0, True)
+    slots.set_alive(0, False)  # the fixed robot came and went: its slot is free again
+    assert json.loads(slots.claim("joiner02", 101.0))["slot"] == 0
+    # a grant never followed by its process's token stops keeping joiners off after JOIN_CLAIM_S
+    other = Slots(1)
+    other.grant(0, "fixed000", now=0.0)
+    assert "error" in json.loads(other.claim("joiner01", 5.0))
+    assert json.loads(other.claim("joiner01", 10.5))["slot"] == 0
+
+
+def test_a_process_asking_by_id_for_a_joiners_slot_waits_until_the_joiner_is_gone():
+    slots = Slots(2)
+    assert json.loads(slots.claim("joiner01", 0.0))["slot"] == 0
+    assert slots.grant(0, "fixed000", now=0.1) is None  # `robot --id 0` after the claim: refused
+    assert slots.grant(0, "joiner01", now=0.2) == "0.0"  # the joiner takes its slot
+    slots.set_alive(0, True)
+    assert slots.grant(0, "fixed000", now=0.3) is None  # asked again: refused again, told once
+    assert slots.take_refused() == [(0, "fixed000")] and slots.take_refused() == []
+    assert slots.incarnation[0] == "0.0" and slots.take_ready() == [(0, "0.0")]
+    slots.set_alive(0, False)  # the joiner is gone: its claim with it
+    assert slots.grant(0, "fixed000", now=1.0) == "0.1"
+    assert slots.grant(0, "restart0", now=2.0) == "0.2"  # by id after by id: a restart takes over, as before
