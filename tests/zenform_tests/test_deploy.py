@@ -346,24 +346,25 @@ def test_compose_yaml_has_a_stack_deploy_section_a_router_per_node_and_robot_rep
     assert "placement" not in services["robot"]["deploy"] and "placement" not in services["node-router"]["deploy"]
 
 
-def _docker_stack_config(path: Path, **env: str) -> subprocess.CompletedProcess:
+def _docker_stack_config(path: Path, home: Path) -> subprocess.CompletedProcess:
     docker = shutil.which("docker")
     if docker is None:
         pytest.skip("no docker CLI here: `docker stack config` (stack deploy's loader) not run")
     # stack config loads and checks the file client-side: no engine, no swarm is asked
     return subprocess.run([docker, "stack", "config", "-c", path.name], cwd=path.parent, capture_output=True,
-                          text=True, timeout=60, env={"PATH": "/usr/bin:/bin", "HOME": str(path.parent), **env})
+                          text=True, timeout=60, env={"PATH": "/usr/bin:/bin", "HOME": str(home)})
 
 
 def test_docker_stack_deploy_takes_compose_yaml(tmp_path):
-    res = _docker_stack_config(DOCKER / "compose.yaml")
+    res = _docker_stack_config(DOCKER / "compose.yaml", tmp_path)
     assert res.returncode == 0, res.stderr
     stack = yaml.safe_load(res.stdout)
     assert stack["services"]["node-router"]["deploy"]["mode"] == "global"
     assert stack["services"]["robot"]["deploy"]["replicas"] == 9
-    broken = tmp_path / "compose.yaml"  # and it refuses what stack deploy would
+    broken = tmp_path / "broken" / "compose.yaml"  # and it refuses what stack deploy would
+    broken.parent.mkdir()
     broken.write_text((DOCKER / "compose.yaml").read_text().replace("replicas: 1", "replicas: one", 1))
-    res = _docker_stack_config(broken)
+    res = _docker_stack_config(broken, tmp_path)
     assert res.returncode != 0 and "replicas must be a integer" in res.stderr, res.stderr
 
 
