@@ -56,17 +56,20 @@ services:
 
   recorder:
     <<: *zenform
-    command: ["record", "--connect", "tcp/router:7447", "--lease-ms", "1000", "-o", "/data/run.mcap"]
+    # --keep-existing: a recorder restarted after a crash records beside what the first wrote
+    # (/data/run.restart-1.mcap, ...) instead of overwriting it; `zenform info /data` reads them as one.
+    command: ["record", "--connect", "tcp/router:7447", "--lease-ms", "1000", "-o", "/data/run.mcap",
+              "--keep-existing"]
     volumes:
       - runs:/data
     stop_grace_period: 30s
+    restart: on-failure
     depends_on: [router]
     deploy:
       <<: *world-node
       mode: replicated
       replicas: 1
-      # Not restarted: a new `record -o /data/run.mcap` would open the file anew, losing what it holds.
-      restart_policy: {condition: none}
+      restart_policy: {condition: on-failure, delay: 1s}
 
   world:
     <<: *zenform

@@ -290,7 +290,15 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     stop = stop_on_signals()
     keys, bus = _session(args)
-    recorder = Recorder(bus, keys, args.output, **record_options(args))
+    output = args.output
+    if args.keep_existing:
+        from .logs.recorder import free_path
+
+        output = free_path(args.output, split=bool(args.split_size or args.split_duration))
+        if output != Path(args.output):
+            print(f"zenform record: {args.output} holds a recording already: recording to {output}",
+                  file=sys.stderr, flush=True)
+    recorder = Recorder(bus, keys, output, **record_options(args))
     try:
         while not stop.is_set() and recorder.error is None:
             stop.wait(0.2)
@@ -299,7 +307,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         counts = recorder.close()  # the file is complete before Zenoh is asked to close
         _close(bus)
     if recorder.error is not None:
-        raise ZenformError(f"recording to {args.output} failed: {recorder.error}")
+        raise ZenformError(f"recording to {output} failed: {recorder.error}")
     print(f"recorded {sum(counts.values())} messages on {len(counts)} channels to {recorder.describe_output()}",
           file=sys.stderr)
     return 0
@@ -638,6 +646,9 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("record", help="record every message of a swarm to MCAP")
     c.add_argument("--output", "-o", required=True, type=output_file, metavar="FILE",
                    help="the MCAP file (with splitting, <stem>_0.mcap, <stem>_1.mcap, ... beside it)")
+    c.add_argument("--keep-existing", action="store_true",
+                   help="if FILE holds a recording already (a recorder restarted by its supervisor), record "
+                        "to FILE's stem.restart-K.mcap beside it instead of overwriting it")
     add_record_arguments(c)
     _zenoh_args(c)
     c.set_defaults(func=cmd_record)

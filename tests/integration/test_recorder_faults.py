@@ -144,8 +144,8 @@ class Swarm:
         self.session.declare_subscriber(self.keys.events, on_event)
         self.robots = [procs.start("robot", "--id", str(i), *self.common, name=f"robot{i}") for i in range(N)]
 
-    def record(self, path: Path, name: str) -> subprocess.Popen:
-        return self.procs.start("record", "-o", str(path), *self.common, name=name)
+    def record(self, path: Path, name: str, *extra: str) -> subprocess.Popen:
+        return self.procs.start("record", "-o", str(path), *extra, *self.common, name=name)
 
     def finish(self, recorders: list[subprocess.Popen]) -> dict:
         """Wait for the world's end, stop the robots (their exit events are recorded), then the recorders."""
@@ -255,18 +255,23 @@ def lost_by_type(seam: dict) -> dict[str, int]:
 
 
 def test_a_recorder_killed_then_another_started(procs, tmp_path, swarm):
-    """SIGKILL mid-run, then a second recorder: the gap is counted, per key, exactly as the
-    publishers' own counts (run_end, robot_exit) say; nothing is doubled."""
+    """SIGKILL mid-run, then a second recorder as a supervisor restarts it (the same command, with
+    --keep-existing): the first file is kept, the second goes beside it; the gap is counted, per
+    key, exactly as the publishers' own counts (run_end, robot_exit) say; nothing is doubled."""
     run = Swarm(procs, tmp_path, swarm)
-    first = run.record(tmp_path / "a.mcap", "rec-a")
+    first = run.record(tmp_path / "a.mcap", "rec-a", "--keep-existing")
     assert run.started.wait(90), run.log("world")
     time.sleep(2.5)
     os.killpg(first.pid, signal.SIGKILL)
     assert first.wait(10) == -signal.SIGKILL
+    kept = (tmp_path / "a.mcap").stat().st_size
     time.sleep(1.0)
-    second = run.record(tmp_path / "b.mcap", "rec-b")
+    second = run.record(tmp_path / "a.mcap", "rec-b", "--keep-existing")
     end = run.finish([second])
     assert end["codes"] == [0]
+    assert (tmp_path / "a.mcap").stat().st_size == kept  # not overwritten
+    assert "holds a recording already: recording to " + str(tmp_path / "a.restart-1.mcap") in run.log("rec-b")
+    (tmp_path / "a.restart-1.mcap").rename(tmp_path / "b.mcap")
     fixed = tmp_path / "a-fixed.mcap"
     assert procs.run("recover", str(tmp_path / "a.mcap"), "-o", str(fixed), timeout=60).returncode == 0
     for a in (tmp_path / "a.mcap", fixed):  # the truncated file itself, or recovered: the same run

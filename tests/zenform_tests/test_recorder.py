@@ -416,3 +416,18 @@ def test_fast_writer_writes_the_bytes_of_mcaps_writer(tmp_path) -> None:
         return buf.getvalue()
 
     assert write(_fast_writer_class()) == write(Writer)
+
+
+def test_keep_existing_picks_the_first_free_name_beside_a_recording(tmp_path):
+    from zenform.logs.recorder import free_path
+
+    path = tmp_path / "run.mcap"
+    assert free_path(path) == path  # nothing there: the file itself
+    path.write_bytes(b"x")
+    assert free_path(path) == tmp_path / "run.restart-1.mcap"
+    (tmp_path / "run.restart-1.mcap").write_bytes(b"x")
+    assert free_path(path) == tmp_path / "run.restart-2.mcap"
+    # A split recording is taken when its first part is there (the name itself is never written).
+    split = tmp_path / "split.mcap"
+    split_path(split, 0).write_bytes(b"x")
+    assert free_path(split) == split and free_path(split, split=True) == tmp_path / "split.restart-1.mcap"

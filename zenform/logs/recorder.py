@@ -141,6 +141,24 @@ def split_files(path: str | Path) -> list[Path]:
     return out
 
 
+def free_path(path: str | Path, split: bool = False) -> Path:
+    """`path`, or if it (or, for a split recording, any of its parts) holds a recording already,
+    the first free `<stem>.restart-<k><suffix>` beside it: where a recorder that was restarted
+    writes without destroying what the one before it wrote (`zenform record --keep-existing`).
+    The log verbs read the files of one run together (`zenform info DIR`)."""
+    path = Path(path)
+    suffix = path.suffix or ".mcap"
+
+    def taken(p: Path) -> bool:
+        return p.exists() or (split and split_path(p, 0).exists())
+
+    k, candidate = 0, path
+    while taken(candidate):
+        k += 1
+        candidate = path.with_name(f"{path.stem}.restart-{k}{suffix}")
+    return candidate
+
+
 def _remove_stale_splits(path: Path) -> None:
     pattern = re.compile(rf"^{re.escape(path.stem)}_\d+{re.escape(path.suffix or '.mcap')}$")
     if not path.parent.is_dir():

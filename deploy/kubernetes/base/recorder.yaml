@@ -32,7 +32,10 @@ spec:
           image: zenform:latest
           imagePullPolicy: IfNotPresent
           command: ["zenform"]
-          args: ["record", "--connect", "tcp/zenform-router:7447", "--lease-ms", "1000", "-o", "/data/run.mcap"]
+          # --keep-existing: a restarted pod records to /data/run.restart-1.mcap, ... beside what the
+          # one before wrote, never over it (`zenform info /data` reads them as one run).
+          args: ["record", "--connect", "tcp/zenform-router:7447", "--lease-ms", "1000", "-o", "/data/run.mcap",
+                 "--keep-existing"]
           volumeMounts:
             - {name: runs, mountPath: /data}
   volumeClaimTemplates:
