@@ -12,6 +12,7 @@ import math
 from typing import Any, NoReturn
 
 from protocol.errors import BadInput
+from protocol.messages import MAX_MAGNITUDE
 
 __all__ = ["REQUIRED", "ScenarioError", "Table", "type_name"]
 
@@ -163,6 +164,8 @@ def _check_number(value: Any, field: str, source: str, *, gt: float | None = Non
         raise ScenarioError(source, field, f"must be finite, got an integer of {len(str(abs(value)))} digits") from None
     if not math.isfinite(x):
         raise ScenarioError(source, field, f"must be finite, got {x}")
+    if abs(x) > MAX_MAGNITUDE:  # what a message may carry; beyond it areas and ranges overflow
+        raise ScenarioError(source, field, f"magnitude {abs(x):.3g} exceeds {MAX_MAGNITUDE:.0e}")
     if gt is not None and not x > gt:
         raise ScenarioError(source, field, f"must be > {gt:g}, got {x:g}")
     if ge is not None and not x >= ge:
