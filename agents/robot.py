@@ -24,7 +24,7 @@ from .law import initial_state, step
 class RobotNode:
     """One robot's bus-facing logic around the pure control law."""
 
-    def __init__(self, bus: Bus, keys: Keys, robot_id: int, nonce: str | None = None) -> None:
+    def __init__(self, bus: Bus, keys: Keys, robot_id: int, nonce: str | None = None, host: str | None = None) -> None:
         self.bus, self.keys, self.id = bus, keys, robot_id
         self.source = f"robot-{robot_id}"
         self.nonce = nonce or secrets.token_hex(8)  # names this process when it asks for the slot
@@ -45,7 +45,10 @@ class RobotNode:
         # another command at that tick; zenoh's default).
         bus.subscribe(keys.goal(robot_id), self._on_goal, inline=True)
         bus.subscribe_typed(keys.sense(robot_id), Sense.decode, self.on_sense, self._reject, inline=True)
-        # Declared last: whoever sees the token can rely on the subscriptions above.
+        # Declared last: whoever sees a token can rely on the subscriptions above. The host's
+        # token first: that host's relay may ask for this robot's sensing before the world waits for it.
+        if host:
+            bus.declare_token(keys.alive_host_robot(host, robot_id))
         bus.declare_token(keys.alive_robot(robot_id))
 
     def _on_goal(self, key: str, payload: bytes, reply: bool = False) -> None:
@@ -125,10 +128,12 @@ def join(bus: Bus, keys: Keys, nonce: str, stop: threading.Event, on_wait=None) 
     return None
 
 
-def run_robot(bus: Bus, keys: Keys, robot_id: int | None, stop: threading.Event, on_wait=None) -> RobotNode | None:
+def run_robot(bus: Bus, keys: Keys, robot_id: int | None, stop: threading.Event, on_wait=None,
+              host: str | None = None) -> RobotNode | None:
     """Serve until `stop` is set: fetch the goal, keep rejection counts announced.
 
-    With no id (`--join`), first get a free slot from the world."""
+    With no id (`--join`), first get a free slot from the world. `host`: the host name the
+    robot declares, so that host's sensing relay serves it."""
     nonce = secrets.token_hex(8)
     if robot_id is None:
         robot_id = join(bus, keys, nonce, stop, on_wait)
@@ -136,7 +141,7 @@ def run_robot(bus: Bus, keys: Keys, robot_id: int | None, stop: threading.Event,
             return None
         if on_wait:
             on_wait(f"joined as robot {robot_id}")
-    node = RobotNode(bus, keys, robot_id, nonce)
+    node = RobotNode(bus, keys, robot_id, nonce, host)
     frozen = False
     try:
         while not stop.is_set():

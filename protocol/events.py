@@ -45,6 +45,7 @@ class EventKind(str, enum.Enum):
     ROBOT_LOST = "robot_lost"
     ROBOT_RESUMED = "robot_resumed"
     GOALS_CHANGED = "goals_changed"
+    SENSING_HANDOVER = "sensing_handover"  # robots' sensing from a relay, or from the world again, from a tick
     # the world: commands, each tick
     COMMANDS_APPLIED = "commands_applied"
     COMMANDS_IGNORED = "commands_ignored"
@@ -151,6 +152,15 @@ class GoalsChanged(EventPayload):
 
     robots: tuple[int, ...]
     present: tuple[int, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class SensingHandover(EventPayload):
+    """From `tick` on, `robots`' sensing comes from the relay called `relay` ("": from the world)."""
+
+    robots: tuple[int, ...]
+    relay: str
+    tick: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -284,7 +294,7 @@ K = EventKind
 PAYLOADS: dict[EventKind, type[EventPayload]] = {
     K.RUN_START: RunStart, K.RUN_END: RunEnd,
     K.ROBOT_READY: RobotReady, K.ROBOT_ALIVE: RobotLiveness, K.ROBOT_LOST: RobotLiveness,
-    K.ROBOT_RESUMED: RobotResumed, K.GOALS_CHANGED: GoalsChanged,
+    K.ROBOT_RESUMED: RobotResumed, K.GOALS_CHANGED: GoalsChanged, K.SENSING_HANDOVER: SensingHandover,
     K.COMMANDS_APPLIED: CommandsApplied, K.COMMANDS_IGNORED: CommandsIgnored,
     K.DEADLINE_MISS: DeadlineMiss, K.TICK_ABANDONED: TickAbandoned,
     K.FAULT_START: FaultWindow, K.FAULT_END: FaultWindow, K.FAULT_SKIPPED: FaultSkipped,

@@ -14,6 +14,13 @@ _SWARM_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 _ID_RE = re.compile(r"0|[1-9][0-9]{0,17}")
 
 
+def check_host(name: str) -> str:
+    """`name` itself if it is a valid host name for keys (one key chunk, as a swarm name); BadInput if not."""
+    if not _SWARM_RE.match(name):
+        raise BadInput(f"host name {name!r}: expected 1-64 characters of letters, digits, '_' or '-'")
+    return name
+
+
 def check_swarm(name: str) -> str:
     """`name` itself if it is a valid swarm name (it becomes a key chunk); BadInput naming the rule if not."""
     if not _SWARM_RE.match(name):
@@ -91,6 +98,29 @@ class Keys:
     def alive_relays(self) -> str:
         """The key expression of every relay's liveliness token."""
         return f"{self.ns}/alive/relay/*"
+
+    def alive_host_robot(self, host: str, robot: int) -> str:
+        """The token robot `robot` holds under the name of its host: how that host's relay learns its robots."""
+        return f"{self.ns}/alive/host/{host}/{robot}"
+
+    def alive_host(self, host: str) -> str:
+        """The key expression of the tokens of every robot on host `host` (what its relay watches)."""
+        return f"{self.ns}/alive/host/{host}/*"
+
+    def host_robot_of(self, key: str) -> tuple[str, int] | None:
+        """`<ns>/alive/host/<host>/<id>` -> (host, id); None for any other key."""
+        prefix = self.ns + "/alive/host/"
+        if not key.startswith(prefix):
+            return None
+        host, _, rid = key[len(prefix):].partition("/")
+        if not _SWARM_RE.match(host) or not _ID_RE.fullmatch(rid):
+            return None
+        return host, int(rid)
+
+    @property
+    def world_sensing(self) -> str:
+        """The world's queryable where a relay takes over robots' sensing, or hands it back, from a tick."""
+        return f"{self.ns}/world/sensing"
 
     @property
     def slots(self) -> str:

@@ -198,13 +198,13 @@ def role_permissions(keys: Keys, identity: str) -> dict[str, dict[str, list[str]
             "ingress": {"put": [keys.cmd(i), keys.events],
                         "declare_subscriber": [keys.sense(i), keys.goal(i)],
                         "query": [keys.goal(i)],
-                        "liveliness_token": [keys.alive_robot(i)]},
+                        "liveliness_token": [keys.alive_robot(i), keys.alive_host_robot("*", i)]},
             "egress": {"put": [keys.sense(i), keys.goal(i)],
                        "reply": [keys.goal(i)]},
         }
     if identity == "world":
         # Goals (and slots for --join, the scenario for relays) are asked of the world.
-        served = [keys.all_goals, f"{ns}/world/faults", keys.slots, keys.world_scenario]
+        served = [keys.all_goals, f"{ns}/world/faults", keys.slots, keys.world_scenario, keys.world_sensing]
         return {
             "ingress": {"put": [f"{ns}/robot/*/sense", keys.all_goals, keys.world_state, keys.events],
                         "declare_subscriber": [keys.all_cmds, keys.events],
@@ -226,13 +226,15 @@ def role_permissions(keys: Keys, identity: str) -> dict[str, dict[str, list[str]
             "egress": {"put": [keys.all]},
         }
     if identity == "relay":
-        # Reads the state (and asks the world which scenario runs), computes its robots' sensing.
+        # Reads the state (and asks the world which scenario runs, and for its robots' sensing),
+        # computes its robots' sensing; watches the world's and its host's robots' tokens.
         return {
             "ingress": {"declare_subscriber": [keys.world_state],
                         "put": [f"{ns}/robot/*/sense", keys.events],
-                        "query": [keys.world_scenario],
-                        "liveliness_token": [f"{ns}/alive/relay/*"]},
-            "egress": {"put": [keys.world_state], "reply": [keys.world_scenario]},
+                        "query": [keys.world_scenario, keys.world_sensing],
+                        "liveliness_token": [f"{ns}/alive/relay/*"],
+                        **liveliness_watch},
+            "egress": {"put": [keys.world_state], "reply": [keys.world_scenario, keys.world_sensing]},
         }
     if identity == "operator":
         # Watches (monitor) and asks the world for faults (chaos); it never commands a robot.

@@ -33,6 +33,7 @@ from protocol.events import EventKind as K
 from .commands import CommandBuffer
 from .faultplan import PROCESS_KINDS, Fault
 from .inbox import LatestInbox, LockstepInbox, Outcome
+from .relay import SensingLedger
 from .resume import ResumePoint
 from .schedule import FaultSchedule, PlanRefused
 from .sim import Commands, Tick, WorldSim
@@ -51,7 +52,7 @@ class WorldNode:
                  start_timeout_s: float = 60.0, progress: bool = False,
                  process_faults: tuple[IO[str], IO[str]] | None = None,
                  start_after_robots: int | None = None, start_after_s: float | None = None,
-                 relays: int = 0, resume: ResumePoint | None = None) -> None:
+                 relays: int | None = None, resume: ResumePoint | None = None) -> None:
         self.bus, self.keys, self.sc = bus, keys, scenario
         n = self.n = scenario.count
         if resume is not None and start_after_robots is None:
@@ -61,14 +62,17 @@ class WorldNode:
         # Start with every robot, or with this many, or with whoever is there after this long.
         self.start_after_robots = n if start_after_robots is None else start_after_robots
         self.start_after_s = start_after_s
-        # Relay mode: sensing reaches the robots from relays on their hosts (computed from
-        # world/state); the world still computes it, to know whom to wait for, but sends none.
+        # Relay mode (`relays` not None): relays on the robots' hosts take over robots' sensing
+        # (computed from world/state), each from a tick the world names (`on_sensing_query`); the
+        # world still computes every robot's, to know whom to wait for, and sends the others'.
+        # It waits for `relays` relays before the first tick.
         self.relays = relays
         self.relays_alive: set[str] = set()
         self.recorder_alive = False
         self.progress = progress
         self.process_faults = process_faults  # (to the launcher, from the launcher) or None
         self.sim = WorldSim(scenario, resume)  # a resumed world starts at the crashed one's last state
+        self.sensing = SensingLedger(n, self.sim.first_tick)  # which relay senses which robot, from when
         self.counters = RunCounters()
         self.miss_streak = np.zeros(n, dtype=np.int64)
 
@@ -78,7 +82,7 @@ class WorldNode:
             self.slots.restore(resume.holders)
         self.inbox: LockstepInbox | LatestInbox = (
             LatestInbox(self._lock) if scenario.mode == "realtime" else LockstepInbox(self._lock, n))
-        self.schedule = FaultSchedule(scenario.faults, n, scenario.duration_s, relays=bool(relays))
+        self.schedule = FaultSchedule(scenario.faults, n, scenario.duration_s, relays=relays is not None)
         self._started = False
         self._liveness_changes: list[tuple[int, bool]] = []
         self._resumed: list[tuple[int, int]] = []  # (robot, tick of its first answer after a return)
@@ -102,6 +106,7 @@ class WorldNode:
         bus.serve(keys.world_faults, self.on_fault_query)
         bus.serve(keys.slots, self.on_slot_query)
         bus.serve(keys.world_scenario, self.on_scenario_query)
+        bus.serve(keys.world_sensing, self.on_sensing_query)
         bus.watch_liveliness(keys.alive_all, self.on_liveliness)
         bus.declare_token(keys.alive_world)
 
@@ -206,6 +211,16 @@ class WorldNode:
         """The scenario that runs (a relay needs it to compute sensing as the world does)."""
         return json.dumps(self.sc.to_dict(), sort_keys=True).encode()
 
+    def on_sensing_query(self, key: str, params: str = "") -> bytes:
+        """A relay takes over robots' sensing, or hands it back (see `world.relay.SensingLedger`)."""
+        if self.relays is None:
+            return json.dumps({"error": "this world sends all sensing itself: start it with --relays N"}).encode()
+        with self._lock:
+            answer, bad = self.sensing.request(query_params(params))
+        if bad:
+            self.events.reject(key, f"sensing request refused: {bad}")
+        return json.dumps(answer).encode()
+
     def on_fault_query(self, key: str, params: str) -> bytes | None:
         """`zenform chaos`: faults for a running swarm, times relative to now (sim time)."""
         now = self.events.sim_time_ns * 1e-9
@@ -225,8 +240,11 @@ class WorldNode:
             return
         relay_prefix = self.keys.alive_relay("")
         if key.startswith(relay_prefix):
+            name = key[len(relay_prefix):]
             with self._lock:
-                (self.relays_alive.add if alive else self.relays_alive.discard)(key[len(relay_prefix):])
+                (self.relays_alive.add if alive else self.relays_alive.discard)(name)
+                if not alive:  # its robots' sensing comes from the world again, from the next tick
+                    self.sensing.relay_gone(name)
             return
         rid = self._robot_id(key, "alive")
         if rid is None:
@@ -250,7 +268,7 @@ class WorldNode:
             count = int(ready.sum())
             enough = count >= self.start_after_robots or (
                 self.start_after_s is not None and time.monotonic() - t0 >= self.start_after_s and count > 0)
-            others = (self.recorder_alive or not self.wait_recorder) and len(self.relays_alive) >= self.relays
+            others = (self.recorder_alive or not self.wait_recorder) and len(self.relays_alive) >= (self.relays or 0)
             if enough and others:
                 return
             if time.monotonic() > deadline:
@@ -313,6 +331,11 @@ class WorldNode:
             changes, self._liveness_changes = self._liveness_changes, []
             ready = self.slots.take_ready()
             resumed, self._resumed = self._resumed, []
+            handovers = self.sensing.take_changes()
+        for robots, relay, tick in handovers:  # the log says who sensed each robot from which tick
+            self.events.emit(K.SENSING_HANDOVER, None,
+                             f"robots {robots}: sensing from {f'relay {relay}' if relay else 'the world'} "
+                             f"from tick {tick}", robots=robots, relay=relay, tick=tick)
         for rid, tick in resumed:
             self.events.emit(K.ROBOT_RESUMED, rid, f"robot {rid} answers again (from tick {tick})", tick=tick,
                              robots=[rid])
@@ -414,24 +437,30 @@ class WorldNode:
         deliveries: list[list[bytes]] = []
         if not last:
             deliveries = sim.sense_payloads(tick)
-            with self._lock:
+        with self._lock:
+            if not last:
                 ready = self.slots.goal_delivered
                 expected = {i for i, d in enumerate(deliveries) if d and ready[i]}
                 self.inbox.open(tick.k, expected)
+            # Who senses whom at this tick is settled now, before its state leaves: a relay's
+            # request from here on takes effect at the next tick.
+            relayed = self.sensing.decide(tick.k)
         self._state_pub.put(WorldState(tick.k, tick.t_ns, sim.pos, tick.vel, sim.alive,
                                        (*tick.target_pos.tolist(), *tick.target_vel.tolist()),
                                        sim.present).encode())
         counters.published["world_state"] += 1
         if last:
             return None
-        if not self.relays:  # with relays, they send it, computed from the world state just published
-            sent_at, clock, pubs, sent = self._sense_sent_at, time.monotonic, self._sense_pub, 0
-            for i, delivered in enumerate(deliveries):
-                for payload in delivered:
-                    sent_at[i] = clock()
-                    pubs[i].put(payload)
-                    sent += 1
-            counters.published["sense"] += sent
+        # The robots a relay took over get theirs from it, computed from the world state just published.
+        sent_at, clock, pubs, sent = self._sense_sent_at, time.monotonic, self._sense_pub, 0
+        for i, delivered in enumerate(deliveries):
+            if i in relayed:
+                continue
+            for payload in delivered:
+                sent_at[i] = clock()
+                pubs[i].put(payload)
+                sent += 1
+        counters.published["sense"] += sent
         if isinstance(self.inbox, LatestInbox):
             return self._take_latest(tick, effective)
         return self._collect(tick.k, stop)

@@ -263,3 +263,22 @@ def output_dir(text: str) -> str:
     """The path of a directory a verb will write in (made if missing), checked now: not a file,
     and writable, or creatable, by this process. Returned as given."""
     return _check_output(text, want_dir=True)
+
+
+_HOST = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+def this_host() -> str:
+    """This machine's host name as a key chunk (what `--host` and relay names default to): each
+    character other than a letter, digit, '_' or '-' becomes '-', cut at 64; "host" if empty."""
+    import socket
+
+    name = re.sub(r"[^A-Za-z0-9_-]", "-", socket.gethostname())[:64]
+    return name or "host"
+
+
+def host_name(text: str) -> str:
+    """A host or relay name that becomes one key chunk: 1-64 letters, digits, '_' or '-'."""
+    if not _HOST.fullmatch(text):
+        raise argparse.ArgumentTypeError(f"expected 1-64 letters, digits, '_' or '-', got {text!r}")
+    return text

@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import sys
 import threading
 from pathlib import Path
@@ -17,7 +16,17 @@ from pathlib import Path
 from protocol.errors import BadInput, ZenformError
 
 from . import secure
-from .args import duration, integer, number, output_dir, output_file, robot_ids, start_after
+from .args import (
+    duration,
+    host_name,
+    integer,
+    number,
+    output_dir,
+    output_file,
+    robot_ids,
+    start_after,
+    this_host,
+)
 from .logs import recover
 from .logs.record_args import add_record_arguments, key_expression, record_options
 
@@ -141,7 +150,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
         print(f"zenform robot: {line}", file=sys.stderr, flush=True)
 
     try:
-        run_robot(bus, keys, args.id, stop, on_wait=say)
+        run_robot(bus, keys, args.id, stop, on_wait=say, host=args.host)
     finally:
         _close(bus)
     return 0
@@ -165,7 +174,7 @@ def cmd_world(args: argparse.Namespace) -> int:
         raise BadInput(f"--start-after {robots_needed[-1]}: the scenario has {scenario.count} robots")
     resume = None
     if args.resume:  # read and checked before anything connects: a bad log is refused in one line
-        if args.relays:
+        if args.relays is not None:
             raise BadInput("--resume with --relays: a relay's seeded sensing streams cannot follow a resumed world")
         from .logs.resume import read_resume_point
 
@@ -239,11 +248,19 @@ def cmd_relay(args: argparse.Namespace) -> int:
     from protocol.process import stop_on_signals
     from world.relay import run_relay
 
-    ids = list(args.robots.ids)
+    if args.robots is not None and args.host is not None:
+        raise BadInput("--robots and --host: give fixed ids (--robots) or this host's robots (--host), not both")
+    ids = list(args.robots.ids) if args.robots is not None else None
+    host = None if ids is not None else (args.host or this_host())
+    name = args.name or host or this_host()
     stop = stop_on_signals()
     keys, bus = _session(args)
+
+    def say(line: str) -> None:
+        print(f"zenform relay: {line}", file=sys.stderr, flush=True)
+
     try:
-        stats = run_relay(bus, keys, ids, args.name, stop)
+        stats = run_relay(bus, keys, ids, name, stop, host=host, say=say)
     finally:
         _close(bus)
     print(f"zenform relay: {stats}", file=sys.stderr)
@@ -595,8 +612,10 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--start-after", type=start_after, action="append", default=[], metavar="N|Ss",
                    help="start once N robots are up (e.g. 5), or after S seconds with those there (e.g. 30s); "
                         "both may be given, the first met wins (default: every robot)")
-    w.add_argument("--relays", type=integer(0), default=0, metavar="N",
-                   help="sensing comes from N relays (zenform relay) on the robots' hosts; wait for them")
+    w.add_argument("--relays", type=integer(0), metavar="N",
+                   help="sensing relays (zenform relay) on the robots' hosts may take robots' sensing over; "
+                        "wait for N of them before the first tick (0: none); the world senses every robot "
+                        "no relay serves (default: no relays, the world senses every robot)")
     w.add_argument("--process-faults", choices=("stdio", "none"), default="none",
                    help="stdio: hand process faults to a launcher on stdout and wait for it on stdin; "
                         "at the end print {\"finished\": true} and keep the session open until a line or EOF "
@@ -612,6 +631,9 @@ def build_parser() -> argparse.ArgumentParser:
     who = b.add_mutually_exclusive_group(required=True)
     who.add_argument("--id", type=integer(0), help="this robot's slot id")
     who.add_argument("--join", action="store_true", help="no id: ask the world for a free slot")
+    b.add_argument("--host", type=host_name, default=this_host(), metavar="NAME",
+                   help="the host name this robot declares (token <ns>/alive/host/NAME/<id>), so that "
+                        "host's relay serves it (default: this machine's host name)")
     _zenoh_args(b)
     b.set_defaults(func=cmd_robot)
 
@@ -621,18 +643,26 @@ def build_parser() -> argparse.ArgumentParser:
     rs.add_argument("--join", action="store_true", help="each robot asks the world for a free slot")
     rs.add_argument("--restart", choices=("no", "on-failure"), default="no",
                     help="on-failure: start a robot again when it crashes or is killed (default no)")
+    rs.add_argument("--host", type=host_name, default=this_host(), metavar="NAME",
+                    help="the host name the robots declare, and whose robots the relay serves "
+                         "(default: this machine's host name)")
     rs.add_argument("--relay", action="store_true",
-                    help="also run a sensing relay for these robots (the world needs --relays)")
-    rs.add_argument("--relay-name", default=socket.gethostname().replace(".", "-") or "host", metavar="NAME",
-                    help="the relay's name (default: this host's name)")
+                    help="also run a sensing relay for these robots, fixed (--ids) or joined (--count N --join) "
+                         "(the world needs --relays)")
+    rs.add_argument("--relay-name", type=host_name, metavar="NAME",
+                    help="the relay's name (default: the --host name)")
     rs.add_argument("--log-dir", default="zenform-robots.logs", type=output_dir, metavar="DIR",
                     help="one log file a robot (default zenform-robots.logs)")
     _zenoh_args(rs)
     rs.set_defaults(func=cmd_robots)
 
     rl = sub.add_parser("relay", help="compute this host's robots' sensing from world/state (scale-out)")
-    rl.add_argument("--robots", type=robot_ids(), required=True, metavar="IDS", help="the robots on this host, e.g. 0-4")
-    rl.add_argument("--name", default=socket.gethostname().replace(".", "-") or "host",
+    rl.add_argument("--robots", type=robot_ids(), metavar="IDS",
+                    help="fixed robot ids to serve, e.g. 0-4 (default: the robots of --host, as they come and go)")
+    rl.add_argument("--host", type=host_name, metavar="NAME",
+                    help="serve the robots that declare this host name (zenform robot --host; default: this "
+                         "machine's host name)")
+    rl.add_argument("--name", type=host_name, metavar="NAME",
                     help="this relay's name in liveliness (default: the host name)")
     _zenoh_args(rl)
     rl.set_defaults(func=cmd_relay)

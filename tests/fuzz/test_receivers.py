@@ -605,14 +605,18 @@ def test_world_slot_queryable(params):
 @fuzz_settings(200)
 @given(payloads("world_state", world_states()))
 def test_relay_state_receiver(payload):
-    from world.relay import Relay
+    from world.relay import Relay, SensingLedger
+    from world.slots import query_params
 
     CASES["relay _on_state"] += 1
     bus = MemoryBus()
     relay = Relay(bus, KEYS, [0, 1], "fuzz")
     bus.serve(KEYS.world_scenario, lambda key, params: json.dumps(SCENARIO.to_dict()).encode())
+    ledger = SensingLedger(N)
+    bus.serve(KEYS.world_sensing, lambda key, params: json.dumps(ledger.request(query_params(params))[0]).encode())
     assert relay.fetch_scenario()
     relay.start()
+    assert relay.reconcile()  # robots 0 and 1 are the relay's from tick 0
     mark = len(bus.log)
     bus.put(KEYS.world_state, payload)
     published = [(k, p) for k, p in _new_entries(bus, mark) if k.endswith("/sense")]
@@ -628,5 +632,6 @@ def test_relay_state_receiver(payload):
     good = WorldState(0, 0, Model(SCENARIO).initial().pos, np.zeros((N, 2)), np.ones(N, bool), (0.0, 0.0, 0.0, 0.0))
     mark = len(bus.log)
     bus.put(KEYS.world_state, good.encode())
+    assert relay.reconcile()  # after a state out of turn the relay holds its robots' sensing until the world answers
     assert {k for k, _ in _new_entries(bus, mark) if k.endswith("/sense")} == {KEYS.sense(0), KEYS.sense(1)}
     assert bus.errors == []

@@ -174,13 +174,15 @@ def test_start_after_some_robots_lets_the_others_join_later(procs, tmp_path, swa
     (["robots", "--ids", "2-0"], "argument --ids: range '2-0' runs backwards"),
     (["robots", "--ids", "0-2", "--count", "3", "--join"], "either --ids"),
     (["robots", "--count", "3"], "add --join"),
-    (["robots", "--count", "3", "--join", "--relay"], "--relay needs --ids"),
+    (["robots", "--count", "3", "--join", "--relay", "--host", "a.b"], "argument --host: expected 1-64 letters"),
     (["robot"], "one of the arguments --id --join is required"),
     (["robot", "--id", "1", "--join"], "not allowed with argument"),
     (["world", "scenarios/uniform_circle.toml", "--start-after", "0"], "expected a number of robots"),
     (["world", "scenarios/uniform_circle.toml", "--start-after", "soon"], "expected a number of robots"),
     (["world", "scenarios/uniform_circle.toml", "--start-after", "12"], "the scenario has 9 robots"),
     (["relay", "--robots", "x"], "argument --robots: expected robot ids such as 3, 0-4 or 0,2,5-7, got 'x'"),
+    (["relay", "--robots", "0-2", "--host", "b"], "--robots and --host"),
+    (["relay", "--name", "a/b"], "argument --name: expected 1-64 letters"),
 ])
 def test_bad_arguments_of_the_host_roles(procs, argv, needle):
     res = procs.run(*argv, timeout=60)

@@ -45,19 +45,18 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
         raise BadInput("--count N starts anonymous robots: add --join (or give --ids)")
     if args.ids is not None and args.join:
         raise BadInput("--join takes no ids: use --count N --join, or --ids without --join")
-    if args.relay and args.ids is None:
-        raise BadInput("--relay needs --ids: the relay must know which robots live on this host")
     got = interrupt_on_signals()
     slots: list[_Slot] = []
     if args.ids is not None:
-        slots = [_Slot(f"robot-{i}", zenform_argv("robot", "--id", str(i), *zenoh_argv)) for i in args.ids.ids]
+        slots = [_Slot(f"robot-{i}", zenform_argv("robot", "--id", str(i), *host_argv(args), *zenoh_argv))
+                 for i in args.ids.ids]
         what = f"robots {args.ids.text}"
     else:
-        slots = [_Slot(f"joiner-{k}", zenform_argv("robot", "--join", *zenoh_argv)) for k in range(args.count)]
+        slots = [_Slot(f"joiner-{k}", zenform_argv("robot", "--join", *host_argv(args), *zenoh_argv))
+                 for k in range(args.count)]
         what = f"{args.count} robots that join a free slot"
     if args.relay:
-        slots.append(_Slot(f"relay-{args.relay_name}", zenform_argv(
-            "relay", "--robots", args.ids.text, "--name", args.relay_name, *zenoh_argv)))
+        slots.append(_Slot(f"relay-{relay_name(args)}", relay_argv(args, zenoh_argv)))
     try:
         children = ForkingChildren(Path(args.log_dir))  # robots and their restarts come from a fork server
     except OSError as exc:
@@ -120,6 +119,24 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
         return 128 + got.signum
     say(f"stopped {len(slots)} processes")
     return 130 if got.signum == signal.SIGINT else 0
+
+
+def host_argv(args: argparse.Namespace) -> list[str]:
+    """The robots' `--host`: the name they declare, so this host's relay serves them."""
+    host = getattr(args, "host", None)
+    return ["--host", host] if host else []
+
+
+def relay_name(args: argparse.Namespace) -> str:
+    """The relay's name: `--relay-name`, or the host name."""
+    return getattr(args, "relay_name", None) or getattr(args, "host", None) or "host"
+
+
+def relay_argv(args: argparse.Namespace, zenoh_argv: list[str]) -> list[str]:
+    """`zenform relay` for these robots: their fixed ids (`--ids`), or, for robots that join, the
+    robots that declare this host (it learns their slots from their tokens)."""
+    whom = ["--robots", args.ids.text] if args.ids is not None else ["--host", args.host]
+    return zenform_argv("relay", *whom, "--name", relay_name(args), *zenoh_argv)
 
 
 def _waiting_line(log: Path, start: int) -> str:
