@@ -39,6 +39,7 @@ import json
 import re
 import secrets
 import threading
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -264,9 +265,7 @@ class Relay:
         """Robot i's sensing of `tick` (under the lock, in tick order), if this relay owns that tick."""
         if tick <= self.sent_through.get(i, -1) or not self._owns(i, tick):
             return
-        pub = self._pubs.get(i)
-        if pub is None:
-            pub = self._pubs[i] = self.bus.publisher(self.keys.sense(i))
+        pub = self._pubs[i]  # declared when the world handed the robot over
         for payload in payloads:
             pub.put(payload)
             self.published += 1
@@ -392,6 +391,8 @@ class Relay:
                     spans[-1][1] = max(self.sent_through.get(i, -1) + 1, spans[-1][0] or 0)
                 spans.append([start, None])
                 del spans[:-4]
+            if i not in self._pubs:  # declared here, on the relay's own thread, not in a Zenoh callback
+                self._pubs[i] = self.bus.publisher(self.keys.sense(i))
             if i not in self.robots:
                 self.robots = sorted({*self.robots, i})
             self.refused.pop(i, None)
@@ -433,8 +434,6 @@ def run_relay(bus: Bus, keys: Keys, robots: list[int] | None, name: str, stop: t
 
     `robots`: fixed ids; None: the robots whose token names `host`. `say` gets the lines a
     waiting relay says once (no world yet, no robots on its host yet, a world that takes no relays)."""
-    import time
-
     relay = Relay(bus, keys, robots, name, host)
     t0 = time.monotonic()
     told: set[str] = set()
