@@ -198,6 +198,7 @@ class Relay:
         self.missed_ticks = 0
         self.finished_runs = 0
         self.dropped_held = 0
+        self._start_checked = False  # whether a stateful relay asked the world's tick before taking robots
 
     @property
     def stateful(self) -> bool:
@@ -332,6 +333,8 @@ class Relay:
         """Ask the world to hand over the robots this relay should serve and does not, and to
         take back those it serves and should not (all those it serves again, if `confirm`).
         False if the world did not answer (asked again on the next call)."""
+        if not self._check_start():
+            return False
         with self._lock:
             if self.scenario is None or self.world_refuses:
                 return True
@@ -344,19 +347,7 @@ class Relay:
                 return True
             self.pending |= (want - sure) | set(give)  # held until the world answers (not for a confirmation)
             self.maybe_held |= want
-        params = f"relay={self.name};nonce={self.nonce}"
-        params += f";take={','.join(map(str, take))}" if take else ""
-        params += f";give={','.join(map(str, give))}" if give else ""
-        answers = self.bus.query(self.keys.world_sensing, timeout_s, params)
-        answer: dict = {}
-        for _key, payload in answers:
-            try:
-                got = json.loads(payload)
-            except ValueError:
-                continue
-            if isinstance(got, dict):
-                answer = got
-                break
+        answer = self._ask(take, give, timeout_s)
         if not answer:
             return False
         with self._lock:
@@ -367,6 +358,43 @@ class Relay:
                 return True
             self._settle(answer)
         return True
+
+    def _check_start(self) -> bool:
+        """With seeded sensing, before the first robot is taken and before any state came: the
+        world's tick. Past 0, the run began without this relay: it can serve no robot in this run
+        (its seeded streams would not be the world's). False if the world did not answer."""
+        with self._lock:
+            if self.scenario is None:
+                return True
+            if self._start_checked or not self.stateful or self.states:
+                self._start_checked = True
+                return True
+        answer = self._ask([], [], 1.0)
+        if not answer:
+            return False
+        tick = answer.get("tick")
+        with self._lock:
+            self._start_checked = True
+            if isinstance(tick, int) and tick > 0 and not self.states and self.in_sync:
+                self.in_sync = False
+                self.events.emit(EventKind.RELAY_MISSED_TICKS, None,
+                                 f"relay {self.name} came at tick {tick}, after the run began: its seeded sensing "
+                                 "would not be the world's, so it serves no robot until the next run", tick=tick)
+        return True
+
+    def _ask(self, take: list[int], give: list[int], timeout_s: float) -> dict:
+        """One question to the world's ledger; its answer ({} if none came)."""
+        params = f"relay={self.name};nonce={self.nonce}"
+        params += f";take={','.join(map(str, take))}" if take else ""
+        params += f";give={','.join(map(str, give))}" if give else ""
+        for _key, payload in self.bus.query(self.keys.world_sensing, timeout_s, params):
+            try:
+                got = json.loads(payload)
+            except ValueError:
+                continue
+            if isinstance(got, dict):
+                return got
+        return {}
 
     def _settle(self, answer: dict) -> None:
         """Apply the world's answer: what is this relay's from which tick; send what was held for it."""

@@ -145,3 +145,39 @@ def test_a_relay_on_a_host_with_no_robots_waits_and_says_so_once(procs, tmp_path
     assert len([ln for ln in lines if "no world answers" in ln]) == 1, lines
     assert "Traceback" not in log_text(relay)
     assert lines[-1].startswith("zenform relay: relay empty for host empty (robots served: [])"), lines
+
+
+def test_a_relay_killed_and_restarted_under_the_same_name_never_doubles_a_robots_sensing(procs, tmp_path, swarm):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--connect", endpoint, "--swarm", swarm, "--lease-ms", "1000"]
+    procs.start("router", "--listen", endpoint, "--lease-ms", "1000", name="router")
+    log = tmp_path / "relaykill.mcap"
+    recorder = procs.start("record", *common, "-o", str(log), name="recorder")
+    sup = procs.start("robots", "--count", "9", "--join", "--relay", "--host", "hb", "--restart", "on-failure",
+                      "--log-dir", str(tmp_path / "hb.logs"), *common, name="robots-hb")
+    # No seeded sensing: a relay restarted mid-run may serve (its sensing is a function of the state).
+    world = procs.start("world", str(SCENARIOS / "uniform_circle.toml"), "--duration", "20", *common,
+                        "--relays", "1", "--wait-recorder", "--progress", "--summary-json", str(tmp_path / "s.json"),
+                        name="world")
+    assert wait_until(lambda: log_text(world).count('{"tick"') >= 3, 120), log_text(world)
+    relay = next(ln for ln in processes_matching(swarm) if " relay --host hb " in ln)
+    os.kill(int(relay.split()[0]), signal.SIGKILL)
+    assert wait_until(lambda: "relay-hb restarted" in log_text(sup), 30), log_text(sup)
+    assert world.wait(240) == 0, log_text(world)
+    procs.stop(sup, 30)
+    assert procs.stop(recorder) == 0
+    s = json.loads((tmp_path / "s.json").read_text())
+    keys = Keys(swarm)
+    msgs = read_log(log)
+    evs = events(msgs, swarm)
+    for i in range(9):
+        ticks = Counter(Sense.decode(p).tick for p in msgs[keys.sense(i)])
+        assert max(ticks.values()) == 1, (i, [t for t, c in ticks.items() if c > 1][:10])
+    moves = [(e.data["relay"], e.data["tick"], tuple(e.data["robots"])) for e in evs if e.kind == "sensing_handover"]
+    assert [r for r, _, _ in moves][:3] == ["hb", "", "hb"], moves
+    served_by_new = [e for e in evs if e.kind == "relay_exit"]
+    assert len(served_by_new) == 1 and served_by_new[0].data["published"]["sense"] > 0  # the killed one said nothing
+    assert s["order_violations"] == 0 and s["radial_error_max_m"] < 0.1, s
+    lost = sum(s["ticks"] - len(msgs[keys.sense(i)]) for i in range(9))
+    print(f"\nrelay killed: sensing moves {[(r, t) for r, t, _ in moves]}; {lost} robot-ticks without sensing, "
+          f"{s['deadline_misses']} deadline misses; at 20 s radial {s['radial_error_max_m']:.2g} m")

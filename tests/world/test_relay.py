@@ -196,19 +196,22 @@ def test_a_relay_that_loses_the_world_holds_its_robots_until_it_answers_again():
     assert b.published == sum(len(v) for v in world.expected.values())  # it sent all of them, late or not
 
 
-def test_a_relay_with_seeded_sensing_that_came_late_serves_no_robot():
+@pytest.mark.parametrize("first", ["a question", "a state"])
+def test_a_relay_with_seeded_sensing_that_came_late_serves_no_robot(first):
     world = StandInWorld("lossy_links.toml")
-    for _ in range(3):
+    for _ in range(12):  # past the links' 100 ms delay: there is sensing to lose
         world.tick()
     b = world.relay("b", host="b")
-    world.bus.declare_token(KEYS.alive_host_robot("b", 0))
-    assert b.reconcile()
-    world.tick()  # its first state is tick 3: its seeded streams are not the world's
-    assert b.reconcile()
-    for _ in range(3):
+    for i in range(world.sc.count):
+        world.bus.declare_token(KEYS.alive_host_robot("b", i))
+    if first == "a state":
+        world.tick()  # its first state is tick 12: its seeded streams are not the world's
+    assert b.reconcile()  # it asks the world which tick it is at before it takes a robot
+    for _ in range(10):
         world.tick()
+        assert b.reconcile()
     world.check_exactly_once()
-    assert b.published == 0 and not b.in_sync and world.ledger.decide(world.k - 1) == set()
+    assert b.published == 0 and not b.in_sync and world.ledger.holders == {}
 
 
 def test_a_relay_without_seeded_sensing_may_start_late():
