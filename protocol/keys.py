@@ -14,13 +14,6 @@ _SWARM_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 _ID_RE = re.compile(r"0|[1-9][0-9]{0,17}")
 
 
-def check_host(name: str) -> str:
-    """`name` itself if it is a valid host name for keys (one key chunk, as a swarm name); BadInput if not."""
-    if not _SWARM_RE.match(name):
-        raise BadInput(f"host name {name!r}: expected 1-64 characters of letters, digits, '_' or '-'")
-    return name
-
-
 def check_swarm(name: str) -> str:
     """`name` itself if it is a valid swarm name (it becomes a key chunk); BadInput naming the rule if not."""
     if not _SWARM_RE.match(name):

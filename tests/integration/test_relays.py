@@ -126,6 +126,43 @@ def test_a_joined_robot_killed_under_its_relay_comes_back_and_is_sensed_once_a_t
           f"{s['radial_error_max_m']:.2g} m, spacing {s['spacing_error_max_rad']:.2g} rad")
 
 
+def test_a_slot_that_moves_to_another_host_moves_to_that_hosts_relay(procs, tmp_path, swarm):
+    """A robot on host b dies; an unsupervised `zenform robot --join --host hc` takes its slot:
+    host c's relay learns it from its token, the slot's sensing goes b -> world -> c, never twice."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--connect", endpoint, "--swarm", swarm, "--lease-ms", "1000"]
+    procs.start("router", "--listen", endpoint, "--lease-ms", "1000", name="router")
+    log = tmp_path / "move.mcap"
+    recorder = procs.start("record", *common, "-o", str(log), name="recorder")
+    sups = start_hosts(procs, tmp_path, swarm, endpoint)
+    world = procs.start("world", str(SCENARIOS / "uniform_circle.toml"), "--duration", "20", *common,
+                        "--relays", "2", "--wait-recorder", "--progress", "--summary-json", str(tmp_path / "s.json"),
+                        name="world")
+    assert wait_until(lambda: log_text(world).count('{"tick"') >= 3, 120), log_text(world)
+    victim = next(ln for ln in processes_matching(swarm) if " robot --join " in ln and "--host hb" in ln)
+    os.kill(int(victim.split()[0]), signal.SIGKILL)
+    mover = procs.start("robot", "--join", "--host", "hc", *common, name="mover")
+    assert wait_until(lambda: "joined as robot" in log_text(mover), 30), log_text(mover)
+    assert world.wait(240) == 0, log_text(world)
+    for p in (mover, *sups.values()):
+        procs.stop(p, 30)
+    assert procs.stop(recorder) == 0
+    slot = int(log_text(mover).split("joined as robot ")[1].split()[0])
+    s = json.loads((tmp_path / "s.json").read_text())
+    keys = Keys(swarm)
+    msgs = read_log(log)
+    evs = events(msgs, swarm)
+    for i in range(9):
+        ticks = Counter(Sense.decode(p).tick for p in msgs[keys.sense(i)])
+        assert max(ticks.values()) == 1, (i, [t for t, c in ticks.items() if c > 1][:10])
+    moves = [(e.data["relay"], e.data["tick"]) for e in evs if e.kind == "sensing_handover" and slot in e.data["robots"]]
+    assert [r for r, _ in moves] == ["hb", "", "hc"], moves
+    exits = {e.source: e for e in evs if e.kind == "relay_exit"}
+    assert slot in exits["relay-hb"].data["robots"] and slot in exits["relay-hc"].data["robots"]
+    assert s["order_violations"] == 0 and s["radial_error_max_m"] < 0.1, s
+    print(f"\nmoved: slot {slot}'s sensing {moves}; at 20 s radial {s['radial_error_max_m']:.2g} m")
+
+
 def test_a_relay_on_a_host_with_no_robots_waits_and_says_so_once(procs, tmp_path, swarm):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     common = ["--connect", endpoint, "--swarm", swarm]
