@@ -210,11 +210,12 @@ def test_a_relay_killed_and_restarted_under_the_same_name_never_doubles_a_robots
     for i in range(9):
         ticks = Counter(Sense.decode(p).tick for p in msgs[keys.sense(i)])
         assert max(ticks.values()) == 1, (i, [t for t, c in ticks.items() if c > 1][:10])
-    moves = [(e.data["relay"], e.data["tick"], tuple(e.data["robots"])) for e in evs if e.kind == "sensing_handover"]
-    assert [r for r, _, _ in moves][:3] == ["hb", "", "hb"], moves
+    moves = {i: [(e.data["relay"], e.data["tick"]) for e in evs if e.kind == "sensing_handover" and i in e.data["robots"]]
+             for i in range(9)}  # each robot's: to the relay, back to the world when it died, to its successor
+    assert all([r for r, _ in moves[i]] == ["hb", "", "hb"] for i in range(9)), moves
     served_by_new = [e for e in evs if e.kind == "relay_exit"]
     assert len(served_by_new) == 1 and served_by_new[0].data["published"]["sense"] > 0  # the killed one said nothing
     assert s["order_violations"] == 0 and s["radial_error_max_m"] < 0.1, s
     lost = sum(s["ticks"] - len(msgs[keys.sense(i)]) for i in range(9))
-    print(f"\nrelay killed: sensing moves {[(r, t) for r, t, _ in moves]}; {lost} robot-ticks without sensing, "
+    print(f"\nrelay killed: robot 0's sensing moves {moves[0]}; {lost} robot-ticks without sensing, "
           f"{s['deadline_misses']} deadline misses; at 20 s radial {s['radial_error_max_m']:.2g} m")
