@@ -219,3 +219,29 @@ def test_a_relay_killed_and_restarted_under_the_same_name_never_doubles_a_robots
     lost = sum(s["ticks"] - len(msgs[keys.sense(i)]) for i in range(9))
     print(f"\nrelay killed: robot 0's sensing moves {moves[0]}; {lost} robot-ticks without sensing, "
           f"{s['deadline_misses']} deadline misses; at 20 s radial {s['radial_error_max_m']:.2g} m")
+
+
+def test_a_relay_learns_its_robots_under_the_acl(procs, tmp_path, swarm):
+    """Secure mode: a robot may declare its host token, and a relay may watch them and ask the
+    world for their sensing; the world then sends none."""
+    from protocol.secure import init_secure_dir
+
+    d = init_secure_dir(tmp_path / "sec", robots=4, swarm=swarm)
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    common = ["--connect", endpoint, "--swarm", swarm, "--secure", str(d)]
+    procs.start("router", "--listen", endpoint, "--swarm", swarm, "--secure", str(d), name="router")
+    log = tmp_path / "secure.mcap"
+    recorder = procs.start("record", *common, "-o", str(log), name="recorder")
+    sup = procs.start("robots", "--ids", "0-3", "--host", "hs", "--log-dir", str(tmp_path / "hs.logs"), *common,
+                      name="robots")
+    relay = procs.start("relay", "--host", "hs", *common, name="relay")
+    res = procs.run("world", str(SCENARIOS / "uniform_circle.toml"), "--robots", "4", "--duration", "2", *common,
+                    "--relays", "1", "--wait-recorder", "--summary-json", str(tmp_path / "s.json"), timeout=180)
+    assert res.returncode == 0, res.stderr[-3000:]
+    for p in (relay, sup):
+        procs.stop(p, 30)
+    assert procs.stop(recorder) == 0
+    evs = events(read_log(log), swarm)
+    assert next(e for e in evs if e.kind == "run_end").data["published"]["sense"] == 0
+    exit_ = next(e for e in evs if e.kind == "relay_exit")
+    assert exit_.data["robots"] == [0, 1, 2, 3] and exit_.data["published"]["sense"] == 4 * 200, exit_.data
