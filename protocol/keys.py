@@ -92,6 +92,29 @@ class Keys:
         """The key expression of every relay's liveliness token."""
         return f"{self.ns}/alive/relay/*"
 
+    def alive_host_robot(self, host: str, robot: int) -> str:
+        """The token robot `robot` holds under the name of its host: how that host's relay learns its robots."""
+        return f"{self.ns}/alive/host/{host}/{robot}"
+
+    def alive_host(self, host: str) -> str:
+        """The key expression of the tokens of every robot on host `host` (what its relay watches)."""
+        return f"{self.ns}/alive/host/{host}/*"
+
+    def host_robot_of(self, key: str) -> tuple[str, int] | None:
+        """`<ns>/alive/host/<host>/<id>` -> (host, id); None for any other key."""
+        prefix = self.ns + "/alive/host/"
+        if not key.startswith(prefix):
+            return None
+        host, _, rid = key[len(prefix):].partition("/")
+        if not _SWARM_RE.match(host) or not _ID_RE.fullmatch(rid):
+            return None
+        return host, int(rid)
+
+    @property
+    def world_sensing(self) -> str:
+        """The world's queryable where a relay takes over robots' sensing, or hands it back, from a tick."""
+        return f"{self.ns}/world/sensing"
+
     @property
     def slots(self) -> str:
         """The world's queryable that hands a free slot to a robot started with `--join`."""
