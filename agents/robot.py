@@ -4,21 +4,32 @@ It knows only its id and a Zenoh endpoint. Its goal comes from the world (a quer
 at start-up, re-sent puts when the formation changes); each valid sensing message
 is answered with one command for the same tick. Bad bytes are dropped, counted and
 announced as events; they never reach the control law.
+
+A robot no launcher supervises (SUPERVISED_ENV unset) carries out a kill fault that names it
+on itself: it hears the world's `fault_start` events, and SIGKILLs itself as a killed process
+would die (`honour_kill`). A supervised robot's faults are its supervisor's.
 """
 
 from __future__ import annotations
 
 import gc
 import json
+import os
 import secrets
+import signal
+import socket
 import threading
+import time
 
-from protocol import Cmd, Goal, Keys, ProtocolError, Sense
+from protocol import Cmd, Goal, Keys, ProtocolError, Sense, decode_event
 from protocol.bus import Bus, EventLog
 from protocol.errors import BadInput
-from protocol.events import EventKind
+from protocol.events import EventKind, FaultWindow
 
 from .law import initial_state, step
+
+# Set by every zenform launcher in its children's environment (zenform.host.children).
+SUPERVISED_ENV = "ZENFORM_SUPERVISED"
 
 
 class RobotNode:
@@ -99,6 +110,33 @@ class RobotNode:
                          published={"cmd": self.cmds_published}, rejected=self.events.rejected)
 
 
+def honour_kill(bus: Bus, keys: Keys, node: RobotNode, die=None) -> None:
+    """Carry out on this process a kill fault that names `node`'s slot: announce it
+    (`fault_carried_out`), then SIGKILL itself (`die()` instead, in a test). Only the world's
+    `fault_start` events are decoded; the hot path's subscriptions are untouched."""
+    def on_event(key: str, payload: bytes) -> None:
+        if b"fault_start" not in payload:  # commands_applied and co., every tick: not even decoded
+            return
+        try:
+            ev = decode_event(payload)
+        except ProtocolError:
+            return
+        w = ev.payload
+        if (ev.kind != EventKind.FAULT_START or ev.source != "world" or not isinstance(w, FaultWindow)
+                or w.fault_kind != "kill" or node.id not in w.robots):
+            return
+        node.events.emit(EventKind.FAULT_CARRIED_OUT, node.id, "kill start: killed itself (no supervisor)",
+                         fault=w.fault, fault_kind="kill", phase="start", action="killed itself",
+                         host=socket.gethostname(), by=f"zenform robot pid {os.getpid()}", pids=[os.getpid()])
+        if die is not None:
+            die()
+            return
+        time.sleep(0.2)  # the event on its way out
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    bus.subscribe(keys.events, on_event)
+
+
 def join(bus: Bus, keys: Keys, nonce: str, stop: threading.Event, on_wait=None) -> int | None:
     """Ask the world for a free slot until one is granted (None if stopped first).
 
@@ -137,6 +175,8 @@ def run_robot(bus: Bus, keys: Keys, robot_id: int | None, stop: threading.Event,
         if on_wait:
             on_wait(f"joined as robot {robot_id}")
     node = RobotNode(bus, keys, robot_id, nonce)
+    if not os.environ.get(SUPERVISED_ENV):
+        honour_kill(bus, keys, node)
     frozen = False
     try:
         while not stop.is_set():

@@ -54,6 +54,10 @@ class EventKind(str, enum.Enum):
     FAULT_START = "fault_start"
     FAULT_END = "fault_end"
     FAULT_SKIPPED = "fault_skipped"
+    FAULT_UNHANDLED = "fault_unhandled"
+    # whoever carries out a process fault: a supervisor (zenform robots, zenform run), an
+    # unsupervised robot (kill), zenform chaos (its host's unsupervised robots)
+    FAULT_CARRIED_OUT = "fault_carried_out"
     # the world: monitors
     ORDER_VIOLATION = "order_violation"
     SAFETY_VIOLATION = "safety_violation"
@@ -203,6 +207,36 @@ class FaultSkipped(EventPayload):
 
 
 @dataclass(frozen=True, slots=True)
+class FaultCarriedOut(EventPayload):
+    """One robot's share of a process fault, done by the process that emits the event.
+
+    `phase`: "start" or "end" of the fault's window; `action`: what was done ("SIGKILL",
+    "SIGSTOP", "SIGCONT", "restarted", "babbler started", "babbler stopped", "killed itself",
+    or "no live process" when the slot is this supervisor's but nothing of it ran); `host`: the
+    host name; `by`: who did it (e.g. "zenform robots pid 4242"); `pids`: the processes signalled."""
+
+    fault: int
+    fault_kind: str
+    phase: str
+    action: str
+    host: str = ""
+    by: str = ""
+    pids: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class FaultUnhandled(EventPayload):
+    """A process fault's `robots` that nobody reported carrying out within `waited_s` of the
+    announcement (no supervisor has them, and no unsupervised robot or chaos could act)."""
+
+    fault: int
+    fault_kind: str
+    phase: str
+    robots: tuple[int, ...]
+    waited_s: float
+
+
+@dataclass(frozen=True, slots=True)
 class SafetyViolation(EventPayload):
     """Two robots closer than the safety distance."""
 
@@ -288,6 +322,7 @@ PAYLOADS: dict[EventKind, type[EventPayload]] = {
     K.COMMANDS_APPLIED: CommandsApplied, K.COMMANDS_IGNORED: CommandsIgnored,
     K.DEADLINE_MISS: DeadlineMiss, K.TICK_ABANDONED: TickAbandoned,
     K.FAULT_START: FaultWindow, K.FAULT_END: FaultWindow, K.FAULT_SKIPPED: FaultSkipped,
+    K.FAULT_UNHANDLED: FaultUnhandled, K.FAULT_CARRIED_OUT: FaultCarriedOut,
     K.SAFETY_VIOLATION: SafetyViolation, K.DIVERGENCE: Divergence,
     K.REJECTED_MESSAGE: RejectedMessage, K.ROBOT_EXIT: RobotExit,
     K.RELAY_READY: RelayReady, K.RELAY_MISSED_TICKS: RelayMissedTicks, K.RELAY_EXIT: RelayExit,

@@ -29,6 +29,7 @@ import numpy as np
 from protocol import Cmd, Event, Keys, ProtocolError, WorldState, ZenformError
 from protocol.bus import Bus, EventLog
 from protocol.events import EventKind as K
+from protocol.events import FaultCarriedOut
 
 from .commands import CommandBuffer
 from .faultplan import PROCESS_KINDS, Fault
@@ -42,6 +43,9 @@ from .summary import RunCounters, run_summary, run_timing
 
 CMD_RING_MIN = 256  # commands waiting for the world's callback, at least (realtime; see WorldNode)
 END_PAUSE_S = 0.6  # robots announce suppressed rejections every 0.5 s: take the last ones in
+# A process fault carried out where its robots live (by supervisors, the robots themselves or chaos):
+# robots nobody reports carrying it out for within this many wall seconds are announced as unhandled.
+UNHANDLED_AFTER_S = 3.0
 
 
 class WorldNode:
@@ -84,6 +88,8 @@ class WorldNode:
         self._resumed: list[tuple[int, int]] = []  # (robot, tick of its first answer after a return)
         self._sense_sent_at = [0.0] * n
         self._cmd_key_ids = {keys.cmd(i): i for i in range(n)}  # the hot path parses no key it knows
+        # (fault, phase) -> (wall deadline, kind, robots nobody has reported carrying it out for yet)
+        self._unconfirmed: dict[tuple[int, str], tuple[float, str, set[int]]] = {}
 
         self.events = EventLog(bus, keys, "world")
         self._sense_pub = [bus.publisher(keys.sense(i)) for i in range(n)]
@@ -160,6 +166,16 @@ class WorldNode:
         except ProtocolError as err:
             self.events.reject(key, err)
             return
+        if ev.kind == K.FAULT_CARRIED_OUT and ev.robot is not None:
+            try:
+                done = ev.payload
+            except ProtocolError:
+                done = None
+            if isinstance(done, FaultCarriedOut):
+                with self._lock:
+                    waiting = self._unconfirmed.get((done.fault, done.phase))
+                    if waiting is not None:
+                        waiting[2].discard(ev.robot)
         if ev.kind == K.REJECTED_MESSAGE and ev.source != "world":
             count = ev.data.get("count", 1)
             if isinstance(count, int) and not isinstance(count, bool) and 0 < count < 1 << 40:
@@ -277,6 +293,7 @@ class WorldNode:
             added = self.schedule.take_pending()
         for f in added:
             self.sim.add_fault(f)
+        self._announce_unhandled()
         for idx, f, phase in self.schedule.due(t_s):
             self.events.emit(K.FAULT_START if phase == "start" else K.FAULT_END, None, f.describe(), fault=idx, fault_kind=f.kind,
                              robots=list(f.robots))
@@ -284,11 +301,12 @@ class WorldNode:
                 self._process_fault(idx, f, phase)
 
     def _process_fault(self, idx: int, f: Fault, phase: str) -> None:
-        if idx in self.schedule.by_chaos:
-            return  # `zenform chaos` acts on the processes itself when it sees the fault_start event
-        if self.process_faults is None:
-            self.events.emit(K.FAULT_SKIPPED, None, f"{f.kind} needs a launcher (zenform run or zenform chaos) "
-                             "to act on processes", fault=idx)
+        if idx in self.schedule.by_chaos or self.process_faults is None:
+            # Carried out where each robot lives, on the announcement: by its supervisor (zenform robots,
+            # zenform run), the robot itself (an unsupervised robot's kill) or zenform chaos, each of which
+            # says so in a fault_carried_out event. Robots no one speaks for are announced as unhandled.
+            with self._lock:
+                self._unconfirmed[(idx, phase)] = (time.monotonic() + UNHANDLED_AFTER_S, f.kind, set(f.robots))
             return
         out, inp = self.process_faults
         out.write(json.dumps({"process_fault": {"index": idx, "phase": phase, **f.plain()}}) + "\n")
@@ -301,6 +319,21 @@ class WorldNode:
         elif f.kind == "restart":
             self._wait(lambda: all(slots.alive[r] and slots.goal_delivered[r] for r in f.robots),
                        self.start_timeout_s)
+
+    def _announce_unhandled(self, final: bool = False) -> None:
+        """A `fault_unhandled` event for each process fault whose wait is over (or, `final`, the run)
+        with robots nobody reported carrying it out for."""
+        now = time.monotonic()
+        with self._lock:
+            due = [(key, v) for key, v in self._unconfirmed.items() if final or now >= v[0] or not v[2]]
+            for key, _v in due:
+                del self._unconfirmed[key]
+        for (idx, phase), (deadline, kind, robots) in due:
+            if robots:
+                shown = ", ".join(map(str, sorted(robots)))
+                self.events.emit(K.FAULT_UNHANDLED, None, f"{kind} {phase}: nobody carried it out for robots {shown}",
+                                 fault=idx, fault_kind=kind, phase=phase, robots=sorted(robots),
+                                 waited_s=round(UNHANDLED_AFTER_S - max(0.0, deadline - now), 3))
 
     @staticmethod
     def _wait(condition, timeout_s: float) -> None:
@@ -394,6 +427,7 @@ class WorldNode:
         counters.loop_s = time.monotonic() - counters.tick_started[0] if counters.tick_started else 0.0
         counters.loop_cpu_s = time.process_time() - loop_cpu0 if counters.tick_started else 0.0
         time.sleep(END_PAUSE_S)
+        self._announce_unhandled(final=True)
         self.events.flush_rejections()
         summary = self.summary(k, time.monotonic() - wall0)
         self.events.emit(K.RUN_END, None, f"{k} ticks", summary=summary,

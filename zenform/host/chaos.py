@@ -3,8 +3,14 @@
 Link, sensor and partition faults go to the world over a queryable
 (`<ns>/world/faults`) and are applied there like a scenario's own; times are
 relative to the moment they arrive. Process faults (kill, freeze, restart, babble)
-are carried out by chaos itself on the robot processes of this host, when the world
-announces each fault's start and end.
+go to the world the same way; the world announces each one's start and end, and it is
+carried out where each robot lives: by the robot's supervisor (`zenform robots`,
+`zenform run`), by an unsupervised robot itself (kill), or by chaos, for the
+unsupervised robot processes of its own host (freeze, restart, babble; what it starts
+is its own child, kept until the run ends). Each says what it did in a
+`fault_carried_out` event, and the world names the robots nobody acted on in a
+`fault_unhandled` one; chaos prints both and exits once each robot of its faults is
+accounted for. So chaos works from any host, for any robot.
 """
 
 from __future__ import annotations
@@ -21,12 +27,14 @@ from typing import TYPE_CHECKING
 from protocol import Event, EventKind, Keys, ProtocolError, decode_event, payload_as
 from protocol.bus import Bus
 from protocol.errors import BadInput, ZenformError
-from protocol.events import FaultWindow
+from protocol.events import FaultCarriedOut, FaultUnhandled, FaultWindow
 
 from ..args import duration, number, robot_ids
 
 if TYPE_CHECKING:
-    from .faults import ProcessFaults
+    from protocol.bus import EventLog
+
+    from .faults import Announcement, ProcessFaults
 
 # tomllib is imported where used: every zenform process (a robot too) builds the parser this
 # module adds to.
@@ -78,19 +86,39 @@ def build_plan(args: argparse.Namespace) -> list[dict]:
     return plan
 
 
+REPORT_WAIT_S = 6.0  # how long chaos waits for a robot's report (the world's own wait is 3 s)
+
+
 class ProcessActions:
-    """Does a process fault to the local robot processes when the world says it starts or ends."""
+    """What chaos does when the world announces the start or end of one of its process faults.
+
+    By default (`zenform chaos`): carries out its share, on the unsupervised robot processes of
+    this host (freeze, restart, babble; an unsupervised robot kills itself), reports it as a
+    `fault_carried_out` event through `events`, and collects every report for the faults, its
+    own, the supervisors', the robots' and the world's `fault_unhandled`, as lines of `log`; `done`
+    is set once every robot of every announced window is accounted for, or `wait_s` has passed.
+
+    With `faults` (`zenform soak`: the launcher's own children): does each fault through it, as
+    the launcher of every robot, and logs how many processes it found."""
 
     def __init__(self, keys: Keys, connect: list[str], pending: dict[int, dict], secure: str | None = None,
-                 faults: ProcessFaults | None = None) -> None:
-        from .faults import LocalRobots, ProcessFaults
+                 faults: ProcessFaults | None = None, events: EventLog | None = None,
+                 wait_s: float = REPORT_WAIT_S) -> None:
+        from .faults import LocalRobots, ProcessFaults, who_am_i
 
         self.keys, self.pending = keys, pending
-        # This host's robot processes, found by pid (a restarted or babbling robot joins a secure
-        # swarm with its slot's files); or a launcher's own children (`zenform soak`).
-        self.faults = faults or ProcessFaults(LocalRobots(keys.swarm, connect, secure))
+        self.indices = set(pending)
+        self.local = LocalRobots(keys.swarm, connect, secure) if faults is None else None
+        self.faults = faults or ProcessFaults(self.local, report=self._report)  # type: ignore[arg-type]
+        self.events = events
+        self.host, self.by = who_am_i("chaos" if faults is None else "soak")
+        self.wait_s = wait_s
         self.done = threading.Event()
         self.log: list[str] = []
+        self._lock = threading.Lock()
+        self._kinds: dict[int, str] = {i: f["kind"] for i, f in pending.items()}
+        self._waiting: dict[tuple[int, str], tuple[float, set[int]]] = {}  # (fault, phase) -> (deadline, robots)
+        self._reported: dict[tuple[int, str], set[int]] = {}
         if not pending:
             self.done.set()
 
@@ -102,21 +130,101 @@ class ProcessActions:
         """Not an event, or a fault event without a fault index: nothing to act on."""
 
     def on_event(self, key: str, ev: Event) -> None:
-        """A fault_start or fault_end of a pending process fault: carry it out on the local robots."""
-        if ev.kind not in (EventKind.FAULT_START, EventKind.FAULT_END):
+        """A fault_start or fault_end of a pending process fault: carry out this process's share;
+        a fault_carried_out or fault_unhandled of one of ours: noted."""
+        if ev.kind in (EventKind.FAULT_CARRIED_OUT, EventKind.FAULT_UNHANDLED):
+            self._note(ev)
             return
-        idx = payload_as(ev, FaultWindow).fault
+        if ev.kind not in (EventKind.FAULT_START, EventKind.FAULT_END) or ev.source != "world":
+            return
+        w = payload_as(ev, FaultWindow)
+        idx = w.fault
         if idx not in self.pending:
             return
+        from .faults import Announcement, action
+
         f = self.pending[idx]
-        start = ev.kind == "fault_start"
-        found = self.faults.act(f["kind"], start, f["robots"])
-        for rid, n in zip(f["robots"], found, strict=True):
-            self.log.append(f"{ev.kind} {f['kind']} robot {rid}: {n} local process(es)")
+        start = ev.kind == EventKind.FAULT_START
+        robots = list(w.robots) or list(f["robots"])
+        if self.local is None:  # a launcher's children: all ours
+            found = self.faults.act(f["kind"], start, robots)
+            for rid, n in zip(robots, found, strict=True):
+                self.log.append(f"{ev.kind} {f['kind']} robot {rid}: {n} local process(es)")
+                if self.events is not None:
+                    self._report(Announcement(idx, f["kind"], start, tuple(robots)), rid, action(f["kind"], start, n),
+                                 [], log=False)
+        else:
+            phase = "start" if start else "end"
+            with self._lock:
+                seen = self._reported.get((idx, phase), set())
+                self._waiting[(idx, phase)] = (time.monotonic() + self.wait_s, set(robots) - seen)
+            if f["kind"] != "kill":  # an unsupervised robot carries out its own kill
+                self.faults.carry_out(Announcement(idx, f["kind"], start, tuple(robots)))
         if not start or f["kind"] in ("kill", "restart"):
             self.pending.pop(idx, None)
-        if not self.pending:
+        self.check()
+
+    def _note(self, ev: Event) -> None:
+        data = ev.payload
+        if isinstance(data, FaultCarriedOut):
+            if data.fault not in self.indices or (data.by == self.by and data.host == self.host):
+                return  # not ours, or our own report coming back
+            rids = [ev.robot] if ev.robot is not None else []
+            where = f"{data.action} by {data.by or ev.source}" + (f" on {data.host}" if data.host else "")
+        elif isinstance(data, FaultUnhandled):
+            if data.fault not in self.indices:
+                return
+            rids = list(data.robots)
+            where = f"nobody carried it out (the world waited {data.waited_s:g} s)"
+        else:
+            return
+        phase = data.phase
+        with self._lock:
+            self._reported.setdefault((data.fault, phase), set()).update(rids)
+            waiting = self._waiting.get((data.fault, phase))
+            if waiting is not None:
+                waiting[1].difference_update(rids)
+        for rid in rids:
+            self.log.append(f"fault_{phase} {data.fault_kind} robot {rid}: {where}")
+        self.check()
+
+    def _report(self, a: Announcement, rid: int, action: str, pids: list[int], log: bool = True) -> None:
+        """This process's own share of a fault, done: a line (unless not `log`) and a fault_carried_out event."""
+        if log:
+            self.log.append(f"fault_{a.phase} {a.kind} robot {rid}: {action} by {self.by} on {self.host}")
+        with self._lock:
+            self._reported.setdefault((a.index, a.phase), set()).add(rid)
+            waiting = self._waiting.get((a.index, a.phase))
+            if waiting is not None:
+                waiting[1].discard(rid)
+        if self.events is not None:
+            self.events.emit(EventKind.FAULT_CARRIED_OUT, rid, f"{a.kind} {a.phase}: {action} ({self.by})",
+                             fault=a.index, fault_kind=a.kind, phase=a.phase, action=action, host=self.host,
+                             by=self.by, pids=pids)
+
+    def check(self) -> None:
+        """Set `done` once nothing is pending and every announced window's robots are accounted for
+        (a robot still unaccounted for when its wait is over is said so)."""
+        now = time.monotonic()
+        with self._lock:
+            for (idx, phase), (deadline, robots) in list(self._waiting.items()):
+                if robots and now >= deadline:
+                    for rid in sorted(robots):
+                        self.log.append(f"fault_{phase} {self._kinds.get(idx, '?')} robot {rid}: "
+                                        f"no report within {self.wait_s:g} s")
+                    robots.clear()
+            settled = all(not robots for _d, robots in self._waiting.values())
+        if not self.pending and settled:
             self.done.set()
+
+    def started(self) -> list[str]:
+        """What chaos started that still runs (restarted robots, babblers)."""
+        return self.local.started() if self.local is not None else []
+
+    def close(self) -> None:
+        """Stop what chaos started."""
+        if self.local is not None:
+            self.local.close()
 
 
 def send_plan(bus: Bus, keys: Keys, plan: list[dict], stop: threading.Event, timeout_s: float) -> dict:
@@ -143,12 +251,14 @@ def send_plan(bus: Bus, keys: Keys, plan: list[dict], stop: threading.Event, tim
 
 
 def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: threading.Event,
-              timeout_s: float, secure: str | None = None) -> list[str]:
-    """Send the plan; carry out its process faults; returns what was accepted and done."""
+              timeout_s: float, secure: str | None = None, wait_s: float = REPORT_WAIT_S) -> list[str]:
+    """Send the plan; carry out this host's share of its process faults and collect who did the
+    rest; keep what chaos started until the run ends; returns what was accepted and done."""
     # Imported before the plan goes out, not once the world has answered: a fault may start a
     # fraction of a second after the answer. (Not at the top of this module: every robot process
     # imports it, its parser has the chaos verb.)
     import world.faults  # noqa: F401 - numpy, for _ids
+    from protocol.bus import EventLog
 
     from . import faults  # noqa: F401 - for ProcessActions
 
@@ -158,27 +268,44 @@ def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: 
     early: list[tuple[str, Event]] = []
     holder: list[ProcessActions] = []
     lock = threading.Lock()
+    run_over = threading.Event()
 
     def on_event(key: str, ev: Event) -> None:
+        if ev.kind == EventKind.RUN_END and ev.source == "world":
+            run_over.set()
         with lock:
             if not holder:
                 early.append((key, ev))
                 return
         holder[0].on_event(key, ev)
 
+    def on_world(key: str, alive: bool) -> None:
+        if not alive:
+            run_over.set()
+
     bus.subscribe_typed(keys.events, decode_event, on_event, lambda key, error: None)
     answer = send_plan(bus, keys, plan, stop, timeout_s)
     kinds = dict(zip(answer["indices"], plan, strict=True))
-    process = {i: {**f, "robots": _ids(f["robots"])} for i, f in kinds.items()
+    process = {i: {**f, "robots": _ids(f.get("robots", "all"))} for i, f in kinds.items()
                if f["kind"] in ("kill", "freeze", "restart", "babble")}
-    actions = ProcessActions(keys, connect, process, secure)
-    with lock:
-        holder.append(actions)
-        waiting, early[:] = list(early), []
-    for key, ev in waiting:
-        actions.on_event(key, ev)
-    while not actions.done.wait(0.1) and not stop.is_set():
-        pass
+    actions = ProcessActions(keys, connect, process, secure, events=EventLog(bus, keys, "chaos"), wait_s=wait_s)
+    try:
+        with lock:
+            holder.append(actions)
+            waiting, early[:] = list(early), []
+        for key, ev in waiting:
+            actions.on_event(key, ev)
+        while not actions.done.wait(0.1) and not stop.is_set():
+            actions.check()
+        kept = actions.started()
+        if kept and not stop.is_set():
+            # What chaos started is its child: it stays as long as the swarm runs, and no longer.
+            print(f"zenform chaos: keeping {', '.join(kept)} until the run ends", file=sys.stderr, flush=True)
+            bus.watch_liveliness(keys.alive_world, on_world)
+            while not run_over.wait(0.2) and not stop.is_set() and actions.started():
+                pass
+    finally:
+        actions.close()
     return [f"accepted at t = {answer['now_s']:.2f} s: {d}" for d in answer["accepted"]] + actions.log
 
 

@@ -28,6 +28,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+# In every launcher's child's environment: "a launcher of this host has me; it carries out my
+# process faults" (an unsupervised `zenform robot` carries out a kill fault on itself instead).
+SUPERVISED_ENV = "ZENFORM_SUPERVISED"
+
+
 def zenform_argv(*args: str) -> list[str]:
     """The command line of `zenform <args>` run by this Python."""
     return [sys.executable, "-m", "zenform", *args]
@@ -47,7 +52,7 @@ class Children:
         `capture_stdio`) appended to `<name>.log`; the child gets SIGTERM if the launcher dies."""
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close(); a restart appends
         self._logs.append(log)
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", SUPERVISED_ENV: "1"}
         # No Ctrl-C between starting a child and knowing about it: a child we do not know
         # about is one we cannot stop. (The child unblocks them before exec.)
         old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)

@@ -32,7 +32,7 @@ from .children import (
     wait_for_port,
     zenform_argv,
 )
-from .faults import ChildRobots, ProcessFaults
+from .faults import ChildRobots, FaultListener, ProcessFaults, client_bus
 
 LEASE_MS = 1000
 MAX_WORLD_RESTARTS = 5  # --restart-world on-failure: a world that keeps dying is given up on
@@ -224,6 +224,7 @@ def run(args: argparse.Namespace) -> int:
     separate_router = bool(getattr(args, "separate_router", False) or secure)
     interrupted = False
     progress: _Progress | None = None
+    listener: FaultListener | None = None
     try:
         children.prestart()  # it imports what a robot needs while the world starts
         if separate_router:
@@ -256,6 +257,8 @@ def run(args: argparse.Namespace) -> int:
             return world, progress
 
         world, progress = start_world(None)
+        if not secure:  # the world's process faults from zenform chaos, heard on the bus (see zenform.host.faults)
+            listener = FaultListener(lambda: client_bus([endpoint], LEASE_MS), keys, faults, "run", "run")
         if args.relay:
             children.start("relay", zenform_argv("relay", "--robots", f"0-{scenario.count - 1}", "--name", "local",
                                                  *common))
@@ -290,6 +293,8 @@ def run(args: argparse.Namespace) -> int:
                    and time.monotonic() < deadline):
                 time.sleep(0.05)
     finally:
+        if listener is not None:  # no fault is carried out while the run stops
+            listener.close()
         # Stop order: robots (each announces its exit), relay, recorder (closes the MCAP file),
         # then the world, which may be the router all of them still talk through.
         for name in list(children.procs):  # a frozen robot must be thawed to hear SIGTERM

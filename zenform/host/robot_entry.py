@@ -16,6 +16,8 @@ import signal
 import sys
 from pathlib import Path
 
+from .children import SUPERVISED_ENV
+
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 PR_SET_PDEATHSIG, PR_SET_NAME = 1, 15
 
@@ -43,6 +45,7 @@ def run(args: list[str], log_path: str, launcher_pid: int, title: list[str]) -> 
     _die_with_parent(launcher_pid)
     _redirect(log_path)
     _set_title(title)
+    os.environ[SUPERVISED_ENV] = "1"  # a launcher has it: its process faults are the launcher's to do
     gc.freeze()  # what the fork server imported stays shared: no collection touches (and copies) it
     from zenform.cli import main
 

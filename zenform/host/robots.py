@@ -64,16 +64,19 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
         raise BadInput(f"--log-dir {args.log_dir}: {exc.strerror}") from None
     policy = args.restart
     say = lambda line: print(f"zenform robots: {line}", file=sys.stderr, flush=True)  # noqa: E731
+    listener, supervised = _process_faults(args, children, zenoh_argv, say)
     first_log = children.logdir / f"{slots[0].name}.log"
     first_log_start = first_log.stat().st_size if first_log.exists() else 0  # logs append across runs
     try:
         children.prestart()
         for s in slots:
             s.started_at = time.monotonic()
-            children.start(s.name, s.argv)
+            supervised.start(s.name, s.argv)
         say(f"started {what}{' and a sensing relay' if args.relay else ''}; logs in {children.logdir}")
         told_waiting, next_look = False, time.monotonic() + 1.0
         while True:
+            if listener is not None:
+                listener.drain()  # the world's process faults for our robots, done here: no race with the loop
             now = time.monotonic()
             if not told_waiting and now >= next_look:  # the robots' own "waiting for a router", said here once
                 next_look = now + 1.0
@@ -87,7 +90,7 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
                     if s.restart_at is not None and now >= s.restart_at:
                         s.restart_at, s.started_at = None, now
                         s.restarts += 1
-                        children.start(s.name, s.argv)
+                        supervised.start(s.name, s.argv)
                         say(f"{s.name} restarted (restart {s.restarts})")
                     continue
                 s.codes.append(proc.returncode)
@@ -110,6 +113,8 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        if listener is not None:
+            listener.close()
         children.stop(list(children.procs), 5.0)
         children.close()
     # A robot stopped while it still waited for its router exits 143 (128 + SIGTERM, which it got from
@@ -120,6 +125,23 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
         return 128 + got.signum
     say(f"stopped {len(slots)} processes")
     return 130 if got.signum == signal.SIGINT else 0
+
+
+def _process_faults(args: argparse.Namespace, children: ForkingChildren, zenoh_argv: list[str], say):
+    """(a listener or None, the children by slot): this supervisor carries out the world's process
+    faults on its own robots, by slot, from its loop (see zenform.host.faults). Not in secure mode:
+    no identity there may both hear the world's announcements and report what it did."""
+    from protocol import Keys
+
+    from .faults import DEFAULT_ENDPOINT, FaultListener, ProcessFaults, SupervisedRobots, client_bus
+
+    supervised = SupervisedRobots(children, lambda i: zenform_argv("babble", "--id", str(i), *zenoh_argv))
+    if getattr(args, "secure", None):
+        return None, supervised
+    connect = list(args.connect) or [DEFAULT_ENDPOINT]
+    listener = FaultListener(lambda: client_bus(connect, args.lease_ms, args.zenoh_config), Keys(args.swarm),
+                             ProcessFaults(supervised), "robots", "robots", worker=False, say=say)
+    return listener, supervised
 
 
 def _waiting_line(log: Path, start: int) -> str:

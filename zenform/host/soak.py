@@ -486,7 +486,7 @@ class Soak:
     def run(self) -> SoakRecord:
         """Start everything, run the chaos, stop everything in order; the record of it all."""
         from protocol import Keys, decode_event, open_session, zenoh_config
-        from protocol.bus import ZenohBus
+        from protocol.bus import EventLog, ZenohBus
 
         from .chaos import ProcessActions
         from .children import free_port, signal_group, wait_for_port, zenform_argv
@@ -525,6 +525,7 @@ class Soak:
             router = children.start("router", self.router_argv)
             wait_for_port(self.port, router, 30.0)
             bus = ZenohBus(open_session(zenoh_config(mode="client", connect=[endpoint], lease_ms=LEASE_MS)))
+            self.actions.events = EventLog(bus, keys, "soak")  # its fault_carried_out reports
             bus.subscribe_typed(keys.events, decode_event, self._on_event, lambda key, error: None)
             prefix = keys.ns + "/alive/"
             bus.watch_liveliness(keys.alive_all, lambda key, alive: rec.liveliness.append(
