@@ -174,7 +174,8 @@ def test_chaos_on_a_running_swarm(procs, tmp_path, swarm):
     assert "delay(link=sense, delay_ms=150.0" in res.stdout and "robots 0-4" in res.stdout
     res = procs.run("chaos", *chaos, "--kill", "3", "--at", "1s", timeout=90)
     assert res.returncode == 0, res.stderr
-    assert "fault_start kill robot 3: 1 local process(es)" in res.stdout
+    # zenform run supervises robot 3: it carries out the kill and says so; chaos only reports it.
+    assert re.search(r"fault_start kill robot 3: SIGKILL by zenform run pid \d+", res.stdout), res.stdout
     bad = procs.run("chaos", *chaos, "--kill", "42", timeout=90)
     assert bad.returncode == 2 and "robot 42 does not exist" in bad.stderr
     assert bad.stderr.strip().count("\n") == 0
@@ -182,5 +183,8 @@ def test_chaos_on_a_running_swarm(procs, tmp_path, swarm):
     summary = json.loads((tmp_path / "s.json").read_text())
     evs = events(read_log(Path(summary["log_path"])), swarm)
     kinds = [(e.kind, e.data.get("fault_kind")) for e in evs if e.kind.startswith("fault_")]
-    assert sorted(kinds) == [("fault_end", "delay"), ("fault_start", "delay"), ("fault_start", "kill")]
+    assert sorted(kinds) == [("fault_carried_out", "kill"), ("fault_end", "delay"), ("fault_start", "delay"),
+                             ("fault_start", "kill")]
+    done = next(e for e in evs if e.kind == "fault_carried_out")
+    assert done.source == "run" and done.robot == 3 and done.data["action"] == "SIGKILL", done
     assert [e.robot for e in evs if e.kind == "robot_lost"] == [3]

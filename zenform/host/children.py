@@ -46,13 +46,15 @@ class Children:
         logdir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen] = {}
         self._logs: list[IO] = []
+        self.supervised = True
 
     def start(self, name: str, argv: list[str], capture_stdio: bool = False) -> subprocess.Popen:
         """Start `argv` as child `name` in its own session, stderr (and stdout unless
-        `capture_stdio`) appended to `<name>.log`; the child gets SIGTERM if the launcher dies."""
+        `capture_stdio`) appended to `<name>.log`; the child gets SIGTERM if the launcher dies, and
+        SUPERVISED_ENV unless `supervised` is False (this launcher carries out its process faults)."""
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close(); a restart appends
         self._logs.append(log)
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", SUPERVISED_ENV: "1"}
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", **({SUPERVISED_ENV: "1"} if self.supervised else {})}
         # No Ctrl-C between starting a child and knowing about it: a child we do not know
         # about is one we cannot stop. (The child unblocks them before exec.)
         old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)

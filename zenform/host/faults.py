@@ -319,6 +319,7 @@ class LocalRobots:
             import tempfile
 
             self._children = Children(Path(tempfile.mkdtemp(prefix=f"zenform-chaos-{self.swarm}-")))
+            self._children.supervised = False  # a replacement is as unsupervised as the robot it replaces
         return self._children
 
     def started(self) -> list[str]:
@@ -355,7 +356,8 @@ class LocalRobots:
             signal_group(process, sig)
 
     def start_robot(self, rid: int) -> None:
-        """Start `zenform robot --id <rid>` connected to the swarm, as our child."""
+        """Start `zenform robot --id <rid>` connected to the swarm, as our child; it is as
+        unsupervised as the one it replaces (it carries out its own kill)."""
         self.children.start(robot_name(rid), self._argv("robot", "--id", str(rid)))
 
     def start_babbler(self, rid: int) -> None:

@@ -1,0 +1,156 @@
+"""Process faults carried out where the robot lives, on loopback: `zenform robots` supervisors
+act on their own robots only (by slot, also for `--join`), an unsupervised robot kills itself,
+chaos acts on its host's unsupervised robots and keeps what it starts only while the run lasts,
+and a fault nobody can carry out is said so."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import SCENARIOS, free_port, processes_matching, wait_until
+from tests.integration.mcaplog import events, read_log
+from tests.integration.test_hosts import log_text, realtime_scenario
+
+pytestmark = pytest.mark.integration
+
+
+def start_world(procs, tmp: Path, common: list[str], *extra: str, duration_s: float = 30.0, robots: int = 9):
+    """A realtime world (20 Hz) with a recorder; returns (world, log path, summary path)."""
+    log, summary = tmp / "run.mcap", tmp / "summary.json"
+    recorder = procs.start("record", *common, "-o", str(log), name="recorder")
+    world = procs.start("world", str(realtime_scenario(tmp, duration_s)), *common, "--robots", str(robots),
+                        "--wait-recorder", "--progress", "--summary-json", str(summary), *extra, name="world")
+    assert wait_until(lambda: '{"tick"' in log_text(world), 60), log_text(world)
+    world.recorder = recorder  # type: ignore[attr-defined]
+    return world, log, summary
+
+
+def joined_slots(logs: Path, count: int) -> dict[int, int]:
+    """joiner k -> the slot it joined, for those that have."""
+    out = {}
+    for k in range(count):
+        p = logs / f"joiner-{k}.log"
+        m = re.search(r"joined as robot (\d+)", p.read_text()) if p.exists() else None
+        if m:
+            out[k] = int(m.group(1))
+    return out
+
+
+def chaos(procs, common: list[str], *args: str):
+    res = procs.run("chaos", *common, "--timeout", "30", *args, timeout=120)
+    assert res.returncode == 0, res.stderr
+    return res.stdout
+
+
+def logged_events(procs, world, log: Path, swarm: str) -> list:
+    """The run's events, once the recorder has closed its file."""
+    assert procs.stop(world.recorder) == 0
+    return events(read_log(log), swarm)
+
+
+def test_each_supervisor_acts_on_its_own_robots_only(procs, tmp_path, swarm):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--connect", endpoint, "--swarm", swarm, "--lease-ms", "1000"]
+    procs.start("router", "--listen", endpoint, name="router")
+    sup = {h: procs.start("robots", "--ids", ids, "--restart", "on-failure", "--log-dir", str(tmp_path / h),
+                          *common, name=f"robots-{h}") for h, ids in (("b", "0-4"), ("c", "5-8"))}
+    world, log, summary = start_world(procs, tmp_path, common, duration_s=30.0)
+    out = chaos(procs, common, "--kill", "6")
+    assert re.search(rf"fault_start kill robot 6: SIGKILL by zenform robots pid {sup['c'].pid}\b", out), out
+    out = chaos(procs, common, "--freeze", "1", "--for", "1s")
+    assert re.search(rf"fault_start freeze robot 1: SIGSTOP by zenform robots pid {sup['b'].pid}\b", out), out
+    assert re.search(rf"fault_end freeze robot 1: SIGCONT by zenform robots pid {sup['b'].pid}\b", out), out
+    assert world.wait(120) == 0, log_text(world)
+    assert "robot-6 exited with code -9; restarting" in log_text(sup["c"]), log_text(sup["c"])
+    evs = logged_events(procs, world, log, swarm)
+    done = [(e.data["fault_kind"], e.data["phase"], e.robot, e.data["by"]) for e in evs
+            if e.kind == "fault_carried_out"]
+    # Each robot's share once, by the supervisor that has it.
+    assert sorted(done) == sorted([("kill", "start", 6, f"zenform robots pid {sup['c'].pid}"),
+                                   ("freeze", "start", 1, f"zenform robots pid {sup['b'].pid}"),
+                                   ("freeze", "end", 1, f"zenform robots pid {sup['b'].pid}")]), done
+    assert not [e for e in evs if e.kind == "fault_unhandled"]
+    lost = [e.robot for e in evs if e.kind == "robot_lost"]
+    assert 6 in lost and lost.count(6) == 1
+    incs = [e.data["inc"] for e in evs if e.kind == "robot_ready" and e.robot == 6]
+    assert len(incs) == 2 and incs[0] != incs[1], incs  # the supervisor's new process took the slot
+    s = json.loads(summary.read_text())
+    assert s["safety_violations"] == 0 and s["order_violations"] == 0, s
+
+
+def test_a_joined_robot_is_restarted_by_its_slot(procs, tmp_path, swarm):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--connect", endpoint, "--swarm", swarm, "--lease-ms", "1000"]
+    procs.start("router", "--listen", endpoint, name="router")
+    sup = procs.start("robots", "--count", "4", "--join", "--log-dir", str(tmp_path / "j"), *common, name="robots")
+    world, log, _summary = start_world(procs, tmp_path, common, duration_s=20.0, robots=4)
+    logs = tmp_path / "j"
+    assert wait_until(lambda: len(joined_slots(logs, 4)) == 4, 60), joined_slots(logs, 4)
+    k, slot = 2, joined_slots(logs, 4)[2]
+    out = chaos(procs, common, "--restart", str(slot))
+    assert re.search(rf"fault_start restart robot {slot}: killed and started anew by zenform robots pid {sup.pid}",
+                     out), out
+    assert world.wait(120) == 0, log_text(world)
+    evs = logged_events(procs, world, log, swarm)
+    done = [e for e in evs if e.kind == "fault_carried_out"]
+    assert [(e.robot, e.data["action"]) for e in done] == [(slot, "killed and started anew")]
+    ready = [e for e in evs if e.kind == "robot_ready"]
+    assert len(ready) == 5 and sorted({e.robot for e in ready}) == [0, 1, 2, 3]  # the new joiner took a slot
+    assert (logs / f"joiner-{k}.log").read_text().count("joined as robot") == 2
+
+
+def test_unsupervised_robots_chaos_fallback_and_no_orphan(procs, tmp_path, swarm):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--connect", endpoint, "--swarm", swarm, "--lease-ms", "1000"]
+    procs.start("router", "--listen", endpoint, name="router")
+    robots = [procs.start("robot", "--id", str(i), *common, name=f"robot-{i}") for i in range(4)]
+    # Five slots, four robots: slot 4 is nobody's.
+    world, log, _summary = start_world(procs, tmp_path, common, "--start-after", "4", duration_s=20.0, robots=5)
+    out = chaos(procs, common, "--kill", "1")
+    assert re.search(r"fault_start kill robot 1: killed itself by zenform robot pid \d+", out), out
+    assert robots[1].wait(10) == -9  # as a killed process dies
+    out = chaos(procs, common, "--freeze", "2", "--for", "1s")
+    assert re.search(r"fault_start freeze robot 2: SIGSTOP by zenform chaos pid \d+", out), out
+    assert re.search(r"fault_end freeze robot 2: SIGCONT by zenform chaos pid \d+", out), out
+    out = chaos(procs, common, "--freeze", "4", "--for", "1s")
+    assert "fault_start freeze robot 4: nobody carried it out" in out, out
+    # A restart: chaos kills the robot and starts its replacement as its own child, which lives as
+    # long as the run and no longer.
+    with open(tmp_path / "chaos-restart.out", "wb") as stdout:
+        res = procs.start("chaos", *common, "--timeout", "30", "--restart", "0", name="chaos-restart", stdout=stdout)
+    assert wait_until(lambda: "keeping robot-0 until the run ends" in log_text(res), 30), log_text(res)
+    assert robots[0].wait(10) == -9
+    assert res.poll() is None
+    assert world.wait(120) == 0, log_text(world)
+    assert res.wait(30) == 0, log_text(res)
+    assert "fault_start restart robot 0: killed and started anew by zenform chaos" in (
+        tmp_path / "chaos-restart.out").read_text()
+    assert wait_until(lambda: not [ln for ln in processes_matching(swarm) if " robot --id 0 " in ln], 10)
+    evs = logged_events(procs, world, log, swarm)
+    unhandled = [e for e in evs if e.kind == "fault_unhandled"]
+    assert [(e.data["fault_kind"], e.data["phase"], e.data["robots"]) for e in unhandled] == [
+        ("freeze", "start", [4]), ("freeze", "end", [4])]
+    assert [e.robot for e in evs if e.kind == "robot_lost"].count(1) == 1
+    incs = [e.data["inc"] for e in evs if e.kind == "robot_ready" and e.robot == 0]
+    assert len(incs) == 2, incs
+
+
+def test_a_fault_for_a_robot_beyond_the_swarm_is_one_line(procs, tmp_path, swarm):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--connect", endpoint, "--swarm", swarm, "--lease-ms", "1000"]
+    procs.start("router", "--listen", endpoint, name="router")
+    sup = procs.start("robots", "--ids", "0-2", "--log-dir", str(tmp_path / "r"), *common, name="robots")
+    world = procs.start("world", str(SCENARIOS / "uniform_circle.toml"), *common, "--robots", "3",
+                        "--duration", "60", "--progress", name="world")
+    assert wait_until(lambda: '{"tick"' in log_text(world), 60), log_text(world)
+    for flag in ("--kill", "--restart", "--freeze"):
+        bad = procs.run("chaos", *common, "--timeout", "30", flag, "3", *(["--for", "1s"] if flag == "--freeze" else []),
+                        timeout=60)
+        assert bad.returncode == 2 and "robot 3 does not exist" in bad.stderr, bad.stderr
+        assert bad.stderr.strip().count("\n") == 0 and "Traceback" not in bad.stderr
+    assert "zenform robots: fault" not in log_text(sup)  # nothing was done
+    assert len([ln for ln in processes_matching(swarm) if " robot --id " in ln]) == 3
