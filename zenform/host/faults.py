@@ -550,13 +550,15 @@ class FaultListener:
             self.bus.close()
 
 
-def client_bus(connect: list[str], lease_ms: int | None = None, config_file: str | None = None) -> Any:
-    """A client session to `connect` for a listener, opened on the calling thread (no signal
-    handling: that is the main thread's), waiting for a router as long as it takes."""
+def client_bus(connect: list[str], lease_ms: int | None = None, config_file: str | None = None,
+               secure: Any = None) -> Any:
+    """A client session to `connect` for a listener (with `secure`, a SecureProfile: in secure
+    mode), opened on the calling thread (no signal handling: that is the main thread's), waiting
+    for a router as long as it takes."""
     import zenoh
 
     from protocol import zenoh_config
     from protocol.bus import ZenohBus
 
     return ZenohBus(zenoh.open(zenoh_config(mode="client", connect=connect, lease_ms=lease_ms,
-                                            config_file=config_file)))
+                                            config_file=config_file, secure=secure)))

@@ -257,8 +257,14 @@ def run(args: argparse.Namespace) -> int:
             return world, progress
 
         world, progress = start_world(None)
-        if not secure:  # the world's process faults from zenform chaos, heard on the bus (see zenform.host.faults)
-            listener = FaultListener(lambda: client_bus([endpoint], LEASE_MS), keys, faults, "run", "run")
+        # The world's process faults from zenform chaos, heard on the bus (see zenform.host.faults); in
+        # secure mode with the world's identity, which the launcher holds: it may hear and put events.
+        profile = None
+        if secure:
+            from protocol.secure import SecureProfile
+
+            profile = SecureProfile.load(secure, "world", keys.swarm)
+        listener = FaultListener(lambda: client_bus([endpoint], LEASE_MS, secure=profile), keys, faults, "run", "run")
         if args.relay:
             children.start("relay", zenform_argv("relay", "--robots", f"0-{scenario.count - 1}", "--name", "local",
                                                  *common))
