@@ -154,3 +154,24 @@ def test_a_fault_for_a_robot_beyond_the_swarm_is_one_line(procs, tmp_path, swarm
         assert bad.stderr.strip().count("\n") == 0 and "Traceback" not in bad.stderr
     assert "zenform robots: fault" not in log_text(sup)  # nothing was done
     assert len([ln for ln in processes_matching(swarm) if " robot --id " in ln]) == 3
+
+
+def test_in_secure_mode_zenform_run_carries_out_a_chaos_kill(procs, tmp_path, swarm):
+    from protocol.secure import init_secure_dir
+
+    d = init_secure_dir(tmp_path / "sec", robots=9, swarm=swarm)
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    out = tmp_path / "out"
+    run = procs.start("run", str(SCENARIOS / "uniform_circle.toml"), "--out", str(out), "--listen", endpoint,
+                      "--swarm", swarm, "--secure", str(d), "--duration", "60", "--summary-json",
+                      str(tmp_path / "s.json"), "--quiet", name="run")
+    assert wait_until(lambda: (out / "uniform-circle.mcap").exists(), 60), log_text(run)
+    res = procs.run("chaos", "--connect", endpoint, "--swarm", swarm, "--secure", str(d), "--timeout", "30",
+                    "--kill", "3", timeout=90)
+    assert res.returncode == 0, res.stderr
+    assert re.search(r"fault_start kill robot 3: SIGKILL by zenform run pid \d+", res.stdout), res.stdout
+    assert run.wait(180) == 0, log_text(run)
+    evs = events(read_log(Path(json.loads((tmp_path / "s.json").read_text())["log_path"])), swarm)
+    assert [e.robot for e in evs if e.kind == "robot_lost"] == [3]
+    assert [(e.source, e.robot) for e in evs if e.kind == "fault_carried_out"] == [("run", 3)]
+    assert not [e for e in evs if e.kind == "fault_unhandled"]
