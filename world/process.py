@@ -90,6 +90,9 @@ class WorldNode:
         self._cmd_key_ids = {keys.cmd(i): i for i in range(n)}  # the hot path parses no key it knows
         # (fault, phase) -> (wall deadline, kind, robots nobody has reported carrying it out for yet)
         self._unconfirmed: dict[tuple[int, str], tuple[float, str, set[int]]] = {}
+        # Every process-fault window edge announced, in order: what a supervisor on another host asks
+        # for (`announced=N` on <ns>/world/faults) instead of receiving every event of the run.
+        self._announced: list[dict] = []
 
         self.events = EventLog(bus, keys, "world")
         self._sense_pub = [bus.publisher(keys.sense(i)) for i in range(n)]
@@ -223,7 +226,11 @@ class WorldNode:
         return json.dumps(self.sc.to_dict(), sort_keys=True).encode()
 
     def on_fault_query(self, key: str, params: str) -> bytes | None:
-        """`zenform chaos`: faults for a running swarm, times relative to now (sim time)."""
+        """`zenform chaos`: faults for a running swarm, times relative to now (sim time); or, with
+        `announced=N`, the process-fault announcements from the N-th on (a supervisor's poll)."""
+        fields = query_params(params)
+        if "announced" in fields:
+            return self._announcements(key, fields["announced"])
         now = self.events.sim_time_ns * 1e-9
         try:
             faults = self.schedule.parse(params, now)
@@ -233,6 +240,17 @@ class WorldNode:
         with self._lock:
             indices = self.schedule.accept(faults)
         return json.dumps({"accepted": [f.describe() for f in faults], "now_s": now, "indices": indices}).encode()
+
+    def _announcements(self, key: str, since: str) -> bytes:
+        """{"next": how many there are, "announcements": those from `since` on (none for -1, "from now",
+        or a number beyond the end: the asker heard a former world)}."""
+        try:
+            n = int(since)
+        except ValueError:
+            self.events.reject(key, f"announced={since[:40]!r}: expected an integer")
+            return json.dumps({"error": "announced: expected an integer"}).encode()
+        log = self._announced[:]  # appended by the tick loop only: a copy, then no lock
+        return json.dumps({"next": len(log), "announcements": log[n:] if 0 <= n <= len(log) else []}).encode()
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         """Robots, the recorder and relays come and go."""
@@ -298,6 +316,7 @@ class WorldNode:
             self.events.emit(K.FAULT_START if phase == "start" else K.FAULT_END, None, f.describe(), fault=idx, fault_kind=f.kind,
                              robots=list(f.robots))
             if f.kind in PROCESS_KINDS:
+                self._announced.append({"fault": idx, "fault_kind": f.kind, "phase": phase, "robots": list(f.robots)})
                 self._process_fault(idx, f, phase)
 
     def _process_fault(self, idx: int, f: Fault, phase: str) -> None:

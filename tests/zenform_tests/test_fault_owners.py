@@ -4,6 +4,7 @@ supervisor among its ancestors, an unsupervised robot's own kill, and what chaos
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -23,6 +24,7 @@ from zenform.host.faults import (
     SupervisedRobots,
     action,
     announcement,
+    parse_announcements,
     supervised,
 )
 
@@ -186,3 +188,18 @@ def test_chaos_collects_every_robots_report_and_is_done_when_all_are_accounted_f
                            "fault_start freeze robot 2: nobody carried it out (the world waited 3 s)",
                            "fault_end freeze robot 1: SIGSTOP by zenform robots pid 9 on c",
                            "fault_end freeze robot 2: no report within 0.5 s"]
+
+
+def test_the_worlds_announcements_as_a_supervisor_polls_them():
+    def answer(nxt: int, items: list) -> bytes:
+        return json.dumps({"next": nxt, "announcements": items}).encode()
+
+    kill = {"fault": 3, "fault_kind": "kill", "phase": "start", "robots": [7]}
+    thaw = {"fault": 4, "fault_kind": "freeze", "phase": "end", "robots": [1, 2]}
+    assert parse_announcements(answer(2, []), -1) == (2, [])  # from now: the past is not ours
+    assert parse_announcements(answer(4, [kill, thaw]), 2) == (4, [Announcement(3, "kill", True, (7,)),
+                                                                  Announcement(4, "freeze", False, (1, 2))])
+    assert parse_announcements(answer(1, []), 4) == (1, [])  # a new world: start again at its count
+    for bad in (b"", b"[]", b'{"next": -1, "announcements": []}', answer(1, [{**kill, "fault_kind": "delay"}]),
+                answer(1, [{**kill, "robots": [-1]}]), answer(1, [{**kill, "phase": "middle"}]), answer(1, [3])):
+        assert parse_announcements(bad, 0) is None, bad

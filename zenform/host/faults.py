@@ -26,6 +26,7 @@ ancestors (`supervised`).
 
 from __future__ import annotations
 
+import json
 import os
 import queue
 import re
@@ -95,6 +96,32 @@ def action(kind: str, start: bool, found: int) -> str:
     if kind == "kill":
         return "SIGKILL"
     return "SIGSTOP" if start else "SIGCONT"
+
+
+def parse_announcements(payload: bytes, asked: int) -> tuple[int, list[Announcement]] | None:
+    """The world's answer to `announced=<asked>` on `<ns>/world/faults`: (where to ask from next,
+    the announcements), or None if it is not one. Asked from -1 (from now) or from beyond the end
+    (a new world, fewer announcements): none, and the next ask starts at the world's count."""
+    try:
+        answer = json.loads(payload)
+        nxt, items = answer["next"], answer["announcements"]
+    except (ValueError, TypeError, KeyError):
+        return None
+    if not isinstance(nxt, int) or isinstance(nxt, bool) or nxt < 0 or not isinstance(items, list):
+        return None
+    out = []
+    for item in items:
+        try:
+            fault, kind, phase, robots = item["fault"], item["fault_kind"], item["phase"], item["robots"]
+        except (TypeError, KeyError):
+            return None
+        if (not isinstance(fault, int) or kind not in PROCESS_KINDS or phase not in ("start", "end")
+                or not isinstance(robots, list) or not all(isinstance(r, int) and r >= 0 for r in robots)):
+            return None
+        out.append(Announcement(fault, kind, phase == "start", tuple(robots)))
+    if asked < 0 or asked > nxt or len(out) != nxt - asked:
+        return nxt, []
+    return nxt, out
 
 
 class RobotProcesses(Protocol):
@@ -468,11 +495,15 @@ class FaultListener:
 
     `open_bus` makes the session; it is called on a thread of its own, so a supervisor whose
     router is not up yet goes on starting its robots meanwhile. With `worker=False` the faults
-    wait for the owner's `drain` instead (a supervisor's loop, which alone starts its children)."""
+    wait for the owner's `drain` instead (a supervisor's loop, which alone starts its children).
+    With `poll_s`, the announcements are asked of the world every `poll_s` s (`announced=N` on
+    `<ns>/world/faults`) instead of heard among every event of the run: a robot host then does
+    not receive the whole event stream (a commands_applied event every tick) over its link."""
 
     def __init__(self, open_bus: Callable[[], Any], keys: Any, faults: ProcessFaults, source: str, verb: str,
-                 *, worker: bool = True, say: Callable[[str], None] | None = None) -> None:
-        self.keys, self.faults, self.source, self.say = keys, faults, source, say
+                 *, worker: bool = True, say: Callable[[str], None] | None = None,
+                 poll_s: float | None = None) -> None:
+        self.keys, self.faults, self.source, self.say, self.poll_s = keys, faults, source, say, poll_s
         self.host, self.by = who_am_i(verb)
         self.bus: Any = None
         self._events: Any = None
@@ -497,10 +528,26 @@ class FaultListener:
                 print(f"zenform: warning: process faults will not be carried out here: {exc}", file=sys.stderr)
             return
         self._events = EventLog(bus, self.keys, self.source)
-        bus.subscribe_typed(self.keys.events, decode_event, self._on_event, lambda key, error: None)
+        if self.poll_s is None:
+            bus.subscribe_typed(self.keys.events, decode_event, self._on_event, lambda key, error: None)
         self.bus = bus
         if self._closed.is_set():
             bus.close()
+        elif self.poll_s is not None:
+            self._poll(bus, self.poll_s)
+
+    def _poll(self, bus: Any, every_s: float) -> None:
+        asked = -1  # from now: what the world announced before this listener asked is not ours to do
+        while not self._closed.wait(every_s):
+            try:
+                replies = bus.query(self.keys.world_faults, 2.0, f"announced={asked}")
+            except Exception:  # noqa: BLE001 - no world (yet), a session closing: ask again
+                continue
+            got = parse_announcements(replies[0][1], asked) if replies else None
+            if got is not None:
+                asked, new = got
+                for a in new:
+                    self._queue.put(a)
 
     def _on_event(self, key: str, ev: Any) -> None:
         a = announcement(ev)

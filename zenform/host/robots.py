@@ -140,7 +140,8 @@ def _process_faults(args: argparse.Namespace, children: ForkingChildren, zenoh_a
         return None, supervised
     connect = list(args.connect) or [DEFAULT_ENDPOINT]
     listener = FaultListener(lambda: client_bus(connect, args.lease_ms, args.zenoh_config), Keys(args.swarm),
-                             ProcessFaults(supervised), "robots", "robots", worker=False, say=say)
+                             ProcessFaults(supervised), "robots", "robots", worker=False, say=say,
+                             poll_s=0.2)
     return listener, supervised
 
 
