@@ -13,11 +13,13 @@ processes are and how to start one is a strategy:
 - `LocalRobots`: the unsupervised robot processes of a swarm on this host, found in /proc by
   their command line (`zenform chaos`'s fallback); what it starts is its own child.
 
-The world announces each process fault's start and end as `fault_start` / `fault_end` events.
-`FaultListener` is how a supervisor (`zenform robots`, `zenform run`) hears them and carries out
-its own share, reporting each robot's as a `fault_carried_out` event; `ProcessFaults` carries
-out each (fault, phase) once, however many ways it arrives (`zenform run` also gets its
-scenario's faults from its world's stdout).
+The world announces each process fault's start and end as `fault_start` / `fault_end` events,
+and keeps them for whoever asks (`announced=N` on `<ns>/world/faults`). `FaultListener` is how a
+supervisor learns of them (`zenform run` hears the events; `zenform robots` asks, every 0.2 s,
+so its host's link does not carry every event of the run) and carries out its own share,
+reporting each robot's as a `fault_carried_out` event; `ProcessFaults` carries out each
+(fault, phase) once, however many ways it arrives (`zenform run` also gets its scenario's faults
+from its world's stdout).
 
 Who supervises a robot: the robot has `children.SUPERVISED_ENV` in its environment (every `Children`
 child, and a forked robot), or, seen from another process, a zenform launcher among its
@@ -105,7 +107,7 @@ def parse_announcements(payload: bytes, asked: int) -> tuple[int, list[Announcem
     try:
         answer = json.loads(payload)
         nxt, items = answer["next"], answer["announcements"]
-    except (ValueError, TypeError, KeyError):
+    except (ValueError, TypeError, KeyError, RecursionError):
         return None
     if not isinstance(nxt, int) or isinstance(nxt, bool) or nxt < 0 or not isinstance(items, list):
         return None
