@@ -99,11 +99,13 @@ def test_chaos_on_host_a_kills_a_robot_on_host_c_whose_supervisor_restarts_it(pr
     ready = [(t, e) for t, e in evs if e.kind == "robot_ready" and e.robot == 7]
     assert len(ready) == 2 and ready[0][1].data["inc"] != ready[1][1].data["inc"], ready  # a new incarnation
     alive_at = next(t for t, e in evs if e.kind == "robot_alive" and e.robot == 7 and t > lost_at)
-    print(f"\nkill across hosts: fault_start -> SIGKILL on C {kill_at - start_at:.3f} s; "
-          f"SIGKILL -> world's robot_lost {lost_at - kill_at:.3f} s; "
-          f"-> restarted robot's robot_alive {alive_at - kill_at:.3f} s, robot_ready {ready[1][0] - kill_at:.3f} s; "
-          f"at 45 s radial {s['radial_error_max_m']:.2g} m, spacing {s['spacing_error_max_rad']:.2g} rad")
-    assert start_at <= kill_at <= lost_at < ready[1][0]
+    # The supervisor's report is published after its SIGKILL and crosses from host C, so the world's
+    # robot_lost (on host A) may be received first: times are measured from the fault_start.
+    print(f"\nkill across hosts, from the world's fault_start: supervisor's SIGKILL reported {kill_at - start_at:.3f} s, "
+          f"world's robot_lost {lost_at - start_at:.3f} s, restarted robot's robot_ready {ready[1][0] - start_at:.3f} s, "
+          f"robot_alive {alive_at - start_at:.3f} s; at 45 s radial {s['radial_error_max_m']:.2g} m, "
+          f"spacing {s['spacing_error_max_rad']:.2g} rad")
+    assert start_at <= lost_at < min(ready[1][0], alive_at) and kill_at < ready[1][0]  # alive and ready: either first
     # The swarm converges again around the restarted robot.
     assert s["radial_error_max_m"] <= 0.1 and s["spacing_error_max_rad"] <= 0.1, s
     assert s["order_violations"] == 0 and s["safety_violations"] == 0, s
