@@ -9,6 +9,7 @@ no globals: everything the controller remembers is in `LawState`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -254,3 +255,17 @@ def _step(sense: Sense, goal: Goal, state: LawState) -> tuple[Vec2, LawState]:
         return state.u, state
     t_ns = sense.t_ns if first or advance else state.t_ns
     return u, LawState(vstar=vstar, d=d, w=w, vstar_dot=vstar_dot, u=u, t_ns=t_ns)
+
+
+def applied(state: LawState, u_applied: Vec2) -> LawState:
+    """The law's state once its command `state.u` was applied as `u_applied` (a robot model's
+    actuator limits: `agents.models`): v* takes the difference, as the speed limit's anti-windup
+    does, and the applied command becomes the one the disturbance observer compares with."""
+    du = (u_applied[0] - state.u[0], u_applied[1] - state.u[1])
+    if du == _ZERO:
+        return state
+    vstar = (state.vstar[0] + du[0], state.vstar[1] + du[1])
+    w = (u_applied[0] - state.d[0], u_applied[1] - state.d[1])
+    if not _finite(u_applied, vstar, w):
+        return state
+    return dataclasses.replace(state, vstar=vstar, w=w, u=u_applied)

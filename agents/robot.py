@@ -18,6 +18,7 @@ from protocol.bus import Bus, EventLog
 from protocol.events import EventKind
 
 from .law import initial_state, step
+from .models import Controller, controller
 
 
 class RobotNode:
@@ -30,6 +31,7 @@ class RobotNode:
         self.incarnation = ""  # granted by the world with the goal; carried by every command
         self.goal: Goal | None = None
         self.state = initial_state()
+        self._command: Controller = step  # the goal's robot model's step (the law itself for a point)
         self.cmds_published = 0
         self.senses_without_goal = 0
         # A sense that came before the goal's reply: the world grants the slot when it answers the
@@ -58,6 +60,7 @@ class RobotNode:
                 self.incarnation = goal.holder
             if self.goal is None or goal.seq >= self.goal.seq:
                 self.goal = goal
+                self._command = controller(goal)
             if self._waiting_sense is not None and self.incarnation:
                 waiting, self._waiting_sense = self._waiting_sense, None
                 self._answer(waiting)
@@ -78,7 +81,7 @@ class RobotNode:
         """The law's command for `sense`, published (under the lock, goal and slot held)."""
         assert self.goal is not None
         self.events.sim_time_ns = sense.t_ns
-        u, self.state = step(sense, self.goal, self.state)
+        u, self.state = self._command(sense, self.goal, self.state)
         self._cmd_pub.put(Cmd(sense.tick, sense.t_ns, u, self.incarnation).encode())
         self.cmds_published += 1
 

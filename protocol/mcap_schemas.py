@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from .messages import FEEDFORWARD_MODES, VERSION, Cmd, Event, Goal, Sense, WorldState
+from .messages import FEEDFORWARD_MODES, ROBOT_MODELS, VERSION, Cmd, Event, Goal, Sense, WorldState
 
 MESSAGE_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
@@ -45,10 +45,18 @@ _BY_ANNOTATION: dict[str, dict[str, Any]] = {
 
 # Fields whose annotation does not say what travels (numpy arrays as bytes, an enumerated string).
 _DESCRIBED: dict[str, dict[str, dict[str, Any]]] = {
-    "goal": {"feedforward": {"enum": list(FEEDFORWARD_MODES)}},
-    "cmd": {"inc": {"type": "string", "description": "the robot process's incarnation"}},
+    "goal": {"feedforward": {"enum": list(FEEDFORWARD_MODES)},
+             "model": {"enum": list(ROBOT_MODELS), "description": "what the body is; absent: point"}},
+    "sense": {
+        "heading": {"type": "number", "description": "unicycle only: the robot's own heading, rad"},
+        "vel": {**_vec2, "description": "double integrator only: the robot's own velocity, m/s"},
+    },
+    "cmd": {"inc": {"type": "string", "description": "the robot process's incarnation"},
+            "u": {**_vec2, "description": "the model's input: point (vx, vy) m/s, unicycle (v m/s, omega rad/s), "
+                                          "double integrator (ax, ay) m/s^2"}},
     "world_state": {
-        "pos": _f8_bytes, "vel": _f8_bytes,
+        "pos": {**_f8_bytes, "description": "little-endian float64, (N, 2) row-major: each robot's reference point, m"},
+        "vel": {**_f8_bytes, "description": "little-endian float64, (N, 2) row-major: the reference point's velocity, m/s"},
         "alive": {"type": "string", "contentEncoding": "binary", "description": "uint8 per robot: process up"},
         "present": {"type": "string", "contentEncoding": "binary", "description": "uint8 per robot: body on the plane"},
         "heading": {"type": "string", "contentEncoding": "binary",

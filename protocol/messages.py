@@ -21,6 +21,11 @@ from .events import EventPayload, decode_data
 
 VERSION = 1
 FEEDFORWARD_MODES = ("known", "dob", "none")
+# Robot models (world.specs): what a body is, what `Cmd.u` means, what a Sense adds of the robot's own state.
+ROBOT_MODELS = ("point", "unicycle", "double_integrator")
+# The goal fields each model's parameters take (all > 0), encoded only for that model.
+MODEL_GOAL_FIELDS = {"point": (), "unicycle": ("offset_m", "model_max_speed_mps", "max_turn_rate_rad_s"),
+                     "double_integrator": ("max_accel_mps2", "inner_gain_per_s")}
 
 # Accepted payload sizes: a cap at the wire so a flood of huge payloads costs nothing.
 MAX_BYTES = {
@@ -134,6 +139,11 @@ class Sense:
     the previous one, relative to robot i ("other minus me"). A neighbour is None when
     it is not sensed. `target_vel` is the target's broadcast velocity, used only by
     the `known` feed-forward.
+
+    The robot's own state, for the models that need it and absent for a point (whose
+    sense bytes are unchanged): `heading`, a unicycle's own heading θ (rad, its
+    compass or odometry), and `vel`, a double integrator's own velocity (m/s, its
+    odometry or IMU), both absolute and noise-free.
     """
 
     tick: int
@@ -142,17 +152,24 @@ class Sense:
     next: Vec4 | None = None
     prev: Vec4 | None = None
     target_vel: Vec2 | None = None
+    heading: float | None = None
+    vel: Vec2 | None = None
 
     # The fields `decode` requires and the ones it also accepts (besides `v`); the log's schemas too.
     REQUIRED = ("tick", "t_ns", "target")
-    OPTIONAL = ("next", "prev", "target_vel")
+    OPTIONAL = ("next", "prev", "target_vel", "heading", "vel")
 
     def encode(self) -> bytes:
-        """The msgpack bytes of this sense, as `decode` reads them back."""
-        return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns, "target": list(self.target),
-                      "next": None if self.next is None else list(self.next),
-                      "prev": None if self.prev is None else list(self.prev),
-                      "target_vel": None if self.target_vel is None else list(self.target_vel)})
+        """The msgpack bytes of this sense, as `decode` reads them back (`heading`, `vel` only when set)."""
+        obj: dict[str, Any] = {"v": VERSION, "tick": self.tick, "t_ns": self.t_ns, "target": list(self.target),
+                               "next": None if self.next is None else list(self.next),
+                               "prev": None if self.prev is None else list(self.prev),
+                               "target_vel": None if self.target_vel is None else list(self.target_vel)}
+        if self.heading is not None:
+            obj["heading"] = float(self.heading)
+        if self.vel is not None:
+            obj["vel"] = [float(self.vel[0]), float(self.vel[1])]
+        return _pack(obj)
 
     @classmethod
     def decode(cls, payload: bytes) -> Sense:
@@ -160,13 +177,15 @@ class Sense:
         k = "sense"
         o = _unpack(k, payload)
         # The hot path: what the world sends, checked in one pass; anything else takes the full check.
-        if o.keys() == _SENSE_FIELDS and _fast_count(o["tick"]) and _fast_count(o["t_ns"]):
+        keys = o.keys()
+        if keys == _SENSE_FIELDS and _fast_count(o["tick"]) and _fast_count(o["t_ns"]):
             target, nxt, prv, tv = o["target"], o["next"], o["prev"], o["target_vel"]
             if (_fast_vec(target, 4) and (nxt is None or _fast_vec(nxt, 4)) and (prv is None or _fast_vec(prv, 4))
                     and (tv is None or _fast_vec(tv, 2))):
                 return cls(o["tick"], o["t_ns"], tuple(target), None if nxt is None else tuple(nxt),
                            None if prv is None else tuple(prv), None if tv is None else tuple(tv))
         _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
+        heading = o.get("heading")
         return cls(
             tick=_int(k, "tick", o["tick"]),
             t_ns=_int(k, "t_ns", o["t_ns"]),
@@ -174,6 +193,8 @@ class Sense:
             next=_opt_vec(k, "next", o.get("next"), 4),  # type: ignore[arg-type]
             prev=_opt_vec(k, "prev", o.get("prev"), 4),  # type: ignore[arg-type]
             target_vel=_opt_vec(k, "target_vel", o.get("target_vel"), 2),  # type: ignore[arg-type]
+            heading=None if heading is None else _float(k, "heading", heading),
+            vel=_opt_vec(k, "vel", o.get("vel"), 2),  # type: ignore[arg-type]
         )
 
 
@@ -221,7 +242,14 @@ def _f8(x: float) -> bytes:
 
 @dataclass(frozen=True, slots=True)
 class Goal:
-    """Robot i's own goal and gains (world -> robot); `seq` grows when it changes."""
+    """Robot i's own goal and gains (world -> robot); `seq` grows when it changes.
+
+    `model` is what the robot's body is (`ROBOT_MODELS`), with that model's parameters
+    (`MODEL_GOAL_FIELDS`: a unicycle's offset of its reference point ahead of the axle,
+    forward speed and turn rate limits; a double integrator's acceleration limit and
+    velocity-loop gain). None of them is on the wire for a point, whose goal bytes are
+    unchanged; the others are 0 when they do not belong to the model.
+    """
 
     seq: int
     t_ns: int
@@ -237,11 +265,18 @@ class Goal:
     max_speed_mps: float = 0.0  # 0 = unlimited
     eps_rho_m: float = 1e-6
     holder: str = ""  # in a reply to a robot's request: the incarnation its commands must carry
+    model: str = "point"
+    offset_m: float = 0.0  # unicycle: its reference point, this far ahead of the axle
+    model_max_speed_mps: float = 0.0  # unicycle: |v|
+    max_turn_rate_rad_s: float = 0.0  # unicycle: |ω|
+    max_accel_mps2: float = 0.0  # double integrator: |a|
+    inner_gain_per_s: float = 0.0  # double integrator: k_v of a = k_v (u - v)
 
     _FLOATS = ("radius_m", "gap_next_rad", "gap_prev_rad", "k_r", "k_theta", "k_w",
                "omega0_rad_s", "dob_tau_s", "max_speed_mps", "eps_rho_m")
+    _MODEL_FLOATS = ("offset_m", "model_max_speed_mps", "max_turn_rate_rad_s", "max_accel_mps2", "inner_gain_per_s")
     REQUIRED = ("seq", "t_ns", *_FLOATS, "feedforward")
-    OPTIONAL = ("holder",)
+    OPTIONAL = ("holder", "model", *_MODEL_FLOATS)
 
     def encode(self) -> bytes:
         """The msgpack bytes of this goal (every gain as a float; `holder` only when set)."""
@@ -251,6 +286,10 @@ class Goal:
         obj["feedforward"] = self.feedforward
         if self.holder:
             obj["holder"] = self.holder
+        if self.model != "point":
+            obj["model"] = self.model
+            for name in MODEL_GOAL_FIELDS.get(self.model, ()):
+                obj[name] = float(getattr(self, name))
         return _pack(obj)
 
     @classmethod
@@ -269,8 +308,21 @@ class Goal:
         ff = _str(k, "feedforward", o["feedforward"])
         if ff not in FEEDFORWARD_MODES:
             raise ProtocolError(k, "feedforward", f"expected one of {', '.join(FEEDFORWARD_MODES)}")
+        model = _str(k, "model", o.get("model", "point"))
+        if model not in ROBOT_MODELS:
+            raise ProtocolError(k, "model", f"expected one of {', '.join(ROBOT_MODELS)}")
+        wanted = MODEL_GOAL_FIELDS[model]
+        for name in cls._MODEL_FLOATS:
+            if name in wanted:
+                if name not in o:
+                    raise ProtocolError(k, name, f"missing (required for model {model})")
+                values[name] = _float(k, name, o[name])
+                if values[name] <= 0:
+                    raise ProtocolError(k, name, "must be > 0")
+            elif name in o:
+                raise ProtocolError(k, name, f"not a parameter of model {model}")
         return cls(seq=_int(k, "seq", o["seq"]), t_ns=_int(k, "t_ns", o["t_ns"]), feedforward=ff,
-                   holder=_str(k, "holder", o.get("holder", ""), 64), **values)
+                   holder=_str(k, "holder", o.get("holder", ""), 64), model=model, **values)
 
 
 @dataclass(frozen=True, slots=True)

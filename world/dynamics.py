@@ -1,8 +1,17 @@
-"""The world's physics: target motion, disturbance fields, and one integration step.
+"""The world's physics: target motion, disturbance fields, and one integration step per robot model.
 
-Robots are kinematic points, `r' = u + g(r, t)`. Everything here is vectorised over
-robots (no Python loop per robot) and pure: randomness comes only from the
-generator passed to `build_disturbance`.
+- point: `r' = u + g(r, t)`, u = (vx, vy) m/s (`step`).
+- unicycle: the body is (x, y, θ) with inputs (v, ω); the world keeps its reference point
+  p = axle + l (cos θ, sin θ), which moves at `p' = M(θ)(v, ω) + g(p, t)`, θ' = ω, with
+  M(θ)(v, ω) = (v cos θ - l ω sin θ, v sin θ + l ω cos θ); g is a velocity, added to the
+  translational velocity and evaluated at p (`unicycle_step`).
+- double integrator: (p, v) with input a: `p' = v`, `v' = a + g(p, t)`, g read as an
+  acceleration in m/s² (`double_integrator_step`).
+
+Each tick holds its input (zero-order hold) and is integrated with classical RK4. The
+world saturates the inputs at the model's limits first (`saturate`). Everything here is
+vectorised over robots (no Python loop per robot) and pure: randomness comes only from
+the generator passed to `build_disturbance`.
 """
 
 from __future__ import annotations
@@ -16,10 +25,13 @@ from .specs import (
     CircleTarget,
     ConstantVelocityTarget,
     DisturbanceSpec,
+    DoubleIntegratorModel,
+    ModelSpec,
     RandomDisturbance,
     SinusoidDisturbance,
     StaticTarget,
     TargetSpec,
+    UnicycleModel,
     VortexDisturbance,
     WaypointsTarget,
     WindDisturbance,
@@ -188,3 +200,96 @@ def step(pos: np.ndarray, u: np.ndarray, t_s: float, dt_s: float, g: Field | Non
     k3 = u + g(pos + half * k2, t_s + half)
     k4 = u + g(pos + dt_s * k3, t_s + dt_s)
     return pos + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+# --- robot models other than points -------------------------------------------------------
+
+
+def _field(g: Field | None, pos: np.ndarray, t_s: float) -> np.ndarray | float:
+    """g(pos, t), or 0.0 without a disturbance."""
+    if g is None or getattr(g, "empty", False):
+        return 0.0
+    return g(pos, t_s)
+
+
+def saturate(model: ModelSpec, u: np.ndarray) -> np.ndarray:
+    """The inputs (N, 2) an actuator can apply: a unicycle's |v| and |ω| clipped at its limits, a
+    double integrator's acceleration scaled down to |a| <= its limit (direction kept); a point's
+    `u` as it is. Inputs within the limits come back unchanged, bit for bit."""
+    if isinstance(model, UnicycleModel):
+        out = np.empty_like(u)
+        np.clip(u[:, 0], -model.max_speed_mps, model.max_speed_mps, out=out[:, 0])
+        np.clip(u[:, 1], -model.max_turn_rate_rad_s, model.max_turn_rate_rad_s, out=out[:, 1])
+        return out
+    if isinstance(model, DoubleIntegratorModel):
+        norm = np.hypot(u[:, 0], u[:, 1])
+        over = norm > model.max_accel_mps2
+        if not over.any():
+            return u.copy()
+        out = u.copy()
+        out[over] *= (model.max_accel_mps2 / norm[over])[:, None]
+        return out
+    return u
+
+
+def unicycle_reference_velocity(heading: np.ndarray, u: np.ndarray, offset_m: float) -> np.ndarray:
+    """M(θ)(v, ω): the velocity (N, 2) of the point `offset_m` ahead of the axle, m/s."""
+    c, s = np.cos(heading), np.sin(heading)
+    v, w = u[:, 0], offset_m * u[:, 1]
+    return np.stack([v * c - w * s, v * s + w * c], axis=1)
+
+
+def unicycle_inputs(heading: np.ndarray, vel: np.ndarray, offset_m: float) -> np.ndarray:
+    """M(θ)⁻¹: the inputs (v, ω) (N, 2) that move the reference point at `vel` (N, 2)."""
+    c, s = np.cos(heading), np.sin(heading)
+    vx, vy = vel[:, 0], vel[:, 1]
+    return np.stack([c * vx + s * vy, (c * vy - s * vx) / offset_m], axis=1)
+
+
+def wrap_angle(theta: np.ndarray) -> np.ndarray:
+    """Angles into [-π, π]; those already there are returned unchanged, bit for bit."""
+    out = np.array(theta, dtype=float)
+    far = np.abs(out) > math.pi
+    if far.any():
+        out[far] = np.mod(out[far] + math.pi, 2.0 * math.pi) - math.pi
+    return out
+
+
+def unicycle_step(pos: np.ndarray, heading: np.ndarray, u: np.ndarray, offset_m: float, t_s: float, dt_s: float,
+                  g: Field | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Reference points and headings after one tick of p' = M(θ)(v, ω) + g(p, t), θ' = ω, with
+    (v, ω) = `u` held (RK4; θ is linear in t, so its stages are exact)."""
+    half = 0.5 * dt_s
+    w = u[:, 1]
+    th_mid, th_end = heading + half * w, heading + dt_s * w
+    m0 = unicycle_reference_velocity(heading, u, offset_m)
+    m_mid = unicycle_reference_velocity(th_mid, u, offset_m)
+    m_end = unicycle_reference_velocity(th_end, u, offset_m)
+    if g is not None and not getattr(g, "empty", False) and getattr(g, "position_dependent", True):
+        k1 = m0 + g(pos, t_s)
+        k2 = m_mid + g(pos + half * k1, t_s + half)
+        k3 = m_mid + g(pos + half * k2, t_s + half)
+        k4 = m_end + g(pos + dt_s * k3, t_s + dt_s)
+        new = pos + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    else:  # g of time alone (or none): its two midpoint stages coincide
+        g0, g_mid, g1 = _field(g, pos, t_s), _field(g, pos, t_s + half), _field(g, pos, t_s + dt_s)
+        new = pos + (dt_s / 6.0) * (m0 + 4.0 * m_mid + m_end + (g0 + 4.0 * g_mid + g1))
+    return new, wrap_angle(th_end)
+
+
+def double_integrator_step(pos: np.ndarray, vel: np.ndarray, a: np.ndarray, t_s: float, dt_s: float,
+                           g: Field | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and velocities after one tick of p' = v, v' = a + g(p, t), with `a` held (RK4;
+    exact without a disturbance: p + v dt + a dt²/2, v + a dt)."""
+    if g is None or getattr(g, "empty", False):
+        return pos + dt_s * vel + (0.5 * dt_s * dt_s) * a, vel + dt_s * a
+    half = 0.5 * dt_s
+    k1p, k1v = vel, a + g(pos, t_s)
+    k2p = vel + half * k1v
+    k2v = a + g(pos + half * k1p, t_s + half)
+    k3p = vel + half * k2v
+    k3v = a + g(pos + half * k2p, t_s + half)
+    k4p = vel + dt_s * k3v
+    k4v = a + g(pos + dt_s * k3p, t_s + dt_s)
+    return (pos + (dt_s / 6.0) * (k1p + 2.0 * k2p + 2.0 * k3p + k4p),
+            vel + (dt_s / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v))

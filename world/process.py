@@ -414,7 +414,7 @@ class WorldNode:
                 self.inbox.open(tick.k, expected)
         self._state_pub.put(WorldState(tick.k, tick.t_ns, sim.pos, tick.vel, sim.alive,
                                        (*tick.target_pos.tolist(), *tick.target_vel.tolist()),
-                                       sim.present).encode())
+                                       sim.present, sim.heading).encode())
         counters.published["world_state"] += 1
         if last:
             return None

@@ -106,7 +106,8 @@ class Relay:
             # The world's state as the world had it when it sensed (the held commands do not
             # enter the sensing: the velocities do, and the message carries them).
             pos, present = np.array(st.pos), np.array(st.present)
-            state = State(st.tick, pos, np.zeros_like(pos), np.array(st.alive), present, ())
+            state = State(st.tick, pos, np.zeros_like(pos), np.array(st.alive), present, (),
+                          heading=None if st.heading is None else np.array(st.heading))
             x, y, vx, vy = st.target
             target_pos = np.array([x, y])
             tick = Tick(st.tick, st.tick / sc.tick_hz, st.t_ns, target_pos, np.array([vx, vy]), np.array(st.vel),

@@ -13,6 +13,10 @@ What cannot be carried over bit for bit is said here, once:
 - The command each body held (`u`): the log has the body's velocity `u + g(r, t)`, so
   `u = v - g(r, t)`, exact up to rounding. It only matters for a robot that misses the
   resumed tick; every other one answers that tick's sensing with a fresh command.
+  A unicycle's heading is in the log (`heading`), and its inputs (v, ω) follow from the
+  velocity the same way, `M(θ)⁻¹ (v - g)`. A double integrator's velocity is its logged
+  `vel` (exact), but the acceleration it held is not in the world's state: the resumed
+  world holds none (a = 0) for a robot that misses the resumed tick.
 - Faults that `zenform chaos` added to the crashed world, and messages a link fault held
   in flight when it died: gone with it. The scenario's own faults are timed by sim time,
   which goes on from the resumed tick, so they carry on.
@@ -27,6 +31,7 @@ import numpy as np
 from protocol import Goal, WorldState
 
 from . import dynamics
+from .specs import DoubleIntegratorModel, UnicycleModel
 from .transition import Model, State
 
 
@@ -43,11 +48,13 @@ class ResumePoint:
     holders: dict[int, str] = field(default_factory=dict)  # slot -> the incarnation holding it
     log: str = ""  # the log it came from
     log_end_unix_ns: int = 0  # when the recorder received the log's last message (wall clock)
+    heading: np.ndarray | None = None  # (N,) rad, a unicycle's heading at `tick`
 
     @classmethod
     def of_state(cls, state: WorldState, goals: tuple[Goal, ...], **more) -> ResumePoint:
         """The point at a logged world state (absent `present` means every body alive is present)."""
         present = state.alive.copy() if state.present is None else state.present
+        more.setdefault("heading", state.heading)
         return cls(state.tick, state.pos, state.vel, state.alive, present, goals, **more)
 
     @property
@@ -66,7 +73,18 @@ class ResumePoint:
         t_s = self.tick / model.sc.tick_hz
         g = model.disturbance
         zero = np.zeros((n, 2))
+        pos, alive, present = np.array(self.pos, dtype=float), np.array(self.alive, dtype=bool), \
+            np.array(self.present, dtype=bool)
+        robot = model.robot_model
+        if isinstance(robot, DoubleIntegratorModel):
+            return State(self.tick, pos, zero, alive, present, tuple(self.goals), self.goal_seq,
+                         body_vel=np.array(self.vel, dtype=float))
         # u = v - g(r, t): what each body held (velocity() with u = 0 gives g alone).
         u = np.asarray(self.vel, dtype=float) - dynamics.velocity(self.pos, zero, t_s, g)
-        return State(self.tick, np.array(self.pos, dtype=float), u, np.array(self.alive, dtype=bool),
-                     np.array(self.present, dtype=bool), tuple(self.goals), self.goal_seq)
+        if isinstance(robot, UnicycleModel):
+            if self.heading is None or np.shape(self.heading) != (n,):
+                raise ValueError("resume point: a unicycle's state without its heading")
+            heading = np.array(self.heading, dtype=float)
+            u = dynamics.saturate(robot, dynamics.unicycle_inputs(heading, u, robot.offset_m))
+            return State(self.tick, pos, u, alive, present, tuple(self.goals), self.goal_seq, heading=heading)
+        return State(self.tick, pos, u, alive, present, tuple(self.goals), self.goal_seq)

@@ -21,6 +21,7 @@ from .faultplan import parse_fault
 from .placement import target_start_m
 from .specs import (
     LOST_POLICIES,
+    MODELS,
     MODES,
     RECORDER_FAILURE_POLICIES,
     TWO_PI,
@@ -28,9 +29,12 @@ from .specs import (
     ConstantVelocityTarget,
     ControlSpec,
     DisturbanceSpec,
+    DoubleIntegratorModel,
     Formation,
     InitialSpec,
+    ModelSpec,
     MonitorSpec,
+    PointModel,
     PointsFormation,
     PointsInitial,
     RandomDisturbance,
@@ -44,6 +48,7 @@ from .specs import (
     SpiralFormation,
     StaticTarget,
     TargetSpec,
+    UnicycleModel,
     UniformFormation,
     VortexDisturbance,
     WaypointsTarget,
@@ -158,6 +163,86 @@ def _parse_control(t: Table) -> ControlSpec:
     return spec
 
 
+# Each model's keys in [robots] (all required for that model, > 0, refused for the others).
+_MODEL_KEYS = {"point": (), "unicycle": ("offset_m", "max_speed_mps", "max_turn_rate_rad_s"),
+               "double_integrator": ("max_accel_mps2", "inner_gain_per_s")}
+
+
+def _parse_model(t: Table) -> ModelSpec:
+    """[robots] `model` and its keys (the table is the robots table; `finish` is the caller's)."""
+    kind = t.string("model", "point", MODELS, what="unknown model")
+    for other in MODELS:
+        for key in _MODEL_KEYS[other]:
+            if key in t.data and key not in _MODEL_KEYS[kind]:
+                keys = ", ".join(_MODEL_KEYS[kind]) or "none"
+                t.fail(key, f"not a key of model {kind!r} (its keys: {keys})")
+    values = {key: t.number(key, gt=0.0) for key in _MODEL_KEYS[kind]}
+    if kind == "unicycle":
+        return UnicycleModel(**values)
+    if kind == "double_integrator":
+        return DoubleIntegratorModel(**values)
+    return PointModel()
+
+
+def _target_bounds(spec: TargetSpec) -> tuple[float, float, float]:
+    """The target's largest speed (m/s), acceleration (m/s²) and turn rate of its path (rad/s),
+    away from a waypoint path's corners."""
+    if isinstance(spec, ConstantVelocityTarget):
+        return math.hypot(*spec.velocity_mps), 0.0, 0.0
+    if isinstance(spec, CircleTarget):
+        w = abs(spec.rate_rad_s)
+        return spec.radius_m * w, spec.radius_m * w * w, w if spec.radius_m > 0.0 else 0.0
+    if isinstance(spec, WaypointsTarget):
+        return spec.speed_mps, 0.0, 0.0
+    return 0.0, 0.0, 0.0
+
+
+def _disturbance_bound(specs: tuple[DisturbanceSpec, ...]) -> float:
+    """An upper bound of |g| over the plane and time (m/s, or m/s² for a double integrator)."""
+    total = 0.0
+    for spec in specs:
+        if isinstance(spec, WindDisturbance):
+            total += math.hypot(*spec.velocity_mps)
+        elif isinstance(spec, (SinusoidDisturbance, RandomDisturbance)):
+            total += spec.amplitude_mps
+        elif isinstance(spec, VortexDisturbance):
+            total += abs(spec.strength_mps)
+    return total
+
+
+def _check_model(t: Table, model: ModelSpec, formation: Formation, count: int, control: ControlSpec,
+                 target: TargetSpec, disturbances: tuple[DisturbanceSpec, ...]) -> None:
+    """Refuse, with the numbers, a model whose offset or limits cannot hold the formation."""
+    if isinstance(model, PointModel):
+        return
+    radii, gaps = formation.slots(count)
+    r_max = float(np.max(radii))
+    w0 = abs(control.omega0)
+    speed, accel, turn = _target_bounds(target)
+    g_max = _disturbance_bound(disturbances)
+    if isinstance(model, UnicycleModel):
+        if count > 1:
+            angles = np.concatenate([[0.0], np.cumsum(gaps[:-1])])
+            xy = radii[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+            gap_m = float(np.min(np.hypot(*(np.roll(xy, -1, axis=0) - xy).T)))
+            if model.offset_m > gap_m:
+                t.fail("offset_m", f"{model.offset_m:g} m is larger than the robots' minimum separation "
+                       f"(neighbouring slots {gap_m:.4g} m apart)")
+        need = speed + w0 * r_max + g_max
+        if model.max_speed_mps < need:
+            t.fail("max_speed_mps", f"{model.max_speed_mps:g} m/s cannot keep up: the formation needs "
+                   f"{need:.4g} m/s (target {speed:.4g} + |omega0|·R_max {w0 * r_max:.4g} + disturbance {g_max:.4g})")
+        need = w0 + turn
+        if model.max_turn_rate_rad_s < need:
+            t.fail("max_turn_rate_rad_s", f"{model.max_turn_rate_rad_s:g} rad/s cannot keep up: the formation "
+                   f"turns at {need:.4g} rad/s (|omega0| {w0:.4g} + the target's path {turn:.4g})")
+        return
+    need = w0 * w0 * r_max + accel + g_max
+    if model.max_accel_mps2 < need:
+        t.fail("max_accel_mps2", f"{model.max_accel_mps2:g} m/s² cannot hold the formation: it needs "
+               f"{need:.4g} m/s² (omega0²·R_max {w0 * w0 * r_max:.4g} + target {accel:.4g} + disturbance {g_max:.4g})")
+
+
 def _parse_disturbance(t: Table) -> DisturbanceSpec:
     kind = t.kind(REQUIRED, ("wind", "sinusoid", "random", "vortex"))
     spec: DisturbanceSpec
@@ -215,10 +300,12 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *, robots: 
     count = rt.integer("count", 9, ge=1, le=MAX_ROBOTS)
     lost_policy = rt.string("lost_policy", "hold", LOST_POLICIES)
     initial = _parse_initial(rt.table("initial"), count, target_start_m(target))
+    model = _parse_model(rt)
     rt.finish()
     formation = _parse_formation(top.table("formation"), count)
     control = _parse_control(top.table("control"))
     disturbances = tuple(_parse_disturbance(t) for t in top.tables("disturbances"))
+    _check_model(rt, model, formation, count, control, target, disturbances)
     st = top.table("sensing")
     sensing = SensingSpec(noise_std_m=st.number("noise_std_m", 0.0, ge=0.0),
                           noise_std_mps=st.number("noise_std_mps", 0.0, ge=0.0))
@@ -235,7 +322,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *, robots: 
 
     return Scenario(name=name, seed=seed_value, duration_s=duration, tick_hz=tick_hz, mode=mode,
                     deadline_ms=deadline_ms,
-                    robots=RobotsSpec(count=count, initial=initial, lost_policy=lost_policy),
+                    robots=RobotsSpec(count=count, initial=initial, lost_policy=lost_policy, model=model),
                     formation=formation, control=control, target=target, disturbances=disturbances,
                     sensing=sensing, monitors=monitors, recorder=recorder, faults=tuple(faults), source=source)
 

@@ -64,8 +64,13 @@ class WorldSim:
 
     @property
     def u(self) -> np.ndarray:
-        """(N, 2) the command each body holds, m/s."""
+        """(N, 2) the command each body holds: the model's input (m/s; unicycle (v, ω); double integrator m/s²)."""
         return self.state.u
+
+    @property
+    def heading(self) -> np.ndarray | None:
+        """(N,) each body's heading, rad, for a model with one (a unicycle); None for the others."""
+        return self.state.heading
 
     @property
     def alive(self) -> np.ndarray:
@@ -162,15 +167,18 @@ class WorldSim:
 
 
 def reference_run(scenario: Scenario) -> tuple[dict, WorldSim]:
-    """The whole scenario in one process: the world of `WorldSim`, each robot's `agents.law.step`.
+    """The whole scenario in one process: the world of `WorldSim`, each robot's `agents.law.step`
+    (through its model's `agents.models.controller`).
 
     Same arithmetic as a distributed lockstep run with no missed deadline and no
     process fault, so the two agree bit for bit.
     """
-    from agents.law import initial_state, step
+    from agents.law import initial_state
+    from agents.models import controller
 
     sim = WorldSim(scenario)
     states = [initial_state() for _ in range(sim.n)]
+    step = controller(sim.model.base_goals[0])  # every robot's model is the scenario's
 
     def robots_answer(tick: Tick, _changed: list[int]) -> Commands | None:
         if tick.k == scenario.ticks:

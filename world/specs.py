@@ -27,6 +27,7 @@ MODES = ("lockstep", "realtime")
 LOST_POLICIES = ("hold", "remove")
 RECORDER_FAILURE_POLICIES = ("continue", "stop")
 RNG_STREAMS = ("initial", "disturbance", "sensing")
+MODELS = ("point", "unicycle", "double_integrator")
 
 Vec2 = tuple[float, float]
 Points = tuple[Vec2, ...]
@@ -54,11 +55,67 @@ InitialSpec = RandomInitial | PointsInitial
 
 
 @dataclass(frozen=True)
+class PointModel:
+    """A kinematic point, r' = u + g(r, t): the paper's robot, and the default."""
+
+    kind: ClassVar[str] = "point"
+
+    def goal_fields(self) -> dict[str, Any]:
+        """What a robot's goal carries of its model: nothing for a point (its goal bytes are unchanged)."""
+        return {}
+
+
+@dataclass(frozen=True)
+class UnicycleModel:
+    """A differential-drive robot: axle (x, y), heading θ, inputs (v, ω); its reference point
+    (the one it senses from and is sensed at) is `offset_m` ahead of the axle."""
+
+    kind: ClassVar[str] = "unicycle"
+    offset_m: float
+    max_speed_mps: float  # |v|, the forward speed
+    max_turn_rate_rad_s: float  # |ω|
+
+    def goal_fields(self) -> dict[str, Any]:
+        """What a robot's goal carries of its model (see `protocol.messages.Goal`)."""
+        return {"model": self.kind, "offset_m": self.offset_m, "model_max_speed_mps": self.max_speed_mps,
+                "max_turn_rate_rad_s": self.max_turn_rate_rad_s}
+
+
+@dataclass(frozen=True)
+class DoubleIntegratorModel:
+    """A body driven by acceleration, v' = a + g(r, t), |a| <= `max_accel_mps2`; the robot
+    tracks the law's velocity with an inner loop a = k_v (u - v) of gain `inner_gain_per_s`."""
+
+    kind: ClassVar[str] = "double_integrator"
+    max_accel_mps2: float
+    inner_gain_per_s: float
+
+    def goal_fields(self) -> dict[str, Any]:
+        """What a robot's goal carries of its model (see `protocol.messages.Goal`)."""
+        return {"model": self.kind, "max_accel_mps2": self.max_accel_mps2,
+                "inner_gain_per_s": self.inner_gain_per_s}
+
+
+ModelSpec = PointModel | UnicycleModel | DoubleIntegratorModel
+
+
+@dataclass(frozen=True)
 class RobotsSpec:
-    """How many robots, where they start, and what becomes of a lost robot's body."""
+    """How many robots, where they start, what becomes of a lost robot's body, and what a body is."""
+
     count: int = 9
     initial: InitialSpec = RandomInitial()
     lost_policy: str = "hold"  # a lost robot's body stays ("hold") or leaves the ring ("remove")
+    model: ModelSpec = PointModel()
+
+    def plain(self) -> dict[str, Any]:
+        """As a scenario file writes it: `model` and its keys flat in [robots], absent for a point
+        (so a point scenario's `to_dict`, and the run_start event holding it, is unchanged)."""
+        out: dict[str, Any] = {"count": self.count, "initial": _plain(self.initial), "lost_policy": self.lost_policy}
+        if not isinstance(self.model, PointModel):
+            out["model"] = self.model.kind
+            out.update({f.name: getattr(self.model, f.name) for f in fields(self.model)})
+        return out
 
 
 def ccw_gaps(rel: np.ndarray) -> tuple[np.ndarray, int | None]:
@@ -341,11 +398,12 @@ class Scenario:
     def goals(self, t_ns: int = 0, seq: int = 0) -> list[Goal]:
         """Slot i's goal for robot i, with the scenario's gains and modes."""
         c = self.control
+        model = self.robots.model.goal_fields()
         radii, gaps = self.radii_m.tolist(), self.gaps_rad.tolist()
         return [
             Goal(seq=seq, t_ns=t_ns, radius_m=radii[i], gap_next_rad=gaps[i], gap_prev_rad=gaps[i - 1],
                  k_r=c.k_r, k_theta=c.k_theta, k_w=c.k_w, omega0_rad_s=c.omega0,
-                 feedforward=c.feedforward, dob_tau_s=c.dob_tau_s, max_speed_mps=c.max_speed_mps)
+                 feedforward=c.feedforward, dob_tau_s=c.dob_tau_s, max_speed_mps=c.max_speed_mps, **model)
             for i in range(self.count)
         ]
 

@@ -33,7 +33,7 @@ from .commands import CommandBuffer
 from .faultplan import LINK_KINDS, SENSOR_KINDS, Fault
 from .links import LinkEmulator, apply_sensor_faults
 from .placement import initial_positions
-from .specs import Scenario
+from .specs import DoubleIntegratorModel, PointModel, Scenario, UnicycleModel
 
 Commands = dict[int, tuple[float, float]]  # robot -> the command that reached the world
 
@@ -49,6 +49,10 @@ class State:
     present: np.ndarray  # (N,) bodies on the plane (a removed lost robot is not)
     goals: tuple[Goal, ...]
     goal_seq: int = 0
+    # The robot model's own state, None for points: a unicycle's heading (N,) rad, a double
+    # integrator's velocity (N, 2) m/s. `pos` is always the reference point, `u` the model's input.
+    heading: np.ndarray | None = None
+    body_vel: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -101,14 +105,28 @@ class Model:
         self.base_goals: tuple[Goal, ...] = tuple(scenario.goals())
         # The disturbance's per-robot phases are drawn once, from the scenario seed: parameters.
         self.disturbance = dynamics.build_disturbance(scenario.disturbances, self.n, scenario.rng("disturbance"))
+        self.robot_model = scenario.robots.model
+        self.point = isinstance(self.robot_model, PointModel)
 
     def initial(self) -> State:
-        """Tick 0: the scenario's start, every robot moving with the target (v_i(0) = v_c(0))."""
+        """Tick 0: the scenario's start, every robot moving with the target (v_i(0) = v_c(0)).
+
+        A unicycle starts with a seeded random heading (its own stream, "initial.heading") and the
+        inputs that move its reference point with the target, within its limits; a double
+        integrator with the target's velocity and no acceleration."""
         n = self.n
         pos = initial_positions(self.sc, self.sc.rng("initial"))
         _, tvel = dynamics.target_state(self.sc.target, 0.0)
         u = np.tile(np.asarray(tvel, dtype=float), (n, 1))
-        return State(0, pos, u, np.ones(n, dtype=bool), np.ones(n, dtype=bool), self.base_goals, 0)
+        ones = np.ones(n, dtype=bool)
+        model = self.robot_model
+        if isinstance(model, UnicycleModel):
+            heading = self.sc.rng("initial.heading").uniform(-math.pi, math.pi, size=n)
+            u = dynamics.saturate(model, dynamics.unicycle_inputs(heading, u, model.offset_m))
+            return State(0, pos, u, ones, ones.copy(), self.base_goals, 0, heading=heading)
+        if isinstance(model, DoubleIntegratorModel):
+            return State(0, pos, np.zeros((n, 2)), ones, ones.copy(), self.base_goals, 0, body_vel=u)
+        return State(0, pos, u, ones, ones.copy(), self.base_goals, 0)
 
     def with_alive(self, state: State, alive: np.ndarray) -> tuple[State, list[int]]:
         """Which robots command their bodies now. Under lost_policy "remove" a lost robot's body
@@ -131,7 +149,10 @@ class Model:
         t_s = k / self.sc.tick_hz
         tpos, tvel = dynamics.target_state(self.sc.target, t_s)
         tpos, tvel = np.asarray(tpos, dtype=float), np.asarray(tvel, dtype=float)
-        vel = dynamics.velocity(state.pos, state.u, t_s, self.disturbance)
+        if self.point:
+            vel = dynamics.velocity(state.pos, state.u, t_s, self.disturbance)
+        else:
+            vel = self._model_velocity(state, t_s)
         vel[~state.alive] = 0.0
         return Tick(k, t_s, round(k * 1e9 / self.sc.tick_hz), tpos, tvel, vel,
                     geometry=sensing.geometry(state.pos, tpos, state.present))
@@ -140,10 +161,41 @@ class Model:
         """One tick later: r' = u + g(r, t) integrated over the tick with the commands `u` held;
         lost bodies stay put (held in place, or off the plane until their robot returns)."""
         held = ~state.alive
+        if not self.point:
+            return self._model_transition(state, tick, u, held)
         pos = dynamics.step(state.pos, u, tick.t_s, self.sc.dt_s, self.disturbance)
         if held.any():
             pos[held] = state.pos[held]
         return dataclasses.replace(state, k=state.k + 1, pos=pos, u=u)
+
+    def _model_velocity(self, state: State, t_s: float) -> np.ndarray:
+        """The reference points' velocities (a new array) for a model other than a point."""
+        model = self.robot_model
+        if isinstance(model, UnicycleModel):
+            assert state.heading is not None
+            ref = dynamics.unicycle_reference_velocity(state.heading, state.u, model.offset_m)
+            return dynamics.velocity(state.pos, ref, t_s, self.disturbance)
+        assert state.body_vel is not None
+        return np.array(state.body_vel, dtype=float)
+
+    def _model_transition(self, state: State, tick: Tick, u: np.ndarray, held: np.ndarray) -> State:
+        """`transition` for a unicycle or a double integrator: the inputs saturated at the model's
+        limits (whatever a robot or a babbler sent), then integrated; a held body stays put (a
+        double integrator's also stops)."""
+        model, dt = self.robot_model, self.sc.dt_s
+        u = dynamics.saturate(model, u)
+        if isinstance(model, UnicycleModel):
+            assert state.heading is not None
+            pos, heading = dynamics.unicycle_step(state.pos, state.heading, u, model.offset_m, tick.t_s, dt,
+                                                  self.disturbance)
+            if held.any():
+                pos[held], heading[held] = state.pos[held], state.heading[held]
+            return dataclasses.replace(state, k=state.k + 1, pos=pos, u=u, heading=heading)
+        assert state.body_vel is not None
+        pos, vel = dynamics.double_integrator_step(state.pos, state.body_vel, u, tick.t_s, dt, self.disturbance)
+        if held.any():
+            pos[held], vel[held] = state.pos[held], 0.0
+        return dataclasses.replace(state, k=state.k + 1, pos=pos, u=u, body_vel=vel)
 
 
 class Sensors:
@@ -160,6 +212,23 @@ class Sensors:
         self.sensor_faults = [f for f in faults if f.kind in SENSOR_KINDS]
         self.link = LinkEmulator([f for f in faults if f.kind in LINK_KINDS and f.link == "sense"], self.n,
                                  scenario.tick_hz, scenario.rng("faults.sense", segment))
+
+    @property
+    def own_state(self) -> bool:
+        """Whether each sense carries the robot's own state too (a unicycle's heading, a double
+        integrator's velocity): every model but the point."""
+        return not isinstance(self.sc.robots.model, PointModel)
+
+    def _own_state(self, state: State, tick: Tick) -> list[dict] | None:
+        """Each robot's own-state fields of its Sense (exact: no noise, no sensor fault), or None
+        for points. The heading comes from the state, the velocity from the tick (what
+        `world/state` carries, so a relay computes the same)."""
+        model = self.sc.robots.model
+        if isinstance(model, UnicycleModel) and state.heading is not None:
+            return [{"heading": h} for h in state.heading.tolist()]
+        if isinstance(model, DoubleIntegratorModel):
+            return [{"vel": (vx, vy)} for vx, vy in tick.vel.tolist()]
+        return None
 
     def add_fault(self, fault: Fault) -> None:
         """A fault added while running (`zenform chaos`)."""
@@ -196,6 +265,7 @@ class Sensors:
         out: list[list[Sense]] = []
         emulate = bool(self.link.faults)
         alive = state.alive
+        own = self._own_state(state, tick)
         for i in range(self.n):
             if not alive[i]:
                 out.append([])
@@ -203,6 +273,8 @@ class Sensors:
             rn, rp = rel_n[i], rel_p[i]
             sense = Sense(tick.k, tick.t_ns, tuple(rel_t[i]), None if math.isnan(rn[0]) else tuple(rn),
                           None if math.isnan(rp[0]) else tuple(rp), tv)
+            if own is not None:
+                sense = dataclasses.replace(sense, **own[i])
             if not emulate:
                 out.append([sense])
                 continue
@@ -214,7 +286,7 @@ class Sensors:
     def payloads(self, state: State, tick: Tick) -> list[list[bytes]]:
         """`senses(state, tick)`, encoded: the same bytes, built for all robots at once when no
         sensing-link fault has to hold, drop or duplicate individual messages."""
-        if self.link.faults:
+        if self.link.faults or self.own_state:
             return [[s.encode() for s in delivered] for delivered in self.senses(state, tick)]
         rel_t, rel_n, rel_p = self.measure(state, tick)
         tv = (float(tick.target_vel[0]), float(tick.target_vel[1]))

@@ -52,9 +52,11 @@ def process_events(scenario: Scenario) -> dict[int, list[tuple[str, tuple[int, .
 
 def run_exact(scenario: Scenario, stop: StopRule) -> dict[str, Any]:
     """One point: the scenario to its end or its stopping rule; the study's metrics."""
-    from agents.law import initial_state, step
+    from agents.law import initial_state
+    from agents.models import controller
 
     sim = WorldSim(scenario)
+    step = controller(sim.model.base_goals[0])  # the law, through the scenario's robot model
     n = sim.n
     states = [initial_state() for _ in range(n)]
     procs_alive = np.ones(n, dtype=bool)

@@ -50,6 +50,8 @@ _PAIRWISE_MAX_N = 256  # above this, the world's grid search per point
 
 def unsupported(scenario: Scenario) -> str | None:
     """Why `fast` cannot run this scenario (None: it can)."""
+    if scenario.robots.model.kind != "point":
+        return f"emulates only point robots (robots.model = {scenario.robots.model.kind!r}); use executor = \"exact\""
     link = [f for f in scenario.faults if f.kind in ("delay", "drop", "burst", "duplicate", "reorder")]
     for f in scenario.faults:
         if f.kind in ("freeze", "babble"):
