@@ -37,7 +37,8 @@ weird_value = st.one_of(
 
 def sense_messages() -> st.SearchStrategy[Sense]:
     return st.builds(Sense, ticks, ticks.map(lambda t: t * 10_000_000), vec(4), st.none() | vec(4),
-                     st.none() | vec(4), st.none() | vec(2))
+                     st.none() | vec(4), st.none() | vec(2), heading=st.none() | st.floats(-4.0, 4.0),
+                     vel=st.none() | vec(2))
 
 
 def cmd_messages(inc: st.SearchStrategy[str] | None = None) -> st.SearchStrategy[Cmd]:
@@ -46,10 +47,17 @@ def cmd_messages(inc: st.SearchStrategy[str] | None = None) -> st.SearchStrategy
 
 def goal_messages() -> st.SearchStrategy[Goal]:
     pos = st.floats(0.01, 1000.0)
-    return st.builds(Goal, st.integers(0, 100), ticks, pos, st.floats(0.1, 3.0), st.floats(0.1, 3.0),
-                     k_r=st.floats(0.1, 3.0), k_theta=st.floats(0.1, 3.0), k_w=st.floats(0.0, 2.0),
-                     feedforward=st.sampled_from(["known", "dob", "none"]), max_speed_mps=st.floats(0.0, 50.0),
-                     holder=st.sampled_from(["", "2.0", "2.1"]))
+    models = st.one_of(
+        st.just({}),
+        st.fixed_dictionaries({"model": st.just("unicycle"), "offset_m": pos, "model_max_speed_mps": pos,
+                               "max_turn_rate_rad_s": pos}),
+        st.fixed_dictionaries({"model": st.just("double_integrator"), "max_accel_mps2": pos,
+                               "inner_gain_per_s": pos}))
+    return models.flatmap(lambda model: st.builds(
+        Goal, st.integers(0, 100), ticks, pos, st.floats(0.1, 3.0), st.floats(0.1, 3.0),
+        k_r=st.floats(0.1, 3.0), k_theta=st.floats(0.1, 3.0), k_w=st.floats(0.0, 2.0),
+        feedforward=st.sampled_from(["known", "dob", "none"]), max_speed_mps=st.floats(0.0, 50.0),
+        holder=st.sampled_from(["", "2.0", "2.1"]), **{k: st.just(v) for k, v in model.items()}))
 
 
 def event_messages() -> st.SearchStrategy[Event]:

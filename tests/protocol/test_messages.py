@@ -174,3 +174,47 @@ def test_keys():
     assert key_matches(k.all, k.events)
     with pytest.raises(Exception, match="swarm name"):
         Keys("bad/name")
+
+
+# --- robot models (issue 18) --------------------------------------------------------------------
+
+
+def test_point_goals_and_senses_carry_nothing_of_a_model():
+    """A point's goal and sense bytes are what they were before robot models."""
+    goal = Goal(0, 0, 100.0, 0.7, 0.7)
+    assert b"model" not in goal.encode() and b"offset_m" not in goal.encode()
+    sense = Sense(1, 2, (1.0, 2.0, 3.0, 4.0), None, None, (0.0, 0.0))
+    assert set(msgpack.unpackb(sense.encode())) == {"v", "tick", "t_ns", "target", "next", "prev", "target_vel"}
+
+
+def test_model_goals_and_senses_round_trip():
+    uni = Goal(0, 0, 1.0, 1.0, 1.0, model="unicycle", offset_m=0.5, model_max_speed_mps=2.0, max_turn_rate_rad_s=1.0)
+    di = Goal(0, 0, 1.0, 1.0, 1.0, model="double_integrator", max_accel_mps2=2.0, inner_gain_per_s=5.0)
+    for goal in (uni, di):
+        assert Goal.decode(goal.encode()) == goal
+    assert "max_accel_mps2" not in msgpack.unpackb(uni.encode())  # only the model's own parameters travel
+    for sense in (Sense(3, 4, (0.0,) * 4, heading=1.5), Sense(3, 4, (0.0,) * 4, vel=(0.5, 0.25))):
+        assert Sense.decode(sense.encode()) == sense
+
+
+@pytest.mark.parametrize("edit, field", [
+    ({"model": "tank"}, "model"),
+    ({"model": "unicycle", "offset_m": 0.5, "model_max_speed_mps": 2.0}, "max_turn_rate_rad_s"),
+    ({"model": "unicycle", "offset_m": 0.0, "model_max_speed_mps": 2.0, "max_turn_rate_rad_s": 1.0}, "offset_m"),
+    ({"model": "double_integrator", "max_accel_mps2": 1.0, "inner_gain_per_s": 1.0, "offset_m": 1.0}, "offset_m"),
+    ({"max_accel_mps2": 1.0}, "max_accel_mps2"),
+])
+def test_bad_model_goals_are_refused_naming_the_field(edit, field):
+    obj = {**msgpack.unpackb(Goal(0, 0, 1.0, 1.0, 1.0).encode()), **edit}
+    with pytest.raises(ProtocolError) as info:
+        Goal.decode(msgpack.packb(obj))
+    assert info.value.field == field
+
+
+@pytest.mark.parametrize("edit, field", [({"heading": "north"}, "heading"), ({"heading": float("nan")}, "heading"),
+                                         ({"vel": [1.0]}, "vel")])
+def test_bad_own_state_in_a_sense_is_refused(edit, field):
+    obj = {**msgpack.unpackb(Sense(1, 2, (1.0, 2.0, 3.0, 4.0)).encode()), **edit}
+    with pytest.raises(ProtocolError) as info:
+        Sense.decode(msgpack.packb(obj))
+    assert info.value.field == field

@@ -56,8 +56,11 @@ def test_the_decoder_refuses_a_message_without_a_required_field_and_so_does_the_
 
 _rng = np.random.default_rng(0)
 SAMPLES = {
-    "sense": [Sense(1, 2, (1.0, 2.0, 3.0, 4.0)), Sense(3, 4, (0.0,) * 4, (1.0,) * 4, (2.0,) * 4, (0.5, -0.5))],
-    "goal": [Goal(0, 0, 100.0, 0.7, 0.7), Goal(3, 5, 1.0, 1.0, 1.0, feedforward="dob", holder="2.1")],
+    "sense": [Sense(1, 2, (1.0, 2.0, 3.0, 4.0)), Sense(3, 4, (0.0,) * 4, (1.0,) * 4, (2.0,) * 4, (0.5, -0.5)),
+              Sense(3, 4, (0.0,) * 4, heading=1.5), Sense(3, 4, (0.0,) * 4, vel=(0.5, 0.25))],
+    "goal": [Goal(0, 0, 100.0, 0.7, 0.7), Goal(3, 5, 1.0, 1.0, 1.0, feedforward="dob", holder="2.1"),
+             Goal(0, 0, 1.0, 1.0, 1.0, model="unicycle", offset_m=0.5, model_max_speed_mps=2.0, max_turn_rate_rad_s=1.0),
+             Goal(0, 0, 1.0, 1.0, 1.0, model="double_integrator", max_accel_mps2=2.0, inner_gain_per_s=5.0)],
     "cmd": [Cmd(1, 2, (0.5, -0.5)), Cmd(7, 8, (1.0, 2.0), "3.0")],
     "world_state": [WorldState(5, 6, _rng.normal(size=(4, 2)), _rng.normal(size=(4, 2)), np.ones(4, bool),
                                (1.0, 2.0, 3.0, 4.0)),
@@ -75,9 +78,12 @@ def test_encoded_messages_validate(kind):
 
 
 def test_only_the_goal_schema_changed_from_the_hand_written_ones():
-    """Old logs hold the hand-written schemas; only Goal's `required` was wrong (5 of 13 fields)."""
+    """Old logs hold the hand-written schemas; only Goal's `required` was wrong (5 of 13 fields). The
+    robot models' fields (issue 18) are optional, so a point's goal is as before."""
     goal = _schema("goal")
-    assert len(goal["required"]) == 14 and set(goal["required"]) == set(goal["properties"]) - {"holder"}
+    model_fields = {"model", "offset_m", "model_max_speed_mps", "max_turn_rate_rad_s", "max_accel_mps2",
+                    "inner_gain_per_s"}
+    assert len(goal["required"]) == 14 and set(goal["required"]) == set(goal["properties"]) - {"holder", *model_fields}
     assert SCHEMAS["unknown"][0] == "zenform.Unknown"
 
 

@@ -1,0 +1,89 @@
+"""Robot models end to end (issue 18): `zenform run` of the shipped unicycle and double-integrator
+scenarios with one OS process per robot over real Zenoh, checked against the one-process reference
+run and resimulated bit for bit; a relay computes a unicycle's senses as the world does; bad model
+keys are one line and exit code 2 before anything starts."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import SCENARIOS, processes_matching
+from world import load_scenario, reference_run
+
+pytestmark = pytest.mark.integration
+
+
+def _run(procs, tmp: Path, scenario: str, swarm: str, *extra: str) -> tuple[dict, Path]:
+    summary_path = tmp / "summary.json"
+    res = procs.run("run", str(SCENARIOS / scenario), "--out", str(tmp / "out"), "--summary-json", str(summary_path),
+                    "--swarm", swarm, "--quiet", *extra, timeout=400)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "Traceback" not in res.stderr
+    assert not processes_matching(swarm), "a process of the run outlived it"
+    summary = json.loads(summary_path.read_text())
+    return summary, Path(summary["log_path"])
+
+
+@pytest.mark.parametrize("scenario", ["unicycle_circle.toml", "double_integrator_disturbed.toml"])
+def test_shipped_model_scenarios_converge_as_the_reference_and_resim(procs, tmp_path, swarm, scenario):
+    summary, log = _run(procs, tmp_path, scenario, swarm)
+    assert summary["convergence_time_s"] is not None, summary
+    assert summary["radial_error_max_m"] < 0.01 and summary["spacing_error_max_rad"] < 1e-3, summary
+    assert summary["order_violations"] == 0 and summary["deadline_misses"] == 0, summary
+    assert summary["rejected_messages"] == 0, summary
+    reference, _ = reference_run(load_scenario(SCENARIOS / scenario))
+    for key, value in reference.items():
+        assert summary[key] == value, key  # the distributed run computes exactly the one-process one
+    res = procs.run("resim", str(log), "--quiet", timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "reproduces bit for bit" in res.stdout
+
+
+def test_a_relay_senses_unicycles_as_the_world_does(procs, tmp_path, swarm):
+    summary, _ = _run(procs, tmp_path, "unicycle_circle.toml", swarm, "--relay", "--duration", "3")
+    reference, _ = reference_run(load_scenario(SCENARIOS / "unicycle_circle.toml", duration_s=3.0))
+    for key, value in reference.items():
+        assert summary[key] == value, key
+
+
+GOOD = (SCENARIOS / "unicycle_circle.toml").read_text()
+
+
+@pytest.mark.parametrize(("edit", "needles"), [
+    (lambda s: s.replace('model = "unicycle"', 'model = "tank"'), ["robots.model", "unknown model 'tank'"]),
+    (lambda s: s.replace("offset_m = 1.0", "offset_m = 0.0"), ["robots.offset_m", "> 0"]),
+    (lambda s: s.replace("offset_m = 1.0", "offset_m = 80.0"), ["robots.offset_m", "minimum separation", "68.4"]),
+    (lambda s: s.replace("max_turn_rate_rad_s = 1.5", "max_turn_rate_rad_s = -1"), ["robots.max_turn_rate_rad_s"]),
+    (lambda s: s.replace("max_speed_mps = 40.0", "max_speed_mps = 40.0\nmax_accel_mps2 = 3.0"),
+     ["robots.max_accel_mps2", "not a key of model 'unicycle'"]),
+    (lambda s: s.replace("k_theta = 1.0", "k_theta = 1.0\nomega0 = 2.0"),
+     ["robots.max_speed_mps", "cannot keep up", "200"]),
+    (lambda s: s.replace("k_theta = 1.0", "k_theta = 1.0\nomega0 = 0.35"),
+     ["robots.max_turn_rate_rad_s", "cannot keep up"]),
+])
+def test_bad_model_keys_are_one_line_and_exit_2(procs, tmp_path, edit, needles):
+    bad = tmp_path / "bad.toml"
+    text = edit(GOOD)
+    if "omega0 = 0.35" in text:
+        text = text.replace("max_turn_rate_rad_s = 1.5", "max_turn_rate_rad_s = 0.3")
+    bad.write_text(text)
+    res = procs.run("run", str(bad), "--out", str(tmp_path / "out"), "--quiet", timeout=60)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+    for needle in ("bad.toml", *needles):
+        assert needle in lines[0], (needle, lines[0])
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*.mcap")), "nothing may start"
+
+
+def test_a_double_integrator_too_weak_for_its_disturbance_is_refused(procs, tmp_path):
+    bad = tmp_path / "weak.toml"
+    bad.write_text((SCENARIOS / "double_integrator_disturbed.toml").read_text()
+                   .replace("max_accel_mps2 = 20.0", "max_accel_mps2 = 0.5"))
+    res = procs.run("run", str(bad), "--out", str(tmp_path / "out"), "--quiet", timeout=60)
+    assert res.returncode == 2
+    assert res.stderr.strip().count("\n") == 0
+    assert "robots.max_accel_mps2: 0.5 m/s² cannot hold the formation: it needs 0.8606 m/s²" in res.stderr
