@@ -3,7 +3,8 @@
 The world is rebuilt from the scenario in the log's run_start event (or another
 scenario, to ask "what would these same commands have done in that world?"),
 driven tick by tick with the commands the log shows were applied, and its states
-are compared with the logged `world/state`. A lockstep log must reproduce bit for bit.
+are compared with the logged `world/state` (positions, velocities and, for a model with one,
+headings). A lockstep log must reproduce bit for bit, whatever the robot model.
 
 Which commands were applied: a log whose world says so (`commands_applied` events,
 one a tick, naming the robots whose command it applied) is taken at its word; each
@@ -47,6 +48,7 @@ class ResimResult:
     first_diff_tick: int | None
     identical: bool
     applied_from: str = "inferred"  # or "commands_applied": the world logged what it applied
+    max_heading_diff_rad: float = 0.0  # a model with a heading (a unicycle); inf: one side has none
 
 
 def whole_across_seams(run: RunLog) -> None:
@@ -77,7 +79,7 @@ def resimulate(run: RunLog, scenario: Scenario | None = None, *, quiet: bool = T
         applied, source = logged_commands(run), "commands_applied"
     else:
         applied, source = inferred_commands(run), "inferred"
-    max_pos = max_vel = 0.0
+    max_pos = max_vel = max_heading = 0.0
     first_diff = None
     last = run.states[-1].tick
     with bar("resim: ticks", len(run.states), quiet=quiet) as shown:
@@ -85,19 +87,29 @@ def resimulate(run: RunLog, scenario: Scenario | None = None, *, quiet: bool = T
             k = state.tick
 
             def compare_then_apply(tick, _changed, state=state):
-                nonlocal max_pos, max_vel, first_diff
+                nonlocal max_pos, max_vel, max_heading, first_diff
                 dp = float(np.max(np.abs(sim.pos - state.pos))) if sim.n else 0.0
                 dv = float(np.max(np.abs(tick.vel - state.vel))) if sim.n else 0.0
-                if (dp or dv) and first_diff is None:
+                dh = _heading_diff(sim.heading, state.heading)
+                if (dp or dv or dh) and first_diff is None:
                     first_diff = tick.k
-                max_pos, max_vel = max(max_pos, dp), max(max_vel, dv)
+                max_pos, max_vel, max_heading = max(max_pos, dp), max(max_vel, dv), max(max_heading, dh)
                 if tick.k == last:
                     return None
                 return {rid: u for rid, u in applied.get(tick.k, {}).items() if 0 <= rid < sim.n}
 
             # The bodies alive and present as the log has them; then the one tick order of WorldSim.
             sim.step(k, state.alive, compare_then_apply, present=state.present)
-    return ResimResult(last, max_pos, max_vel, first_diff, first_diff is None, source)
+    return ResimResult(last, max_pos, max_vel, first_diff, first_diff is None, source, max_heading)
+
+
+def _heading_diff(ours: np.ndarray | None, logged: np.ndarray | None) -> float:
+    """The largest heading difference, rad (0 for two models without one, inf if only one has it)."""
+    if ours is None and logged is None:
+        return 0.0
+    if ours is None or logged is None or ours.shape != logged.shape:
+        return float("inf")
+    return float(np.max(np.abs(ours - logged))) if ours.size else 0.0
 
 
 def _resumed_at(run: RunLog, sc: Scenario) -> ResumePoint | None:
