@@ -87,3 +87,31 @@ def test_a_double_integrator_too_weak_for_its_disturbance_is_refused(procs, tmp_
     assert res.returncode == 2
     assert res.stderr.strip().count("\n") == 0
     assert "robots.max_accel_mps2: 0.5 m/s² cannot hold the formation: it needs 0.8606 m/s²" in res.stderr
+
+
+@pytest.mark.parametrize("scenario, stem", [("unicycle_circle.toml", "unicycle-circle"),
+                                            ("double_integrator_disturbed.toml", "double-integrator-disturbed")])
+def test_a_killed_world_resumes_the_models_state_and_both_logs_resim(procs, tmp_path, swarm, scenario, stem):
+    """The world is SIGKILLed at tick 600 or later; the new one takes over with the headings (a
+    unicycle) or velocities (a double integrator) of the last logged state."""
+    import numpy as np
+
+    from tests.integration.test_resume import _finish, _kill_world_at, _start_run
+    from zenform.logs.reader import load_run
+    from zenform.logs.resim import resimulate
+
+    p, out = _start_run(procs, tmp_path, SCENARIOS / scenario, swarm)
+    first_log = out / f"{stem}.mcap"
+    _kill_world_at(swarm, first_log, 600)
+    summary, stderr = _finish(procs, p, tmp_path, swarm)
+    assert "the world died (exit code -9)" in stderr
+    assert summary["ticks"] == 3000 and summary["convergence_time_s"] is not None, summary
+    assert summary["order_violations"] == 0
+    a, b = load_run(out / f"{stem}.mcap", cmds=True), load_run(out / f"{stem}.resumed-1.mcap", cmds=True)
+    assert b.states[0].tick == a.states[-1].tick >= 600
+    assert np.array_equal(a.states[-1].pos, b.states[0].pos) and np.array_equal(a.states[-1].vel, b.states[0].vel)
+    if a.states[-1].heading is not None:
+        assert np.array_equal(a.states[-1].heading, b.states[0].heading)
+    for run in (a, b):
+        res = resimulate(run)
+        assert res.identical, (run.path, res)

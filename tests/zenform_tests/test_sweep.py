@@ -13,7 +13,7 @@ from tests.conftest import ROOT, SCENARIOS
 from world import load_scenario, parse_scenario, reference_run
 from zenform.cli import main
 from zenform.study.exact import SUMMARY_KEYS, run_exact
-from zenform.study.fast import run_fast
+from zenform.study.fast import run_fast, unsupported
 from zenform.study.figures import draw_figures, format_table, power_fit
 from zenform.study.runner import RESULTS, load_results, run_points
 from zenform.study.spec import METRICS, StopRule, load_study
@@ -150,6 +150,9 @@ def _short(path: Path) -> object:
 @pytest.mark.parametrize("name", sorted(p.stem for p in SCENARIOS.glob("*.toml")))
 def test_fast_agrees_with_exact_on_every_shipped_scenario(name):
     sc = _short(SCENARIOS / f"{name}.toml")
+    if sc.robots.model.kind != "point":  # fast emulates points only, and says so
+        assert 'use executor = "exact"' in (unsupported(sc) or "")
+        return
     stop = StopRule(tail_s=1.0)
     assert_fast_agrees(run_exact(sc, stop), run_fast([(sc, stop)])[0], sc.dt_s, name)
 
