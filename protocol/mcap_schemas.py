@@ -48,8 +48,8 @@ _DESCRIBED: dict[str, dict[str, dict[str, Any]]] = {
     "goal": {"feedforward": {"enum": list(FEEDFORWARD_MODES)},
              "model": {"enum": list(ROBOT_MODELS), "description": "what the body is; absent: point"}},
     "sense": {
-        "heading": {"type": "number", "description": "unicycle only: the robot's own heading, rad"},
-        "vel": {**_vec2, "description": "double integrator only: the robot's own velocity, m/s"},
+        "heading": {"oneOf": [_num, _null], "description": "unicycle only: the robot's own heading, rad"},
+        "vel": {"oneOf": [_vec2, _null], "description": "double integrator only: the robot's own velocity, m/s"},
     },
     "cmd": {"inc": {"type": "string", "description": "the robot process's incarnation"},
             "u": {**_vec2, "description": "the model's input: point (vx, vy) m/s, unicycle (v m/s, omega rad/s), "

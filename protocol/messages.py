@@ -124,6 +124,7 @@ def _fast_count(value: Any) -> bool:
 
 
 _SENSE_FIELDS = frozenset(("v", "tick", "t_ns", "target", "next", "prev", "target_vel"))
+_SENSE_OWN_FIELDS = (_SENSE_FIELDS | {"heading"}, _SENSE_FIELDS | {"vel"})  # a unicycle's, a double integrator's
 _CMD_FIELDS = frozenset(("v", "tick", "t_ns", "u", "inc"))
 
 
@@ -184,6 +185,15 @@ class Sense:
                     and (tv is None or _fast_vec(tv, 2))):
                 return cls(o["tick"], o["t_ns"], tuple(target), None if nxt is None else tuple(nxt),
                            None if prv is None else tuple(prv), None if tv is None else tuple(tv))
+        elif o.keys() in _SENSE_OWN_FIELDS and _fast_count(o["tick"]) and _fast_count(o["t_ns"]):
+            target, nxt, prv, tv = o["target"], o["next"], o["prev"], o["target_vel"]
+            heading, vel = o.get("heading"), o.get("vel")
+            if (_fast_vec(target, 4) and (nxt is None or _fast_vec(nxt, 4)) and (prv is None or _fast_vec(prv, 4))
+                    and (tv is None or _fast_vec(tv, 2)) and (heading is None or _fast_vec([heading], 1))
+                    and (vel is None or _fast_vec(vel, 2))):
+                return cls(o["tick"], o["t_ns"], tuple(target), None if nxt is None else tuple(nxt),
+                           None if prv is None else tuple(prv), None if tv is None else tuple(tv),
+                           heading, None if vel is None else (vel[0], vel[1]))
         _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
         heading = o.get("heading")
         return cls(
