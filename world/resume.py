@@ -14,7 +14,9 @@ What cannot be carried over bit for bit is said here, once:
   `u = v - g(r, t)`, exact up to rounding. It only matters for a robot that misses the
   resumed tick; every other one answers that tick's sensing with a fresh command.
   A unicycle's heading is in the log (`heading`), and its inputs (v, ω) follow from the
-  velocity the same way, `M(θ)⁻¹ (v - g)`. A double integrator's velocity is its logged
+  velocity the same way, `M(θ)⁻¹ (v - g)`, up to rounding; the resumed tick itself observes
+  the logged velocities as they are (`State.resumed_vel`), so its senses and state are the
+  log's bytes. A double integrator's velocity is its logged
   `vel` (exact), but the acceleration it held is not in the world's state: the resumed
   world holds none (a = 0) for a robot that misses the resumed tick.
 - Faults that `zenform chaos` added to the crashed world, and messages a link fault held
@@ -86,5 +88,6 @@ class ResumePoint:
                 raise ValueError("resume point: a unicycle's state without its heading")
             heading = np.array(self.heading, dtype=float)
             u = dynamics.saturate(robot, dynamics.unicycle_inputs(heading, u, robot.offset_m))
-            return State(self.tick, pos, u, alive, present, tuple(self.goals), self.goal_seq, heading=heading)
+            return State(self.tick, pos, u, alive, present, tuple(self.goals), self.goal_seq, heading=heading,
+                         resumed_vel=np.array(self.vel, dtype=float))
         return State(self.tick, pos, u, alive, present, tuple(self.goals), self.goal_seq)

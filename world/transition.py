@@ -53,6 +53,9 @@ class State:
     # integrator's velocity (N, 2) m/s. `pos` is always the reference point, `u` the model's input.
     heading: np.ndarray | None = None
     body_vel: np.ndarray | None = None
+    # A resumed unicycle's first tick: the logged velocities, observed as they are (M(θ) of
+    # M(θ)⁻¹ v is v only up to rounding); None once a tick has been integrated.
+    resumed_vel: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -173,6 +176,8 @@ class Model:
         model = self.robot_model
         if isinstance(model, UnicycleModel):
             assert state.heading is not None
+            if state.resumed_vel is not None:
+                return np.array(state.resumed_vel, dtype=float)
             ref = dynamics.unicycle_reference_velocity(state.heading, state.u, model.offset_m)
             return dynamics.velocity(state.pos, ref, t_s, self.disturbance)
         assert state.body_vel is not None
@@ -190,7 +195,7 @@ class Model:
                                                   self.disturbance)
             if held.any():
                 pos[held], heading[held] = state.pos[held], state.heading[held]
-            return dataclasses.replace(state, k=state.k + 1, pos=pos, u=u, heading=heading)
+            return dataclasses.replace(state, k=state.k + 1, pos=pos, u=u, heading=heading, resumed_vel=None)
         assert state.body_vel is not None
         pos, vel = dynamics.double_integrator_step(state.pos, state.body_vel, u, tick.t_s, dt, self.disturbance)
         if held.any():

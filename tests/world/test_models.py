@@ -228,6 +228,7 @@ def test_resume_restores_the_models_state(robots):
     if robots is UNI:
         assert resumed.heading.tolist() == sim.heading.tolist()
         np.testing.assert_allclose(resumed.u, sim.u, atol=1e-9)  # (v, ω) from the velocity, up to rounding
+        assert sim.model.observe(resumed).vel.tolist() == tick.vel.tolist()  # the logged velocities, exactly
     else:
         assert resumed.body_vel.tolist() == sim.state.body_vel.tolist()
         assert resumed.u.tolist() == [[0.0, 0.0]] * 4  # the held acceleration is not in the log
@@ -308,4 +309,6 @@ def test_point_scenarios_are_unchanged():
     tick = sim.observe(0)
     assert sim.heading is None and sim.state.body_vel is None
     assert all(b"heading" not in p[0] and b"\xa3vel" not in p[0] for p in sim.sense_payloads(tick))
-    assert dataclasses.fields(State)[-2].name == "heading"  # the model's state is optional, after the point's
+    # the models' state is optional, after the point's, and None for a point
+    extra = dataclasses.fields(State)[-3:]
+    assert [f.name for f in extra] == ["heading", "body_vel", "resumed_vel"] and all(f.default is None for f in extra)
