@@ -27,6 +27,7 @@ from protocol.errors import BadInput
 from protocol.events import EventKind, FaultWindow
 
 from .law import initial_state, step
+from .models import Controller, controller
 
 # Set by every zenform launcher in its children's environment (zenform.host.children).
 SUPERVISED_ENV = "ZENFORM_SUPERVISED"
@@ -42,6 +43,7 @@ class RobotNode:
         self.incarnation = ""  # granted by the world with the goal; carried by every command
         self.goal: Goal | None = None
         self.state = initial_state()
+        self._command: Controller = step  # the goal's robot model's step (the law itself for a point)
         self.cmds_published = 0
         self.senses_without_goal = 0
         # A sense that came before the goal's reply: the world grants the slot when it answers the
@@ -73,6 +75,7 @@ class RobotNode:
                 self.incarnation = goal.holder
             if self.goal is None or goal.seq >= self.goal.seq:
                 self.goal = goal
+                self._command = controller(goal)
             if self._waiting_sense is not None and self.incarnation:
                 waiting, self._waiting_sense = self._waiting_sense, None
                 self._answer(waiting)
@@ -93,7 +96,7 @@ class RobotNode:
         """The law's command for `sense`, published (under the lock, goal and slot held)."""
         assert self.goal is not None
         self.events.sim_time_ns = sense.t_ns
-        u, self.state = step(sense, self.goal, self.state)
+        u, self.state = self._command(sense, self.goal, self.state)
         self._cmd_pub.put(Cmd(sense.tick, sense.t_ns, u, self.incarnation).encode())
         self.cmds_published += 1
 
