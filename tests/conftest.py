@@ -100,6 +100,18 @@ def _kill_group(p: subprocess.Popen) -> None:
         pass
 
 
+@pytest.fixture(autouse=True)
+def _signal_handlers_restored():
+    """Every test leaves SIGINT and SIGTERM as it found them: verbs run in-process install their own,
+    and a handler left behind is inherited by whatever a later test forks (a sweep's pool worker
+    that survived `terminate()` hung `make check`)."""
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for sig, handler in saved.items():
+        if signal.getsignal(sig) is not handler and handler is not None:
+            signal.signal(sig, handler)
+
+
 @pytest.fixture
 def procs(tmp_path: Path):
     ps = Procs(tmp_path)

@@ -188,7 +188,11 @@ def _drop_partial_row(path: Path) -> None:
 
 
 def _ignore_sigint() -> None:
+    """A pool worker: Ctrl-C is the parent's to handle, and SIGTERM kills it outright, whatever handler
+    the parent had (a worker that inherited one would survive `pool.terminate()` while it waits on
+    the task queue's lock, and `pool.join()` would wait for ever)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _local(tasks: list[Task], jobs: int) -> Generator[list[tuple[int, dict[str, Any], float]], None, None]:
