@@ -94,8 +94,11 @@ def test_lockstep_world_killed_mid_run_resumes_and_both_logs_resim(procs, tmp_pa
     assert {e.robot: e.data["inc"] for e in b.events_of("robot_ready")} == holders
     assert b.states[-1].tick == 3000 and len(b.events_of("run_end")) == 1
     # Nothing diverged across the gap: every robot stays near its circle from the resume on.
-    r = np.linalg.norm(np.stack([s.pos for s in b.states]), axis=2)
-    assert np.all(np.abs(r - 100.0) < 1.0), float(np.max(np.abs(r - 100.0)))
+    # (The kill lands at tick 600 or a little later, where the radial error is still 1-1.6 m: the
+    # bound is what it was at the resume, never more, and the run ends converged.)
+    err = np.abs(np.linalg.norm(np.stack([s.pos for s in b.states]), axis=2) - 100.0)
+    assert np.max(err) <= max(1.0, 1.2 * np.max(err[0])), (float(np.max(err)), float(np.max(err[0])))
+    assert np.max(err[-1]) < 0.01, float(np.max(err[-1]))
     # Each lockstep log reproduces bit for bit: the first from the scenario's start, the
     # resumed one from its first state, with the resumed segment of the random streams.
     for run in (a, b):
