@@ -7,6 +7,9 @@ draws it as it is:
 
 - every robot as a sphere (blue when its process is alive, red when it is lost,
   translucent grey when its body has left the plane), with its id as a text label;
+- for a robot model with a heading (a unicycle: `WorldState.heading`), an arrow of the
+  sphere's colour from the robot's reference point along its heading; a point model's
+  state has no heading and its scene no arrow (the same bytes as before headings);
 - the target as an orange sphere;
 - the goal formation as a green LINE_LOOP around the current target: slot i sits at
   the bearing of robot 0 plus the sum of gap_next_rad of slots 0..i-1, at radius_m
@@ -207,6 +210,18 @@ def _pose_at(x: float, y: float) -> dict:
     return {"position": {"x": _r(x), "y": _r(y), "z": 0.0}, "orientation": dict(_IDENTITY)}
 
 
+def heading_quaternion(theta: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of the rotation by `theta` rad about z: an arrow's pose along a heading
+    (Foxglove's arrow points along +x of its pose)."""
+    return 0.0, 0.0, math.sin(0.5 * theta), math.cos(0.5 * theta)
+
+
+def heading_arrow_size(diameter: float) -> tuple[float, float, float, float]:
+    """(shaft length, shaft diameter, head length, head diameter) of a heading arrow drawn on a
+    robot sphere of this diameter: from its centre to one and a half diameters beyond its rim."""
+    return 1.5 * diameter, 0.2 * diameter, 0.5 * diameter, 0.45 * diameter
+
+
 def _entity(entity_id: str, stamp_ns: int, **primitives: list) -> dict:
     out: dict[str, Any] = {"timestamp": _stamp(stamp_ns), "frame_id": FRAME_ID, "id": entity_id,
                            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": []}
@@ -241,14 +256,22 @@ def scene_update(state: WorldState, goals: Mapping[int, Goal], stamp_ns: int) ->
     diameter = min(max(0.04 * scale, 0.1), 50.0)
     alive = [bool(a) for a in state.alive]
     present = [bool(p) for p in state.present] if state.present is not None else [True] * n
-    spheres, texts = [], []
+    heading = None if state.heading is None else [float(h) for h in state.heading]
+    shaft, shaft_d, head, head_d = heading_arrow_size(diameter)
+    spheres, texts, arrows = [], [], []
     for i, (x, y) in enumerate(state.pos):
         color = ALIVE if alive[i] else LOST if present[i] else ABSENT
         spheres.append({"pose": _pose_at(x, y), "size": {"x": _r(diameter), "y": _r(diameter), "z": _r(diameter)},
                         "color": dict(color)})
         texts.append({"pose": _pose_at(x, y + 0.9 * diameter), "billboard": True, "font_size": 14.0,
                       "scale_invariant": True, "color": dict(LABEL), "text": str(i)})
-    robots = _entity("robots", stamp_ns, spheres=spheres, texts=texts)
+        if heading is not None:
+            qx, qy, qz, qw = heading_quaternion(heading[i])
+            pose = {"position": {"x": _r(x), "y": _r(y), "z": 0.0},
+                    "orientation": {"x": qx, "y": qy, "z": round(qz, 6), "w": round(qw, 6)}}
+            arrows.append({"pose": pose, "shaft_length": _r(shaft), "shaft_diameter": _r(shaft_d),
+                           "head_length": _r(head), "head_diameter": _r(head_d), "color": dict(color)})
+    robots = _entity("robots", stamp_ns, spheres=spheres, texts=texts, arrows=arrows)
     robots["metadata"] = [{"key": "tick", "value": str(state.tick)},
                           {"key": "t_s", "value": f"{state.t_ns * 1e-9:.3f}"},
                           {"key": "alive", "value": f"{sum(alive)}/{n}"}]

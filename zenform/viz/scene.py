@@ -4,7 +4,8 @@
 commands, liveliness) and, when asked, gives:
 
 - `scene()`: a `foxglove.messages.SceneUpdate` for the 3D panel: each robot a sphere
-  (blue alive, red lost, translucent grey off the plane) with its id, a short trail
+  (blue alive, red lost, translucent grey off the plane) with its id and, for a robot
+  model with a heading (a unicycle), an arrow of its colour along the heading, a short trail
   of where it went, the target (orange), and the goal formation as a green loop
   around the target (slot i at robot 0's bearing plus the gaps of the slots before it);
 - `errors()`: a JSON row for the Plot panel: the largest radial and spacing errors,
@@ -27,6 +28,7 @@ from typing import Any
 
 import numpy as np
 from foxglove.messages import (
+    ArrowPrimitive,
     Color,
     KeyValuePair,
     LinePrimitive,
@@ -45,7 +47,8 @@ from foxglove.messages import (
 from protocol import Event, Goal, Keys, WorldState
 from world.metrics import min_pair_distance, radial_errors, spacing_errors
 
-from ..logs.foxglove import formation_points  # the JSON scene's geometry: one definition for both
+# the JSON scene's geometry: one definition for both
+from ..logs.foxglove import formation_points, heading_arrow_size, heading_quaternion
 
 SCENE_TOPIC = "/foxglove/scene"
 ERRORS_TOPIC = "/zenform/errors"
@@ -208,14 +211,24 @@ class SwarmScene:
         d = min(max(0.04 * scale, 0.1), 50.0)
         alive = state.alive.tolist()
         present = [True] * n if state.present is None else state.present.tolist()
-        spheres, texts = [], []
+        heading = None if state.heading is None else np.asarray(state.heading, dtype=float).tolist()
+        shaft, shaft_d, head, head_d = heading_arrow_size(d)
+        spheres, texts, arrows = [], [], []
         for i, (x, y) in enumerate(state.pos.tolist()):
             color = ALIVE if alive[i] else LOST if present[i] else ABSENT
             spheres.append(SpherePrimitive(pose=_pose(x, y), size=Vector3(x=d, y=d, z=d), color=color))
             label = str(i) if alive[i] else f"{i} lost" if present[i] else f"{i} gone"
             texts.append(TextPrimitive(pose=_pose(x, y + 0.9 * d), billboard=True, font_size=14.0,
                                        scale_invariant=True, color=LABEL, text=label))
+            if heading is not None:
+                qx, qy, qz, qw = heading_quaternion(heading[i])
+                arrows.append(ArrowPrimitive(
+                    pose=Pose(position=Vector3(x=float(x), y=float(y), z=0.0),
+                              orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)),
+                    shaft_length=shaft, shaft_diameter=shaft_d, head_length=head, head_diameter=head_d,
+                    color=color))
         robots = SceneEntity(timestamp=ts, frame_id=FRAME_ID, id="robots", spheres=spheres, texts=texts,
+                             arrows=arrows,
                              metadata=[KeyValuePair(key="tick", value=str(state.tick)),
                                        KeyValuePair(key="t_s", value=f"{state.t_ns * 1e-9:.3f}"),
                                        KeyValuePair(key="alive", value=f"{sum(alive)}/{n}")])
