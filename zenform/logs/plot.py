@@ -1,5 +1,9 @@
 """`zenform plot`: the paper's figures (Figures 3/4 and 6/7) drawn from a run's log alone.
 
+For a robot model with a heading (a unicycle), the trajectory figure also draws each
+robot's heading: a small arrow every HEADING_ARROWS-th of the run along its path, and a
+larger one at its end.
+
 The numbers come from `world.metrics`, evaluated on the logged world states exactly as
 the world and `zenform info` evaluate them (a robot counts while its body is present),
 so a figure and the run summary never disagree. matplotlib is imported inside the
@@ -31,6 +35,7 @@ __all__ = ["FIGURES", "RunSeries", "Window", "event_marks", "event_windows", "pl
 FIGURES = ("trajectories.png", "radial_error.png", "spacing_error.png", "min_distance.png")
 DPI = 130
 MAX_POINTS = 3000  # samples per drawn line; the metrics themselves use every tick
+HEADING_ARROWS = 12  # heading arrows along each path (a unicycle's), plus one at the end
 LEGEND_MAX_ROBOTS = 12  # above this, a colour bar of robot ids instead of legend entries
 FAULT_COLOURS = ("tab:orange", "tab:cyan", "tab:olive", "tab:pink", "tab:brown")  # by fault kind
 LOST_COLOUR = "0.72"
@@ -67,6 +72,7 @@ class RunSeries:
     convergence_time_s: float | None
     windows: list[Window] = field(default_factory=list)
     marks: dict[str, np.ndarray] = field(default_factory=dict)  # label -> event times (s)
+    heading_rad: np.ndarray | None = None  # (T, N), NaN where not present; None: a model without one
 
 
 def plot_run(run: RunLog, out_dir: Path, *, quiet: bool = True) -> list[Path]:
@@ -134,13 +140,27 @@ def run_series(run: RunLog) -> RunSeries:
         d_min[k] = min_pair_distance(s.pos[present[k]])
     d_min[~np.isfinite(d_min)] = np.nan
     pos[~present] = np.nan
+    heading = _headings(states, present)
     goal_xy, goal_curve = _goals(pos[-1], target[-1, :2], radii, gaps, sc.formation.kind)
     return RunSeries(
         name=sc.name, n=n, t_s=t_s, pos=pos, target=target, radial_m=radial, spacing_rad=spacing,
         min_distance_m=d_min, radii_m=radii, goal_xy=goal_xy, goal_curve=goal_curve,
         convergence_time_s=_convergence_time(run),
         windows=sorted(event_windows(run.events, float(t_s[-1])) + seam_windows(run), key=lambda w: w.start_s),
-        marks=event_marks(run.events))
+        marks=event_marks(run.events), heading_rad=heading)
+
+
+def _headings(states, present: np.ndarray) -> np.ndarray | None:
+    """(T, N) each state's headings, NaN where a state has none or a body is not present; None
+    when no state has one (a point model, or a log from before headings)."""
+    if all(s.heading is None for s in states):
+        return None
+    out = np.full(present.shape, np.nan)
+    for k, s in enumerate(states):
+        if s.heading is not None:
+            out[k] = s.heading
+    out[~present] = np.nan
+    return out
 
 
 def _goals(final_pos: np.ndarray, target_xy: np.ndarray, radii: np.ndarray, gaps: np.ndarray,
@@ -358,6 +378,8 @@ def _trajectories_figure(series: RunSeries, colours: np.ndarray) -> Figure:
     ax.scatter(last[:, 0], last[:, 1], s=dot, c=colours, edgecolors="black", lw=0.5, zorder=5)
     extra = [Line2D([], [], ls="none", marker="o", mfc="none", mec="0.2", label="start"),
              Line2D([], [], ls="none", marker="o", mfc="0.2", mec="black", label="end")]
+    if series.heading_rad is not None:
+        extra += _headings_on(ax, series, colours)
     if series.goal_xy is not None and series.goal_curve is not None:  # None together: nobody left
         ax.plot(series.goal_curve[:, 0], series.goal_curve[:, 1], ls="--", lw=1.0, color="0.45", zorder=1)
         ax.scatter(series.goal_xy[:, 0], series.goal_xy[:, 1], marker="x", s=dot * 1.7, c=colours,
@@ -384,6 +406,46 @@ def _trajectories_figure(series: RunSeries, colours: np.ndarray) -> Figure:
     ax.set_title(_title(series, "trajectories"), fontsize=11)
     _robot_key(fig, colours, extra, axes=ax)
     return fig
+
+
+def heading_samples(series: RunSeries) -> tuple[np.ndarray, np.ndarray]:
+    """Where the trajectory figure draws headings: (ticks along the run, HEADING_ARROWS evenly
+    spaced and the last, and each robot's last tick with a heading), as indices into the series."""
+    assert series.heading_rad is not None
+    count = len(series.t_s)
+    along = np.unique(np.linspace(0, count - 1, HEADING_ARROWS + 1).round().astype(int))
+    ok = np.isfinite(series.heading_rad) & np.isfinite(series.pos[:, :, 0])
+    last = count - 1 - np.argmax(ok[::-1], axis=0)
+    last[~ok.any(axis=0)] = -1
+    return along, last
+
+
+def _headings_on(ax: Axes, series: RunSeries, colours: np.ndarray) -> list:
+    """Each robot's heading as arrows along its path and a larger one at its end; the legend entry."""
+    from matplotlib.lines import Line2D
+
+    assert series.heading_rad is not None
+    along, last = heading_samples(series)
+    xy = series.pos.reshape(-1, 2)
+    span = np.nanmax(xy, axis=0) - np.nanmin(xy, axis=0) if np.isfinite(xy).any() else np.ones(2)
+    length = 0.035 * max(float(np.nanmax(span)), 1e-6)  # in data units: the axes are equal
+    for ticks, size, edge, z in ((along, length, "none", 3), (None, 1.6 * length, "black", 7)):
+        x, y, th, c = [], [], [], []
+        for i in range(series.n):
+            ks = ticks if ticks is not None else ([last[i]] if last[i] >= 0 else [])
+            for k in ks:
+                p, h = series.pos[k, i], series.heading_rad[k, i]
+                if np.isfinite(p).all() and np.isfinite(h):
+                    x.append(p[0])
+                    y.append(p[1])
+                    th.append(h)
+                    c.append(colours[i])
+        if x:
+            ang = np.asarray(th)
+            ax.quiver(x, y, size * np.cos(ang), size * np.sin(ang), color=c, angles="xy", scale_units="xy",
+                      scale=1.0, width=0.004 if edge == "none" else 0.006, headwidth=4, headlength=5,
+                      edgecolor=edge, linewidth=0.4 if edge != "none" else 0.0, zorder=z)
+    return [Line2D([], [], ls="none", marker=r"$\rightarrow$", ms=12, color="0.2", label="heading")]
 
 
 def _first_finite(pos: np.ndarray) -> np.ndarray:
