@@ -12,7 +12,7 @@ from collections import Counter
 from protocol import EventKind, payload_as
 from protocol.events import DeadlineMiss, RejectedMessage
 from world.metrics import Metrics
-from zenform.summary import robots_word
+from zenform.summary import robot_model_of, robots_word
 
 from .reader import RunLog
 
@@ -23,6 +23,8 @@ def recompute_summary(run: RunLog) -> dict:
     The metrics are recomputed with the world's own Metrics over the logged states;
     counts come from the events (each deadline_miss / rejected_message event carries
     how many it stands for). `wall_time_s` is the span of the logged world states.
+    A robot model other than points adds `robot_model`: its name and limits, from the
+    run_start scenario (`zenform.summary.robot_model_of`).
     """
     sc = run.scenario()
     metrics = Metrics(sc.radii_m, sc.gaps_rad)
@@ -31,7 +33,7 @@ def recompute_summary(run: RunLog) -> dict:
     m = metrics.summary()
     ticks = run.states[-1].tick if run.states else 0
     wall = (run.state_log_ns[-1] - run.state_log_ns[0]) * 1e-9 if len(run.state_log_ns) > 1 else 0.0
-    return {
+    out = {
         "scenario": sc.name, "robots": run.robots, "ticks": ticks, "sim_time_s": ticks / sc.tick_hz,
         "radial_error_max_m": m["radial_error_max_m"], "spacing_error_max_rad": m["spacing_error_max_rad"],
         "min_pair_distance_m": m["min_pair_distance_m"],
@@ -41,6 +43,10 @@ def recompute_summary(run: RunLog) -> dict:
         "rejected_messages": _count(run, EventKind.REJECTED_MESSAGE, RejectedMessage),
         "wall_time_s": round(wall, 3), "log_path": str(run.path),
     }
+    model = robot_model_of(run.scenario_dict)
+    if model is not None:
+        out["robot_model"] = model
+    return out
 
 
 def _count(run: RunLog, kind: EventKind, payload: type[DeadlineMiss | RejectedMessage]) -> int:
