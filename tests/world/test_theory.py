@@ -102,7 +102,7 @@ def _stepped(a0: float, a1: float, k_v: float, dt: float, inner: str, ticks: int
         else:  # u held; v' = k_v (u - v) within the tick, by fine RK4
             h = dt / sub
             for _ in range(sub):
-                def f(e_, v_):
+                def f(e_, v_, u=u):
                     return v_, k_v * (u - v_)
                 k1 = f(e, v)
                 k2 = f(e + h / 2 * k1[0], v + h / 2 * k1[1])
