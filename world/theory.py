@@ -132,13 +132,19 @@ def _mus(gaps: Sequence[float] | None, n: int | None) -> np.ndarray:
 
 
 def critical_inner_gain(k_r: float, k_theta: float, k_w: float, *, gaps: Sequence[float] | None = None,
-                        n: int | None = None) -> float:
+                        n: int | None = None, dt: float | None = None) -> float:
     """The double integrator's critical inner gain k_v*: the swarm's linearised loop is stable for
     k_v > k_v* and has a growing mode below it. The largest of the radial k_r / 2 and, over the ring's
-    modes mu (of `gaps`, or of a uniform ring of n), k_th² mu / (2 k_th mu + k_w)."""
-    gains = [mode_critical_gain(*radial_coefficients(k_r))]
-    gains += [mode_critical_gain(*angular_coefficients(k_theta, k_w, float(mu))) for mu in _mus(gaps, n) if mu > 1e-12]
-    return max(gains)
+    modes mu (of `gaps`, or of a uniform ring of n), k_th² mu / (2 k_th mu + k_w).
+
+    With `dt`, that of zenform's robot at that tick (`inner="sampled"`): the mode with the largest
+    continuous bound sets it, as the sampled bound grows with the continuous one."""
+    modes = [radial_coefficients(k_r)]
+    modes += [angular_coefficients(k_theta, k_w, float(mu)) for mu in _mus(gaps, n) if mu > 1e-12]
+    a0, a1 = max(modes, key=lambda m: mode_critical_gain(*m))
+    if dt is None:
+        return mode_critical_gain(a0, a1)
+    return sampled_critical_inner_gain(a0, a1, dt)
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,8 @@ def recompute_summary(run: RunLog) -> dict:
     counts come from the events (each deadline_miss / rejected_message event carries
     how many it stands for). `wall_time_s` is the span of the logged world states.
     A robot model other than points adds `robot_model`: its name and limits, from the
-    run_start scenario (`zenform.summary.robot_model_of`).
+    run_start scenario (`zenform.summary.robot_model_of`), and for a double integrator the
+    inner gain below which its linearised loop is unstable (`world.theory`, at the tick).
     """
     sc = run.scenario()
     metrics = Metrics(sc.radii_m, sc.gaps_rad)
@@ -45,6 +46,13 @@ def recompute_summary(run: RunLog) -> dict:
     }
     model = robot_model_of(run.scenario_dict)
     if model is not None:
+        if model["model"] == "double_integrator":
+            from world.theory import critical_inner_gain
+
+            c = sc.control
+            model["critical_inner_gain_per_s"] = round(critical_inner_gain(
+                c.k_r, c.k_theta, c.k_w, gaps=sc.gaps_rad if sc.count > 1 else None, n=sc.count,
+                dt=1.0 / sc.tick_hz), 6)
         out["robot_model"] = model
     return out
 
