@@ -18,7 +18,16 @@ stable (Routh: all coefficients positive and k_v · k_v a1 > k_v a0) if and only
     k_v > a0 / a1:    radial k_r / 2,    angular k_th² mu / (2 k_th mu + k_w).
 
 At the critical gain the cubic is (s + k_v)(s² + a0): the mode oscillates at sqrt(a0) rad/s
-without decay. The angular bound grows with mu (its derivative is k_th² k_w / (2 k_th mu + k_w)²),
+without decay.
+
+With the disturbance observer (`feedforward = "dob"`, `d' = (w - q)/tau` with w = v* the command
+less d), the robot commands u = v* + d and the state is (e, v, v*, d):
+
+    tau s⁴ + tau k_v s³ + k_v (1 + tau a1) s² + k_v (a1 + tau a0) s + k_v a0 = 0,
+
+and Routh's last condition, the binding one, gives k_v > (a1 + tau a0)² / (a1 (1 + tau a1 + tau² a0)):
+the observer integrates the velocity error the lag leaves, which is what makes it unstable for a
+slow inner loop (it tends to a1, not a0/a1, as tau -> 0). The angular bound grows with mu (its derivative is k_th² k_w / (2 k_th mu + k_w)²),
 so the ring's largest eigenvalue sets it, and it is k_th / 2 for every mode when k_w = 0.
 
 The tick matters little: `sampled_mode_matrix` is the exact one-tick map of a robot that
@@ -98,28 +107,50 @@ def angular_coefficients(k_theta: float, k_w: float, mu: float) -> tuple[float, 
     return k_theta * k_theta * mu, 2.0 * k_theta * mu + k_w
 
 
-def mode_matrix(a0: float, a1: float, k_v: float | None) -> np.ndarray:
-    """The mode's state matrix: (e, e') for a point (`k_v` None), (e, v, u) behind the inner loop
-    `v' = k_v (u - v)`, with the law's `u' = -a0 e - a1 v`."""
+def mode_matrix(a0: float, a1: float, k_v: float | None, dob_tau_s: float | None = None) -> np.ndarray:
+    """The mode's state matrix.
+
+    Without an observer: (e, v) for a point (`k_v` None), (e, v, u) behind the inner loop
+    `v' = k_v (u - v)`, with the law's `u' = -a0 e - a1 v`. With one (`dob_tau_s`), the law's u is
+    v* + d with `v*' = -a0 e - a1 v` and `d' = (v* - v)/tau`: state (e, v*, d) for a point (whose
+    v is u), (e, v, v*, d) behind the inner loop."""
+    if dob_tau_s is None:
+        if k_v is None:
+            return np.array([[0.0, 1.0], [-a0, -a1]])
+        return np.array([[0.0, 1.0, 0.0], [0.0, -k_v, k_v], [-a0, -a1, 0.0]])
+    r = 1.0 / dob_tau_s
     if k_v is None:
-        return np.array([[0.0, 1.0], [-a0, -a1]])
-    return np.array([[0.0, 1.0, 0.0], [0.0, -k_v, k_v], [-a0, -a1, 0.0]])
+        return np.array([[0.0, 1.0, 1.0], [-a0, -a1, -a1], [0.0, 0.0, -r]])
+    return np.array([[0.0, 1.0, 0.0, 0.0], [0.0, -k_v, k_v, k_v], [-a0, -a1, 0.0, 0.0], [0.0, -r, r, 0.0]])
 
 
-def mode_polynomial(a0: float, a1: float, k_v: float | None) -> np.ndarray:
-    """The characteristic polynomial's coefficients, highest power first: s² + a1 s + a0 for a point,
-    s³ + k_v s² + k_v a1 s + k_v a0 behind the inner loop."""
+def mode_polynomial(a0: float, a1: float, k_v: float | None, dob_tau_s: float | None = None) -> np.ndarray:
+    """The characteristic polynomial's coefficients, monic, highest power first: s² + a1 s + a0 for a
+    point, s³ + k_v s² + k_v a1 s + k_v a0 behind the inner loop; with an observer, the point's times
+    (s + 1/tau), and behind the inner loop s⁴ + k_v s³ + k_v (1/tau + a1) s² + k_v (a1/tau + a0) s +
+    k_v a0/tau."""
+    if dob_tau_s is None:
+        if k_v is None:
+            return np.array([1.0, a1, a0])
+        return np.array([1.0, k_v, k_v * a1, k_v * a0])
+    r = 1.0 / dob_tau_s
     if k_v is None:
-        return np.array([1.0, a1, a0])
-    return np.array([1.0, k_v, k_v * a1, k_v * a0])
+        return np.polymul([1.0, a1, a0], [1.0, r])
+    return np.array([1.0, k_v, k_v * (r + a1), k_v * (a1 * r + a0), k_v * a0 * r])
 
 
-def mode_critical_gain(a0: float, a1: float) -> float:
-    """The inner gain below which the mode is unstable: a0 / a1 (0 for a mode with a0 = 0, which is
-    neutral, not unstable, for every k_v > 0 with a1 > 0)."""
+def mode_critical_gain(a0: float, a1: float, dob_tau_s: float | None = None) -> float:
+    """The inner gain below which the mode is unstable: a0 / a1 without an observer,
+    (a1 + tau a0)² / (a1 (1 + tau a1 + tau² a0)) with one. 0 for a mode with a0 = 0 (neutral, not
+    unstable, for every k_v > 0)."""
+    if a0 <= 0.0:
+        return 0.0
     if a1 <= 0.0:
-        return math.inf if a0 > 0.0 else 0.0
-    return max(a0, 0.0) / a1
+        return math.inf
+    if dob_tau_s is None:
+        return a0 / a1
+    tau = dob_tau_s
+    return (a1 + tau * a0) ** 2 / (a1 * (1.0 + tau * a1 + tau * tau * a0))
 
 
 # --- the whole swarm ------------------------------------------------------------------------------
@@ -131,20 +162,25 @@ def _mus(gaps: Sequence[float] | None, n: int | None) -> np.ndarray:
     return uniform_ring_modes(n) if n >= 2 else np.zeros(0)
 
 
-def critical_inner_gain(k_r: float, k_theta: float, k_w: float, *, gaps: Sequence[float] | None = None,
-                        n: int | None = None, dt: float | None = None) -> float:
-    """The double integrator's critical inner gain k_v*: the swarm's linearised loop is stable for
-    k_v > k_v* and has a growing mode below it. The largest of the radial k_r / 2 and, over the ring's
-    modes mu (of `gaps`, or of a uniform ring of n), k_th² mu / (2 k_th mu + k_w).
+def _modes(k_r: float, k_theta: float, k_w: float, gaps: Sequence[float] | None,
+           n: int | None) -> list[tuple[float, float]]:
+    """(a0, a1) of the radial loop and of each distinct ring mode with mu > 0."""
+    mus = np.unique(np.round(_mus(gaps, n), 12))
+    return [radial_coefficients(k_r)] + [angular_coefficients(k_theta, k_w, float(mu)) for mu in mus if mu > 1e-12]
 
-    With `dt`, that of zenform's robot at that tick (`inner="sampled"`): the mode with the largest
-    continuous bound sets it, as the sampled bound grows with the continuous one."""
-    modes = [radial_coefficients(k_r)]
-    modes += [angular_coefficients(k_theta, k_w, float(mu)) for mu in _mus(gaps, n) if mu > 1e-12]
-    a0, a1 = max(modes, key=lambda m: mode_critical_gain(*m))
+
+def critical_inner_gain(k_r: float, k_theta: float, k_w: float, *, gaps: Sequence[float] | None = None,
+                        n: int | None = None, dt: float | None = None, dob_tau_s: float | None = None) -> float:
+    """The double integrator's critical inner gain k_v*: the swarm's linearised loop is stable for
+    k_v > k_v* and has a growing mode below it. Without an observer, the largest of the radial
+    k_r / 2 and, over the ring's modes mu (of `gaps`, or of a uniform ring of n),
+    k_th² mu / (2 k_th mu + k_w); with one (`dob_tau_s`), the largest `mode_critical_gain`.
+
+    With `dt`, that of zenform's robot at that tick (`inner="sampled"`), mode by mode."""
+    modes = _modes(k_r, k_theta, k_w, gaps, n)
     if dt is None:
-        return mode_critical_gain(a0, a1)
-    return sampled_critical_inner_gain(a0, a1, dt)
+        return max(mode_critical_gain(a0, a1, dob_tau_s) for a0, a1 in modes)
+    return max(sampled_critical_inner_gain(a0, a1, dt, dob_tau_s=dob_tau_s) for a0, a1 in modes)
 
 
 @dataclass(frozen=True)
@@ -164,31 +200,43 @@ class LoopPoles:
 
 
 def closed_loop_poles(k_r: float, k_theta: float, k_w: float, k_v: float | None, *,
-                      gaps: Sequence[float] | None = None, n: int | None = None) -> LoopPoles:
-    """The poles of every mode: a point (`k_v` None) or a double integrator with inner gain k_v."""
+                      gaps: Sequence[float] | None = None, n: int | None = None,
+                      dob_tau_s: float | None = None) -> LoopPoles:
+    """The poles of every mode: a point (`k_v` None) or a double integrator with inner gain k_v,
+    with the disturbance observer of time constant `dob_tau_s` or without."""
     mus = _mus(gaps, n)
-    radial = np.roots(mode_polynomial(*radial_coefficients(k_r), k_v))
-    angular = np.array([np.sort_complex(np.roots(mode_polynomial(*angular_coefficients(k_theta, k_w, mu), k_v)))
-                        for mu in mus]).reshape(len(mus), 2 if k_v is None else 3)
+    radial = np.roots(mode_polynomial(*radial_coefficients(k_r), k_v, dob_tau_s))
+    order = len(mode_polynomial(1.0, 1.0, k_v, dob_tau_s)) - 1
+    angular = np.array([np.sort_complex(np.roots(mode_polynomial(*angular_coefficients(k_theta, k_w, mu), k_v,
+                                                                 dob_tau_s)))
+                        for mu in mus]).reshape(len(mus), order)
     return LoopPoles(np.sort_complex(radial), mus, angular)
 
 
-def ring_angular_matrix(k_theta: float, k_w: float, k_v: float | None, gaps: Sequence[float]) -> np.ndarray:
+def ring_angular_matrix(k_theta: float, k_w: float, k_v: float | None, gaps: Sequence[float],
+                        dob_tau_s: float | None = None) -> np.ndarray:
     """The whole ring's linearised angular loop about the goal, in each robot's angle about the
-    target (not in the gaps): state (theta, omega) for points, (theta, omega, w) behind the inner
-    loop, theta the angles' deviation from a goal configuration, w the commanded angular rate
-    u_th / R. The gap errors are then e = (S - I) theta, and each robot's law gives
-    w' = k_th² (P e)_i + 2 k_th (P e')_i - k_w omega_i. Its eigenvalues are those of every
-    mode of P (I - S), which has K's spectrum; mu = 0 is the rigid rotation of the whole formation."""
+    target (not in the gaps), theta the angles' deviation from a goal configuration, and the gap
+    errors e = (S - I) theta. Each robot's law integrates its commanded angular rate w (u_th / R)
+    as w' = k_th² (P e)_i + 2 k_th (P e')_i - k_w omega_i. State (theta, omega) for points,
+    (theta, omega, w) behind the inner loop omega' = k_v (w - omega); with the observer,
+    (theta, w, d) for points and (theta, omega, w, d) behind the inner loop, the robot's rate being
+    w + d and d' = (w - omega)/tau. Its eigenvalues are those of every mode of P (I - S), which has
+    K's spectrum; mu = 0 is the rigid rotation of the whole formation."""
     p = p_matrix(gaps)
     n = p.shape[0]
     s_minus_i = np.roll(np.eye(n), 1, axis=1) - np.eye(n)  # (S - I): row i has -1 at i, +1 at i+1
-    gain_pos = k_theta * k_theta * p @ s_minus_i
-    gain_vel = 2.0 * k_theta * p @ s_minus_i - k_w * np.eye(n)
+    pos = k_theta * k_theta * p @ s_minus_i  # w' = pos @ theta + vel @ omega
+    vel = 2.0 * k_theta * p @ s_minus_i - k_w * np.eye(n)
     z, one = np.zeros((n, n)), np.eye(n)
-    if k_v is None:
-        return np.block([[z, one], [gain_pos, gain_vel]])
-    return np.block([[z, one, z], [z, -k_v * one, k_v * one], [gain_pos, gain_vel, z]])
+    if dob_tau_s is None:
+        if k_v is None:
+            return np.block([[z, one], [pos, vel]])
+        return np.block([[z, one, z], [z, -k_v * one, k_v * one], [pos, vel, z]])
+    r = one / dob_tau_s
+    if k_v is None:  # omega = w + d
+        return np.block([[z, one, one], [pos, vel, vel], [z, z, -r]])
+    return np.block([[z, one, z, z], [z, -k_v * one, k_v * one, k_v * one], [pos, vel, z, z], [z, -r, r, z]])
 
 
 # --- the tick -------------------------------------------------------------------------------------
@@ -206,13 +254,17 @@ def _expm(m: np.ndarray) -> np.ndarray:
     return out
 
 
-def sampled_mode_matrix(a0: float, a1: float, k_v: float, dt: float, inner: str = "sampled") -> np.ndarray:
-    """The exact one-tick map of one mode, state (e_k, v_k, u_k) just after the robot's step k.
+def sampled_mode_matrix(a0: float, a1: float, k_v: float, dt: float, inner: str = "sampled",
+                        dob_tau_s: float | None = None) -> np.ndarray:
+    """The exact one-tick map of one mode, state (e_k, v_k, u_k) just after the robot's step k, or
+    (e_k, v_k, v*_k, d_k) with the observer (u_k = v*_k + d_k).
 
     At tick k the robot measures e_k and v_k, integrates v* by semi-implicit Euler
-    (u_k = u_{k-1} + dt (-a0 e_k - a1 v_k), as agents/law.py) and the world holds u_k over the tick.
-    `inner="continuous"`: the body's velocity loop v' = k_v (u_k - v) runs within the tick (solved
-    exactly); `inner="sampled"`: the acceleration a_k = k_v (u_k - v_k) is held over the tick."""
+    (v*_k = v*_{k-1} + dt (-a0 e_k - a1 v_k), as agents/law.py), and with the observer first
+    d_k = d_{k-1} + dt (v*_{k-1} - v_k)/tau (the command held since, less d, against the velocity
+    it gave). The world holds the robot's output over the tick. `inner="sampled"`: the robot sends
+    a_k = k_v (u_k - v_k) and the world integrates it exactly (agents/models.py, world/dynamics.py);
+    `inner="continuous"`: the body's velocity loop v' = k_v (u_k - v) runs within the tick."""
     if inner == "continuous":
         aug = np.zeros((3, 3))
         aug[:2, :2] = [[0.0, 1.0], [0.0, -k_v]]
@@ -224,17 +276,28 @@ def sampled_mode_matrix(a0: float, a1: float, k_v: float, dt: float, inner: str 
         gamma = np.array([0.5 * dt * dt * k_v, dt * k_v])
     else:
         raise ValueError(f"inner must be 'continuous' or 'sampled', got {inner!r}")
-    c = np.array([-a0, -a1])
-    out = np.zeros((3, 3))
-    out[:2, :2], out[:2, 2] = phi, gamma
-    out[2, :2] = dt * (c @ phi)
-    out[2, 2] = 1.0 + dt * float(c @ gamma)
+    size = 3 if dob_tau_s is None else 4
+    command = np.zeros(size)  # u_k as a row over the state
+    command[2:] = 1.0
+    plant = np.zeros((2, size))  # (e, v)_{k+1} over the state at k
+    plant[:, :2] = phi
+    plant += np.outer(gamma, command)
+    out = np.zeros((size, size))
+    out[:2] = plant
+    out[2] = dt * (np.array([-a0, -a1]) @ plant)
+    out[2, 2] += 1.0
+    if dob_tau_s is not None:
+        r = dt / dob_tau_s
+        out[3] = -r * plant[1]
+        out[3, 2] += r
+        out[3, 3] += 1.0
     return out
 
 
-def sampled_radius(a0: float, a1: float, k_v: float, dt: float, inner: str = "sampled") -> float:
+def sampled_radius(a0: float, a1: float, k_v: float, dt: float, inner: str = "sampled",
+                   dob_tau_s: float | None = None) -> float:
     """The spectral radius of the mode's one-tick map: below 1, its errors decay."""
-    return float(np.abs(np.linalg.eigvals(sampled_mode_matrix(a0, a1, k_v, dt, inner))).max())
+    return float(np.abs(np.linalg.eigvals(sampled_mode_matrix(a0, a1, k_v, dt, inner, dob_tau_s))).max())
 
 
 def _bisect(stable_above: bool, lo: float, hi: float, radius, tol: float) -> float:
@@ -247,11 +310,12 @@ def _bisect(stable_above: bool, lo: float, hi: float, radius, tol: float) -> flo
     return 0.5 * (lo + hi)
 
 
-def sampled_upper_inner_gain(a0: float, a1: float, dt: float, rel_tol: float = 1e-9) -> float:
+def sampled_upper_inner_gain(a0: float, a1: float, dt: float, dob_tau_s: float | None = None,
+                             rel_tol: float = 1e-9) -> float:
     """The inner gain above which a sampled inner loop (`inner="sampled"`) makes the mode unstable
     again: just under 2/dt, where the inner loop's own step v_{k+1} = (1 - k_v dt) v_k + ... fails."""
     def radius(k_v: float) -> float:
-        return sampled_radius(a0, a1, k_v, dt, "sampled")
+        return sampled_radius(a0, a1, k_v, dt, "sampled", dob_tau_s)
 
     lo, hi = 1.0 / dt, 2.5 / dt
     if not (radius(lo) < 1.0 < radius(hi)):
@@ -260,13 +324,13 @@ def sampled_upper_inner_gain(a0: float, a1: float, dt: float, rel_tol: float = 1
 
 
 def sampled_critical_inner_gain(a0: float, a1: float, dt: float, inner: str = "sampled",
-                                rel_tol: float = 1e-9) -> float:
+                                dob_tau_s: float | None = None, rel_tol: float = 1e-9) -> float:
     """The inner gain below which the sampled mode's one-tick map has spectral radius > 1 (by
-    bisection about the continuous a0 / a1, which it approaches as dt -> 0)."""
+    bisection about the continuous `mode_critical_gain`, which it approaches as dt -> 0)."""
     def radius(k_v: float) -> float:
-        return sampled_radius(a0, a1, k_v, dt, inner)
+        return sampled_radius(a0, a1, k_v, dt, inner, dob_tau_s)
 
-    k_c = mode_critical_gain(a0, a1)
+    k_c = mode_critical_gain(a0, a1, dob_tau_s)
     if k_c <= 0.0:
         return 0.0
     lo, hi = 0.25 * k_c, 4.0 * k_c

@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from agents.law import rates
-from protocol import Goal
+from agents.law import initial_state, rates, step
+from protocol import Goal, Sense
 from world import theory
 
 SPIRAL_GAPS = np.array([1.02, 0.93, 0.85, 0.78, 0.72, 0.66, 0.61, 0.56, 0.52])
@@ -30,10 +30,13 @@ def _same_roots(a: np.ndarray, b: np.ndarray, tol: float = 1e-7) -> None:
 
 
 # --- the polynomials against the matrices --------------------------------------------------------
+@pytest.mark.parametrize("dob", [None, 0.1, 1.0])
 @pytest.mark.parametrize("k_v", [None, 0.3, 0.5, 2.0, 25.0])
 @pytest.mark.parametrize("a0,a1", [(1.0, 2.0), (0.23, 1.47), (4.0, 4.0), (1.94, 4.88)])
-def test_each_mode_polynomial_is_its_matrix_characteristic(a0, a1, k_v):
-    _same_roots(np.roots(theory.mode_polynomial(a0, a1, k_v)), np.linalg.eigvals(theory.mode_matrix(a0, a1, k_v)))
+def test_each_mode_polynomial_is_its_matrix_characteristic(a0, a1, k_v, dob):
+    # coefficients, not roots: a point with a1 = 2 sqrt(a0) has a double root (triple with tau = 1)
+    np.testing.assert_allclose(np.poly(theory.mode_matrix(a0, a1, k_v, dob)).real,
+                               theory.mode_polynomial(a0, a1, k_v, dob), rtol=1e-9, atol=1e-9)
 
 
 def test_uniform_ring_modes_are_ks_eigenvalues_and_spiral_ones_are_real_in_0_2():
@@ -46,13 +49,14 @@ def test_uniform_ring_modes_are_ks_eigenvalues_and_spiral_ones_are_real_in_0_2()
 
 @pytest.mark.parametrize("gaps", [np.full(9, 2 * math.pi / 9), np.full(10, math.pi / 5), SPIRAL_GAPS])
 @pytest.mark.parametrize("k_w", [0.0, 1.0])
-@pytest.mark.parametrize("k_v", [None, 0.45, 3.0])
-def test_the_whole_rings_angular_matrix_has_the_modes_poles(gaps, k_w, k_v):
-    """The 3N-state ring (every robot's angle, rate and commanded rate) has exactly the poles of the
-    per-mode cubics over K's eigenvalues: the decoupling the docs' table rests on."""
+@pytest.mark.parametrize("k_v,dob", [(None, None), (0.45, None), (3.0, None), (None, 0.1), (4.0, 0.1)])
+def test_the_whole_rings_angular_matrix_has_the_modes_poles(gaps, k_w, k_v, dob):
+    """The 3N-state ring (every robot's angle, rate and commanded rate; and observer) has exactly the
+    poles of the per-mode polynomials over K's eigenvalues: the decoupling the docs' table rests on."""
     k_theta = 1.3
-    poles = theory.closed_loop_poles(1.0, k_theta, k_w, k_v, gaps=gaps)
-    _same_roots(np.linalg.eigvals(theory.ring_angular_matrix(k_theta, k_w, k_v, gaps)), poles.angular.ravel(), 1e-6)
+    poles = theory.closed_loop_poles(1.0, k_theta, k_w, k_v, gaps=gaps, dob_tau_s=dob)
+    _same_roots(np.linalg.eigvals(theory.ring_angular_matrix(k_theta, k_w, k_v, gaps, dob)), poles.angular.ravel(),
+                1e-6)
 
 
 def test_the_radial_poles_are_the_papers_double_pole_for_a_fast_inner_loop():
@@ -71,6 +75,18 @@ def test_routh_the_mode_loses_stability_at_a0_over_a1(a0, a1):
     assert above < 0 < below
     # at the critical gain: (s + k_v)(s² + a0), an undamped oscillation at sqrt(a0) rad/s
     _same_roots(np.linalg.eigvals(theory.mode_matrix(a0, a1, k_c)), [-k_c, 1j * math.sqrt(a0), -1j * math.sqrt(a0)])
+
+
+@pytest.mark.parametrize("tau", [0.05, 0.1, 1.0])
+@pytest.mark.parametrize("a0,a1", [(1.0, 2.0), (1.94, 4.88), (0.23, 0.47)])
+def test_routh_with_the_observer(a0, a1, tau):
+    k_c = theory.mode_critical_gain(a0, a1, tau)
+    if a1 > 1.0:  # the observer's integrator then needs a faster inner loop (it tends to a1 as tau -> 0)
+        assert k_c > a0 / a1
+    above = np.linalg.eigvals(theory.mode_matrix(a0, a1, k_c * 1.001, tau)).real.max()
+    below = np.linalg.eigvals(theory.mode_matrix(a0, a1, k_c * 0.999, tau)).real.max()
+    assert above < 0 < below
+    assert theory.mode_critical_gain(a0, a1, 1e-7) == pytest.approx(a1, rel=1e-5)  # a fast observer: a1
 
 
 def test_critical_inner_gain_table():
@@ -124,6 +140,21 @@ def test_the_one_tick_map_is_the_scheme(inner):
     np.testing.assert_allclose(by_map, by_hand, atol=1e-11)
 
 
+def test_the_one_tick_map_with_the_observer_is_the_scheme():
+    a0, a1, k_v, dt, tau = 1.0, 2.0, 3.0, 0.02, 0.1
+    e, v, w, d = 1.0, -0.3, 0.2, 0.05
+    rows = [(e, v, w, d)]
+    for _ in range(60):
+        a = k_v * (w + d - v)  # the robot's output for u = v* + d
+        e, v = e + dt * v + 0.5 * dt * dt * a, v + dt * a
+        d = d + dt * (w - v) / tau  # the command held since (less d) against the velocity it gave
+        w = w + dt * (-a0 * e - a1 * v)
+        rows.append((e, v, w, d))
+    m = theory.sampled_mode_matrix(a0, a1, k_v, dt, dob_tau_s=tau)
+    by_map = np.array([np.linalg.matrix_power(m, k) @ np.array(rows[0]) for k in range(61)])
+    np.testing.assert_allclose(by_map, np.array(rows), atol=1e-11)
+
+
 @pytest.mark.parametrize("a0,a1", [(1.0, 2.0), (1.94, 4.88), (0.23, 1.47)])
 def test_the_tick_lowers_the_critical_gain_by_half_a_tick_of_lag(a0, a1):
     """Held at the tick, the inner loop behaves as if its time constant were dt/2 longer:
@@ -135,6 +166,9 @@ def test_the_tick_lowers_the_critical_gain_by_half_a_tick_of_lag(a0, a1):
         assert 1 / sampled == pytest.approx(1 / k_c + dt / 2, rel=1e-8)
         assert theory.sampled_critical_inner_gain(a0, a1, dt, "continuous") == pytest.approx(k_c, rel=1e-8)
         assert theory.sampled_radius(a0, a1, 1.01 * sampled, dt) < 1 < theory.sampled_radius(a0, a1, 0.99 * sampled, dt)
+    for tau in (0.1, 0.5):  # with the observer: within a tick's worth of the continuous bound
+        k_d = theory.mode_critical_gain(a0, a1, tau)
+        assert theory.sampled_critical_inner_gain(a0, a1, 0.01, dob_tau_s=tau) == pytest.approx(k_d, rel=0.01)
     upper = theory.sampled_upper_inner_gain(a0, a1, 0.01)  # too fast an inner loop for its tick
     assert 1.9 / 0.01 < upper < 2 / 0.01
     assert theory.sampled_radius(a0, a1, 0.99 * upper, 0.01) < 1 < theory.sampled_radius(a0, a1, 1.01 * upper, 0.01)
@@ -214,3 +248,49 @@ def test_small_angle_errors_follow_the_rings_linear_loop(k_w):
     want = theta0 - nudge + _expm_t(theory.ring_angular_matrix(1.0, k_w, k_v, gaps), x0, t)[:, :n]
     assert np.abs(want - theta0).max() > 5e-3  # the angles do move
     np.testing.assert_allclose(theta, want, atol=2e-5)
+
+
+def _discrete_swarm(pos0: np.ndarray, radius: float, k_v: float, ticks: int, feedforward: str,
+                    hz: float = 100.0) -> np.ndarray:
+    """N double integrators about a static target, each robot's `agents.law.step` at `hz` and the
+    inner loop a = k_v (u - v) held over the tick, integrated exactly (p + v dt + a dt²/2): the
+    scheme of agents/models.py in the world of world/dynamics.py. Returns positions (ticks + 1, N, 2)."""
+    n = len(pos0)
+    gap = 2 * math.pi / n
+    goal = Goal(seq=0, t_ns=0, radius_m=radius, gap_next_rad=gap, gap_prev_rad=gap, k_r=1.0, k_theta=1.0,
+                feedforward=feedforward, dob_tau_s=0.1)
+    dt = 1.0 / hz
+    pos, vel = pos0.astype(float).copy(), np.zeros_like(pos0, dtype=float)
+    states = [initial_state() for _ in range(n)]
+    out = [pos.copy()]
+    for k in range(ticks):
+        acc = np.empty_like(pos)
+        for i in range(n):
+            j, m = (i + 1) % n, (i - 1) % n
+            sense = Sense(k, int(round(k * 1e9 / hz)), (-pos[i, 0], -pos[i, 1], -vel[i, 0], -vel[i, 1]),
+                          (*(pos[j] - pos[i]), *(vel[j] - vel[i])), (*(pos[m] - pos[i]), *(vel[m] - vel[i])),
+                          (0.0, 0.0))
+            u, states[i] = step(sense, goal, states[i])
+            acc[i] = k_v * (np.asarray(u) - vel[i])
+        pos, vel = pos + dt * vel + 0.5 * dt * dt * acc, vel + dt * acc
+        out.append(pos.copy())
+    return np.array(out)
+
+
+@pytest.mark.parametrize("feedforward,tau", [("known", None), ("dob", 0.1)])
+def test_the_discrete_law_follows_the_one_tick_map(feedforward, tau):
+    """The robot's own discrete law (agents.law.step at 100 Hz, known feed-forward or the observer)
+    behind a sampled inner loop: a uniform radial offset's error is the one-tick map's, tick by tick
+    (the first step starts v* at the current velocity, and the observer at 0)."""
+    n, radius, k_v, ticks = 4, 20.0, 4.0, 800
+    ang = 0.2 + np.arange(n) * 2 * math.pi / n
+    pos0 = (radius + 2.0) * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    pos = _discrete_swarm(pos0, radius, k_v, ticks, feedforward)
+    err = np.hypot(pos[..., 0], pos[..., 1]) - radius
+    m = theory.sampled_mode_matrix(1.0, 2.0, k_v, 0.01, dob_tau_s=tau)
+    x = np.array([2.0, 0.0, 0.0] if tau is None else [2.0, 0.0, 0.0, 0.0])  # after step 0: u = v = 0
+    want = [x[0]]
+    for _ in range(ticks):
+        x = m @ x
+        want.append(x[0])
+    np.testing.assert_allclose(err, np.repeat(np.array(want)[:, None], n, axis=1), atol=1e-9)
