@@ -52,7 +52,7 @@ def recompute_summary(run: RunLog) -> dict:
             c = sc.control
             model["critical_inner_gain_per_s"] = round(critical_inner_gain(
                 c.k_r, c.k_theta, c.k_w, gaps=sc.gaps_rad if sc.count > 1 else None, n=sc.count,
-                dt=1.0 / sc.tick_hz), 6)
+                dt=1.0 / sc.tick_hz, dob_tau_s=c.dob_tau_s if c.feedforward == "dob" else None), 6)
         out["robot_model"] = model
     return out
 
