@@ -52,10 +52,10 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
-    "LoopPoles", "angular_coefficients", "closed_loop_poles", "critical_inner_gain", "mode_matrix",
-    "mode_polynomial", "mode_critical_gain", "p_matrix", "radial_coefficients", "ring_angular_matrix", "ring_matrix",
-    "ring_modes", "sampled_critical_inner_gain", "sampled_radius", "sampled_mode_matrix", "sampled_upper_inner_gain",
-    "uniform_ring_modes",
+    "LoopPoles", "angular_coefficients", "closed_loop_poles", "critical_inner_gain", "mode_critical_gain",
+    "mode_matrix", "mode_polynomial", "p_matrix", "radial_coefficients", "ring_angular_matrix", "ring_matrix",
+    "ring_modes", "sampled_critical_inner_gain", "sampled_mode_matrix", "sampled_radius",
+    "sampled_ring_angular_matrix", "sampled_upper_inner_gain", "uniform_ring_modes",
 ]
 
 
@@ -265,6 +265,25 @@ def sampled_mode_matrix(a0: float, a1: float, k_v: float, dt: float, inner: str 
     it gave). The world holds the robot's output over the tick. `inner="sampled"`: the robot sends
     a_k = k_v (u_k - v_k) and the world integrates it exactly (agents/models.py, world/dynamics.py);
     `inner="continuous"`: the body's velocity loop v' = k_v (u_k - v) runs within the tick."""
+    return _sampled_map(np.array([[a0]]), np.array([[a1]]), k_v, dt, inner, dob_tau_s)
+
+
+def sampled_ring_angular_matrix(k_theta: float, k_w: float, k_v: float, gaps: Sequence[float], dt: float,
+                                inner: str = "sampled", dob_tau_s: float | None = None) -> np.ndarray:
+    """`ring_angular_matrix`'s one-tick map: state (theta, omega, w) of every robot (and d with the
+    observer) just after the robots' step, as `sampled_mode_matrix` for each mode."""
+    p = p_matrix(gaps)
+    n = p.shape[0]
+    s_minus_i = np.roll(np.eye(n), 1, axis=1) - np.eye(n)
+    pos = k_theta * k_theta * p @ s_minus_i
+    vel = 2.0 * k_theta * p @ s_minus_i - k_w * np.eye(n)
+    return _sampled_map(-pos, -vel, k_v, dt, inner, dob_tau_s)
+
+
+def _sampled_map(a0: np.ndarray, a1: np.ndarray, k_v: float, dt: float, inner: str,
+                 dob_tau_s: float | None) -> np.ndarray:
+    """The one-tick map of n coupled modes whose law is u' = -a0 e - a1 v ((n, n) each): state
+    (e, v, u) or (e, v, v*, d), n-vectors each."""
     if inner == "continuous":
         aug = np.zeros((3, 3))
         aug[:2, :2] = [[0.0, 1.0], [0.0, -k_v]]
@@ -276,21 +295,24 @@ def sampled_mode_matrix(a0: float, a1: float, k_v: float, dt: float, inner: str 
         gamma = np.array([0.5 * dt * dt * k_v, dt * k_v])
     else:
         raise ValueError(f"inner must be 'continuous' or 'sampled', got {inner!r}")
-    size = 3 if dob_tau_s is None else 4
-    command = np.zeros(size)  # u_k as a row over the state
-    command[2:] = 1.0
-    plant = np.zeros((2, size))  # (e, v)_{k+1} over the state at k
+    n = a0.shape[0]
+    one = np.eye(n)
+    blocks = 3 if dob_tau_s is None else 4
+    command = np.zeros((1, blocks))  # u_k = v*_k (+ d_k) as a row of blocks
+    command[0, 2:] = 1.0
+    plant = np.zeros((2, blocks))  # (e, v)_{k+1} over the state at k, per block
     plant[:, :2] = phi
-    plant += np.outer(gamma, command)
-    out = np.zeros((size, size))
-    out[:2] = plant
-    out[2] = dt * (np.array([-a0, -a1]) @ plant)
-    out[2, 2] += 1.0
+    plant += np.outer(gamma, command[0])
+    big = np.kron(plant, one)  # (2n, blocks n)
+    out = np.zeros((blocks * n, blocks * n))
+    out[:2 * n] = big
+    out[2 * n:3 * n] = -dt * (a0 @ big[:n] + a1 @ big[n:2 * n])
+    out[2 * n:3 * n, 2 * n:3 * n] += one
     if dob_tau_s is not None:
         r = dt / dob_tau_s
-        out[3] = -r * plant[1]
-        out[3, 2] += r
-        out[3, 3] += 1.0
+        out[3 * n:] = -r * big[n:2 * n]
+        out[3 * n:, 2 * n:3 * n] += r * one
+        out[3 * n:, 3 * n:] += one
     return out
 
 

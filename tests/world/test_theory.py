@@ -140,6 +140,15 @@ def test_the_one_tick_map_is_the_scheme(inner):
     np.testing.assert_allclose(by_map, by_hand, atol=1e-11)
 
 
+@pytest.mark.parametrize("dob", [None, 0.1])
+def test_the_rings_one_tick_map_has_the_modes_eigenvalues(dob):
+    k_theta, k_w, k_v, dt = 1.0, 0.5, 2.0, 0.01
+    ring = np.linalg.eigvals(theory.sampled_ring_angular_matrix(k_theta, k_w, k_v, SPIRAL_GAPS, dt, dob_tau_s=dob))
+    modes = np.concatenate([np.linalg.eigvals(theory.sampled_mode_matrix(
+        *theory.angular_coefficients(k_theta, k_w, mu), k_v, dt, dob_tau_s=dob)) for mu in theory.ring_modes(SPIRAL_GAPS)])
+    _same_roots(ring, modes, 1e-6)
+
+
 def test_the_one_tick_map_with_the_observer_is_the_scheme():
     a0, a1, k_v, dt, tau = 1.0, 2.0, 3.0, 0.02, 0.1
     e, v, w, d = 1.0, -0.3, 0.2, 0.05
