@@ -3,6 +3,7 @@ model's figures as before; on a synthetic log written by the recorder's own Mcap
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from pathlib import Path
@@ -66,25 +67,37 @@ def test_headings_are_read_from_the_states_and_drawn_along_each_path(tmp_path):
     assert series.heading_rad is not None and series.heading_rad.shape == (TICKS + 1, N)
     np.testing.assert_array_equal(series.heading_rad[57], _heading(57))
     along, last = plot.heading_samples(series)
-    assert along[0] == 0 and along[-1] == TICKS and len(along) == plot.HEADING_ARROWS + 1
+    # each robot moves at a constant speed: equal path lengths are equal times
+    for ticks in along:
+        assert ticks[0] == 0 and ticks[-1] == TICKS and len(ticks) == plot.HEADING_ARROWS + 1
+        assert np.ptp(np.diff(ticks)) <= 1
     assert last.tolist() == [TICKS] * N
     small, big = _quivers(series)
-    for quiver, ticks in ((small, along), (big, [TICKS])):
-        want = np.concatenate([_heading(k)[i:i + 1] for i in range(N) for k in ticks])
+    for quiver, ticks in ((small, along), (big, [[TICKS]] * N)):
+        want = np.concatenate([_heading(k)[i:i + 1] for i in range(N) for k in ticks[i]])
         np.testing.assert_allclose(np.arctan2(quiver.V, quiver.U), np.angle(np.exp(1j * want)), atol=1e-9)
-        xy = np.array([[series.pos[k, i, 0], series.pos[k, i, 1]] for i in range(N) for k in ticks])
+        xy = np.array([[series.pos[k, i, 0], series.pos[k, i, 1]] for i in range(N) for k in ticks[i]])
         np.testing.assert_allclose(quiver.X, xy[:, 0])  # each arrow from the robot's reference point
         np.testing.assert_allclose(quiver.Y, xy[:, 1])
     assert np.all(np.hypot(big.U, big.V) > np.hypot(small.U, small.V).max())  # the end one is larger
 
 
+def test_arrows_are_spread_along_the_path_not_bunched_where_a_robot_stands(tmp_path):
+    series = plot.run_series(load_run(_write(tmp_path / "uni.mcap", headings=True)))
+    series.pos[100:, 0] = series.pos[100, 0]  # robot 0 stops half way
+    along, _ = plot.heading_samples(series)
+    assert along[0][-1] == 100 and len(along[0]) == plot.HEADING_ARROWS + 1
+    series.pos[:, 1] = series.pos[0, 1]  # robot 1 never moves
+    assert plot.heading_samples(series)[0][1].tolist() == [0]
+
+
 def test_a_body_that_left_the_plane_has_its_last_heading_where_it_was_last_seen(tmp_path):
     series = plot.run_series(load_run(_write(tmp_path / "gone.mcap", headings=True, gone_after=120)))
     assert np.isnan(series.heading_rad[121:, 2]).all() and np.isfinite(series.heading_rad[:, :2]).all()
-    assert plot.heading_samples(series)[1].tolist() == [TICKS, TICKS, 120]
+    along, last = plot.heading_samples(series)
+    assert last.tolist() == [TICKS, TICKS, 120] and along[2][-1] == 120
     small, big = _quivers(series)
-    assert len(big.U) == N and len(small.U) == 2 * (plot.HEADING_ARROWS + 1) + sum(
-        1 for k in plot.heading_samples(series)[0] if k <= 120)
+    assert len(big.U) == N and len(small.U) == sum(len(a) for a in along)
 
 
 def test_a_point_model_has_no_heading_and_no_arrow(tmp_path):
@@ -92,7 +105,10 @@ def test_a_point_model_has_no_heading_and_no_arrow(tmp_path):
     assert series.heading_rad is None and _quivers(series) == []
 
 
-def test_every_figure_is_written_for_a_log_with_headings(tmp_path):
-    paths = plot.plot_run(load_run(_write(tmp_path / "uni.mcap", headings=True)), tmp_path / "figs")
-    assert [p.name for p in paths] == list(plot.FIGURES)
-    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)
+def test_the_trajectory_figure_with_headings_draws(tmp_path):
+    """The arrows render (matplotlib draws at savefig); every figure of a real unicycle log is
+    written by tests/integration/test_models_downstream.py."""
+    series = plot.run_series(load_run(_write(tmp_path / "uni.mcap", headings=True)))
+    buf = io.BytesIO()
+    plot._trajectories_figure(series, plot.robot_colours(series.n)).savefig(buf, format="png", dpi=40)
+    assert buf.getvalue()[:8] == b"\x89PNG\r\n\x1a\n"

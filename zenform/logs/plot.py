@@ -1,8 +1,8 @@
 """`zenform plot`: the paper's figures (Figures 3/4 and 6/7) drawn from a run's log alone.
 
 For a robot model with a heading (a unicycle), the trajectory figure also draws each
-robot's heading: a small arrow every HEADING_ARROWS-th of the run along its path, and a
-larger one at its end.
+robot's heading: small arrows at HEADING_ARROWS + 1 points evenly spaced along its path,
+and a larger one at its end.
 
 The numbers come from `world.metrics`, evaluated on the logged world states exactly as
 the world and `zenform info` evaluate them (a robot counts while its body is present),
@@ -35,7 +35,7 @@ __all__ = ["FIGURES", "RunSeries", "Window", "event_marks", "event_windows", "pl
 FIGURES = ("trajectories.png", "radial_error.png", "spacing_error.png", "min_distance.png")
 DPI = 130
 MAX_POINTS = 3000  # samples per drawn line; the metrics themselves use every tick
-HEADING_ARROWS = 12  # heading arrows along each path (a unicycle's), plus one at the end
+HEADING_ARROWS = 12  # equal lengths of each path between its heading arrows (a unicycle's)
 LEGEND_MAX_ROBOTS = 12  # above this, a colour bar of robot ids instead of legend entries
 FAULT_COLOURS = ("tab:orange", "tab:cyan", "tab:olive", "tab:pink", "tab:brown")  # by fault kind
 LOST_COLOUR = "0.72"
@@ -408,15 +408,28 @@ def _trajectories_figure(series: RunSeries, colours: np.ndarray) -> Figure:
     return fig
 
 
-def heading_samples(series: RunSeries) -> tuple[np.ndarray, np.ndarray]:
-    """Where the trajectory figure draws headings: (ticks along the run, HEADING_ARROWS evenly
-    spaced and the last, and each robot's last tick with a heading), as indices into the series."""
+def heading_samples(series: RunSeries) -> tuple[list[np.ndarray], np.ndarray]:
+    """Where the trajectory figure draws headings: per robot, the ticks that split its drawn path
+    into HEADING_ARROWS equal lengths (so arrows are spread along the path, not bunched where it
+    stands still), and each robot's last tick with a heading (-1: none), as indices into the series."""
     assert series.heading_rad is not None
-    count = len(series.t_s)
-    along = np.unique(np.linspace(0, count - 1, HEADING_ARROWS + 1).round().astype(int))
     ok = np.isfinite(series.heading_rad) & np.isfinite(series.pos[:, :, 0])
+    count = len(series.t_s)
     last = count - 1 - np.argmax(ok[::-1], axis=0)
     last[~ok.any(axis=0)] = -1
+    along = []
+    for i in range(series.n):
+        ticks = np.flatnonzero(ok[:, i])
+        if ticks.size == 0:
+            along.append(ticks)
+            continue
+        steps = np.hypot(*np.diff(series.pos[ticks, i], axis=0).T)
+        s = np.concatenate([[0.0], np.cumsum(steps)])
+        if s[-1] <= 0.0:  # it never moved: one arrow where it stood
+            along.append(ticks[:1])
+            continue
+        at = np.searchsorted(s, np.linspace(0.0, s[-1], HEADING_ARROWS + 1)).clip(0, ticks.size - 1)
+        along.append(np.unique(ticks[at]))
     return along, last
 
 
@@ -429,17 +442,16 @@ def _headings_on(ax: Axes, series: RunSeries, colours: np.ndarray) -> list:
     xy = series.pos.reshape(-1, 2)
     span = np.nanmax(xy, axis=0) - np.nanmin(xy, axis=0) if np.isfinite(xy).any() else np.ones(2)
     length = 0.035 * max(float(np.nanmax(span)), 1e-6)  # in data units: the axes are equal
-    for ticks, size, edge, z in ((along, length, "none", 3), (None, 1.6 * length, "black", 7)):
+    for ends, size, edge, z in ((False, length, "none", 3), (True, 1.6 * length, "black", 7)):
         x, y, th, c = [], [], [], []
         for i in range(series.n):
-            ks = ticks if ticks is not None else ([last[i]] if last[i] >= 0 else [])
+            ks = ([last[i]] if last[i] >= 0 else []) if ends else along[i]
             for k in ks:
                 p, h = series.pos[k, i], series.heading_rad[k, i]
-                if np.isfinite(p).all() and np.isfinite(h):
-                    x.append(p[0])
-                    y.append(p[1])
-                    th.append(h)
-                    c.append(colours[i])
+                x.append(p[0])
+                y.append(p[1])
+                th.append(h)
+                c.append(colours[i])
         if x:
             ang = np.asarray(th)
             ax.quiver(x, y, size * np.cos(ang), size * np.sin(ang), color=c, angles="xy", scale_units="xy",
