@@ -15,7 +15,7 @@ MODEL_LIMITS = {
 # Which of them each model has (a model this build does not know: every one its scenario gives).
 MODEL_KEYS = {
     "unicycle": ("offset_m", "max_speed_mps", "max_turn_rate_rad_s"),
-    "double_integrator": ("max_accel_mps2", "inner_gain_per_s", "max_speed_mps"),
+    "double_integrator": ("max_accel_mps2", "inner_gain_per_s"),
 }
 
 
@@ -41,12 +41,10 @@ def robot_model_of(scenario: dict | None) -> dict[str, Any] | None:
     if not isinstance(model, str) or model == "point":
         return None
     out: dict[str, Any] = {"model": model}
-    section = robots.get(model)  # the limits under [robots] or a [robots.<model>] table of their own
-    for where in (robots, section if isinstance(section, dict) else {}):
-        for key in MODEL_KEYS.get(model, tuple(MODEL_LIMITS)):
-            value = where.get(key)
-            if isinstance(value, (int, float)) and not isinstance(value, bool):
-                out[key] = value
+    for key in MODEL_KEYS.get(model, tuple(MODEL_LIMITS)):  # flat in [robots], as world.specs writes them
+        value = robots.get(key)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            out[key] = value
     return out
 
 
