@@ -16,6 +16,7 @@ from agents.robot import RobotNode, honour_kill
 from protocol import Event, EventKind, Keys, decode_event
 from protocol.bus import EventLog, MemoryBus
 from protocol.events import FaultCarriedOut
+from tests.zenform_tests.test_process_faults import _Recorder
 from zenform.host.chaos import ProcessActions
 from zenform.host.children import SUPERVISED_ENV, Children
 from zenform.host.faults import (
@@ -52,32 +53,14 @@ def test_actions_in_words():
     assert action("babble", True, 0) == "babbler started" and action("babble", False, 0) == "babbler stopped"
 
 
-class _Owned:
+class _Owned(_Recorder):
     """A strategy that owns robots 1 and 2 (robot 2 has no live process) and records its calls."""
-
-    def __init__(self) -> None:
-        self.calls: list[tuple] = []
 
     def owns(self, rid: int) -> bool:
         return rid in (1, 2)
 
-    def find(self, rid: int) -> list[int]:
+    def find(self, rid: int) -> list[int]:  # type: ignore[override]
         return [100 + rid] if rid == 1 else []
-
-    def kill(self, process: int) -> None:
-        self.calls.append(("kill", process))
-
-    def signal(self, process: int, sig: int) -> None:
-        self.calls.append(("signal", process, sig))
-
-    def start_robot(self, rid: int) -> None:
-        self.calls.append(("start_robot", rid))
-
-    def start_babbler(self, rid: int) -> None:
-        self.calls.append(("start_babbler", rid))
-
-    def stop_babbler(self, rid: int) -> None:
-        self.calls.append(("stop_babbler", rid))
 
 
 def test_each_fault_and_phase_is_carried_out_once_and_only_for_owned_robots():
