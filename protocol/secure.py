@@ -7,7 +7,7 @@ naming that identity) so a wrong file is one line, not a TLS failure deep inside
 declare exactly what its role does on the bus (see the README, "Secure mode").
 
 Identities are certificate common names and usrpwd user names at once: `router`, `world`,
-`recorder`, `operator`, `relay`, `robot-<i>`. A policy subject requires both, so a stolen
+`recorder`, `operator`, `relay`, `supervisor`, `robot-<i>`. A policy subject requires both, so a stolen
 key without the password (or the reverse) does not connect.
 """
 
@@ -29,9 +29,9 @@ from .keys import Keys
 PROFILE_FILE = "profile.json"
 DICTIONARY_FILE = "usrpwd.txt"
 ACL_FILE = "acl.json5"
-FIXED_ROLES = ("router", "world", "recorder", "operator", "relay")
+FIXED_ROLES = ("router", "world", "recorder", "operator", "relay", "supervisor")
 _ROBOT_RE = re.compile(r"^robot-(\d+)$")
-_WRITTEN_RE = re.compile(r"^(ca|router|world|recorder|operator|relay|robot-\d+)\.(crt|key|password)$")
+_WRITTEN_RE = re.compile(r"^(ca|router|world|recorder|operator|relay|supervisor|robot-\d+)\.(crt|key|password)$")
 VALID_DAYS = 825
 
 
@@ -235,6 +235,13 @@ def role_permissions(keys: Keys, identity: str) -> dict[str, dict[str, list[str]
                         "liveliness_token": [f"{ns}/alive/relay/*"],
                         **liveliness_watch},
             "egress": {"put": [keys.world_state], "reply": [keys.world_scenario, keys.world_sensing]},
+        }
+    if identity == "supervisor":
+        # A `zenform robots` supervisor: asks the world which process faults it announced, and says
+        # what it did to its own robots (fault_carried_out). It never commands or senses a robot.
+        return {
+            "ingress": {"put": [keys.events], "query": [keys.world_faults]},
+            "egress": {"reply": [keys.world_faults]},
         }
     if identity == "operator":
         # Watches (monitor) and asks the world for faults (chaos); it never commands a robot.

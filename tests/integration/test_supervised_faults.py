@@ -175,3 +175,25 @@ def test_in_secure_mode_zenform_run_carries_out_a_chaos_kill(procs, tmp_path, sw
     assert [e.robot for e in evs if e.kind == "robot_lost"] == [3]
     assert [(e.source, e.robot) for e in evs if e.kind == "fault_carried_out"] == [("run", 3)]
     assert not [e for e in evs if e.kind == "fault_unhandled"]
+
+
+def test_in_secure_mode_a_robots_supervisor_carries_out_a_chaos_kill(procs, tmp_path, swarm):
+    """As the `supervisor` identity: it may ask the world's announcements and report, nothing else."""
+    from protocol.secure import init_secure_dir
+
+    d = init_secure_dir(tmp_path / "sec", robots=4, swarm=swarm)
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    common = ["--connect", endpoint, "--swarm", swarm, "--lease-ms", "1000", "--secure", str(d)]
+    procs.start("router", "--listen", endpoint, "--swarm", swarm, "--secure", str(d), name="router")
+    sup = procs.start("robots", "--ids", "0-3", "--restart", "on-failure", "--log-dir", str(tmp_path / "r"),
+                      *common, name="robots")
+    world, log, _summary = start_world(procs, tmp_path, common, duration_s=20.0, robots=4)
+    out = chaos(procs, common, "--kill", "2")
+    assert re.search(rf"fault_start kill robot 2: SIGKILL by zenform robots pid {sup.pid}\b", out), out
+    assert world.wait(120) == 0, log_text(world)
+    assert "robot-2 exited with code -9; restarting" in log_text(sup), log_text(sup)
+    evs = logged_events(procs, world, log, swarm)
+    assert [(e.source, e.robot) for e in evs if e.kind == "fault_carried_out"] == [("robots", 2)]
+    assert not [e for e in evs if e.kind == "fault_unhandled"]
+    incs = [e.data["inc"] for e in evs if e.kind == "robot_ready" and e.robot == 2]
+    assert len(incs) == 2 and incs[0] != incs[1], incs

@@ -39,7 +39,7 @@ def _copy(secure_dir: Path, tmp_path: Path) -> Path:
 
 def test_layout_and_private_files(secure_dir):
     names = {p.name for p in secure_dir.iterdir()}
-    identities = ["router", "world", "recorder", "operator", "relay", *(f"robot-{i}" for i in range(6))]
+    identities = ["router", "world", "recorder", "operator", "relay", "supervisor", *(f"robot-{i}" for i in range(6))]
     for ident in identities:
         assert {f"{ident}.crt", f"{ident}.key", f"{ident}.password"} <= names
     assert {"ca.crt", "ca.key", "usrpwd.txt", "acl.json5", "profile.json"} <= names

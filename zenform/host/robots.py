@@ -146,19 +146,27 @@ def relay_argv(args: argparse.Namespace, zenoh_argv: list[str]) -> list[str]:
 
 def _process_faults(args: argparse.Namespace, children: ForkingChildren, zenoh_argv: list[str], say):
     """(a listener or None, the children by slot): this supervisor carries out the world's process
-    faults on its own robots, by slot, from its loop (see zenform.host.faults). Not in secure mode:
-    no identity there may both hear the world's announcements and report what it did."""
+    faults on its own robots, by slot, from its loop (see zenform.host.faults). In secure mode it
+    does so as the `supervisor` identity of `--secure DIR` (a DIR made before there was one has
+    none: then it says so once, and the world reports those faults as unhandled)."""
     from protocol import Keys
 
     from .faults import DEFAULT_ENDPOINT, FaultListener, ProcessFaults, SupervisedRobots, client_bus
 
     supervised = SupervisedRobots(children, lambda i: zenform_argv("babble", "--id", str(i), *zenoh_argv))
+    profile = None
     if getattr(args, "secure", None):
-        return None, supervised
+        from protocol.secure import SecureProfile
+
+        if not (Path(args.secure) / "supervisor.crt").exists():
+            say(f"--secure {args.secure} has no supervisor identity (made by an older `zenform secure init`): "
+                "process faults will not be carried out here")
+            return None, supervised
+        profile = SecureProfile.load(args.secure, "supervisor", args.swarm)
     connect = list(args.connect) or [DEFAULT_ENDPOINT]
-    listener = FaultListener(lambda: client_bus(connect, args.lease_ms, args.zenoh_config), Keys(args.swarm),
-                             ProcessFaults(supervised), "robots", "robots", worker=False, say=say,
-                             poll_s=0.2)
+    listener = FaultListener(lambda: client_bus(connect, args.lease_ms, args.zenoh_config, secure=profile),
+                             Keys(args.swarm), ProcessFaults(supervised), "robots", "robots", worker=False,
+                             say=say, poll_s=0.2)
     return listener, supervised
 
 
