@@ -190,6 +190,11 @@ def cmd_world(args: argparse.Namespace) -> int:
                          start_after_robots=robots_needed[-1] if robots_needed else None,
                          start_after_s=seconds[-1] if seconds else None, relays=args.relays, resume=resume)
         summary = node.run(stop)
+        from .summary import robot_model_summary
+
+        model = robot_model_summary(scenario)
+        if model is not None:  # the summary names a model other than points (`zenform run` prints it)
+            summary["robot_model"] = model
         if args.summary_json:
             write_json(args.summary_json, summary)
         if args.timing_json:

@@ -48,6 +48,21 @@ def robot_model_of(scenario: dict | None) -> dict[str, Any] | None:
     return out
 
 
+def robot_model_summary(sc: Any) -> dict[str, Any] | None:
+    """A scenario's `robot_model` for its run summary (`robot_model_of`), with, for a double
+    integrator, the inner gain below which its linearised loop is unstable at the run's tick and
+    feed-forward (`world.theory.critical_inner_gain`); None for kinematic points."""
+    model = robot_model_of(sc.to_dict())
+    if model is not None and model["model"] == "double_integrator":
+        from world.theory import critical_inner_gain
+
+        c = sc.control
+        model["critical_inner_gain_per_s"] = round(critical_inner_gain(
+            c.k_r, c.k_theta, c.k_w, gaps=sc.gaps_rad if sc.count > 1 else None, n=sc.count,
+            dt=1.0 / sc.tick_hz, dob_tau_s=c.dob_tau_s if c.feedforward == "dob" else None), 6)
+    return model
+
+
 def format_robot_model(model: dict[str, Any]) -> str:
     """`robot_model_of`'s dict as the summary line's text: "unicycle (offset 0.5 m, max speed 5 m/s)"."""
     limits = [f"{label} {model[key]:g} {unit}" for key, (label, unit) in MODEL_LIMITS.items() if key in model]

@@ -34,6 +34,8 @@ def test_shipped_model_scenarios_converge_as_the_reference_and_resim(procs, tmp_
     assert summary["radial_error_max_m"] < 0.01 and summary["spacing_error_max_rad"] < 1e-3, summary
     assert summary["order_violations"] == 0 and summary["deadline_misses"] == 0, summary
     assert summary["rejected_messages"] == 0, summary
+    model = {"unicycle_circle.toml": "unicycle", "double_integrator_disturbed.toml": "double_integrator"}[scenario]
+    assert summary["robot_model"]["model"] == model, summary  # the summary (and what `run` prints) names it
     reference, _ = reference_run(load_scenario(SCENARIOS / scenario))
     for key, value in reference.items():
         assert summary[key] == value, key  # the distributed run computes exactly the one-process one

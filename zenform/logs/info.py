@@ -12,7 +12,7 @@ from collections import Counter
 from protocol import EventKind, payload_as
 from protocol.events import DeadlineMiss, RejectedMessage
 from world.metrics import Metrics
-from zenform.summary import robot_model_of, robots_word
+from zenform.summary import robot_model_summary, robots_word
 
 from .reader import RunLog
 
@@ -44,15 +44,8 @@ def recompute_summary(run: RunLog) -> dict:
         "rejected_messages": _count(run, EventKind.REJECTED_MESSAGE, RejectedMessage),
         "wall_time_s": round(wall, 3), "log_path": str(run.path),
     }
-    model = robot_model_of(run.scenario_dict)
+    model = robot_model_summary(sc)
     if model is not None:
-        if model["model"] == "double_integrator":
-            from world.theory import critical_inner_gain
-
-            c = sc.control
-            model["critical_inner_gain_per_s"] = round(critical_inner_gain(
-                c.k_r, c.k_theta, c.k_w, gaps=sc.gaps_rad if sc.count > 1 else None, n=sc.count,
-                dt=1.0 / sc.tick_hz, dob_tau_s=c.dob_tau_s if c.feedforward == "dob" else None), 6)
         out["robot_model"] = model
     return out
 
