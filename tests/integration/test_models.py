@@ -10,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import SCENARIOS, processes_matching
+from protocol import Keys, WorldState
+from tests.conftest import SCENARIOS, free_port, processes_matching
+from tests.integration.mcaplog import read_log
 from world import load_scenario, reference_run
 
 pytestmark = pytest.mark.integration
@@ -42,6 +44,31 @@ def test_shipped_model_scenarios_converge_as_the_reference_and_resim(procs, tmp_
     res = procs.run("resim", str(log), "--quiet", timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "reproduces bit for bit" in res.stdout
+
+
+@pytest.mark.parametrize("scenario", ["unicycle_circle.toml", "double_integrator_disturbed.toml"])
+def test_replay_into_world_reproduces_a_model_run(procs, tmp_path, swarm, scenario):
+    """The logged commands (v, ω or an acceleration) as puppets drive a fresh world to the same states."""
+    _summary, log = _run(procs, tmp_path, scenario, swarm, "--duration", "2")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--connect", endpoint, "--swarm", swarm]
+    procs.start("router", "--listen", endpoint, name="router")
+    again = tmp_path / "again.mcap"
+    recorder = procs.start("record", *common, "-o", str(again), name="rec")
+    puppets = procs.start("replay", str(log), "--into-world", "--connect", endpoint, name="puppets")
+    world = procs.start("world", str(SCENARIOS / scenario), "--duration", "2", *common, "--wait-recorder",
+                        name="world")
+    assert world.wait(120) == 0
+    procs.stop(puppets)
+    procs.stop(recorder)
+    key = Keys(swarm).world_state
+    original = [WorldState.decode(p) for p in read_log(log)[key]]
+    replayed = [WorldState.decode(p) for p in read_log(again)[key]]
+    assert len(replayed) == len(original) == 201
+    for a, b in zip(original, replayed):
+        assert a.pos.tobytes() == b.pos.tobytes() and a.vel.tobytes() == b.vel.tobytes()
+        assert (a.heading is None) == (b.heading is None)
+        assert a.heading is None or a.heading.tobytes() == b.heading.tobytes()
 
 
 def test_a_relay_senses_unicycles_as_the_world_does(procs, tmp_path, swarm):
