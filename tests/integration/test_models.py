@@ -65,7 +65,7 @@ def test_replay_into_world_reproduces_a_model_run(procs, tmp_path, swarm, scenar
     original = [WorldState.decode(p) for p in read_log(log)[key]]
     replayed = [WorldState.decode(p) for p in read_log(again)[key]]
     assert len(replayed) == len(original) == 201
-    for a, b in zip(original, replayed):
+    for a, b in zip(original, replayed, strict=True):
         assert a.pos.tobytes() == b.pos.tobytes() and a.vel.tobytes() == b.vel.tobytes()
         assert (a.heading is None) == (b.heading is None)
         assert a.heading is None or a.heading.tobytes() == b.heading.tobytes()
