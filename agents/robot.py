@@ -6,8 +6,9 @@ is answered with one command for the same tick. Bad bytes are dropped, counted a
 announced as events; they never reach the control law.
 
 A robot no launcher supervises (SUPERVISED_ENV unset) carries out a kill fault that names it
-on itself: it hears the world's `fault_start` events, and SIGKILLs itself as a killed process
-would die (`honour_kill`). A supervised robot's faults are its supervisor's.
+on itself: it hears the world's process-fault announcements (`<ns>/world/announcements`, a
+message a fault's start or end, not every event of the run), and SIGKILLs itself as a killed
+process would die (`honour_kill`). A supervised robot's faults are its supervisor's.
 """
 
 from __future__ import annotations
@@ -118,11 +119,9 @@ class RobotNode:
 
 def honour_kill(bus: Bus, keys: Keys, node: RobotNode, die=None) -> None:
     """Carry out on this process a kill fault that names `node`'s slot: announce it
-    (`fault_carried_out`), then SIGKILL itself (`die()` instead, in a test). Only the world's
-    `fault_start` events are decoded; the hot path's subscriptions are untouched."""
+    (`fault_carried_out`), then SIGKILL itself (`die()` instead, in a test). It listens to the
+    world's process-fault announcements only; the hot path's subscriptions are untouched."""
     def on_event(key: str, payload: bytes) -> None:
-        if b"fault_start" not in payload:  # commands_applied and co., every tick: not even decoded
-            return
         try:
             ev = decode_event(payload)
         except ProtocolError:
@@ -140,7 +139,7 @@ def honour_kill(bus: Bus, keys: Keys, node: RobotNode, die=None) -> None:
         time.sleep(0.2)  # the event on its way out
         os.kill(os.getpid(), signal.SIGKILL)
 
-    bus.subscribe(keys.events, on_event)
+    bus.subscribe(keys.fault_announcements, on_event)
 
 
 def join(bus: Bus, keys: Keys, nonce: str, stop: threading.Event, on_wait=None) -> int | None:

@@ -126,6 +126,12 @@ class Keys:
         return f"{self.ns}/world/faults"
 
     @property
+    def fault_announcements(self) -> str:
+        """Where the world puts each process fault's start and end again (the same event bytes as on
+        `events`): a robot no launcher supervises listens here, not to every event of the run."""
+        return f"{self.ns}/world/announcements"
+
+    @property
     def world_scenario(self) -> str:
         """The world's queryable that answers with the running scenario (JSON), for relays."""
         return f"{self.ns}/world/scenario"

@@ -196,17 +196,18 @@ def role_permissions(keys: Keys, identity: str) -> dict[str, dict[str, list[str]
         i = int(m.group(1))
         return {
             "ingress": {"put": [keys.cmd(i), keys.events],
-                        "declare_subscriber": [keys.sense(i), keys.goal(i)],
+                        "declare_subscriber": [keys.sense(i), keys.goal(i), keys.fault_announcements],
                         "query": [keys.goal(i)],
                         "liveliness_token": [keys.alive_robot(i), keys.alive_host_robot("*", i)]},
-            "egress": {"put": [keys.sense(i), keys.goal(i)],
+            "egress": {"put": [keys.sense(i), keys.goal(i), keys.fault_announcements],
                        "reply": [keys.goal(i)]},
         }
     if identity == "world":
         # Goals (and slots for --join, the scenario for relays) are asked of the world.
         served = [keys.all_goals, f"{ns}/world/faults", keys.slots, keys.world_scenario, keys.world_sensing]
         return {
-            "ingress": {"put": [f"{ns}/robot/*/sense", keys.all_goals, keys.world_state, keys.events],
+            "ingress": {"put": [f"{ns}/robot/*/sense", keys.all_goals, keys.world_state, keys.events,
+                                keys.fault_announcements],
                         "declare_subscriber": [keys.all_cmds, keys.events],
                         "declare_queryable": served,
                         "reply": served,

@@ -102,6 +102,7 @@ class WorldNode:
         self._sense_pub = [bus.publisher(keys.sense(i)) for i in range(n)]
         self._goal_pub = [bus.publisher(keys.goal(i)) for i in range(n)]
         self._state_pub = bus.publisher(keys.world_state)
+        self._announce_pub = bus.publisher(keys.fault_announcements)
         # Realtime: commands through a ring (see ZenohBus.subscribe_latest), so a flood of garbage on a
         # cmd key is shed inside Zenoh instead of queueing the real commands behind it for seconds
         # (stale commands are what breaks a realtime swarm). Lockstep examines every message: it
@@ -334,6 +335,10 @@ class WorldNode:
             self.events.emit(K.FAULT_START if phase == "start" else K.FAULT_END, None, f.describe(), fault=idx, fault_kind=f.kind,
                              robots=list(f.robots))
             if f.kind in PROCESS_KINDS:
+                # Again on a key of its own, for robots that carry out their own kill (agents.robot).
+                self._announce_pub.put(Event(self.events.sim_time_ns, K.FAULT_START if phase == "start" else K.FAULT_END,
+                                             "world", None, f.describe(), {"fault": idx, "fault_kind": f.kind,
+                                                                          "robots": list(f.robots)}).encode())
                 self._announced.append({"fault": idx, "fault_kind": f.kind, "phase": phase, "robots": list(f.robots)})
                 self._process_fault(idx, f, phase)
 

@@ -151,16 +151,20 @@ def test_the_acl_gives_each_robot_only_its_own_keys():
     assert acl["default_permission"] == "deny" and all(r["permission"] == "allow" for r in acl["rules"])
     robot3 = role_permissions(keys, "robot-3")
     assert robot3["ingress"] == {
-        "put": [keys.cmd(3), keys.events], "declare_subscriber": [keys.sense(3), keys.goal(3)],
+        "put": [keys.cmd(3), keys.events],
+        "declare_subscriber": [keys.sense(3), keys.goal(3), keys.fault_announcements],
         "query": [keys.goal(3)], "liveliness_token": [keys.alive_robot(3), keys.alive_host_robot("*", 3)]}
-    assert robot3["egress"] == {"put": [keys.sense(3), keys.goal(3)], "reply": [keys.goal(3)]}
+    # Besides its own keys, it hears only the world's process-fault announcements (to honour a kill).
+    assert robot3["egress"] == {"put": [keys.sense(3), keys.goal(3), keys.fault_announcements],
+                                "reply": [keys.goal(3)]}
     declarations = {"declare_subscriber", "declare_queryable", "liveliness_token"}
     for rule in acl["rules"]:
         owner = rule["id"].split()[0]
         if not owner.startswith("robot-") or (rule["flows"] == ["egress"] and set(rule["messages"]) <= declarations):
             continue  # egress declarations (who subscribes) are all a robot hears beyond its own keys
         i = int(owner.split("-")[1])
-        own = {keys.cmd(i), keys.sense(i), keys.goal(i), keys.alive_robot(i), keys.alive_host_robot("*", i), keys.events}
+        own = {keys.cmd(i), keys.sense(i), keys.goal(i), keys.alive_robot(i), keys.alive_host_robot("*", i), keys.events,
+               keys.fault_announcements}
         assert set(rule["key_exprs"]) <= own, rule
     recorder = role_permissions(keys, "recorder")
     # its one put is its own events (recorder_failed reaches the world); it never queries

@@ -132,12 +132,20 @@ def test_an_unsupervised_robot_kills_itself_for_a_kill_that_names_it():
     seen: list[Event] = []
     bus.subscribe(KEYS.events, lambda k, p: seen.append(decode_event(p)))
     honour_kill(bus, KEYS, node, die=lambda: died.append(True))
-    world = EventLog(bus, KEYS, "world")
-    world.emit(EventKind.FAULT_START, None, "", fault=1, fault_kind="freeze", robots=[3])
-    world.emit(EventKind.FAULT_START, None, "", fault=2, fault_kind="kill", robots=[4])
-    EventLog(bus, KEYS, "chaos").emit(EventKind.FAULT_START, None, "", fault=3, fault_kind="kill", robots=[3])
+    # The world's announcements key carries the process faults' windows (world.process); events do not count.
+    world = bus.publisher(KEYS.fault_announcements)
+
+    def announce(source: str, fault: int, kind: str, robots: list[int]) -> None:
+        world.put(Event(0, EventKind.FAULT_START, source, None, "", {"fault": fault, "fault_kind": kind,
+                                                                   "robots": robots}).encode())
+
+    announce("world", 1, "freeze", [3])
+    announce("world", 2, "kill", [4])
+    announce("chaos", 3, "kill", [3])
+    EventLog(bus, KEYS, "world").emit(EventKind.FAULT_START, None, "", fault=4, fault_kind="kill", robots=[3])
+    world.put(b"\x00 not an event")
     assert died == []
-    world.emit(EventKind.FAULT_START, None, "", fault=5, fault_kind="kill", robots=[2, 3])
+    announce("world", 5, "kill", [2, 3])
     assert died == [True]
     done = [e for e in seen if e.kind == EventKind.FAULT_CARRIED_OUT]
     assert len(done) == 1 and done[0].robot == 3 and done[0].source == "robot-3"
