@@ -20,6 +20,10 @@ def _positive(value) -> bool:
 
 def test_bench_smoke(procs, tmp_path) -> None:
     out, result = tmp_path / "bench", tmp_path / "bench.json"
+    # An earlier bench's log in the same --out: its figures must not be taken for this one's.
+    stale = out / "bare-independent-3.logs" / "world.log"
+    stale.parent.mkdir(parents=True)
+    stale.write_text("all alive after 9.99s\nrounds/s 99999.0  round p50 0.001 ms p99 0.002 ms\n")
     r = procs.run("bench", "--robots", "3", "--rounds", "60", "--seconds", "1.5", "--world-robots", "50",
                   "--out", str(out), "--json", str(result), timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -46,6 +50,7 @@ def test_bench_smoke(procs, tmp_path) -> None:
         if INDEPENDENT_BARE_LOOP.joinpath("world.py").is_file():
             ind = row["bare_independent"]
             assert ind["rounds"] == 60 and _positive(ind["rounds_per_s"]) and _positive(ind["startup_s"])
+            assert ind["rounds_per_s"] != 99999.0 and ind["startup_s"] != 9.99, ind
             assert _positive(row["project_over_independent"]) and _positive(row["run_over_independent"])
         else:
             assert "bare_independent" not in row and "skipped" in data["bare_independent_note"]

@@ -359,6 +359,9 @@ class _Bench:
             return None
         self.runs += 1
         name = f"bare-independent-{n}"
+        # Its figures are read from its log, which Children appends to: a log of an earlier bench in
+        # the same --out would give that bench's figures (the first match) for this one's.
+        (self.out / f"{name}.logs" / "world.log").unlink(missing_ok=True)
         children = Children(self.out / f"{name}.logs")
         try:
             children.start("world", [sys.executable, str(script), str(n), str(rounds), str(free_port())])
