@@ -40,7 +40,8 @@ class Procs:
         log = open(self.tmp / f"{name}-{len(self.procs)}.log", "wb")  # noqa: SIM115
         argv = (["ip", "netns", "exec", netns] if netns else []) + zenform(*args)
         p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=stdout or log, stderr=log,
-                             start_new_session=True, cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                             start_new_session=True, cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                             preexec_fn=_as_from_a_terminal)
         p.log_file = log  # type: ignore[attr-defined]
         self.procs.append(p)
         return p
@@ -91,6 +92,13 @@ class Procs:
             log = getattr(p, "log_file", None)
             if log:
                 log.close()
+
+
+def _as_from_a_terminal() -> None:
+    """In the child, before exec: SIGINT as a shell at a terminal leaves it (default). A suite run in
+    the background of a non-interactive shell inherits SIGINT ignored, and Python then installs no
+    KeyboardInterrupt for it: a test's Ctrl-C would reach no verb that relies on Python's own."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _kill_group(p: subprocess.Popen) -> None:
