@@ -2,7 +2,7 @@
 
 The world is the run's one process that knows positions; when it dies mid-run, the
 recorder still has every world state it published. `zenform world --resume LOG` reads
-the last of them (`zenform.logs.resume` does the reading and the checks) into a
+the last of them (from the file the recorder is still writing, or a closed one) (`zenform.logs.resume` does the reading and the checks) into a
 `ResumePoint`, and the new world starts at that tick, with those positions, velocities,
 goals and slot holders, so the robots, still running, carry on where they were.
 
@@ -49,7 +49,7 @@ class ResumePoint:
     goals: tuple[Goal, ...]  # each robot's last goal
     holders: dict[int, str] = field(default_factory=dict)  # slot -> the incarnation holding it
     log: str = ""  # the log it came from
-    log_end_unix_ns: int = 0  # when the recorder received the log's last message (wall clock)
+    log_end_unix_ns: int = 0  # when the recorder received the log's last world state (wall clock)
     heading: np.ndarray | None = None  # (N,) rad, a unicycle's heading at `tick`
 
     @classmethod

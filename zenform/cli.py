@@ -176,10 +176,12 @@ def cmd_world(args: argparse.Namespace) -> int:
     if args.resume:  # read and checked before anything connects: a bad log is refused in one line
         if args.relays is not None:
             raise BadInput("--resume with --relays: a relay's seeded sensing streams cannot follow a resumed world")
+        from .logs.reader import is_complete
         from .logs.resume import read_resume_point
 
         resume = read_resume_point(args.resume, scenario, args.swarm)
-        print(f"zenform world: resuming {args.resume} at tick {resume.tick} of {scenario.ticks}", file=sys.stderr)
+        how = "" if is_complete(args.resume) else " (an open log: its last complete world state)"
+        print(f"zenform world: resuming {args.resume} at tick {resume.tick} of {scenario.ticks}{how}", file=sys.stderr)
     stop = stop_on_signals()
     # With --listen the world's own session is the router (no hop through a separate one).
     keys, bus = _session(args, mode="router" if args.listen else "client")
@@ -628,7 +630,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--timing-json", type=output_file, metavar="FILE", help="write wall-clock figures of the run (zenform bench)")
     w.add_argument("--resume", metavar="LOG",
                    help="take over a crashed world's run: start from the last state LOG holds (tick, positions, "
-                        "velocities, goals, slot holders); the robots carry on")
+                        "velocities, goals, slot holders), closed or still being recorded; the robots carry on")
     _zenoh_args(w, listen=True)
     w.set_defaults(func=cmd_world)
 

@@ -1,7 +1,17 @@
 """`zenform world --resume LOG`: the last state a crashed world's log holds, checked.
 
-The log must be whole (a recorder that was killed leaves a file `zenform recover`
-completes first), of the same swarm and the same scenario, and of a run that had not
+The log is what the recorder has on disk: closed, or still open (the recorder is still
+recording it, as it does when only the world died, or was killed and left it truncated).
+An open file is read by a linear scan up to its last complete record
+(`zenform.logs.reader`), once it has gone quiet: the recorder hands its open chunk to the
+OS at most `RECORDER_FLUSH_S` after the first message not yet on disk, so the world states
+a world published before it died are all in the file `SETTLE_S` after it died, which is
+at the latest `SETTLE_S` after this world started (`wait_quiet`). Without that wait the
+resumed tick could be up to a flush interval of ticks older than the last one the robots
+answered. A file that never goes quiet is scanned twice: world states still coming in
+mean a world still runs, and the log is refused.
+
+The log must be of the same swarm and the same scenario, and of a run that had not
 ended. What the new world takes from it (`world.resume.ResumePoint`): the last world
 state (tick, positions, velocities, who was alive and present), each robot's last goal,
 and which process held each slot (the last `robot_ready` per slot).
@@ -10,6 +20,7 @@ and which process held each slot (the last `robot_ready` per slot).
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +31,15 @@ from world.resume import ResumePoint
 from world.specs import Scenario
 
 from .reader import LogError, check_file, is_complete, read_messages
+
+# The recorder's flush interval (`zenform.logs.recorder.Recorder`, flush_interval_s, which no
+# CLI changes): an open chunk reaches the file at most this long after its first message.
+RECORDER_FLUSH_S = 0.5
+# How long an open file must have gone unwritten (and this world have waited) before it is read:
+# a flush interval, and as much again for the recorder's queue and the write itself.
+SETTLE_S = 2 * RECORDER_FLUSH_S
+# How long to wait for an open file to go quiet before scanning it anyway (twice, see above).
+MAX_SETTLE_WAIT_S = 10.0
 
 
 def first_difference(a: Any, b: Any, path: str = "") -> str | None:
@@ -43,16 +63,49 @@ def first_difference(a: Any, b: Any, path: str = "") -> str | None:
     return None if a == b else f"{path or 'scenario'}: {json.dumps(a)[:60]} there, {json.dumps(b)[:60]} here"
 
 
-def read_resume_point(path: str | Path, scenario: Scenario, swarm: str) -> ResumePoint:
-    """The state to resume `scenario` on `swarm` from; LogError (one line, exit code 2) if the log
-    cannot be resumed: truncated, another swarm or scenario, a run that ended, no world state."""
+def wait_quiet(path: Path, settle_s: float = SETTLE_S, max_wait_s: float = MAX_SETTLE_WAIT_S) -> bool:
+    """Wait until `path` has not been written for `settle_s`, counted from now at the earliest (the
+    crashed world may have died just before this one started); False if it still was after
+    `max_wait_s` (something still publishes into it)."""
+    start = time.time()
+    deadline = time.monotonic() + max_wait_s
+    while True:
+        try:
+            written = path.stat().st_mtime
+        except OSError:
+            return True  # gone: the scan that follows says so in one line
+        quiet_since = max(written, start)
+        if time.time() - quiet_since >= settle_s:
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(min(0.1, settle_s))
+
+
+def read_resume_point(path: str | Path, scenario: Scenario, swarm: str, *, settle_s: float = SETTLE_S,
+                      max_wait_s: float = MAX_SETTLE_WAIT_S) -> ResumePoint:
+    """The state to resume `scenario` on `swarm` from, closed or open (see the module's doc);
+    LogError (one line, exit code 2) if the log cannot be resumed: not MCAP, another swarm or
+    scenario, a run that ended, no world state, world states still being recorded."""
     path = Path(path)
     check_file(path)
-    if not is_complete(path):
-        raise LogError(f"{path}: truncated (its recorder did not close it): run `zenform recover {path}` first, "
-                       "then resume from the recovered file")
+    if is_complete(path):
+        return _resume_point(path, scenario, swarm)
+    if wait_quiet(path, settle_s, max_wait_s):
+        return _resume_point(path, scenario, swarm)
+    first = _resume_point(path, scenario, swarm)
+    time.sleep(settle_s)
+    again = _resume_point(path, scenario, swarm)
+    if again.tick != first.tick:
+        raise LogError(f"{path}: world states are still being recorded into it (tick {first.tick}, then "
+                       f"{again.tick}): its world still runs; stop it before resuming")
+    return again
+
+
+def _resume_point(path: Path, scenario: Scenario, swarm: str) -> ResumePoint:
+    """One scan of the log: its last world state, goals and slot holders, checked."""
     last_state: bytes | None = None
-    last_log_ns = 0
+    last_state_ns = 0
     goals: dict[int, Goal] = {}
     holders: dict[int, str] = {}
     scenario_json: str | None = None
@@ -60,7 +113,6 @@ def read_resume_point(path: str | Path, scenario: Scenario, swarm: str) -> Resum
     ended = None
     for msg in read_messages(path):
         kind = message_type_of_topic(msg.topic)
-        last_log_ns = max(last_log_ns, msg.log_time_ns)
         if kind is None:
             continue
         if log_swarm is None:
@@ -68,6 +120,7 @@ def read_resume_point(path: str | Path, scenario: Scenario, swarm: str) -> Resum
         try:
             if kind == "world_state":
                 last_state = msg.data  # decoded once, at the end: only the last one counts
+                last_state_ns = msg.log_time_ns
             elif kind == "goal":
                 goals[int(msg.topic.split("/")[3])] = Goal.decode(msg.data)
             elif kind == "event":
@@ -100,4 +153,4 @@ def read_resume_point(path: str | Path, scenario: Scenario, swarm: str) -> Resum
     base = scenario.goals()
     return ResumePoint.of_state(
         state, tuple(goals.get(i, base[i]) for i in range(n)), holders=holders,
-        log=str(path), log_end_unix_ns=last_log_ns)
+        log=str(path), log_end_unix_ns=last_state_ns)
