@@ -93,9 +93,12 @@ class Disturbance:
     Per-robot phases and weights are drawn once, here, from the given generator, so
     the field itself is deterministic. Every time-only part is a sum of sinusoids
     whose frequencies are shared by all robots, so with sin(ωt + φ) = sin ωt cos φ +
-    cos ωt sin φ it becomes M scalar sines of t times one fixed basis (M, 2N): a
-    matrix-vector product per evaluation instead of N·M trig calls. `position_dependent`
-    is False unless a vortex is present, which lets `step` skip an evaluation.
+    cos ωt sin φ it becomes M scalar sines of t times fixed basis fields: M scaled
+    additions per evaluation instead of N·M trig calls. They are summed elementwise in
+    the basis' order, not as a matrix-vector product: BLAS kernels (which OpenBLAS
+    picks by the CPU, or OPENBLAS_CORETYPE) round differently, elementwise IEEE
+    arithmetic does not. `position_dependent` is False unless a vortex is present, which
+    lets `step` skip an evaluation.
     """
 
     def __init__(self, specs: Sequence[DisturbanceSpec], count: int, rng: np.random.Generator) -> None:
@@ -142,23 +145,38 @@ class Disturbance:
                                        spec.core_radius_m))
             else:
                 raise TypeError(f"not a disturbance spec: {spec!r}")
-        if wind.any():
-            add(np.tile(wind, (count, 1)), 0.0, 0.5 * math.pi)  # × sin(π/2) = 1
-        # (M, 2N): g(t) = sin(ω t + shift) @ basis, then a free reshape to (N, 2)
-        self._basis = np.stack(columns).reshape(len(columns), 2 * count) if columns else None
-        self._omega = np.array(omegas)
-        self._shift = np.array(shifts)
+        # g(t) = Σ_j sin(ω_j t + shift_j) basis_j, in one fixed order: the fields with both axes
+        # in the order added, then each axis of the one-axis fields (a random disturbance's) in
+        # the order added, then the wind. Summed elementwise, not as a matrix-vector product.
+        self._full: list[tuple[float, float, np.ndarray]] = []
+        self._axis: list[tuple[float, float, int, np.ndarray]] = []
+        for column, omega, shift in zip(columns, omegas, shifts, strict=True):
+            used = [axis for axis in (0, 1) if column[:, axis].any()]
+            if len(used) == 2:
+                self._full.append((omega, shift, np.ascontiguousarray(column)))
+            elif used:
+                self._axis.append((omega, shift, used[0], np.ascontiguousarray(column[:, used[0]])))
+        self._wind = np.tile(wind, (count, 1)) if wind.any() else None  # (N, 2): adding a (2,) row broadcast is slow
         self.position_dependent = bool(self._vortices)
-        self.empty = self._basis is None and not self._vortices
+        self.empty = not self._full and not self._axis and self._wind is None and not self._vortices
 
     def __call__(self, pos: np.ndarray, t_s: float) -> np.ndarray:
         """The field at each robot's position at time `t_s`: (N, 2) m/s added to its commanded velocity."""
         if pos.shape != (self.count, 2):
             raise ValueError(f"expected positions of shape ({self.count}, 2), got {pos.shape}")
-        if self._basis is None:
-            g = np.zeros((self.count, 2))
-        else:
-            g = (np.sin(self._omega * t_s + self._shift) @ self._basis).reshape(self.count, 2)
+        g = np.zeros((self.count, 2))
+        # math.sin: the C library's sine (numpy's float64 np.sin gives the same bits)
+        scratch = np.empty((self.count, 2)) if self._full else None
+        for omega, shift, field in self._full:
+            g += np.multiply(field, math.sin(omega * t_s + shift), out=scratch)
+        if self._axis:
+            axes = np.zeros((2, self.count))
+            column_scratch = np.empty(self.count)
+            for omega, shift, axis, column in self._axis:
+                axes[axis] += np.multiply(column, math.sin(omega * t_s + shift), out=column_scratch)
+            g += axes.T
+        if self._wind is not None:
+            g += self._wind
         for centre, strength, core in self._vortices:
             dx, dy = pos[:, 0] - centre[0], pos[:, 1] - centre[1]
             # strength * 2(d/c)/(1 + (d/c)²) along e_θ, written without dividing by d

@@ -393,7 +393,9 @@ class PairDistanceTracker:
         if self._u is None:
             self._u = (self._rx - self._rx.mean(), self._ry - self._ry.mean())
         ux, uy = self._u
-        theta = math.atan2(float(ux @ y - uy @ x), float(ux @ x + uy @ y))  # Σu = 0: no need to centre x, y
+        # Σu = 0: no need to centre x, y. Products summed by numpy (one pairwise order on every
+        # CPU), not as BLAS dot products (whose rounding depends on the kernel OpenBLAS picks).
+        theta = math.atan2(float(np.sum(ux * y) - np.sum(uy * x)), float(np.sum(ux * x) + np.sum(uy * y)))
         c, s = math.cos(theta), math.sin(theta)
         ex = x - c * ux
         ex += s * uy

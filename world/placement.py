@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from . import libm
 from .dynamics import target_state
 from .specs import PointsInitial, RandomInitial, Scenario, TargetSpec
 from .toml_reader import ScenarioError
@@ -28,7 +29,7 @@ def target_start_m(spec: TargetSpec) -> np.ndarray:
 def _label_ccw(pos: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """Reorder rows so ids 0..N-1 increase in angle about `centre` (the paper's labelling)."""
     rel = pos - centre
-    order = np.argsort(np.arctan2(rel[:, 1], rel[:, 0]), kind="stable")
+    order = np.argsort(libm.atan2(rel[:, 1], rel[:, 0]), kind="stable")
     return pos[order]
 
 

@@ -62,7 +62,8 @@ if sys.version_info >= (3, 11):
 else:  # Python 3.10: the same parser, as the tomli package (a dependency there only)
     import tomli as tomllib
 
-__all__ = ["ANGLE_SUM_TOL_RAD", "MAX_ROBOTS", "MAX_TICK_HZ", "ScenarioError", "load_scenario", "parse_scenario"]
+__all__ = ["ANGLE_SUM_TOL_RAD", "MAX_ROBOTS", "MAX_TICK_HZ", "ScenarioError", "disturbance_bound", "load_scenario",
+           "parse_scenario"]
 
 ANGLE_SUM_TOL_RAD = 1e-6
 MAX_ROBOTS = 100_000
@@ -197,7 +198,7 @@ def _target_bounds(spec: TargetSpec) -> tuple[float, float, float]:
     return 0.0, 0.0, 0.0
 
 
-def _disturbance_bound(specs: tuple[DisturbanceSpec, ...]) -> float:
+def disturbance_bound(specs: tuple[DisturbanceSpec, ...]) -> float:
     """An upper bound of |g| over the plane and time (m/s, or m/s² for a double integrator)."""
     total = 0.0
     for spec in specs:
@@ -219,7 +220,7 @@ def _check_model(t: Table, model: ModelSpec, formation: Formation, count: int, c
     r_max = float(np.max(radii))
     w0 = abs(control.omega0)
     speed, accel, turn = _target_bounds(target)
-    g_max = _disturbance_bound(disturbances)
+    g_max = disturbance_bound(disturbances)
     if isinstance(model, UnicycleModel):
         if count > 1:
             angles = np.concatenate([[0.0], np.cumsum(gaps[:-1])])

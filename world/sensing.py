@@ -11,11 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import libm
+
 
 def angles_about(pos: np.ndarray, target_pos: np.ndarray) -> np.ndarray:
     """Each robot's polar angle about the target, (N,) rad in (-π, π]."""
     # Column by column: broadcasting an (N, 2) array against a (2,) one is slow in numpy.
-    return np.arctan2(pos[:, 1] - target_pos[1], pos[:, 0] - target_pos[0])
+    return libm.atan2(pos[:, 1] - target_pos[1], pos[:, 0] - target_pos[0])  # not np.arctan2: its bits depend on the CPU
 
 
 def ring_from_angles(phi: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:

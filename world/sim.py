@@ -97,6 +97,15 @@ class WorldSim:
         """The scenario's disturbance field (see `world.dynamics.Disturbance`)."""
         return self.model.disturbance
 
+    def anchor(self, pos: np.ndarray, vel: np.ndarray, heading: np.ndarray | None) -> None:
+        """Put the bodies where a log has them (`zenform resim`'s per-tick check): positions,
+        a unicycle's headings, a double integrator's velocities; the commands held stay."""
+        st = self.state
+        self.state = dataclasses.replace(
+            st, pos=np.array(pos, dtype=float),
+            heading=st.heading if st.heading is None or heading is None else np.array(heading, dtype=float),
+            body_vel=None if st.body_vel is None else np.array(vel, dtype=float), resumed_vel=None)
+
     def add_fault(self, fault: Fault) -> None:
         """A fault `zenform chaos` added while running: sensing, command link or partition."""
         if fault.kind == "partition":

@@ -19,6 +19,8 @@ import numpy as np
 
 from protocol.messages import Goal
 
+from . import libm
+
 if TYPE_CHECKING:  # only to annotate Scenario.faults; at run time the specs stay a leaf
     from .faultplan import Fault
 
@@ -126,7 +128,7 @@ def ccw_gaps(rel: np.ndarray) -> tuple[np.ndarray, int | None]:
     point that breaks it is returned (the gaps are then meaningless).
     """
     n = rel.shape[0]
-    phi = np.arctan2(rel[:, 1], rel[:, 0])
+    phi = libm.atan2(rel[:, 1], rel[:, 0])
     steps = np.mod(np.diff(phi), TWO_PI)
     turned = np.cumsum(steps)
     bad = np.flatnonzero((steps <= 0.0) | (turned >= TWO_PI))
@@ -176,7 +178,7 @@ def spiral_arc_length_m(a_m: float, b_m_per_rad: float, theta_rad: np.ndarray) -
     first = theta * (r + a) * (r * r + a * a + b * b) / (2.0 * (r * s_r + a * s_a))
     # b²/(2b) ln((r + S_r)/(a + S_a)), the ratio written as 1 + x for log1p
     x = (b * theta + (r * r - a * a) / (s_r + s_a)) / (a + s_a)
-    return first + 0.5 * b * np.log1p(x)
+    return first + 0.5 * b * libm.log1p(x)
 
 
 @dataclass(frozen=True)

@@ -365,21 +365,24 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def cmd_resim(args: argparse.Namespace) -> int:
     """`zenform resim`: rebuild a run's world from its log, drive it with the logged commands and
-    report the largest difference; exits 1 if a lockstep run does not reproduce bit for bit."""
+    report the largest difference and the verdict; exits 1 if a lockstep run differs beyond rounding."""
     from world.scenario import load_scenario
 
     from .logs.multi import load_runs
-    from .logs.resim import resimulate, whole_across_seams
+    from .logs.resim import resimulate, verdict_words, whole_across_seams
 
     run = load_runs(args.log, cmds=True, progress="resim: reading", quiet=args.quiet)
     whole_across_seams(run)
     scenario = load_scenario(args.scenario) if args.scenario else None
     res = resimulate(run, scenario, quiet=args.quiet)
     mode = (scenario or run.scenario()).mode
-    verdict = "reproduces bit for bit" if res.identical else f"differs from tick {res.first_diff_tick}"
-    print(f"{' + '.join(args.log)}: {res.ticks} ticks re-simulated; largest difference {res.max_pos_diff_m:.3g} m in position, "
-          f"{res.max_vel_diff_mps:.3g} m/s in velocity: {verdict}")
-    return 0 if res.identical or mode != "lockstep" else 1
+    if args.json:
+        print(json.dumps({"logs": list(args.log), "mode": mode, **res.plain()}, indent=2))
+    else:
+        print(f"{' + '.join(args.log)}: {res.ticks} ticks re-simulated; largest difference {res.max_pos_diff_m:.3g} m "
+              f"in position, {res.max_vel_diff_mps:.3g} m/s in velocity: {verdict_words(res)}")
+    return 0 if res.verdict != "differs" or mode != "lockstep" else 1
+
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -698,6 +701,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("log", nargs="+", help=LOG_HELP)
     s.add_argument("--scenario", metavar="FILE",
                    help="drive this world instead of the logged one with the logged commands (reports the difference)")
+    s.add_argument("--json", action="store_true", help="print the result as JSON (the verdict and where it differs)")
     s.add_argument("--quiet", "-q", action="store_true", help=QUIET_HELP)
     s.set_defaults(func=cmd_resim)
 

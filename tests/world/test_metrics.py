@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from world import sensing
+from world import libm, sensing
 from world.metrics import (
     Metrics,
     _mod_two_pi,
@@ -228,7 +228,7 @@ def test_spacing_fast_path_is_the_plain_formula(seed: int) -> None:
     if seed % 3 == 0:
         pos[r.integers(0, n, max(1, n // 10))] = [0.0, 0.0]  # on the target: atan2(±0, ±0)
     target = np.zeros(2)
-    phi = np.arctan2(pos[:, 1], pos[:, 0])
+    phi = libm.atan2(pos[:, 1], pos[:, 0])  # as the world computes angles (see world.libm)
     everyone = np.ones(n, dtype=bool)
     expected = plain_spacing(phi, gaps, everyone)
     assert same_bits(spacing_errors(pos, target, gaps), expected)

@@ -4,7 +4,22 @@ The world is rebuilt from the scenario in the log's run_start event (or another
 scenario, to ask "what would these same commands have done in that world?"),
 driven tick by tick with the commands the log shows were applied, and its states
 are compared with the logged `world/state` (positions, velocities and, for a model with one,
-headings). A lockstep log must reproduce bit for bit, whatever the robot model.
+headings). A lockstep log must reproduce bit for bit, whatever the robot model, on a machine
+whose floating point gives the same bits (see docs/logs.md, "Reproducible on which machines").
+
+Three verdicts (`ResimResult.verdict`):
+- "identical": the world, running on its own from the scenario's start, gives every logged
+  state bit for bit.
+- "within_rounding": it does not, but every tick is the log's up to rounding: re-simulated
+  from the *logged* state before it (the bodies put where the log has them, the same
+  commands held), each position, velocity and heading is within `ROUNDING_ULPS` units in
+  the last place of that tick's magnitudes (see `tick_scales`). A world running on its own
+  re-integrates its own state, so a rounding difference carries on and grows with the ticks
+  of a closed loop; re-simulated tick by tick it stays at rounding level however long the
+  run, so this bound does not grow with the tick count. That is a log from a machine whose
+  floating point differs (another numpy SIMD level, BLAS kernel, libm), or from an older
+  zenform that summed in another order.
+- "differs": some tick is not the log's even from the logged state before it.
 
 Which commands were applied: a log whose world says so (`commands_applied` events,
 one a tick, naming the robots whose command it applied) is taken at its word; each
@@ -18,6 +33,8 @@ events say it did not apply (`deadline_miss`, `tick_abandoned`, `robot_resumed`,
 from __future__ import annotations
 
 import bisect
+import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +51,9 @@ from protocol.events import (
 )
 from world.resume import ResumePoint
 from world.scenario import Scenario
+from world.scenario_file import disturbance_bound
 from world.sim import WorldSim
+from world.specs import DoubleIntegratorModel, UnicycleModel
 
 from .reader import LogError, RunLog
 
@@ -49,6 +68,28 @@ class ResimResult:
     identical: bool
     applied_from: str = "inferred"  # or "commands_applied": the world logged what it applied
     max_heading_diff_rad: float = 0.0  # a model with a heading (a unicycle); inf: one side has none
+    # The verdict (see the module doc): "identical", "within_rounding" or "differs". For a log that
+    # is not identical, the per-tick check's largest difference, in the quantity's unit, and where;
+    # `rounding_ulps` is it in units in the last place of its tick's magnitude (`tick_scales`).
+    verdict: str = "identical"
+    rounding_diff: float = 0.0
+    rounding_quantity: str = ""  # "position" (m), "velocity" (m/s) or "heading" (rad)
+    rounding_tick: int | None = None
+    rounding_robot: int | None = None
+    rounding_ulps: float = 0.0
+    beyond_rounding_tick: int | None = None  # the first tick beyond ROUNDING_ULPS, per tick
+
+    def plain(self) -> dict:
+        """The fields as JSON values (`zenform resim --json`)."""
+        out = dataclasses.asdict(self)
+        return {k: (v if not isinstance(v, float) or math.isfinite(v) else str(v)) for k, v in out.items()}
+
+
+# "Within rounding": per tick, at most this many units in the last place (2^-52 relative) of the
+# magnitude of the values that tick's arithmetic combines (`tick_scales`). Rounding in a
+# tick's few dozen operations (an RK4 step, a disturbance's sum, a sine one ulp apart) stays
+# well under it; a wrong command, a different disturbance or placement is orders beyond it.
+ROUNDING_ULPS = 64
 
 
 def whole_across_seams(run: RunLog) -> None:
@@ -100,7 +141,123 @@ def resimulate(run: RunLog, scenario: Scenario | None = None, *, quiet: bool = T
 
             # The bodies alive and present as the log has them; then the one tick order of WorldSim.
             sim.step(k, state.alive, compare_then_apply, present=state.present)
-    return ResimResult(last, max_pos, max_vel, first_diff, first_diff is None, source, max_heading)
+    if first_diff is None:
+        return ResimResult(last, max_pos, max_vel, first_diff, True, source, max_heading)
+    check = _per_tick(run, sc, applied)
+    verdict = "within_rounding" if check.beyond is None and math.isfinite(check.ulps) else "differs"
+    return ResimResult(last, max_pos, max_vel, first_diff, False, source, max_heading, verdict, check.diff,
+                       check.quantity, check.tick, check.robot, check.ulps, check.beyond)
+
+
+def verdict_words(res: ResimResult) -> str:
+    """`zenform resim`'s verdict in words (the module doc says what each means)."""
+    if res.identical:
+        return "reproduces bit for bit"
+    units = {"position": "m", "velocity": "m/s", "heading": "rad"}
+    where = (f"{res.rounding_diff:.3g} {units.get(res.rounding_quantity, '')} in {res.rounding_quantity}, robot "
+             f"{res.rounding_robot} at tick {res.rounding_tick}: {res.rounding_ulps:.2g} ulps of that tick's magnitudes"
+             if res.rounding_quantity else "none")
+    if res.verdict == "within_rounding":
+        return (f"equal within rounding, not bit for bit from tick {res.first_diff_tick} (tick by tick from the "
+                f"logged states, the largest difference is {where}; the bound is {ROUNDING_ULPS})")
+    return (f"differs from tick {res.first_diff_tick} (tick by tick from the logged states, beyond rounding from tick "
+            f"{res.beyond_rounding_tick}; the largest difference is {where})")
+
+def _top(a: np.ndarray) -> float:
+    """The largest magnitude in `a` (0 for none)."""
+    return float(np.max(np.abs(a))) if a.size else 0.0
+
+
+@dataclass(frozen=True)
+class Scales:
+    """The magnitude of one tick's values, by kind: what rounding is relative to."""
+    pos_m: float
+    vel_mps: float
+    heading_rad: float
+
+
+def tick_scales(sc: Scenario, u: np.ndarray, pos: tuple[np.ndarray, ...], vel: tuple[np.ndarray, ...]) -> Scales:
+    """The magnitudes a tick's arithmetic combines, largest over the robots: the positions and
+    velocities before and after it (`pos`, `vel`), the input held (`u`: a unicycle's |v| + l|ω|, a
+    double integrator's acceleration over the tick) and the disturbance's bound (|g| of every
+    kind summed; as an acceleration over the tick for a double integrator). Velocities add
+    up the input and the disturbance, which can cancel (a robot holding still against a
+    wind): their rounding is relative to those terms, not to the velocity's own size."""
+    model, dt = sc.robots.model, sc.dt_s
+    g = disturbance_bound(sc.disturbances)
+    if isinstance(model, UnicycleModel):
+        s_u = _top(u[:, 0]) + model.offset_m * _top(u[:, 1])
+    elif isinstance(model, DoubleIntegratorModel):
+        s_u, g = dt * _top(u), dt * g
+    else:
+        s_u = _top(u)
+    s_vel = sum(_top(v) for v in vel) + s_u + g
+    s_pos = sum(_top(p) for p in pos) + dt * s_vel
+    s_heading = 2.0 * math.pi + dt * _top(u[:, 1])
+    return Scales(s_pos, s_vel, s_heading)
+
+
+@dataclass
+class _PerTick:
+    """The per-tick check's largest difference (relative to its tick's scale) and where."""
+    diff: float = 0.0
+    quantity: str = ""
+    tick: int | None = None
+    robot: int | None = None
+    ulps: float = 0.0
+    beyond: int | None = None
+
+    def see(self, quantity: str, tick: int, ours: np.ndarray | None, logged: np.ndarray | None, scale: float) -> None:
+        """Take in one quantity's difference at one tick, `scale` its magnitude there."""
+        if ours is None and logged is None:
+            return
+        if ours is None or logged is None or np.shape(ours) != np.shape(logged):
+            d = np.array([math.inf])  # one side has it, the other not
+        else:
+            d = np.abs(np.asarray(ours, dtype=float) - np.asarray(logged, dtype=float))
+            d = d.reshape(d.shape[0], -1).max(axis=1) if d.size else d
+        if not d.size:
+            return
+        d[np.isnan(d)] = math.inf
+        i = int(np.argmax(d))
+        ulps = float(d[i]) / (2.0**-52 * scale) if d[i] else 0.0
+        if ulps > ROUNDING_ULPS and self.beyond is None:
+            self.beyond = tick
+        if ulps > self.ulps:
+            self.diff, self.quantity, self.tick, self.robot, self.ulps = float(d[i]), quantity, tick, i, ulps
+
+
+def _per_tick(run: RunLog, sc: Scenario, applied: Applied) -> _PerTick:
+    """Re-simulate each tick from the logged state before it (see the module doc)."""
+    sim = WorldSim(sc, _resumed_at(run, sc))
+    worst = _PerTick()
+    last = run.states[-1].tick
+    prev = None
+    for state in run.states:
+        if state.pos.shape != sim.pos.shape or state.vel.shape != sim.pos.shape:
+            worst.see("position", state.tick, None, state.pos, 1.0)
+            break
+        # The bodies after the tick from the logged state before it (or the start), and the logged ones.
+        before = (prev.pos,) if prev is not None else (state.pos,)
+        pv = (prev.vel,) if prev is not None else ()
+        s = tick_scales(sc, sim.u, (*before, state.pos), (*pv, state.vel))
+        worst.see("position", state.tick, sim.pos, state.pos, s.pos_m)
+        worst.see("heading", state.tick, sim.heading, state.heading, s.heading_rad)
+        if sim.state.body_vel is not None:
+            worst.see("velocity", state.tick, sim.state.body_vel, state.vel, s.vel_mps)
+        sim.anchor(state.pos, state.vel, state.heading)
+
+        def compare_then_apply(tick, _changed, state=state):
+            if sim.state.body_vel is None:  # a velocity observed from the logged positions
+                s = tick_scales(sc, sim.u, (state.pos,), (state.vel,))
+                worst.see("velocity", tick.k, tick.vel, state.vel, s.vel_mps)
+            if tick.k == last:
+                return None
+            return {rid: u for rid, u in applied.get(tick.k, {}).items() if 0 <= rid < sim.n}
+
+        sim.step(state.tick, state.alive, compare_then_apply, present=state.present)
+        prev = state
+    return worst
 
 
 def _heading_diff(ours: np.ndarray | None, logged: np.ndarray | None) -> float:
