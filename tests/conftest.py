@@ -46,10 +46,12 @@ class Procs:
         self.procs.append(p)
         return p
 
-    def run(self, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
-        """Run a zenform command to completion in its own group; kill the group on timeout."""
-        p = subprocess.Popen(zenform(*args), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, start_new_session=True, cwd=ROOT)
+    def run(self, *args: str, timeout: float = 240, env: dict[str, str] | None = None,
+            argv: list[str] | None = None) -> subprocess.CompletedProcess:
+        """Run a zenform command (or `argv`) to completion in its own group, in `env` (the whole
+        environment; None: this one's); kill the group on timeout."""
+        p = subprocess.Popen(argv or zenform(*args), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, start_new_session=True, cwd=ROOT, env=env)
         self.procs.append(p)
         try:
             out, err = p.communicate(timeout=timeout)
