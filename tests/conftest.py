@@ -58,7 +58,7 @@ class Procs:
         except subprocess.TimeoutExpired:
             _kill_group(p)
             out, err = p.communicate()
-            pytest.fail(f"zenform {' '.join(args)} timed out; stderr: {err.decode(errors='replace')[-2000:]}")
+            pytest.fail(f"{' '.join(argv or zenform(*args))} timed out; stderr: {err.decode(errors='replace')[-2000:]}")
         return subprocess.CompletedProcess(p.args, p.returncode, out.decode(), err.decode())
 
     def stop(self, p: subprocess.Popen, timeout: float = 10) -> int:

@@ -95,9 +95,9 @@ class Disturbance:
     whose frequencies are shared by all robots, so with sin(ωt + φ) = sin ωt cos φ +
     cos ωt sin φ it becomes M scalar sines of t times fixed basis fields: M scaled
     additions per evaluation instead of N·M trig calls. They are summed elementwise in
-    the basis' order, not as a matrix-vector product: BLAS kernels (which OpenBLAS
-    picks by the CPU, or OPENBLAS_CORETYPE) round differently, elementwise IEEE
-    arithmetic does not. `position_dependent` is False unless a vortex is present, which
+    one fixed order (see `__init__`), not as a matrix-vector product: BLAS kernels
+    (which OpenBLAS picks by the CPU, or OPENBLAS_CORETYPE) round differently, IEEE
+    elementwise arithmetic does not. `position_dependent` is False unless a vortex is present, which
     lets `step` skip an evaluation.
     """
 

@@ -147,13 +147,18 @@ def recorded(request, tmp_path_factory):
         ps.cleanup()
 
 
+def probe(procs: Procs, env: dict[str, str]) -> dict:
+    """What a child in `env` runs under (see PROBE)."""
+    res = procs.run(argv=[sys.executable, "-c", PROBE], env=env)
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout)
+
+
 def resim(procs: Procs, log: Path, env: dict[str, str]) -> tuple[int, dict, dict]:
     """`zenform resim --json` and the probe, both in `env`: (exit code, its result, the probe's)."""
-    probe = procs.run(argv=[sys.executable, "-c", PROBE], env=env)
-    assert probe.returncode == 0, probe.stderr
     res = procs.run("resim", str(log), "--json", "--quiet", env=env, timeout=180)
     assert res.stdout, res.stderr
-    return res.returncode, json.loads(res.stdout), json.loads(probe.stdout)
+    return res.returncode, json.loads(res.stdout), probe(procs, env)
 
 
 def test_resim_is_bit_for_bit_under_every_blas_kernel_and_numpy_simd_level(procs, recorded):
@@ -178,10 +183,10 @@ def test_resim_is_bit_for_bit_under_every_blas_kernel_and_numpy_simd_level(procs
 
 
 def test_resim_holds_within_rounding_where_the_c_library_takes_other_code_paths(procs, recorded):
-    base = resim(procs, recorded, child_env())[2]
-    code, result, probe = resim(procs, recorded, child_env(GLIBC_TUNABLES=NO_FMA))
-    if probe["hwcaps"] is None or probe["hwcaps"] == base["hwcaps"]:
-        pytest.skip(f"glibc here does not take {NO_FMA} (hwcaps {probe['hwcaps']})")
+    base = probe(procs, child_env())
+    code, result, ran = resim(procs, recorded, child_env(GLIBC_TUNABLES=NO_FMA))
+    if ran["hwcaps"] is None or ran["hwcaps"] == base["hwcaps"]:
+        pytest.skip(f"glibc here does not take {NO_FMA} (hwcaps {ran['hwcaps']})")
     print(json.dumps(result, indent=1))
     # Another libm code path: bit for bit or not, never beyond rounding, tick by tick.
     assert code == 0 and result["verdict"] in ("identical", "within_rounding"), result

@@ -163,6 +163,7 @@ def verdict_words(res: ResimResult) -> str:
     return (f"differs from tick {res.first_diff_tick} (tick by tick from the logged states, beyond rounding from tick "
             f"{res.beyond_rounding_tick}; the largest difference is {where})")
 
+
 def _top(a: np.ndarray) -> float:
     """The largest magnitude in `a` (0 for none)."""
     return float(np.max(np.abs(a))) if a.size else 0.0
@@ -220,7 +221,7 @@ class _PerTick:
             return
         d[np.isnan(d)] = math.inf
         i = int(np.argmax(d))
-        ulps = float(d[i]) / (2.0**-52 * scale) if d[i] else 0.0
+        ulps = 0.0 if not d[i] else float(d[i]) / (2.0**-52 * scale) if scale > 0.0 else math.inf
         if ulps > ROUNDING_ULPS and self.beyond is None:
             self.beyond = tick
         if ulps > self.ulps:
