@@ -395,29 +395,6 @@ def test_recover_refuses_missing_non_mcap_and_its_own_source(tmp_path, capsys):
         assert make_reader(f).get_summary().statistics.message_count == readable
 
 
-def test_fast_writer_writes_the_bytes_of_mcaps_writer(tmp_path) -> None:
-    """The recorder's add_message shortcut must not change one byte of the file."""
-    import io
-
-    from mcap.writer import CompressionType, Writer
-
-    from zenform.logs.recorder import _fast_writer_class
-
-    def write(cls) -> bytes:
-        buf = io.BytesIO()
-        w = cls(buf, chunk_size=2048, compression=CompressionType.NONE, enable_data_crcs=True)
-        w.start(profile="", library="zenform")
-        sid = w.register_schema("s", "jsonschema", b"{}")
-        channels = [w.register_channel(f"/t{i}", "msgpack", sid) for i in range(3)]
-        for k in range(500):  # several chunks, log times out of order now and then
-            w.add_message(channels[k % 3], log_time=1_000 + k * 7 - (k % 5) * 3, data=bytes([k % 251]) * (k % 40),
-                          publish_time=k, sequence=k)
-        w.finish()
-        return buf.getvalue()
-
-    assert write(_fast_writer_class()) == write(Writer)
-
-
 def test_keep_existing_picks_the_first_free_name_beside_a_recording(tmp_path):
     from zenform.logs.recorder import free_path
 

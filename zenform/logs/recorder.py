@@ -174,50 +174,6 @@ def _remove_stale_splits(path: Path) -> None:
                 pass
 
 
-@functools.cache
-def _fast_writer_class():
-    """A subclass of mcap's Writer whose add_message writes the Message record with one struct.pack
-    instead of a dataclass and six small writes (the same bytes: tests/zenform_tests/test_recorder.py
-    checks it). It relies on Writer's private state; if that is not what it expects, the stock method runs."""
-    import struct
-
-    from mcap.records import MessageIndex
-    from mcap.writer import Writer
-
-    header = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log time, publish time
-    opcode = 0x05
-
-    class FastWriter(Writer):
-        def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
-                        sequence: int = 0) -> None:
-            stats = getattr(self, "_Writer__statistics", None)
-            chunk = getattr(self, "_Writer__chunk_builder", None)
-            if stats is None or chunk is None or not hasattr(chunk, "record_writer"):
-                return super().add_message(channel_id, log_time, data, publish_time, sequence)
-            if stats.message_count == 0 or log_time < stats.message_start_time:
-                stats.message_start_time = log_time
-            if log_time > stats.message_end_time:
-                stats.message_end_time = log_time
-            stats.channel_message_counts[channel_id] += 1
-            stats.message_count += 1
-            if chunk.num_messages == 0 or log_time < chunk.message_start_time:
-                chunk.message_start_time = log_time
-            if log_time > chunk.message_end_time:
-                chunk.message_end_time = log_time
-            index = chunk.message_indices.get(channel_id)
-            if index is None:
-                index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
-            buf = chunk.record_writer._buffer
-            index.records.append((log_time, buf.tell()))
-            chunk.num_messages += 1
-            buf.write(header.pack(opcode, 22 + len(data), channel_id, sequence, log_time, publish_time))
-            buf.write(data)
-            # mcap's Writer.__maybe_finalize_chunk, name-mangled: private, so not in its types
-            self._Writer__maybe_finalize_chunk()  # type: ignore[attr-defined]
-
-    return FastWriter
-
-
 def failure_reason(exc: OSError) -> str:
     """What an OS error means for a recording, in the words `recorder_failed` uses."""
     code = exc.errno
@@ -334,7 +290,7 @@ class McapLog:
         self.unwritten: collections.Counter[str] = collections.Counter()  # per topic, after a failure
         self._rotate_pending = False
         self._file: _RecordFile | None = None
-        self._chunk = None
+        self._open_chunk: collections.Counter[str] = collections.Counter()
         self._guard(self._open_file)
         if self.failure is not None:  # not even a file: that is bad output, refused like one
             raise BadInput(f"{self.failure.path}: cannot write ({self.failure.reason}: {self.failure.error})")
@@ -348,20 +304,22 @@ class McapLog:
 
     def _open_file(self) -> None:
         # imported here, so that `zenform robot` (whose parser knows the record options) never loads mcap
-        from mcap.writer import CompressionType, IndexType
-
-        Writer = _fast_writer_class()  # noqa: N806
+        from mcap.writer import CompressionType, Writer
 
         path = split_path(self.path, len(self.paths)) if self.splitting else self.path
         self._opening = path
         self._file = _RecordFile(path)
         self.paths.append(path)
         self._committed = 0  # the file's last record boundary after a successful operation
-        # No message indexes: the writer keeps every chunk's index in memory until the summary, and
-        # with them each held an offset per channel (2.6 kB a chunk at 30 robots: 5 MB in a 10-minute
-        # soak, its memory growth). Readers scan a chunk instead (at most 512 kB); chunk indexes stay.
+        # Per topic, the messages in the chunk the writer holds, not yet in the file: the writer
+        # writes to the file only when it closes a chunk, so the file's size moving on says it did.
+        self._open_chunk = collections.Counter()
+        # Every index the spec has, message indexes too: Foxglove's reader (@mcap/core's
+        # McapIndexedReader) refuses a chunk index without them. The writer holds every chunk's
+        # index (with an offset per channel) until the summary: a long recording bounds that
+        # memory by splitting (`split_size`), each file's summary then frees it.
         self._writer = Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD,
-                              enable_data_crcs=True, index_types=IndexType.ALL & ~IndexType.MESSAGE)
+                              enable_data_crcs=True)
         self._writer.start(profile=PROFILE, library="zenform")
         metadata = dict(self._metadata)
         if self.splitting:
@@ -369,7 +327,6 @@ class McapLog:
         self._writer.add_metadata("zenform", metadata)
         for name, data in self._extra_metadata.items():
             self._writer.add_metadata(name, data)
-        self._chunk = getattr(self._writer, "_Writer__chunk_builder", None)  # mcap's, private: see _commit
         st = os.fstat(self._file.fd)
         self._identity = (st.st_dev, st.st_ino)
         self._schemas: dict[str, int] = {}
@@ -380,6 +337,7 @@ class McapLog:
     def _finish_file(self) -> None:
         assert self._file is not None
         self._writer.finish()
+        self._open_chunk.clear()
         self._file.close()
 
     def _rotate(self) -> None:
@@ -398,14 +356,11 @@ class McapLog:
 
     # --- failures ---
 
-    def _open_chunk_messages(self) -> int:
-        return int(getattr(self._chunk, "num_messages", 0)) if self._chunk is not None else 0
-
     def _commit(self) -> None:
         """After an operation that succeeded: the stream is at a record boundary."""
         if self._file is not None and not self._file.closed:
             self._committed = self._file.tell()
-            self.in_files = self.added - self._open_chunk_messages()
+            self.in_files = self.added - sum(self._open_chunk.values())
         else:
             self.in_files = self.added
 
@@ -421,16 +376,12 @@ class McapLog:
 
     def _take_back_open_chunk(self) -> None:
         """The messages of the chunk that was never written (or is cut off): not in the file after all."""
-        chunk = getattr(getattr(self, "_writer", None), "_Writer__chunk_builder", None)
-        topics = {cid: topic for topic, cid in getattr(self, "_channels", {}).items()}
-        for cid, index in (getattr(chunk, "message_indices", None) or {}).items():
-            topic, n = topics.get(cid), len(getattr(index, "records", ()))
-            if topic is None or not n:
-                continue
+        for topic, n in getattr(self, "_open_chunk", {}).items():
             self.counts[topic] -= n
             self.unwritten[topic] += n
             if self.counts[topic] <= 0:
                 del self.counts[topic]
+        self._open_chunk = collections.Counter()
 
     def _fail(self, exc: OSError, reason: str | None = None) -> None:
         file = self._file
@@ -501,10 +452,16 @@ class McapLog:
                     self._rotate()
                 if self._first_log_ns is None:
                     self._first_log_ns = log_time_ns
+            before = self._file.tell() if self._file is not None else 0
             cid = self._channel(topic, encoding, schema)
+            if self._file is not None and self._file.tell() != before:  # a big schema closed the chunk
+                self._open_chunk.clear()
+                self._commit()
+                before = self._file.tell()
             seq = self._sequence.get(topic, 0) + 1
             self.added += 1
             self.counts[topic] = self.counts.get(topic, 0) + 1
+            self._open_chunk[topic] += 1
             handed = True  # from here on the message is in the open chunk, even if writing that chunk fails
             self._writer.add_message(cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns,
                                      sequence=seq)
@@ -514,7 +471,8 @@ class McapLog:
                 self.unwritten[topic] += 1
             return
         self._sequence[topic] = seq
-        if self._chunk is None or not self._chunk.num_messages:  # the chunk went to the file: a new boundary
+        if self._file is not None and self._file.tell() != before:  # the chunk went to the file: a new boundary
+            self._open_chunk.clear()
             self._commit()
             self._check_size()
 
@@ -552,7 +510,11 @@ class McapLog:
 
     def flush(self) -> None:
         """Close the open chunk and write out everything buffered (no fsync), then see whether the file is due to split."""
-        if self.failure is None and self._guard(self._writer.flush):
+        def flush() -> None:
+            self._writer.flush()
+            self._open_chunk.clear()
+
+        if self.failure is None and self._guard(flush):
             self._check_size()
 
     def close(self, end_metadata: dict[str, str] | None = None) -> None:
