@@ -7,10 +7,13 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test check lint clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml tests/mcap_ts/package-lock.json
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@# Foxglove's TypeScript MCAP reader for the tests (tests/mcap_ts), at its locked versions,
+	@# where node is installed (without it, those tests skip and say so)
+	if command -v npm >/dev/null 2>&1; then npm ci --prefix tests/mcap_ts --silent --no-audit --no-fund; fi
 	touch $(STAMP)
 
 demo: $(STAMP)

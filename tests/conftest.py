@@ -120,6 +120,38 @@ def _signal_handlers_restored():
             signal.signal(sig, handler)
 
 
+@pytest.fixture(autouse=True)
+def _mcap_files_meet_the_spec(request):
+    """Every complete MCAP file a test leaves under its tmp_path meets the MCAP spec's rules
+    (tests/mcap_check.py), checked at teardown; files without a footer magic (a killed
+    recorder's, a deliberately torn one) are left to the tests that make them. A test that
+    makes a broken file with both magics on purpose says so: `@pytest.mark.broken_mcap`."""
+    yield
+    tmp = request.node.funcargs.get("tmp_path")
+    if tmp is None:
+        return
+    from tests.mcap_check import check_files_under, exempt
+
+    if request.node.get_closest_marker("broken_mcap") is not None:
+        exempt(Path(tmp))  # nor at the module's end
+        return
+    problems = check_files_under(Path(tmp))
+    if problems:
+        pytest.fail("MCAP files that break the spec:\n" + "\n".join(problems[:20]), pytrace=False)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _module_mcap_files_meet_the_spec(request, tmp_path_factory):
+    """The same for the files of module-scoped fixtures (tmp_path_factory): at the module's end,
+    every complete MCAP file of this session not checked yet."""
+    yield
+    from tests.mcap_check import check_files_under
+
+    problems = check_files_under(tmp_path_factory.getbasetemp())
+    if problems:
+        pytest.fail("MCAP files that break the spec:\n" + "\n".join(problems[:20]), pytrace=False)
+
+
 @pytest.fixture
 def procs(tmp_path: Path):
     ps = Procs(tmp_path)

@@ -333,11 +333,17 @@ def _opcode_of(record) -> int:
 
 
 _checked: dict[tuple[str, int, int], list[str]] = {}
+_exempt: set[Path] = set()
+
+
+def exempt(root: Path) -> None:
+    """Never check the files under `root` (a test's tmp_path that holds broken files on purpose)."""
+    _exempt.add(root.resolve())
 
 
 def check_files_under(root: Path) -> list[str]:
-    """Every complete MCAP file (`has_footer`) under `root` checked (each version once per session):
-    one line per problem, naming the file."""
+    """Every complete MCAP file (`has_footer`) under `root` not checked yet in this session (a file
+    rewritten since counts as new) checked: one line per problem, naming the file."""
     out: list[str] = []
     if not root.is_dir():
         return out
@@ -346,13 +352,13 @@ def check_files_under(root: Path) -> list[str]:
             st = path.stat()
         except OSError:
             continue
-        if not path.is_file() or not has_footer(path):
+        if not path.is_file() or not has_footer(path) or any(e in path.resolve().parents for e in _exempt):
             continue
         key = (str(path), st.st_size, st.st_mtime_ns)
-        if key not in _checked:
+        if key not in _checked:  # (a file already checked, and any problem reported then: not again)
             _checked[key] = check_mcap(path)
-        out += [f"{path}: {p}" for p in _checked[key]]
+            out += [f"{path}: {p}" for p in _checked[key]]
     return out
 
 
-__all__ = ["check_mcap", "check_files_under", "has_footer"]
+__all__ = ["check_mcap", "check_files_under", "exempt", "has_footer"]
