@@ -72,6 +72,7 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO, cast
 
 from protocol import DECODERS, Event, EventKind, Keys, peek_time_ns
 from protocol.bus import Bus
@@ -318,8 +319,10 @@ class McapLog:
         # McapIndexedReader) refuses a chunk index without them. The writer holds every chunk's
         # index (with an offset per channel) until the summary: a long recording bounds that
         # memory by splitting (`split_size`), each file's summary then frees it.
-        self._writer = Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD,
-                              enable_data_crcs=True)
+        # (a file-like stream, not an io.RawIOBase: Writer would put a buffer in front of it, and a
+        # write would then no longer be whole records)
+        self._writer = Writer(cast("IO[bytes]", self._file), chunk_size=self._chunk_size,
+                              compression=CompressionType.ZSTD, enable_data_crcs=True)
         self._writer.start(profile=PROFILE, library="zenform")
         metadata = dict(self._metadata)
         if self.splitting:
