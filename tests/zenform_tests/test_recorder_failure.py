@@ -15,7 +15,7 @@ import pytest
 from protocol import Event, Keys, WorldState, decode_event
 from protocol.bus import MemoryBus
 from protocol.errors import BadInput
-from zenform.logs import recorder as recorder_module
+from zenform.logs import mcaplog as recorder_module  # McapLog and its stream live there
 from zenform.logs.reader import is_complete, read_messages
 from zenform.logs.recorder import McapLog, Recorder, failure_reason
 from zenform.logs.recover import recover
