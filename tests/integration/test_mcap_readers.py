@@ -13,15 +13,14 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
-import subprocess
 import time
 from collections import Counter
 from pathlib import Path
 
 import pytest
 
+from tests import ts_reader
 from tests.conftest import ROOT, SCENARIOS, free_port, wait_until
 from tests.integration.test_resume import _finish, _kill_world_at, _start_run
 from tests.mcap_check import check_mcap
@@ -34,19 +33,11 @@ READER = ROOT / "tests" / "mcap_ts"
 
 @pytest.fixture(scope="module")
 def node_reader() -> list[str]:
-    if shutil.which("node") is None:
-        pytest.skip("node is not installed: Foxglove's TypeScript MCAP reader (@mcap/core) runs in node")
-    if not (READER / "node_modules" / "@mcap" / "core").is_dir():
-        pytest.fail(f"node is here but {READER}/node_modules is not: `make .venv/.installed` installs it "
-                    f"(npm ci in {READER.relative_to(ROOT)})", pytrace=False)
-    return ["node", str(READER / "read.mjs")]
+    return ts_reader.node_reader()
 
 
 def ts_read(node_reader: list[str], *paths: Path) -> list[dict]:
-    res = subprocess.run([*node_reader, *map(str, paths)], capture_output=True, text=True, timeout=120,
-                         start_new_session=True)
-    assert res.returncode == 0, f"@mcap/core refused a file: {res.stderr.strip()}"
-    return [json.loads(line) for line in res.stdout.splitlines()]
+    return ts_reader.ts_read(*paths)
 
 
 def python_counts(path: Path) -> dict:

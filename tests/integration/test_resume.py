@@ -192,10 +192,10 @@ def _kill_at(world: subprocess.Popen, log: Path, tick: int) -> None:
 
 def _other_readers_agree(log: Path, messages: int) -> None:
     """The finished file read by readers other than zenform's own scan: mcap's Python reader
-    through the file's summary and index. TODO(mcapcompat): once the node-based `@mcap/core`
-    reader is in the suite (branch mcapcompat), call it here on `log` and assert it reads
-    `messages` messages, no error."""
+    through the file's summary and index, and Foxglove's `@mcap/core` (CRCs checked)."""
     from mcap.reader import make_reader
+
+    from tests.ts_reader import ts_read
 
     with open(log, "rb") as f:
         reader = make_reader(f)
@@ -203,6 +203,8 @@ def _other_readers_agree(log: Path, messages: int) -> None:
         assert summary is not None and summary.statistics is not None
         assert summary.statistics.message_count == messages
         assert sum(1 for _ in reader.iter_messages()) == messages
+    (seen,) = ts_read(log)
+    assert seen["messages"] == messages and seen["chunk_crcs_checked"] == seen["chunks"], seen
 
 
 def test_world_killed_resumes_from_the_file_its_recorder_still_writes(procs, tmp_path, swarm):
