@@ -205,7 +205,7 @@ _ccw_s, _frame_s, _rates_s, _step_s = _S["ccw_xp"], _S["frame_xp"], _S["rates_xp
 
 def ccw(ax: float, ay: float, bx: float, by: float) -> float:
     """CCW angle from ray a to ray b in [0, 2π); 0 when either is the zero vector."""
-    return _ccw_s(SCALAR, ax, ay, bx, by)  # type: ignore[no-any-return]
+    return _ccw_s(SCALAR, ax, ay, bx, by)
 
 
 def frame(p: Vec2, dp_next: Vec2 | None, dp_prev: Vec2 | None, goal: Goal) -> tuple[float, Vec2]:

@@ -191,6 +191,24 @@ def test_fast_vectorised_points_each_agree_with_exact():
         assert_fast_agrees(run_exact(sc, stop), together[i], sc.dt_s, f"variant {i}")
 
 
+@pytest.mark.parametrize("n", [2, 3])
+def test_fast_agrees_with_exact_for_two_and_three_noisy_robots(n):
+    """A ring of two or three with sensing noise, seeds 5 to 8 together. With two, each robot
+    senses the other as both neighbours, each with its own noise: fast's copy of the law once
+    missed the law's fix for that (2.7e-7 rad spacing with exact, 1.57 rad with fast)."""
+    base = load_scenario(SCENARIOS / "uniform_circle.toml").to_dict()
+    scens = [parse_scenario({**base, "duration_s": 12.0, "seed": seed, "robots": {**base["robots"], "count": n},
+                             "formation": {"kind": "uniform", "radius_m": 50.0},
+                             "sensing": {"noise_std_m": 0.05, "noise_std_mps": 0.02}}, f"seed {seed}")
+             for seed in (5, 6, 7, 8)]
+    stop = StopRule(tail_s=2.0)
+    fast = run_fast([(sc, stop) for sc in scens])
+    for sc, r in zip(scens, fast, strict=True):
+        exact = run_exact(sc, stop)
+        assert exact["spacing_error_tail_max_rad"] < 0.05, sc.source  # near converged: a case worth comparing
+        assert_fast_agrees(exact, r, sc.dt_s, f"n={n} {sc.source}")
+
+
 def test_fast_stops_points_separately():
     scens = [load_scenario(SCENARIOS / "uniform_circle.toml", robots=4, duration_s=60.0, seed=s) for s in (1, 2)]
     stop = StopRule(until="converged", max_s=60.0)

@@ -1,12 +1,13 @@
 """The `fast` executor: the world and the law of `exact`, vectorised over robots and points.
 
 `run_fast` runs P points of one robot count and tick rate at once, every quantity an array
-of shape (P, N): the law of `agents.law.step` (the same operations in the same order,
-forward-Euler v*, the three feed-forward modes, saturation with anti-windup, the restart
-after a long silence, the hold of a command that is not finite), the world's sensing
-(the CCW ring, seeded noise, a sensing link's constant delay and seeded drops drawn from
-the world's own stream in its order), its integration (RK4 under a disturbance) and the
-metrics of `world.metrics`. Points leave the arrays as they stop.
+of shape (P, N): the law itself (`agents.law.step_xp` over numpy: the one definition of
+which the robot's `agents.law.step` is the scalar form, so forward-Euler v*, the three
+feed-forward modes, saturation with anti-windup, the restart after a long silence and the
+hold of a command that is not finite are the robot's), the world's sensing (the CCW ring,
+seeded noise, a sensing link's constant delay and seeded drops drawn from the world's own
+stream in its order), its integration (RK4 under a disturbance) and the metrics of
+`world.metrics`. Points leave the arrays as they stop.
 
 It is tested against `exact` on every shipped scenario (docs/studies.md gives the
 tolerance). What it does not emulate it refuses before anything runs (`unsupported`).
@@ -19,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.messages import MAX_MAGNITUDE
+from agents.law import step_xp
 from world import dynamics
 from world.metrics import (
     CONVERGED_RADIAL_REL,
@@ -40,10 +41,6 @@ from .track import Tracker
 __all__ = ["run_fast", "summary_of", "unsupported"]
 
 TWO_PI = 2.0 * math.pi
-WRAP_TOLERANCE_RAD = 1e-9  # agents.law's
-MAX_GAP_S = 1.0
-MAX_SENSE_GAP_S = 60.0
-_SATURATION_SHRINK = 1.0 - 2.0**-50
 _MODES = {"known": 0, "dob": 1, "none": 2}
 _PAIRWISE_MAX_N = 256  # above this, the world's grid search per point
 
@@ -68,14 +65,6 @@ def unsupported(scenario: Scenario) -> str | None:
     if link and any(f.kind in ("kill", "restart") for f in scenario.faults):
         return "does not emulate link faults together with kill or restart; use executor = \"exact\""
     return None
-
-
-def _ccw(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
-    """agents.law.ccw, elementwise."""
-    angle = np.arctan2(ax * by - ay * bx, ax * bx + ay * by)
-    neg = angle < 0.0
-    angle = np.where(neg, angle + TWO_PI, angle)
-    return np.where(neg & (angle >= TWO_PI), 0.0, angle)
 
 
 class _Group:
@@ -322,132 +311,35 @@ class _Group:
 
     def law(self, get: np.ndarray, rel_t: np.ndarray, rel_n: np.ndarray, rel_p: np.ndarray, s_tns: np.ndarray,
             s_tv: np.ndarray) -> np.ndarray:
-        """agents.law.step for every robot that has a sense (`get`), in place; returns their commands u (P, N, 2)."""
-        eps = self.eps
-        px, py = -rel_t[..., 0], -rel_t[..., 1]
-        qx, qy = -rel_t[..., 2], -rel_t[..., 3]
+        """agents.law.step for every robot that has a sense (`get`), in place; returns their commands u (P, N, 2).
+
+        The law itself: `agents.law.step_xp` over numpy, of which the robot's step is the scalar form.
+        """
         has_n = ~np.isnan(rel_n[..., 0])
         has_p = ~np.isnan(rel_p[..., 0])
-        every_n, every_p = bool(has_n.all()), bool(has_p.all())
-        dnx, dny, vnx, vny = (rel_n[..., c] if every_n else np.where(has_n, rel_n[..., c], 0.0) for c in range(4))
-        dpx, dpy, vpx, vpy = (rel_p[..., c] if every_p else np.where(has_p, rel_p[..., c], 0.0) for c in range(4))
-        known, dob = self.mode == 0, self.mode == 1
-
-        dt = np.where(self.has_t, (s_tns - self.t_ns).astype(float) * 1e-9, 0.0)
-        first = ~self.has_t | (dt > MAX_GAP_S) | (dt < -MAX_SENSE_GAP_S)
-        dt = np.where(first, 0.0, dt)
-        z = 0.0
-        vstar0 = np.where(first[..., None], z, self.vstar)
-        d_old = np.where(first[..., None], z, self.d)
-        w_old = np.where(first[..., None], z, self.w)
-        u_old = np.where(first[..., None], z, self.lu)
-        advance = dt > 0.0
-        tvx, tvy = s_tv[..., 0], s_tv[..., 1]
-        with np.errstate(all="ignore"):
-            if dob.any():
-                dob_x = d_old[..., 0] + dt * (w_old[..., 0] - qx) / self.tau
-                dob_y = d_old[..., 1] + dt * (w_old[..., 1] - qy) / self.tau
-                dx = np.where(known, tvx, np.where(dob & advance, dob_x, np.where(dob & ~first, d_old[..., 0], 0.0)))
-                dy = np.where(known, tvy, np.where(dob & advance, dob_y, np.where(dob & ~first, d_old[..., 1], 0.0)))
-            else:
-                dx = np.where(known, tvx, 0.0)
-                dy = np.where(known, tvy, 0.0)
-
-            # frame: rho and e_r (regularised on the target, as agents.law.frame)
-            rho = np.hypot(px, py)
-            near = rho < eps
-            safe = np.where(near, 1.0, rho)
-            erx, ery = px / safe, py / safe
-            if (near & get).any():
-                from agents.law import frame
-
-                for j, i in zip(*np.nonzero(near & get), strict=True):
-                    goal = self._goal(j, i)
-                    nx = (float(rel_n[j, i, 0]), float(rel_n[j, i, 1])) if has_n[j, i] else None
-                    pv = (float(rel_p[j, i, 0]), float(rel_p[j, i, 1])) if has_p[j, i] else None
-                    _, (erx[j, i], ery[j, i]) = frame((float(px[j, i]), float(py[j, i])), nx, pv, goal)
-            etx, ety = -ery, erx
-            rho_div = np.where(rho > eps, rho, eps)
-            rho_dot = qx * erx + qy * ery
-            omega = (px * qy - py * qx) / (rho_div * rho_div)
-            eps2 = eps * eps
-
-            sx, sy = px + dnx, py + dny
-            wx, wy = qx + vnx, qy + vny
-            a_next = _ccw(erx, ery, sx, sy)
-            r_next = (sx * wy - sy * wx) / np.maximum(sx * sx + sy * sy, eps2) - omega
-            if not every_n:
-                a_next, r_next = np.where(has_n, a_next, 0.0), np.where(has_n, r_next, 0.0)
-            sx, sy = px + dpx, py + dpy
-            wx, wy = qx + vpx, qy + vpy
-            a_prev = _ccw(sx, sy, erx, ery)
-            r_prev = omega - (sx * wy - sy * wx) / np.maximum(sx * sx + sy * sy, eps2)
-            if not every_p:
-                a_prev, r_prev = np.where(has_p, a_prev, 0.0), np.where(has_p, r_prev, 0.0)
-            wrap = has_n & has_p & (a_next + a_prev > TWO_PI + WRAP_TOLERANCE_RAD)
-            next_wraps = wrap & (a_next >= a_prev)
-            a_prev = np.where(wrap & ~next_wraps, a_prev - TWO_PI, a_prev)
-            a_next = np.where(next_wraps, a_next - TWO_PI, a_next)
-
-            gn, gp = self.gap_next, self.gap_prev
-            e_next = a_next - gn if every_n else np.where(has_n, a_next - gn, 0.0)
-            e_prev = a_prev - gp if every_p else np.where(has_p, a_prev - gp, 0.0)
-            gsum = gp + gn
-            d_alpha = (gp * e_next - gn * e_prev) / gsum
-            d_alpha_dot = (gp * r_next - gn * r_prev) / gsum
-            k_r, k_th, om0 = self.k_r, self.k_th, self.om0
-            a_r = -k_r * k_r * (rho - self.radius) - 2.0 * k_r * rho_dot
-            a_th = k_th * k_th * d_alpha + 2.0 * k_th * d_alpha_dot + self.k_w * (om0 - omega)
-            c_r = a_r - rho * omega * omega + rho * omega * om0
-            c_th = rho * a_th + (2.0 * omega - om0) * rho_dot
-            vdx, vdy = c_r * erx + c_th * etx, c_r * ery + c_th * ety
-            swirl = om0 * rho
-
-            # v* on the first step: the current velocity (v_c + q, v_c known only in `known`)
-            vcx, vcy = np.where(known, tvx, 0.0), np.where(known, tvy, 0.0)
-            init_x = (vcx + qx) - dx - swirl * -ery
-            init_y = (vcy + qy) - dy - swirl * erx
-            vsx = np.where(first, init_x, vstar0[..., 0])
-            vsy = np.where(first, init_y, vstar0[..., 1])
-            ux = dx + swirl * etx + vsx
-            uy = dy + swirl * ety + vsy
-            vsx = np.where(advance, vsx + dt * vdx, vsx)
-            vsy = np.where(advance, vsy + dt * vdy, vsy)
-            ux = np.where(advance, ux + dt * vdx, ux)
-            uy = np.where(advance, uy + dt * vdy, uy)
-
-            limit = self.vmax
-            speed = np.hypot(ux, uy)
-            sat = (limit > 0.0) & (speed > limit)
-            if sat.any():
-                scale = limit / speed * _SATURATION_SHRINK
-                sx, sy = ux * scale, uy * scale
-                vsx = np.where(sat, vsx + (sx - ux), vsx)
-                vsy = np.where(sat, vsy + (sy - uy), vsy)
-                ux, uy = np.where(sat, sx, ux), np.where(sat, sy, uy)
-            wxn, wyn = ux - dx, uy - dy
-            ok = np.ones(ux.shape, dtype=bool)
-            for a in (ux, uy, vsx, vsy, dx, dy, wxn, wyn, vdx, vdy):
-                ok &= (a >= -MAX_MAGNITUDE) & (a <= MAX_MAGNITUDE)
+        nb_n = rel_n if has_n.all() else np.where(has_n[..., None], rel_n, 0.0)
+        nb_p = rel_p if has_p.all() else np.where(has_p[..., None], rel_p, 0.0)
+        with np.errstate(all="ignore"):  # a robot whose figures are not finite holds its command (`ok`)
+            ux, uy, vsx, vsy, dx, dy, wx, wy, _, _, ok, first, advance = step_xp(
+                np, s_tns, rel_t[..., 0], rel_t[..., 1], rel_t[..., 2], rel_t[..., 3],
+                has_n, nb_n[..., 0], nb_n[..., 1], nb_n[..., 2], nb_n[..., 3],
+                has_p, nb_p[..., 0], nb_p[..., 1], nb_p[..., 2], nb_p[..., 3],
+                self.mode == 0, s_tv[..., 0], s_tv[..., 1], self.mode == 1,
+                self.radius, self.gap_next, self.gap_prev, self.k_r, self.k_th, self.k_w, self.om0, self.eps,
+                self.tau, self.vmax, self.has_t, self.t_ns, self.vstar[..., 0], self.vstar[..., 1],
+                self.d[..., 0], self.d[..., 1], self.w[..., 0], self.w[..., 1])
 
         # Not finite: the previous command and state (after a first step's reset, the fresh one).
         upd = get & ok
-        held = get & ~ok
-        new_t = np.where(first | advance, s_tns, self.t_ns)
+        reset = get & ~ok & first
+        u_old = np.where(first[..., None], 0.0, self.lu)
         u_out = np.stack([np.where(upd, ux, u_old[..., 0]), np.where(upd, uy, u_old[..., 1])], axis=-1)
-        reset = held & first
-        for arr, new in ((self.vstar, (vsx, vsy)), (self.d, (dx, dy)), (self.w, (wxn, wyn)), (self.lu, (ux, uy))):
+        for arr, new in ((self.vstar, (vsx, vsy)), (self.d, (dx, dy)), (self.w, (wx, wy)), (self.lu, (ux, uy))):
             arr[..., 0] = np.where(upd, new[0], np.where(reset, 0.0, arr[..., 0]))
             arr[..., 1] = np.where(upd, new[1], np.where(reset, 0.0, arr[..., 1]))
-        self.t_ns = np.where(upd, new_t, self.t_ns)
+        self.t_ns = np.where(upd & (first | advance), s_tns, self.t_ns)
         self.has_t = np.where(upd, True, np.where(reset, False, self.has_t))
         return u_out
-
-    def _goal(self, j: int, i: int):
-        import dataclasses
-
-        g = self.base_goals[j][i]
-        return dataclasses.replace(g, gap_next_rad=float(self.gap_next[j, i]), gap_prev_rad=float(self.gap_prev[j, i]))
 
     # --- the link ----------------------------------------------------------------------------
 
