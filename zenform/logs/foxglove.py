@@ -27,11 +27,21 @@ decode is simply not drawn (and counted in `SceneBuilder.skipped`).
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping
 from typing import Any
 
 from protocol import Goal, WorldState, message_type_of_topic
+
+from .scene_content import (  # noqa: F401  (formation_points, heading_arrow_size: re-exported)
+    LABEL,
+    LABEL_FONT_SIZE,
+    RGBA,
+    Entity,
+    formation_points,
+    heading_arrow_size,
+    heading_quaternion,
+    scene_content,
+)
 
 SCENE_TOPIC = "/foxglove/scene"
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
@@ -40,12 +50,6 @@ SCENE_MESSAGE_ENCODING = "json"
 FRAME_ID = "world"
 DEFAULT_MAX_HZ = 20.0
 
-ALIVE = {"r": 0.12, "g": 0.47, "b": 0.71, "a": 1.0}
-LOST = {"r": 0.84, "g": 0.15, "b": 0.16, "a": 1.0}
-ABSENT = {"r": 0.5, "g": 0.5, "b": 0.5, "a": 0.3}
-TARGET = {"r": 1.0, "g": 0.5, "b": 0.05, "a": 1.0}
-FORMATION = {"r": 0.17, "g": 0.63, "b": 0.17, "a": 0.8}
-LABEL = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}
 _IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
 
 
@@ -210,82 +214,40 @@ def _pose_at(x: float, y: float) -> dict:
     return {"position": {"x": _r(x), "y": _r(y), "z": 0.0}, "orientation": dict(_IDENTITY)}
 
 
-def heading_quaternion(theta: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of the rotation by `theta` rad about z: an arrow's pose along a heading
-    (Foxglove's arrow points along +x of its pose)."""
-    return 0.0, 0.0, math.sin(0.5 * theta), math.cos(0.5 * theta)
+def _rgba(c: RGBA) -> dict:
+    return {"r": c[0], "g": c[1], "b": c[2], "a": c[3]}
 
 
-def heading_arrow_size(diameter: float) -> tuple[float, float, float, float]:
-    """(shaft length, shaft diameter, head length, head diameter) of a heading arrow drawn on a
-    robot sphere of this diameter: from its centre to one and a half diameters beyond its rim."""
-    return 1.5 * diameter, 0.2 * diameter, 0.5 * diameter, 0.45 * diameter
-
-
-def _entity(entity_id: str, stamp_ns: int, **primitives: list) -> dict:
-    out: dict[str, Any] = {"timestamp": _stamp(stamp_ns), "frame_id": FRAME_ID, "id": entity_id,
-                           "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": []}
-    for name in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
-        out[name] = primitives.get(name, [])
-    return out
-
-
-def formation_points(target_xy: tuple[float, float], robot0_xy: tuple[float, float],
-                     goals: list[Goal]) -> list[tuple[float, float]]:
-    """Goal points of slots 0..N-1 about the target: slot i at robot 0's bearing plus the
-    cumulative gap_next_rad of the slots before it, at slot i's radius_m."""
-    tx, ty = target_xy
-    theta = math.atan2(robot0_xy[1] - ty, robot0_xy[0] - tx)
-    points = []
-    for goal in goals:
-        points.append((tx + goal.radius_m * math.cos(theta), ty + goal.radius_m * math.sin(theta)))
-        theta += goal.gap_next_rad
-    return points
+def _entity(entity: Entity, stamp_ns: int) -> dict:
+    size = lambda d: {"x": _r(d), "y": _r(d), "z": _r(d)}  # noqa: E731
+    arrows = []
+    for a in entity.arrows:
+        qx, qy, qz, qw = heading_quaternion(a.heading)
+        shaft, shaft_d, head, head_d = a.size
+        arrows.append({"pose": {"position": {"x": _r(a.x), "y": _r(a.y), "z": 0.0},
+                                "orientation": {"x": qx, "y": qy, "z": round(qz, 6), "w": round(qw, 6)}},
+                       "shaft_length": _r(shaft), "shaft_diameter": _r(shaft_d),
+                       "head_length": _r(head), "head_diameter": _r(head_d), "color": _rgba(a.color)})
+    return {"timestamp": _stamp(stamp_ns), "frame_id": FRAME_ID, "id": entity.id,
+            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+            "metadata": [{"key": k, "value": v} for k, v in entity.metadata],
+            "arrows": arrows, "cubes": [],
+            "spheres": [{"pose": _pose_at(s.x, s.y), "size": size(s.diameter), "color": _rgba(s.color)}
+                        for s in entity.spheres],
+            "cylinders": [],
+            "lines": [{"type": 1 if line.loop else 0, "pose": _pose_at(0.0, 0.0), "thickness": line.thickness,
+                       "scale_invariant": True, "points": [{"x": _r(x), "y": _r(y), "z": 0.0} for x, y in line.points],
+                       "color": _rgba(line.color), "colors": [], "indices": []} for line in entity.lines],
+            "triangles": [],
+            "texts": [{"pose": _pose_at(t.x, t.y), "billboard": True, "font_size": LABEL_FONT_SIZE,
+                       "scale_invariant": True, "color": _rgba(LABEL), "text": t.text} for t in entity.texts],
+            "models": []}
 
 
 def scene_update(state: WorldState, goals: Mapping[int, Goal], stamp_ns: int) -> dict:
-    """The SceneUpdate (as a JSON-ready dict) of one world state and the robots' latest goals."""
-    n = int(state.pos.shape[0])
-    tx, ty = float(state.target[0]), float(state.target[1])
-    slots = [goals.get(i) for i in range(n)]
-    known = [g for g in slots if g is not None]
-    if known:
-        scale = max(g.radius_m for g in known)
-    else:
-        scale = max((math.hypot(float(x) - tx, float(y) - ty) for x, y in state.pos), default=1.0)
-    diameter = min(max(0.04 * scale, 0.1), 50.0)
-    alive = [bool(a) for a in state.alive]
-    present = [bool(p) for p in state.present] if state.present is not None else [True] * n
-    heading = None if state.heading is None else [float(h) for h in state.heading]
-    shaft, shaft_d, head, head_d = heading_arrow_size(diameter)
-    spheres, texts, arrows = [], [], []
-    for i, (x, y) in enumerate(state.pos):
-        color = ALIVE if alive[i] else LOST if present[i] else ABSENT
-        spheres.append({"pose": _pose_at(x, y), "size": {"x": _r(diameter), "y": _r(diameter), "z": _r(diameter)},
-                        "color": dict(color)})
-        texts.append({"pose": _pose_at(x, y + 0.9 * diameter), "billboard": True, "font_size": 14.0,
-                      "scale_invariant": True, "color": dict(LABEL), "text": str(i)})
-        if heading is not None:
-            qx, qy, qz, qw = heading_quaternion(heading[i])
-            pose = {"position": {"x": _r(x), "y": _r(y), "z": 0.0},
-                    "orientation": {"x": qx, "y": qy, "z": round(qz, 6), "w": round(qw, 6)}}
-            arrows.append({"pose": pose, "shaft_length": _r(shaft), "shaft_diameter": _r(shaft_d),
-                           "head_length": _r(head), "head_diameter": _r(head_d), "color": dict(color)})
-    robots = _entity("robots", stamp_ns, spheres=spheres, texts=texts, arrows=arrows)
-    robots["metadata"] = [{"key": "tick", "value": str(state.tick)},
-                          {"key": "t_s", "value": f"{state.t_ns * 1e-9:.3f}"},
-                          {"key": "alive", "value": f"{sum(alive)}/{n}"}]
-    td = 1.5 * diameter
-    target = _entity("target", stamp_ns, spheres=[{"pose": _pose_at(tx, ty), "size": {"x": _r(td), "y": _r(td),
-                                                   "z": _r(td)}, "color": dict(TARGET)}])
-    lines = []
-    if n and len(known) == n:
-        pts = formation_points((tx, ty), (float(state.pos[0][0]), float(state.pos[0][1])), known)
-        lines.append({"type": 1, "pose": _pose_at(0.0, 0.0), "thickness": 2.0, "scale_invariant": True,
-                      "points": [{"x": _r(x), "y": _r(y), "z": 0.0} for x, y in pts],
-                      "color": dict(FORMATION), "colors": [], "indices": []})
-    formation = _entity("formation", stamp_ns, lines=lines)
-    return {"deletions": [], "entities": [robots, target, formation]}
+    """The SceneUpdate (as a JSON-ready dict) of one world state and the robots' latest goals
+    (`scene_content`, no trails, bare ids as labels: the bytes of the logs before it)."""
+    return {"deletions": [], "entities": [_entity(e, stamp_ns) for e in scene_content(state, goals)]}
 
 
 class SceneBuilder:

@@ -47,8 +47,15 @@ from foxglove.messages import (
 from protocol import Event, Goal, Keys, WorldState
 from world.metrics import min_pair_distance, radial_errors, spacing_errors
 
-# the JSON scene's geometry: one definition for both
-from ..logs.foxglove import formation_points, heading_arrow_size, heading_quaternion
+# the scene's content: one definition for this scene and the logs' JSON one
+from ..logs.scene_content import (
+    LABEL,
+    LABEL_FONT_SIZE,
+    RGBA,
+    Entity,
+    heading_quaternion,
+    scene_content,
+)
 
 SCENE_TOPIC = "/foxglove/scene"
 ERRORS_TOPIC = "/zenform/errors"
@@ -58,14 +65,6 @@ FRAME_ID = "world"
 QUIET_EVENTS = frozenset({"commands_applied"})  # one a tick, for resim: not something to look at
 TRAIL_S = 3.0  # how much of each robot's path the scene draws
 TRAIL_POINTS = 30  # sampled evenly over TRAIL_S
-
-ALIVE = Color(r=0.12, g=0.47, b=0.71, a=1.0)
-LOST = Color(r=0.84, g=0.15, b=0.16, a=1.0)
-ABSENT = Color(r=0.5, g=0.5, b=0.5, a=0.3)
-TARGET = Color(r=1.0, g=0.5, b=0.05, a=1.0)
-FORMATION = Color(r=0.17, g=0.63, b=0.17, a=0.8)
-TRAIL = Color(r=0.12, g=0.47, b=0.71, a=0.35)
-LABEL = Color(r=1.0, g=1.0, b=1.0, a=1.0)
 
 _NUMBER = {"type": ["number", "null"]}
 _NUMBERS = {"type": "array", "items": _NUMBER}
@@ -196,62 +195,40 @@ class SwarmScene:
         return {"cmd_age_ms": ages, "cmd_age_max_ms": max(known) if known else None}
 
     def scene(self, stamp_ns: int | None = None) -> SceneUpdate | None:
-        """The 3D scene of the newest state (None before the first state)."""
+        """The 3D scene of the newest state (None before the first state): `scene_content` with
+        trails and status labels, as foxglove-sdk messages."""
         state, goals, trail = self._snapshot()
         if state is None:
             return None
         ts = _stamp(time.time_ns() if stamp_ns is None else stamp_ns)
-        n = len(state.alive)
-        tx, ty = float(state.target[0]), float(state.target[1])
-        known = [goals[i] for i in range(n) if i in goals]
-        if known:
-            scale = max(g.radius_m for g in known)
-        else:
-            scale = max((math.hypot(float(x) - tx, float(y) - ty) for x, y in state.pos), default=1.0)
-        d = min(max(0.04 * scale, 0.1), 50.0)
-        alive = state.alive.tolist()
-        present = [True] * n if state.present is None else state.present.tolist()
-        heading = None if state.heading is None else np.asarray(state.heading, dtype=float).tolist()
-        shaft, shaft_d, head, head_d = heading_arrow_size(d)
-        spheres, texts, arrows = [], [], []
-        for i, (x, y) in enumerate(state.pos.tolist()):
-            color = ALIVE if alive[i] else LOST if present[i] else ABSENT
-            spheres.append(SpherePrimitive(pose=_pose(x, y), size=Vector3(x=d, y=d, z=d), color=color))
-            label = str(i) if alive[i] else f"{i} lost" if present[i] else f"{i} gone"
-            texts.append(TextPrimitive(pose=_pose(x, y + 0.9 * d), billboard=True, font_size=14.0,
-                                       scale_invariant=True, color=LABEL, text=label))
-            if heading is not None:
-                qx, qy, qz, qw = heading_quaternion(heading[i])
-                arrows.append(ArrowPrimitive(
-                    pose=Pose(position=Vector3(x=float(x), y=float(y), z=0.0),
-                              orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)),
-                    shaft_length=shaft, shaft_diameter=shaft_d, head_length=head, head_diameter=head_d,
-                    color=color))
-        robots = SceneEntity(timestamp=ts, frame_id=FRAME_ID, id="robots", spheres=spheres, texts=texts,
-                             arrows=arrows,
-                             metadata=[KeyValuePair(key="tick", value=str(state.tick)),
-                                       KeyValuePair(key="t_s", value=f"{state.t_ns * 1e-9:.3f}"),
-                                       KeyValuePair(key="alive", value=f"{sum(alive)}/{n}")])
-        td = 1.5 * d
-        target = SceneEntity(timestamp=ts, frame_id=FRAME_ID, id="target",
-                             spheres=[SpherePrimitive(pose=_pose(tx, ty), size=Vector3(x=td, y=td, z=td), color=TARGET)])
-        lines = []
-        if n and len(known) == n:
-            pts = formation_points((tx, ty), (float(state.pos[0][0]), float(state.pos[0][1])), known)
-            lines.append(LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=_pose(0.0, 0.0), thickness=2.0,
-                                       scale_invariant=True, points=[Point3(x=x, y=y, z=0.0) for x, y in pts],
-                                       color=FORMATION))
-        formation = SceneEntity(timestamp=ts, frame_id=FRAME_ID, id="formation", lines=lines)
-        paths = []
-        if len(trail) > 1:
-            stack = np.stack([p for _, p in trail] + [np.asarray(state.pos, dtype=float)])  # (T, N, 2)
-            for i in range(n):
-                if present[i]:
-                    paths.append(LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=_pose(0.0, 0.0),
-                                               thickness=1.0, scale_invariant=True, color=TRAIL,
-                                               points=[Point3(x=x, y=y, z=0.0) for x, y in stack[:, i].tolist()]))
-        trails = SceneEntity(timestamp=ts, frame_id=FRAME_ID, id="trails", lines=paths)
-        return SceneUpdate(entities=[robots, target, formation, trails])
+        content = scene_content(state, goals, trail=[p for _, p in trail] if len(trail) > 1 else [],
+                                status_labels=True)
+        return SceneUpdate(entities=[_entity(e, ts) for e in content])
+
+
+def _color(c: RGBA) -> Color:
+    return Color(r=c[0], g=c[1], b=c[2], a=c[3])
+
+
+def _entity(e: Entity, ts: Timestamp) -> SceneEntity:
+    arrows = []
+    for a in e.arrows:
+        qx, qy, qz, qw = heading_quaternion(a.heading)
+        shaft, shaft_d, head, head_d = a.size
+        arrows.append(ArrowPrimitive(
+            pose=Pose(position=Vector3(x=a.x, y=a.y, z=0.0), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)),
+            shaft_length=shaft, shaft_diameter=shaft_d, head_length=head, head_diameter=head_d, color=_color(a.color)))
+    lines = [LinePrimitive(type=LinePrimitiveLineType.LineLoop if line.loop else LinePrimitiveLineType.LineStrip,
+                           pose=_pose(0.0, 0.0), thickness=line.thickness, scale_invariant=True,
+                           points=[Point3(x=x, y=y, z=0.0) for x, y in line.points], color=_color(line.color))
+             for line in e.lines]
+    return SceneEntity(
+        timestamp=ts, frame_id=FRAME_ID, id=e.id,
+        spheres=[SpherePrimitive(pose=_pose(s.x, s.y), size=Vector3(x=s.diameter, y=s.diameter, z=s.diameter),
+                                 color=_color(s.color)) for s in e.spheres],
+        texts=[TextPrimitive(pose=_pose(t.x, t.y), billboard=True, font_size=LABEL_FONT_SIZE, scale_invariant=True,
+                             color=_color(LABEL), text=t.text) for t in e.texts],
+        arrows=arrows, lines=lines, metadata=[KeyValuePair(key=k, value=v) for k, v in e.metadata])
 
 
 class LogViews:
