@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import sys
 from pathlib import Path
 
 import pytest
@@ -18,6 +19,11 @@ from zenform.study.figures import draw_figures, format_table, power_fit
 from zenform.study.runner import RESULTS, load_results, run_points
 from zenform.study.spec import METRICS, StopRule, load_study
 from zenform.study.toml_out import dumps
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: the same parser, as the tomli package (a dependency there only)
+    import tomli as tomllib
 
 STUDIES = ROOT / "studies"
 
@@ -105,7 +111,7 @@ def test_every_shipped_study_loads():
 def test_scenario_toml_reads_back_the_same():
     for path in sorted(SCENARIOS.glob("*.toml")):
         sc = load_scenario(path)
-        again = parse_scenario(__import__("tomllib").loads(dumps(sc.to_dict())), str(path))
+        again = parse_scenario(tomllib.loads(dumps(sc.to_dict())), str(path))
         assert again == dataclasses.replace(sc, source=again.source), path
 
 
