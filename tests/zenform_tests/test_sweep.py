@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import sys
 from pathlib import Path
 
 import pytest
@@ -18,6 +19,11 @@ from zenform.study.figures import draw_figures, format_table, power_fit
 from zenform.study.runner import RESULTS, load_results, run_points
 from zenform.study.spec import METRICS, StopRule, load_study
 from zenform.study.toml_out import dumps
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: the same parser, as the tomli package (a dependency there only)
+    import tomli as tomllib
 
 STUDIES = ROOT / "studies"
 
@@ -105,7 +111,7 @@ def test_every_shipped_study_loads():
 def test_scenario_toml_reads_back_the_same():
     for path in sorted(SCENARIOS.glob("*.toml")):
         sc = load_scenario(path)
-        again = parse_scenario(__import__("tomllib").loads(dumps(sc.to_dict())), str(path))
+        again = parse_scenario(tomllib.loads(dumps(sc.to_dict())), str(path))
         assert again == dataclasses.replace(sc, source=again.source), path
 
 
@@ -189,6 +195,24 @@ def test_fast_vectorised_points_each_agree_with_exact():
     together = run_fast([(sc, stop) for sc in scens])
     for i, sc in enumerate(scens):
         assert_fast_agrees(run_exact(sc, stop), together[i], sc.dt_s, f"variant {i}")
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_fast_agrees_with_exact_for_two_and_three_noisy_robots(n):
+    """A ring of two or three with sensing noise, seeds 5 to 8 together. With two, each robot
+    senses the other as both neighbours, each with its own noise: fast's copy of the law once
+    missed the law's fix for that (2.7e-7 rad spacing with exact, 1.57 rad with fast)."""
+    base = load_scenario(SCENARIOS / "uniform_circle.toml").to_dict()
+    scens = [parse_scenario({**base, "duration_s": 12.0, "seed": seed, "robots": {**base["robots"], "count": n},
+                             "formation": {"kind": "uniform", "radius_m": 50.0},
+                             "sensing": {"noise_std_m": 0.05, "noise_std_mps": 0.02}}, f"seed {seed}")
+             for seed in (5, 6, 7, 8)]
+    stop = StopRule(tail_s=2.0)
+    fast = run_fast([(sc, stop) for sc in scens])
+    for sc, r in zip(scens, fast, strict=True):
+        exact = run_exact(sc, stop)
+        assert exact["spacing_error_tail_max_rad"] < 0.05, sc.source  # near converged: a case worth comparing
+        assert_fast_agrees(exact, r, sc.dt_s, f"n={n} {sc.source}")
 
 
 def test_fast_stops_points_separately():
