@@ -31,6 +31,22 @@ def _open_log(path, messages, flushed_up_to_tick: int) -> McapLog:
     return log
 
 
+def _last_chunk_offset(path) -> int:
+    """Where the file's last Chunk record starts (opcode 0x06; every record is an opcode, a
+    uint64 length and that many bytes, after the 8-byte magic): the message indexes that
+    follow a chunk are not the chunk, so a tear must fall inside the chunk itself."""
+    import struct
+
+    data, at, last = path.read_bytes(), 8, None
+    while at + 9 <= len(data):
+        opcode, length = data[at], struct.unpack_from("<Q", data, at + 1)[0]
+        if opcode == 0x06:
+            last = at
+        at += 9 + length
+    assert last is not None
+    return last
+
+
 def _tick(payload: bytes) -> int:
     from protocol import WorldState
 
@@ -46,7 +62,7 @@ def test_an_open_log_resumes_at_its_last_flushed_state(tmp_path):
         assert point.tick == 60 and point.log == str(path)
         # Cut inside what was flushed: the torn tail is left out, the last whole state is taken.
         cut = tmp_path / "cut.mcap"
-        cut.write_bytes(path.read_bytes()[:-7])
+        cut.write_bytes(path.read_bytes()[:_last_chunk_offset(path) + 40])
         assert read_resume_point(cut, SCENARIO, "m", settle_s=0.0).tick == 50
     finally:
         log.close()
