@@ -564,6 +564,12 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return cmd_plot(args)
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .logs.ros2_export import cmd_export
+
+    return cmd_export(args)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """`zenform run`: a whole run on this machine (world, recorder, one process per robot); the
     launcher is imported only by this verb, not by every robot that builds the parser."""
@@ -767,6 +773,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     _register_plot(sub)
     recover.register(sub)
+    from . import ros2
+
+    ex = sub.add_parser("export", help="a log as a ROS 2 bag (--ros2 DIR: rosbag2, MCAP, CDR, standard types)")
+    ros2.export_arguments(ex)
+    ex.set_defaults(func=_cmd_export)
     from .study.cli import register as register_sweep
 
     register_sweep(sub)
