@@ -570,6 +570,13 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return cmd_export(args)
 
 
+def cmd_ros2(args: argparse.Namespace) -> int:
+    """`zenform ros2`: a running swarm as live ROS 2 topics (zenform.ros2.bridge), until a signal."""
+    from .ros2.bridge import run
+
+    return run(args, _close)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """`zenform run`: a whole run on this machine (world, recorder, one process per robot); the
     launcher is imported only by this verb, not by every robot that builds the parser."""
@@ -778,6 +785,10 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("export", help="a log as a ROS 2 bag (--ros2 DIR: rosbag2, MCAP, CDR, standard types)")
     ros2.export_arguments(ex)
     ex.set_defaults(func=_cmd_export)
+    rb = sub.add_parser("ros2", help="a running swarm as live ROS 2 topics, in rmw_zenoh's wire format")
+    ros2.bridge_arguments(rb)
+    _zenoh_args(rb)
+    rb.set_defaults(func=cmd_ros2)
     from .study.cli import register as register_sweep
 
     register_sweep(sub)

@@ -1,0 +1,158 @@
+"""`zenform ros2`: a running swarm as live ROS 2 topics, in rmw_zenoh's wire format.
+
+A process of its own, a client of the swarm's router like `zenform monitor`: it subscribes
+to the world states, goals, commands and events of one swarm and publishes the topics of
+`zenform.ros2.mapping` on the same Zenoh network, as an rmw_zenoh node called
+`zenform_bridge` would (`zenform.ros2.wire`): a liveliness token for the node and one for
+each publisher, so `ros2 topic list` on rmw_zenoh sees them, and a node that starts after
+the bridge still does (liveliness tokens are queried on start). It takes the goals the world
+already answered with, so a bridge started mid-run draws the formation at once.
+
+QoS: every topic reliable, volatile, keep last 10, except `/zenform/formation`: transient
+local, depth 1, through Zenoh's advanced publisher with a cache of one sample and publisher
+detection, as rmw_zenoh_cpp does for that durability (a late subscriber gets the last one).
+
+Why a separate process, not an option of the world or the recorder: the world's tick loop
+stays free of the CDR encoding (about N + 3 messages a tick) and a world or robot host
+needs no rosbags; it can be started and stopped at any time, on any host that reaches the
+router; and it is an observer, as `zenform foxglove` and `zenform monitor` are.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections import Counter
+from typing import Any
+
+import zenoh
+
+from protocol import Goal, Keys
+from protocol.bus import ZenohBus, query_typed
+
+from .mapping import FORMATION, Converter, Out, Topics, serialize, type_hash
+from .wire import PUBLISHER, Node, Qos, attachment, data_key, gid_of
+
+
+class _Pub:
+    """One ROS 2 publisher: its Zenoh publisher, liveliness token, GID and sequence number."""
+
+    def __init__(self, publisher: Any, token: Any, gid: bytes) -> None:
+        self.publisher, self.token, self.gid, self.seq = publisher, token, gid, 0
+
+
+class Bridge:
+    """Publishes a swarm's messages as ROS 2 topics on `session` (see the module doc)."""
+
+    def __init__(self, session: zenoh.Session, *, domain_id: int = 0, node: str = "zenform_bridge",
+                 prefix: str = "/zenform", stamp: str = "sim") -> None:
+        self.session = session
+        self.node = Node(domain_id, str(session.info.zid()), 0, node)
+        self.converter = Converter(Topics(prefix), stamp=stamp)
+        self.lock = threading.Lock()
+        self.published: Counter = Counter()
+        self._pubs: dict[str, _Pub] = {}
+        self._next_entity = 1  # rmw_zenoh numbers a session's nodes and endpoints from one counter
+        self._node_token = session.liveliness().declare_token(self.node.token())
+
+    def declare(self, topic: str, msgtype: str) -> _Pub:
+        """The publisher of `topic` (declared, with its liveliness token, on first use)."""
+        pub = self._pubs.get(topic)
+        if pub is not None:
+            return pub
+        qos = Qos(transient_local=True, depth=1) if msgtype == FORMATION else Qos()
+        digest = type_hash(msgtype)
+        key = data_key(self.node.domain_id, topic, msgtype, digest)
+        token_key = self.node.endpoint_token(self._next_entity, PUBLISHER, topic, msgtype, digest, qos)
+        self._next_entity += 1
+        publisher: Any
+        if qos.transient_local:
+            from zenoh.ext import CacheConfig, declare_advanced_publisher
+
+            publisher = declare_advanced_publisher(self.session, key, encoding=zenoh.Encoding.APPLICATION_CDR,
+                                                   cache=CacheConfig(max_samples=qos.depth), publisher_detection=True)
+        else:
+            publisher = self.session.declare_publisher(key, encoding=zenoh.Encoding.APPLICATION_CDR)
+        pub = self._pubs[topic] = _Pub(publisher, self.session.liveliness().declare_token(token_key), gid_of(token_key))
+        return pub
+
+    def put(self, out: Out) -> None:
+        """Publish one ROS 2 message, with its attachment."""
+        pub = self.declare(out.topic, out.msgtype)
+        pub.seq += 1
+        pub.publisher.put(serialize(out.msg, out.msgtype), attachment=attachment(pub.seq, time.time_ns(), pub.gid))
+        self.published[out.topic] += 1
+
+    def on_message(self, key: str, payload: bytes) -> None:
+        """A zenform message from the bus: its ROS 2 messages published (never raises)."""
+        with self.lock:
+            for out in self.converter.add(key, payload, time.time_ns()):
+                try:
+                    self.put(out)
+                except Exception as exc:  # noqa: BLE001 - a Zenoh error on one put must not end the bridge
+                    print(f"zenform ros2: {out.topic}: not published ({type(exc).__name__}: {exc})",
+                          file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        """Withdraw every token and publisher (ROS 2 nodes see the topics go)."""
+        with self.lock:
+            for pub in self._pubs.values():
+                for entity in (pub.token, pub.publisher):
+                    try:
+                        entity.undeclare()
+                    except Exception:  # noqa: BLE001 - the session may be closing
+                        pass
+            self._pubs.clear()
+            try:
+                self._node_token.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+
+
+def subscribe(bus: ZenohBus, keys: Keys, bridge: Bridge) -> None:
+    """Feed `bridge` from the swarm: the goals the world already gave, then every new message."""
+    for key_expr in (keys.world_state, keys.all_goals, keys.all_cmds, keys.events):
+        bus.subscribe(key_expr, bridge.on_message)
+    for key, goal in query_typed(bus, keys.all_goals, 1.0, Goal.decode):
+        bridge.on_message(key, goal.encode())  # a bridge started mid-run knows the goals at once
+
+
+def open_bus(args) -> tuple[Keys, ZenohBus]:
+    """The bridge's Zenoh session: a client of the swarm's router, with timestamping on (the
+    transient-local publisher's cache needs it, as rmw_zenoh's sessions have it)."""
+    from protocol import open_session, zenoh_config
+    from protocol.errors import BadInput
+
+    if args.secure:
+        raise BadInput("--secure: zenform ros2 has no identity in secure mode (its ROS 2 keys are outside the swarm's)")
+    timeout_s = args.connect_timeout
+    cfg = zenoh_config(mode="client", connect=args.connect or ["tcp/127.0.0.1:7447"], config_file=args.zenoh_config,
+                       lease_ms=args.lease_ms,
+                       connect_timeout_ms=-1 if timeout_s is None else max(1, round(timeout_s * 1000)))
+    cfg.insert_json5("timestamping/enabled", "true")
+    return Keys(args.swarm), ZenohBus(open_session(cfg, who="zenform ros2"))
+
+
+def run(args, close_bus) -> int:
+    """`zenform ros2` (the CLI's session closer given): publish until a signal or `--duration`."""
+    from protocol.process import stop_on_signals
+
+    from . import require
+
+    require()
+    stop = stop_on_signals()
+    keys, bus = open_bus(args)
+    bridge = Bridge(bus.session, domain_id=args.domain_id, node=args.node, prefix=args.prefix, stamp=args.stamp)
+    try:
+        subscribe(bus, keys, bridge)
+        print(f"zenform ros2: swarm {keys.swarm} as ROS 2 topics under {args.prefix}, domain {args.domain_id}, "
+              f"node /{args.node}", file=sys.stderr, flush=True)
+        stop.wait(args.duration)
+    finally:
+        bus.stop_receiving()
+        bridge.close()
+        close_bus(bus)
+    print(f"zenform ros2: published {sum(bridge.published.values())} messages on {len(bridge.published)} topics",
+          file=sys.stderr, flush=True)
+    return 0
