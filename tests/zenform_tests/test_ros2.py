@@ -60,8 +60,11 @@ def test_qos_and_attachment_agree_with_zenoh_ros2_sdk():
     sdk_qos = pytest.importorskip("zenoh_ros2_sdk.qos")
     from zenoh_ros2_sdk.attachment import Attachment
 
+    # rmw_zenoh_cpp leaves the default depth (10) out, as foxglove_bridge's tokens show; the SDK writes
+    # it, and reads either as the default profile
+    assert wire.Qos().encode() == "::,:,:,:,,"
+    assert sdk_qos.QosProfile.decode(wire.Qos().encode()) == sdk_qos.QosProfile()
     for ours, theirs in [
-        (wire.Qos(), sdk_qos.QosProfile()),
         (wire.Qos(transient_local=True, depth=1),
          sdk_qos.QosProfile(durability=sdk_qos.QosDurability.TRANSIENT_LOCAL, history_depth=1)),
         (wire.Qos(reliable=False, depth=5),

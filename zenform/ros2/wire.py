@@ -10,7 +10,8 @@
   each name with '/' mangled to '%' ('%' alone for the root namespace and enclave).
 - QoS in a token: `<reliability>:<durability>:<history>,<depth>:<deadline s>,<ns>:<lifespan s>,<ns>:
   <liveliness>,<lease s>,<ns>`, each field empty where it is the default (reliable, volatile,
-  keep last, infinite, automatic): `::,10:,:,:,,` is the default profile of depth 10.
+  keep last, depth 10, infinite, automatic): `::,:,:,:,,` is the default profile, `::,7:,:,:,,`
+  the same with depth 7, `:1:,1:,:,:,,` transient local with depth 1.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ PUBLISHER, SUBSCRIPTION, NODE = "MP", "MS", "NN"
 RELIABILITY_BEST_EFFORT = 2  # rmw_qos_reliability_policy_e
 DURABILITY_TRANSIENT_LOCAL = 1  # rmw_qos_durability_policy_e
 GID_BYTES = 16
+DEFAULT_DEPTH = 10  # rmw_qos_profile_default's: left out of a token, as every other default
 
 
 def dds_type_name(msgtype: str) -> str:
@@ -53,7 +55,8 @@ class Qos:
         """The token's QoS chunk (defaults left empty, as rmw_zenoh writes them)."""
         rel = "" if self.reliable else str(RELIABILITY_BEST_EFFORT)
         dur = str(DURABILITY_TRANSIENT_LOCAL) if self.transient_local else ""
-        return f"{rel}:{dur}:,{self.depth}:,:,:,,"
+        depth = "" if self.depth == DEFAULT_DEPTH else str(self.depth)
+        return f"{rel}:{dur}:,{depth}:,:,:,,"
 
 
 @dataclass(frozen=True)
