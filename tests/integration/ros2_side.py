@@ -5,8 +5,8 @@ Run as a process: `ros2_side.py MSGDIR PORT DOMAIN OUT COUNT`. It points the SDK
 registry at MSGDIR (.msg files written from rosbags' Jazzy store, so the SDK never clones
 anything and computes the type hashes itself), subscribes to /zenform/robots with the SDK's
 subscriber and to the same data key with a raw Zenoh subscriber (for the attachment and the
-encoding), writes OUT.ready, receives COUNT PoseArrays, then lists the topics with the SDK's
-discovery, subscribes late to the transient-local /zenform/formation, and writes it all as
+encoding), writes OUT.ready, receives COUNT PoseArrays, waits for OUT.late (the world has
+ended), then lists the topics with the SDK's discovery, subscribes late to the transient-local /zenform/formation, and writes it all as
 JSON to OUT.
 """
 
@@ -58,7 +58,9 @@ def on_raw(sample) -> None:
 raw_sub = session.session.declare_subscriber(key, on_raw)
 out.with_suffix(".ready").write_text(sub.type_hash)
 ok = done.wait(120)
-time.sleep(0.5)
+deadline = time.monotonic() + 120
+while not out.with_suffix(".late").exists() and time.monotonic() < deadline:
+    time.sleep(0.05)  # the test says when the world has ended: what follows is late
 topics = get_topic_names_and_types(domain_id=domain, router_port=port, timeout=2.0)
 info = get_topic_info("/zenform/formation", domain_id=domain, router_port=port, timeout=2.0, verbose=True)
 # A late transient-local subscriber, twice: the SDK's own (its query for cached samples finds the

@@ -69,6 +69,7 @@ def test_a_ros2_node_sees_the_swarm(procs, tmp_path):
     assert world.wait(180) == 0
     for p in robots:
         assert procs.stop(p) == 0
+    out.with_suffix(".late").write_text("the world has ended")
     assert side.wait(120) == 0, (tmp_path / "side.log").read_text()
     time.sleep(0.3)
     rec.send_signal(signal.SIGINT)
