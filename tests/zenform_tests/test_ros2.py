@@ -156,6 +156,7 @@ def test_export_refuses_bad_input_in_one_line(tmp_path, capsys):
         capsys, ["export", str(text), "--ros2", str(tmp_path / "b3"), "--prefix", "/zenform/9lives"])
     assert "ROS 2 node name" in _one_line_exit_2(capsys, ["ros2", "--node", "my-bridge"])
     assert "--domain-id" in _one_line_exit_2(capsys, ["ros2", "--domain-id", "-1"])
+    assert "secure mode" in _one_line_exit_2(capsys, ["ros2", "--secure", str(tmp_path)])
 
 
 def test_without_the_extra_a_one_line_error(tmp_path, capsys, monkeypatch):
