@@ -6,15 +6,19 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
 import signal
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from tests.conftest import SCENARIOS, Procs, free_port, wait_until
+from tests.conftest import SCENARIOS, Procs, free_port, processes_matching, wait_until
 from zenform.logs.foxglove import formation_points
 from zenform.logs.multi import load_runs
+from zenform.logs.reader import read_messages
 from zenform.logs.recorder import split_files, split_path
 from zenform.logs.resim import logged_commands
 
@@ -191,3 +195,50 @@ def test_export_of_a_split_recording_is_one_run(procs, tmp_path):
     run = load_runs([stem], cmds=True)
     assert len(run.states) == 201
     _check_against_log(_read_bag(bag_dir), run, heading=False)
+
+
+def test_export_of_a_resumed_run_is_one_run(procs, tmp_path):
+    """A world SIGKILLed mid-run and resumed (`run --restart-world on-failure`): its two logs,
+    exported by their directory, are one run in the bag."""
+    swarm = "r2res" + str(free_port())
+    out = tmp_path / "out"
+    run_p = procs.start("run", str(SCENARIOS / "uniform_circle.toml"), "--robots", str(N), "--duration", "6",
+                        "--out", str(out), "--summary-json", str(tmp_path / "summary.json"), "--swarm", swarm,
+                        "--quiet", "--restart-world", "on-failure", name="run")
+    first = out / "uniform-circle.mcap"
+
+    def world_pid() -> int | None:
+        for line in processes_matching(swarm):
+            pid, _, cmd = line.partition(" ")
+            if re.search(r"-m zenform world ", cmd):
+                return int(pid)
+        return None
+
+    def ticks() -> int:
+        try:
+            return sum(1 for m in read_messages(first) if m.topic.endswith("/world/state"))
+        except Exception:  # the recorder has not written the file's head yet
+            return 0
+
+    assert wait_until(lambda: world_pid() is not None and ticks() > 150, 120, 0.2), "the run never got going"
+    os.kill(world_pid(), signal.SIGKILL)
+    assert run_p.wait(180) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert len(summary["log_paths"]) == 2 and summary["resumed_at_tick"] > 150
+    bag_dir = tmp_path / "bag"
+    res = procs.run("export", str(out), "--ros2", str(bag_dir), timeout=120)
+    assert res.returncode == 0, res.stderr
+    run = load_runs([out], cmds=True)
+    assert run.states[-1].tick == 600 and run.seams
+    # The resumed world starts with the state the first log ended with; the reader leaves the copy
+    # out when the recorder's files show it doubled, and the bag always has each tick once.
+    first_of: dict[int, int] = {}
+    for i, s in enumerate(run.states):
+        first_of.setdefault(s.tick, i)
+        assert np.array_equal(s.pos, run.states[first_of[s.tick]].pos)
+    keep = sorted(first_of.values())
+    run.states, run.state_log_ns = [run.states[i] for i in keep], [run.state_log_ns[i] for i in keep]
+    bag = _read_bag(bag_dir)
+    _check_against_log(bag, run, heading=False)
+    ticks_in_bag = [_ns(pa.header.stamp) // 10_000_000 for _, pa in bag["/zenform/robots"]]
+    assert ticks_in_bag == list(range(601))  # each tick once: the resumed world's first state is the last logged one

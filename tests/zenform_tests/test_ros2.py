@@ -163,3 +163,11 @@ def test_without_the_extra_a_one_line_error(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "rosbags.typesys", None)  # import rosbags.typesys now fails
     err = _one_line_exit_2(capsys, ["export", str(tmp_path / "x.mcap"), "--ros2", str(tmp_path / "b")])
     assert "pip install 'zenform[ros2]'" in err
+
+
+def test_a_tick_already_converted_is_left_out():
+    """A resumed world's first state is the last one its predecessor published: once in the topics."""
+    keys, conv = Keys("t"), mapping.Converter()
+    assert conv.add(keys.world_state, _state(5, [(1.0, 0.0)]).encode(), 1)
+    assert conv.add(keys.world_state, _state(5, [(1.0, 0.0)]).encode(), 2) == [] and conv.repeated == 1
+    assert [o.topic for o in conv.add(keys.world_state, _state(6, [(1.0, 0.0)]).encode(), 3)][0] == "/zenform/robots"

@@ -30,6 +30,8 @@ Conventions (docs/ros2.md says them too):
   `detail`, `data`): lossless (an event's data nests), and `ros2 topic echo` shows it as it
   is. `diagnostic_msgs` would flatten data into string pairs and force a severity level no
   event kind has.
+- One world state a tick: a state whose tick is not after the last one's (a resumed world starts
+  with the state its predecessor's log ended with) is left out.
 - Header stamps: the simulated time of the world state (`stamp="sim"`, default), or the
   message's receive time (`stamp="log"`). The bag time of each message is its log time.
 """
@@ -205,6 +207,7 @@ class Converter:
         self.trails: list[list[tuple[float, float]]] = []
         self.formation_bucket: int | None = None
         self.skipped = 0
+        self.repeated = 0  # world states of a tick already converted (a resumed world's first), left out
         self.sim_ns = 0  # the latest world state's simulated time: events' and commands' sim stamp
         self._handlers: dict[str, Callable[[str, bytes, int], list[Out]]] = {
             "world_state": self._state, "goal": self._goal, "cmd": self._cmd, "event": self._event}
@@ -267,6 +270,9 @@ class Converter:
 
     def _state(self, key: str, payload: bytes, log_ns: int) -> list[Out]:
         state = WorldState.decode(payload)
+        if self.prev is not None and state.tick <= self.prev.tick:
+            self.repeated += 1  # a resumed world's first state is the last one its log held: once is enough
+            return []
         m, topics = self.m, self.topics
         self.sim_ns = state.t_ns
         yaw, rates = self._yaws(state)
