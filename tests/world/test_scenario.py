@@ -428,8 +428,8 @@ def test_spiral_formation_properties(n: int, a: float, b: float) -> None:
        radii=st.lists(st.floats(0.5, 500.0), min_size=40, max_size=40), start=st.integers(0, 39))
 def test_points_formation_properties(angles: list[float], radii: list[float], start: int) -> None:
     phi = sorted(angles)
-    if len(phi) > 1 and min(np.diff(phi)) < 1e-6:
-        return  # nearly one ray: not a meaningful formation
+    if len(phi) > 1 and min(np.diff(np.append(phi, phi[0] + TWO_PI))) < 1e-6:
+        return  # two points on nearly one ray (-π and π are one): not a meaningful formation
     k = start % len(phi)
     phi = phi[k:] + phi[:k]  # any starting slot, still CCW
     xy = [[r * math.cos(p), r * math.sin(p)] for r, p in zip(radii[: len(phi)], phi, strict=True)]
