@@ -13,14 +13,17 @@ anti-windup of the law's speed limit), so v* stays consistent:
   direction kept); what it achieves within one loop time constant is v + a/k_v (= u
   when unsaturated).
 
-`controller(goal)` is the step a robot calls per sense: `law.step` itself for a point.
-Pure functions, plain floats, no I/O.
+`controller(goal)` is the step a robot calls per sense: `law.step` itself for a point. A
+plug-in law (`agents.plugin`, named by the goal) goes through the same models: its command is
+the reference point's velocity too, and its optional `applied(state, u_applied)` is told what
+was applied (without one, its state is kept as it left it). Pure functions, plain floats, no I/O.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 from protocol.messages import Goal, Sense
 
@@ -30,7 +33,7 @@ from .law import LawState, Vec2
 __all__ = ["Controller", "controller", "double_integrator_input", "double_integrator_step", "unicycle_input",
            "unicycle_step"]
 
-Controller = Callable[[Sense, Goal, LawState], tuple[Vec2, LawState]]
+Controller = Callable[[Sense, Goal, Any], tuple[Vec2, Any]]  # the state: LawState for the paper's law
 
 # Pulls a scaled acceleration a few ulps inside the limit, so the world's own saturation
 # (|a| > a_max scales it) leaves it unchanged, bit for bit.
@@ -82,8 +85,42 @@ def double_integrator_step(sense: Sense, goal: Goal, state: LawState) -> tuple[V
     return cmd, (state if done is u else law.applied(state, done))
 
 
+def _plugin_controller(goal: Goal) -> Controller:
+    """A plug-in law's step through the goal's robot model."""
+    from .plugin import load_for_goal
+
+    made = load_for_goal(goal)
+    law_step = made.step
+    applied = getattr(made, "applied", None)
+    if goal.model == "point":
+        return law_step
+
+    def told(state: Any, u: Vec2, done: Vec2) -> Any:
+        return state if done is u or applied is None else applied(state, done)
+
+    if goal.model == "unicycle":
+        def unicycle(sense: Sense, goal: Goal, state: Any) -> tuple[Vec2, Any]:
+            u, state = law_step(sense, goal, state)
+            if sense.heading is None:
+                return _ZERO, state
+            cmd, done = unicycle_input(u, sense.heading, goal.offset_m, goal.model_max_speed_mps,
+                                       goal.max_turn_rate_rad_s)
+            return cmd, told(state, u, done)
+        return unicycle
+
+    def double_integrator(sense: Sense, goal: Goal, state: Any) -> tuple[Vec2, Any]:
+        u, state = law_step(sense, goal, state)
+        if sense.vel is None:
+            return _ZERO, state
+        cmd, done = double_integrator_input(u, sense.vel, goal.inner_gain_per_s, goal.max_accel_mps2)
+        return cmd, told(state, u, done)
+    return double_integrator
+
+
 def controller(goal: Goal) -> Controller:
-    """The step for the goal's robot model: `law.step` itself for a point."""
+    """The step for the goal's law and robot model: `law.step` itself for a point and the paper's law."""
+    if goal.law:
+        return _plugin_controller(goal)
     if goal.model == "unicycle":
         return unicycle_step
     if goal.model == "double_integrator":

@@ -29,6 +29,7 @@ from protocol.events import EventKind, FaultWindow
 
 from .law import initial_state, step
 from .models import Controller, controller
+from .plugin import Guard, LawError, load_for_goal
 
 # Set by every zenform launcher in its children's environment (zenform.host.children).
 SUPERVISED_ENV = "ZENFORM_SUPERVISED"
@@ -45,6 +46,9 @@ class RobotNode:
         self.goal: Goal | None = None
         self.state = initial_state()
         self._command: Controller = step  # the goal's robot model's step (the law itself for a point)
+        # A plug-in law (the goal names one): loaded here, run guarded (agents.plugin.Guard).
+        self._guard: Guard | None = None
+        self._law_key: tuple[str, str, str] = ("", "", "point")
         self.cmds_published = 0
         self.senses_without_goal = 0
         # A sense that came before the goal's reply: the world grants the slot when it answers the
@@ -76,10 +80,42 @@ class RobotNode:
                 self.incarnation = goal.holder
             if self.goal is None or goal.seq >= self.goal.seq:
                 self.goal = goal
-                self._command = controller(goal)
+                if goal.law:
+                    self._plug_in(goal)
+                else:
+                    self._command = controller(goal)
             if self._waiting_sense is not None and self.incarnation:
                 waiting, self._waiting_sense = self._waiting_sense, None
                 self._answer(waiting)
+
+    def _plug_in(self, goal: Goal) -> None:
+        """Load the goal's plug-in law (once; again only if the goal names another). A law that
+        cannot be loaded here leaves the robot up, answering with a zero command, counted."""
+        key = (goal.law, goal.law_params, goal.model)
+        if self._guard is not None and key == self._law_key:
+            self._guard.deadline_s = goal.law_deadline_s or None
+            return
+        self._law_key = key
+        guard = Guard(None, None, goal.law_deadline_s or None, self._law_failed)
+        self._guard = guard
+        try:
+            guard.step = controller(goal)
+            guard.state = load_for_goal(goal).initial_state()
+        except LawError as err:
+            guard.step = None
+            guard.answer_detail = err.message
+        except Exception as exc:  # initial_state() raised: the law is unusable
+            guard.step = None
+            guard.answer_detail = f"initial_state() raised {type(exc).__name__}: {exc}"[:300]
+
+    def _law_failed(self, kind: str, detail: str) -> None:
+        guard = self._guard
+        law = self._law_key[0]
+        if kind == "not_loaded" and guard is not None and guard.answer_detail:
+            detail = guard.answer_detail
+        counts = dict(guard.counts) if guard is not None else {}
+        self.events.emit(EventKind.LAW_FAILED, self.id, f"law {law}: {kind}: {detail}; holding the last command",
+                         law=law, failure=kind, counts=counts)
 
     def _reject(self, key: str, err: ProtocolError) -> None:
         self.events.reject(key, err, self.id)
@@ -97,7 +133,10 @@ class RobotNode:
         """The law's command for `sense`, published (under the lock, goal and slot held)."""
         assert self.goal is not None
         self.events.sim_time_ns = sense.t_ns
-        u, self.state = self._command(sense, self.goal, self.state)
+        if self._guard is not None and self.goal.law:
+            u = self._guard.answer(sense, self.goal)
+        else:
+            u, self.state = self._command(sense, self.goal, self.state)
         self._cmd_pub.put(Cmd(sense.tick, sense.t_ns, u, self.incarnation).encode())
         self.cmds_published += 1
 
@@ -113,8 +152,10 @@ class RobotNode:
     def close(self) -> None:
         """Announce this robot's exit: the rejections not yet announced, then what it published and rejected."""
         self.events.flush_rejections()
+        failures = dict(self._guard.counts) if self._guard is not None else {}
+        extra = {"law_failures": failures} if failures else {}
         self.events.emit(EventKind.ROBOT_EXIT, self.id, f"{self.source} stopping",
-                         published={"cmd": self.cmds_published}, rejected=self.events.rejected)
+                         published={"cmd": self.cmds_published}, rejected=self.events.rejected, **extra)
 
 
 def honour_kill(bus: Bus, keys: Keys, node: RobotNode, die=None) -> None:

@@ -67,6 +67,7 @@ class EventKind(str, enum.Enum):
     REJECTED_MESSAGE = "rejected_message"
     # a robot
     ROBOT_EXIT = "robot_exit"
+    LAW_FAILED = "law_failed"  # its plug-in law failed: announced once per kind of failure
     # a sensing relay
     RELAY_READY = "relay_ready"
     RELAY_ERROR = "relay_error"
@@ -113,10 +114,13 @@ def _plain(value: Any) -> Any:
 @dataclass(frozen=True, slots=True)
 class RunStart(EventPayload):
     """The world starts the run: the whole scenario, as sorted-key JSON; a resumed world says
-    where it took over (`resumed_from`: the crashed world's log, the tick, the gap in s)."""
+    where it took over (`resumed_from`: the crashed world's log, the tick, the gap in s); a
+    plug-in law is named with its package's version (`law`)."""
 
     scenario_json: str
     resumed_from: dict[str, Any] = dataclasses.field(default_factory=dict)
+    # A plug-in law's identity (agents.plugin.identity): its path, and its distribution and version if known.
+    law: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True)
@@ -271,10 +275,23 @@ class RejectedMessage(EventPayload):
 
 @dataclass(frozen=True, slots=True)
 class RobotExit(EventPayload):
-    """A robot process stopping: what it published, and how many messages it rejected."""
+    """A robot process stopping: what it published, how many messages it rejected and (a
+    plug-in law) how many senses its law failed on, by kind (agents.plugin.FAILURE_KINDS)."""
 
     published: dict[str, int]
     rejected: int
+    law_failures: dict[str, int] = dataclasses.field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class LawFailed(EventPayload):
+    """A robot's plug-in law failed for the first time in one way (`failure`, one of
+    agents.plugin.FAILURE_KINDS; the event's detail says how): the robot holds its last command.
+    `counts`: its failures so far, by kind; the robot_exit event has the final counts."""
+
+    law: str
+    failure: str
+    counts: dict[str, int]
 
 
 @dataclass(frozen=True, slots=True)
@@ -334,7 +351,7 @@ PAYLOADS: dict[EventKind, type[EventPayload]] = {
     K.FAULT_START: FaultWindow, K.FAULT_END: FaultWindow, K.FAULT_SKIPPED: FaultSkipped,
     K.FAULT_UNHANDLED: FaultUnhandled, K.FAULT_CARRIED_OUT: FaultCarriedOut,
     K.SAFETY_VIOLATION: SafetyViolation, K.DIVERGENCE: Divergence,
-    K.REJECTED_MESSAGE: RejectedMessage, K.ROBOT_EXIT: RobotExit,
+    K.REJECTED_MESSAGE: RejectedMessage, K.ROBOT_EXIT: RobotExit, K.LAW_FAILED: LawFailed,
     K.RELAY_READY: RelayReady, K.RELAY_MISSED_TICKS: RelayMissedTicks, K.RELAY_EXIT: RelayExit,
     K.UNRECORDED_MESSAGES: UnrecordedMessages, K.RECORDER_FAILED: RecorderFailed,
 }

@@ -46,7 +46,10 @@ _BY_ANNOTATION: dict[str, dict[str, Any]] = {
 # Fields whose annotation does not say what travels (numpy arrays as bytes, an enumerated string).
 _DESCRIBED: dict[str, dict[str, dict[str, Any]]] = {
     "goal": {"feedforward": {"enum": list(FEEDFORWARD_MODES)},
-             "model": {"enum": list(ROBOT_MODELS), "description": "what the body is; absent: point"}},
+             "model": {"enum": list(ROBOT_MODELS), "description": "what the body is; absent: point"},
+             "law": {"type": "string", "description": "a plug-in law's import path; absent: the paper's law"},
+             "law_params": {"type": "string", "description": "the plug-in law's params, a JSON object as text"},
+             "law_deadline_s": {"type": "number", "description": "how long the plug-in law may take per sense, s"}},
     "sense": {
         "heading": {"oneOf": [_num, _null], "description": "unicycle only: the robot's own heading, rad"},
         "vel": {"oneOf": [_vec2, _null], "description": "double integrator only: the robot's own velocity, m/s"},

@@ -10,6 +10,7 @@ compact and cheap for thousands of robots.
 from __future__ import annotations
 
 import functools
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -281,15 +282,21 @@ class Goal:
     max_turn_rate_rad_s: float = 0.0  # unicycle: |ω|
     max_accel_mps2: float = 0.0  # double integrator: |a|
     inner_gain_per_s: float = 0.0  # double integrator: k_v of a = k_v (u - v)
+    # A plug-in law (agents.plugin), absent for the paper's: its import path, its params as JSON
+    # text (the scenario's [control.params]) and the time it may take per sense, s.
+    law: str = ""
+    law_params: str = ""
+    law_deadline_s: float = 0.0
 
     _FLOATS = ("radius_m", "gap_next_rad", "gap_prev_rad", "k_r", "k_theta", "k_w",
                "omega0_rad_s", "dob_tau_s", "max_speed_mps", "eps_rho_m")
     _MODEL_FLOATS = ("offset_m", "model_max_speed_mps", "max_turn_rate_rad_s", "max_accel_mps2", "inner_gain_per_s")
     REQUIRED = ("seq", "t_ns", *_FLOATS, "feedforward")
-    OPTIONAL = ("holder", "model", *_MODEL_FLOATS)
+    OPTIONAL = ("holder", "model", *_MODEL_FLOATS, "law", "law_params", "law_deadline_s")
+    MAX_LAW_PARAMS_CHARS = 65536
 
     def encode(self) -> bytes:
-        """The msgpack bytes of this goal (every gain as a float; `holder` only when set)."""
+        """The msgpack bytes of this goal (every gain as a float; `holder` and a plug-in law only when set)."""
         obj: dict[str, Any] = {"v": VERSION, "seq": self.seq, "t_ns": self.t_ns}
         for name in self._FLOATS:
             obj[name] = float(getattr(self, name))
@@ -300,6 +307,9 @@ class Goal:
             obj["model"] = self.model
             for name in MODEL_GOAL_FIELDS.get(self.model, ()):
                 obj[name] = float(getattr(self, name))
+        if self.law:
+            obj["law"], obj["law_params"] = self.law, self.law_params
+            obj["law_deadline_s"] = float(self.law_deadline_s)
         return _pack(obj)
 
     @classmethod
@@ -331,8 +341,23 @@ class Goal:
                     raise ProtocolError(k, name, "must be > 0")
             elif name in o:
                 raise ProtocolError(k, name, f"not a parameter of model {model}")
+        law = _str(k, "law", o.get("law", ""), 200)
+        params = _str(k, "law_params", o.get("law_params", ""), cls.MAX_LAW_PARAMS_CHARS)
+        deadline = 0.0
+        if law:
+            try:
+                if not isinstance(json.loads(params or "{}"), dict):
+                    raise ValueError("not an object")
+            except ValueError as exc:
+                raise ProtocolError(k, "law_params", f"not a JSON object ({str(exc)[:80]})") from None
+            deadline = _float(k, "law_deadline_s", o.get("law_deadline_s", 1.0))
+            if deadline <= 0:
+                raise ProtocolError(k, "law_deadline_s", "must be > 0")
+        elif params or "law_deadline_s" in o:
+            raise ProtocolError(k, "law_params" if params else "law_deadline_s", "given without a law")
         return cls(seq=_int(k, "seq", o["seq"]), t_ns=_int(k, "t_ns", o["t_ns"]), feedforward=ff,
-                   holder=_str(k, "holder", o.get("holder", ""), 64), model=model, **values)
+                   holder=_str(k, "holder", o.get("holder", ""), 64), model=model, law=law, law_params=params,
+                   law_deadline_s=deadline, **values)
 
 
 @dataclass(frozen=True, slots=True)

@@ -430,16 +430,21 @@ class WorldNode:
             counters.published["goal"] += 1
         k0 = sim.first_tick
         resumed = sim.resumed_from
+        law = {}
+        if sc.control.law:  # the plug-in law's identity, for `zenform info` and `resim`
+            from agents.plugin import identity
+
+            law = {"law": identity(sc.control.law)}
         if resumed is None:
             self.events.emit(K.RUN_START, None, f"scenario {sc.name}: {self.n} robots, {sc.ticks} ticks",
-                             scenario_json=json.dumps(sc.to_dict(), sort_keys=True))
+                             scenario_json=json.dumps(sc.to_dict(), sort_keys=True), **law)
         else:
             gap_s = max(0.0, (time.time_ns() - resumed.log_end_unix_ns) * 1e-9) if resumed.log_end_unix_ns else 0.0
             self.events.emit(K.RUN_START, None, f"scenario {sc.name}: {self.n} robots, resumed at tick {k0} of "
                              f"{sc.ticks} after {gap_s:.1f} s without a world",
                              scenario_json=json.dumps(sc.to_dict(), sort_keys=True),
                              resumed_from={"log": resumed.log, "tick": k0, "gap_s": round(gap_s, 3),
-                                           "log_end_unix_ns": resumed.log_end_unix_ns})
+                                           "log_end_unix_ns": resumed.log_end_unix_ns}, **law)
         last_progress = 0.0
         loop_cpu0 = time.process_time()
         prev_effective = sim.alive.copy() if resumed is not None else np.ones(self.n, dtype=bool)

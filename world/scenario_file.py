@@ -8,6 +8,7 @@ traceback. Past this module nothing re-checks the scenario. Owns `load_scenario`
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 from pathlib import Path
@@ -150,7 +151,34 @@ def _parse_formation(t: Table, count: int) -> Formation:
     return spec
 
 
-def _parse_control(t: Table) -> ControlSpec:
+def _parse_law(t: Table, check_law: bool) -> tuple[str, str]:
+    """[control] `law` and [control.params]: (the import path, the params as JSON text), the law
+    imported and made with its params here, before anything starts (unless `check_law` is False)."""
+    path = t.string("law", "")
+    params = t.raw("params", {})
+    if not path:
+        if "params" in t.data:
+            t.fail("params", "given without control.law (the paper's law takes its gains as [control] keys)")
+        return "", ""
+    if not isinstance(params, dict):
+        t.fail("params", f"expected a table, got {type_name(params)}")
+    try:
+        text = json.dumps(params, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        t.fail("params", f"must be plain TOML values (numbers, strings, booleans, arrays, tables): {exc}")
+    if not check_law:
+        return path, text
+    from agents.plugin import LawError, load  # the robots' package: only when a scenario names a law
+
+    try:
+        load(path, params)
+    except LawError as err:
+        t.fail(err.field.removeprefix("control."), err.message)
+    return path, text
+
+
+def _parse_control(t: Table, check_law: bool = True) -> ControlSpec:
+    law, params_json = _parse_law(t, check_law)
     spec = ControlSpec(
         k_r=t.number("k_r", 1.0, gt=0.0),
         k_theta=t.number("k_theta", 1.0, gt=0.0),
@@ -159,6 +187,8 @@ def _parse_control(t: Table) -> ControlSpec:
         feedforward=t.string("feedforward", "known", FEEDFORWARD_MODES),
         dob_tau_s=t.number("dob_tau_s", 0.1, gt=0.0),
         max_speed_mps=t.number("max_speed_mps", 0.0, ge=0.0),
+        law=law,
+        params_json=params_json,
     )
     t.finish()
     return spec
@@ -264,11 +294,12 @@ def _parse_disturbance(t: Table) -> DisturbanceSpec:
 
 
 def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *, robots: int | None = None,
-                   duration_s: float | None = None, seed: int | None = None) -> Scenario:
+                   duration_s: float | None = None, seed: int | None = None, check_law: bool = True) -> Scenario:
     """Validate already-parsed TOML data (or `Scenario.to_dict()` output) into a Scenario.
 
     `robots`, `duration_s` and `seed` override the file (the CLI's flags) and are
-    checked like the file's own values.
+    checked like the file's own values. A plug-in law (`control.law`) is imported and made
+    with its params, unless `check_law` is False (a log's reader that never runs the law).
     """
     if not isinstance(data, dict):
         raise ScenarioError(source, "", f"expected a table at the top level, got {type_name(data)}")
@@ -304,7 +335,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", *, robots: 
     model = _parse_model(rt)
     rt.finish()
     formation = _parse_formation(top.table("formation"), count)
-    control = _parse_control(top.table("control"))
+    control = _parse_control(top.table("control"), check_law)
     disturbances = tuple(_parse_disturbance(t) for t in top.tables("disturbances"))
     _check_model(rt, model, formation, count, control, target, disturbances)
     st = top.table("sensing")

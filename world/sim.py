@@ -182,12 +182,10 @@ def reference_run(scenario: Scenario) -> tuple[dict, WorldSim]:
     Same arithmetic as a distributed lockstep run with no missed deadline and no
     process fault, so the two agree bit for bit.
     """
-    from agents.law import initial_state
-    from agents.models import controller
+    from agents.plugin import InProcessRobots
 
     sim = WorldSim(scenario)
-    states = [initial_state() for _ in range(sim.n)]
-    step = controller(sim.model.base_goals[0])  # every robot's model is the scenario's
+    robots = InProcessRobots(sim.model.base_goals[0], sim.n)  # every robot's law and model are the scenario's
 
     def robots_answer(tick: Tick, _changed: list[int]) -> Commands | None:
         if tick.k == scenario.ticks:
@@ -195,8 +193,7 @@ def reference_run(scenario: Scenario) -> tuple[dict, WorldSim]:
         received: Commands = {}
         for i, delivered in enumerate(sim.senses(tick)):
             for sense in delivered:
-                u, states[i] = step(sense, sim.goals[i], states[i])
-                received.setdefault(i, u)
+                received.setdefault(i, robots.answer(i, sense, sim.goals[i]))
         return received
 
     for k in range(scenario.ticks + 1):

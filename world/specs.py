@@ -9,6 +9,7 @@ no other part of the world.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import zlib
 from dataclasses import dataclass, fields, is_dataclass
@@ -236,6 +237,23 @@ class ControlSpec:
     feedforward: str = "known"
     dob_tau_s: float = 0.1
     max_speed_mps: float = 0.0  # 0 = unlimited
+    # A plug-in law (agents.plugin): its import path ("" = the paper's law) and its params, the
+    # scenario's [control.params] as sorted-key JSON text (kept as text: the spec stays hashable).
+    law: str = ""
+    params_json: str = ""
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The plug-in law's params, as the scenario wrote them."""
+        return json.loads(self.params_json) if self.params_json else {}
+
+    def plain(self) -> dict[str, Any]:
+        """As a scenario file writes it: `law` and `params` only for a plug-in law (so every
+        other scenario's `to_dict`, and the run_start event holding it, is unchanged)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("law", "params_json")}
+        if self.law:
+            out["law"], out["params"] = self.law, self.params
+        return out
 
 
 @dataclass(frozen=True)
@@ -401,6 +419,9 @@ class Scenario:
         """Slot i's goal for robot i, with the scenario's gains and modes."""
         c = self.control
         model = self.robots.model.goal_fields()
+        if c.law:  # how long the law may take per sense: the world's deadline for a command
+            deadline_s = self.deadline_ms / 1000.0 if self.mode == "lockstep" else 2.0 / self.tick_hz
+            model = {**model, "law": c.law, "law_params": c.params_json, "law_deadline_s": deadline_s}
         radii, gaps = self.radii_m.tolist(), self.gaps_rad.tolist()
         return [
             Goal(seq=seq, t_ns=t_ns, radius_m=radii[i], gap_next_rad=gaps[i], gap_prev_rad=gaps[i - 1],

@@ -79,10 +79,11 @@ def test_encoded_messages_validate(kind):
 
 def test_only_the_goal_schema_changed_from_the_hand_written_ones():
     """Old logs hold the hand-written schemas; only Goal's `required` was wrong (5 of 13 fields). The
-    robot models' fields (issue 18) are optional, so a point's goal is as before."""
+    robot models' fields (issue 18) and a plug-in law's (issue 27) are optional, so a point's goal
+    under the paper's law is as before."""
     goal = _schema("goal")
     model_fields = {"model", "offset_m", "model_max_speed_mps", "max_turn_rate_rad_s", "max_accel_mps2",
-                    "inner_gain_per_s"}
+                    "inner_gain_per_s", "law", "law_params", "law_deadline_s"}
     assert len(goal["required"]) == 14 and set(goal["required"]) == set(goal["properties"]) - {"holder", *model_fields}
     assert SCHEMAS["unknown"][0] == "zenform.Unknown"
 

@@ -78,6 +78,9 @@ def describe(run: RunLog) -> dict:
         out["seams"] = [s.as_dict() for s in run.seams]
         out["published_vs_recorded"] = reconcile(run)
     out["summary"] = recompute_summary(run) if run.scenario_dict is not None else None
+    law = run.law()
+    if law is not None:
+        out["law"] = {**law, "failures": run.law_failures()}
     return out
 
 
@@ -99,6 +102,11 @@ def format_info(info: dict) -> str:
         rate = "" if c["rate_hz"] is None else f"{c['rate_hz']:9.1f} Hz"
         lines.append(f"    {c['topic']:<{width}}  {c['messages']:8d}  {rate}")
     lines.append("  events: " + (", ".join(f"{k} {v}" for k, v in info["events"].items()) or "none"))
+    law = info.get("law")
+    if law is not None:
+        version = f" ({law['distribution']} {law['version']})" if "version" in law else ""
+        failures = ", ".join(f"{k} {v}" for k, v in sorted(law["failures"].items())) or "none"
+        lines.append(f"  law: {law['law']}{version}; its failures (robot_exit): {failures}")
     if info["undecodable_messages"]:
         lines.append(f"  undecodable messages kept as recorded: {info['undecodable_messages']}")
     lines.extend(_files_and_seams(info))

@@ -26,7 +26,7 @@ from mcap.stream_reader import StreamReader
 
 from protocol import Cmd, Event, EventKind, Goal, ProtocolError, WorldState, decode_event
 from protocol.errors import BadInput
-from protocol.events import RunStart, payload_as
+from protocol.events import RobotExit, RunStart, payload_as
 from protocol.keys import message_type_of_topic
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -186,13 +186,34 @@ class RunLog:
         """The run's events of one kind, in log order (each one's `payload` already checked)."""
         return [e for e in self.events if e.kind == kind]
 
-    def scenario(self):
-        """The validated Scenario the world ran, from its run_start event."""
+    def scenario(self, check_law: bool = False):
+        """The validated Scenario the world ran, from its run_start event. A plug-in law is
+        imported and made only with `check_law` (`zenform resim`); `info` and `plot` need only its name."""
         from world.scenario import parse_scenario
 
         if self.scenario_dict is None:
             raise LogError(f"{self.path}: no run_start event: the log does not say which scenario ran")
-        return parse_scenario(self.scenario_dict, source=f"{self.path} (run_start scenario)")
+        return parse_scenario(self.scenario_dict, source=f"{self.path} (run_start scenario)", check_law=check_law)
+
+    def law(self) -> dict[str, str] | None:
+        """The plug-in law the run used (None: the paper's law): its path, and its distribution
+        and version where the world knew them (the run_start event's `law`)."""
+        for ev in self.events_of(EventKind.RUN_START):
+            named = payload_as(ev, RunStart).law
+            if named.get("law"):
+                return {k: str(v) for k, v in named.items()}
+        control = (self.scenario_dict or {}).get("control")
+        if isinstance(control, dict) and control.get("law"):
+            return {"law": str(control["law"])}
+        return None
+
+    def law_failures(self) -> dict[str, int]:
+        """A plug-in law's failures, by kind, summed over the robots' robot_exit events."""
+        out: dict[str, int] = {}
+        for ev in self.events_of(EventKind.ROBOT_EXIT):
+            for kind, count in payload_as(ev, RobotExit).law_failures.items():
+                out[kind] = out.get(kind, 0) + count
+        return out
 
     def positions(self) -> np.ndarray:
         """(ticks + 1, N, 2) positions from the world states."""

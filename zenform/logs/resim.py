@@ -105,12 +105,28 @@ def whole_across_seams(run: RunLog) -> None:
                            f"(the seam after {seam.before}): resim needs every tick")
 
 
+def scenario_with_law(run: RunLog) -> Scenario:
+    """The log's scenario, its plug-in law imported as the run's robots imported it; a law not
+    importable here is one line naming the law (and the version the run had) the log needs."""
+    from world.scenario import ScenarioError
+
+    try:
+        return run.scenario(check_law=True)
+    except ScenarioError as err:
+        law = run.law()
+        if law is None or not err.field.startswith("control."):
+            raise
+        version = f" ({law['distribution']} {law['version']})" if "version" in law else ""
+        raise LogError(f"{run.path}: this log's robots ran the law {law['law']!r}{version}; "
+                       f"resim needs it importable: {err.problem}") from None
+
+
 def resimulate(run: RunLog, scenario: Scenario | None = None, *, quiet: bool = True) -> ResimResult:
     """Replay the logged commands into a fresh WorldSim; compare with the logged states (with a
     bar of the ticks on a terminal, unless `quiet`)."""
     from ..progress import bar
 
-    sc = scenario or run.scenario()
+    sc = scenario or scenario_with_law(run)
     if not run.states:
         raise LogError(f"{run.path}: no world/state messages to compare with")
     sim = WorldSim(sc, _resumed_at(run, sc))

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.plugin import InProcessRobots
 from world.scenario import Scenario
 from world.sim import Commands, Tick, WorldSim
 
@@ -52,13 +53,9 @@ def process_events(scenario: Scenario) -> dict[int, list[tuple[str, tuple[int, .
 
 def run_exact(scenario: Scenario, stop: StopRule) -> dict[str, Any]:
     """One point: the scenario to its end or its stopping rule; the study's metrics."""
-    from agents.law import initial_state
-    from agents.models import controller
-
     sim = WorldSim(scenario)
-    step = controller(sim.model.base_goals[0])  # the law, through the scenario's robot model
     n = sim.n
-    states = [initial_state() for _ in range(n)]
+    laws = InProcessRobots(sim.model.base_goals[0], n)  # the law, through the scenario's robot model
     procs_alive = np.ones(n, dtype=bool)
     events = process_events(scenario)
     tracker = Tracker(stop, scenario.tick_hz, np.array([scenario.ticks]),
@@ -83,19 +80,20 @@ def run_exact(scenario: Scenario, stop: StopRule) -> dict[str, Any]:
         goals = sim.state.goals
         for i, delivered in enumerate(sim.senses(tick)):
             for sense in delivered:
-                u, states[i] = step(sense, goals[i], states[i])
-                received.setdefault(i, u)
+                received.setdefault(i, laws.answer(i, sense, goals[i]))
         return received
 
     for k in range(scenario.ticks + 1):
         for kind, robots in events.get(k, ()):
             for r in robots:
                 procs_alive[r] = kind == "restart"
-                states[r] = initial_state()  # a killed process forgets; a new one starts afresh
+                laws.restart(r)  # a killed process forgets; a new one starts afresh
         sim.step(k, procs_alive & ~sim.partitioned(k / scenario.tick_hz), exchange)
         if stopped:
             break
     result = tracker.results[0]
     assert result is not None
     result.update(sim.metrics.summary())
+    if scenario.control.law:
+        result["law_failures"] = laws.failures()
     return result

@@ -47,6 +47,9 @@ _PAIRWISE_MAX_N = 256  # above this, the world's grid search per point
 
 def unsupported(scenario: Scenario) -> str | None:
     """Why `fast` cannot run this scenario (None: it can)."""
+    if scenario.control.law:
+        return (f"runs only the paper's law, not the plug-in law {scenario.control.law!r} "
+                "(its vectorised form is not wired into fast); use executor = \"exact\"")
     if scenario.robots.model.kind != "point":
         return f"emulates only point robots (robots.model = {scenario.robots.model.kind!r}); use executor = \"exact\""
     link = [f for f in scenario.faults if f.kind in ("delay", "drop", "burst", "duplicate", "reorder")]

@@ -376,6 +376,7 @@ def load_study(path: str | Path, executor: str | None = None) -> Study:
     except ScenarioError as err:
         raise _fail(path, f"scenario: {err}") from None
     doc = base.to_dict()
+    doc["control"].setdefault("law", "")  # a field a study may set or sweep ("": the paper's law)
 
     fixed = data.get("set", {})
     if not isinstance(fixed, dict):
