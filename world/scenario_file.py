@@ -168,7 +168,8 @@ def _parse_law(t: Table, check_law: bool) -> tuple[str, str]:
         t.fail("params", f"must be plain TOML values (numbers, strings, booleans, arrays, tables): {exc}")
     if not check_law:
         return path, text
-    from agents.plugin import LawError, load  # the robots' package: only when a scenario names a law
+    # The robots' package, imported only when a scenario names a law.
+    from agents.plugin import LawError, load
 
     try:
         load(path, params)

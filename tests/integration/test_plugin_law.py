@@ -1,0 +1,188 @@
+"""A law from a package outside the repository, by its import path, through every tool: a
+lockstep `zenform run` (bit for bit the in-process `exact` run), a realtime run under link
+faults, a study, `resim`, `info` and `plot`; a law that raises, returns NaN or overruns its
+deadline leaves the swarm running with its failures in the log; and the shipped pursuit law's
+equilibrium polygon in a real lockstep run."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import SCENARIOS
+from world.scenario import load_scenario
+from zenform.logs.reader import load_run
+from zenform.study.exact import SUMMARY_KEYS, run_exact
+from zenform.study.spec import StopRule
+from zenform.study.toml_out import dumps
+
+pytestmark = pytest.mark.integration
+
+LAW = '''
+import math, time
+from agents.plugin import FunctionLaw
+
+def make(params):
+    gain = params.get("gain", 1.0)
+    if isinstance(gain, bool) or not isinstance(gain, (int, float)) or gain <= 0:
+        raise ValueError(f"gain must be > 0, got {gain!r}")
+    fail, after, sleep_at = params.get("fail", ""), params.get("after", 0), params.get("sleep_at", -1)
+    def step(sense, goal, n):
+        n += 1
+        if sense.tick == sleep_at:
+            time.sleep(0.6)
+        if fail and n > after:
+            if fail == "raise":
+                raise RuntimeError("the law broke")
+            return (math.nan, 0.0), n
+        x, y = -sense.target[0], -sense.target[1]
+        rho = math.hypot(x, y) or 1.0
+        e = gain * (goal.radius_m - rho) / rho
+        # towards the goal radius, and round the target at 2 deg/s
+        return (e * x - 0.035 * y, e * y + 0.035 * x), n
+    return FunctionLaw(lambda: 0, step)
+'''
+
+
+@pytest.fixture()
+def userlaw(tmp_path: Path) -> dict[str, str]:
+    """A user's installed-looking package `userlaw` 0.3.1 in tmp_path, and the environment that sees it."""
+    site = tmp_path / "site"
+    (site / "userlaw").mkdir(parents=True)
+    (site / "userlaw" / "__init__.py").write_text(LAW)
+    info = site / "userlaw-0.3.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: userlaw\nVersion: 0.3.1\n")
+    (info / "top_level.txt").write_text("userlaw\n")
+    return {**os.environ, "PYTHONPATH": str(site), "PYTHONUNBUFFERED": "1"}
+
+
+def scenario(tmp: Path, name: str, params: dict, **top) -> Path:
+    doc = load_scenario(SCENARIOS / "uniform_circle.toml", robots=4, duration_s=2.0).to_dict()
+    doc["name"] = name
+    doc["control"].update(law="userlaw:make", params=params)
+    doc.update(top)
+    path = tmp / f"{name}.toml"
+    path.write_text(dumps(doc))
+    return path
+
+
+def run(procs, tmp: Path, path: Path, env: dict[str, str]) -> tuple[dict, Path]:
+    summary = tmp / f"{path.stem}.json"
+    res = procs.run("run", str(path), "--out", str(tmp / "runs"), "--summary-json", str(summary), "--quiet",
+                    "--swarm", f"pl{os.getpid()}{time.monotonic_ns() % 10**6}", env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    data = json.loads(summary.read_text())
+    return data, Path(data["log_path"])
+
+
+def test_a_users_law_runs_lockstep_and_resims_info_plot(procs, tmp_path, userlaw):
+    path = scenario(tmp_path, "userlaw-lockstep", {"gain": 0.5})
+    summary, log = run(procs, tmp_path, path, userlaw)
+    logged = load_run(log)
+    assert logged.law() == {"law": "userlaw:make", "distribution": "userlaw", "version": "0.3.1"}
+    assert logged.law_failures() == {} and summary["deadline_misses"] == 0
+    # the same figures in process: exact imports the same law (here, from sys.path)
+    import sys
+
+    sys.path.insert(0, userlaw["PYTHONPATH"])
+    try:
+        exact = run_exact(load_scenario(path), StopRule())
+    finally:
+        sys.path.remove(userlaw["PYTHONPATH"])
+        sys.modules.pop("userlaw", None)
+    assert {k: exact[k] for k in SUMMARY_KEYS} == {k: summary[k] for k in SUMMARY_KEYS}
+    assert exact["law_failures"] == {}
+
+    res = procs.run("resim", str(log), env=userlaw)
+    assert res.returncode == 0 and "reproduces bit for bit" in res.stdout, res.stderr
+    res = procs.run("info", str(log), env=userlaw)
+    assert res.returncode == 0 and "law: userlaw:make (userlaw 0.3.1); its failures (robot_exit): none" in res.stdout
+
+    bare = {k: v for k, v in userlaw.items() if k != "PYTHONPATH"}
+    res = procs.run("resim", str(log), env=bare)
+    err = res.stderr
+    assert res.returncode == 2 and err.count("\n") == 1, err
+    assert "ran the law 'userlaw:make' (userlaw 0.3.1); resim needs it importable: " in err
+    assert "no module named 'userlaw'" in err
+    res = procs.run("plot", str(log), "--out", str(tmp_path / "figs"), "--quiet", env=bare)  # needs only its name
+    assert res.returncode == 0, res.stderr
+    res = procs.run("run", str(path), "--quiet", env=bare)
+    assert res.returncode == 2 and res.stderr.count("\n") == 1
+    assert "control.law: law 'userlaw:make': no module named 'userlaw'" in res.stderr
+
+
+def test_a_users_law_in_a_realtime_swarm_under_link_faults(procs, tmp_path, userlaw):
+    faults = [{"kind": "delay", "link": "sense", "delay_ms": 40.0, "robots": [1, 2]},
+              {"kind": "drop", "link": "cmd", "probability": 0.2, "robots": [0]}]
+    path = scenario(tmp_path, "userlaw-realtime", {"gain": 0.5}, mode="realtime", faults=faults, duration_s=3.0)
+    summary, log = run(procs, tmp_path, path, userlaw)
+    logged = load_run(log, cmds=True)
+    assert logged.law()["law"] == "userlaw:make" and logged.law_failures() == {}
+    assert {e.payload.fault_kind for e in logged.events_of("fault_start")} == {"delay", "drop"}
+    assert sorted(logged.cmds) == [0, 1, 2, 3] and all(len(c) > 50 for c in logged.cmds.values())
+    assert summary["radial_error_max_m"] < load_run(log).scenario().radii_m[0]  # it moved them in
+
+
+def test_a_law_that_raises_or_overruns_leaves_the_swarm_running(procs, tmp_path, userlaw):
+    """Raise after 50 good steps: every robot holds its 50th command to the end, announces
+    `raised` once, and counts the rest in robot_exit. A 0.6 s step at tick 10, under
+    a 0.3 s deadline: held at the deadline (too_slow, and the world's deadline misses)."""
+    path = scenario(tmp_path, "userlaw-raises", {"fail": "raise", "after": 50, "sleep_at": 10}, deadline_ms=300.0)
+    summary, log = run(procs, tmp_path, path, userlaw)
+    logged = load_run(log, cmds=True)
+    assert summary["ticks"] == 200
+    failed = logged.events_of("law_failed")
+    assert sorted((e.robot, e.payload.failure) for e in failed) == sorted(
+        (r, kind) for r in range(4) for kind in ("raised", "too_slow"))
+    # 50 good steps each (the late one's result is dropped, its state not taken), then 150 failures
+    failures = logged.law_failures()
+    assert set(failures) == {"raised", "too_slow"} and sum(failures.values()) == 4 * 150
+    assert failures["too_slow"] >= 4  # the late sense, and any that came while it slept
+    assert summary["deadline_misses"] >= 4
+    for rid, cmds in logged.cmds.items():
+        held = {c.u for c in cmds if c.tick >= 100}
+        assert len(held) == 1, rid  # the last good command, held
+
+
+def test_a_law_that_returns_nan_is_held_and_counted(procs, tmp_path, userlaw):
+    path = scenario(tmp_path, "userlaw-nan", {"fail": "nan", "after": 20}, duration_s=1.0)
+    summary, log = run(procs, tmp_path, path, userlaw)
+    logged = load_run(log)
+    assert summary["ticks"] == 100 and summary["rejected_messages"] == 0
+    assert logged.law_failures() == {"not_finite": 4 * 80}
+    assert len(logged.events_of("law_failed")) == 4
+
+
+def test_a_study_of_a_users_law(procs, tmp_path, userlaw):
+    path = scenario(tmp_path, "userlaw-study", {"gain": 0.5})
+    study = tmp_path / "study.toml"
+    study.write_text(f'scenario = "{path}"\nexecutor = "exact"\n[axes]\n"control.params.gain" = [0.25, 1.0]\n')
+    res = procs.run("sweep", str(study), "--out", str(tmp_path / "exact"), "-q", "--no-figures", env=userlaw)
+    assert res.returncode == 0, res.stderr[-2000:]
+    rows = (tmp_path / "exact" / "results.csv").read_text().splitlines()
+    assert len(rows) == 3
+    res = procs.run("sweep", str(study), "--executor", "fast", "--out", str(tmp_path / "fast"), "-q", env=userlaw)
+    err = res.stderr
+    assert res.returncode == 2 and err.count("\n") == 1 and "runs only the paper's law" in err
+
+
+def test_the_pursuit_law_reaches_its_polygon_in_a_real_lockstep_run(procs, tmp_path):
+    """The shipped law (agents/pursuit.py) on six robots from the uniform circle's random start:
+    the goal's polygon (radius 100 m, gaps 2π/6) to within 1e-3 R and 1e-3 rad by 15 s (the
+    theory's slowest spacing rate k(1 - cos 2π/N) = 1/s at k = 2), bit for bit the in-process run."""
+    doc = load_scenario(SCENARIOS / "uniform_circle.toml", robots=6, duration_s=15.0).to_dict()
+    doc["name"] = "pursuit"
+    doc["control"].update(law="agents.pursuit:make", params={"k": 2.0, "k_r": 1.0})
+    path = tmp_path / "pursuit.toml"
+    path.write_text(dumps(doc))
+    summary, log = run(procs, tmp_path, path, {**os.environ, "PYTHONUNBUFFERED": "1"})
+    assert summary["radial_error_max_m"] < 0.1 and summary["spacing_error_max_rad"] < 1e-3
+    assert summary["order_violations"] == 0 and summary["convergence_time_s"] is not None
+    exact = run_exact(load_scenario(path), StopRule())
+    assert {k: exact[k] for k in SUMMARY_KEYS} == {k: summary[k] for k in SUMMARY_KEYS}
+    assert load_run(log).law() == {"law": "agents.pursuit:make", "distribution": "zenform", "version": "0.1.0"}
