@@ -156,6 +156,8 @@ def test_a_law_that_returns_nan_is_held_and_counted(procs, tmp_path, userlaw):
     assert summary["ticks"] == 100 and summary["rejected_messages"] == 0
     assert logged.law_failures() == {"not_finite": 4 * 80}
     assert len(logged.events_of("law_failed")) == 4
+    res = procs.run("info", str(log), env=userlaw)
+    assert "law: userlaw:make (userlaw 0.3.1); its failures (robot_exit): not_finite 320" in res.stdout
 
 
 def test_a_study_of_a_users_law(procs, tmp_path, userlaw):
