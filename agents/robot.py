@@ -169,11 +169,12 @@ def join(bus: Bus, keys: Keys, nonce: str, stop: threading.Event, on_wait=None) 
 
 
 def run_robot(bus: Bus, keys: Keys, robot_id: int | None, stop: threading.Event, on_wait=None,
-              host: str | None = None) -> RobotNode | None:
+              host: str | None = None, node_class=RobotNode) -> RobotNode | None:
     """Serve until `stop` is set: fetch the goal, keep rejection counts announced.
 
     With no id (`--join`), first get a free slot from the world. `host`: the host name the
-    robot declares, so that host's sensing relay serves it."""
+    robot declares, so that host's sensing relay serves it. `node_class(bus, keys, id, nonce,
+    host)` makes the node (a ROS 2 controlled one: zenform.ros2.controller)."""
     nonce = secrets.token_hex(8)
     if robot_id is None:
         robot_id = join(bus, keys, nonce, stop, on_wait)
@@ -181,7 +182,7 @@ def run_robot(bus: Bus, keys: Keys, robot_id: int | None, stop: threading.Event,
             return None
         if on_wait:
             on_wait(f"joined as robot {robot_id}")
-    node = RobotNode(bus, keys, robot_id, nonce, host)
+    node = node_class(bus, keys, robot_id, nonce, host)
     if not os.environ.get(SUPERVISED_ENV):
         honour_kill(bus, keys, node)
     frozen = False

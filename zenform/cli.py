@@ -143,6 +143,9 @@ def cmd_robot(args: argparse.Namespace) -> int:
     from agents.robot import run_robot
     from protocol.process import stop_on_signals
 
+    from . import ros2
+
+    ros2_controlled = ros2.controller_options(args)  # its bad options refused before any session
     stop = stop_on_signals()
     keys, bus = _session(args)
 
@@ -150,6 +153,10 @@ def cmd_robot(args: argparse.Namespace) -> int:
         print(f"zenform robot: {line}", file=sys.stderr, flush=True)
 
     try:
+        if ros2_controlled:
+            from .ros2.controller import serve
+
+            return serve(args, keys, bus, stop, say)
         run_robot(bus, keys, args.id, stop, on_wait=say, host=args.host)
     finally:
         _close(bus)
@@ -657,6 +664,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--host", type=host_name, default=this_host(), metavar="NAME",
                    help="the host name this robot declares (token <ns>/alive/host/NAME/<id>), so that "
                         "host's relay serves it (default: this machine's host name)")
+    from . import ros2
+
+    ros2.controller_arguments(b)
     _zenoh_args(b)
     b.set_defaults(func=cmd_robot)
 

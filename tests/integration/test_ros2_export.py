@@ -109,7 +109,8 @@ def _check_against_log(bag: dict[str, list], run, *, heading: bool) -> None:
     assert applied, "a lockstep log says what its world applied"
     for i in range(N):
         want = [applied[k][i] for k in sorted(applied) if i in applied[k]]
-        got = [(tw.linear.x, tw.linear.y) for _, tw in bag[f"/zenform/robot_{i}/cmd_vel"]]
+        # a unicycle's (v, ω) as linear.x and angular.z, ROS's differential-drive convention
+        got = [(tw.linear.x, tw.angular.z if heading else tw.linear.y) for _, tw in bag[f"/zenform/robot_{i}/cmd_vel"]]
         assert got == want and len(got) >= len(states) - 2
     events = [json.loads(m.data) for _, m in bag["/zenform/events"]]
     assert [(e["t_ns"], e["kind"], e["source"], e["robot"]) for e in events] == \

@@ -68,6 +68,35 @@ def bridge_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=duration(0, strict=True), metavar="S", help="stop after S seconds")
 
 
+def controller_arguments(p: argparse.ArgumentParser) -> None:
+    """The ROS 2 arguments of `zenform robot` (`--ros2-controller`, its domain and namespace)."""
+    from ..args import integer
+
+    p.add_argument("--ros2-controller", action="store_true",
+                   help="the law is an external ROS 2 node: publish this slot's sensing on <prefix>/robot_<id>/sense "
+                        "(zenform_msgs/msg/Sense) and take geometry_msgs/msg/Twist from <prefix>/robot_<id>/cmd_vel, "
+                        "in rmw_zenoh's format (needs zenform[ros2])")
+    p.add_argument("--domain-id", type=integer(0, 232), metavar="N",
+                   help="with --ros2-controller: ROS_DOMAIN_ID of its topics (default 0)")
+    p.add_argument("--prefix", type=topic_prefix, metavar="NS",
+                   help=f"with --ros2-controller: ROS 2 namespace of its topics (default {DEFAULT_PREFIX})")
+
+
+def controller_options(args: argparse.Namespace) -> bool:
+    """True for a ROS 2 controlled robot (defaults filled in); BadInput for its options without it."""
+    if not getattr(args, "ros2_controller", False):
+        for flag, value in (("--domain-id", args.domain_id), ("--prefix", args.prefix)):
+            if value is not None:
+                raise BadInput(f"{flag}: only with --ros2-controller")
+        return False
+    require()
+    if args.secure:
+        raise BadInput("--ros2-controller: no secure mode (its ROS 2 keys are outside the swarm's access rules)")
+    args.domain_id = 0 if args.domain_id is None else args.domain_id
+    args.prefix = args.prefix or DEFAULT_PREFIX
+    return True
+
+
 def _node_name(text: str) -> str:
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,254}", text):
         raise argparse.ArgumentTypeError(f"{text!r} is not a ROS 2 node name (letters, digits, '_', "

@@ -23,8 +23,10 @@ Conventions (docs/ros2.md says them too):
 - Odometry: pose in `world`, child frame `robot_<i>`, twist in the child frame as REP 105
   asks (the world velocity rotated by -yaw; angular z the yaw's change over the last tick).
   Covariances are zero: this is the simulator's truth, not an estimate.
-- cmd_vel: linear x, y = the commanded velocity of the reference point in `world` (`Cmd.u`,
-  what the law outputs and the world applies), z and angular 0. A Twist has no header.
+- cmd_vel: the model's input the world applied (`Cmd.u`, `twist_fields`): a point's velocity
+  of its reference point in `world` as linear x, y; a unicycle's forward speed and turn rate
+  (v, ω) as linear.x and angular.z (ROS's differential-drive convention); a double
+  integrator's acceleration in `world` as linear x, y. A Twist has no header.
 - Target: its position; its orientation along its velocity, identity while it is static.
 - Events: `std_msgs/msg/String` holding the event as JSON (`t_ns`, `kind`, `source`, `robot`,
   `detail`, `data`): lossless (an event's data nests), and `ros2 topic echo` shows it as it
@@ -115,6 +117,22 @@ class Topics:
     def events(self) -> str:
         """Every event, as JSON."""
         return f"{self.prefix}/events"
+
+
+def twist_fields(model: str, u: tuple[float, float]) -> tuple[float, float, float]:
+    """(linear.x, linear.y, angular.z) of the Twist carrying a model's input `Cmd.u`: a unicycle's
+    (v, ω) as linear.x and angular.z (ROS's convention for a differential drive), a point's
+    velocity and a double integrator's acceleration, both in world, as linear.x and linear.y."""
+    if model == "unicycle":
+        return float(u[0]), 0.0, float(u[1])
+    return float(u[0]), float(u[1]), 0.0
+
+
+def command_of_twist(model: str, linear_x: float, linear_y: float, angular_z: float) -> tuple[float, float]:
+    """The `Cmd.u` a Twist carries for a model (the inverse of `twist_fields`); no value checked."""
+    if model == "unicycle":
+        return (float(linear_x), float(angular_z))
+    return (float(linear_x), float(linear_y))
 
 
 @dataclass(frozen=True)
@@ -242,7 +260,9 @@ class Converter:
             if (holder is not None and cmd.inc != holder) or cmd.tick <= self.cmd_ticks.get(rid, -1):
                 return []
             self.cmd_ticks[rid] = cmd.tick
-        return [Out(self.topics.cmd_vel(rid), CMD_VEL, self.m.twist(cmd.u[0], cmd.u[1]), log_ns)]
+        goal = self.goals.get(rid)
+        vx, vy, wz = twist_fields(goal.model if goal is not None else "point", cmd.u)
+        return [Out(self.topics.cmd_vel(rid), CMD_VEL, self.m.twist(vx, vy, wz), log_ns)]
 
     def _event(self, key: str, payload: bytes, log_ns: int) -> list[Out]:
         ev = decode_event(payload)
