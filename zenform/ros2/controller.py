@@ -143,6 +143,13 @@ class RosSide:
         topics = Topics(prefix)
         self.sense_topic, self.goal_topic = f"{prefix}/robot_{robot_id}/sense", f"{prefix}/robot_{robot_id}/goal"
         self.cmd_vel_topic = topics.cmd_vel(robot_id)
+        # Rosbags builds each type's CDR code on first use: done now, not in the first tick's round trip
+        # (which, on a loaded machine, it can make miss a lockstep deadline).
+        warm = Goal(seq=0, t_ns=0, radius_m=1.0, gap_next_rad=1.0, gap_prev_rad=1.0)
+        typestore().deserialize_cdr(serialize(sense_message(Sense(0, 0, (0.0,) * 4), warm), SENSE), SENSE)
+        typestore().deserialize_cdr(serialize(typestore().types[CMD_VEL](
+            linear=typestore().types["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+            angular=typestore().types["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)), CMD_VEL), CMD_VEL)
         self.node = Node(domain_id, str(session.info.zid()), 0, f"zenform_robot_{robot_id}")
         self._node_token = session.liveliness().declare_token(self.node.token())
         self.sense_pub = RosPublisher(session, self.node, 1, self.sense_topic, SENSE, Qos())
