@@ -28,12 +28,12 @@ msgdir, port, domain, out = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), Pat
 slots = [int(s) for s in sys.argv[5].split(",")]
 faults = [(k, int(s), int(t)) for k, s, t in (f.split(":") for f in sys.argv[6:])]
 
-from agents.law import initial_state  # noqa: E402
-from agents.models import controller  # noqa: E402
-from protocol import Goal, Sense  # noqa: E402
 from zenoh_ros2_sdk import ROS2Publisher, ROS2Subscriber, get_registry  # noqa: E402
 from zenoh_ros2_sdk.session import ZenohSession  # noqa: E402
 
+from agents.law import initial_state  # noqa: E402
+from agents.models import controller  # noqa: E402
+from protocol import Goal, Sense  # noqa: E402
 from zenform.ros2.controller import SENSE, sense_message, serialize  # noqa: E402  (warm-up bytes only)
 
 get_registry(msgdir)

@@ -8,11 +8,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import tomllib
 from importlib import resources
 from pathlib import Path
 
 import pytest
+import tomllib
 
 pytest.importorskip("rosbags")
 

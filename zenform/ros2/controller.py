@@ -43,7 +43,17 @@ from protocol import Cmd, Goal, Keys, Sense
 from protocol.bus import Bus
 
 from .mapping import CMD_VEL, FRAME, Topics, command_of_twist
-from .wire import PUBLISHER, SUBSCRIPTION, Node, Qos, attachment, data_key, dds_type_name, gid_of, mangle
+from .wire import (
+    PUBLISHER,
+    SUBSCRIPTION,
+    Node,
+    Qos,
+    attachment,
+    data_key,
+    dds_type_name,
+    gid_of,
+    mangle,
+)
 
 MSG_DIR = Path(__file__).resolve().parent / "msg"
 PACKAGE = "zenform_msgs"
@@ -95,6 +105,7 @@ def sense_message(sense: Sense, goal: Goal) -> Any:
 
 
 def serialize(msg: Any, msgtype: str) -> bytes:
+    """The CDR bytes of a message of this store."""
     return bytes(typestore().serialize_cdr(msg, msgtype))
 
 
@@ -119,10 +130,12 @@ class RosPublisher:
         self.token = session.liveliness().declare_token(token)
 
     def put(self, msg: Any) -> None:
+        """Publish one message, with its attachment."""
         self.seq += 1
         self.publisher.put(serialize(msg, self.msgtype), attachment=attachment(self.seq, time.time_ns(), self.gid))
 
     def close(self) -> None:
+        """Withdraw the token and the publisher."""
         for entity in (self.token, self.publisher):
             try:
                 entity.undeclare()
@@ -173,6 +186,7 @@ class RosSide:
         return all(any(r.ok is not None for r in live.get(pattern, timeout=1.0)) for pattern in need)
 
     def close(self) -> None:
+        """Withdraw the node's tokens, publishers and subscription (ROS 2 nodes see them go)."""
         for pub in (self.sense_pub, self.goal_pub):
             pub.close()
         for entity in (self._sub_token, self._sub, self._node_token):
