@@ -80,9 +80,13 @@ def test_a_minute_of_chaos_loses_nothing_unexplained(procs, tmp_path, swarm):
         assert (row["published"], row["logged"]) == (exits[rid], incs[last])
 
     # Memory and descriptors held, nothing left over, and the swarm back in formation at the end.
+    # (Memory is judged by its growth over the run's second half; the old end-against-start figure
+    # is still there, informational.)
     for role in ("world", "recorder", "router"):
         x = r["resources"][role]
-        assert x["rss_growth"] < 0.10 and x["fd_growth"] < 0.10, (role, x)
+        half = x["rss_second_half"]
+        assert half["samples"] >= 5 and half["from_s"] >= 30.0 and half["limit"] == 0.02, (role, x)
+        assert half["growth"] <= 0.02 and x["fd_growth"] < 0.10 and "rss_growth" in x, (role, x)
     assert r["resources"]["router"]["processes"] == 2
     assert r["leftovers"] == [] and processes_matching(swarm) == []
     c = r["convergence"]
