@@ -241,7 +241,7 @@ class Soak:
         self.router_argv = zenform_argv("router", "--listen", endpoint, *link)
         summary_file = self.logdir / "summary.json"
         summary_file.unlink(missing_ok=True)
-        faults = ProcessFaults(ChildRobots(children, lambda i: zenform_argv("robot", "--id", str(i), *common),
+        faults = ProcessFaults(ChildRobots(children, lambda i: zenform_argv("robot", "--id", str(i), *common),  # type: ignore[arg-type]
                                            lambda i: zenform_argv("babble", "--id", str(i), *common)))
         self.faults = faults
         self.actions = ProcessActions(keys, [], {}, faults=faults)
