@@ -24,7 +24,8 @@ pytestmark = pytest.mark.integration
 def test_a_minute_of_chaos_loses_nothing_unexplained(procs, tmp_path, swarm):
     out = tmp_path / "out"
     res = procs.run("soak", str(SCENARIOS / "uniform_circle.toml"), "--duration", "60s", "--chaos-every", "5s",
-                    "--robots", "9", "--seed", "3", "--out", str(out), "--swarm", swarm, timeout=400)
+                    "--robots", "9", "--seed", "3", "--out", str(out), "--swarm", swarm,
+                    "--split-size", "1MB", timeout=400)
     report_path = out / "uniform-circle-soak.report.json"
     assert report_path.exists(), res.stderr[-3000:]
     r = json.loads(report_path.read_text())
@@ -58,8 +59,12 @@ def test_a_minute_of_chaos_loses_nothing_unexplained(procs, tmp_path, swarm):
     babbler = [row for row in rows if row["process"].startswith("babbler-")]
     assert len(babbler) == 1 and babbler[0]["published"] == babbler[0]["logged"] > 100
 
-    # ... checked again here, from the file alone.
-    log = read_log(Path(r["log"]))
+    # ... checked again here, from the files alone (the soak's recorder splits at --split-size).
+    assert len(r["log_files"]) > 1 and r["log_complete"], r["log_files"]
+    log: dict[str, list[bytes]] = {}
+    for part in r["log_files"]:
+        for topic, payloads in read_log(Path(part)).items():
+            log.setdefault(topic, []).extend(payloads)
     evs = events(log, swarm)
     run_end = next(e for e in evs if e.kind == "run_end")
     world_rows = {row["key"]: row for row in rows if row["process"] == "world"}

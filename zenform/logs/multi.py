@@ -413,7 +413,10 @@ class RunFiles:
                 if kind == "world_state" and tick is not None:
                     f.last_tick = tick
                 digest = hash(msg.data)
-                if seam is not None and prefix_last_log is not None and msg.log_time_ns <= prefix_last_log + SLACK_NS:
+                # Only another recorder's file can hold what this one held: one recorder writes each
+                # message once, so at a split seam equal bytes are two messages (a babbler's repeats).
+                if (seam is not None and seam.kind != "split" and prefix_last_log is not None
+                        and msg.log_time_ns <= prefix_last_log + SLACK_NS):
                     copies = recent.get((msg.topic, digest))
                     if copies:
                         nearest = min(copies, key=lambda t: abs(t - msg.log_time_ns))

@@ -37,7 +37,8 @@ from pathlib import Path
 
 from protocol.errors import BadInput, ZenformError
 
-from ...args import duration, integer
+from ...args import duration, integer, size
+from ...logs.recorder import MIN_SPLIT_SIZE
 from .analysis import analyse
 from .plan import (
     KINDS,
@@ -60,6 +61,9 @@ __all__ = ["KINDS", "PROCESS_STEPS", "ROUTER_CLEAR_S", "SETTLE_S", "WARMUP_S", "
            "toml_value"]
 
 
+DEFAULT_SPLIT_SIZE = 32_000_000  # the recorder's --split-size in a soak (see --split-size's help)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The `zenform soak` arguments."""
     p.add_argument("scenario", help="scenario TOML file (run in realtime mode, whatever it says)")
@@ -73,6 +77,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs", metavar="DIR",
                    help="where the log, the process logs and the report go (default runs/)")
     p.add_argument("--swarm", metavar="NAME", help="swarm name (default: soak-<seed>-<random>)")
+    p.add_argument("--split-size", type=size(MIN_SPLIT_SIZE), default=DEFAULT_SPLIT_SIZE, metavar="BYTES",
+                   help="the recorder starts its next file once one passes BYTES (default 32MB): an open MCAP "
+                        "file's writer holds every chunk's index until it closes, about 9 kB a chunk at N = 30, "
+                        "so splitting is what bounds the recorder's memory in a long soak")
     p.add_argument("--quiet", "-q", action="store_true", help="print only the report")
 
 
@@ -108,11 +116,11 @@ def run_soak(args: argparse.Namespace) -> int:
     if rec.interrupted:
         print("zenform soak: interrupted; no report", file=sys.stderr)
         return 130
-    if not soak.log_path.exists():
+    if not soak.log_files():
         raise ZenformError(f"the recorder wrote no log; logs in {soak.logdir}")
     # What the soak did, as it saw it: with the log, all `analyse` reads (a post-mortem can redo it).
     (soak.logdir / "soak-record.json").write_text(json.dumps(dataclasses.asdict(rec), indent=1) + "\n")
-    report = analyse(rec, soak.log_path, scenario, steps)
+    report = analyse(rec, soak.log_path, scenario, steps, soak.log_files())
     report["plan"] = [dataclasses.asdict(s) for s in steps]
     report["samples"] = rec.samples
     report_path = out / f"{stem}.report.json"

@@ -45,15 +45,15 @@ class _LogTally:
     other_topics: Counter = field(default_factory=Counter)
 
 
-def _tally(path: Path, keys, robots: int, tick_hz: float) -> _LogTally:
+def _tally(paths: list[Path], keys, robots: int, tick_hz: float) -> _LogTally:
     from protocol import Cmd, Event, ProtocolError
 
-    from ...logs.reader import read_messages
+    from ...logs.multi import iter_messages
 
     t = _LogTally()
     ns = keys.ns + "/"
     per_tick_ns = 1e9 / tick_hz
-    for m in read_messages(path):
+    for m in iter_messages(paths):
         t.counts[m.topic] += 1
         if not m.topic.startswith(ns):
             continue
@@ -102,19 +102,23 @@ def _runs(ticks: list[int]) -> list[tuple[int, int]]:
     return out
 
 
-def analyse(rec: SoakRecord, log_path: Path, scenario, steps: list[ChaosStep]) -> dict:
-    """The report: the log read against what the soak did and what every process said it sent."""
+def analyse(rec: SoakRecord, log_path: Path, scenario, steps: list[ChaosStep],
+            files: list[Path] | None = None) -> dict:
+    """The report: the log read against what the soak did and what every process said it sent.
+    `files`: the recording's files in order (its split parts), `[log_path]` by default."""
     from protocol import Keys
 
     from ...logs.reader import is_complete
 
     keys = Keys(rec.swarm)
     n, hz = scenario.count, scenario.tick_hz
-    t = _tally(log_path, keys, n, hz)
+    files = files or [log_path]
+    t = _tally(files, keys, n, hz)
     failures: list[str] = []
-    complete = is_complete(log_path)  # the recorder is stopped last but the world and router: nothing cut
+    open_files = [f for f in files if not is_complete(f)]
+    complete = not open_files  # the recorder is stopped last but the world and router: nothing cut
     if not complete:
-        failures.append(f"{log_path} has no summary section: the recorder did not close it")
+        failures.append(f"{open_files[0]} has no summary section: the recorder did not close it")
     ev_by_kind: defaultdict[str, list] = defaultdict(list)
     for ev in t.events:
         ev_by_kind[ev.kind].append(ev)
@@ -395,7 +399,7 @@ def analyse(rec: SoakRecord, log_path: Path, scenario, steps: list[ChaosStep]) -
         "verdict": "pass" if not failures else "fail",
         "failures": failures,
         "swarm": rec.swarm, "robots": n, "duration_s": scenario.duration_s, "ticks": ticks,
-        "log": str(log_path), "log_complete": complete,
+        "log": str(log_path), "log_files": [str(f) for f in files], "log_complete": complete,
         "faults": {"applied": sum(kinds_applied.values()), "survived": sum(kinds_survived.values()),
                    "by_kind": {k: [kinds_applied[k], kinds_survived[k]] for k in KINDS if kinds_applied[k]},
                    "steps": faults_out},

@@ -87,7 +87,7 @@ class Soak:
     def __init__(self, args: argparse.Namespace, scenario, scenario_path: Path, steps: list[ChaosStep],
                  out_stem: Path, swarm: str) -> None:
         self.args, self.sc, self.scenario_path, self.steps = args, scenario, scenario_path, steps
-        self.log_path = out_stem.with_suffix(".mcap")
+        self.log_path = out_stem.with_suffix(".mcap")  # the name recorded to: split, its parts beside it
         self.logdir = out_stem.parent / (out_stem.name + ".logs")
         self.record = SoakRecord(swarm)
         self.stop = threading.Event()
@@ -215,6 +215,16 @@ class Soak:
             self.record.errors.append(f"carrying out {ev.kind} {ev.detail}: {type(exc).__name__}: {exc}")
 
     # -- the launcher ---------------------------------------------------------------------------
+    def _split_args(self) -> list[str]:
+        split = getattr(self.args, "split_size", None)
+        return ["--split-size", str(split)] if split else []
+
+    def log_files(self) -> list[Path]:
+        """The files the recorder wrote, in order: `log_path` itself, or its split parts."""
+        from ...logs.recorder import split_files
+
+        return [self.log_path] if self.log_path.exists() else split_files(self.log_path)
+
     def run(self) -> SoakRecord:
         """Start everything, run the chaos, stop everything in order; the record of it all."""
         from protocol import Keys, decode_event, open_session, zenoh_config
@@ -268,7 +278,8 @@ class Soak:
                 "--process-faults", "stdio", "--start-timeout", str(START_TIMEOUT_S),
                 "--summary-json", str(summary_file)), capture_stdio=True)
             progress = _Progress(world, enabled=False, on_fault=faults)
-            children.start("recorder", zenform_argv("record", "-o", str(self.log_path), *common))
+            children.start("recorder", zenform_argv("record", "-o", str(self.log_path), *common,
+                                                     *self._split_args()))
             for i, name in enumerate(robots):
                 children.start(name, zenform_argv("robot", "--id", str(i), *common))
             self.say(f"{self.sc.count} robots, {self.sc.duration_s:g} s realtime, {len(self.steps)} chaos steps; "
