@@ -8,6 +8,16 @@ each publisher, so `ros2 topic list` on rmw_zenoh sees them, and a node that sta
 the bridge still does (liveliness tokens are queried on start). It takes the goals the world
 already answered with, so a bridge started mid-run draws the formation at once.
 
+A slot served by a ROS 2 controller (`zenform robot --ros2-controller` on the same domain and
+prefix): its `cmd_vel` is the controller's topic, so the bridge publishes no applied commands
+on it, as a ROS 2 user expects of a command topic (one source: the controller; `ros2 topic info`
+shows the controller as its publisher and the robot as its subscriber). The bridge learns it
+from the rmw_zenoh liveliness tokens: a subscription (MS) of node `zenform_robot_<i>` to
+`<prefix>/robot_<i>/cmd_vel` of type Twist, which the robot declares before it serves a tick.
+It queries them when it starts and follows them after (a controlled robot that comes later,
+or goes: the bridge withdraws its cmd_vel publisher of that slot, or declares it again). The
+other topics of that slot, and every native slot's cmd_vel, are published as always.
+
 QoS: every topic reliable, volatile, keep last 10, except `/zenform/formation`: transient
 local, depth 1, through Zenoh's advanced publisher with a cache of one sample and publisher
 detection, as rmw_zenoh_cpp does for that durability (a late subscriber gets the last one).
@@ -31,8 +41,20 @@ import zenoh
 from protocol import Goal, Keys
 from protocol.bus import ZenohBus, query_typed
 
-from .mapping import FORMATION, Converter, Out, Topics, serialize, type_hash
-from .wire import PUBLISHER, Node, Qos, attachment, data_key, gid_of
+from .mapping import CMD_VEL, FORMATION, ROBOT_NODE, Converter, Out, Topics, serialize, type_hash
+from .wire import (
+    ADMIN_SPACE,
+    PUBLISHER,
+    SUBSCRIPTION,
+    Node,
+    Qos,
+    attachment,
+    data_key,
+    dds_type_name,
+    gid_of,
+    mangle,
+    parse_endpoint_token,
+)
 
 
 class _Pub:
@@ -55,6 +77,72 @@ class Bridge:
         self._pubs: dict[str, _Pub] = {}
         self._next_entity = 1  # rmw_zenoh numbers a session's nodes and endpoints from one counter
         self._node_token = session.liveliness().declare_token(self.node.token())
+        self.controlled: dict[int, set[str]] = {}  # slot -> live cmd_vel tokens of its ROS-controlled robot
+        self._gone: set[str] = set()  # tokens seen withdrawn (a late query reply must not revive one)
+        self.withheld: Counter = Counter()  # slot -> applied commands not published (its controller's topic)
+        self._yielded: dict[str, int] = {}  # cmd_vel topic -> slot, while a ROS-controlled robot takes it
+        self._watch: Any = None
+
+    def controlled_slot(self, token: str) -> int | None:
+        """The slot whose cmd_vel a liveliness token says a ROS-controlled robot takes, or None."""
+        ep = parse_endpoint_token(token)
+        if (ep is None or ep.kind != SUBSCRIPTION or ep.domain_id != self.node.domain_id
+                or ep.dds_type != dds_type_name(CMD_VEL) or not ep.node.startswith(ROBOT_NODE)):
+            return None
+        slot = ep.node[len(ROBOT_NODE):]
+        if not slot.isdigit() or ep.topic != mangle(self.converter.topics.cmd_vel(int(slot))):
+            return None
+        return int(slot)
+
+    def watch_controllers(self, timeout_s: float = 1.0) -> None:
+        """Follow the ROS-controlled robots of this domain and prefix (their cmd_vel tokens): the
+        ones alive now, queried before this returns, then every one that comes or goes."""
+        pattern = f"{ADMIN_SPACE}/{self.node.domain_id}/*/*/*/{SUBSCRIPTION}/**"
+        live = self.session.liveliness()
+        self._watch = live.declare_subscriber(
+            pattern, lambda s: self.on_token(str(s.key_expr), s.kind == zenoh.SampleKind.PUT), history=True)
+        for reply in live.get(pattern, timeout=timeout_s):
+            if reply.ok is not None:
+                self.on_token(str(reply.ok.key_expr), True, queried=True)
+
+    def on_token(self, token: str, alive: bool, queried: bool = False) -> None:
+        """A liveliness token that came (`alive`) or went: a slot's cmd_vel left to its controller, or back."""
+        slot = self.controlled_slot(token)
+        if slot is None:
+            return
+        with self.lock:
+            tokens = self.controlled.setdefault(slot, set())
+            before = bool(tokens)
+            if not alive:
+                tokens.discard(token)
+                self._gone.add(token)
+            elif not (queried and token in self._gone):
+                self._gone.discard(token)
+                tokens.add(token)
+            topic = self.converter.topics.cmd_vel(slot)
+            if tokens and not before:
+                self._yielded[topic] = slot
+                pub = self._pubs.pop(topic, None)
+                if pub is not None:  # a native robot held the slot before: the bridge's publisher goes
+                    self._undeclare(pub)
+                self._say(f"robot {slot}: {topic} left to its ROS 2 controller (node /{ROBOT_NODE}{slot} "
+                          "subscribes to it); applied commands not published there")
+            elif before and not tokens:
+                del self._yielded[topic]
+                self._say(f"robot {slot}: no ROS 2 controller's robot on {topic} any more; applied commands "
+                          "published there again")
+
+    @staticmethod
+    def _say(text: str) -> None:
+        print(f"zenform ros2: {text}", file=sys.stderr, flush=True)
+
+    @staticmethod
+    def _undeclare(pub: _Pub) -> None:
+        for entity in (pub.token, pub.publisher):
+            try:
+                entity.undeclare()
+            except Exception:  # noqa: BLE001 - the session may be closing
+                pass
 
     def declare(self, topic: str, msgtype: str) -> _Pub:
         """The publisher of `topic` (declared, with its liveliness token, on first use)."""
@@ -78,7 +166,12 @@ class Bridge:
         return pub
 
     def put(self, out: Out) -> None:
-        """Publish one ROS 2 message, with its attachment."""
+        """Publish one ROS 2 message, with its attachment (an applied command of a ROS-controlled
+        slot withheld: that cmd_vel is its controller's)."""
+        slot = self._yielded.get(out.topic)
+        if slot is not None:
+            self.withheld[slot] += 1
+            return
         pub = self.declare(out.topic, out.msgtype)
         pub.seq += 1
         pub.publisher.put(serialize(out.msg, out.msgtype), attachment=attachment(pub.seq, time.time_ns(), pub.gid))
@@ -98,16 +191,14 @@ class Bridge:
         """Withdraw every token and publisher (ROS 2 nodes see the topics go)."""
         with self.lock:
             for pub in self._pubs.values():
-                for entity in (pub.token, pub.publisher):
-                    try:
-                        entity.undeclare()
-                    except Exception:  # noqa: BLE001 - the session may be closing
-                        pass
+                self._undeclare(pub)
             self._pubs.clear()
-            try:
-                self._node_token.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
+            for entity in (self._watch, self._node_token):
+                try:
+                    if entity is not None:
+                        entity.undeclare()
+                except Exception:  # noqa: BLE001
+                    pass
 
 
 def subscribe(bus: ZenohBus, keys: Keys, bridge: Bridge) -> None:
@@ -145,6 +236,7 @@ def run(args, close_bus) -> int:
     keys, bus = open_bus(args)
     bridge = Bridge(bus.session, domain_id=args.domain_id, node=args.node, prefix=args.prefix, stamp=args.stamp)
     try:
+        bridge.watch_controllers()  # before the first command: a controlled slot's cmd_vel is never published
         subscribe(bus, keys, bridge)
         print(f"zenform ros2: swarm {keys.swarm} as ROS 2 topics under {args.prefix}, domain {args.domain_id}, "
               f"node /{args.node}", file=sys.stderr, flush=True)
@@ -153,6 +245,8 @@ def run(args, close_bus) -> int:
         bus.stop_receiving()
         bridge.close()
         close_bus(bus)
-    print(f"zenform ros2: published {sum(bridge.published.values())} messages on {len(bridge.published)} topics",
-          file=sys.stderr, flush=True)
+    withheld = "".join(f", {n} applied commands of robot {slot} withheld (its ROS 2 controller's cmd_vel)"
+                       for slot, n in sorted(bridge.withheld.items()))
+    print(f"zenform ros2: published {sum(bridge.published.values())} messages on {len(bridge.published)} topics"
+          f"{withheld}", file=sys.stderr, flush=True)
     return 0

@@ -26,7 +26,11 @@ answers exactly that Sense's tick. Before it declares itself alive to the world,
 waits until a ROS 2 subscription of its sense topic (of this Sense type) and a publisher on
 its cmd_vel exist (their liveliness tokens), so a lockstep run does not start without its law.
 
-Discovery: liveliness tokens for the node (NN), its two publishers (MP) and its subscription (MS).
+Discovery: liveliness tokens for the node (NN), its two publishers (MP) and its subscription (MS),
+all declared before the robot waits for its controller. The MS token (node `zenform_robot_<i>`,
+subscribing to `<prefix>/robot_<i>/cmd_vel`) is what tells `zenform ros2` on the same domain and
+prefix that this cmd_vel belongs to the controller: the bridge then publishes no applied commands
+on it (zenform.ros2.bridge), so the robot never takes the bridge's Twists for its controller's.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ from agents.robot import RobotNode, run_robot
 from protocol import Cmd, Goal, Keys, Sense
 from protocol.bus import Bus
 
-from .mapping import CMD_VEL, FRAME, Topics, command_of_twist
+from .mapping import CMD_VEL, FRAME, Topics, command_of_twist, robot_node
 from .wire import (
     PUBLISHER,
     SUBSCRIPTION,
@@ -163,20 +167,31 @@ class RosSide:
         typestore().deserialize_cdr(serialize(typestore().types[CMD_VEL](
             linear=typestore().types["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
             angular=typestore().types["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)), CMD_VEL), CMD_VEL)
-        self.node = Node(domain_id, str(session.info.zid()), 0, f"zenform_robot_{robot_id}")
+        self.node = Node(domain_id, str(session.info.zid()), 0, robot_node(robot_id))
         self._node_token = session.liveliness().declare_token(self.node.token())
         self.sense_pub = RosPublisher(session, self.node, 1, self.sense_topic, SENSE, Qos())
         self.goal_pub = RosPublisher(session, self.node, 2, self.goal_topic, GOAL, LATCHED)
-        self._sub: Any = None
-        self._sub_token: Any = None
-
-    def subscribe_cmd_vel(self, callback) -> None:
-        """`callback(key, cdr bytes)` for each Twist on this slot's cmd_vel; the MS token declared after."""
+        # The cmd_vel subscription (and its MS token) from the start, before the robot waits for its
+        # controller or serves a tick: `zenform ros2` on the same domain and prefix sees the token and
+        # leaves this cmd_vel to the controller (zenform.ros2.bridge) before any command of this slot.
+        self._callback: Any = None
+        self.twists_unserved = 0  # Twists before the robot took them (no slot yet): dropped
         digest = type_hash(CMD_VEL)
         key = data_key(self.domain_id, self.cmd_vel_topic, CMD_VEL, digest)
-        self._sub = self.session.declare_subscriber(key, lambda s: callback(str(s.key_expr), s.payload.to_bytes()))
-        self._sub_token = self.session.liveliness().declare_token(
+        self._sub: Any = session.declare_subscriber(key, self._on_sample)
+        self._sub_token: Any = session.liveliness().declare_token(
             self.node.endpoint_token(3, SUBSCRIPTION, self.cmd_vel_topic, CMD_VEL, digest, Qos()))
+
+    def _on_sample(self, sample: Any) -> None:
+        callback = self._callback
+        if callback is None:
+            self.twists_unserved += 1
+            return
+        callback(str(sample.key_expr), sample.payload.to_bytes())
+
+    def subscribe_cmd_vel(self, callback) -> None:
+        """`callback(key, cdr bytes)` for each Twist on this slot's cmd_vel from now on."""
+        self._callback = callback
 
     def controller_present(self) -> bool:
         """True once some node subscribes to this slot's Sense (this type) and publishes on its cmd_vel."""

@@ -84,6 +84,14 @@ def type_hash(msgtype: str) -> str:
     return str(typestore().hash_rihs01(msgtype))
 
 
+ROBOT_NODE = "zenform_robot_"  # + the slot: the ROS 2 node of a robot run with --ros2-controller
+
+
+def robot_node(robot: int) -> str:
+    """The ROS 2 node name of robot `robot` when a ROS 2 controller serves it."""
+    return f"{ROBOT_NODE}{robot}"
+
+
 @dataclass(frozen=True)
 class Topics:
     """The topic names under a prefix (validated by `zenform.ros2.topic_prefix`)."""

@@ -82,6 +82,30 @@ class Node:
                 f"{mangle(topic)}/{dds_type_name(msgtype)}/{type_hash}/{qos.encode()}")
 
 
+@dataclass(frozen=True)
+class Endpoint:
+    """An endpoint as its liveliness token names it (`parse_endpoint_token`); names mangled."""
+
+    domain_id: int
+    zid: str
+    kind: str
+    node: str
+    topic: str
+    dds_type: str
+
+
+def parse_endpoint_token(key: str) -> Endpoint | None:
+    """The endpoint of an `MP`/`MS`/`SS`/`SC` liveliness token; None for a node's, or any other key."""
+    parts = key.split("/")
+    if len(parts) != 13 or parts[0] != ADMIN_SPACE or parts[5] not in ("MP", "MS", "SS", "SC"):
+        return None
+    try:
+        domain_id = int(parts[1])
+    except ValueError:
+        return None
+    return Endpoint(domain_id, parts[2], parts[5], parts[8], parts[9], parts[10])
+
+
 def gid_of(token: str) -> bytes:
     """A publisher's 16-byte GID: unique per endpoint token (so per session and entity)."""
     return hashlib.sha256(token.encode()).digest()[:GID_BYTES]
