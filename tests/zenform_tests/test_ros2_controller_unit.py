@@ -161,6 +161,61 @@ def test_the_robot_waits_for_its_controller():
         side.close()
 
 
+def test_an_endpoint_token_parses_and_a_node_token_does_not():
+    from zenform.ros2.wire import SUBSCRIPTION, Endpoint, Node, Qos, parse_endpoint_token
+
+    node = Node(5, "ab" * 16, 0, "zenform_robot_2")
+    token = node.endpoint_token(3, SUBSCRIPTION, "/lab/robot_2/cmd_vel", CMD_VEL, ctl.type_hash(CMD_VEL), Qos())
+    assert parse_endpoint_token(token) == Endpoint(5, "ab" * 16, "MS", "zenform_robot_2", "%lab%robot_2%cmd_vel",
+                                                   "geometry_msgs::msg::dds_::Twist_")
+    for other in (node.token(), "@ros2_lv/x/" + token.split("/", 2)[2], "unit/robot/2/cmd", token + "/extra"):
+        assert parse_endpoint_token(other) is None, other
+
+
+def test_the_bridge_leaves_a_controlled_slots_cmd_vel_to_its_controller_while_it_is_there():
+    from zenform.ros2.bridge import Bridge
+    from zenform.ros2.mapping import Out, typestore
+    from zenform.ros2.wire import SUBSCRIPTION, Node, Qos
+
+    side = _Side()  # robot 2's ROS 2 node, domain 5, prefix /lab: its cmd_vel subscription declared
+    t = typestore().types
+    v = t["geometry_msgs/msg/Vector3"]
+    twist = t[CMD_VEL](linear=v(x=1.0, y=0.0, z=0.0), angular=v(x=0.0, y=0.0, z=0.0))
+    bridges = [Bridge(side.session, domain_id=5, prefix="/lab"), Bridge(side.session, domain_id=5, node="other"),
+               Bridge(side.session, domain_id=6, node="other_domain", prefix="/lab")]
+    try:
+        bridge, other_prefix, other_domain = bridges
+        for b in bridges:
+            b.watch_controllers()  # robot 2's token is there already: found by the query
+        bridge.put(Out("/lab/robot_1/cmd_vel", CMD_VEL, twist, 0))  # a native slot: published
+        bridge.put(Out("/lab/robot_2/cmd_vel", CMD_VEL, twist, 0))  # the controller's topic: withheld
+        assert bridge.published == {"/lab/robot_1/cmd_vel": 1} and bridge.withheld == {2: 1}
+        assert other_prefix.controlled_slot(next(iter(bridge.controlled[2]))) is None  # another prefix's slot
+        assert not any(other_domain.controlled.values())
+        # someone echoing robot 3's cmd_vel subscribes to it too: not its robot, nothing withheld
+        bridge.on_token(Node(5, "cd" * 16, 0, "echo").endpoint_token(
+            1, SUBSCRIPTION, "/lab/robot_3/cmd_vel", CMD_VEL, ctl.type_hash(CMD_VEL), Qos()), True)
+        bridge.put(Out("/lab/robot_3/cmd_vel", CMD_VEL, twist, 0))
+        assert bridge.published["/lab/robot_3/cmd_vel"] == 1
+        side.ros.close()  # the controlled robot goes: its slot's applied commands are published again
+        assert _until(lambda: not bridge.controlled[2])
+        gone = next(iter(bridge._gone))
+        bridge.on_token(gone, True, queried=True)  # a query's late reply: a token already gone stays gone
+        assert not bridge.controlled[2]
+        bridge.put(Out("/lab/robot_2/cmd_vel", CMD_VEL, twist, 0))
+        assert bridge.published["/lab/robot_2/cmd_vel"] == 1 and bridge.withheld == {2: 1}
+        again = ctl.RosSide(side.session, 2, domain_id=5, prefix="/lab")  # and comes back
+        assert _until(lambda: bool(bridge.controlled[2]))
+        assert "/lab/robot_2/cmd_vel" not in bridge._pubs  # the bridge's publisher there withdrawn
+        bridge.put(Out("/lab/robot_2/cmd_vel", CMD_VEL, twist, 0))
+        assert bridge.withheld == {2: 2}
+        again.close()
+    finally:
+        for b in bridges:
+            b.close()
+        side.close()
+
+
 def test_ros2_options_without_the_controller_flag_are_refused(capsys):
     from tests.zenform_tests.test_ros2 import _one_line_exit_2
 
