@@ -294,8 +294,9 @@ def serve(args, keys: Keys, bus: Bus, stop: threading.Event, say) -> int:
             ros.close()
         session.close()
     if isinstance(done, RosControlledNode):
+        early = done.twists_before_sense + done.ros.twists_unserved
         print(f"zenform robot: robot {done.id}: {done.twists_received} Twists received, {done.cmds_published} "
-              f"commands sent, {done.twists_before_sense} before any Sense", file=sys.stderr, flush=True)
+              f"commands sent, {early} before any Sense", file=sys.stderr, flush=True)
     return 0
 
 
