@@ -173,18 +173,16 @@ def test_a_study_of_a_users_law(procs, tmp_path, userlaw):
     assert res.returncode == 2 and err.count("\n") == 1 and "runs only the paper's law" in err
 
 
-def test_the_pursuit_law_reaches_its_polygon_in_a_real_lockstep_run(procs, tmp_path):
+def test_the_pursuit_law_reaches_its_polygon_in_a_real_lockstep_run(zenform_swarm):
     """The shipped law (agents/pursuit.py) on six robots from the uniform circle's random start:
     the goal's polygon (radius 100 m, gaps 2π/6) to within 1e-3 R and 1e-3 rad by 15 s (the
-    theory's slowest spacing rate k(1 - cos 2π/N) = 1/s at k = 2), bit for bit the in-process run."""
-    doc = load_scenario(SCENARIOS / "uniform_circle.toml", robots=6, duration_s=15.0).to_dict()
-    doc["name"] = "pursuit"
-    doc["control"].update(law="agents.pursuit:make", params={"k": 2.0, "k_r": 1.0})
-    path = tmp_path / "pursuit.toml"
-    path.write_text(dumps(doc))
-    summary, log = run(procs, tmp_path, path, {**os.environ, "PYTHONUNBUFFERED": "1"})
-    assert summary["radial_error_max_m"] < 0.1 and summary["spacing_error_max_rad"] < 1e-3
-    assert summary["order_violations"] == 0 and summary["convergence_time_s"] is not None
-    exact = run_exact(load_scenario(path), StopRule())
-    assert {k: exact[k] for k in SUMMARY_KEYS} == {k: summary[k] for k in SUMMARY_KEYS}
-    assert load_run(log).law() == {"law": "agents.pursuit:make", "distribution": "zenform", "version": "0.1.0"}
+    theory's slowest spacing rate k(1 - cos 2π/N) = 1/s at k = 2), bit for bit the in-process run.
+    Through zenform's own pytest plugin (zenform.testing), as a user's suite would."""
+    kw = {"law": "agents.pursuit:make", "params": {"k": 2.0, "k_r": 1.0}, "robots": 6, "duration_s": 15.0}
+    real = zenform_swarm("scenarios/uniform_circle.toml", mode="processes", **kw)
+    assert real.errors_below(radial_m=0.1, spacing_rad=1e-3) and real.kept_order()
+    assert real.converged_within(15.0) and real.no_law_failures() and real.no_deadline_misses()
+    here = zenform_swarm("scenarios/uniform_circle.toml", **kw)
+    assert {k: here.summary[k] for k in SUMMARY_KEYS} == {k: real.summary[k] for k in SUMMARY_KEYS}
+    assert real.log_path is not None
+    assert load_run(real.log_path).law() == {"law": "agents.pursuit:make", "distribution": "zenform", "version": "0.1.0"}
