@@ -166,10 +166,17 @@ def test_fast_agrees_with_exact_on_every_shipped_scenario(name):
 @pytest.mark.parametrize("name", sorted(p.stem for p in STUDIES.glob("*.toml")))
 def test_fast_agrees_with_exact_on_every_shipped_study(name):
     """The first and the last point of each shipped study of the first point's robot count,
-    cut to 3 s (the delay study's last point has a 1 s delay), together in one vectorised run."""
+    cut to 3 s (the delay study's last point has a 1 s delay), together in one vectorised run.
+    A point fast cannot run (a plug-in law, link faults with a kill) it refuses, and run_fast too."""
     study = load_study(STUDIES / f"{name}.toml")
     same = [p for p in study.points if p.scenario.count == study.points[0].scenario.count]
-    picked = [same[0], same[-1]]
+    picked = [p for p in (same[0], same[-1]) if unsupported(p.scenario) is None]
+    for p in {same[0].index: same[0], same[-1].index: same[-1]}.values():
+        if p not in picked:
+            with pytest.raises(ValueError, match=r"^run_fast: .*: fast .*use executor = \"exact\"$"):
+                run_fast([(p.scenario, study.stop)])
+    if not picked:
+        return
     scens = [dataclasses.replace(p.scenario, duration_s=3.0) for p in picked]
     stop = dataclasses.replace(study.stop, max_s=3.0, hold_s=0.0, tail_s=min(study.stop.tail_s, 1.0))
     fast = run_fast([(sc, stop) for sc in scens])
@@ -269,6 +276,20 @@ def test_table_and_fit():
 
     a, b = power_fit(np.array([5.0, 9, 17, 33]), 0.3 * np.array([5.0, 9, 17, 33]) ** 2)
     assert math.isclose(b, 2.0) and math.isclose(a, 0.3)
+
+
+def test_the_two_laws_study_names_the_paper_law_in_its_table_and_legend(tmp_path):
+    study = load_study(STUDIES / "two_laws.toml")
+    assert len(study.points) == 72 and study.executor == "exact"
+    rows = [{**p.values, "index": p.index, "convergence_time_s": 20.0 + p.index % 7, "order_violations": 0,
+             "radial_error_max_m": 1e-6, "min_pair_distance_m": 19.0} for p in study.points]
+    lines = format_table(study, rows).splitlines()
+    assert len(lines) == 1 + 24
+    assert sum(line.startswith("paper (agents.law) ") for line in lines) == 12
+    assert sum(line.startswith("agents.pursuit:make ") for line in lines) == 12
+    drawn = draw_figures(study, rows, tmp_path)
+    assert [p.name for p, _ in drawn] == ["two_laws.png", "two_laws_min_distance.png"]
+    assert all(p.exists() and [line["series"] for line in f["lines"]] == ["", "agents.pursuit:make"] for p, f in drawn)
 
 
 def test_figures_of_a_heatmap_with_facets_and_the_delay_overlay(tmp_path):

@@ -386,6 +386,10 @@ def run_fast(points: list[tuple[Scenario, StopRule]]) -> list[dict[str, Any]]:
     n, hz = scen[0].count, scen[0].tick_hz
     if any(s.count != n or s.tick_hz != hz for s in scen):
         raise ValueError("run_fast: every point of a group must have the same robot count and tick rate")
+    for s in scen:  # the runner refuses these before any point runs; never run the wrong law silently
+        why = unsupported(s)
+        if why is not None:
+            raise ValueError(f"run_fast: {s.name}: fast {why}")
     stop = points[0][1]
     g = _Group(scen)
     tracker = Tracker(stop, hz, np.array([s.ticks for s in scen]),

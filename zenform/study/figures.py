@@ -28,6 +28,14 @@ def _label(study: Study, name: str) -> str:
             "formation.radius_m": "goal radius R (m)"}.get(name, name)
 
 
+def _value(name: str, value: Any) -> str:
+    """An axis value as a table or legend shows it: the law axis's "" (None once read back
+    from results.csv) is the paper's law."""
+    if name == "control.law" and value in ("", None):
+        return "paper (agents.law)"
+    return str(value)
+
+
 def _numeric(values: list[Any]) -> bool:
     return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
 
@@ -73,7 +81,7 @@ def format_table(study: Study, rows: list[dict[str, Any]]) -> str:
     head = [*keys, *metrics, "runs"]
     lines = []
     for combo, members in sorted(_groups(rows, keys).items(), key=lambda kv: _order(kv[0])):
-        cells = [str(c) for c in combo]
+        cells = [_value(k, c) for k, c in zip(keys, combo, strict=True)]
         for m in metrics:
             v = _values(members, m)
             if v.size == 0:
@@ -124,7 +132,7 @@ def _line(study: Study, spec: FigureSpec, rows: list[dict[str, Any]], path: Path
             lo.append(v.min())
             hi.append(v.max())
             counts.append(f"{v.size}/{len(group)}")
-        label = f"{_label(study, spec.series)} = {skey[0]}" if spec.series else "median"
+        label = f"{_label(study, spec.series)} = {_value(spec.series, skey[0])}" if spec.series else "median"
         if not xs:
             continue
         xa = np.array(xs, dtype=float)
