@@ -111,6 +111,7 @@ class SwarmRun:
         return f"ran in process, no log (scenario {self.scenario_path}; mode=\"processes\" records one)"
 
     def _check(self, ok: bool, what: str) -> bool:
+        __tracebackhide__ = True  # pytest shows the test's line, not this one
         if not ok:
             raise AssertionError(f"{self.name} ({self.mode}): {what}; {self.where()}")
         return True
@@ -121,16 +122,19 @@ class SwarmRun:
 
     def converged_within(self, seconds: float) -> bool:
         """The formation converged (and stayed) by `seconds` of simulated time."""
+        __tracebackhide__ = True
         t = self.convergence_time_s
         return self._check(t is not None and t <= seconds,
                            f"did not converge within {seconds:g} s: converged {_fmt(t, 's')} ({self._errors()})")
 
     def kept_order(self) -> bool:
         """The cyclic order about the target held on every tick."""
+        __tracebackhide__ = True
         return self._check(self.order_violations == 0, f"order violations {self.order_violations} (expected 0)")
 
     def errors_below(self, radial_m: float | None = None, spacing_rad: float | None = None) -> bool:
         """The final radial and spacing errors are below the limits given."""
+        __tracebackhide__ = True
         for figure, limit, unit, label in ((self.radial_error_max_m, radial_m, "m", "radial error"),
                                            (self.spacing_error_max_rad, spacing_rad, "rad", "spacing error")):
             if limit is not None:
@@ -140,15 +144,18 @@ class SwarmRun:
 
     def kept_distance(self, metres: float) -> bool:
         """No two robots came closer than `metres`."""
+        __tracebackhide__ = True
         d = self.min_pair_distance_m
         return self._check(d is not None and d >= metres, f"min pair distance {_fmt(d, 'm')} (expected >= {metres:g} m)")
 
     def no_deadline_misses(self) -> bool:
         """The world counted no missed deadline."""
+        __tracebackhide__ = True
         return self._check(self.deadline_misses == 0, f"deadline misses {self.deadline_misses} (expected 0)")
 
     def no_law_failures(self) -> bool:
         """The law never raised, returned a bad or non-finite command, or overran."""
+        __tracebackhide__ = True
         text = ", ".join(f"{k} {v}" for k, v in sorted(self.law_failures.items()))
         return self._check(not self.law_failures, f"law failures {text} (expected none)")
 
