@@ -149,6 +149,22 @@ def test_split_files_read_as_one_recording(tmp_path):
     assert run.counts == Counter(t for t, _p, _l in full)
 
 
+def test_equal_bytes_at_a_split_seam_are_two_messages(tmp_path):
+    # A babbler repeats the same bytes every millisecond: one recorder wrote each of them once, so
+    # a split seam between them doubles nothing (only another recorder's file can hold copies).
+    from zenform.logs.multi import iter_messages
+
+    babble = b"\xc1 not msgpack"
+    full = sorted(run_messages(ticks=200) + [("zenform/m/robot/1/cmd", babble, T0 + i * 1_000_000)
+                                             for i in range(2000)], key=lambda m: m[2])
+    write(tmp_path / "run.mcap", full, split_size=10_000)
+    paths = split_files(tmp_path / "run.mcap")
+    assert len(paths) > 3
+    run = load_runs(paths)
+    assert all(s.kind == "split" and not s.doubled for s in run.seams)
+    assert Counter(m.topic for m in iter_messages([tmp_path / "run.mcap"])) == Counter(t for t, _p, _l in full)
+
+
 def test_a_world_seam_is_reported_from_resumed_from(tmp_path):
     first = run_messages(ticks=50, run_end=False)
     resumed = run_messages(ticks=100, first_tick=50, start_ns=at_tick(50) + 3_000_000_000,
