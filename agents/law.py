@@ -1,4 +1,4 @@
-"""The formation law of design/controller.md: a pure continuous-time law and its discrete step.
+"""The formation law of docs/theory.md ("The law as implemented"): a pure continuous-time law and its discrete step.
 
 `rates` is the law itself: the command and the derivative of the internal state v*. `step`
 is the controller a robot process calls once per sense: forward-Euler integration of v*,

@@ -1,6 +1,6 @@
 """The linearised closed loop of the formation law on robots that are not points: pure functions.
 
-The law (agents/law.py, design/controller.md) makes a kinematic point's radial error obey
+The law (agents/law.py, docs/theory.md) makes a kinematic point's radial error obey
 `e'' = -k_r² e - 2 k_r e'` and its ring of gap errors `e'' = -k_th² K e - (2 k_th K + k_w) e'`,
 with `K = (I - S) P` and eigenvalues `mu` in [0, 2]. Every mode is thus one loop
 

@@ -1,4 +1,4 @@
-"""The formation law against design/controller.md's closed-loop facts, in-process and without I/O.
+"""The formation law against the closed-loop facts of docs/theory.md, in-process and without I/O.
 
 Two harnesses: a continuous one (all r_i and v*_i integrated together with RK4, the law
 as an ODE) checked against the exact radial closed form and the linear angular theory,
