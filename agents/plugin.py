@@ -36,7 +36,8 @@ from protocol.messages import MAX_MAGNITUDE, Goal, Sense
 
 from . import law as paper
 
-__all__ = ["FAILURE_KINDS", "PAPER", "FunctionLaw", "Guard", "InProcessRobots", "Law", "LawError", "identity", "load", "load_for_goal"]
+__all__ = ["FAILURE_KINDS", "PAPER", "FunctionLaw", "Guard", "InProcessRobots", "Law", "LawError", "identity", "load",
+           "load_for_goal", "positive_params"]
 
 Vec2 = tuple[float, float]
 Step = Callable[[Sense, Goal, Any], tuple[Vec2, Any]]
@@ -81,6 +82,22 @@ class FunctionLaw:
 
 # The paper's law (the default), as a Law.
 PAPER = FunctionLaw(paper.initial_state, paper.step, paper.applied)
+
+
+def positive_params(params: dict[str, Any], defaults: dict[str, float]) -> tuple[float, ...]:
+    """A factory's `[control.params]` as finite numbers > 0, in the order of `defaults` (each one's
+    value when the scenario leaves it out); ValueError, which the scenario reports in one line, for
+    an unknown name or a value that is not such a number."""
+    unknown = sorted(set(params) - set(defaults))
+    if unknown:
+        raise ValueError(f"unknown parameter {unknown[0]!r} (expected {', '.join(defaults)})")
+    out = []
+    for name, default in defaults.items():
+        value = params.get(name, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value < math.inf:
+            raise ValueError(f"{name} must be a number > 0, got {value!r}")
+        out.append(float(value))
+    return tuple(out)
 
 
 def _one_line(exc: BaseException) -> str:

@@ -37,7 +37,7 @@ from typing import Any
 
 from protocol.messages import Goal, Sense
 
-from .plugin import FunctionLaw
+from .plugin import FunctionLaw, positive_params
 
 __all__ = ["make", "predicted_rates"]
 
@@ -51,22 +51,9 @@ def predicted_rates(n: int, k: float, k_r: float) -> dict[str, float]:
             "spacing_oscillation_rad_s": k * math.sin(2.0 * math.pi / n), "radius_decay_per_s": k_r}
 
 
-def _gains(params: dict[str, Any]) -> tuple[float, float]:
-    unknown = sorted(set(params) - set(_PARAMS))
-    if unknown:
-        raise ValueError(f"unknown parameter {unknown[0]!r} (expected {', '.join(_PARAMS)})")
-    out = []
-    for name, default in _PARAMS.items():
-        value = params.get(name, default)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value < math.inf:
-            raise ValueError(f"{name} must be a number > 0, got {value!r}")
-        out.append(float(value))
-    return out[0], out[1]
-
-
 def make(params: dict[str, Any]) -> FunctionLaw:
     """The law with gains from `params` (ValueError naming a bad one)."""
-    k, k_r = _gains(params)
+    k, k_r = positive_params(params, _PARAMS)
 
     def step(sense: Sense, goal: Goal, state: None) -> tuple[Vec2, None]:
         tx, ty = sense.target[0], sense.target[1]

@@ -21,25 +21,12 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from agents.plugin import FunctionLaw
+from agents.plugin import FunctionLaw, positive_params
 
 __all__ = ["make"]
 
 _PARAMS = {"k": 1.0, "k_r": 1.0}
 TWO_PI = 2.0 * math.pi
-
-
-def _gains(params: dict[str, Any]) -> tuple[float, float]:
-    unknown = sorted(set(params) - set(_PARAMS))
-    if unknown:
-        raise ValueError(f"unknown parameter {unknown[0]!r} (expected k, k_r)")
-    out = []
-    for name, default in _PARAMS.items():
-        value = params.get(name, default)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value < math.inf:
-            raise ValueError(f"{name} must be a number > 0, got {value!r}")
-        out.append(float(value))
-    return out[0], out[1]
 
 
 def _ccw(ax: float, ay: float, bx: float, by: float) -> float:
@@ -49,7 +36,7 @@ def _ccw(ax: float, ay: float, bx: float, by: float) -> float:
 
 def make(params: dict[str, Any]) -> FunctionLaw:
     """The law with gains `k` (gap consensus, 1/s) and `k_r` (radius, 1/s), both > 0, default 1."""
-    k, k_r = _gains(params)
+    k, k_r = positive_params(params, _PARAMS)
 
     def step(sense, goal, state):
         x, y = -sense.target[0], -sense.target[1]  # me relative to the target
