@@ -15,6 +15,7 @@ x-zenform: &zenform
     dockerfile: docker/Dockerfile
     args:
       EXTRAS: ""
+      LAWS: ${LAWS:-}  # a user's law packages to build in (docs/containers.md)
   init: true
   stop_signal: SIGTERM
 

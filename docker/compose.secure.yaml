@@ -17,6 +17,8 @@ x-zenform: &zenform
   build:
     context: ..
     dockerfile: docker/Dockerfile
+    args:
+      LAWS: ${LAWS:-}  # a user's law packages to build in (docs/containers.md)
   init: true
   stop_signal: SIGTERM
   secrets: [zenform]

@@ -26,6 +26,8 @@ x-zenform: &zenform
   build:
     context: ..
     dockerfile: docker/Dockerfile
+    args:
+      LAWS: ${LAWS:-}  # a user's law packages to build in (docs/containers.md); compose.law.yaml mounts one instead
   init: true
   stop_signal: SIGTERM
 

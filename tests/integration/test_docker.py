@@ -8,9 +8,11 @@ picks one), the image is built once and compose runs the real thing: 9 joining r
 exactly the loopback run's figures and leave a log that `zenform info` reads and `zenform resim`
 reproduces; a robot whose process dies is brought back by the restart policy and the world logs
 the loss and the return; a second project, a robot host with its own router linked to the first
-project's, fills the world's slots; and the secure file does the same run under mutual TLS. Every
-project has a unique name and is taken down with its containers, networks and volumes, pass or
-fail; the images (zenform-test:full, zenform-test:slim) stay.
+project's, fills the world's slots; the secure file does the same run under mutual TLS; and a
+user's law (examples/mylaw) runs in the image the LAWS build argument made, with this host's
+figures, and mounted by compose.law.yaml without a rebuild. Every project has a unique name and is
+taken down with its containers, networks and volumes, pass or fail; the images (zenform-test:full,
+zenform-test:slim, zenform-test:mylaw) stay.
 """
 
 from __future__ import annotations
@@ -127,7 +129,7 @@ def test_compose_services_are_real_zenform_invocations(name):
         assert "zenform" in c["secrets"] and all(s["secrets"] == ["zenform"] for s in services.values())
     else:
         assert set(services) == {"host-router", "robot"} and "--join" in services["robot"]["command"]
-        assert services["robot"]["build"]["args"] == {"EXTRAS": ""}  # a robot host: the slim image
+        assert services["robot"]["build"]["args"]["EXTRAS"] == ""  # a robot host: the slim image
 
 
 def _local(argv: list[str], ports: dict[str, int], listen: str, data: Path) -> list[str]:
@@ -477,3 +479,69 @@ def test_the_secure_compose_file_converges_and_is_recorded(projects, image, loop
     figures("secure", summary)
     assert_same_figures(summary, loopback)
     assert_whole_log(tmp_path / "data" / "run.mcap", summary)
+
+
+MYLAW = ROOT / "examples" / "mylaw"
+
+
+@pytest.fixture(scope="session")
+def law_image(engine) -> str:
+    """The slim image with a user's law installed by the build argument: examples/mylaw, a path
+    in the build context."""
+    return _build(engine, "zenform-test:mylaw", "--build-arg", "EXTRAS=", "--build-arg", "LAWS=examples/mylaw")
+
+
+def test_an_image_built_with_laws_runs_the_users_law_as_a_run_on_this_host_does(
+        engine, law_image, slim_image, procs, tmp_path):
+    """`zenform run` of examples/mylaw's ring (law = "mylaw:make") inside the image the LAWS
+    build argument made: the figures of the same run on this host (the package on PYTHONPATH),
+    the log names the law and the version installed; the image without LAWS refuses it."""
+    work = tmp_path / "work"
+    work.mkdir()
+    work.chmod(0o777)  # the image's user (uid 10001) writes the log here
+    shutil.copy(MYLAW / "scenarios" / "ring.toml", work / "ring.toml")
+    args = ["--robots", "4", "--duration", "3", "--quiet"]
+    engine.run("run", "--rm", "-v", f"{work}:/work", law_image, "run", "/work/ring.toml", *args,
+               "--out", "/work/out", "--summary-json", "/work/summary.json", timeout=300)
+    inside = json.loads((work / "summary.json").read_text())
+    res = procs.run("run", str(work / "ring.toml"), *args, "--out", str(tmp_path / "host"),
+                    "--summary-json", str(tmp_path / "host.json"), "--swarm", "t" + uuid.uuid4().hex[:10],
+                    env={**os.environ, "PYTHONPATH": str(MYLAW)})
+    assert res.returncode == 0, res.stderr[-3000:]
+    host = json.loads((tmp_path / "host.json").read_text())
+    figures("mylaw in the image", inside)
+    figures("mylaw on this host", host)
+    assert inside["ticks"] == 300 and inside["robots"] == 4 and inside["deadline_misses"] == 0, inside
+    assert_same_figures(inside, host)
+    info = engine.run("run", "--rm", "-v", f"{work}:/work:ro", law_image, "info", inside["log_path"]).stdout
+    assert "law: mylaw:make (mylaw 0.2.0); its failures (robot_exit): none" in info, info
+    res = engine.run("run", "--rm", "-v", f"{work}:/work:ro", slim_image, "run", "/work/ring.toml", *args,
+                     check=False)
+    assert res.returncode == 2 and "control.law: law 'mylaw:make': no module named 'mylaw'" in res.stderr, res.stderr
+
+
+def test_the_law_override_mounts_a_package_into_the_world_and_the_robots_only():
+    law = compose_file("compose.law.yaml")["services"]
+    assert set(law) == {"world", "robot"}
+    for svc in law.values():
+        [mount] = svc["volumes"]
+        assert mount.startswith("${LAW_DIR:?") and mount.endswith(":/opt/law:ro")
+        assert svc["environment"] == {"PYTHONPATH": "/opt/law"}
+    for name in ("compose.yaml", "compose.robots.yaml", "compose.secure.yaml"):
+        assert all(s["build"]["args"]["LAWS"] == "${LAWS:-}" for s in compose_file(name)["services"].values())
+    assert ("ARG", "LAWS=") in dockerfile()
+
+
+def test_a_law_mounted_by_the_override_runs_in_compose_without_a_rebuild(projects, image, tmp_path):
+    """compose.yaml + compose.law.yaml: examples/mylaw's directory mounted, its ring scenario run
+    by 4 joining robots in the full image, which does not have the package installed."""
+    p = projects(["compose.yaml", "compose.law.yaml"], IMAGE=image, ROBOTS="4", LAW_DIR=str(MYLAW),
+                 SCENARIO="/opt/law/scenarios/ring.toml")
+    p.compose("up", "--scale", "robot=4", "--abort-on-container-exit", "--exit-code-from", "world", timeout=600)
+    summary = p.data(tmp_path / "data")
+    figures("mylaw mounted", summary)
+    assert summary["robots"] == 4 and summary["robots_lost"] == 0 and summary["order_violations"] == 0, summary
+    assert summary["convergence_time_s"] is not None, summary
+    assert_whole_log(tmp_path / "data" / "run.mcap", summary, robots=4)
+    info = p.zenform_on_volume("info", "/data/run.mcap").stdout  # info needs only the law's name
+    assert "law: mylaw:make; its failures (robot_exit): none" in info, info
