@@ -34,13 +34,15 @@ class Procs:
         self.tmp = tmp
         self.procs: list[subprocess.Popen] = []
 
-    def start(self, *args: str, name: str = "proc", stdout=None, netns: str | None = None) -> subprocess.Popen:
+    def start(self, *args: str, name: str = "proc", stdout=None, netns: str | None = None,
+              env: dict[str, str] | None = None) -> subprocess.Popen:
         """A zenform process; with `netns`, inside that network namespace (`ip netns exec` execs,
-        so the pid and the process group are the zenform process's own)."""
+        so the pid and the process group are the zenform process's own); in `env` (the whole
+        environment; None: this one's)."""
         log = open(self.tmp / f"{name}-{len(self.procs)}.log", "wb")  # noqa: SIM115
         argv = (["ip", "netns", "exec", netns] if netns else []) + zenform(*args)
         p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=stdout or log, stderr=log,
-                             start_new_session=True, cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                             start_new_session=True, cwd=ROOT, env={**(os.environ if env is None else env), "PYTHONUNBUFFERED": "1"},
                              preexec_fn=_as_from_a_terminal)
         p.log_file = log  # type: ignore[attr-defined]
         self.procs.append(p)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, free_port
 from world.scenario import load_scenario
 from zenform.logs.reader import load_run
 from zenform.study.exact import SUMMARY_KEYS, run_exact
@@ -158,6 +158,36 @@ def test_a_law_that_returns_nan_is_held_and_counted(procs, tmp_path, userlaw):
     assert len(logged.events_of("law_failed")) == 4
     res = procs.run("info", str(log), env=userlaw)
     assert "law: userlaw:make (userlaw 0.3.1); its failures (robot_exit): not_finite 320" in res.stdout
+
+
+def test_robots_supervisor_runs_a_users_law_under_a_world_router_and_recorder_by_hand(procs, tmp_path, userlaw):
+    """`zenform robots --count 4 --join` (the supervisor, and its robots, in an environment
+    that has the package on PYTHONPATH) under a router, a recorder and a world started one by
+    one: the log names the law and its version, nothing failed, and resim, which runs the law
+    again in process, reproduces every command the robots sent."""
+    path = scenario(tmp_path, "userlaw-robots", {"gain": 0.5})
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--connect", endpoint, "--swarm", f"pr{os.getpid()}{time.monotonic_ns() % 10**6}", "--lease-ms", "1000"]
+    bare = {k: v for k, v in userlaw.items() if k != "PYTHONPATH"}  # only the world and the robots need it
+    procs.start("router", "--listen", endpoint, "--lease-ms", "1000", name="router", env=bare)
+    log = tmp_path / "robots.mcap"
+    recorder = procs.start("record", *common, "-o", str(log), name="recorder", env=bare)
+    robots = procs.start("robots", "--count", "4", "--join", "--log-dir", str(tmp_path / "rl"), *common,
+                         name="robots", env=userlaw)
+    world = procs.start("world", str(path), *common, "--wait-recorder", "--summary-json", str(tmp_path / "s.json"),
+                        name="world", env=userlaw)
+    assert world.wait(120) == 0, Path(world.log_file.name).read_text(errors="replace")[-3000:]
+    assert procs.stop(robots, 30) == 0  # its robots send robot_exit, then it ends
+    assert procs.stop(recorder, 30) == 0
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["robots"] == 4 and summary["ticks"] == 200 and summary["deadline_misses"] == 0, summary
+    logged = load_run(log)
+    assert logged.law() == {"law": "userlaw:make", "distribution": "userlaw", "version": "0.3.1"}
+    assert len(logged.events_of("robot_exit")) == 4 and logged.law_failures() == {}
+    res = procs.run("resim", str(log), env=userlaw)
+    assert res.returncode == 0 and "reproduces bit for bit" in res.stdout, res.stdout + res.stderr
+    res = procs.run("info", str(log), env=bare)  # info needs only the law's name
+    assert "law: userlaw:make (userlaw 0.3.1); its failures (robot_exit): none" in res.stdout, res.stdout
 
 
 def test_a_study_of_a_users_law(procs, tmp_path, userlaw):
