@@ -49,6 +49,8 @@ class RobotNode:
         # A plug-in law (the goal names one): loaded here, run guarded (agents.plugin.Guard).
         self._guard: Guard | None = None
         self._law_key: tuple[str, str, str] = ("", "", "point")
+        # What law_failures last announced (the counts, when): at most once a second while they grow.
+        self._announced: tuple[dict[str, int], float] = ({}, 0.0)
         self.cmds_published = 0
         self.senses_without_goal = 0
         # A sense that came before the goal's reply: the world grants the slot when it answers the
@@ -114,8 +116,25 @@ class RobotNode:
         if kind == "not_loaded" and guard is not None and guard.answer_detail:
             detail = guard.answer_detail
         counts = dict(guard.counts) if guard is not None else {}
+        self._announced = (counts, time.monotonic())
         self.events.emit(EventKind.LAW_FAILED, self.id, f"law {law}: {kind}: {detail}; holding the last command",
                          law=law, failure=kind, counts=counts)
+
+    def flush_law_failures(self, every_s: float = 1.0) -> None:
+        """Announce the law's failures so far (law_failures) if they grew since the last
+        announcement and that was `every_s` ago: a SIGKILLed robot sends no robot_exit, and its
+        log then still has its counts to within about a second."""
+        with self._lock:
+            counts = dict(self._guard.counts) if self._guard is not None else {}
+        last, at = self._announced
+        now = time.monotonic()
+        if counts == last or now - at < every_s:
+            return
+        self._announced = (counts, now)
+        law = self._law_key[0]
+        total = sum(counts.values())
+        self.events.emit(EventKind.LAW_FAILURES, self.id, f"law {law}: {total} failures so far",
+                         law=law, counts=counts)
 
     def _reject(self, key: str, err: ProtocolError) -> None:
         self.events.reject(key, err, self.id)
@@ -236,6 +255,7 @@ def run_robot(bus: Bus, keys: Keys, robot_id: int | None, stop: threading.Event,
                 gc.freeze()
                 frozen = True
             node.events.flush_rejections()
+            node.flush_law_failures()
             stop.wait(0.5)
     finally:
         node.close()

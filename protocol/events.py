@@ -68,6 +68,7 @@ class EventKind(str, enum.Enum):
     # a robot
     ROBOT_EXIT = "robot_exit"
     LAW_FAILED = "law_failed"  # its plug-in law failed: announced once per kind of failure
+    LAW_FAILURES = "law_failures"  # its law's failures so far: at most once a second while they grow
     # a sensing relay
     RELAY_READY = "relay_ready"
     RELAY_ERROR = "relay_error"
@@ -295,6 +296,15 @@ class LawFailed(EventPayload):
 
 
 @dataclass(frozen=True, slots=True)
+class LawFailures(EventPayload):
+    """A robot's plug-in law's failures so far, by kind: announced at most once a second while
+    they grow, so that a robot killed before its robot_exit leaves its counts in the log."""
+
+    law: str
+    counts: dict[str, int]
+
+
+@dataclass(frozen=True, slots=True)
 class RelayReady(EventPayload):
     """A sensing relay serving `robots`."""
 
@@ -352,6 +362,7 @@ PAYLOADS: dict[EventKind, type[EventPayload]] = {
     K.FAULT_UNHANDLED: FaultUnhandled, K.FAULT_CARRIED_OUT: FaultCarriedOut,
     K.SAFETY_VIOLATION: SafetyViolation, K.DIVERGENCE: Divergence,
     K.REJECTED_MESSAGE: RejectedMessage, K.ROBOT_EXIT: RobotExit, K.LAW_FAILED: LawFailed,
+    K.LAW_FAILURES: LawFailures,
     K.RELAY_READY: RelayReady, K.RELAY_MISSED_TICKS: RelayMissedTicks, K.RELAY_EXIT: RelayExit,
     K.UNRECORDED_MESSAGES: UnrecordedMessages, K.RECORDER_FAILED: RecorderFailed,
 }

@@ -190,6 +190,31 @@ def test_robots_supervisor_runs_a_users_law_under_a_world_router_and_recorder_by
     assert "law: userlaw:make (userlaw 0.3.1); its failures (robot_exit): none" in res.stdout, res.stdout
 
 
+def test_a_killed_robots_law_failures_are_in_the_log_to_within_a_second(procs, tmp_path, userlaw):
+    """A law that returns NaN from the first sense, in a realtime run; robot 0 is SIGKILLed at
+    3 s (a kill fault, carried out by `zenform run`), so it never sends robot_exit. Its
+    law_failures announcements (at most once a second while the count grows) keep its counts
+    in the log: the total is the survivors' robot_exit counts plus robot 0's last announcement,
+    well past the 1 its first-failure announcement had."""
+    faults = [{"kind": "kill", "robots": [0], "start_s": 3.0}]
+    path = scenario(tmp_path, "userlaw-killed", {"fail": "nan", "after": 0}, mode="realtime", tick_hz=20,
+                    duration_s=5.0, faults=faults)
+    summary, log = run(procs, tmp_path, path, userlaw)
+    logged = load_run(log)
+    assert summary["robots_lost"] == 1, summary
+    exits = {e.robot: e.payload.law_failures for e in logged.events_of("robot_exit")}
+    assert sorted(exits) == [1, 2, 3]
+    announced = [e.payload.counts for e in logged.events_of("law_failures") if e.robot == 0]
+    print("robot 0's announcements:", announced, "the others' exits:", exits)
+    assert announced and announced == sorted(announced, key=lambda c: c["not_finite"]), announced
+    last = announced[-1]["not_finite"]
+    assert last >= 20  # a second of 20 Hz senses, at least, before it was killed
+    assert logged.law_failures() == {"not_finite": sum(c["not_finite"] for c in exits.values()) + last}
+    res = procs.run("info", str(log), env=userlaw)
+    assert (f"its failures (robot_exit; for 1 robot process(es) without one, their last announcement): "
+            f"not_finite {logged.law_failures()['not_finite']}") in res.stdout, res.stdout
+
+
 def test_a_study_of_a_users_law(procs, tmp_path, userlaw):
     path = scenario(tmp_path, "userlaw-study", {"gain": 0.5})
     study = tmp_path / "study.toml"

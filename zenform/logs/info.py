@@ -80,7 +80,8 @@ def describe(run: RunLog) -> dict:
     out["summary"] = recompute_summary(run) if run.scenario_dict is not None else None
     law = run.law()
     if law is not None:
-        out["law"] = {**law, "failures": run.law_failures()}
+        failures, unexited = run.law_failure_tally()
+        out["law"] = {**law, "failures": failures, "unexited": unexited}
     return out
 
 
@@ -106,7 +107,10 @@ def format_info(info: dict) -> str:
     if law is not None:
         version = f" ({law['distribution']} {law['version']})" if "version" in law else ""
         failures = ", ".join(f"{k} {v}" for k, v in sorted(law["failures"].items())) or "none"
-        lines.append(f"  law: {law['law']}{version}; its failures (robot_exit): {failures}")
+        unexited = law.get("unexited", 0)
+        source = "robot_exit" + (f"; for {unexited} robot process(es) without one, their last announcement"
+                                 if unexited else "")
+        lines.append(f"  law: {law['law']}{version}; its failures ({source}): {failures}")
     if info["undecodable_messages"]:
         lines.append(f"  undecodable messages kept as recorded: {info['undecodable_messages']}")
     lines.extend(_files_and_seams(info))

@@ -26,7 +26,7 @@ from mcap.stream_reader import StreamReader
 
 from protocol import Cmd, Event, EventKind, Goal, ProtocolError, WorldState, decode_event
 from protocol.errors import BadInput
-from protocol.events import RobotExit, RunStart, payload_as
+from protocol.events import LawFailed, LawFailures, RobotExit, RunStart, payload_as
 from protocol.keys import message_type_of_topic
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -208,12 +208,40 @@ class RunLog:
         return None
 
     def law_failures(self) -> dict[str, int]:
-        """A plug-in law's failures, by kind, summed over the robots' robot_exit events."""
+        """A plug-in law's failures, by kind, summed over the robots' processes (law_failure_tally)."""
+        return self.law_failure_tally()[0]
+
+    def law_failure_tally(self) -> tuple[dict[str, int], int]:
+        """(a plug-in law's failures by kind, how many robot processes ended without robot_exit).
+
+        A process's robot_exit has its final counts. One that has none (SIGKILLed) adds the
+        counts it last announced (law_failed, law_failures). A slot's next process starts from
+        zero, so counts that fall mark a new process of the slot."""
         out: dict[str, int] = {}
-        for ev in self.events_of(EventKind.ROBOT_EXIT):
-            for kind, count in payload_as(ev, RobotExit).law_failures.items():
+
+        def add(counts: dict[str, int]) -> None:
+            for kind, count in counts.items():
                 out[kind] = out.get(kind, 0) + count
-        return out
+
+        unexited: dict[int | None, dict[str, int]] = {}  # by slot: the counts of a process still without robot_exit
+        lost = 0
+        kinds = (EventKind.ROBOT_EXIT, EventKind.LAW_FAILED, EventKind.LAW_FAILURES)
+        for ev in (e for e in self.events if e.kind in kinds):
+            if ev.kind == EventKind.ROBOT_EXIT:
+                counts = payload_as(ev, RobotExit).law_failures
+            else:
+                counts = payload_as(ev, LawFailed if ev.kind == EventKind.LAW_FAILED else LawFailures).counts
+            last = unexited.pop(ev.robot, None)
+            if last is not None and any(counts.get(k, 0) < v for k, v in last.items()):
+                add(last)  # an earlier process of this slot ended without a robot_exit
+                lost += 1
+            if ev.kind == EventKind.ROBOT_EXIT:
+                add(counts)
+            else:
+                unexited[ev.robot] = counts
+        for last in unexited.values():
+            add(last)
+        return out, lost + len(unexited)
 
     def positions(self) -> np.ndarray:
         """(ticks + 1, N, 2) positions from the world states."""
