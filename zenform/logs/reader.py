@@ -230,7 +230,10 @@ class RunLog:
             if ev.kind == EventKind.ROBOT_EXIT:
                 counts = payload_as(ev, RobotExit).law_failures
             else:
-                counts = payload_as(ev, LawFailed if ev.kind == EventKind.LAW_FAILED else LawFailures).counts
+                announced = ev.payload
+                if not isinstance(announced, (LawFailed, LawFailures)):
+                    continue
+                counts = announced.counts
             last = unexited.pop(ev.robot, None)
             if last is not None and any(counts.get(k, 0) < v for k, v in last.items()):
                 add(last)  # an earlier process of this slot ended without a robot_exit
