@@ -144,9 +144,12 @@ def test_a_law_that_raises_or_overruns_leaves_the_swarm_running(procs, tmp_path,
     assert set(failures) == {"raised", "too_slow"} and sum(failures.values()) == 4 * 150
     assert failures["too_slow"] >= 4  # the late sense, and any that came while it slept
     assert summary["deadline_misses"] >= 4
+    raised_at = {e.robot: e.t_ns for e in failed if e.payload.failure == "raised"}
     for rid, cmds in logged.cmds.items():
-        held = {c.u for c in cmds if c.tick >= 100}
-        assert len(held) == 1, rid  # the last good command, held
+        # From the sense its law first raised on: the last good command, held. (Not from a fixed
+        # tick: under load more steps overrun, their results dropped, so the 50th good one comes later.)
+        held = {c.u for c in cmds if c.t_ns >= raised_at[rid]}
+        assert len(held) == 1, (rid, held)
 
 
 def test_a_law_that_returns_nan_is_held_and_counted(procs, tmp_path, userlaw):
