@@ -128,6 +128,26 @@ def test_a_users_law_in_a_realtime_swarm_under_link_faults(procs, tmp_path, user
     assert summary["radial_error_max_m"] < load_run(log).scenario().radii_m[0]  # it moved them in
 
 
+def test_a_users_law_runs_in_secure_mode_with_the_same_figures(procs, tmp_path, userlaw):
+    """Secure mode (mutual TLS, passwords, access rules) changes the transport, not the law: a
+    robot loads the user's law from its goal there too, and the run equals the plain one."""
+    from protocol.secure import init_secure_dir
+
+    path = scenario(tmp_path, "userlaw-secure", {"gain": 0.5})
+    swarm = f"ps{os.getpid()}{time.monotonic_ns() % 10**6}"
+    sec = init_secure_dir(tmp_path / "sec", robots=4, swarm=swarm)
+    summary = tmp_path / "secure.json"
+    res = procs.run("run", str(path), "--out", str(tmp_path / "secure-runs"), "--summary-json", str(summary),
+                    "--quiet", "--swarm", swarm, "--secure", str(sec), env=userlaw)
+    assert res.returncode == 0, res.stderr[-2000:]
+    secure = json.loads(summary.read_text())
+    logged = load_run(Path(secure["log_path"]))
+    assert logged.law() == {"law": "userlaw:make", "distribution": "userlaw", "version": "0.3.1"}
+    assert logged.law_failures() == {} and secure["deadline_misses"] == 0
+    plain, _log = run(procs, tmp_path, path, userlaw)
+    assert {k: secure[k] for k in SUMMARY_KEYS} == {k: plain[k] for k in SUMMARY_KEYS}
+
+
 def test_a_law_that_raises_or_overruns_leaves_the_swarm_running(procs, tmp_path, userlaw):
     """Raise after 50 good steps: every robot holds its 50th command to the end, announces
     `raised` once, and counts the rest in robot_exit. A 0.6 s step at tick 10, under
