@@ -34,7 +34,7 @@ def make(params):
     def step(sense, goal, n):
         n += 1
         if sense.tick == sleep_at:
-            time.sleep(0.6)
+            time.sleep(0.35)
         if fail and n > after:
             if fail == "raise":
                 raise RuntimeError("the law broke")
@@ -150,8 +150,11 @@ def test_a_users_law_runs_in_secure_mode_with_the_same_figures(procs, tmp_path, 
 
 def test_a_law_that_raises_or_overruns_leaves_the_swarm_running(procs, tmp_path, userlaw):
     """Raise after 50 good steps: every robot holds its 50th command to the end, announces
-    `raised` once, and counts the rest in robot_exit. A 0.6 s step at tick 10, under
-    a 0.3 s deadline: held at the deadline (too_slow, and the world's deadline misses)."""
+    `raised` once, and counts the rest in robot_exit. A 0.35 s step at tick 10, under
+    a 0.3 s deadline: held at the deadline (too_slow, and the world's deadline misses). The
+    senses that come while that step still runs are too_slow as well; on an idle machine the
+    world then ticks on at once, so the step is only a little over the deadline: a 0.6 s one
+    outlasted all 190 remaining ticks there, and the law never got to raise."""
     path = scenario(tmp_path, "userlaw-raises", {"fail": "raise", "after": 50, "sleep_at": 10}, deadline_ms=300.0)
     summary, log = run(procs, tmp_path, path, userlaw)
     logged = load_run(log, cmds=True)

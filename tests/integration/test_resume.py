@@ -241,11 +241,15 @@ def test_world_killed_resumes_from_the_file_its_recorder_still_writes(procs, tmp
     assert np.array_equal(run.states[at].pos, run.states[at + 1].pos)
     assert np.array_equal(run.states[at].vel, run.states[at + 1].vel)
     # No robot ran ahead of the resumed tick: nothing was answered the crashed world that the
-    # resumed one did not pick up from (each robot's commands go up to k, then start again at k).
+    # resumed one did not pick up from (each robot's commands go up to k, then start again at k;
+    # or up to k - 1 only, when the world died before that robot's answer to tick k reached the bus).
     for rid, cmds in run.cmds.items():
         t = [c.tick for c in cmds]
-        back = next(i for i in range(1, len(t)) if t[i] <= t[i - 1])
-        assert t[back - 1] <= k and t[back] == k, (rid, t[back - 2: back + 2])
+        back = next((i for i in range(1, len(t)) if t[i] <= t[i - 1]), None)
+        if back is None:
+            assert k in t and all(x < k for x in t[: t.index(k)]), (rid, k, t[:3], t[-3:])
+        else:
+            assert t[back - 1] <= k and t[back] == k, (rid, t[back - 2: back + 2])
     start = run.events_of("run_start")[1].data["resumed_from"]
     assert start["log"] == str(log) and start["tick"] == k and start["gap_s"] > 0
     print(f"live: resumed at tick {k} (the crashed world's last state: tick {ticks[at]}), gap {start['gap_s']} s, "
