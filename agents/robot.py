@@ -14,7 +14,6 @@ process would die (`honour_kill`). A supervised robot's faults are its superviso
 from __future__ import annotations
 
 import gc
-import json
 import os
 import secrets
 import signal
@@ -23,7 +22,8 @@ import threading
 import time
 
 from protocol import Cmd, Goal, Keys, ProtocolError, Sense, decode_event
-from protocol.bus import Bus, EventLog
+from protocol.bus import Bus, EventLog, ask
+from protocol.control import GoalRefusal, Refusal, SlotGrant, SlotRequest
 from protocol.errors import BadInput
 from protocol.events import EventKind, FaultWindow
 
@@ -162,10 +162,17 @@ class RobotNode:
     def fetch_goal(self, timeout_s: float = 0.5) -> bool:
         """Ask the world for this robot's goal and slot; True once both are held."""
         if not self.incarnation:
-            for key, payload in self.bus.query(self.keys.goal(self.id), timeout_s, f"nonce={self.nonce}"):
-                if payload.startswith(b'{"refused"'):  # the slot is another process's: this one must go
-                    raise BadInput(str(json.loads(payload)["refused"])[:200])
-                self._on_goal(key, payload, reply=True)
+            key = self.keys.goal(self.id)
+            for reply in self.bus.replies(key, timeout_s, f"nonce={self.nonce}"):
+                if reply.ok:
+                    self._on_goal(reply.key, reply.payload, reply=True)
+                    continue
+                try:  # a reply error: the slot is another process's, and this one must go
+                    refusal = GoalRefusal.decode(reply.payload)
+                except ProtocolError as err:
+                    self.events.reject(key, err, self.id)
+                    continue
+                raise BadInput(refusal.reason[:200])
         return self.goal is not None and bool(self.incarnation)
 
     def close(self) -> None:
@@ -205,22 +212,21 @@ def honour_kill(bus: Bus, keys: Keys, node: RobotNode, die=None) -> None:
 def join(bus: Bus, keys: Keys, nonce: str, stop: threading.Event, on_wait=None) -> int | None:
     """Ask the world for a free slot until one is granted (None if stopped first).
 
-    The world answers `{"slot": i}` or `{"error": ...}` (all taken); with no world yet there
-    is no answer. Either way the robot asks again, so robots may start before their world."""
+    The world answers a SlotRequest with a SlotGrant, or with a reply error carrying a Refusal
+    (all taken); with no world yet there is no answer. Either way the robot asks again, so robots
+    may start before their world."""
     told = ""
+    request = SlotRequest(nonce).encode()
     while not stop.is_set():
-        for _key, payload in bus.query(keys.slots, 1.0, f"nonce={nonce}"):
-            try:
-                answer = json.loads(payload)
-                slot = answer.get("slot")
-            except (ValueError, AttributeError):
-                continue
-            if isinstance(slot, int) and not isinstance(slot, bool) and slot >= 0:
-                return slot
-            if on_wait and told != str(answer.get("error")):
-                told = str(answer.get("error"))
+        answers = ask(bus, keys.slots, 1.0, SlotGrant.decode, Refusal.decode, payload=request)
+        for got in answers:
+            if isinstance(got.ok, SlotGrant):
+                return got.ok.slot
+            reason = got.err.reason if isinstance(got.err, Refusal) else "?"
+            if on_wait and told != reason:
+                told = reason
                 on_wait(told)
-        else:
+        if not answers:  # (an answer that does not decode counts as none)
             if on_wait and told != "no world":
                 told = "no world"
                 on_wait("no world answers yet")

@@ -4,6 +4,9 @@
 (integration tests always use real Zenoh and real processes). Both implement all of
 `Bus` and are context managers (`with ZenohBus(session) as bus:` closes it).
 Callbacks receive `(key, payload_bytes)`; liveliness watchers receive `(key, alive)`.
+A queryable's handler answers with bytes (an ok reply) or an `ErrorReply` (a Zenoh reply
+error); `query` gives the ok replies, `replies` every reply with `Reply.ok` saying which it is,
+and `ask` decodes each by what it is (protocol.control's typed refusals ride on reply errors).
 `subscribe_typed` decodes at the wire: its `on_message` gets the decoded message and
 its `on_reject` the `ProtocolError` of bytes that are not one, and no exception ever
 leaves it (one is reported on stderr, and the subscription keeps receiving).
@@ -16,6 +19,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
 import zenoh
@@ -32,9 +36,29 @@ LivelinessCallback = Callable[[str, bool], None]
 Decoder = Callable[[bytes], T]
 MessageCallback = Callable[[str, T], None]
 RejectCallback = Callable[[str, ProtocolError], None]  # EventLog.reject is one
+
+
+@dataclass(frozen=True, slots=True)
+class ErrorReply:
+    """What a query handler returns to answer with a Zenoh reply error carrying `payload` (a
+    typed refusal, protocol.control), instead of an ok reply."""
+
+    payload: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class Reply:
+    """One reply to a query: `ok` (a sample on `key`) or not (a reply error, which has no key of
+    its own: `key` is then the key asked)."""
+
+    key: str
+    payload: bytes
+    ok: bool = True
+
+
 # A query handler answers with one payload (on the query's key), with (key, payload) pairs
-# (a wildcard query answered for several keys), or None (no answer).
-Answer = bytes | list[tuple[str, bytes]] | None
+# (a wildcard query answered for several keys), with an ErrorReply, or None (no answer).
+Answer = bytes | list[tuple[str, bytes]] | ErrorReply | None
 QueryHandler = Callable[[str, str], Answer]  # (key, parameters)
 PayloadQueryHandler = Callable[[str, str, bytes | None], Answer]  # (key, parameters, the query's payload)
 
@@ -85,7 +109,11 @@ class Bus(Protocol):
 
     def query(self, key: str, timeout_s: float, params: str = "",
               payload: bytes | None = None) -> list[tuple[str, bytes]]:
-        """The (key, payload) replies to a query on `key`, gathered for up to `timeout_s`."""
+        """The (key, payload) ok replies to a query on `key`, gathered for up to `timeout_s`."""
+
+    def replies(self, key: str, timeout_s: float, params: str = "",
+                payload: bytes | None = None) -> list[Reply]:
+        """Every reply to a query on `key`, ok and error alike, gathered for up to `timeout_s`."""
 
     def stop_receiving(self) -> None:
         """Undeclare everything declared on this bus: no callback runs once it returns."""
@@ -123,16 +151,44 @@ def typed_delivery(key_expr: str, decode: Decoder[T], on_message: MessageCallbac
 
 
 def query_typed(bus: Bus, key: str, timeout_s: float, decode: Decoder[T], params: str = "",
-                on_reject: RejectCallback | None = None) -> list[tuple[str, T]]:
-    """`bus.query`, each reply decoded: the (key, message) pairs of the good ones; a bad one's
-    ProtocolError goes to `on_reject` (or nowhere)."""
+                on_reject: RejectCallback | None = None, payload: bytes | None = None) -> list[tuple[str, T]]:
+    """`bus.query`, each ok reply decoded: the (key, message) pairs of the good ones; a bad one's
+    ProtocolError goes to `on_reject` (or nowhere). Reply errors are left out (see `ask`)."""
     out = []
-    for reply_key, payload in bus.query(key, timeout_s, params):
+    for reply_key, reply in bus.query(key, timeout_s, params, payload):
         try:
-            out.append((reply_key, decode(payload)))
+            out.append((reply_key, decode(reply)))
         except ProtocolError as err:
             if on_reject is not None:
                 on_reject(reply_key, err)
+    return out
+
+
+E = TypeVar("E")
+
+
+@dataclass(frozen=True, slots=True)
+class Answered:
+    """One decoded reply of `ask`: `ok` (the ok reply's message) or `err` (the reply error's)."""
+
+    key: str
+    ok: Any = None
+    err: Any = None
+
+
+def ask(bus: Bus, key: str, timeout_s: float, decode_ok: Decoder[T], decode_err: Decoder[E], params: str = "",
+        payload: bytes | None = None, on_reject: RejectCallback | None = None) -> list[Answered]:
+    """`bus.replies`, each decoded by what it is: an ok reply by `decode_ok`, a reply error by
+    `decode_err` (never told apart by their bytes). A reply that does not decode is left out, its
+    ProtocolError to `on_reject` (or nowhere)."""
+    out = []
+    for reply in bus.replies(key, timeout_s, params, payload):
+        try:
+            out.append(Answered(reply.key, ok=decode_ok(reply.payload)) if reply.ok
+                       else Answered(reply.key, err=decode_err(reply.payload)))
+        except ProtocolError as err:
+            if on_reject is not None:
+                on_reject(reply.key, err)
     return out
 
 
@@ -298,6 +354,8 @@ class ZenohBus(_Closing):
             if isinstance(answer, list):
                 for reply_key, reply in answer:
                     query.reply(reply_key, reply)
+            elif isinstance(answer, ErrorReply):
+                query.reply_err(answer.payload)
             elif answer is not None:
                 query.reply(key, answer)
 
@@ -308,11 +366,20 @@ class ZenohBus(_Closing):
     def query(self, key: str, timeout_s: float, params: str = "",
               payload: bytes | None = None) -> list[tuple[str, bytes]]:
         """The ok replies of a Zenoh get on `key` (with `params` and `payload`), within `timeout_s`."""
+        return [(r.key, r.payload) for r in self.replies(key, timeout_s, params, payload) if r.ok]
+
+    def replies(self, key: str, timeout_s: float, params: str = "",
+                payload: bytes | None = None) -> list[Reply]:
+        """Every reply of a Zenoh get on `key`: its ok samples and its reply errors (`Reply.ok`
+        False, told apart by Zenoh, never by their bytes), within `timeout_s`."""
         out = []
         selector = zenoh.Selector(key, params) if params else key
         for reply in self.session.get(selector, timeout=timeout_s, payload=payload):
-            if reply.ok is not None:
-                out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+            sample = reply.ok
+            if sample is not None:
+                out.append(Reply(str(sample.key_expr), sample.payload.to_bytes()))
+            elif reply.err is not None:
+                out.append(Reply(key, reply.err.payload.to_bytes(), ok=False))
         return out
 
     def stop_receiving(self) -> None:
@@ -450,15 +517,22 @@ class MemoryBus(_Closing):
 
     def query(self, key: str, timeout_s: float, params: str = "",
               payload: bytes | None = None) -> list[tuple[str, bytes]]:
-        """The answers of every queryable whose key expression meets `key`, asked inline."""
-        out = []
+        """The ok answers of every queryable whose key expression meets `key`, asked inline."""
+        return [(r.key, r.payload) for r in self.replies(key, timeout_s, params, payload) if r.ok]
+
+    def replies(self, key: str, timeout_s: float, params: str = "",
+                payload: bytes | None = None) -> list[Reply]:
+        """Every answer of the queryables whose key expression meets `key`, errors included."""
+        out: list[Reply] = []
         for expr, handler, with_payload in list(self.queryables):
             if key_matches(expr, key) or key_matches(key, expr):
                 answer = handler(key, params, payload) if with_payload else handler(key, params)  # type: ignore[call-arg]
                 if isinstance(answer, list):
-                    out.extend(answer)
+                    out.extend(Reply(k, p) for k, p in answer)
+                elif isinstance(answer, ErrorReply):
+                    out.append(Reply(key, answer.payload, ok=False))
                 elif answer is not None:
-                    out.append((key, answer))
+                    out.append(Reply(key, answer))
         return out
 
     def stop_receiving(self) -> None:

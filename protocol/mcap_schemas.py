@@ -8,7 +8,8 @@ what the decoders take: the properties are `v` plus the fields each decoder requ
 and accepts (`REQUIRED`, `OPTIONAL` in protocol/messages.py), `required` is `v` plus
 `REQUIRED`, and each property's type comes from the dataclass field's annotation
 (or, where an annotation says too little, such as a numpy array or an enumerated
-string, from `_DESCRIBED` below). A schema is informational for readers: zenform
+string, from `_DESCRIBED` below). The control plane's messages (protocol/control.py) have
+schemas made the same way; they travel on queries, not on recorded keys. A schema is informational for readers: zenform
 reads a log by its topics and its own decoders, whatever schema bytes it holds.
 """
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
+from .control import REPLY_CLASSES
 from .messages import FEEDFORWARD_MODES, ROBOT_MODELS, VERSION, Cmd, Event, Goal, Sense, WorldState
 
 MESSAGE_ENCODING = "msgpack"
@@ -28,6 +30,7 @@ _int = {"type": "integer", "minimum": 0}
 _null = {"type": "null"}
 _vec2 = {"type": "array", "items": _num, "minItems": 2, "maxItems": 2}
 _vec4 = {"type": "array", "items": _num, "minItems": 4, "maxItems": 4}
+_ids = {"type": "array", "items": _int}
 _f8_bytes = {"type": "string", "contentEncoding": "binary", "description": "little-endian float64, (N, 2) row-major"}
 
 # A field's schema from its dataclass annotation (a string: the messages module defers them).
@@ -36,6 +39,8 @@ _BY_ANNOTATION: dict[str, dict[str, Any]] = {
     "float": _num,
     "str": {"type": "string"},
     "int | None": {"oneOf": [_int, _null]},
+    "tuple[int, ...]": _ids,
+    "tuple[str, ...]": {"type": "array", "items": {"type": "string"}},
     "Vec2": _vec2,
     "Vec2 | None": {"oneOf": [_vec2, _null]},
     "Vec4": _vec4,
@@ -67,8 +72,24 @@ _DESCRIBED: dict[str, dict[str, dict[str, Any]]] = {
     },
 }
 
-MESSAGE_CLASSES: dict[str, type[Sense | Goal | Cmd | WorldState | Event]] = {"sense": Sense, "goal": Goal, "cmd": Cmd, "world_state": WorldState,
-                                    "event": Event}
+
+def _pairs(items: dict[str, Any], what: str) -> dict[str, Any]:
+    """A map robot id -> value, as it travels: a list of [robot, value] pairs (`items`: what either
+    of a pair may be; the subset of JSON Schema used here has no per-position items)."""
+    pair = {"type": "array", "items": items, "minItems": 2, "maxItems": 2}
+    return {"type": "array", "items": pair, "description": f"[robot, {what}] pairs"}
+
+
+_DESCRIBED.update({
+    "sensing_answer": {"take": _pairs(_int, "the tick it is the relay's from"),
+                       "give": _pairs({"oneOf": [_int, _null]}, "the tick it is the world's from, or null"),
+                       "refused": _pairs({"oneOf": [_int, {"type": "string"}]}, "why it was not handed over")},
+    "fault_plan": {"faults": {"type": "array", "items": {"type": "object"},
+                              "description": "fault tables as a scenario's [[faults]], times from the world's now"}},
+})
+
+MESSAGE_CLASSES: dict[str, type] = {"sense": Sense, "goal": Goal, "cmd": Cmd, "world_state": WorldState,
+                                    "event": Event, **REPLY_CLASSES}
 
 
 def message_schema(message_type: str) -> dict[str, Any]:

@@ -27,7 +27,15 @@ from typing import IO
 import numpy as np
 
 from protocol import Cmd, Event, Keys, ProtocolError, WorldState, ZenformError
-from protocol.bus import Bus, EventLog
+from protocol.bus import Answer, Bus, ErrorReply, EventLog
+from protocol.control import (
+    FaultPlan,
+    FaultPlanAccepted,
+    GoalRefusal,
+    Refusal,
+    SensingRequest,
+    SlotRequest,
+)
 from protocol.events import EventKind as K
 from protocol.events import FaultCarriedOut
 
@@ -113,10 +121,10 @@ class WorldNode:
             bus.subscribe(keys.all_cmds, self.on_cmd)
         bus.subscribe(keys.events, self.on_event)
         bus.serve(keys.all_goals, self.on_goal_query)
-        bus.serve(keys.world_faults, self.on_fault_query)
-        bus.serve(keys.slots, self.on_slot_query)
+        bus.serve(keys.world_faults, self.on_fault_query, with_payload=True)
+        bus.serve(keys.slots, self.on_slot_query, with_payload=True)
         bus.serve(keys.world_scenario, self.on_scenario_query)
-        bus.serve(keys.world_sensing, self.on_sensing_query)
+        bus.serve(keys.world_sensing, self.on_sensing_query, with_payload=True)
         bus.watch_liveliness(keys.alive_all, self.on_liveliness)
         bus.declare_token(keys.alive_world)
 
@@ -202,9 +210,10 @@ class WorldNode:
             if policy == "stop" and stop is not None:
                 stop.set()
 
-    def on_goal_query(self, key: str, params: str = "") -> bytes | list[tuple[str, bytes]] | None:
+    def on_goal_query(self, key: str, params: str = "") -> Answer:
         """A robot asking for its own goal takes its slot (and is ready once answered); an
-        observer (the monitor) asking for every goal gets them all."""
+        observer (the monitor) asking for every goal gets them all. A process refused the slot
+        gets a reply error carrying a GoalRefusal."""
         rid = self._robot_id(key, "goal")
         if rid is not None:
             nonce = query_params(params).get("nonce", "")
@@ -214,48 +223,62 @@ class WorldNode:
                     for slot, _ in self.slots.take_refused():
                         print(f"zenform world: robot {slot} is a joined robot's slot: refused a process "
                               f"asking for it by id (--id {slot})", file=sys.stderr, flush=True)
-                    return json.dumps({"refused": f"robot {rid} is a joined robot's slot (zenform robot --join); "
-                                                  f"ask again once it is gone, or start with --join"}).encode()
+                    return ErrorReply(GoalRefusal(rid, f"robot {rid} is a joined robot's slot (zenform robot --join); "
+                                                       "ask again once it is gone, or start with --join").encode())
                 return dataclasses.replace(self.sim.goals[rid], holder=inc).encode()
         if key == self.keys.all_goals:
             return [(self.keys.goal(i), g.encode()) for i, g in enumerate(self.sim.goals)]
         return None
 
-    def on_slot_query(self, key: str, params: str = "") -> bytes:
-        """`zenform robot --join`: the lowest free slot (see `Slots.claim`)."""
-        nonce = query_params(params).get("nonce", "")
+    def on_slot_query(self, key: str, params: str = "", payload: bytes | None = None) -> Answer:
+        """`zenform robot --join` (a SlotRequest): a SlotGrant of the lowest free slot, or a reply
+        error carrying a Refusal (see `Slots.claim`)."""
+        try:
+            request = SlotRequest.decode(payload or b"")
+        except ProtocolError as err:
+            self.events.reject(key, err)
+            return ErrorReply(Refusal.of(str(err)).encode())
         with self._lock:
-            return self.slots.claim(nonce, time.monotonic())
+            answer = self.slots.claim(request.nonce, time.monotonic())
+        return answer.encode() if not isinstance(answer, Refusal) else ErrorReply(answer.encode())
 
     def on_scenario_query(self, key: str, params: str = "") -> bytes:
         """The scenario that runs (a relay needs it to compute sensing as the world does)."""
         return json.dumps(self.sc.to_dict(), sort_keys=True).encode()
 
-    def on_sensing_query(self, key: str, params: str = "") -> bytes:
-        """A relay takes over robots' sensing, or hands it back (see `world.relay.SensingLedger`)."""
+    def on_sensing_query(self, key: str, params: str = "", payload: bytes | None = None) -> Answer:
+        """A relay (a SensingRequest) takes over robots' sensing, or hands it back: a
+        SensingAnswer, or a reply error carrying a Refusal (see `world.relay.SensingLedger`)."""
         if self.relays is None:
-            return json.dumps({"error": "this world sends all sensing itself: start it with --relays N"}).encode()
+            return ErrorReply(Refusal("this world sends all sensing itself: start it with --relays N").encode())
+        try:
+            request = SensingRequest.decode(payload or b"")
+        except ProtocolError as err:
+            self.events.reject(key, f"sensing request refused: {err}")
+            return ErrorReply(Refusal.of(str(err)).encode())
         with self._lock:
-            answer, bad = self.sensing.request(query_params(params))
-        if bad:
-            self.events.reject(key, f"sensing request refused: {bad}")
-        return json.dumps(answer).encode()
+            answer = self.sensing.request(request)
+        if isinstance(answer, Refusal):
+            self.events.reject(key, f"sensing request refused: {answer.reason}")
+            return ErrorReply(answer.encode())
+        return answer.encode()
 
-    def on_fault_query(self, key: str, params: str) -> bytes | None:
-        """`zenform chaos`: faults for a running swarm, times relative to now (sim time); or, with
+    def on_fault_query(self, key: str, params: str, payload: bytes | None = None) -> Answer:
+        """`zenform chaos` (a FaultPlan): faults for a running swarm, times relative to now (sim
+        time), answered by a FaultPlanAccepted or a reply error carrying a Refusal; or, with
         `announced=N`, the process-fault announcements from the N-th on (a supervisor's poll)."""
         fields = query_params(params)
         if "announced" in fields:
             return self._announcements(key, fields["announced"])
         now = self.events.sim_time_ns * 1e-9
         try:
-            faults = self.schedule.parse(params, now)
-        except PlanRefused as err:
+            faults = self.schedule.parse(FaultPlan.decode(payload or b""), now)
+        except (PlanRefused, ProtocolError) as err:
             self.events.reject(key, f"fault plan refused: {err}")
-            return json.dumps({"error": str(err)}).encode()
+            return ErrorReply(Refusal.of(str(err)).encode())
         with self._lock:
             indices = self.schedule.accept(faults)
-        return json.dumps({"accepted": [f.describe() for f in faults], "now_s": now, "indices": indices}).encode()
+        return FaultPlanAccepted(now, tuple(indices), tuple(f.describe() for f in faults)).encode()
 
     def _announcements(self, key: str, since: str) -> bytes:
         """{"next": how many there are, "announcements": those from `since` on (none for -1, "from now",

@@ -15,8 +15,9 @@ on this host.
 
 Each robot's sensing is sent exactly once a tick, by the world or by one relay: the
 world (started with `--relays N`) keeps a ledger (`SensingLedger`) of which relay
-senses which robot from which tick. A relay asks it (`<ns>/world/sensing`) to take
-robots over or to hand them back; the world answers with the first tick the change
+senses which robot from which tick. A relay asks it (`<ns>/world/sensing`, a
+`protocol.control.SensingRequest` as the query's payload) to take robots over or to hand
+them back; the world answers (a `SensingAnswer`, or a reply error carrying a `Refusal`) with the first tick the change
 holds for, the first tick whose sensers it has not settled yet (it settles a tick just
 before it publishes that tick's state, so no state of that tick has left yet). While
 its question is out, the relay holds the sensing it computes for those robots, and
@@ -45,7 +46,8 @@ from collections.abc import Callable
 import numpy as np
 
 from protocol import Keys, WorldState
-from protocol.bus import Bus, EventLog, Publisher
+from protocol.bus import Bus, EventLog, Publisher, ask
+from protocol.control import Refusal, SensingAnswer, SensingRequest
 from protocol.errors import BadInput
 from protocol.events import EventKind
 
@@ -55,7 +57,6 @@ from .specs import Scenario
 from .transition import Sensors, State, Tick
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
-_ID_RE = re.compile(r"0|[1-9][0-9]{0,17}")
 HOLD_TICKS = 1024  # ticks of held sensing a relay keeps while the world has not answered yet
 CONFIRM_S = 2.0  # how often a relay asks the world again about robots it already serves
 REFUSED_RETRY_S = 5.0  # how long a relay waits after a world that takes no relays said so
@@ -63,15 +64,11 @@ REFUSED_RETRY_S = 5.0  # how long a relay waits after a world that takes no rela
 
 # --- the world's side: who senses which robot, from which tick ---------------------------------
 
-def _ids(text: str, n: int) -> list[int] | None:
-    """`1,2,5` (canonical decimals below n, at most n of them) as a list; None if it is not that."""
-    if not text:
-        return []
-    parts = text.split(",")
-    if len(parts) > n or not all(_ID_RE.fullmatch(p) for p in parts):
+def _below(ids: tuple[int, ...], n: int) -> list[int] | None:
+    """The ids (each below n, at most n of them) as a list, duplicates dropped in order; None if they are not that."""
+    if len(ids) > n or not all(i < n for i in ids):
         return None
-    ids = [int(p) for p in parts]
-    return ids if all(i < n for i in ids) else None
+    return list(dict.fromkeys(ids))
 
 
 class SensingLedger:
@@ -100,47 +97,42 @@ class SensingLedger:
         self.decided = k
         return self._relayed
 
-    def request(self, params: dict[str, str]) -> tuple[dict, str]:
-        """A relay's `relay=NAME;nonce=HEX;take=IDS;give=IDS`: (the answer, "" or what was wrong).
+    def request(self, req: SensingRequest) -> SensingAnswer | Refusal:
+        """A relay's request (`relay`, `nonce`, robots to `take` and to `give` back): the answer,
+        or a Refusal naming what was wrong (a robot id not below n).
 
-        The answer: `{"tick": k, "take": {id: from}, "give": {id: until}, "refused": {id: why}}`.
-        A robot taken is the relay's from `from` (the tick it first took it, if it asks again);
-        a robot given back is the world's from `until` (None: the relay held it at no tick).
+        A robot taken is the relay's from `take[id]` (the tick it first took it, if it asks again);
+        a robot given back is the world's from `give[id]` (None: the relay held it at no tick).
         A new process under a relay name that holds robots replaces the one before it (names
         are one a host): the old one's robots go back to the world."""
-        name, nonce = params.get("relay", ""), params.get("nonce", "")
-        if not _NAME_RE.match(name):
-            return {"error": "a sensing request needs relay=<1-64 letters, digits, '_' or '-'>"}, f"relay={name[:70]!r}"
-        if not 8 <= len(nonce) <= 64 or not nonce.isalnum():
-            return {"error": "a sensing request needs nonce=<8-64 letters or digits>"}, f"nonce={nonce[:70]!r}"
-        take, give = _ids(params.get("take", ""), self.n), _ids(params.get("give", ""), self.n)
+        name, nonce = req.relay, req.nonce
+        take, give = _below(req.take, self.n), _below(req.give, self.n)
         if take is None or give is None:
-            return ({"error": f"take= and give= are robot ids below {self.n}, such as 0,2,5"},
-                    f"take={params.get('take', '')[:40]!r} give={params.get('give', '')[:40]!r}")
+            return Refusal(f"take and give are at most {self.n} robot ids below {self.n}, such as 0,2,5")
         k = self.next_tick
         self._end([i for i, (nm, nc, _) in self.holders.items() if nm == name and nc != nonce], k)
-        given: dict[str, int | None] = {}
+        given: dict[int, int | None] = {}
         back = [i for i in give if self.holders.get(i, ("", "", 0))[1] == nonce]
         self._end(back, k)
         for i in give:
-            given[str(i)] = self.ended.get((i, nonce))
-        taken: dict[str, int] = {}
-        refused: dict[str, str] = {}
+            given[i] = self.ended.get((i, nonce))
+        taken: dict[int, int] = {}
+        refused: dict[int, str] = {}
         new: list[int] = []
         for i in take:
             holder = self.holders.get(i)
             if holder is None:
                 self.holders[i] = (name, nonce, k)
                 new.append(i)
-                taken[str(i)] = k
+                taken[i] = k
             elif holder[1] == nonce:
-                taken[str(i)] = holder[2]
+                taken[i] = holder[2]
             else:
-                refused[str(i)] = f"relay {holder[0]} senses it"
+                refused[i] = f"relay {holder[0]} senses it"
         if new:
             self._changes.append((new, name, k))
             self._relayed = set(self.holders)
-        return {"tick": k, "take": taken, "give": given, "refused": refused}, ""
+        return SensingAnswer(k, taken, given, refused)
 
     def relay_gone(self, name: str) -> None:
         """Relay `name`'s liveliness token went: its robots are the world's from the next tick."""
@@ -349,11 +341,11 @@ class Relay:
             self.pending |= (want - sure) | set(give)  # held until the world answers (not for a confirmation)
             self.maybe_held |= want
         answer = self._ask(take, give, timeout_s)
-        if not answer:
+        if answer is None:
             return False
         with self._lock:
-            if "error" in answer:
-                self.world_refuses = str(answer["error"])[:200]
+            if isinstance(answer, Refusal):
+                self.world_refuses = answer.reason[:200]
                 self.pending.clear()
                 self.maybe_held.clear()
                 return True
@@ -371,9 +363,9 @@ class Relay:
                 self._start_checked = True
                 return True
         answer = self._ask([], [], 1.0)
-        if not answer:
+        if answer is None:
             return False
-        tick = answer.get("tick")
+        tick = answer.tick if isinstance(answer, SensingAnswer) else None
         with self._lock:
             self._start_checked = True
             if isinstance(tick, int) and tick > 0 and not self.states and self.in_sync:
@@ -383,35 +375,19 @@ class Relay:
                                  "would not be the world's, so it serves no robot until the next run", tick=tick)
         return True
 
-    def _ask(self, take: list[int], give: list[int], timeout_s: float) -> dict:
-        """One question to the world's ledger; its answer ({} if none came)."""
-        params = f"relay={self.name};nonce={self.nonce}"
-        params += f";take={','.join(map(str, take))}" if take else ""
-        params += f";give={','.join(map(str, give))}" if give else ""
-        for _key, payload in self.bus.query(self.keys.world_sensing, timeout_s, params):
-            try:
-                got = json.loads(payload)
-            except ValueError:
-                continue
-            if isinstance(got, dict):
-                return got
-        return {}
+    def _ask(self, take: list[int], give: list[int], timeout_s: float) -> SensingAnswer | Refusal | None:
+        """One question to the world's ledger (a SensingRequest): its answer, or the Refusal of its
+        reply error (None if none came; a reply that does not decode is counted as rejected)."""
+        request = SensingRequest(self.name, self.nonce, tuple(take), tuple(give)).encode()
+        for got in ask(self.bus, self.keys.world_sensing, timeout_s, SensingAnswer.decode, Refusal.decode,
+                       payload=request, on_reject=self.events.reject):
+            return got.ok if got.ok is not None else got.err
+        return None
 
-    def _settle(self, answer: dict) -> None:
+    def _settle(self, answer: SensingAnswer) -> None:
         """Apply the world's answer: what is this relay's from which tick; send what was held for it."""
-        def ticks(field: str) -> dict[int, int | None]:
-            got = answer.get(field)
-            out: dict[int, int | None] = {}
-            if isinstance(got, dict):
-                for k, v in got.items():
-                    if isinstance(k, str) and _ID_RE.fullmatch(k) and (v is None or (isinstance(v, int) and v >= 0)):
-                        out[int(k)] = v
-            return out
-
         settled: set[int] = set()
-        for i, start in ticks("take").items():
-            if start is None:
-                continue
+        for i, start in answer.take.items():
             spans = self.owned.setdefault(i, [])
             if spans and spans[-1][1] is None and spans[-1][0] == start:
                 pass  # served since then, as it thought
@@ -426,24 +402,20 @@ class Relay:
                 self.robots = sorted({*self.robots, i})
             self.refused.pop(i, None)
             settled.add(i)
-        for i, until in ticks("give").items():
+        for i, until in answer.give.items():
             spans = self.owned.get(i, [])
             if spans and spans[-1][1] is None:
                 end = until if until is not None else self.sent_through.get(i, -1) + 1
                 spans[-1][1] = max(end, spans[-1][0] or 0)
             self.maybe_held.discard(i)
             settled.add(i)
-        refused = answer.get("refused")
-        if isinstance(refused, dict):
-            for k, why in refused.items():
-                if isinstance(k, str) and _ID_RE.fullmatch(k):
-                    i = int(k)
-                    self.refused[i] = str(why)[:100]
-                    self.maybe_held.discard(i)
-                    spans = self.owned.get(i, [])
-                    if spans and spans[-1][1] is None:  # another relay's now: this one sent what it owed
-                        spans[-1][1] = max(self.sent_through.get(i, -1) + 1, spans[-1][0] or 0)
-                    settled.add(i)
+        for i, why in answer.refused.items():
+            self.refused[i] = why[:100]
+            self.maybe_held.discard(i)
+            spans = self.owned.get(i, [])
+            if spans and spans[-1][1] is None:  # another relay's now: this one sent what it owed
+                spans[-1][1] = max(self.sent_through.get(i, -1) + 1, spans[-1][0] or 0)
+            settled.add(i)
         for i in settled & self.pending:
             self.pending.discard(i)
             for tick, payloads in self.held:

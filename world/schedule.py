@@ -4,21 +4,19 @@ fault's window opens and closes.
 The world asks `due(t_s)` every tick and announces each start and end once, at the first
 tick at or after its time; process faults (kill, freeze, restart, babble) are then handed
 to whoever acts on processes (the launcher, or `zenform chaos` itself for the faults it
-sent). Plans from `zenform chaos` arrive on a Zenoh query as base64 JSON, with times
-relative to the world's now; they are validated like a scenario's `[[faults]]`.
+sent). Plans from `zenform chaos` arrive as the payload of a Zenoh query (a
+`protocol.control.FaultPlan`, its size and shape checked at decode), with times relative
+to the world's now; each fault is validated like a scenario's `[[faults]]`.
 """
 
 from __future__ import annotations
 
-import base64
-import json
 from collections.abc import Iterator, Sequence
+
+from protocol.control import FaultPlan
 
 from .faultplan import LINK_KINDS, PROCESS_KINDS, SENSOR_KINDS, Fault, parse_chaos_plan
 from .toml_reader import ScenarioError
-
-# A `zenform chaos` plan (base64 JSON in the query's parameters): a few faults take a few hundred.
-MAX_FAULT_PLAN_CHARS = 64 * 1024
 
 
 class PlanRefused(ValueError):
@@ -35,17 +33,13 @@ class FaultSchedule:
         self.by_chaos: set[int] = set()  # indices of process faults chaos carries out itself
         self._announced: dict[str, set[int]] = {"start": set(), "end": set()}
 
-    def parse(self, params: str, now_s: float) -> list[Fault]:
-        """A chaos query's parameters (`plan=<base64 JSON>`) as faults starting from `now_s`;
-        PlanRefused with a one-line reason for anything else."""
-        if len(params) > MAX_FAULT_PLAN_CHARS:  # checked before any decoding, as every payload is
-            raise PlanRefused(f"plan longer than {MAX_FAULT_PLAN_CHARS} characters")
-        fields = dict(p.partition("=")[::2] for p in params.split(";") if p)
+    def parse(self, plan: FaultPlan, now_s: float) -> list[Fault]:
+        """A chaos plan (decoded from the query's payload) as faults starting from `now_s`;
+        PlanRefused with a one-line reason for a fault that is not one."""
         try:
-            plan = json.loads(base64.urlsafe_b64decode(fields.get("plan", "") + "=="))
-            faults = parse_chaos_plan(plan, self.robots, self.duration_s, now_s)
+            faults = parse_chaos_plan([dict(f) for f in plan.faults], self.robots, self.duration_s, now_s)
         except (ScenarioError, ValueError, TypeError, ArithmeticError, RecursionError) as err:
-            # ArithmeticError: float() of a huge JSON integer; RecursionError: JSON nested too deep.
+            # ArithmeticError: float() of a huge integer
             raise PlanRefused(str(err).replace("chaos: ", "", 1)) from None
         if self.relays and any(f.kind in SENSOR_KINDS or (f.kind in LINK_KINDS and f.link == "sense")
                                for f in faults):

@@ -9,17 +9,17 @@ its liveliness token. Liveliness tokens say which slots are alive.
 
 One process a slot, between joiners and fixed ids alike: a joiner is never handed a slot
 that a process started with `--id` has just been granted, and a process asking for a slot
-by id while a joiner's claim on it stands is refused (the world answers `{"refused": ...}`,
-and the robot exits with one line and code 2: two processes behind one slot's liveliness
+by id while a joiner's claim on it stands is refused (the world's reply is a Zenoh reply
+error carrying a `protocol.control.GoalRefusal`, and the robot exits with one line and code 2: two processes behind one slot's liveliness
 token would hide either one's loss). A second process asking for a slot by id is a restart:
 it takes the slot over, as before. Not thread-safe: the world calls it under its lock.
 """
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
+
+from protocol.control import Refusal, SlotGrant
 
 JOIN_CLAIM_S = 10.0  # a join claim, or a grant, not followed by the process's liveliness token expires
 
@@ -100,24 +100,24 @@ class Slots:
         ready, self.ready = self.ready, []
         return ready
 
-    def claim(self, nonce: str, now: float) -> bytes:
-        """`zenform robot --join`: the lowest slot with no live process and no pending claim,
-        as the JSON answer. Asking again with the same nonce gives the same slot."""
+    def claim(self, nonce: str, now: float) -> SlotGrant | Refusal:
+        """`zenform robot --join`: the lowest slot with no live process and no pending claim
+        (a Refusal if there is none). Asking again with the same nonce gives the same slot."""
         if not 8 <= len(nonce) <= 64 or not nonce.isalnum():
-            return json.dumps({"error": "a join request needs nonce=<8-64 letters or digits>"}).encode()
+            return Refusal("a join request needs a nonce of 8-64 letters or digits")
         for other, (slot, until) in list(self._claims.items()):
             if until < now and not self.alive[slot]:
                 del self._claims[other]  # an expired claim, never followed by a robot
         mine = self._claims.get(nonce)
         if mine is not None:
-            return json.dumps({"slot": mine[0], "robots": self.n}).encode()
+            return SlotGrant(mine[0], self.n)
         claimed = {slot for slot, _ in self._claims.values()}
         claimed |= {slot for slot, until in self._granted_until.items() if until >= now}
         free = [i for i in range(self.n) if not self.alive[i] and i not in claimed]
         if not free:
-            return json.dumps({"error": f"all {self.n} slots are taken"}).encode()
+            return Refusal(f"all {self.n} slots are taken")
         self._claims[nonce] = (free[0], now + JOIN_CLAIM_S)
-        return json.dumps({"slot": free[0], "robots": self.n}).encode()
+        return SlotGrant(free[0], self.n)
 
     def set_alive(self, rid: int, alive: bool) -> bool:
         """A liveliness change; False if it changes nothing. A lost slot's goal counts as not

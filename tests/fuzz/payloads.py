@@ -14,8 +14,14 @@ import string
 import msgpack
 from hypothesis import strategies as st
 
-from protocol import DECODERS, Cmd, Event, Goal, ProtocolError, Sense
-from protocol.messages import MAX_BYTES
+from protocol import DECODERS as DATA_DECODERS
+from protocol import Cmd, Event, Goal, ProtocolError, Sense
+from protocol.control import REPLY_DECODERS, REPLY_MAX_BYTES, FaultPlan, SensingRequest, SlotRequest
+from protocol.messages import MAX_BYTES as DATA_MAX_BYTES
+
+# The data plane's messages and the control plane's (protocol/control.py), by message type.
+DECODERS = {**DATA_DECODERS, **REPLY_DECODERS}
+MAX_BYTES = {**DATA_MAX_BYTES, **REPLY_MAX_BYTES}
 
 finite = st.floats(-1e6, 1e6, allow_nan=False)
 vec = lambda n: st.lists(finite, min_size=n, max_size=n).map(tuple)  # noqa: E731
@@ -67,6 +73,23 @@ def event_messages() -> st.SearchStrategy[Event]:
     return st.builds(Event, ticks, st.sampled_from(["rejected_message", "fault_start", "fault_end", "run_end", "x"]),
                      st.sampled_from(["world", "robot-1", "recorder"]), st.none() | st.integers(0, 20),
                      st.text(max_size=20), data)
+
+
+nonces = st.one_of(st.text(string.ascii_letters + string.digits, min_size=8, max_size=64),
+                   st.sampled_from(["n0000001", "another1", "someone9"]))
+
+
+def slot_requests() -> st.SearchStrategy[SlotRequest]:
+    return st.builds(SlotRequest, nonces)
+
+
+def sensing_requests(n: int) -> st.SearchStrategy[SensingRequest]:
+    ids = st.lists(st.integers(0, n + 2), max_size=n + 2).map(tuple)
+    return st.builds(SensingRequest, st.sampled_from(["a", "host-b", "c_1"]), nonces, ids, ids)
+
+
+def fault_plans(tables: st.SearchStrategy[dict]) -> st.SearchStrategy[FaultPlan]:
+    return st.lists(tables, max_size=3).map(lambda faults: FaultPlan(tuple(faults)))
 
 
 def _mutate(obj: dict, data: st.DataObject, kind: str) -> bytes:

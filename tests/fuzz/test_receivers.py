@@ -9,7 +9,6 @@ The number of generated cases per receiver is printed at the end of the session
 
 from __future__ import annotations
 
-import base64
 import dataclasses
 import json
 import math
@@ -23,7 +22,16 @@ from hypothesis import strategies as st
 
 from agents.robot import RobotNode
 from protocol import Cmd, Event, Goal, Keys, ProtocolError, Sense, WorldState
-from protocol.bus import EventLog, MemoryBus
+from protocol.bus import ErrorReply, EventLog, MemoryBus
+from protocol.control import (
+    FaultPlanAccepted,
+    GoalRefusal,
+    Refusal,
+    SensingAnswer,
+    SensingRequest,
+    SlotGrant,
+    SlotRequest,
+)
 from protocol.messages import MAX_MAGNITUDE
 from tests.conftest import SCENARIOS
 from tests.fuzz import CASES
@@ -31,11 +39,14 @@ from tests.fuzz.payloads import (
     ID_CHUNKS,
     cmd_messages,
     event_messages,
+    fault_plans,
     fuzz_settings,
     goal_messages,
     is_bad,
     payloads,
     sense_messages,
+    sensing_requests,
+    slot_requests,
 )
 from world.inbox import LatestInbox, LockstepInbox
 from world.process import WorldNode
@@ -148,6 +159,30 @@ def test_robot_goal_reply_receiver(payload):
     bus.serve(KEYS.all_goals, lambda key, params: dataclasses.replace(GOAL, holder="2.1", seq=10**6).encode())
     if not node.incarnation:
         assert node.fetch_goal() and node.incarnation == "2.1"
+
+
+refusals = st.builds(GoalRefusal, st.integers(0, 20), st.text(string.printable.strip(), min_size=1, max_size=40))
+# A refusal's bytes, or a goal's: as a reply error, either is only ever decoded as a refusal.
+REFUSAL_PAYLOADS = st.one_of(payloads("goal_refusal", refusals), goal_messages().map(lambda g: g.encode()))
+
+
+@fuzz_settings(200)
+@given(REFUSAL_PAYLOADS)
+def test_robot_goal_reply_error_receiver(payload):
+    """A reply error is a refusal or nothing: a good one ends the robot with its reason (BadInput,
+    exit 2), a bad one is counted and the robot asks again; its bytes are never taken for a goal."""
+    from protocol.errors import BadInput
+
+    CASES["robot goal query reply error"] += 1
+    bus = MemoryBus()
+    bus.serve(KEYS.all_goals, lambda key, params: ErrorReply(payload) if key == KEYS.goal(2) else None)
+    node = RobotNode(bus, KEYS, 2)
+    if is_bad("goal_refusal", payload):
+        assert not node.fetch_goal() and node.goal is None and node.events.rejected == 1
+    else:
+        with pytest.raises(BadInput) as err:
+            node.fetch_goal()
+        assert str(err.value) == GoalRefusal.decode(payload).reason[:200] and node.goal is None
 
 
 def test_robot_flood_is_counted_exactly_and_announced_at_a_bounded_rate(monkeypatch):
@@ -302,48 +337,43 @@ def test_world_goal_queryable(key, params):
 FAULT_FIELDS = {
     "kind": st.sampled_from(["delay", "drop", "burst", "duplicate", "reorder", "noise", "bias", "blackout",
                              "partition", "kill", "freeze", "restart", "babble", "gremlin"]),
-    "start_s": st.one_of(st.floats(0, 2), st.sampled_from([-1, 1e308, 10**400, "1", None, [1]])),
+    "start_s": st.one_of(st.floats(0, 2), st.sampled_from([-1, 1e308, 2**64 - 1, "1", None, [1]])),
     "end_s": st.one_of(st.floats(0, 5), st.sampled_from([0, 1e308, None, "x"])),
     "robots": st.one_of(st.lists(st.integers(-2, 12), max_size=4), st.sampled_from(
-        ["all", "0-4", "0-99999999999", "3", "x", "", "5-2", [True], [1.0], {}, 10**400])),
+        ["all", "0-4", "0-99999999999", "3", "x", "", "5-2", [True], [1.0], {}, 2**64 - 1])),
     "delay_ms": st.one_of(st.floats(0, 500), st.sampled_from([1e308, -1, 1e9, 1e12, float("inf")])),
     "jitter_ms": st.one_of(st.floats(0, 50), st.sampled_from([1e308, 1e200, 1e12, -1])),
     "probability": st.one_of(st.floats(0, 1), st.sampled_from([2, -0.1, 1e308])),
-    "burst_ticks": st.one_of(st.floats(1, 10), st.sampled_from([0, 1e308, 10**30])),
+    "burst_ticks": st.one_of(st.floats(1, 10), st.sampled_from([0, 1e308, 2**63])),
     "std_m": st.one_of(st.floats(0, 5), st.sampled_from([1e308, 1e200, -1])),
     "std_mps": st.one_of(st.floats(0, 5), st.sampled_from([1e308, -1])),
     "bias_m": st.one_of(st.lists(st.floats(-5, 5), min_size=2, max_size=2), st.sampled_from([[1e308, 1e308], [1], "x"])),
     "link": st.sampled_from(["sense", "cmd", "both", 3]),
     "side": st.sampled_from(["next", "prev", "both", "left"]),
-    "extra": st.integers(),
+    "extra": st.integers(-(2**63), 2**64 - 1),
 }
-json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=5),
-                           lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=4), inner, max_size=4),
-                           max_leaves=20)
-plans = st.one_of(
-    st.lists(st.fixed_dictionaries({"kind": FAULT_FIELDS["kind"]}, optional={k: v for k, v in FAULT_FIELDS.items() if k != "kind"}), max_size=3).map(json.dumps),
-    json_values.map(json.dumps),
-    st.sampled_from(["[" * 5000 + "]" * 5000, '[{"kind": "drop", "probability": 0.5, "start_s": ' + "9" * 400 + "}]",
-                     "[1e999]", "", "null", "{}", "[]"]),
-)
-FAULT_PARAMS = st.one_of(
-    plans.map(lambda text: "plan=" + base64.urlsafe_b64encode(text.encode()).decode().rstrip("=")),
-    st.text(max_size=60), st.text(string.ascii_letters + "=;+/-_", max_size=60).map(lambda t: "plan=" + t),
-    st.sampled_from(["plan=" + "A" * 70_000, "plan=%%%", "plan=====", "plan"]))
+fault_tables = st.fixed_dictionaries({"kind": FAULT_FIELDS["kind"]},
+                                     optional={k: v for k, v in FAULT_FIELDS.items() if k != "kind"})
+# What can arrive as a chaos plan: near-valid plans, random bytes and maps, nothing at all.
+FAULT_PAYLOADS = st.one_of(payloads("fault_plan", fault_plans(fault_tables)), st.none(),
+                           st.sampled_from([msgpack.packb({"v": 1, "faults": [[[[[[[[1]]]]]]]]}),
+                                            msgpack.packb({"v": 1, "faults": [{"kind": "drop"}] * 5000})]))
 
 
 @fuzz_settings(300)
-@given(FAULT_PARAMS)
-def test_world_fault_queryable(params):
+@given(FAULT_PAYLOADS)
+def test_world_fault_queryable(payload):
     CASES["world _on_fault_query"] += 1
     bus, w = _world()
     before, rejected = _world_snapshot(w), w.events.rejected
-    answer = json.loads(w.on_fault_query(f"{KEYS.ns}/world/faults", params))
-    if "error" in answer:
-        assert isinstance(answer["error"], str) and "\n" not in answer["error"]
+    answer = w.on_fault_query(f"{KEYS.ns}/world/faults", "", payload)
+    if isinstance(answer, ErrorReply):  # a reply error: one line that says why
+        refusal = Refusal.decode(answer.payload)
+        assert "\n" not in refusal.reason
         assert _world_snapshot(w) == before and w.events.rejected == rejected + 1
         return
-    assert len(w.schedule.pending) == len(answer["accepted"]) == len(answer["indices"])
+    accepted = FaultPlanAccepted.decode(answer)
+    assert len(w.schedule.pending) == len(accepted.accepted) == len(accepted.indices)
     # What was accepted must run: every fault active for a few ticks of the real world loop.
     for k in range(0, 600, 50):
         w.fault_windows(k / SCENARIO.tick_hz)
@@ -523,16 +553,16 @@ def test_regression_absurd_but_finite_command_is_refused():
 
 
 @pytest.mark.parametrize("plan", [
-    "[" * 5000 + "]" * 5000,  # RecursionError out of json.loads
-    '[{"kind": "drop", "probability": 0.5, "start_s": ' + "9" * 400 + "}]",  # OverflowError out of float()
-    '[{"kind": "drop", "probability": 0.5, "robots": "0-99999999999"}]',  # expanded the range: out of memory
-    '[{"kind": "delay", "delay_ms": 10, "jitter_ms": 1e308}]',  # normal(0, 1e308) = inf: round() raised in the tick loop
+    [[[[[[[[]]]]]]]],  # nested (as a JSON plan's RecursionError once): refused at decode
+    [{"kind": "drop", "probability": 0.5, "start_s": 2**64 - 1}],  # a huge number as a time
+    [{"kind": "drop", "probability": 0.5, "robots": "0-99999999999"}],  # expanded the range: out of memory
+    [{"kind": "delay", "delay_ms": 10, "jitter_ms": 1e308}],  # normal(0, 1e308) = inf: round() raised in the tick loop
 ])
 def test_regression_fault_plans_that_escaped(plan):
     bus, w = _world()
-    params = "plan=" + base64.urlsafe_b64encode(plan.encode()).decode()
-    answer = json.loads(w.on_fault_query(f"{KEYS.ns}/world/faults", params))
-    assert "error" in answer and w.schedule.pending == []
+    answer = w.on_fault_query(f"{KEYS.ns}/world/faults", "", msgpack.packb({"v": 1, "faults": plan}))
+    assert isinstance(answer, ErrorReply) and Refusal.decode(answer.payload).reason
+    assert w.schedule.pending == []
 
 
 def test_regression_chaos_event_with_a_list_as_fault_index():
@@ -582,38 +612,79 @@ def test_event_log_flood_is_bounded(monkeypatch):
 
 # --- the world's slot queryable (--join) and the sensing relay ------------------------------------
 
+def _slot(answer: object) -> int | str:
+    """A slot query's answer: the slot granted, or the refusal's reason (a reply error)."""
+    if isinstance(answer, ErrorReply):
+        return Refusal.decode(answer.payload).reason
+    grant = SlotGrant.decode(answer)  # type: ignore[arg-type]
+    assert grant.robots == N
+    return grant.slot
+
+
 @fuzz_settings(300)
-@given(PARAMS)
-def test_world_slot_queryable(params):
+@given(st.one_of(payloads("slot_request", slot_requests()), st.none()))
+def test_world_slot_queryable(payload):
     CASES["world _on_slot_query"] += 1
     bus, w = _world()
     for i in (2, 5):
         bus.drop_token(KEYS.alive_robot(i))  # two free slots
-    before = (w.slots.claims, w.slots.alive.tolist())
-    answer = json.loads(w.on_slot_query(KEYS.slots, params))
-    nonce = dict(p.partition("=")[::2] for p in params.split(";") if p).get("nonce", "")
-    if 8 <= len(nonce) <= 64 and nonce.isalnum():
-        assert answer == {"slot": 2, "robots": N} and w.slots.claims[nonce] == 2
-        assert json.loads(w.on_slot_query(KEYS.slots, params)) == answer  # the same asker, the same slot
-        assert json.loads(w.on_slot_query(KEYS.slots, "nonce=another1"))["slot"] == 5
-        assert json.loads(w.on_slot_query(KEYS.slots, "nonce=someone9")) == {"error": f"all {N} slots are taken"}
+    before, rejected = (w.slots.claims, w.slots.alive.tolist()), w.events.rejected
+    answer = w.on_slot_query(KEYS.slots, "", payload)
+    if payload is not None and not is_bad("slot_request", payload):
+        nonce = SlotRequest.decode(payload).nonce
+        assert _slot(answer) == 2 and w.slots.claims[nonce] == 2
+        assert _slot(w.on_slot_query(KEYS.slots, "", payload)) == 2  # the same asker, the same slot
+        assert _slot(w.on_slot_query(KEYS.slots, "", SlotRequest("another1" if nonce != "another1" else "another2").encode())) == 5
+        assert _slot(w.on_slot_query(KEYS.slots, "", SlotRequest("someone9" if nonce != "someone9" else "someone8").encode())) == f"all {N} slots are taken"
     else:
-        assert set(answer) == {"error"} and (w.slots.claims, w.slots.alive.tolist()) == before
-        assert json.loads(w.on_slot_query(KEYS.slots, "nonce=someone9"))["slot"] == 2  # never wedged
+        assert isinstance(_slot(answer), str) and (w.slots.claims, w.slots.alive.tolist()) == before
+        assert w.events.rejected == rejected + 1
+        assert _slot(w.on_slot_query(KEYS.slots, "", SlotRequest("someone9").encode())) == 2  # never wedged
+
+
+def test_a_process_refused_its_slot_by_id_gets_a_reply_error():
+    bus, w = _world()
+    bus.drop_token(KEYS.alive_robot(4))
+    assert _slot(w.on_slot_query(KEYS.slots, "", SlotRequest("joiner01").encode())) == 4
+    answer = w.on_goal_query(KEYS.goal(4), "nonce=fixed0001")
+    assert isinstance(answer, ErrorReply)
+    assert GoalRefusal.decode(answer.payload) == GoalRefusal(4, "robot 4 is a joined robot's slot (zenform robot "
+                                                                "--join); ask again once it is gone, or start with --join")
+    assert Goal.decode(w.on_goal_query(KEYS.goal(4), "nonce=joiner01")).holder == "4.1"  # the joiner's
+
+
+@fuzz_settings(300)
+@given(st.one_of(payloads("sensing_request", sensing_requests(N)), st.none()))
+def test_world_sensing_queryable(payload):
+    CASES["world _on_sensing_query"] += 1
+    bus = MemoryBus()
+    w = WorldNode(bus, KEYS, SCENARIO, relays=1)
+    rejected = w.events.rejected
+    answer = w.on_sensing_query(KEYS.world_sensing, "", payload)
+    if isinstance(answer, ErrorReply):
+        assert "\n" not in Refusal.decode(answer.payload).reason and w.events.rejected == rejected + 1
+        assert w.sensing.holders == {} and w.sensing.take_changes() == []
+    else:
+        request, got = SensingRequest.decode(payload), SensingAnswer.decode(answer)
+        assert set(got.take) == set(request.take) and set(got.give) == set(request.give)
+        assert {i: h[:2] for i, h in w.sensing.holders.items()} == {i: (request.relay, request.nonce) for i in got.take}
+    # never wedged: a good request after it is answered
+    good = w.on_sensing_query(KEYS.world_sensing, "", SensingRequest("zz", "n0000009", (N - 1,)).encode())
+    assert isinstance(SensingAnswer.decode(good), SensingAnswer)
 
 
 @fuzz_settings(200)
 @given(payloads("world_state", world_states()))
 def test_relay_state_receiver(payload):
     from world.relay import Relay, SensingLedger
-    from world.slots import query_params
 
     CASES["relay _on_state"] += 1
     bus = MemoryBus()
     relay = Relay(bus, KEYS, [0, 1], "fuzz")
     bus.serve(KEYS.world_scenario, lambda key, params: json.dumps(SCENARIO.to_dict()).encode())
     ledger = SensingLedger(N)
-    bus.serve(KEYS.world_sensing, lambda key, params: json.dumps(ledger.request(query_params(params))[0]).encode())
+    bus.serve(KEYS.world_sensing, lambda key, params, payload: ledger.request(SensingRequest.decode(payload)).encode(),
+              with_payload=True)
     assert relay.fetch_scenario()
     relay.start()
     assert relay.reconcile()  # robots 0 and 1 are the relay's from tick 0

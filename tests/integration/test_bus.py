@@ -7,7 +7,8 @@ import time
 import pytest
 
 from protocol import Cmd, ProtocolError, open_session, zenoh_config
-from protocol.bus import ZenohBus
+from protocol.bus import ErrorReply, Reply, ZenohBus, ask
+from protocol.control import GoalRefusal, SlotGrant
 from tests.conftest import free_port, wait_until
 
 pytestmark = pytest.mark.integration
@@ -56,3 +57,22 @@ def test_queries_carry_payload_and_tokens_are_seen(bus):
     assert bus.query("t/q", 2.0, "cmd=step", payload=b"hi") == [("t/q", b"cmd=step|hi")]
     assert bus.query("t/q", 2.0) == [("t/q", b"|-")]
     assert wait_until(lambda: ("t/alive/a", True) in seen, 5)
+
+
+def test_a_reply_error_is_told_apart_by_zenoh_not_by_its_bytes(bus):
+    """The same bytes as an ok reply and as a reply error: `replies` says which each is, `query`
+    keeps the ok ones only, and `ask` decodes each with its own decoder."""
+    same = SlotGrant(1, 3).encode()
+    bus.serve("t/ok", lambda key, params: same)
+    bus.serve("t/err", lambda key, params: ErrorReply(same))
+    bus.serve("t/refuse", lambda key, params, payload: ErrorReply(GoalRefusal(2, f"no: {payload!r}").encode()),
+              with_payload=True)
+    time.sleep(0.1)
+    assert bus.replies("t/ok", 2.0) == [Reply("t/ok", same, ok=True)]
+    assert bus.replies("t/err", 2.0) == [Reply("t/err", same, ok=False)]
+    assert bus.query("t/err", 2.0) == []
+    [got] = ask(bus, "t/refuse", 2.0, SlotGrant.decode, GoalRefusal.decode, payload=b"x")
+    assert got.ok is None and got.err == GoalRefusal(2, "no: b'x'")
+    bad = []
+    assert ask(bus, "t/err", 2.0, SlotGrant.decode, GoalRefusal.decode, on_reject=lambda k, e: bad.append(e)) == []
+    assert [e.message_type for e in bad] == ["goal_refusal"]

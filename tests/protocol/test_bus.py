@@ -7,7 +7,18 @@ import inspect
 import pytest
 
 from protocol import Cmd, Goal, ProtocolError
-from protocol.bus import Bus, MemoryBus, ZenohBus, fixed_key, query_typed
+from protocol.bus import (
+    Answered,
+    Bus,
+    ErrorReply,
+    MemoryBus,
+    Reply,
+    ZenohBus,
+    ask,
+    fixed_key,
+    query_typed,
+)
+from protocol.control import Refusal, SlotGrant, SlotRequest
 
 GOOD = Cmd(1, 2, (0.5, -0.5), "1.0")
 
@@ -18,7 +29,7 @@ PROTOCOL_METHODS = sorted(name for name, value in vars(Bus).items()
 
 def test_the_protocol_lists_what_callers_use():
     assert {"subscribe_latest", "subscribe_typed", "stop_receiving", "__enter__", "publisher",
-            "serve", "query", "close"} <= set(PROTOCOL_METHODS)
+            "serve", "query", "replies", "close"} <= set(PROTOCOL_METHODS)
 
 
 @pytest.mark.parametrize("cls", [MemoryBus, ZenohBus])
@@ -85,6 +96,28 @@ def test_query_typed_keeps_the_good_replies():
     bad = []
     assert query_typed(bus, "g/*", 1.0, Goal.decode, on_reject=lambda k, e: bad.append(k)) == [("g/1", goal)]
     assert bad == ["g/2"]
+
+
+def test_reply_errors_are_replies_of_their_own():
+    bus = MemoryBus()
+
+    def claim(key, params, payload):
+        nonce = SlotRequest.decode(payload).nonce
+        return SlotGrant(0, 2).encode() if nonce == "first001" else ErrorReply(Refusal("all 2 slots are taken").encode())
+
+    bus.serve("s", claim, with_payload=True)
+    assert bus.replies("s", 1.0, payload=SlotRequest("other001").encode()) == [
+        Reply("s", Refusal("all 2 slots are taken").encode(), ok=False)]
+    assert bus.query("s", 1.0, payload=SlotRequest("other001").encode()) == []  # query: the ok replies only
+    assert ask(bus, "s", 1.0, SlotGrant.decode, Refusal.decode, payload=SlotRequest("first001").encode()) == [
+        Answered("s", ok=SlotGrant(0, 2))]
+    assert ask(bus, "s", 1.0, SlotGrant.decode, Refusal.decode, payload=SlotRequest("other001").encode()) == [
+        Answered("s", err=Refusal("all 2 slots are taken"))]
+    # A reply of the wrong type is refused by the decoder of what it claims to be, never guessed at.
+    bus.serve("t", lambda key, params: ErrorReply(SlotGrant(0, 2).encode()))
+    bad = []
+    assert ask(bus, "t", 1.0, SlotGrant.decode, Refusal.decode, on_reject=lambda k, e: bad.append(e)) == []
+    assert [e.message_type for e in bad] == ["refusal"]
 
 
 def test_stop_receiving_and_the_context_manager():

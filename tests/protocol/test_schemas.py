@@ -12,7 +12,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol import DECODERS, Cmd, Event, Goal, ProtocolError, Sense, WorldState
+from protocol import DECODERS as DATA_DECODERS
+from protocol import Cmd, Event, Goal, ProtocolError, Sense, WorldState
+from protocol.control import REPLY_DECODERS
 from protocol.mcap_schemas import MESSAGE_CLASSES, SCHEMAS, schema_for
 from tests.fuzz.payloads import (
     cmd_messages,
@@ -22,8 +24,10 @@ from tests.fuzz.payloads import (
     sense_messages,
 )
 from tests.protocol.jsonschema_subset import errors
+from tests.protocol.test_control import SAMPLES as REPLY_SAMPLES
 
 TYPES = sorted(MESSAGE_CLASSES)
+DECODERS = {**DATA_DECODERS, **REPLY_DECODERS}  # the data plane's messages and the control plane's
 
 
 def _schema(kind: str) -> dict:
@@ -68,7 +72,13 @@ SAMPLES = {
                                np.zeros(0, bool))],
     "event": [Event(0, "run_start", "world"), Event(5, "deadline_miss", "world", 3, "late",
                                                      {"tick": 4, "robots": [3], "count": 1})],
+    **REPLY_SAMPLES,
 }
+
+
+def test_every_control_reply_has_a_schema():
+    assert set(REPLY_DECODERS) <= set(MESSAGE_CLASSES)
+    assert SCHEMAS["goal_refusal"][0] == "zenform.GoalRefusal" and SCHEMAS["fault_plan"][0] == "zenform.FaultPlan"
 
 
 @pytest.mark.parametrize("kind", TYPES)

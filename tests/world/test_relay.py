@@ -11,15 +11,16 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import msgpack
 import numpy as np
 import pytest
 
-from protocol import Keys, WorldState
-from protocol.bus import MemoryBus
+from protocol import Keys, ProtocolError, WorldState
+from protocol.bus import ErrorReply, MemoryBus
+from protocol.control import Refusal, SensingAnswer, SensingRequest
 from tests.conftest import SCENARIOS
 from world.relay import Relay, SensingLedger
 from world.scenario import load_scenario
-from world.slots import query_params
 from world.transition import Model, Sensors
 
 KEYS = Keys("relaytest")
@@ -27,44 +28,54 @@ KEYS = Keys("relaytest")
 
 # --- the ledger --------------------------------------------------------------------------------
 
-def ask(ledger: SensingLedger, relay: str, nonce: str, take: str = "", give: str = "") -> dict:
-    answer, bad = ledger.request(query_params(f"relay={relay};nonce={nonce};take={take};give={give}"))
-    assert not bad, bad
+def ask(ledger: SensingLedger, relay: str, nonce: str, take: tuple = (), give: tuple = ()) -> SensingAnswer:
+    """The ledger's answer to a request as it comes off the wire, and as it goes back on it."""
+    request = SensingRequest.decode(SensingRequest(relay, nonce, take, give).encode())
+    answer = ledger.request(request)
+    assert isinstance(answer, SensingAnswer), answer
+    assert SensingAnswer.decode(answer.encode()) == answer
     return answer
 
 
 def test_a_taken_robot_is_the_relays_from_the_first_tick_not_settled():
     ledger = SensingLedger(5)
-    assert ask(ledger, "b", "n0000001", take="0,1") == {"tick": 0, "take": {"0": 0, "1": 0}, "give": {},
-                                                         "refused": {}}
+    assert ask(ledger, "b", "n0000001", take=(0, 1)) == SensingAnswer(0, {0: 0, 1: 0}, {}, {})
     assert ledger.decide(0) == {0, 1}
     assert ledger.decide(1) == {0, 1}
     # Asked again (a lost answer, a confirmation): the same tick; another relay is refused.
-    assert ask(ledger, "b", "n0000001", take="1,2")["take"] == {"1": 0, "2": 2}
-    assert ask(ledger, "c", "n0000002", take="2,3") == {"tick": 2, "take": {"3": 2}, "give": {},
-                                                         "refused": {"2": "relay b senses it"}}
+    assert ask(ledger, "b", "n0000001", take=(1, 2)).take == {1: 0, 2: 2}
+    assert ask(ledger, "c", "n0000002", take=(2, 3)) == SensingAnswer(2, {3: 2}, {}, {2: "relay b senses it"})
     assert ledger.decide(2) == {0, 1, 2, 3}
-    assert ask(ledger, "b", "n0000001", give="1,4")["give"] == {"1": 3, "4": None}
-    assert ask(ledger, "b", "n0000001", give="1")["give"] == {"1": 3}  # the same answer again
+    assert ask(ledger, "b", "n0000001", give=(1, 4)).give == {1: 3, 4: None}
+    assert ask(ledger, "b", "n0000001", give=(1,)).give == {1: 3}  # the same answer again
     assert ledger.decide(3) == {0, 2, 3}
     ledger.relay_gone("c")
     assert ledger.decide(4) == {0, 2}
     # A new process under the name "b" (a restarted relay): the old one's robots go back to the world.
-    assert ask(ledger, "b", "n0000003")["tick"] == 5
+    assert ask(ledger, "b", "n0000003").tick == 5
     assert ledger.decide(5) == set()
     assert ledger.take_changes() == [([0, 1], "b", 0), ([2], "b", 2), ([3], "c", 2), ([1], "", 3), ([3], "", 4),
                                      ([0, 2], "", 5)]
     assert ledger.take_changes() == []
 
 
-@pytest.mark.parametrize("params", ["", "relay=b", "relay=b;nonce=short", "relay=a/b;nonce=n0000001",
-                                    "relay=b;nonce=n0000001;take=5", "relay=b;nonce=n0000001;take=01",
-                                    "relay=b;nonce=n0000001;give=x", "relay=b;nonce=n0000001;take=0,0,0,0,0,0"])
-def test_a_bad_request_is_refused_and_changes_nothing(params):
+@pytest.mark.parametrize("take, give", [((5,), ()), ((), (7,)), ((0, 0, 0, 0, 0, 0), ())])
+def test_a_request_for_robots_the_run_has_not_is_refused_and_changes_nothing(take, give):
     ledger = SensingLedger(5)
-    answer, bad = ledger.request(query_params(params))
-    assert set(answer) == {"error"} and bad
+    answer = ledger.request(SensingRequest("b", "n0000001", take, give))
+    assert isinstance(answer, Refusal) and "below 5" in answer.reason
     assert ledger.decide(0) == set() and ledger.take_changes() == []
+
+
+@pytest.mark.parametrize("fields, field", [
+    ({}, "relay"), ({"relay": "b"}, "nonce"), ({"relay": "b", "nonce": "short"}, "nonce"),
+    ({"relay": "a/b", "nonce": "n0000001"}, "relay"), ({"relay": "b", "nonce": "n0000001", "give": ["x"]}, "give[0]"),
+    ({"relay": "b", "nonce": "n0000001", "take": [-1]}, "take[0]"),
+])
+def test_a_malformed_request_never_reaches_the_ledger(fields, field):
+    with pytest.raises(ProtocolError) as err:
+        SensingRequest.decode(msgpack.packb({"v": 1, **fields}))
+    assert err.value.field == field
 
 
 # --- a relay against a stand-in world -------------------------------------------------------------
@@ -85,15 +96,15 @@ class StandInWorld:
         self.got: dict[int, list[bytes]] = {i: [] for i in range(self.sc.count)}
         self.late_ticks = 0  # ticks the world runs while a relay's question is out (its answer comes late)
         self.bus.serve(KEYS.world_scenario, lambda key, params: json.dumps(self.sc.to_dict()).encode())
-        self.bus.serve(KEYS.world_sensing, self._on_sensing)
+        self.bus.serve(KEYS.world_sensing, self._on_sensing, with_payload=True)
         self.bus.subscribe(f"{KEYS.ns}/robot/*/sense", self._on_sense)
         self.bus.declare_token(KEYS.alive_world)
 
-    def _on_sensing(self, key: str, params: str) -> bytes:
-        answer, _ = self.ledger.request(query_params(params))
+    def _on_sensing(self, key: str, params: str, payload: bytes | None) -> bytes | ErrorReply:
+        answer = self.ledger.request(SensingRequest.decode(payload or b""))
         for _ in range(self.late_ticks):  # the answer is on its way while the world goes on
             self.tick()
-        return json.dumps(answer).encode()
+        return ErrorReply(answer.encode()) if isinstance(answer, Refusal) else answer.encode()
 
     def _on_sense(self, key: str, payload: bytes) -> None:
         rk = KEYS.robot_of(key)
@@ -244,7 +255,7 @@ def test_a_world_that_takes_no_relays_is_believed():
     bus = MemoryBus()
     sc = load_scenario(SCENARIOS / "uniform_circle.toml")
     bus.serve(KEYS.world_scenario, lambda key, params: json.dumps(sc.to_dict()).encode())
-    bus.serve(KEYS.world_sensing, lambda key, params: json.dumps({"error": "no relays here"}).encode())
+    bus.serve(KEYS.world_sensing, lambda key, params: ErrorReply(Refusal("no relays here").encode()))
     b = Relay(bus, KEYS, None, "b", "b")
     assert b.fetch_scenario()
     b.start()

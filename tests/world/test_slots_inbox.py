@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import base64
-import json
 import threading
 import time
 
 import pytest
 
+from protocol.control import FaultPlan, Refusal, SlotGrant
 from world.faultplan import Fault
 from world.inbox import LatestInbox, LockstepInbox, Outcome
 from world.schedule import FaultSchedule, PlanRefused
@@ -26,15 +25,16 @@ def test_incarnations_per_process():
 
 def test_join_claims():
     slots = Slots(2)
-    assert json.loads(slots.claim("short", 0.0)) == {"error": "a join request needs nonce=<8-64 letters or digits>"}
-    assert json.loads(slots.claim("nonce0001", 0.0))["slot"] == 0
-    assert json.loads(slots.claim("nonce0001", 1.0))["slot"] == 0
-    assert json.loads(slots.claim("nonce0002", 1.0))["slot"] == 1
-    assert "error" in json.loads(slots.claim("nonce0003", 1.0))
-    assert json.loads(slots.claim("nonce0003", 20.0))["slot"] == 0  # claims expire unless taken
+    assert slots.claim("short", 0.0) == Refusal("a join request needs a nonce of 8-64 letters or digits")
+    assert slots.claim("nonce0001", 0.0) == SlotGrant(0, 2)
+    assert slots.claim("nonce0001", 0.0).slot == 0
+    assert slots.claim("nonce0001", 1.0).slot == 0
+    assert slots.claim("nonce0002", 1.0).slot == 1
+    assert isinstance(slots.claim("nonce0003", 1.0), Refusal)
+    assert slots.claim("nonce0003", 20.0).slot == 0  # claims expire unless taken
     slots.set_alive(1, True)
     slots.set_alive(1, False)  # the claimant came and went: its slot is free again
-    assert json.loads(slots.claim("nonce0004", 20.0))["slot"] == 1
+    assert slots.claim("nonce0004", 20.0).slot == 1
 
 
 def test_liveliness_and_resume():
@@ -92,8 +92,8 @@ def test_latest_inbox_keeps_the_newest():
     assert inbox.snapshot()[2][:2] == (11, (2.0, 0.0))
 
 
-def _plan(faults: object) -> str:
-    return "plan=" + base64.urlsafe_b64encode(json.dumps(faults).encode()).decode()
+def _plan(faults: list) -> FaultPlan:
+    return FaultPlan.decode(FaultPlan(tuple(faults)).encode())  # as the world gets it
 
 
 def test_fault_schedule_announces_each_edge_once():
@@ -107,14 +107,16 @@ def test_fault_schedule_announces_each_edge_once():
     assert [(i, p) for i, _, p in sched.due(3.0)] == [(0, "end"), (1, "start")]
 
 
-@pytest.mark.parametrize("params, words", [
-    ("plan=" + "A" * 70_000, "longer than"),
-    (_plan({"kind": "drop"}), "list"),
-    (_plan([{"kind": "gremlin"}]), "chaos[0]"),
+@pytest.mark.parametrize("faults, words", [
+    ([{"kind": "gremlin"}], "chaos[0]"),
+    ([{"kind": "drop", "start_s": {"a": 1}}], "float"),
+    ([{"kind": "kill", "robots": [7]}], "chaos[0]"),
 ])
-def test_fault_schedule_refuses_bad_plans(params, words):
+def test_fault_schedule_refuses_bad_plans(faults, words):
+    """The plan's shape and size are FaultPlan.decode's (tests/protocol/test_control.py); each fault's
+    fields are checked here as a scenario's [[faults]]."""
     with pytest.raises(PlanRefused, match=words.replace("[", r"\[").replace("]", r"\]")):
-        FaultSchedule([], robots=3, duration_s=10.0).parse(params, now_s=0.0)
+        FaultSchedule([], robots=3, duration_s=10.0).parse(_plan(faults), now_s=0.0)
 
 
 def test_relay_runs_refuse_sensing_faults():
@@ -126,21 +128,21 @@ def test_relay_runs_refuse_sensing_faults():
 def test_a_joiner_never_gets_a_slot_granted_by_id_before_its_token_comes():
     slots = Slots(2)
     assert slots.grant(0, "fixed000", now=100.0) == "0.0"  # `robot --id 0`: goal answered, token on its way
-    assert json.loads(slots.claim("joiner01", 100.5))["slot"] == 1  # not 0
-    assert "error" in json.loads(slots.claim("joiner02", 100.5))
+    assert slots.claim("joiner01", 100.5).slot == 1  # not 0
+    assert isinstance(slots.claim("joiner02", 100.5), Refusal)
     slots.set_alive(0, True)
     slots.set_alive(0, False)  # the fixed robot came and went: its slot is free again
-    assert json.loads(slots.claim("joiner02", 101.0))["slot"] == 0
+    assert slots.claim("joiner02", 101.0).slot == 0
     # a grant never followed by its process's token stops keeping joiners off after JOIN_CLAIM_S
     other = Slots(1)
     other.grant(0, "fixed000", now=0.0)
-    assert "error" in json.loads(other.claim("joiner01", 5.0))
-    assert json.loads(other.claim("joiner01", 10.5))["slot"] == 0
+    assert isinstance(other.claim("joiner01", 5.0), Refusal)
+    assert other.claim("joiner01", 10.5).slot == 0
 
 
 def test_a_process_asking_by_id_for_a_joiners_slot_waits_until_the_joiner_is_gone():
     slots = Slots(2)
-    assert json.loads(slots.claim("joiner01", 0.0))["slot"] == 0
+    assert slots.claim("joiner01", 0.0).slot == 0
     assert slots.grant(0, "fixed000", now=0.1) is None  # `robot --id 0` after the claim: refused
     assert slots.grant(0, "joiner01", now=0.2) == "0.0"  # the joiner takes its slot
     slots.set_alive(0, True)

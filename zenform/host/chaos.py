@@ -16,8 +16,6 @@ accounted for. So chaos works from any host, for any robot.
 from __future__ import annotations
 
 import argparse
-import base64
-import json
 import sys
 import threading
 import time
@@ -25,7 +23,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from protocol import Event, EventKind, Keys, ProtocolError, decode_event, payload_as
-from protocol.bus import Bus
+from protocol.bus import Bus, ask
+from protocol.control import FaultPlan, FaultPlanAccepted, Refusal
 from protocol.errors import BadInput, ZenformError
 from protocol.events import FaultCarriedOut, FaultUnhandled, FaultWindow
 
@@ -227,14 +226,20 @@ class ProcessActions:
             self.local.close()
 
 
-def send_plan(bus: Bus, keys: Keys, plan: list[dict], stop: threading.Event, timeout_s: float) -> dict:
-    """Hand a plan to the world's `<ns>/world/faults` queryable; returns its answer (`accepted`, the
-    faults described, `indices`, their indices in the run, and `now_s`, the world's time they count
-    from). ZenformError if no world answers within `timeout_s`, BadInput if it refuses the plan."""
-    encoded = base64.urlsafe_b64encode(json.dumps(plan).encode()).decode().rstrip("=")
+def send_plan(bus: Bus, keys: Keys, plan: list[dict], stop: threading.Event, timeout_s: float) -> FaultPlanAccepted:
+    """Hand a plan to the world's `<ns>/world/faults` queryable (a FaultPlan, the query's payload);
+    returns its answer (`accepted`, the faults described, `indices`, their indices in the run, and
+    `now_s`, the world's time they count from). ZenformError if no world answers within `timeout_s`,
+    BadInput if it refuses the plan (a reply error carrying a Refusal) or the plan cannot be sent."""
+    try:
+        request = FaultPlan(tuple(plan)).encode()
+    except (TypeError, ValueError, OverflowError) as err:  # a value msgpack cannot carry (a TOML date)
+        raise BadInput(f"the plan cannot be sent: {err}") from None
     deadline = time.monotonic() + timeout_s
+    key = f"{keys.ns}/world/faults"
     while True:
-        replies = bus.query(f"{keys.ns}/world/faults", max(0.1, deadline - time.monotonic()), f"plan={encoded}")
+        replies = ask(bus, key, max(0.1, deadline - time.monotonic()), FaultPlanAccepted.decode, Refusal.decode,
+                      payload=request)
         # An empty answer that comes back at once means no queryable matched: a client that has just
         # connected to a world that is itself the router (zenform run) may not know the world's
         # queryables yet (seen: 3 of 4 first queries). Asked again until the timeout; a query that
@@ -243,10 +248,10 @@ def send_plan(bus: Bus, keys: Keys, plan: list[dict], stop: threading.Event, tim
             break
         stop.wait(0.2)
     if not replies:
-        raise ZenformError(f"no world answered on {keys.ns}/world/faults within {timeout_s:g} s")
-    answer = json.loads(replies[0][1])
-    if "error" in answer:
-        raise BadInput(f"the world refused the plan: {answer['error']}")
+        raise ZenformError(f"no world answered on {key} within {timeout_s:g} s")
+    if replies[0].err is not None:
+        raise BadInput(f"the world refused the plan: {replies[0].err.reason}")
+    answer: FaultPlanAccepted = replies[0].ok
     return answer
 
 
@@ -285,7 +290,7 @@ def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: 
 
     bus.subscribe_typed(keys.events, decode_event, on_event, lambda key, error: None)
     answer = send_plan(bus, keys, plan, stop, timeout_s)
-    kinds = dict(zip(answer["indices"], plan, strict=True))
+    kinds = dict(zip(answer.indices, plan, strict=True))
     process = {i: {**f, "robots": _ids(f.get("robots", "all"))} for i, f in kinds.items()
                if f["kind"] in ("kill", "freeze", "restart", "babble")}
     actions = ProcessActions(keys, connect, process, secure, events=EventLog(bus, keys, "chaos"), wait_s=wait_s)
@@ -306,7 +311,7 @@ def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: 
                 pass
     finally:
         actions.close()
-    return [f"accepted at t = {answer['now_s']:.2f} s: {d}" for d in answer["accepted"]] + actions.log
+    return [f"accepted at t = {answer.now_s:.2f} s: {d}" for d in answer.accepted] + actions.log
 
 
 def _ids(value) -> list[int]:

@@ -133,10 +133,10 @@ class Soak:
                 self.record.errors.append(f"step {i} ({step.describe()}): {err}")
                 continue
             t = time.monotonic() - t0
-            self.record.applied.append({"step": i, "kind": step.kind, "at_s": round(t, 3), "now_s": answer["now_s"],
-                                        "indices": answer["indices"], "accepted": answer["accepted"]})
-            self.say(f"t = {answer['now_s']:6.1f} s  {step.describe()}")
-            self._register(answer["indices"], list(step.plan))
+            self.record.applied.append({"step": i, "kind": step.kind, "at_s": round(t, 3), "now_s": answer.now_s,
+                                        "indices": list(answer.indices), "accepted": list(answer.accepted)})
+            self.say(f"t = {answer.now_s:6.1f} s  {step.describe()}")
+            self._register(list(answer.indices), list(step.plan))
 
     def _register(self, indices: list[int], plan: list[dict]) -> None:
         with self._lock:

@@ -1,0 +1,341 @@
+"""The control plane's messages: frozen dataclasses with msgpack codecs, validated at decode.
+
+As in protocol/messages.py: every payload is a msgpack map with a version field `v`;
+`decode` either returns a fully checked message or raises one `ProtocolError` naming
+the field. These travel on Zenoh queries (as a query's payload, an ok reply, or a reply
+error), never on a published key, so no log records them; their schemas are in
+protocol/mcap_schemas.py all the same, and docs/wire.md says what each one means.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+
+from .errors import ProtocolError
+from .messages import VERSION, _check_data, _check_keys, _float, _int, _pack, _str
+
+# --- replies: slots, goals, sensing ledger, fault plans ---
+
+# Accepted payload sizes, by message type: checked before anything is decoded.
+REPLY_MAX_BYTES = {
+    "goal_refusal": 1024,
+    "refusal": 1024,
+    "slot_request": 256,
+    "slot_grant": 256,
+    "sensing_request": 64 * 1024,
+    "sensing_answer": 256 * 1024,
+    "fault_plan": 64 * 1024,
+    "fault_plan_accepted": 256 * 1024,
+}
+MAX_REASON_CHARS = 300
+MAX_IDS = 8192  # robot ids in one sensing request or answer
+MAX_PLAN_FAULTS = 1024
+_NONCE_RE = re.compile(r"[A-Za-z0-9]{8,64}")
+_RELAY_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+def _unpack_reply(kind: str, payload: bytes) -> dict[str, Any]:
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise ProtocolError(kind, "", "payload is not bytes")
+    cap = REPLY_MAX_BYTES[kind]
+    if len(payload) > cap:
+        raise ProtocolError(kind, "", f"payload of {len(payload)} bytes exceeds {cap}")
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
+    except Exception as exc:  # msgpack raises a zoo of types on garbage
+        raise ProtocolError(kind, "", f"not msgpack ({type(exc).__name__})") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(kind, "", f"expected a map, got {type(obj).__name__}")
+    v = obj.get("v")
+    if v != VERSION or isinstance(v, bool):
+        raise ProtocolError(kind, "v", f"unknown version {v!r} (this build speaks {VERSION})")
+    return obj
+
+
+def _decoded(cls: Any, kind: str, payload: bytes) -> dict[str, Any]:
+    obj = _unpack_reply(kind, payload)
+    _check_keys(kind, obj, cls.REQUIRED, cls.OPTIONAL)
+    return obj
+
+
+def _matching(kind: str, name: str, value: Any, pattern: re.Pattern[str], what: str) -> str:
+    text = _str(kind, name, value, 64)
+    if not pattern.fullmatch(text):
+        raise ProtocolError(kind, name, f"expected {what}")
+    return text
+
+
+def _ids(kind: str, name: str, value: Any) -> tuple[int, ...]:
+    if not isinstance(value, list) or len(value) > MAX_IDS:
+        raise ProtocolError(kind, name, f"expected a list of at most {MAX_IDS} robot ids")
+    return tuple(_int(kind, f"{name}[{i}]", x) for i, x in enumerate(value))
+
+
+def _pairs(kind: str, name: str, value: Any, second: Any) -> dict[int, Any]:
+    """A map robot id -> value, which travels as a list of [id, value] pairs (msgpack map keys are strings)."""
+    if not isinstance(value, list) or len(value) > MAX_IDS:
+        raise ProtocolError(kind, name, f"expected a list of at most {MAX_IDS} [robot, value] pairs")
+    out: dict[int, Any] = {}
+    for i, pair in enumerate(value):
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise ProtocolError(kind, f"{name}[{i}]", "expected a [robot, value] pair")
+        robot = _int(kind, f"{name}[{i}][0]", pair[0])
+        if robot in out:
+            raise ProtocolError(kind, f"{name}[{i}][0]", f"robot {robot} given twice")
+        out[robot] = second(f"{name}[{i}][1]", pair[1])
+    return out
+
+
+def _reason(kind: str, value: Any) -> str:
+    text = _str(kind, "reason", value, MAX_REASON_CHARS)
+    if not text.strip() or "\n" in text:
+        raise ProtocolError(kind, "reason", "expected one non-empty line")
+    return text
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())[:MAX_REASON_CHARS] or "refused"
+
+
+@dataclass(frozen=True, slots=True)
+class GoalRefusal:
+    """The world's reply error to a process asking for robot `robot`'s goal (and slot) that may
+    not have it: a joined robot holds the slot. The asker exits with `reason` (code 2)."""
+
+    robot: int
+    reason: str
+
+    REQUIRED = ("robot", "reason")
+    OPTIONAL = ()
+
+    @classmethod
+    def of(cls, robot: int, reason: str) -> GoalRefusal:
+        """A refusal with `reason` made one line of at most MAX_REASON_CHARS."""
+        return cls(robot, _one_line(reason))
+
+    def encode(self) -> bytes:
+        """The msgpack bytes of this refusal."""
+        return _pack({"v": VERSION, "robot": self.robot, "reason": self.reason})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> GoalRefusal:
+        """A goal refusal from the wire; ProtocolError if bad."""
+        k = "goal_refusal"
+        o = _decoded(cls, k, payload)
+        return cls(robot=_int(k, "robot", o["robot"]), reason=_reason(k, o["reason"]))
+
+
+@dataclass(frozen=True, slots=True)
+class Refusal:
+    """A reply error that says why a request was not taken: a join with every slot held, a
+    sensing request or a fault plan the world does not take. `reason` is one line."""
+
+    reason: str
+
+    REQUIRED = ("reason",)
+    OPTIONAL = ()
+
+    @classmethod
+    def of(cls, reason: str) -> Refusal:
+        """A refusal with `reason` made one line of at most MAX_REASON_CHARS."""
+        return cls(_one_line(reason))
+
+    def encode(self) -> bytes:
+        """The msgpack bytes of this refusal."""
+        return _pack({"v": VERSION, "reason": self.reason})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Refusal:
+        """A refusal from the wire; ProtocolError if bad."""
+        k = "refusal"
+        o = _decoded(cls, k, payload)
+        return cls(reason=_reason(k, o["reason"]))
+
+
+@dataclass(frozen=True, slots=True)
+class SlotRequest:
+    """`zenform robot --join` asking the world for a free slot (the payload of a query on
+    `<ns>/world/slots`); `nonce` names the asking process, so asking again gives the same slot."""
+
+    nonce: str
+
+    REQUIRED = ("nonce",)
+    OPTIONAL = ()
+
+    def encode(self) -> bytes:
+        """The msgpack bytes of this request."""
+        return _pack({"v": VERSION, "nonce": self.nonce})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> SlotRequest:
+        """A slot request from the wire (a nonce of 8-64 letters or digits); ProtocolError if bad."""
+        k = "slot_request"
+        o = _decoded(cls, k, payload)
+        return cls(nonce=_matching(k, "nonce", o["nonce"], _NONCE_RE, "8-64 letters or digits"))
+
+
+@dataclass(frozen=True, slots=True)
+class SlotGrant:
+    """The world's ok reply to a slot request: the asker is robot `slot` of `robots`."""
+
+    slot: int
+    robots: int
+
+    REQUIRED = ("slot", "robots")
+    OPTIONAL = ()
+
+    def encode(self) -> bytes:
+        """The msgpack bytes of this grant."""
+        return _pack({"v": VERSION, "slot": self.slot, "robots": self.robots})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> SlotGrant:
+        """A slot grant from the wire (slot < robots); ProtocolError if bad."""
+        k = "slot_grant"
+        o = _decoded(cls, k, payload)
+        slot, robots = _int(k, "slot", o["slot"]), _int(k, "robots", o["robots"], 1)
+        if slot >= robots:
+            raise ProtocolError(k, "slot", f"{slot} is not below robots ({robots})")
+        return cls(slot=slot, robots=robots)
+
+
+@dataclass(frozen=True, slots=True)
+class SensingRequest:
+    """A sensing relay asking the world's ledger (`<ns>/world/sensing`) to `take` robots' sensing
+    and `give` robots back; `relay` is its name (one a host), `nonce` names its process."""
+
+    relay: str
+    nonce: str
+    take: tuple[int, ...] = ()
+    give: tuple[int, ...] = ()
+
+    REQUIRED = ("relay", "nonce")
+    OPTIONAL = ("take", "give")
+
+    def encode(self) -> bytes:
+        """The msgpack bytes of this request."""
+        return _pack({"v": VERSION, "relay": self.relay, "nonce": self.nonce,
+                      "take": list(self.take), "give": list(self.give)})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> SensingRequest:
+        """A sensing request from the wire; ProtocolError if bad (robot ids are checked
+        against the run's robots by the ledger, which knows how many there are)."""
+        k = "sensing_request"
+        o = _decoded(cls, k, payload)
+        return cls(relay=_matching(k, "relay", o["relay"], _RELAY_RE, "1-64 letters, digits, '_' or '-'"),
+                   nonce=_matching(k, "nonce", o["nonce"], _NONCE_RE, "8-64 letters or digits"),
+                   take=_ids(k, "take", o.get("take", [])), give=_ids(k, "give", o.get("give", [])))
+
+
+@dataclass(frozen=True, slots=True)
+class SensingAnswer:
+    """The ledger's ok reply: each robot taken is the relay's from tick `take[id]` (the tick it
+    first took it, if it asks again); each robot given back is the world's from `give[id]`
+    (None: the relay held it at no tick); `refused[id]` says why a robot was not handed over.
+    `tick` is the first tick a change asked for now takes effect at. On the wire each map is a
+    list of [robot, value] pairs."""
+
+    tick: int
+    take: dict[int, int]
+    give: dict[int, int | None]
+    refused: dict[int, str]
+
+    REQUIRED = ("tick", "take", "give", "refused")
+    OPTIONAL = ()
+
+    def encode(self) -> bytes:
+        """The msgpack bytes of this answer (pairs sorted by robot)."""
+        return _pack({"v": VERSION, "tick": self.tick, "take": [[i, t] for i, t in sorted(self.take.items())],
+                      "give": [[i, t] for i, t in sorted(self.give.items())],
+                      "refused": [[i, why] for i, why in sorted(self.refused.items())]})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> SensingAnswer:
+        """A sensing answer from the wire; ProtocolError if bad."""
+        k = "sensing_answer"
+        o = _decoded(cls, k, payload)
+        return cls(tick=_int(k, "tick", o["tick"]),
+                   take=_pairs(k, "take", o["take"], lambda n, v: _int(k, n, v)),
+                   give=_pairs(k, "give", o["give"], lambda n, v: None if v is None else _int(k, n, v)),
+                   refused=_pairs(k, "refused", o["refused"], lambda n, v: _str(k, n, v, MAX_REASON_CHARS)))
+
+
+@dataclass(frozen=True, slots=True)
+class FaultPlan:
+    """`zenform chaos`'s faults for a running swarm (the payload of a query on `<ns>/world/faults`):
+    tables as a scenario's `[[faults]]`, their `start_s`/`end_s` counted from the world's now.
+    Decoding checks the shape (a list of maps of plain values); the world checks each fault as it
+    checks a scenario's, and refuses the plan with a `Refusal` naming the field."""
+
+    faults: tuple[dict[str, Any], ...]
+
+    REQUIRED = ("faults",)
+    OPTIONAL = ()
+
+    def encode(self) -> bytes:
+        """The msgpack bytes of this plan."""
+        return _pack({"v": VERSION, "faults": [dict(f) for f in self.faults]})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> FaultPlan:
+        """A fault plan from the wire; ProtocolError if bad."""
+        k = "fault_plan"
+        o = _decoded(cls, k, payload)
+        faults = o["faults"]
+        if not isinstance(faults, list) or len(faults) > MAX_PLAN_FAULTS:
+            raise ProtocolError(k, "faults", f"expected a list of at most {MAX_PLAN_FAULTS} fault tables")
+        for i, f in enumerate(faults):
+            if not isinstance(f, dict):
+                raise ProtocolError(k, f"faults[{i}]", f"expected a table, got {type(f).__name__}")
+            try:
+                _check_data(k, f)
+            except ProtocolError as err:
+                raise ProtocolError(k, f"faults[{i}]", err.problem) from None
+        return cls(faults=tuple(faults))
+
+
+@dataclass(frozen=True, slots=True)
+class FaultPlanAccepted:
+    """The world's ok reply to a fault plan: the faults as they will run (`accepted`, one line
+    each), their `indices` in the run, and `now_s`, the world's sim time they count from."""
+
+    now_s: float
+    indices: tuple[int, ...]
+    accepted: tuple[str, ...]
+
+    REQUIRED = ("now_s", "indices", "accepted")
+    OPTIONAL = ()
+
+    def encode(self) -> bytes:
+        """The msgpack bytes of this answer."""
+        return _pack({"v": VERSION, "now_s": float(self.now_s), "indices": list(self.indices),
+                      "accepted": list(self.accepted)})
+
+    @classmethod
+    def decode(cls, payload: bytes) -> FaultPlanAccepted:
+        """An accepted plan's answer from the wire (one description an index); ProtocolError if bad."""
+        k = "fault_plan_accepted"
+        o = _decoded(cls, k, payload)
+        now_s = _float(k, "now_s", o["now_s"])
+        if now_s < 0:
+            raise ProtocolError(k, "now_s", "must be >= 0")
+        indices = _ids(k, "indices", o["indices"])
+        accepted = o["accepted"]
+        if not isinstance(accepted, list) or len(accepted) != len(indices):
+            raise ProtocolError(k, "accepted", f"expected a list of {len(indices)} descriptions, one an index")
+        return cls(now_s=now_s, indices=indices,
+                   accepted=tuple(_str(k, f"accepted[{i}]", a, 1024) for i, a in enumerate(accepted)))
+
+
+REPLY_DECODERS = {"goal_refusal": GoalRefusal.decode, "refusal": Refusal.decode,
+                  "slot_request": SlotRequest.decode, "slot_grant": SlotGrant.decode,
+                  "sensing_request": SensingRequest.decode, "sensing_answer": SensingAnswer.decode,
+                  "fault_plan": FaultPlan.decode, "fault_plan_accepted": FaultPlanAccepted.decode}
+REPLY_CLASSES = {"goal_refusal": GoalRefusal, "refusal": Refusal, "slot_request": SlotRequest,
+                 "slot_grant": SlotGrant, "sensing_request": SensingRequest, "sensing_answer": SensingAnswer,
+                 "fault_plan": FaultPlan, "fault_plan_accepted": FaultPlanAccepted}
