@@ -88,7 +88,7 @@ _DESCRIBED.update({
                               "description": "fault tables as a scenario's [[faults]], times from the world's now"}},
 })
 
-MESSAGE_CLASSES: dict[str, type] = {"sense": Sense, "goal": Goal, "cmd": Cmd, "world_state": WorldState,
+MESSAGE_CLASSES: dict[str, Any] = {"sense": Sense, "goal": Goal, "cmd": Cmd, "world_state": WorldState,
                                     "event": Event, **REPLY_CLASSES}
 
 
