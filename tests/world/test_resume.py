@@ -3,13 +3,13 @@ and new seeded segments of the random streams."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from agents.law import initial_state, step
+from protocol.control import SlotGrant
 from world.resume import ResumePoint
 from world.scenario import load_scenario
 from world.sim import WorldSim
@@ -86,4 +86,4 @@ def test_restored_slots_keep_their_holders_and_grant_the_next_incarnation():
     slots.set_alive(3, True)
     assert slots.ready_mask().tolist() == [False, False, False, True]
     assert slots.grant(3, "anewprocess") == "3.3"  # a restart after the resume: the next one
-    assert json.loads(slots.claim("nonce12345", 0.0))["slot"] == 0
+    assert slots.claim("nonce12345", 0.0) == SlotGrant(0, 4)
