@@ -170,6 +170,10 @@ def test_in_secure_mode_zenform_run_carries_out_a_chaos_kill(procs, tmp_path, sw
                     "--kill", "3", timeout=90)
     assert res.returncode == 0, res.stderr
     assert re.search(r"fault_start kill robot 3: SIGKILL by zenform run pid \d+", res.stdout), res.stdout
+    # A refused plan comes back as a Zenoh reply error, which the access rules let through as the ok reply.
+    bad = procs.run("chaos", "--connect", endpoint, "--swarm", swarm, "--secure", str(d), "--timeout", "30",
+                    "--kill", "42", timeout=90)
+    assert bad.returncode == 2 and "robot 42 does not exist" in bad.stderr, bad.stderr
     assert run.wait(180) == 0, log_text(run)
     evs = events(read_log(Path(json.loads((tmp_path / "s.json").read_text())["log_path"])), swarm)
     assert [e.robot for e in evs if e.kind == "robot_lost"] == [3]
