@@ -1,9 +1,21 @@
 """The zenform contract: keys, messages, Zenoh configuration, MCAP schemas."""
 
 from .errors import BadInput, ProtocolError, ZenformError
-from .events import EventKind, decode_event, payload_as, typed
+from .events import EventKind
 from .keys import Keys, message_type_of_topic
-from .messages import DECODERS, VERSION, Cmd, Event, Goal, Sense, WorldState, peek_time_ns
+from .messages import (
+    DECODERS,
+    VERSION,
+    Cmd,
+    Event,
+    Goal,
+    Sense,
+    WorldState,
+    decode_event,
+    payload_as,
+    peek_time_ns,
+    typed,
+)
 from .session import check_endpoint, open_session, zenoh_config
 
 __all__ = [

@@ -6,8 +6,8 @@ equal, and a member is encoded on the wire as its plain string.
 
 An event's `data` is a free map on the wire (`Event.decode` checks only that it is
 JSON-like). For the kinds whose data readers use, a frozen dataclass here says what
-the map holds; `typed(event)` turns the map into it, once, or raises one
-`ProtocolError` naming the field. Which fields are required, and each field's type,
+the map holds; `typed(event)` (in protocol.messages, beside `Event`) turns the map into
+it, once, or raises one `ProtocolError` naming the field. Which fields are required, and each field's type,
 come from the dataclass itself: a field without a default is required, and its
 annotation is checked (`int`: a non-negative integer, `float`: a finite number,
 `str`, `tuple[int, ...]`: a list of non-negative integers, `tuple[tuple[int, int],
@@ -25,12 +25,9 @@ import dataclasses
 import enum
 import functools
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, TypeVar, get_type_hints
+from typing import Any, get_type_hints
 
 from .errors import ProtocolError
-
-if TYPE_CHECKING:
-    from .messages import Event
 
 
 class EventKind(str, enum.Enum):
@@ -483,35 +480,3 @@ def decode_data(kind: str, data: dict[str, Any]) -> EventPayload | None:
         except _Bad as bad:
             raise ProtocolError("event", f"data.{name}", f"{bad} (a {kind} event)") from None
     return PAYLOADS[member](**values)
-
-
-def typed(event: Event) -> EventPayload | None:
-    """The event's data as its kind's typed payload (None if the kind has none); ProtocolError if malformed.
-
-    Decoded once per event and kept: `event.payload` is the same thing."""
-    return event.payload
-
-
-P = TypeVar("P", bound=EventPayload)
-
-
-def payload_as(event: Event, cls: type[P]) -> P:
-    """`event.payload` as the `cls` its kind has: how a reader of one kind's events gets typed fields.
-
-    TypeError if the kind's payload is not a `cls` (a reader asking for the wrong class);
-    ProtocolError, as `event.payload`, if a known kind's data does not fit."""
-    payload = event.payload
-    if not isinstance(payload, cls):
-        raise TypeError(f"a {event.kind} event's payload is {type(payload).__name__}, not {cls.__name__}")
-    return payload
-
-
-def decode_event(payload: bytes) -> Event:
-    """`Event.decode`, refusing also a known kind whose data does not fit its typed payload.
-
-    What readers of the events take from the wire: `event.payload` is then ready and cannot raise."""
-    from .messages import Event
-
-    event = Event.decode(payload)
-    event.payload  # noqa: B018 - decoded here, at the wire, and kept
-    return event

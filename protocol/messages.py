@@ -13,7 +13,7 @@ import functools
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import msgpack
 
@@ -521,7 +521,7 @@ class Event:
         """`data` as this kind's typed payload, decoded once (None if the kind has none).
 
         Raises ProtocolError naming the field if a known kind's data does not fit; an event
-        read with `protocol.events.decode_event` has been checked already."""
+        read with `decode_event` has been checked already."""
         return decode_data(self.kind, self.data)
 
     def encode(self) -> bytes:
@@ -543,6 +543,36 @@ class Event:
                    source=_str(k, "source", o["source"], 64),
                    robot=None if robot is None else _int(k, "robot", robot),
                    detail=_str(k, "detail", o.get("detail", ""), 4096), data=_check_data(k, data))
+
+
+def typed(event: Event) -> EventPayload | None:
+    """The event's data as its kind's typed payload (None if the kind has none); ProtocolError if malformed.
+
+    Decoded once per event and kept: `event.payload` is the same thing."""
+    return event.payload
+
+
+P = TypeVar("P", bound=EventPayload)
+
+
+def payload_as(event: Event, cls: type[P]) -> P:
+    """`event.payload` as the `cls` its kind has: how a reader of one kind's events gets typed fields.
+
+    TypeError if the kind's payload is not a `cls` (a reader asking for the wrong class);
+    ProtocolError, as `event.payload`, if a known kind's data does not fit."""
+    payload = event.payload
+    if not isinstance(payload, cls):
+        raise TypeError(f"a {event.kind} event's payload is {type(payload).__name__}, not {cls.__name__}")
+    return payload
+
+
+def decode_event(payload: bytes) -> Event:
+    """`Event.decode`, refusing also a known kind whose data does not fit its typed payload.
+
+    What readers of the events take from the wire: `event.payload` is then ready and cannot raise."""
+    event = Event.decode(payload)
+    event.payload  # noqa: B018 - decoded here, at the wire, and kept
+    return event
 
 
 DECODERS = {"sense": Sense.decode, "goal": Goal.decode, "cmd": Cmd.decode,

@@ -14,7 +14,8 @@ from tests.conftest import ROOT, SCENARIOS
 from world import load_scenario, parse_scenario, reference_run
 from zenform.cli import main
 from zenform.study.exact import SUMMARY_KEYS, run_exact
-from zenform.study.fast import run_fast, unsupported
+from zenform.study.fast import run_fast
+from zenform.study.limits import fast_unsupported
 from zenform.study.figures import draw_figures, format_table, power_fit
 from zenform.study.runner import RESULTS, load_results, run_points
 from zenform.study.spec import METRICS, StopRule, load_study
@@ -157,7 +158,7 @@ def _short(path: Path) -> object:
 def test_fast_agrees_with_exact_on_every_shipped_scenario(name):
     sc = _short(SCENARIOS / f"{name}.toml")
     if sc.robots.model.kind != "point":  # fast emulates points only, and says so
-        assert 'use executor = "exact"' in (unsupported(sc) or "")
+        assert 'use executor = "exact"' in (fast_unsupported(sc) or "")
         return
     stop = StopRule(tail_s=1.0)
     assert_fast_agrees(run_exact(sc, stop), run_fast([(sc, stop)])[0], sc.dt_s, name)
@@ -170,7 +171,7 @@ def test_fast_agrees_with_exact_on_every_shipped_study(name):
     A point fast cannot run (a plug-in law, link faults with a kill) it refuses, and run_fast too."""
     study = load_study(STUDIES / f"{name}.toml")
     same = [p for p in study.points if p.scenario.count == study.points[0].scenario.count]
-    picked = [p for p in (same[0], same[-1]) if unsupported(p.scenario) is None]
+    picked = [p for p in (same[0], same[-1]) if fast_unsupported(p.scenario) is None]
     for p in {same[0].index: same[0], same[-1].index: same[-1]}.values():
         if p not in picked:
             with pytest.raises(ValueError, match=r"^run_fast: .*: fast .*use executor = \"exact\"$"):

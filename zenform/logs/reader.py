@@ -24,9 +24,9 @@ from mcap.records import Message as McapMessage
 from mcap.records import Metadata as McapMetadata
 from mcap.stream_reader import StreamReader
 
-from protocol import Cmd, Event, EventKind, Goal, ProtocolError, WorldState, decode_event
+from protocol import Cmd, Event, EventKind, Goal, ProtocolError, WorldState, decode_event, payload_as
 from protocol.errors import BadInput
-from protocol.events import LawFailed, LawFailures, RobotExit, RunStart, payload_as
+from protocol.events import LawFailed, LawFailures, RobotExit, RunStart
 from protocol.keys import message_type_of_topic
 
 MAGIC = b"\x89MCAP0\r\n"

@@ -24,8 +24,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from protocol import EventKind, Goal, ProtocolError, WorldState, decode_event
-from protocol.events import RobotReady, RunStart, payload_as
+from protocol import EventKind, Goal, ProtocolError, WorldState, decode_event, payload_as
+from protocol.events import RobotReady, RunStart
 from protocol.keys import message_type_of_topic
 from world.resume import ResumePoint
 from world.specs import Scenario

@@ -21,19 +21,10 @@ from world.sim import Commands, Tick, WorldSim
 from .spec import StopRule
 from .track import Tracker
 
-__all__ = ["SUMMARY_KEYS", "process_events", "run_exact", "unsupported"]
+__all__ = ["SUMMARY_KEYS", "process_events", "run_exact"]
 
 SUMMARY_KEYS = ("radial_error_max_m", "spacing_error_max_rad", "min_pair_distance_m", "initial_min_pair_distance_m",
                 "order_violations", "convergence_time_s")
-
-
-def unsupported(scenario: Scenario) -> str | None:
-    """Why `exact` cannot run this scenario (None: it can)."""
-    for f in scenario.faults:
-        if f.kind in ("freeze", "babble"):
-            return (f"cannot run a {f.kind} fault: its effect depends on real time (a lease, a deadline); "
-                    "use executor = \"processes\"")
-    return None
 
 
 def process_events(scenario: Scenario) -> dict[int, list[tuple[str, tuple[int, ...]]]]:

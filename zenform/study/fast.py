@@ -10,7 +10,7 @@ stream in its order), its integration (RK4 under a disturbance) and the metrics 
 `world.metrics`. Points leave the arrays as they stop.
 
 It is tested against `exact` on every shipped scenario (docs/studies.md gives the
-tolerance). What it does not emulate it refuses before anything runs (`unsupported`).
+tolerance). What it does not emulate it refuses before anything runs (`limits.fast_unsupported`).
 """
 
 from __future__ import annotations
@@ -35,39 +35,15 @@ from world.sensing import geometry, ring_is_ordered
 from world.transition import ring_goals
 
 from .exact import SUMMARY_KEYS, process_events
+from .limits import fast_unsupported
 from .spec import StopRule
 from .track import Tracker
 
-__all__ = ["run_fast", "summary_of", "unsupported"]
+__all__ = ["run_fast", "summary_of"]
 
 TWO_PI = 2.0 * math.pi
 _MODES = {"known": 0, "dob": 1, "none": 2}
 _PAIRWISE_MAX_N = 256  # above this, the world's grid search per point
-
-
-def unsupported(scenario: Scenario) -> str | None:
-    """Why `fast` cannot run this scenario (None: it can)."""
-    if scenario.control.law:
-        return (f"runs only the paper's law, not the plug-in law {scenario.control.law!r} "
-                "(its vectorised form is not wired into fast); use executor = \"exact\"")
-    if scenario.robots.model.kind != "point":
-        return f"emulates only point robots (robots.model = {scenario.robots.model.kind!r}); use executor = \"exact\""
-    link = [f for f in scenario.faults if f.kind in ("delay", "drop", "burst", "duplicate", "reorder")]
-    for f in scenario.faults:
-        if f.kind in ("freeze", "babble"):
-            return f"cannot run a {f.kind} fault (real time); use executor = \"processes\""
-        if f.kind in ("partition", "noise", "bias", "occlude", "burst", "duplicate", "reorder"):
-            return f"does not emulate {f.kind} faults; use executor = \"exact\""
-    for f in link:
-        if f.link != "sense":
-            return "emulates only sensing-link faults (link = \"sense\"); use executor = \"exact\""
-        if f.start_s != 0.0 or f.end_s is not None:
-            return "emulates link faults only over the whole run (start_s = 0, no end_s); use executor = \"exact\""
-        if f.kind == "delay" and f.jitter_ms > 0.0:
-            return "does not emulate delay jitter; use executor = \"exact\""
-    if link and any(f.kind in ("kill", "restart") for f in scenario.faults):
-        return "does not emulate link faults together with kill or restart; use executor = \"exact\""
-    return None
 
 
 class _Group:
@@ -387,7 +363,7 @@ def run_fast(points: list[tuple[Scenario, StopRule]]) -> list[dict[str, Any]]:
     if any(s.count != n or s.tick_hz != hz for s in scen):
         raise ValueError("run_fast: every point of a group must have the same robot count and tick rate")
     for s in scen:  # the runner refuses these before any point runs; never run the wrong law silently
-        why = unsupported(s)
+        why = fast_unsupported(s)
         if why is not None:
             raise ValueError(f"run_fast: {s.name}: fast {why}")
     stop = points[0][1]

@@ -23,6 +23,8 @@ from typing import Any
 from protocol.errors import BadInput
 from world.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 
+from .limits import exact_unsupported, fast_unsupported
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # Python 3.10: the same parser, as the tomli package
@@ -438,9 +440,6 @@ def load_study(path: str | Path, executor: str | None = None) -> Study:
 
 def _check_executor(path: Path, executor: str, index: int, desc: str, scenario: Scenario) -> None:
     """What an executor cannot run is refused before any point runs."""
-    from .exact import unsupported as exact_unsupported
-    from .fast import unsupported as fast_unsupported
-
     problem = None
     if executor == "exact":
         problem = exact_unsupported(scenario)

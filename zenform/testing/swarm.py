@@ -220,10 +220,10 @@ def build(source: Path, dest: Path, *, law: str | None, params: dict[str, Any] |
 def run_exact(scenario: Any, name: str, rundir: Path, scen_file: Path) -> SwarmRun:
     """The swarm in this process (the `exact` executor); refuses what only real processes can do."""
     from zenform.study.exact import run_exact as exact
-    from zenform.study.exact import unsupported
+    from zenform.study.limits import exact_unsupported
     from zenform.study.spec import StopRule
 
-    why = unsupported(scenario)
+    why = exact_unsupported(scenario)
     if why is not None:
         raise SwarmError(f"{scen_file}: mode=\"exact\" {why.replace('executor = ', 'mode=')}")
     if scenario.mode == "realtime":
