@@ -22,7 +22,7 @@ from .events import EventPayload, decode_data
 
 VERSION = 1
 FEEDFORWARD_MODES = ("known", "dob", "none")
-# Robot models (world.specs): what a body is, what `Cmd.u` means, what a Sense adds of the robot's own state.
+# Robot models (world.scenario.specs): what a body is, what `Cmd.u` means, what a Sense adds of the robot's own state.
 ROBOT_MODELS = ("point", "unicycle", "double_integrator")
 # The goal fields each model's parameters take (all > 0), encoded only for that model.
 MODEL_GOAL_FIELDS = {"point": (), "unicycle": ("offset_m", "model_max_speed_mps", "max_turn_rate_rad_s"),

@@ -168,9 +168,9 @@ def cmd_world(args: argparse.Namespace) -> int:
     write the summary and timing files asked for, and print the summary unless progress went to
     stdout."""
     from protocol.process import stop_on_signals
-    from world.faults import delay_margin_warnings
-    from world.process import WorldNode, stdio_process_faults
-    from world.scenario import load_scenario
+    from world.node.process import WorldNode, stdio_process_faults
+    from world.scenario.faultplan import delay_margin_warnings
+    from world.scenario.file import load_scenario
 
     scenario = load_scenario(args.scenario, robots=args.robots, duration_s=args.duration, seed=args.seed)
     for warning in delay_margin_warnings(scenario.faults, scenario.control.k_r, scenario.control.k_theta):
@@ -260,7 +260,7 @@ def cmd_relay(args: argparse.Namespace) -> int:
     """`zenform relay`: compute the sensing of this host's robots from world/state, so the world
     need not, until a signal stops it; prints its counts at the end."""
     from protocol.process import stop_on_signals
-    from world.relay import run_relay
+    from world.node.relay import run_relay
 
     if args.robots is not None and args.host is not None:
         raise BadInput("--robots and --host: give fixed ids (--robots) or this host's robots (--host), not both")
@@ -375,7 +375,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_resim(args: argparse.Namespace) -> int:
     """`zenform resim`: rebuild a run's world from its log, drive it with the logged commands and
     report the largest difference and the verdict; exits 1 if a lockstep run differs beyond rounding."""
-    from world.scenario import load_scenario
+    from world.scenario.file import load_scenario
 
     from .logs.multi import load_runs
     from .logs.resim import resimulate, verdict_words, whole_across_seams

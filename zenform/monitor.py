@@ -19,8 +19,8 @@ import numpy as np
 
 from protocol import Event, Goal, Keys, ProtocolError, WorldState, decode_event
 from protocol.bus import Bus, query_typed
-from world.metrics import min_pair_distance, radial_errors, spacing_errors
-from world.sensing import ring_order_ok
+from world.model.metrics import min_pair_distance, radial_errors, spacing_errors
+from world.model.sensing import ring_order_ok
 
 
 class SwarmView:

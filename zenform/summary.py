@@ -41,7 +41,7 @@ def robot_model_of(scenario: dict | None) -> dict[str, Any] | None:
     if not isinstance(model, str) or model == "point":
         return None
     out: dict[str, Any] = {"model": model}
-    for key in MODEL_KEYS.get(model, tuple(MODEL_LIMITS)):  # flat in [robots], as world.specs writes them
+    for key in MODEL_KEYS.get(model, tuple(MODEL_LIMITS)):  # flat in [robots], as world.scenario.specs writes them
         value = robots.get(key)
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             out[key] = value
@@ -51,10 +51,10 @@ def robot_model_of(scenario: dict | None) -> dict[str, Any] | None:
 def robot_model_summary(sc: Any) -> dict[str, Any] | None:
     """A scenario's `robot_model` for its run summary (`robot_model_of`), with, for a double
     integrator, the inner gain below which its linearised loop is unstable at the run's tick and
-    feed-forward (`world.theory.critical_inner_gain`); None for kinematic points."""
+    feed-forward (`world.model.theory.critical_inner_gain`); None for kinematic points."""
     model = robot_model_of(sc.to_dict())
     if model is not None and model["model"] == "double_integrator":
-        from world.theory import critical_inner_gain
+        from world.model.theory import critical_inner_gain
 
         c = sc.control
         model["critical_inner_gain_per_s"] = round(critical_inner_gain(

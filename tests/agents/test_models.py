@@ -20,7 +20,7 @@ from agents.models import (
     unicycle_step,
 )
 from protocol import Goal, Sense
-from world import dynamics
+from world.model import dynamics
 
 finite = st.floats(-50.0, 50.0, allow_nan=False)
 angle = st.floats(-math.pi, math.pi, allow_nan=False)
@@ -52,13 +52,13 @@ def test_unicycle_map_saturates_and_reports_what_it_applied(ux, uy, heading, off
 
 
 def dynamics_model_unicycle(offset, vmax, wmax):
-    from world.specs import UnicycleModel
+    from world.scenario.specs import UnicycleModel
     return UnicycleModel(offset_m=offset, max_speed_mps=vmax, max_turn_rate_rad_s=wmax)
 
 
 @given(finite, finite, finite, finite, st.floats(0.1, 20.0), st.floats(0.1, 10.0))
 def test_double_integrator_loop_saturates_keeping_the_direction(ux, uy, vx, vy, k, amax):
-    from world.specs import DoubleIntegratorModel
+    from world.scenario.specs import DoubleIntegratorModel
 
     (ax, ay), reached = double_integrator_input((ux, uy), (vx, vy), k, amax)
     want = (k * (ux - vx), k * (uy - vy))

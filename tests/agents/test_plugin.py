@@ -9,10 +9,11 @@ import time
 
 import pytest
 
-from agents.plugin import FunctionLaw, Guard, InProcessRobots, load
+from agents.in_process import InProcessRobots
+from agents.plugin import FunctionLaw, Guard, load
 from protocol import Goal, Sense
 from tests.conftest import SCENARIOS
-from world.scenario import ScenarioError, load_scenario, parse_scenario
+from world.scenario.file import ScenarioError, load_scenario, parse_scenario
 
 LAW_SOURCE = '''
 import math, time

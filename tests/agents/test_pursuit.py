@@ -1,6 +1,6 @@
 """The shipped cyclic-pursuit law against its closed-form theory (agents/pursuit.py,
 docs/your-controller.md): the spacing errors decay at the rate of the circulant's slowest
-eigenvalue pair, the radius at k_r, in the world's own in-process run (`world.sim`)."""
+eigenvalue pair, the radius at k_r, in the world's own in-process run (`world.model.sim`)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import math
 import numpy as np
 import pytest
 
-from agents.plugin import InProcessRobots
+from agents.in_process import InProcessRobots
 from agents.pursuit import predicted_rates
 from tests.conftest import SCENARIOS
-from world.scenario import load_scenario, parse_scenario
-from world.sim import WorldSim
+from world.model.sim import WorldSim
+from world.scenario.file import load_scenario, parse_scenario
 
 
 def run(n: int, k: float, k_r: float, duration_s: float = 30.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:

@@ -37,9 +37,9 @@ from tests.fuzz.payloads import (
     payloads,
     sense_messages,
 )
-from world.inbox import LatestInbox, LockstepInbox
-from world.process import WorldNode
-from world.scenario import load_scenario
+from world.node.inbox import LatestInbox, LockstepInbox
+from world.node.process import WorldNode
+from world.scenario.file import load_scenario
 
 KEYS = Keys("fuzz")
 SCENARIO = load_scenario(SCENARIOS / "uniform_circle.toml")
@@ -605,8 +605,8 @@ def test_world_slot_queryable(params):
 @fuzz_settings(200)
 @given(payloads("world_state", world_states()))
 def test_relay_state_receiver(payload):
-    from world.relay import Relay, SensingLedger
-    from world.slots import query_params
+    from world.node.relay import Relay, SensingLedger
+    from world.node.slots import query_params
 
     CASES["relay _on_state"] += 1
     bus = MemoryBus()
@@ -627,7 +627,7 @@ def test_relay_state_receiver(payload):
             assert key in (KEYS.sense(0), KEYS.sense(1))
             _finite_message(Sense.decode(p))
     # A good state after it is relayed.
-    from world.transition import Model
+    from world.model.transition import Model
 
     good = WorldState(0, 0, Model(SCENARIO).initial().pos, np.zeros((N, 2)), np.ones(N, bool), (0.0, 0.0, 0.0, 0.0))
     mark = len(bus.log)

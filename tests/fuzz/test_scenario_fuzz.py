@@ -18,7 +18,8 @@ from protocol.errors import BadInput
 from tests.conftest import ROOT, SCENARIOS
 from tests.fuzz import CASES
 from tests.fuzz.payloads import fuzz_settings
-from world.scenario import initial_positions, load_scenario
+from world.scenario.file import load_scenario
+from world.scenario.placement import initial_positions
 
 try:
     import tomllib

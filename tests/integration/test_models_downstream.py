@@ -59,7 +59,7 @@ def test_info_names_the_unicycle_and_its_limits(unicycle_log, tmp_path):
 
 
 def test_info_names_the_double_integrator_and_its_critical_gain(di_log, tmp_path):
-    from world import theory
+    from world.model import theory
 
     text, info = _info(di_log, tmp_path)
     model = info["summary"]["robot_model"]

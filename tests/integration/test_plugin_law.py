@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import SCENARIOS, free_port
-from world.scenario import load_scenario
+from world.scenario.file import load_scenario
 from zenform.logs.reader import load_run
 from zenform.study.exact import SUMMARY_KEYS, run_exact
 from zenform.study.spec import StopRule

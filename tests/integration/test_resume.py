@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import SCENARIOS, free_port, processes_matching, wait_until
-from world.scenario import load_scenario
+from world.scenario.file import load_scenario
 from zenform.logs.multi import load_runs
 from zenform.logs.reader import load_run, read_messages
 from zenform.logs.resim import resimulate

@@ -174,7 +174,7 @@ def _robot_log(p) -> str:
 
 def _errors(run, k: int) -> tuple[float, float]:
     """The largest radial (m) and spacing (rad) errors of the log's k-th state."""
-    from world.metrics import radial_errors, spacing_errors
+    from world.model.metrics import radial_errors, spacing_errors
 
     s = run.states[k]
     radii = np.array([run.goals[i].radius_m for i in range(N)])

@@ -171,7 +171,7 @@ def test_every_kind_the_processes_emit_is_an_event_kind():
     assert emitted <= set(EventKind), emitted - set(EventKind)
     # Kinds built at run time: the fault phases, and the monitors' events.
     assert {"fault_start", "fault_end"} <= set(EventKind)
-    from world.monitors import Monitors
+    from world.model.monitors import Monitors
 
     m = Monitors(safety_distance_m=1.0, window_s=0.1)
     out = m.update(0.0, 0.0, 0.0, 0.5)
@@ -200,8 +200,8 @@ def test_a_world_run_over_the_memory_bus_emits_only_well_formed_events():
     """The world's and robots' events, as they are emitted today, fit their typed payloads."""
     from agents.robot import RobotNode
     from tests.conftest import SCENARIOS
-    from world.process import WorldNode
-    from world.scenario import load_scenario
+    from world.node.process import WorldNode
+    from world.scenario.file import load_scenario
 
     bus = MemoryBus()
     events: list[Event] = []

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from world.commands import CommandBuffer
+from world.model.commands import CommandBuffer
 
 
 def apply_dict(u: np.ndarray, received: dict[int, tuple[float, float]]) -> None:

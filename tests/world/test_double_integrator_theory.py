@@ -1,5 +1,5 @@
-"""The double-integrator swarm of the real world (world.sim.reference_run: the world's physics and
-each robot's own law and inner loop, in one process) against world.theory's linearised loop."""
+"""The double-integrator swarm of the real world (world.model.sim.reference_run: the world's physics and
+each robot's own law and inner loop, in one process) against world.model.theory's linearised loop."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from world import theory
-from world.scenario import parse_scenario
-from world.sim import reference_run
+from world.model import theory
+from world.model.sim import reference_run
+from world.scenario.file import parse_scenario
 
 N = 4
 R = 20.0

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from world.dynamics import Disturbance, build_disturbance, step, target_state, velocity
-from world.scenario import (
+from world.model.dynamics import Disturbance, build_disturbance, step, velocity
+from world.scenario.specs import (
     CircleTarget,
     ConstantVelocityTarget,
     RandomDisturbance,
@@ -18,6 +18,7 @@ from world.scenario import (
     WaypointsTarget,
     WindDisturbance,
 )
+from world.scenario.target import target_state
 
 
 def rng(seed: int = 0) -> np.random.Generator:

@@ -6,14 +6,14 @@ import copy
 
 import pytest
 
-from world.faultplan import (
+from world.scenario.faultplan import (
     Fault,
     delay_margin_warnings,
     parse_chaos_plan,
     parse_fault,
     parse_robot_set,
 )
-from world.toml_reader import ScenarioError, Table
+from world.scenario.toml_reader import ScenarioError, Table
 
 ROBOTS, DURATION_S = 9, 10.0
 

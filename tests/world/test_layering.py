@@ -1,8 +1,17 @@
-"""The world's modules import one another without a circle and without private names.
+"""The packages import one another in a declared layer order, without a circle and without private names.
 
-Read from the source (no import): every `from .x import y` / `import world.x` in
-world/, at module level, inside functions and under `if TYPE_CHECKING`, is an edge.
-A function-level import that only breaks a cycle would show up here as a cycle.
+Read from the source (no import): every `import x` / `from x import y` in protocol/,
+agents/, world/ and zenform/, at module level, inside functions and under
+`if TYPE_CHECKING`, is an edge to the module it names (`from pkg import mod` is an edge to
+`pkg.mod` when that is a module, else to `pkg` itself). A function-level import that
+only breaks a circle at run time shows up here as a circle. A package's `__init__` being
+run before its modules is not an edge: `world/__init__.py` is the facade users import
+from, the top of the world's layers.
+
+`LAYERS` is the order, lowest first: a module may import its own layer or a lower one,
+never a higher one. A module's layer is that of the longest entry naming it (an entry
+names a module and everything under it), so one module can sit apart from its package
+(the log format below the viewers that read it, the log verbs above them).
 """
 
 from __future__ import annotations
@@ -10,50 +19,155 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-WORLD = Path(__file__).resolve().parents[2] / "world"
+ROOT = Path(__file__).resolve().parents[2]
+PACKAGES = ("protocol", "agents", "world", "zenform")
+
+LAYERS: list[tuple[str, ...]] = [
+    ("protocol",),  # the contract: keys, messages, events, the bus, sessions
+    ("agents",),  # the law and the robot process
+    ("world.libm",),  # CPU-independent elementwise functions, for every layer of the world
+    ("world.scenario",),  # loading a scenario: specs, the file, faults, placement, the target
+    ("world.model",),  # the pure model: transition, dynamics, sensing, links, metrics, sim
+    ("world.node",),  # the world's processes: the world node, slots, inbox, schedule, relay
+    ("world",),  # the facade users import from (world/__init__.py)
+    ("zenform.args", "zenform.progress", "zenform.summary"),  # shared by the verbs
+    # the log format: reading it, and what a Foxglove scene shows
+    ("zenform.logs.reader", "zenform.logs.multi", "zenform.logs.scene_content", "zenform.logs.foxglove",
+     "zenform.logs.record_args", "zenform.logs.mcaplog"),
+    ("zenform.viz", "zenform.ros2"),  # the viewers and bridges over that format
+    ("zenform.logs",),  # the recorder and the log verbs (info, plot, replay, resim, resume, export...)
+    ("zenform.monitor", "zenform.secure", "zenform.study", "zenform.testing"),
+    ("zenform.host", "zenform.bench"),  # processes on this host: launch, supervisors, chaos, soak, bench
+    ("zenform.cli", "zenform.__main__", "zenform"),  # the command line, over everything
+]
+
+# zenform.cli <-> zenform.host <-> zenform.bench: a forked robot (host/robot_entry.py) builds the
+# CLI's parser, and the CLI imports the host and the bench. These are exactly the edges that close
+# that circle. KNOWN_CLI_CYCLE goes when branch cli-roles merges (the robot gets its own entry
+# point): delete it, and both tests below must still pass.
+KNOWN_CLI_CYCLE = {
+    ("zenform.host.robot_entry", "zenform.cli"),
+}
+
+# soak runs its own launch and borrows the launcher's private progress reader; this goes when
+# `run` and `soak` share one launcher (issue 24, item 3).
+KNOWN_PRIVATE = {"zenform/host/soak/run.py: _Progress from zenform.host.launch"}
 
 
-def _imports(path: Path) -> list[tuple[str, list[str]]]:
-    """(world module imported, names taken from it) for every import in the file."""
-    out = []
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+FILES = {_module_name(p): p for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py"))}
+
+
+def _imports(module: str) -> list[tuple[str, list[str]]]:
+    """(our module imported, names taken from it) for every import in `module`'s file."""
+    path = FILES[module]
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    out: list[tuple[str, list[str]]] = []
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.ImportFrom):
-            if node.level == 1 and node.module:
-                out.append((node.module, [a.name for a in node.names]))
-            elif node.level == 0 and node.module and node.module.startswith("world."):
-                out.append((node.module.removeprefix("world."), [a.name for a in node.names]))
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if target.split(".")[0] not in PACKAGES:
+                continue
+            taken = []
+            for alias in node.names:
+                if f"{target}.{alias.name}" in FILES:
+                    out.append((f"{target}.{alias.name}", []))
+                else:
+                    taken.append(alias.name)
+            if taken:
+                out.append((target, taken))
         elif isinstance(node, ast.Import):
-            out += [(a.name.removeprefix("world."), []) for a in node.names if a.name.startswith("world.")]
+            out += [(a.name, []) for a in node.names if a.name.split(".")[0] in PACKAGES]
     return out
 
 
-MODULES = {p.stem: _imports(p) for p in sorted(WORLD.glob("*.py")) if p.stem != "__init__"}
+IMPORTS = {m: _imports(m) for m in FILES}
+GRAPH = {m: {dep for dep, _ in imports} for m, imports in IMPORTS.items()}
 
 
-def test_no_import_cycle_in_world():
-    graph = {m: {dep.split(".")[0] for dep, _ in imports} for m, imports in MODULES.items()}
+def _layer(module: str) -> int:
+    best, where = -1, -1
+    for i, layer in enumerate(LAYERS):
+        for entry in layer:
+            if (module == entry or module.startswith(entry + ".")) and len(entry) > best:
+                best, where = len(entry), i
+    assert where >= 0, f"{module} is in no layer of LAYERS"
+    return where
+
+
+def test_every_import_names_a_module_that_exists():
+    missing = [f"{m} imports {dep}" for m, deps in GRAPH.items() for dep in deps if dep not in FILES]
+    assert missing == []
+
+
+def test_every_package_is_in_a_declared_layer():
+    packages = sorted(m for m, p in FILES.items() if p.name == "__init__.py")
+    named = {entry for layer in LAYERS for entry in layer}
+    assert [p for p in packages if p not in named and not any(p.startswith(e + ".") for e in named)] == []
+    # every sub-package of the world and of zenform is named itself, so a new one gets a place
+    assert [p for p in packages if p.count(".") == 1 and p not in named] == []
+
+
+def test_lower_layers_never_import_higher_ones():
+    upward = [f"{m} (layer {_layer(m)}) imports {dep} (layer {_layer(dep)})"
+              for m, deps in GRAPH.items() for dep in sorted(deps)
+              if _layer(dep) > _layer(m) and (m, dep) not in KNOWN_CLI_CYCLE]
+    assert upward == []
+
+
+def test_no_import_circle_anywhere():
+    graph = {m: {d for d in deps if (m, d) not in KNOWN_CLI_CYCLE} for m, deps in GRAPH.items()}
     done: set[str] = set()
 
     def visit(m: str, path: tuple[str, ...]) -> None:
-        assert m not in path, "import cycle: " + " -> ".join((*path[path.index(m):], m))
+        assert m not in path, "import circle: " + " -> ".join((*path[path.index(m):], m))
         if m in done:
             return
         for dep in sorted(graph.get(m, ())):
             visit(dep, (*path, m))
         done.add(m)
 
-    for m in graph:
+    for m in sorted(graph):
         visit(m, ())
 
 
+def test_the_known_cli_cycle_is_still_there():
+    """When cli-roles removes an edge, this says so: delete that edge from KNOWN_CLI_CYCLE."""
+    assert [edge for edge in KNOWN_CLI_CYCLE if edge[1] not in GRAPH.get(edge[0], set())] == []
+
+
 def test_no_private_name_crosses_a_module():
-    private = [f"world/{m}.py: {name} from .{dep}" for m, imports in MODULES.items()
-               for dep, names in imports for name in names if name.startswith("_")]
-    assert private == []
+    private = {f"{FILES[m].relative_to(ROOT)}: {name} from {dep}" for m, imports in IMPORTS.items()
+               for dep, names in imports for name in names if name.startswith("_")}
+    private |= {f"{FILES[m].relative_to(ROOT)}: module {dep}" for m, deps in GRAPH.items() for dep in deps
+                if dep.rpartition(".")[2].startswith("_") and not dep.endswith("__main__")}
+    assert private - KNOWN_PRIVATE == set()
+    assert KNOWN_PRIVATE <= private, "a known private import is gone: delete it from KNOWN_PRIVATE"
 
 
-def test_specs_and_reader_are_leaves():
-    assert [dep for dep, _ in MODULES["toml_reader"]] == []
-    assert [dep for dep, _ in MODULES["specs"]] == ["faultplan"]  # under TYPE_CHECKING only
-    src = (WORLD / "specs.py").read_text(encoding="utf-8")
+def test_the_scenario_reader_and_specs_are_leaves():
+    """toml_reader imports nothing of the world; specs only the fault plan's types, under TYPE_CHECKING."""
+    assert [dep for dep in GRAPH["world.scenario.toml_reader"] if dep.startswith("world")] == []
+    assert sorted(dep for dep in GRAPH["world.scenario.specs"] if dep.startswith("world")) == [
+        "world.libm", "world.scenario.faultplan"]
+    src = FILES["world.scenario.specs"].read_text(encoding="utf-8")
     assert "if TYPE_CHECKING:" in src and src.index("if TYPE_CHECKING:") < src.index("from .faultplan")
+
+
+def test_the_checker_sees_a_circle_and_an_upward_import():
+    """The two checks can fail: a lazy import of a higher layer from a lower one is caught."""
+    assert _layer("world.scenario.specs") < _layer("world.model.sim") < _layer("world.node.process")
+    assert _layer("zenform.logs.reader") < _layer("zenform.viz.scene") < _layer("zenform.logs.recorder")
+    tree = ast.parse("def f():\n    from world.node import process\n")
+    node = next(n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom))
+    assert f"{node.module}.{node.names[0].name}" in FILES

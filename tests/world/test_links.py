@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from world.faultplan import Fault
-from world.links import LinkEmulator, apply_sensor_faults
+from world.model.links import LinkEmulator, apply_sensor_faults
+from world.scenario.faultplan import Fault
 
 TICK_HZ = 100.0
 

@@ -10,8 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from world import libm, sensing
-from world.metrics import (
+from world import libm
+from world.model import sensing
+from world.model.metrics import (
     Metrics,
     _mod_two_pi,
     min_pair_distance,
@@ -19,7 +20,7 @@ from world.metrics import (
     spacing_errors,
     wrap_pi,
 )
-from world.scenario import SpiralFormation
+from world.scenario.specs import SpiralFormation
 
 TWO_PI = 2.0 * math.pi
 SUMMARY_KEYS = {"radial_error_max_m", "spacing_error_max_rad", "min_pair_distance_m",

@@ -14,13 +14,13 @@ import pytest
 from agents.law import initial_state
 from agents.models import controller
 from protocol import Sense, WorldState
-from world import dynamics
-from world.resume import ResumePoint
-from world.scenario import ScenarioError, load_scenario, parse_scenario
-from world.sensing import geometry
-from world.sim import WorldSim, reference_run
-from world.specs import DoubleIntegratorModel, PointModel, UnicycleModel
-from world.transition import Sensors, State, Tick
+from world.model import dynamics
+from world.model.resume_point import ResumePoint
+from world.model.sensing import geometry
+from world.model.sim import WorldSim, reference_run
+from world.model.transition import Sensors, State, Tick
+from world.scenario.file import ScenarioError, load_scenario, parse_scenario
+from world.scenario.specs import DoubleIntegratorModel, PointModel, UnicycleModel
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 UNI = {"model": "unicycle", "offset_m": 1.0, "max_speed_mps": 50.0, "max_turn_rate_rad_s": 2.0}
@@ -117,7 +117,7 @@ def test_unicycle_step_integrates_the_offset_point_and_heading():
 
 
 def test_a_velocity_disturbance_moves_the_unicycles_reference_point():
-    from world.specs import WindDisturbance
+    from world.scenario.specs import WindDisturbance
 
     g = dynamics.build_disturbance([WindDisturbance(velocity_mps=(0.3, -0.1))], 1, np.random.default_rng(0))
     pos, heading = dynamics.unicycle_step(np.zeros((1, 2)), np.array([1.0]), np.zeros((1, 2)), 0.5, 0.0, 0.1, g)
@@ -126,7 +126,7 @@ def test_a_velocity_disturbance_moves_the_unicycles_reference_point():
 
 
 def test_double_integrator_step_is_exact_without_disturbance_and_rk4_with_one():
-    from world.specs import VortexDisturbance
+    from world.scenario.specs import VortexDisturbance
 
     pos, vel, a, dt = np.array([[1.0, 2.0]]), np.array([[0.5, -0.5]]), np.array([[0.2, 0.1]]), 0.1
     p, v = dynamics.double_integrator_step(pos, vel, a, 0.0, dt)
@@ -198,7 +198,7 @@ def test_a_relay_computes_the_same_senses_from_the_world_state(robots):
     st = WorldState.decode(WorldState(0, tick.t_ns, sim.pos, tick.vel, sim.alive,
                                       (*tick.target_pos.tolist(), *tick.target_vel.tolist()), sim.present,
                                       sim.heading).encode())
-    # as world/relay.py builds them
+    # as world/node/relay.py builds them
     state = State(st.tick, np.array(st.pos), np.zeros_like(st.pos), np.array(st.alive), np.array(st.present), (),
                   heading=None if st.heading is None else np.array(st.heading))
     relay_tick = Tick(st.tick, 0.0, st.t_ns, tick.target_pos, tick.target_vel, np.array(st.vel),

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import world.metrics as metrics
-from world.metrics import PairDistanceTracker, min_pair_distance
-from world.scenario import SpiralFormation
+import world.model.metrics as metrics
+from world.model.metrics import PairDistanceTracker, min_pair_distance
+from world.scenario.specs import SpiralFormation
 
 TWO_PI = 2.0 * math.pi
 LAYOUTS = ("random", "clustered", "duplicates", "collinear", "vertical", "circle", "circle_jitter",

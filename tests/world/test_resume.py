@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from agents.law import initial_state, step
-from world.resume import ResumePoint
-from world.scenario import load_scenario
-from world.sim import WorldSim
-from world.slots import Slots
+from world.model.resume_point import ResumePoint
+from world.model.sim import WorldSim
+from world.node.slots import Slots
+from world.scenario.file import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 

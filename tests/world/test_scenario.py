@@ -14,15 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.errors import ZenformError
-from world.scenario import (
-    PointsFormation,
-    ScenarioError,
-    SpiralFormation,
-    initial_positions,
-    load_scenario,
-    parse_scenario,
-    spiral_arc_length_m,
-)
+from world.scenario.file import ScenarioError, load_scenario, parse_scenario
+from world.scenario.placement import initial_positions
+from world.scenario.specs import PointsFormation, SpiralFormation, spiral_arc_length_m
 
 TWO_PI = 2.0 * math.pi
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"

@@ -9,8 +9,8 @@ import pytest
 
 from protocol import Sense
 from protocol.messages import encode_senses
-from world.scenario import ScenarioError, load_scenario
-from world.sim import WorldSim
+from world.model.sim import WorldSim
+from world.scenario.file import ScenarioError, load_scenario
 
 from ..conftest import SCENARIOS
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from world.sensing import (
+from world.model.sensing import (
     angles_about,
     ccw_ring,
     geometry,

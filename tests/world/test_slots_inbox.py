@@ -9,10 +9,10 @@ import time
 
 import pytest
 
-from world.faultplan import Fault
-from world.inbox import LatestInbox, LockstepInbox, Outcome
-from world.schedule import FaultSchedule, PlanRefused
-from world.slots import Slots, query_params
+from world.node.inbox import LatestInbox, LockstepInbox, Outcome
+from world.node.schedule import FaultSchedule, PlanRefused
+from world.node.slots import Slots, query_params
+from world.scenario.faultplan import Fault
 
 
 def test_incarnations_per_process():

@@ -18,13 +18,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from world.metrics import Metrics, spacing_errors
-from world.monitors import Monitors
-from world.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
-from world.sensing import geometry
-from world.sim import WorldSim, reference_run
-from world.summary import RunCounters, run_summary
-from world.transition import ring_goals
+from world.model.metrics import Metrics, spacing_errors
+from world.model.monitors import Monitors
+from world.model.sensing import geometry
+from world.model.sim import WorldSim, reference_run
+from world.model.transition import ring_goals
+from world.node.run_summary import RunCounters, run_summary
+from world.scenario.file import ScenarioError, load_scenario, parse_scenario
+from world.scenario.specs import Scenario
 from zenform.summary import format_summary
 
 from ..conftest import SCENARIOS

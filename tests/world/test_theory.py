@@ -1,4 +1,4 @@
-"""world.theory: the double integrator's linearised closed loop, checked three ways: its polynomials
+"""world.model.theory: the double integrator's linearised closed loop, checked three ways: its polynomials
 against numpy's eigenvalues of the state matrices, its one-tick maps against the scheme they stand
 for stepped by hand, and the continuous model against the real law (agents.law.rates) integrated
 with the inner loop."""
@@ -12,7 +12,7 @@ import pytest
 
 from agents.law import initial_state, rates, step
 from protocol import Goal, Sense
-from world import theory
+from world.model import theory
 
 SPIRAL_GAPS = np.array([1.02, 0.93, 0.85, 0.78, 0.72, 0.66, 0.61, 0.56, 0.52])
 SPIRAL_GAPS = SPIRAL_GAPS * 2 * math.pi / SPIRAL_GAPS.sum()
@@ -263,7 +263,7 @@ def _discrete_swarm(pos0: np.ndarray, radius: float, k_v: float, ticks: int, fee
                     hz: float = 100.0) -> np.ndarray:
     """N double integrators about a static target, each robot's `agents.law.step` at `hz` and the
     inner loop a = k_v (u - v) held over the tick, integrated exactly (p + v dt + a dt²/2): the
-    scheme of agents/models.py in the world of world/dynamics.py. Returns positions (ticks + 1, N, 2)."""
+    scheme of agents/models.py in the world of world/model/dynamics.py. Returns positions (ticks + 1, N, 2)."""
     n = len(pos0)
     gap = 2 * math.pi / n
     goal = Goal(seq=0, t_ns=0, radius_m=radius, gap_next_rad=gap, gap_prev_rad=gap, k_r=1.0, k_theta=1.0,

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from world.monitors import Monitors
-from world.scenario import load_scenario
-from world.sensing import geometry
-from world.sim import WorldSim, reference_run
-from world.transition import Model, Sensors, State, ring_goals
+from world.model.monitors import Monitors
+from world.model.sensing import geometry
+from world.model.sim import WorldSim, reference_run
+from world.model.transition import Model, Sensors, State, ring_goals
+from world.scenario.file import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 

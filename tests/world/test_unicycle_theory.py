@@ -1,4 +1,4 @@
-"""What docs/theory.md says a unicycle's heading does, in the real world (world.sim.reference_run:
+"""What docs/theory.md says a unicycle's heading does, in the real world (world.model.sim.reference_run:
 the world's arcs and each robot's near-identity map): free, it turns to the direction of motion as
 tan(psi/2) = tan(psi0/2) e^{-s/l}, settles arcsin(l/R) behind the tangent on a turning circle, and
 stops where it is when the robot stops."""
@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from world.scenario import parse_scenario
-from world.sim import WorldSim, reference_run
+from world.model.sim import WorldSim, reference_run
+from world.scenario.file import parse_scenario
 
 
 def _scenario(xy, duration_s: float, *, radius: float, offset: float, omega0: float = 0.0, k_w: float = 0.0):

@@ -132,7 +132,7 @@ def test_an_unsupervised_robot_kills_itself_for_a_kill_that_names_it():
     seen: list[Event] = []
     bus.subscribe(KEYS.events, lambda k, p: seen.append(decode_event(p)))
     honour_kill(bus, KEYS, node, die=lambda: died.append(True))
-    # The world's announcements key carries the process faults' windows (world.process); events do not count.
+    # The world's announcements key carries the process faults' windows (world.node.process); events do not count.
     world = bus.publisher(KEYS.fault_announcements)
 
     def announce(source: str, fault: int, kind: str, robots: list[int]) -> None:

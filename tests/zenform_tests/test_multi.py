@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from protocol import Cmd, Event, Keys, Sense, WorldState
-from world.scenario import parse_scenario
+from world.scenario.file import parse_scenario
 from zenform.cli import main
 from zenform.logs.info import describe, format_info
 from zenform.logs.multi import load_runs, reconcile

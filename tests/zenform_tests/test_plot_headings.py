@@ -16,7 +16,7 @@ pytest.importorskip("matplotlib", reason="matplotlib is not installed (pip insta
 from matplotlib.quiver import Quiver  # noqa: E402
 
 from protocol import Event, Keys, WorldState  # noqa: E402
-from world.scenario import parse_scenario  # noqa: E402
+from world.scenario.file import parse_scenario  # noqa: E402
 from zenform.logs import plot  # noqa: E402
 from zenform.logs.reader import load_run  # noqa: E402
 from zenform.logs.recorder import McapLog  # noqa: E402

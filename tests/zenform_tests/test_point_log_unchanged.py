@@ -20,7 +20,7 @@ import numpy as np
 from agents.law import initial_state
 from agents.models import controller
 from protocol import Cmd, Goal, Sense
-from world.sim import WorldSim
+from world.model.sim import WorldSim
 from zenform.logs.reader import load_run, read_messages
 from zenform.logs.resim import ROUNDING_ULPS, logged_commands, resimulate
 

@@ -11,8 +11,8 @@ import pytest
 
 from protocol import Cmd, Event, EventKind, Keys, WorldState
 from tests.conftest import SCENARIOS
-from world.scenario import load_scenario
-from world.sim import WorldSim
+from world.model.sim import WorldSim
+from world.scenario.file import load_scenario
 from zenform.logs.reader import load_run
 from zenform.logs.recorder import McapLog
 from zenform.logs.resim import resimulate

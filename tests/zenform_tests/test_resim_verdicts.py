@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from world.scenario import load_scenario
+from world.scenario.file import load_scenario
 from zenform.cli import main
 from zenform.logs.reader import load_run
 from zenform.logs.resim import ROUNDING_ULPS, resimulate, tick_scales

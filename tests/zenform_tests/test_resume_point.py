@@ -9,7 +9,7 @@ import pytest
 
 from protocol import Keys
 from tests.zenform_tests.test_multi import run_messages, scenario_json
-from world.scenario import parse_scenario
+from world.scenario.file import parse_scenario
 from zenform.logs.reader import LogError, is_complete
 from zenform.logs.recorder import McapLog
 from zenform.logs.resume import read_resume_point

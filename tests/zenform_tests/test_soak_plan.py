@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from world.faultplan import parse_chaos_plan
-from world.summary import Samples
+from world.node.run_summary import Samples
+from world.scenario.faultplan import parse_chaos_plan
 from zenform.host.soak import (
     KINDS,
     PROCESS_STEPS,

@@ -15,8 +15,8 @@ from world import load_scenario, parse_scenario, reference_run
 from zenform.cli import main
 from zenform.study.exact import SUMMARY_KEYS, run_exact
 from zenform.study.fast import run_fast
-from zenform.study.limits import fast_unsupported
 from zenform.study.figures import draw_figures, format_table, power_fit
+from zenform.study.limits import fast_unsupported
 from zenform.study.runner import RESULTS, load_results, run_points
 from zenform.study.spec import METRICS, StopRule, load_study
 from zenform.study.toml_out import dumps

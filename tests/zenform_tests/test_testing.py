@@ -12,7 +12,7 @@ import pytest
 
 import zenform.testing as zt
 from tests.conftest import ROOT, SCENARIOS
-from world.faultplan import KINDS
+from world.scenario.faultplan import KINDS
 from zenform.testing.swarm import SwarmError, SwarmRun, build, find_scenario
 
 

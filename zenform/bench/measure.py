@@ -416,12 +416,12 @@ def world_step(n: int, ticks: int = 40) -> dict:
     import tomllib
 
     from protocol import WorldState
-    from world.scenario import parse_scenario
-    from world.sim import WorldSim
+    from world.model.sim import WorldSim
+    from world.scenario.file import parse_scenario
 
     data = tomllib.loads(_scenario_toml(f"bench-step-{n}", n, "lockstep", 100.0, ticks / 100.0 + 1.0))
     sim = WorldSim(parse_scenario(data, "<bench>"))
-    from world.commands import CommandBuffer
+    from world.model.commands import CommandBuffer
 
     commands = CommandBuffer(n)
     commands.put_many({i: (0.1 * math.cos(i), 0.1 * math.sin(i)) for i in range(n)})

@@ -257,7 +257,7 @@ def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: 
     # Imported before the plan goes out, not once the world has answered: a fault may start a
     # fraction of a second after the answer. (Not at the top of this module: every robot process
     # imports it, its parser has the chaos verb.)
-    import world.faults  # noqa: F401 - numpy, for _ids
+    import world.scenario.faultplan  # noqa: F401 - numpy, for _ids
     from protocol.bus import EventLog
 
     from . import faults  # noqa: F401 - for ProcessActions
@@ -312,7 +312,7 @@ def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: 
 def _ids(value) -> list[int]:
     if isinstance(value, list):
         return value
-    from world.faults import parse_robot_set
+    from world.scenario.faultplan import parse_robot_set
 
     ids = parse_robot_set(value, 1 << 20)
     return list(ids) if isinstance(ids, tuple) else []

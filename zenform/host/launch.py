@@ -166,8 +166,9 @@ def run(args: argparse.Namespace) -> int:
     # Ctrl-C and SIGTERM stop the run cleanly, even where the caller started us with SIGINT
     # ignored (a non-interactive shell's background job, some CI runners).
     interrupt_on_signals()
-    from world.faults import delay_margin_warnings
-    from world.scenario import initial_positions, load_scenario
+    from world.scenario.faultplan import delay_margin_warnings
+    from world.scenario.file import load_scenario
+    from world.scenario.placement import initial_positions
 
     scenario = load_scenario(args.scenario, robots=args.robots, duration_s=args.duration, seed=args.seed)
     initial_positions(scenario, scenario.rng("initial"))  # an impossible start fails here, before any process
@@ -278,7 +279,7 @@ def run(args: argparse.Namespace) -> int:
                 break
             # The world died mid-run: close its log (the recorder stops cleanly), then a new world
             # takes over from the last state in it, recorded to a file of its own; the robots,
-            # still running, reconnect and carry on (see world.resume).
+            # still running, reconnect and carry on (see world.model.resume_point).
             print(f"\nzenform: warning: the world died (exit code {world.returncode}); restarting it from "
                   f"{log_paths[-1].name} (restart {len(log_paths)} of {MAX_WORLD_RESTARTS})", file=sys.stderr)
             progress.finish()

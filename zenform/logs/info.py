@@ -11,7 +11,7 @@ from collections import Counter
 
 from protocol import EventKind, payload_as
 from protocol.events import DeadlineMiss, RejectedMessage
-from world.metrics import Metrics
+from world.model.metrics import Metrics
 from zenform.summary import robot_model_summary, robots_word
 
 from .reader import RunLog
@@ -25,7 +25,7 @@ def recompute_summary(run: RunLog) -> dict:
     how many it stands for). `wall_time_s` is the span of the logged world states.
     A robot model other than points adds `robot_model`: its name and limits, from the
     run_start scenario (`zenform.summary.robot_model_of`), and for a double integrator the
-    inner gain below which its linearised loop is unstable (`world.theory`, at the tick).
+    inner gain below which its linearised loop is unstable (`world.model.theory`, at the tick).
     """
     sc = run.scenario()
     metrics = Metrics(sc.radii_m, sc.gaps_rad)

@@ -64,11 +64,11 @@ from .reader import (
     Metadata,
     RunBuilder,
     RunLog,
-    _scan,
     check_file,
     is_complete,
     message_count,
     read_messages,
+    scan_records,
 )
 
 if TYPE_CHECKING:
@@ -205,7 +205,7 @@ def _read_head(path: Path) -> LogFile:
     """What a file is, from its metadata and its first messages (up to the first world state)."""
     check_file(path)
     facts = LogFile(path, complete=is_complete(path))
-    for item in _scan(path, facts.complete, True, False):
+    for item in scan_records(path, facts.complete, True, False):
         if isinstance(item, Metadata):
             if item.name == "zenform":
                 facts.swarm = item.data.get("swarm") or facts.swarm
@@ -397,7 +397,7 @@ class RunFiles:
             resumed_here = False
             world_seams: list[Seam] = []
             f.counts.clear()
-            for item in _scan(f.path, f.complete, True, False):
+            for item in scan_records(f.path, f.complete, True, False):
                 if isinstance(item, Metadata):
                     if item.name == "zenform_scenario":
                         self._check_scenario(f, item.data.get("scenario_json"))

@@ -4,7 +4,7 @@ For a robot model with a heading (a unicycle), the trajectory figure also draws 
 robot's heading: small arrows at HEADING_ARROWS + 1 points evenly spaced along its path,
 and a larger one at its end.
 
-The numbers come from `world.metrics`, evaluated on the logged world states exactly as
+The numbers come from `world.model.metrics`, evaluated on the logged world states exactly as
 the world and `zenform info` evaluate them (a robot counts while its body is present),
 so a figure and the run summary never disagree. matplotlib is imported inside the
 functions that draw: `register` runs for every `zenform` verb, a robot included.
@@ -114,7 +114,7 @@ def plot_run(run: RunLog, out_dir: Path, *, quiet: bool = True) -> list[Path]:
 # --- the data ---------------------------------------------------------------------------------
 def run_series(run: RunLog) -> RunSeries:
     """The per-tick metrics, goals and fault windows of a run (every tick, not decimated)."""
-    from world.metrics import min_pair_distance, radial_errors, spacing_errors
+    from world.model.metrics import min_pair_distance, radial_errors, spacing_errors
 
     from .reader import LogError
 
@@ -232,7 +232,7 @@ def event_windows(events, end_s: float) -> list[Window]:
     `fault_skipped` did not happen and is left out.
     """
     from protocol import EventKind
-    from world.faults import INSTANT_KINDS
+    from world.scenario.faultplan import INSTANT_KINDS
 
     faults: dict[str, tuple[float, str]] = {}
     skipped: set[str] = set()

@@ -24,7 +24,16 @@ from mcap.records import Message as McapMessage
 from mcap.records import Metadata as McapMetadata
 from mcap.stream_reader import StreamReader
 
-from protocol import Cmd, Event, EventKind, Goal, ProtocolError, WorldState, decode_event, payload_as
+from protocol import (
+    Cmd,
+    Event,
+    EventKind,
+    Goal,
+    ProtocolError,
+    WorldState,
+    decode_event,
+    payload_as,
+)
 from protocol.errors import BadInput
 from protocol.events import LawFailed, LawFailures, RobotExit, RunStart
 from protocol.keys import message_type_of_topic
@@ -91,7 +100,7 @@ class Metadata:
     data: dict[str, str]
 
 
-def _scan(path: Path, complete: bool, validate_crcs: bool, log_time_order: bool) -> Iterator[Message | Metadata]:
+def scan_records(path: Path, complete: bool, validate_crcs: bool, log_time_order: bool) -> Iterator[Message | Metadata]:
     """The messages and metadata records of a file, in one pass: a clean file through its index
     (its metadata first), a truncated one record by record in file order, up to the first
     incomplete or corrupt record (the torn tail of a crashed recording)."""
@@ -137,7 +146,7 @@ def read_messages(path: str | Path, validate_crcs: bool = True, log_time_order: 
     SIGKILL leaves), in file order."""
     path = Path(path)
     complete = is_complete(path)
-    for item in _scan(path, complete, validate_crcs, log_time_order and complete):
+    for item in scan_records(path, complete, validate_crcs, log_time_order and complete):
         if isinstance(item, Message):
             yield item
 
@@ -147,7 +156,7 @@ def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     id, start), `zenform_scenario`, `zenform_recorder_end` (see `zenform.logs.recorder`)."""
     path = Path(path)
     complete = is_complete(path)
-    return {m.name: m.data for m in _scan(path, complete, True, False) if isinstance(m, Metadata)}
+    return {m.name: m.data for m in scan_records(path, complete, True, False) if isinstance(m, Metadata)}
 
 
 @dataclass
@@ -189,7 +198,7 @@ class RunLog:
     def scenario(self, check_law: bool = False):
         """The validated Scenario the world ran, from its run_start event. A plug-in law is
         imported and made only with `check_law` (`zenform resim`); `info` and `plot` need only its name."""
-        from world.scenario import parse_scenario
+        from world.scenario.file import parse_scenario
 
         if self.scenario_dict is None:
             raise LogError(f"{self.path}: no run_start event: the log does not say which scenario ran")
@@ -323,7 +332,7 @@ def load_run(path: str | Path, *, states: bool = True, cmds: bool = False) -> Ru
     path = Path(path)
     run = RunLog(path, complete=is_complete(path))
     builder = RunBuilder(run, states=states, cmds=cmds)
-    for item in _scan(path, run.complete, True, False):
+    for item in scan_records(path, run.complete, True, False):
         if isinstance(item, Message):
             builder.add(item)
         else:

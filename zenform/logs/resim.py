@@ -49,11 +49,10 @@ from protocol.events import (
     RunStart,
     TickAbandoned,
 )
-from world.resume import ResumePoint
-from world.scenario import Scenario
-from world.scenario_file import disturbance_bound
-from world.sim import WorldSim
-from world.specs import DoubleIntegratorModel, UnicycleModel
+from world.model.resume_point import ResumePoint
+from world.model.sim import WorldSim
+from world.scenario.file import disturbance_bound
+from world.scenario.specs import DoubleIntegratorModel, Scenario, UnicycleModel
 
 from .reader import LogError, RunLog
 
@@ -108,7 +107,7 @@ def whole_across_seams(run: RunLog) -> None:
 def scenario_with_law(run: RunLog) -> Scenario:
     """The log's scenario, its plug-in law imported as the run's robots imported it; a law not
     importable here is one line naming the law (and the version the run had) the log needs."""
-    from world.scenario import ScenarioError
+    from world.scenario.file import ScenarioError
 
     try:
         return run.scenario(check_law=True)
@@ -287,7 +286,7 @@ def _heading_diff(ours: np.ndarray | None, logged: np.ndarray | None) -> float:
 
 
 def _resumed_at(run: RunLog, sc: Scenario) -> ResumePoint | None:
-    """A resumed world's log starts at the state it resumed from (see `world.resume`): rebuild that
+    """A resumed world's log starts at the state it resumed from (see `world.model.resume_point`): rebuild that
     world from the log's first state, as the resumed world built it from the crashed one's last."""
     starts = [payload_as(e, RunStart) for e in run.events_of(EventKind.RUN_START)]
     if not starts or not starts[0].resumed_from:

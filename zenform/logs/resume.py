@@ -12,7 +12,7 @@ answered. A file that never goes quiet is scanned twice: world states still comi
 mean a world still runs, and the log is refused.
 
 The log must be of the same swarm and the same scenario, and of a run that had not
-ended. What the new world takes from it (`world.resume.ResumePoint`): the last world
+ended. What the new world takes from it (`world.model.resume_point.ResumePoint`): the last world
 state (tick, positions, velocities, who was alive and present), each robot's last goal,
 and which process held each slot (the last `robot_ready` per slot).
 """
@@ -27,8 +27,8 @@ from typing import Any
 from protocol import EventKind, Goal, ProtocolError, WorldState, decode_event, payload_as
 from protocol.events import RobotReady, RunStart
 from protocol.keys import message_type_of_topic
-from world.resume import ResumePoint
-from world.specs import Scenario
+from world.model.resume_point import ResumePoint
+from world.scenario.specs import Scenario
 
 from .reader import LogError, check_file, is_complete, read_messages
 

@@ -1,7 +1,7 @@
 """The `exact` executor: the world and the law in one process, the same code as a real run.
 
-`run_exact` drives `world.sim.WorldSim.step` with each robot's `agents.law.step`, as
-`world.sim.reference_run` does, so a point's summary metrics are bit for bit those of a
+`run_exact` drives `world.model.sim.WorldSim.step` with each robot's `agents.law.step`, as
+`world.model.sim.reference_run` does, so a point's summary metrics are bit for bit those of a
 lockstep `zenform run` of the same scenario cut at the same tick. It adds the stopping rule
 and the study's metrics (`track.Tracker`), and carries out kill and restart faults at
 their tick, as a lockstep world does (it waits for the launcher to act before the tick).
@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from agents.plugin import InProcessRobots
-from world.scenario import Scenario
-from world.sim import Commands, Tick, WorldSim
+from agents.in_process import InProcessRobots
+from world.model.sim import Commands, Tick, WorldSim
+from world.scenario.specs import Scenario
 
 from .spec import StopRule
 from .track import Tracker

@@ -7,7 +7,7 @@ feed-forward modes, saturation with anti-windup, the restart after a long silenc
 hold of a command that is not finite are the robot's), the world's sensing (the CCW ring,
 seeded noise, a sensing link's constant delay and seeded drops drawn from the world's own
 stream in its order), its integration (RK4 under a disturbance) and the metrics of
-`world.metrics`. Points leave the arrays as they stop.
+`world.model.metrics`. Points leave the arrays as they stop.
 
 It is tested against `exact` on every shipped scenario (docs/studies.md gives the
 tolerance). What it does not emulate it refuses before anything runs (`limits.fast_unsupported`).
@@ -21,18 +21,19 @@ from typing import Any
 import numpy as np
 
 from agents.law import step_xp
-from world import dynamics
-from world.metrics import (
+from world.model import dynamics
+from world.model.metrics import (
     CONVERGED_RADIAL_REL,
     CONVERGED_SPACING_RAD,
     min_pair_distance,
     radial_errors,
     spacing_errors,
 )
-from world.placement import initial_positions
-from world.scenario import ConstantVelocityTarget, Scenario, StaticTarget
-from world.sensing import geometry, ring_is_ordered
-from world.transition import ring_goals
+from world.model.sensing import geometry, ring_is_ordered
+from world.model.transition import ring_goals
+from world.scenario.placement import initial_positions
+from world.scenario.specs import ConstantVelocityTarget, Scenario, StaticTarget
+from world.scenario.target import target_state
 
 from .exact import SUMMARY_KEYS, process_events
 from .limits import fast_unsupported
@@ -62,7 +63,7 @@ class _Group:
         self.scen = list(scenarios)
         self.ids = np.arange(len(scenarios))
         self.pos = np.stack([initial_positions(s, s.rng("initial")) for s in scenarios])
-        self.wu = np.stack([np.tile(dynamics.target_state(s.target, 0.0)[1], (n, 1)) for s in scenarios])
+        self.wu = np.stack([np.tile(target_state(s.target, 0.0)[1], (n, 1)) for s in scenarios])
         p = len(scenarios)
         self.alive = np.ones((p, n), dtype=bool)
         self.present = np.ones((p, n), dtype=bool)
@@ -152,7 +153,7 @@ class _Group:
             return self.static_tp, np.zeros_like(self.static_tp)
         if self.target_kind == "cv":
             return self.cv_p0 + self.cv_v * t_s, self.cv_v
-        states = [dynamics.target_state(s.target, t_s) for s in self.scen]
+        states = [target_state(s.target, t_s) for s in self.scen]
         return np.stack([a for a, _ in states]), np.stack([b for _, b in states])
 
     def process_faults(self, k: int) -> None:
@@ -217,7 +218,7 @@ class _Group:
 
     def metrics(self, tp: np.ndarray, phi: np.ndarray, ring: np.ndarray,
                 partial: np.ndarray | None) -> tuple[np.ndarray, ...]:
-        """Per point, as world.metrics.Metrics.record: (radial max, spacing max, min pair, ordered, converged)."""
+        """Per point, as world.model.metrics.Metrics.record: (radial max, spacing max, min pair, ordered, converged)."""
         pos = self.pos
         p, n = phi.shape
         radial = np.abs(np.hypot(pos[:, :, 0] - tp[:, 0:1], pos[:, :, 1] - tp[:, 1:2]) - self.radius)
@@ -260,7 +261,7 @@ class _Group:
 
     def sensing(self, vel: np.ndarray, tp: np.ndarray, tv: np.ndarray, nxt: np.ndarray,
                 prv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every robot's relative measurements (P, N, 4) x 3, as world.sensing.relative_measurements."""
+        """Every robot's relative measurements (P, N, 4) x 3, as world.model.sensing.relative_measurements."""
         pos = self.pos
         p, n, _ = pos.shape
         me = np.concatenate([pos, vel], axis=2)  # (P, N, 4)

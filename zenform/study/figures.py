@@ -181,7 +181,7 @@ def _line(study: Study, spec: FigureSpec, rows: list[dict[str, Any]], path: Path
 
 def _radial_closed_form(scenario: Any) -> float:
     """Max over robots of |ρ(t) − R| at the end, from the continuous closed form (ρ0' = 0)."""
-    from world.placement import initial_positions, target_start_m
+    from world.scenario.placement import initial_positions, target_start_m
 
     pos = initial_positions(scenario, scenario.rng("initial"))
     rho0 = np.hypot(*(pos - target_start_m(scenario.target)).T)

@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from protocol.errors import ZenformError
-from world.metrics import Metrics
-from world.scenario import Scenario
+from world.model.metrics import Metrics
+from world.scenario.specs import Scenario
 
 from .exact import SUMMARY_KEYS
 from .spec import StopRule

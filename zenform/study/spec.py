@@ -21,7 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from protocol.errors import BadInput
-from world.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from world.scenario.file import ScenarioError, load_scenario, parse_scenario
+from world.scenario.specs import Scenario
 
 from .limits import exact_unsupported, fast_unsupported
 

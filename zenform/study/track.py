@@ -3,7 +3,7 @@
 Each tick a driver hands in, per point, what the world's `Metrics` computes for that tick
 (the largest radial and spacing errors, the closest pair, whether the ring is in order,
 whether the formation is within the convergence tolerance). `Tracker` keeps the run
-summary's time-aggregated fields exactly as `world.metrics.Metrics` does (order
+summary's time-aggregated fields exactly as `world.model.metrics.Metrics` does (order
 violations and their onsets, the smallest pair distance, the converged-since time) plus
 the study's own (tail windows, divergence), and applies the stopping rule.
 """

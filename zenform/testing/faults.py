@@ -1,6 +1,6 @@
 """Fault helpers for `zenform_swarm`: each builds one `[[faults]]` entry of the scenario.
 
-They cover every kind of docs/faults.md (`world.faultplan.KINDS`): link faults (`delay`,
+They cover every kind of docs/faults.md (`world.scenario.faultplan.KINDS`): link faults (`delay`,
 `drop`, `burst`, `duplicate`, `reorder`), sensor faults (`noise`, `bias`, `occlude`), `partition`
 and process faults (`kill`, `restart`, `freeze`, `babble`). Each takes the robots it hits as
 `robots` (ids `[0, 3]`, a range string `"0-4"`, one id, or `"all"`, the default), or, for link

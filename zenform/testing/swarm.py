@@ -189,8 +189,7 @@ def build(source: Path, dest: Path, *, law: str | None, params: dict[str, Any] |
           seed: int | None, realtime: bool, overrides: dict[str, Any] | None) -> Any:
     """The test's scenario (see the module docstring), written to `dest`; SwarmError in one line if refused."""
     from protocol.errors import BadInput
-    from world.scenario import load_scenario
-    from world.scenario_file import parse_scenario
+    from world.scenario.file import load_scenario, parse_scenario
     from zenform.study.toml_out import dumps
 
     try:

@@ -45,7 +45,7 @@ from foxglove.messages import (
 )
 
 from protocol import Event, Goal, Keys, WorldState
-from world.metrics import min_pair_distance, radial_errors, spacing_errors
+from world.model.metrics import min_pair_distance, radial_errors, spacing_errors
 
 # the scene's content: one definition for this scene and the logs' JSON one
 from ..logs.scene_content import (

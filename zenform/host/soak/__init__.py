@@ -87,7 +87,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run_soak(args: argparse.Namespace) -> int:
     """`zenform soak`: run it, read the log, print and write the report; 1 if anything failed."""
     from protocol.keys import check_swarm
-    from world.scenario import initial_positions
+    from world.scenario.placement import initial_positions
 
     from ..children import interrupt_on_signals
 

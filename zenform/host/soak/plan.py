@@ -165,7 +165,7 @@ def realtime_scenario(path: str, robots: int | None, duration_s: float, seed: in
         import tomllib
     else:  # Python 3.10: the same parser, as the tomli package (a dependency there only)
         import tomli as tomllib
-    from world.scenario import load_scenario, parse_scenario
+    from world.scenario.file import load_scenario, parse_scenario
 
     base = load_scenario(path, robots=robots, duration_s=duration_s, seed=seed)
     data = {**base.to_dict(), "mode": "realtime"}

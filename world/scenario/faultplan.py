@@ -2,7 +2,7 @@
 
 Owns the fault kinds, `Fault` (with `describe` and `plain`), the parsing of a
 scenario's `[[faults]]` and of a `zenform chaos` plan, and the delay-margin warning.
-Emulating the faults is elsewhere: link and sensor faults in `world.links`, process
+Emulating the faults is elsewhere: link and sensor faults in `world.model.links`, process
 faults (kill, freeze, restart, babble) by whoever launched the processes.
 """
 

@@ -3,7 +3,7 @@
 Everything a run needs is checked here, once, before any process starts: a wrong
 scenario becomes one `ScenarioError` line naming the dotted field, never a
 traceback. Past this module nothing re-checks the scenario. Owns `load_scenario`,
-`parse_scenario` and the parsers of each section (faults: `world.faultplan`).
+`parse_scenario` and the parsers of each section (faults: `world.scenario.faultplan`).
 """
 
 from __future__ import annotations

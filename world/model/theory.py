@@ -263,7 +263,7 @@ def sampled_mode_matrix(a0: float, a1: float, k_v: float, dt: float, inner: str 
     (v*_k = v*_{k-1} + dt (-a0 e_k - a1 v_k), as agents/law.py), and with the observer first
     d_k = d_{k-1} + dt (v*_{k-1} - v_k)/tau (the command held since, less d, against the velocity
     it gave). The world holds the robot's output over the tick. `inner="sampled"`: the robot sends
-    a_k = k_v (u_k - v_k) and the world integrates it exactly (agents/models.py, world/dynamics.py);
+    a_k = k_v (u_k - v_k) and the world integrates it exactly (agents/models.py, world/model/dynamics.py);
     `inner="continuous"`: the body's velocity loop v' = k_v (u_k - v) runs within the tick."""
     return _sampled_map(np.array([[a0]]), np.array([[a1]]), k_v, dt, inner, dob_tau_s)
 

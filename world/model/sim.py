@@ -1,5 +1,5 @@
 """The world's tick order, in one place: `WorldSim` drives the pure transition of
-`world.transition` with the scenario's emulated hardware, metrics and monitors.
+`world.model.transition` with the scenario's emulated hardware, metrics and monitors.
 
 One tick, for every driver (the world process, `reference_run`, the relay's sensing and
 `zenform resim`): `set_alive` (who commands a body; lost robots held or removed),
@@ -18,13 +18,13 @@ from collections.abc import Callable
 import numpy as np
 
 from protocol import Goal, Sense
+from world.scenario.faultplan import PROCESS_KINDS, Fault
+from world.scenario.specs import Scenario
 
 from .commands import CommandBuffer
-from .faultplan import PROCESS_KINDS, Fault
 from .metrics import Metrics
 from .monitors import Monitors
-from .resume import ResumePoint
-from .specs import Scenario
+from .resume_point import ResumePoint
 from .transition import CommandLink, Commands, Model, Sensors, State, Tick, ring_goals
 
 __all__ = ["Commands", "Exchange", "State", "Tick", "WorldSim", "reference_run", "ring_goals"]
@@ -44,7 +44,7 @@ class WorldSim:
         self.n = scenario.count
         self.model = Model(scenario)
         # A resumed world starts at the last state of a crashed one's log, with new seeded
-        # segments of the random streams (see `world.resume`).
+        # segments of the random streams (see `world.model.resume_point`).
         self.resumed_from = resume
         self.first_tick = 0 if resume is None else resume.tick
         self.state: State = self.model.initial() if resume is None else resume.state(self.model)
@@ -94,7 +94,7 @@ class WorldSim:
 
     @property
     def disturbance(self):
-        """The scenario's disturbance field (see `world.dynamics.Disturbance`)."""
+        """The scenario's disturbance field (see `world.model.dynamics.Disturbance`)."""
         return self.model.disturbance
 
     def anchor(self, pos: np.ndarray, vel: np.ndarray, heading: np.ndarray | None) -> None:
@@ -182,7 +182,7 @@ def reference_run(scenario: Scenario) -> tuple[dict, WorldSim]:
     Same arithmetic as a distributed lockstep run with no missed deadline and no
     process fault, so the two agree bit for bit.
     """
-    from agents.plugin import InProcessRobots
+    from agents.in_process import InProcessRobots
 
     sim = WorldSim(scenario)
     robots = InProcessRobots(sim.model.base_goals[0], sim.n)  # every robot's law and model are the scenario's

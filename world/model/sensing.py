@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import libm
+from world import libm
 
 
 def angles_about(pos: np.ndarray, target_pos: np.ndarray) -> np.ndarray:

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .metrics import Metrics
-from .monitors import Monitors
+from world.model.metrics import Metrics
+from world.model.monitors import Monitors
 
 SAMPLES = 100_000  # the newest command ages and tick jitters kept for the p99s
 

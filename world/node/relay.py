@@ -48,11 +48,10 @@ from protocol import Keys, WorldState
 from protocol.bus import Bus, EventLog, Publisher
 from protocol.errors import BadInput
 from protocol.events import EventKind
-
-from .scenario_file import ScenarioError, parse_scenario
-from .sensing import geometry
-from .specs import Scenario
-from .transition import Sensors, State, Tick
+from world.model.sensing import geometry
+from world.model.transition import Sensors, State, Tick
+from world.scenario.file import ScenarioError, parse_scenario
+from world.scenario.specs import Scenario
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 _ID_RE = re.compile(r"0|[1-9][0-9]{0,17}")

@@ -2,7 +2,7 @@
 
 Owns `LinkEmulator` (delay in whole ticks, drop, burst loss, duplicate, reorder on one
 path) and `apply_sensor_faults` (noise, bias, occlusion on the measurements). Which
-faults exist and when they are active is `world.faultplan`.
+faults exist and when they are active is `world.scenario.faultplan`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .faultplan import Fault
+from world.scenario.faultplan import Fault
 
 __all__ = ["LinkEmulator", "apply_sensor_faults"]
 

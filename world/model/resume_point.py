@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from protocol import Goal, WorldState
+from world.scenario.specs import DoubleIntegratorModel, UnicycleModel
 
 from . import dynamics
-from .specs import DoubleIntegratorModel, UnicycleModel
 from .transition import Model, State
 
 

@@ -2,7 +2,7 @@
 
 Owns `ScenarioError` and `Table`, the checked view of one (sub-)table that names the
 dotted field on failure and refuses unknown keys. What the tables of a scenario or a
-fault plan must contain is in `world.scenario_file` and `world.faultplan`; this module
+fault plan must contain is in `world.scenario.file` and `world.scenario.faultplan`; this module
 imports no other part of the world.
 """
 

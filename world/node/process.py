@@ -8,8 +8,8 @@ tick, up to a deadline; realtime: each robot's latest), then the integration of
 that knows positions.
 
 What the world keeps is in modules of its own: the slots and their holders
-(`world.slots`), the command inbox (`world.inbox`), the fault schedule
-(`world.schedule`), the counters and the summary (`world.summary`). This module holds
+(`world.node.slots`), the command inbox (`world.node.inbox`), the fault schedule
+(`world.node.schedule`), the counters and the summary (`world.node.run_summary`). This module holds
 the bus callbacks (Zenoh threads: short, never blocking) and the loop.
 """
 
@@ -30,17 +30,17 @@ from protocol import Cmd, Event, Keys, ProtocolError, WorldState, ZenformError
 from protocol.bus import Bus, EventLog
 from protocol.events import EventKind as K
 from protocol.events import FaultCarriedOut
+from world.model.commands import CommandBuffer
+from world.model.resume_point import ResumePoint
+from world.model.sim import Commands, Tick, WorldSim
+from world.scenario.faultplan import PROCESS_KINDS, Fault
+from world.scenario.specs import Scenario
 
-from .commands import CommandBuffer
-from .faultplan import PROCESS_KINDS, Fault
 from .inbox import LatestInbox, LockstepInbox, Outcome
 from .relay import SensingLedger
-from .resume import ResumePoint
+from .run_summary import RunCounters, run_summary, run_timing
 from .schedule import FaultSchedule, PlanRefused
-from .sim import Commands, Tick, WorldSim
 from .slots import Slots, query_params
-from .specs import Scenario
-from .summary import RunCounters, run_summary, run_timing
 
 CMD_RING_MIN = 256  # commands waiting for the world's callback, at least (realtime; see WorldNode)
 END_PAUSE_S = 0.6  # robots announce suppressed rejections every 0.5 s: take the last ones in
@@ -232,7 +232,7 @@ class WorldNode:
         return json.dumps(self.sc.to_dict(), sort_keys=True).encode()
 
     def on_sensing_query(self, key: str, params: str = "") -> bytes:
-        """A relay takes over robots' sensing, or hands it back (see `world.relay.SensingLedger`)."""
+        """A relay takes over robots' sensing, or hands it back (see `world.node.relay.SensingLedger`)."""
         if self.relays is None:
             return json.dumps({"error": "this world sends all sensing itself: start it with --relays N"}).encode()
         with self._lock:
@@ -578,11 +578,11 @@ class WorldNode:
         return received
 
     def summary(self, ticks: int, wall_s: float) -> dict:
-        """The run summary (see `world.summary.run_summary`)."""
+        """The run summary (see `world.node.run_summary.run_summary`)."""
         sim = self.sim
         summary = run_summary(self.sc.name, self.n, ticks, self.sc.tick_hz, wall_s, sim.metrics, sim.monitors,
                               self.counters, self.events.rejected, len(self.schedule.faults))
-        if sim.resumed_from is not None:  # its metrics cover the ticks from there (see world.resume)
+        if sim.resumed_from is not None:  # its metrics cover the ticks from there (see world.model.resume_point)
             summary["resumed_at_tick"] = sim.first_tick
         return summary
 

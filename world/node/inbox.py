@@ -14,8 +14,9 @@ import threading
 from collections.abc import Callable
 from enum import Enum
 
-from .commands import CommandBuffer
-from .summary import Samples
+from world.model.commands import CommandBuffer
+
+from .run_summary import Samples
 
 Vec2 = tuple[float, float]
 LATENCY_SAMPLES = 100_000  # the newest sense -> cmd latencies kept for the bench's percentiles

@@ -12,8 +12,8 @@ tick) and gives the pure functions of a state:
 
 The world's emulated hardware carries seeded random streams, so it is explicit and apart:
 `Sensors` (what each robot measures, sensor faults, the sensing link) and `CommandLink`
-(the command link's faults). Metrics and monitors observe ticks (`world.metrics`,
-`world.monitors`). `world.sim.WorldSim.step` is the one tick order every driver uses.
+(the command link's faults). Metrics and monitors observe ticks (`world.model.metrics`,
+`world.model.monitors`). `world.model.sim.WorldSim.step` is the one tick order every driver uses.
 """
 
 from __future__ import annotations
@@ -27,13 +27,14 @@ import numpy as np
 
 from protocol import Goal, Sense
 from protocol.messages import encode_senses
+from world.scenario.faultplan import LINK_KINDS, SENSOR_KINDS, Fault
+from world.scenario.placement import initial_positions
+from world.scenario.specs import DoubleIntegratorModel, PointModel, Scenario, UnicycleModel
+from world.scenario.target import target_state
 
 from . import dynamics, sensing
 from .commands import CommandBuffer
-from .faultplan import LINK_KINDS, SENSOR_KINDS, Fault
 from .links import LinkEmulator, apply_sensor_faults
-from .placement import initial_positions
-from .specs import DoubleIntegratorModel, PointModel, Scenario, UnicycleModel
 
 Commands = dict[int, tuple[float, float]]  # robot -> the command that reached the world
 
@@ -119,7 +120,7 @@ class Model:
         integrator with the target's velocity and no acceleration."""
         n = self.n
         pos = initial_positions(self.sc, self.sc.rng("initial"))
-        _, tvel = dynamics.target_state(self.sc.target, 0.0)
+        _, tvel = target_state(self.sc.target, 0.0)
         u = np.tile(np.asarray(tvel, dtype=float), (n, 1))
         ones = np.ones(n, dtype=bool)
         model = self.robot_model
@@ -150,7 +151,7 @@ class Model:
         the CCW ring of the bodies present."""
         k = state.k
         t_s = k / self.sc.tick_hz
-        tpos, tvel = dynamics.target_state(self.sc.target, t_s)
+        tpos, tvel = target_state(self.sc.target, t_s)
         tpos, tvel = np.asarray(tpos, dtype=float), np.asarray(tvel, dtype=float)
         if self.point:
             vel = dynamics.velocity(state.pos, state.u, t_s, self.disturbance)

@@ -10,9 +10,10 @@ import math
 
 import numpy as np
 
-from . import libm
-from .dynamics import target_state
+from world import libm
+
 from .specs import PointsInitial, RandomInitial, Scenario, TargetSpec
+from .target import target_state
 from .toml_reader import ScenarioError
 
 __all__ = ["MAX_PLACEMENT_ATTEMPTS", "initial_positions", "target_start_m"]

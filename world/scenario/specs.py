@@ -2,7 +2,7 @@
 
 Owns what a scenario *is* (robots, formation, control, target, disturbances, sensing,
 monitors) and what follows from it alone (slots, goals, seeded streams, `to_dict`).
-Reading and checking a file is `world.scenario_file`; at run time this module imports
+Reading and checking a file is `world.scenario.file`; at run time this module imports
 no other part of the world.
 """
 
@@ -19,8 +19,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from protocol.messages import Goal
-
-from . import libm
+from world import libm
 
 if TYPE_CHECKING:  # only to annotate Scenario.faults; at run time the specs stay a leaf
     from .faultplan import Fault

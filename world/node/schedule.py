@@ -14,8 +14,14 @@ import base64
 import json
 from collections.abc import Iterator, Sequence
 
-from .faultplan import LINK_KINDS, PROCESS_KINDS, SENSOR_KINDS, Fault, parse_chaos_plan
-from .toml_reader import ScenarioError
+from world.scenario.faultplan import (
+    LINK_KINDS,
+    PROCESS_KINDS,
+    SENSOR_KINDS,
+    Fault,
+    parse_chaos_plan,
+)
+from world.scenario.toml_reader import ScenarioError
 
 # A `zenform chaos` plan (base64 JSON in the query's parameters): a few faults take a few hundred.
 MAX_FAULT_PLAN_CHARS = 64 * 1024
