@@ -1,4 +1,4 @@
-"""The key space of system.md, in one place: every key zenform puts or declares."""
+"""The key space, in one place: every key zenform puts or declares (docs/running.md, "The keys")."""
 
 from __future__ import annotations
 

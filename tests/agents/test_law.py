@@ -138,13 +138,13 @@ def continuous_run(pos0: np.ndarray, goals: Sequence[Goal], t_end_s: float = 10.
 
 def radial_closed_form(t: np.ndarray, rho0: np.ndarray, rho0_dot: np.ndarray, radius: np.ndarray,
                        k_r: float) -> np.ndarray:
-    """controller.md: rho(t) = R + ((rho0-R) + (rho0' + k_r (rho0-R)) t) e^{-k_r t}."""
+    """docs/theory.md: rho(t) = R + ((rho0-R) + (rho0' + k_r (rho0-R)) t) e^{-k_r t}."""
     t = t[:, None]
     return radius + ((rho0 - radius) + (rho0_dot + k_r * (rho0 - radius)) * t) * np.exp(-k_r * t)
 
 
 def gap_matrix(gaps: np.ndarray) -> np.ndarray:
-    """K = (I - S) P of controller.md, for gaps[i] = a*_i."""
+    """K = (I - S) P of docs/theory.md, for gaps[i] = a*_i."""
     n = len(gaps)
     prev = np.roll(gaps, 1)
     p_mat = np.zeros((n, n))

@@ -4,7 +4,7 @@ N = 1: no neighbour is sensed, the spacing term drops and the radial law runs al
 N = 2: each robot's next and previous neighbour are the same robot, sensed on both sides;
 alpha+ + alpha- = 2π and the paper's Δα is exactly alpha+ - a*_i, whatever the split of
 the turn between the pair. N = 3: the smallest true ring. Each size is checked against
-controller.md's closed forms (continuous law) and for convergence (the 100 Hz robot loop),
+docs/theory.md's closed forms (continuous law) and for convergence (the 100 Hz robot loop),
 with the world's neighbour rule: none for one robot, the other one on both sides for two.
 """
 

@@ -350,7 +350,7 @@ def test_overrides_apply_before_validation(tmp_path: Path) -> None:
 
 
 def test_spiral_reference_figures() -> None:
-    """controller.md: r = 50 + 10θ, N = 9, equal arc length over one turn."""
+    """docs/theory.md ("Spiral figures"): r = 50 + 10θ, N = 9, equal arc length over one turn."""
     s = load_scenario(SCENARIOS / "spiral.toml")
     radii, gaps = s.radii_m, s.gaps_rad
     assert radii[0] == 50.0
@@ -362,7 +362,7 @@ def test_spiral_reference_figures() -> None:
     slot_theta = np.interp(np.arange(9) * arc[-1] / 9, arc, theta)
     assert np.allclose(radii, 50.0 + 10.0 * slot_theta, atol=1e-6)
     assert np.allclose(gaps, np.diff(np.append(slot_theta, TWO_PI)), atol=1e-7)
-    # The figures this gives (controller.md rounds them as "50 to 106 m, 1.08 to 0.52 rad").
+    # The figures this gives (docs/theory.md, "Spiral figures"; the design notes quoted "50 to 106 m, 1.08 to 0.52 rad").
     assert radii[-1] == pytest.approx(107.657, abs=1e-3)
     assert gaps[0] == pytest.approx(1.0227, abs=1e-4)
     assert gaps[-1] == pytest.approx(0.5175, abs=1e-4)

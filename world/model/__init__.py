@@ -4,5 +4,5 @@ No bus, no clock, no process: `transition` (the state and its pure functions), `
 `sensing`, `links` (link and sensor faults), `commands`, `metrics`, `monitors`, `sim` (the
 one tick order, and `reference_run`), `theory` (the linearised closed loop) and
 `resume_point` (where a crashed world's run picks up). Built on `world.scenario`, below
-`world.node` (docs/architecture.md, "Layers").
+`world.node` (docs/development.md, "Layers").
 """

@@ -530,7 +530,7 @@ class Metrics:
         return self._pairs.min_distance(pos[live])
 
     def summary(self) -> dict[str, Any]:
-        """The metric fields of the run summary (system.md), JSON-ready: None where undefined."""
+        """The metric fields of the run summary (docs/running.md, "The run summary"), JSON-ready: None where undefined."""
 
         def finite(x: float | None) -> float | None:
             return x if x is not None and math.isfinite(x) else None

@@ -61,7 +61,7 @@ __all__ = [
 
 # --- the ring -------------------------------------------------------------------------------------
 def ring_matrix(gaps: Sequence[float]) -> np.ndarray:
-    """K = (I - S) P of controller.md for goal gaps a*_i (gap i from slot i to slot i+1, CCW):
+    """K = (I - S) P of docs/theory.md ("The law as implemented") for goal gaps a*_i (gap i from slot i to slot i+1, CCW):
     `(S x)_i = x_{i+1}`, `P_ii = a*_{i-}/(a*_{i-} + a*_i)`, `P_{i,i-1} = -a*_i/(a*_{i-} + a*_i)`."""
     p = p_matrix(gaps)
     n = p.shape[0]
@@ -69,7 +69,7 @@ def ring_matrix(gaps: Sequence[float]) -> np.ndarray:
 
 
 def p_matrix(gaps: Sequence[float]) -> np.ndarray:
-    """P of controller.md: the law's dA_i = (P e)_i in the gap errors e_i = alpha_i+ - a*_i."""
+    """P of docs/theory.md: the law's dA_i = (P e)_i in the gap errors e_i = alpha_i+ - a*_i."""
     a = np.asarray(gaps, dtype=float)
     n = a.size
     if n < 2:

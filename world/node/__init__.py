@@ -3,6 +3,6 @@
 `process` (`WorldNode`, `zenform world`), `slots` (which process holds each robot slot),
 `inbox` (the commands a tick applies), `schedule` (when each fault's window opens and
 closes), `run_summary` (what a run counts and the summary it ends with) and `relay` (a
-robot host's sensing). The top layer of the world: it drives `world.model` (docs/architecture.md,
+robot host's sensing). The top layer of the world: it drives `world.model` (docs/development.md,
 "Layers").
 """

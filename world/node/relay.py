@@ -1,5 +1,5 @@
-"""The sensing relay: a robot host's sensors, computed next to its robots (system.md,
-"Beyond one machine").
+"""The sensing relay: a robot host's sensors, computed next to its robots (docs/across-machines.md,
+"Sensing relay (scale-out)").
 
 The world publishes `world/state` once a tick; every relay turns it into the sensing
 of the robots on its host, with the world's own code (`transition.Sensors`) and the

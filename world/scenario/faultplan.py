@@ -174,7 +174,7 @@ def parse_fault(t: Table, count: int, duration_s: float) -> Fault:
 
 
 def delay_margin_warnings(faults: tuple[Fault, ...], k_r: float, k_theta: float) -> list[str]:
-    """controller.md: stable for roughly k·delay < 0.36 (angular) and < 0.65 (radial)."""
+    """docs/theory.md ("Where it breaks"): stable for roughly k·delay < 0.36 (angular) and < 0.65 (radial)."""
     out = []
     for f in faults:
         if f.kind != "delay":
@@ -183,7 +183,7 @@ def delay_margin_warnings(faults: tuple[Fault, ...], k_r: float, k_theta: float)
         if k_theta * worst >= 0.36 or k_r * worst >= 0.65:
             out.append(f"{f.link} delay {f.delay_ms:g} ms (+{f.jitter_ms:g} ms jitter) with k_theta = "
                        f"{k_theta:g}, k_r = {k_r:g}: k·delay = {max(k_theta, k_r) * worst:.2f}, outside the "
-                       f"margin k·delay < 0.36 of controller.md; expect the formation to diverge")
+                       f"margin k·delay < 0.36 of docs/theory.md; expect the formation to diverge")
     return out
 
 

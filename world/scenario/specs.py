@@ -227,7 +227,7 @@ Formation = UniformFormation | SpacingsFormation | SpiralFormation | PointsForma
 
 @dataclass(frozen=True)
 class ControlSpec:
-    """The gains and modes every robot's goal carries (controller.md)."""
+    """The gains and modes every robot's goal carries (docs/theory.md, "The law as implemented")."""
 
     k_r: float = 1.0
     k_theta: float = 1.0

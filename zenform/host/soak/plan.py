@@ -63,7 +63,7 @@ def chaos_plan(rng, robots: int, duration_s: float, every_s: float, max_gain: fl
     slot of `every_s` from WARMUP_S on, every window over before the quiet tail. A robot is hit
     by one process fault at a time; a router restart waits until every window has closed, and
     the next step waits until the clients are surely back. Delays stay inside the margin
-    k·delay < 0.36 of controller.md for the largest gain `max_gain`."""
+    k·delay < 0.36 of docs/theory.md for the largest gain `max_gain`."""
     end = duration_s - tail_s(duration_s)
     steps: list[ChaosStep] = []
     busy = [0.0] * robots  # a robot is free for process faults from this time on
