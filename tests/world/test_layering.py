@@ -118,27 +118,40 @@ def test_every_package_is_in_a_declared_layer():
     assert [p for p in packages if p.count(".") == 1 and p not in named] == []
 
 
+def _upward(graph: dict[str, set[str]]) -> list[str]:
+    """Every import of a higher layer, but the known cycle's."""
+    return [f"{m} (layer {_layer(m)}) imports {dep} (layer {_layer(dep)})"
+            for m, deps in sorted(graph.items()) for dep in sorted(deps)
+            if _layer(dep) > _layer(m) and (m, dep) not in KNOWN_CLI_CYCLE]
+
+
+def _circle(graph: dict[str, set[str]]) -> list[str]:
+    """The first import circle found by a depth-first walk (the known cycle's edges left out), or []."""
+    done: set[str] = set()
+
+    def visit(m: str, path: tuple[str, ...]) -> list[str]:
+        if m in path:
+            return [*path[path.index(m):], m]
+        if m in done:
+            return []
+        for dep in sorted(graph.get(m, ())):
+            if (m, dep) not in KNOWN_CLI_CYCLE and (found := visit(dep, (*path, m))):
+                return found
+        done.add(m)
+        return []
+
+    for m in sorted(graph):
+        if found := visit(m, ()):
+            return found
+    return []
+
+
 def test_lower_layers_never_import_higher_ones():
-    upward = [f"{m} (layer {_layer(m)}) imports {dep} (layer {_layer(dep)})"
-              for m, deps in GRAPH.items() for dep in sorted(deps)
-              if _layer(dep) > _layer(m) and (m, dep) not in KNOWN_CLI_CYCLE]
-    assert upward == []
+    assert _upward(GRAPH) == []
 
 
 def test_no_import_circle_anywhere():
-    graph = {m: {d for d in deps if (m, d) not in KNOWN_CLI_CYCLE} for m, deps in GRAPH.items()}
-    done: set[str] = set()
-
-    def visit(m: str, path: tuple[str, ...]) -> None:
-        assert m not in path, "import circle: " + " -> ".join((*path[path.index(m):], m))
-        if m in done:
-            return
-        for dep in sorted(graph.get(m, ())):
-            visit(dep, (*path, m))
-        done.add(m)
-
-    for m in sorted(graph):
-        visit(m, ())
+    assert _circle(GRAPH) == [], "import circle: " + " -> ".join(_circle(GRAPH))
 
 
 def test_the_known_cli_cycle_is_still_there():
@@ -164,10 +177,15 @@ def test_the_scenario_reader_and_specs_are_leaves():
     assert "if TYPE_CHECKING:" in src and src.index("if TYPE_CHECKING:") < src.index("from .faultplan")
 
 
-def test_the_checker_sees_a_circle_and_an_upward_import():
-    """The two checks can fail: a lazy import of a higher layer from a lower one is caught."""
-    assert _layer("world.scenario.specs") < _layer("world.model.sim") < _layer("world.node.process")
-    assert _layer("zenform.logs.reader") < _layer("zenform.viz.scene") < _layer("zenform.logs.recorder")
+def test_the_checkers_see_a_lazy_circle_and_an_upward_import():
+    """The two checks can fail: one lazy import of the world's processes from the scenario is
+    both an upward import and, with the processes importing the model, a circle."""
     tree = ast.parse("def f():\n    from world.node import process\n")
     node = next(n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom))
-    assert f"{node.module}.{node.names[0].name}" in FILES
+    assert f"{node.module}.{node.names[0].name}" in FILES  # read as an edge to the module
+    graph = {m: set(deps) for m, deps in GRAPH.items()}
+    graph["world.scenario.specs"].add("world.node.process")
+    assert _upward(graph) == ["world.scenario.specs (layer 3) imports world.node.process (layer 5)"]
+    circle = _circle(graph)
+    assert circle[0] == circle[-1] and {"world.scenario.specs", "world.node.process"} <= set(circle)
+    assert all(_layer(a) < _layer(b) for a, b in KNOWN_CLI_CYCLE)  # the known edges are upward ones

@@ -257,7 +257,7 @@ def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: 
     # Imported before the plan goes out, not once the world has answered: a fault may start a
     # fraction of a second after the answer. (Not at the top of this module: every robot process
     # imports it, its parser has the chaos verb.)
-    import world.scenario.faultplan  # noqa: F401 - numpy, for _ids
+    import world.model.links  # noqa: F401 - numpy, for _ids
     from protocol.bus import EventLog
 
     from . import faults  # noqa: F401 - for ProcessActions
