@@ -138,7 +138,7 @@ class StandInWorld:
 @pytest.mark.parametrize("scenario", ["uniform_circle.toml", "lossy_links.toml"])
 def test_learned_robots_that_join_leave_and_move_get_their_sensing_exactly_once(scenario):
     world = StandInWorld(scenario)
-    b, c = world.node.relay("b", host="b"), world.node.relay("c", host="c")
+    b, c = world.relay("b", host="b"), world.relay("c", host="c")
     assert b.stateful == (scenario == "lossy_links.toml")
     bus = world.bus
     for i in (0, 1, 2):
@@ -179,7 +179,7 @@ def test_learned_robots_that_join_leave_and_move_get_their_sensing_exactly_once(
 
 def test_a_relay_that_loses_the_world_holds_its_robots_until_it_answers_again():
     world = StandInWorld("lossy_links.toml")
-    b = world.node.relay("b", host="b")
+    b = world.relay("b", host="b")
     for i in range(world.sc.count):
         world.bus.declare_token(KEYS.alive_host_robot("b", i))
     assert b.reconcile()
@@ -201,7 +201,7 @@ def test_a_relay_with_seeded_sensing_that_came_late_serves_no_robot(first):
     world = StandInWorld("lossy_links.toml")
     for _ in range(12):  # past the links' 100 ms delay: there is sensing to lose
         world.tick()
-    b = world.node.relay("b", host="b")
+    b = world.relay("b", host="b")
     for i in range(world.sc.count):
         world.bus.declare_token(KEYS.alive_host_robot("b", i))
     if first == "a state":
@@ -218,7 +218,7 @@ def test_a_relay_without_seeded_sensing_may_start_late():
     world = StandInWorld("uniform_circle.toml")
     for _ in range(3):
         world.tick()
-    b = world.node.relay("b", host="b")
+    b = world.relay("b", host="b")
     world.bus.declare_token(KEYS.alive_host_robot("b", 0))
     assert b.reconcile()
     for _ in range(3):
@@ -232,7 +232,7 @@ def test_a_relay_without_seeded_sensing_may_start_late():
 
 def test_fixed_ids_are_taken_before_the_first_tick_and_kept():
     world = StandInWorld("lossy_links.toml")
-    b = world.node.relay("b", robots=[0, 1, 2])
+    b = world.relay("b", robots=[0, 1, 2])
     assert b.reconcile()
     for _ in range(world.sc.ticks + 1):
         world.tick()
