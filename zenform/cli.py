@@ -317,9 +317,10 @@ def cmd_record(args: argparse.Namespace) -> int:
     writing fails; the file is complete before the session closes."""
     from protocol.process import stop_on_signals
 
-    from .logs.recorder import Recorder
+    from .logs.recorder import Recorder, bound_heap
 
     stop = stop_on_signals()
+    bound_heap()  # before the session's threads start
     keys, bus = _session(args)
     output = args.output
     if args.keep_existing:

@@ -106,14 +106,50 @@ TRIM_INTERVAL_S = 10.0  # how often the writer hands freed heap back to the OS (
 
 
 @functools.cache
-def _malloc_trim():
+def _libc():
     import ctypes
     import ctypes.util
 
     try:
-        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
-    except (OSError, AttributeError):  # not glibc: nothing to trim
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except OSError:
         return None
+
+
+def _malloc_trim():
+    lib = _libc()
+    return getattr(lib, "malloc_trim", None) if lib is not None else None  # not glibc: nothing to trim
+
+
+# glibc's mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _M_ARENA_MAX = -1, -3, -8
+HEAP_MMAP_THRESHOLD = 128 * 1024  # glibc's default starting value, held fixed
+HEAP_TRIM_THRESHOLD = 256 * 1024
+HEAP_ARENAS = 2
+
+
+def bound_heap() -> bool:
+    """Set glibc's allocator for a process that lives as long as the run and takes bursts: call
+    it before the Zenoh session opens (its threads then share `HEAP_ARENAS` arenas). False where
+    the C library is not glibc (nothing set).
+
+    The recorder allocates large short-lived buffers (a chunk being built and compressed, a
+    burst of payloads queued for the writer) among long-lived small objects, from several
+    threads. glibc raises its mmap threshold each time it frees a large mmapped block, after
+    which such buffers are carved from the heap instead, where the long-lived objects around
+    them keep the freed space from going back: with every burst (a router restart releasing a
+    backlog) the heap grew and stayed, up to 10 MiB free in it after `malloc_trim`, and a
+    30-minute chaos soak measured +4.9 % RSS over its second half. Held fixed, the threshold keeps
+    every large buffer mmapped, unmapped when freed; free heap then stayed near 1 MiB."""
+    lib = _libc()
+    mallopt = getattr(lib, "mallopt", None) if lib is not None else None
+    if mallopt is None:
+        return False
+    ok = True
+    for param, value in ((_M_ARENA_MAX, HEAP_ARENAS), (_M_MMAP_THRESHOLD, HEAP_MMAP_THRESHOLD),
+                         (_M_TRIM_THRESHOLD, HEAP_TRIM_THRESHOLD)):
+        ok = bool(mallopt(param, value)) and ok
+    return ok
 
 
 def _release_free_heap() -> None:
