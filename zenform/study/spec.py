@@ -21,7 +21,10 @@ from pathlib import Path
 from typing import Any
 
 from protocol.errors import BadInput
-from world.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from world.scenario.file import ScenarioError, load_scenario, parse_scenario
+from world.scenario.specs import Scenario
+
+from .limits import exact_unsupported, fast_unsupported
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -438,9 +441,6 @@ def load_study(path: str | Path, executor: str | None = None) -> Study:
 
 def _check_executor(path: Path, executor: str, index: int, desc: str, scenario: Scenario) -> None:
     """What an executor cannot run is refused before any point runs."""
-    from .exact import unsupported as exact_unsupported
-    from .fast import unsupported as fast_unsupported
-
     problem = None
     if executor == "exact":
         problem = exact_unsupported(scenario)
