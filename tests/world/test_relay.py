@@ -19,9 +19,9 @@ from protocol import Keys, ProtocolError, WorldState
 from protocol.bus import ErrorReply, MemoryBus
 from protocol.control import Refusal, SensingAnswer, SensingRequest
 from tests.conftest import SCENARIOS
-from world.relay import Relay, SensingLedger
-from world.scenario import load_scenario
-from world.transition import Model, Sensors
+from world.model.transition import Model, Sensors
+from world.node.relay import Relay, SensingLedger
+from world.scenario.file import load_scenario
 
 KEYS = Keys("relaytest")
 

@@ -14,9 +14,14 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 
 from protocol.control import FaultPlan
-
-from .faultplan import LINK_KINDS, PROCESS_KINDS, SENSOR_KINDS, Fault, parse_chaos_plan
-from .toml_reader import ScenarioError
+from world.scenario.faultplan import (
+    LINK_KINDS,
+    PROCESS_KINDS,
+    SENSOR_KINDS,
+    Fault,
+    parse_chaos_plan,
+)
+from world.scenario.toml_reader import ScenarioError
 
 
 class PlanRefused(ValueError):
