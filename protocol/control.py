@@ -9,6 +9,7 @@ protocol/mcap_schemas.py all the same, and docs/wire.md says what each one means
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from typing import Any
@@ -16,7 +17,7 @@ from typing import Any
 import msgpack
 
 from .errors import ProtocolError
-from .messages import VERSION, _check_data, _check_keys, _float, _int, _pack, _str
+from .messages import MAX_MAGNITUDE, VERSION
 
 # --- replies: slots, goals, sensing ledger, fault plans ---
 
@@ -36,6 +37,65 @@ MAX_IDS = 8192  # robot ids in one sensing request or answer
 MAX_PLAN_FAULTS = 1024
 _NONCE_RE = re.compile(r"[A-Za-z0-9]{8,64}")
 _RELAY_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+# The field checks, as protocol/messages.py makes them (its helpers are private to it).
+def _pack(obj: Any) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def _check_keys(kind: str, obj: dict[str, Any], required: tuple[str, ...], optional: tuple[str, ...] = ()) -> None:
+    for name in required:
+        if name not in obj:
+            raise ProtocolError(kind, name, "missing")
+    allowed = {"v", *required, *optional}
+    for name in obj:
+        if name not in allowed:
+            raise ProtocolError(kind, str(name), "unknown field")
+
+
+def _int(kind: str, name: str, value: Any, minimum: int = 0) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ProtocolError(kind, name, f"expected an integer, got {type(value).__name__}")
+    if value < minimum or value >= 1 << 63:
+        raise ProtocolError(kind, name, f"out of range ({value})")
+    return value
+
+
+def _float(kind: str, name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProtocolError(kind, name, f"expected a number, got {type(value).__name__}")
+    value = float(value)
+    if not -MAX_MAGNITUDE <= value <= MAX_MAGNITUDE:  # NaN fails this too
+        raise ProtocolError(kind, name, "not finite" if not math.isfinite(value) else
+                            f"magnitude {abs(value):.3g} exceeds {MAX_MAGNITUDE:.0e}")
+    return value
+
+
+def _str(kind: str, name: str, value: Any, max_len: int = 256) -> str:
+    if not isinstance(value, str):
+        raise ProtocolError(kind, name, f"expected a string, got {type(value).__name__}")
+    if len(value) > max_len:
+        raise ProtocolError(kind, name, f"longer than {max_len} characters")
+    return value
+
+
+def _plain(kind: str, name: str, value: Any, depth: int = 0) -> None:
+    """JSON-like values only (maps with string keys, lists, finite numbers, strings, booleans, null)."""
+    if depth > 4:
+        raise ProtocolError(kind, name, "nested too deep")
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise ProtocolError(kind, name, "keys must be strings")
+            _plain(kind, name, item, depth + 1)
+    elif isinstance(value, list):
+        for item in value:
+            _plain(kind, name, item, depth + 1)
+    elif isinstance(value, float) and not math.isfinite(value):
+        raise ProtocolError(kind, name, "not finite")
+    elif value is not None and not isinstance(value, (bool, int, float, str)):
+        raise ProtocolError(kind, name, f"unsupported value of type {type(value).__name__}")
 
 
 def _unpack_reply(kind: str, payload: bytes) -> dict[str, Any]:
@@ -292,10 +352,7 @@ class FaultPlan:
         for i, f in enumerate(faults):
             if not isinstance(f, dict):
                 raise ProtocolError(k, f"faults[{i}]", f"expected a table, got {type(f).__name__}")
-            try:
-                _check_data(k, f)
-            except ProtocolError as err:
-                raise ProtocolError(k, f"faults[{i}]", err.problem) from None
+            _plain(k, f"faults[{i}]", f)
         return cls(faults=tuple(faults))
 
 
