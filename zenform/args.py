@@ -46,6 +46,19 @@ _ID = re.compile(r"0|[1-9][0-9]{0,17}")
 _DURATION_EXAMPLES = "30, 30s, 500ms, 2m or 1h"
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a wrong argument in one line instead of usage + line (exit code 2)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        """Exit 2 with `prog: error: MESSAGE` on one line (no usage)."""
+        self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
+
+
+def one_line(text: str) -> str:
+    """An argument may hold a newline (a quoted one in the shell): an error stays one line."""
+    return text.replace("\r", "\\r").replace("\n", "\\n")
+
+
 def _show(x: float) -> str:
     return str(x) if isinstance(x, int) else f"{x:g}"
 

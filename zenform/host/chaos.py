@@ -21,8 +21,10 @@ import json
 import sys
 import threading
 import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from protocol import Event, EventKind, Keys, ProtocolError, decode_event, payload_as
 from protocol.bus import Bus
@@ -30,13 +32,14 @@ from protocol.errors import BadInput, ZenformError
 from protocol.events import FaultCarriedOut, FaultUnhandled, FaultWindow
 
 from ..args import duration, number, robot_ids
+from ..roles.common import ZenohOptions, close_bus, open_bus, zenoh_options
 
 if TYPE_CHECKING:
     from protocol.bus import EventLog
 
     from .faults import Announcement, ProcessFaults
 
-# tomllib is imported where used: every zenform process (a robot too) builds the parser this
+# tomllib is imported where used: every zenform verb but a forked robot builds the parser this
 # module adds to.
 
 
@@ -339,3 +342,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise", type=number(0), metavar="M", help="Gaussian position noise std (m)")
     p.add_argument("--occlude", choices=("next", "prev", "both"), help="hide a neighbour from the robots")
     p.add_argument("--timeout", type=when, default=10.0, metavar="S", help="how long to wait for the world")
+
+
+@dataclass(frozen=True)
+class ChaosConfig:
+    """The chaos role (`zenform chaos`): a plan of faults (scenario-style tables, times relative to
+    when the world gets it), how long to wait for the world, and how to reach the swarm."""
+
+    plan: tuple[Mapping[str, Any], ...]
+    timeout_s: float = 10.0
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+
+
+def config_from(args: argparse.Namespace) -> ChaosConfig:
+    """The config the flags of `add_arguments` (and the Zenoh ones) gave; BadInput for a bad plan file."""
+    return ChaosConfig(plan=tuple(build_plan(args)), timeout_s=args.timeout, zenoh=zenoh_options(args))
+
+
+def main(config: ChaosConfig) -> int:
+    """Inject the plan's faults into the running swarm, then print what was done: exit code 0."""
+    from protocol.process import stop_on_signals
+
+    stop = stop_on_signals()
+    keys, bus = open_bus(config.zenoh, "chaos")
+    try:
+        lines = run_chaos(bus, keys, [dict(f) for f in config.plan], config.zenoh.endpoints(), stop, config.timeout_s,
+                          secure=config.zenoh.secure)
+    finally:
+        close_bus(bus)
+    for line in lines:
+        print(line)
+    return 0

@@ -2,9 +2,10 @@
 `zenform robot ARGS`, as if exec'd: the same parsing, signal handling and exit codes.
 
 The fork server has imported what a robot needs (zenoh, msgpack, protocol, the agent, the
-CLI, and this module, which builds the CLI's parser) but opened no Zenoh session and
-started no thread, so forking it is safe; the session is opened here, in the child, by
-the robot itself.
+robot's role `zenform.roles.robot`, and this module, which builds that role's parser) but
+opened no Zenoh session and started no thread, so forking it is safe; the session is opened
+here, in the child, by the robot itself. Nothing here imports `zenform.cli`: a robot parses
+`robot --id 3 ...` with its own parser, not the one of every verb.
 """
 
 from __future__ import annotations
@@ -16,26 +17,21 @@ import signal
 import sys
 from pathlib import Path
 
+from ..roles import robot
 from .children import SUPERVISED_ENV
 
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 PR_SET_PDEATHSIG, PR_SET_NAME = 1, 15
 
 
-def _build_parser():
-    from zenform.cli import build_parser
-
-    return build_parser()
-
-
-# Built once, when the fork server imports this module: the CLI's parser, with everything it
-# imports on the way (the verbs' argument helpers, argparse's own lazy imports). Building it in
-# every child cost a robot about 20 ms of CPU at start-up; each child parses with this one.
-PARSER = _build_parser()
+# Built once, when the fork server imports this module: `zenform robot`'s parser, with what it
+# imports on the way (argparse's own lazy imports). Each child parses with this one.
+PARSER = robot.parser()
 
 
 def run(args: list[str], log_path: str, launcher_pid: int, title: list[str]) -> None:
-    """The fork server child's target: `args` are the `zenform` arguments (`robot --id 3 ...`)."""
+    """The fork server child's target: `args` are the `zenform` arguments (`robot --id 3 ...`,
+    always the robot verb: `spawn.robot_args`)."""
     # Only stdin, stdout and stderr, as an exec'd child has: the fork server hands each child its
     # own end of the launcher's "alive" pipe, and a robot holding it would keep the fork server
     # (and so itself, by PR_SET_PDEATHSIG) alive after the launcher is gone.
@@ -47,10 +43,8 @@ def run(args: list[str], log_path: str, launcher_pid: int, title: list[str]) -> 
     _set_title(title)
     os.environ[SUPERVISED_ENV] = "1"  # a launcher has it: its process faults are the launcher's to do
     gc.freeze()  # what the fork server imported stays shared: no collection touches (and copies) it
-    from zenform.cli import main
-
     sys.argv = [str(Path(__file__).parent.parent / "__main__.py"), *args]  # zenform/__main__.py
-    sys.exit(main(args, PARSER))
+    sys.exit(robot.run_argv(args[1:], PARSER))
 
 
 def _fd_limit() -> int:

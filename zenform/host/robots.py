@@ -20,10 +20,68 @@ from pathlib import Path
 from protocol.errors import BadInput
 from protocol.process import WAITING
 
+from ..args import RobotIds, host_name, integer, output_dir, robot_ids, this_host
+from ..roles.common import ZenohOptions, add_zenoh_arguments, zenoh_options
 from .children import interrupt_on_signals, zenform_argv
 from .spawn import ForkingChildren
 
 MAX_BACKOFF_S = 10.0
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """The supervisor role (`zenform robots`): which robots (fixed `ids`, or `count` that `join`),
+    the restart policy, the host they declare, a relay for them, where their logs go."""
+
+    ids: RobotIds | None = None
+    count: int | None = None
+    join: bool = False
+    restart: str = "no"  # "on-failure": start a robot again when it crashes or is killed
+    host: str | None = None
+    relay: bool = False
+    relay_name: str | None = None
+    log_dir: str = "zenform-robots.logs"
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+
+
+def add_arguments(rs: argparse.ArgumentParser) -> None:
+    """The flags of `zenform robots` (its Zenoh options included)."""
+    rs.add_argument("--ids", type=robot_ids(), metavar="IDS", help="fixed slots, e.g. 0-4 or 0,2,5-7")
+    rs.add_argument("--count", type=integer(1), metavar="N", help="this many robots (with --join)")
+    rs.add_argument("--join", action="store_true", help="each robot asks the world for a free slot")
+    rs.add_argument("--restart", choices=("no", "on-failure"), default="no",
+                    help="on-failure: start a robot again when it crashes or is killed (default no)")
+    rs.add_argument("--host", type=host_name, default=this_host(), metavar="NAME",
+                    help="the host name the robots declare, and whose robots the relay serves "
+                         "(default: this machine's host name)")
+    rs.add_argument("--relay", action="store_true",
+                    help="also run a sensing relay for these robots, fixed (--ids) or joined (--count N --join) "
+                         "(the world needs --relays)")
+    rs.add_argument("--relay-name", type=host_name, metavar="NAME",
+                    help="the relay's name (default: the --host name)")
+    rs.add_argument("--log-dir", default="zenform-robots.logs", type=output_dir, metavar="DIR",
+                    help="one log file a robot (default zenform-robots.logs)")
+    add_zenoh_arguments(rs)
+
+
+def config_from(args: argparse.Namespace) -> SupervisorConfig:
+    """The config the flags of `add_arguments` gave."""
+    return SupervisorConfig(ids=args.ids, count=args.count, join=args.join, restart=args.restart, host=args.host,
+                            relay=args.relay, relay_name=args.relay_name, log_dir=args.log_dir,
+                            zenoh=zenoh_options(args))
+
+
+def main(config: SupervisorConfig) -> int:
+    """Supervise this host's robots until they are done or a signal stops them: exit code 0, 1 if
+    a robot failed for good, or the stopping signal's. The swarm name and endpoints are refused
+    here if bad, before any robot starts."""
+    from protocol.keys import check_swarm
+    from protocol.session import check_endpoint
+
+    check_swarm(config.zenoh.swarm)
+    for ep in config.zenoh.connect:
+        check_endpoint(ep)
+    return supervise(config, config.zenoh.forward())
 
 
 @dataclass
@@ -37,7 +95,7 @@ class _Slot:
     codes: list[int] = field(default_factory=list)
 
 
-def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
+def supervise(args: SupervisorConfig, zenoh_argv: list[str]) -> int:
     """Start the robots, keep them running as asked, stop them all on a signal."""
     if (args.ids is None) == (args.count is None):
         raise BadInput("give either --ids (fixed slots) or --count N --join (anonymous slots)")
@@ -49,11 +107,11 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
     slots: list[_Slot] = []
     if args.ids is not None:
         slots = [_Slot(f"robot-{i}", zenform_argv("robot", "--id", str(i), *host_argv(args), *zenoh_argv))
-                 for i in args.ids.ids]
+                 for i in args.ids.ids or ()]
         what = f"robots {args.ids.text}"
     else:
         slots = [_Slot(f"joiner-{k}", zenform_argv("robot", "--join", *host_argv(args), *zenoh_argv))
-                 for k in range(args.count)]
+                 for k in range(args.count or 0)]
         what = f"{args.count} robots that join a free slot"
     if args.relay:
         slots.append(_Slot(f"relay-{relay_name(args)}", relay_argv(args, zenoh_argv)))
@@ -126,25 +184,24 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
     return 130 if got.signum == signal.SIGINT else 0
 
 
-def host_argv(args: argparse.Namespace) -> list[str]:
+def host_argv(args: SupervisorConfig) -> list[str]:
     """The robots' `--host`: the name they declare, so this host's relay serves them."""
-    host = getattr(args, "host", None)
-    return ["--host", host] if host else []
+    return ["--host", args.host] if args.host else []
 
 
-def relay_name(args: argparse.Namespace) -> str:
+def relay_name(args: SupervisorConfig) -> str:
     """The relay's name: `--relay-name`, or the host name."""
-    return getattr(args, "relay_name", None) or getattr(args, "host", None) or "host"
+    return args.relay_name or args.host or "host"
 
 
-def relay_argv(args: argparse.Namespace, zenoh_argv: list[str]) -> list[str]:
+def relay_argv(args: SupervisorConfig, zenoh_argv: list[str]) -> list[str]:
     """`zenform relay` for these robots: their fixed ids (`--ids`), or, for robots that join, the
     robots that declare this host (it learns their slots from their tokens)."""
     whom = ["--robots", args.ids.text] if args.ids is not None else ["--host", args.host]
     return zenform_argv("relay", *whom, "--name", relay_name(args), *zenoh_argv)
 
 
-def _process_faults(args: argparse.Namespace, children: ForkingChildren, zenoh_argv: list[str], say):
+def _process_faults(args: SupervisorConfig, children: ForkingChildren, zenoh_argv: list[str], say):
     """(a listener or None, the children by slot): this supervisor carries out the world's process
     faults on its own robots, by slot, from its loop (see zenform.host.faults). In secure mode it
     does so as the `supervisor` identity of `--secure DIR` (a DIR made before there was one has
@@ -155,17 +212,18 @@ def _process_faults(args: argparse.Namespace, children: ForkingChildren, zenoh_a
 
     supervised = SupervisedRobots(children, lambda i: zenform_argv("babble", "--id", str(i), *zenoh_argv))
     profile = None
-    if getattr(args, "secure", None):
+    z = args.zenoh
+    if z.secure:
         from protocol.secure import SecureProfile
 
-        if not (Path(args.secure) / "supervisor.crt").exists():
-            say(f"--secure {args.secure} has no supervisor identity (made by an older `zenform secure init`): "
+        if not (Path(z.secure) / "supervisor.crt").exists():
+            say(f"--secure {z.secure} has no supervisor identity (made by an older `zenform secure init`): "
                 "process faults will not be carried out here")
             return None, supervised
-        profile = SecureProfile.load(args.secure, "supervisor", args.swarm)
-    connect = list(args.connect) or [DEFAULT_ENDPOINT]
-    listener = FaultListener(lambda: client_bus(connect, args.lease_ms, args.zenoh_config, secure=profile),
-                             Keys(args.swarm), ProcessFaults(supervised), "robots", "robots", worker=False,
+        profile = SecureProfile.load(z.secure, "supervisor", z.swarm)
+    connect = list(z.connect) or [DEFAULT_ENDPOINT]
+    listener = FaultListener(lambda: client_bus(connect, z.lease_ms, z.zenoh_config, secure=profile),
+                             Keys(z.swarm), ProcessFaults(supervised), "robots", "robots", worker=False,
                              say=say, poll_s=0.2)
     return listener, supervised
 

@@ -8,7 +8,8 @@ robot is still its own OS process with its own Zenoh session; nothing forks once
 exists (the fork server imports zenoh, which starts no thread, and opens no session), and
 the child (`robot_entry.run`) then does what `zenform robot ARGS` does after exec: its own
 session and process group (so the launcher signals it by pid, as before), its log as stdout
-and stderr, SIGTERM when the launcher goes, the same parsing, signals and exit codes.
+and stderr, SIGTERM when the launcher goes, the same parsing (the robot role's own parser,
+`zenform.roles.robot`, not the CLI's), signals and exit codes.
 
 `ForkingChildren` is the launcher's `Children` with `zenform robot` argvs started this way;
 everything else (router, world, recorder, relay, babblers) is exec'd as before. The
@@ -38,7 +39,8 @@ from .children import Children
 SPAWN_ENV = "ZENFORM_SPAWN"
 MODES = ("forkserver", "exec")
 # What the fork server imports before it forks: everything `zenform robot` needs up to its session.
-PRELOAD = ["zenoh", "msgpack", "protocol", "protocol.process", "agents.robot", "zenform.cli",
+# The robot's role, not the CLI: a robot parses its arguments with its own parser (robot_entry).
+PRELOAD = ["zenoh", "msgpack", "protocol", "protocol.process", "agents.robot", "zenform.roles.robot",
            "zenform.host.robot_entry"]
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 _lock = threading.Lock()  # one reader at a time of a child's exit status

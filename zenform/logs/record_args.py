@@ -1,5 +1,5 @@
-"""`zenform record`'s options, apart from the recorder: every zenform process builds the CLI's
-parser (a robot too), and none but `zenform record` should import the recorder for it.
+"""`zenform record`'s options, apart from the recorder: every verb builds the CLI's parser, and
+none but `zenform record` should import the recorder for it.
 
 `--topics` and `--exclude` (and `zenform replay --topics`) take Zenoh key expressions, matched
 as Zenoh matches them (`zenoh.KeyExpr.includes`): `*` is one chunk between slashes, `**` any
@@ -69,7 +69,8 @@ class TopicFilter:
 
 def add_record_arguments(parser: argparse.ArgumentParser) -> None:
     """`--split-size` and `--split-duration` for `zenform record` (values land in args.split_size,
-    args.split_duration; pass them with `record_options(args)`), and `--topics`/`--exclude`."""
+    args.split_duration; `zenform.roles.recorder.config_from` reads them), `--topics`/`--exclude`,
+    `--skip-sensing` and `--scene`."""
     parser.add_argument("--topics", nargs="+", type=key_expression, metavar="KEYEXPR",
                         help="record only the keys these Zenoh key expressions include "
                              "(e.g. 'zenform/*/world/**' '**/cmd'; default: every key of the swarm)")
@@ -87,12 +88,3 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> None:
                    help="start the next file once this one passes BYTES (e.g. 50MB, 200kB, 1GiB)")
     g.add_argument("--split-duration", type=duration(0, strict=True), metavar="S",
                    help="start the next file once its first message is older than S (e.g. 30s, 500ms, 5min)")
-
-
-def record_options(args: argparse.Namespace) -> dict:
-    """The Recorder keyword arguments the options of `add_record_arguments` gave."""
-    topics, exclude = getattr(args, "topics", None), getattr(args, "exclude", None)
-    return {"split_size": getattr(args, "split_size", None), "split_duration_s": getattr(args, "split_duration", None),
-            "sensing": not getattr(args, "skip_sensing", False),
-            "scene": getattr(args, "scene", "auto") != "none", "scene_format": getattr(args, "scene", "auto"),
-            "select": TopicFilter(topics, exclude) if topics or exclude else None}

@@ -82,19 +82,19 @@ def controller_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"with --ros2-controller: ROS 2 namespace of its topics (default {DEFAULT_PREFIX})")
 
 
-def controller_options(args: argparse.Namespace) -> bool:
-    """True for a ROS 2 controlled robot (defaults filled in); BadInput for its options without it."""
-    if not getattr(args, "ros2_controller", False):
-        for flag, value in (("--domain-id", args.domain_id), ("--prefix", args.prefix)):
+def controller_options(ros2_controller: bool, domain_id: int | None, prefix: str | None, *,
+                       secure: bool) -> tuple[int, str] | None:
+    """A ROS 2 controlled robot's (domain id, prefix), defaults filled in; None for a robot whose
+    law runs in-process; BadInput for its options without `--ros2-controller`."""
+    if not ros2_controller:
+        for flag, value in (("--domain-id", domain_id), ("--prefix", prefix)):
             if value is not None:
                 raise BadInput(f"{flag}: only with --ros2-controller")
-        return False
+        return None
     require()
-    if args.secure:
+    if secure:
         raise BadInput("--ros2-controller: no secure mode (its ROS 2 keys are outside the swarm's access rules)")
-    args.domain_id = 0 if args.domain_id is None else args.domain_id
-    args.prefix = args.prefix or DEFAULT_PREFIX
-    return True
+    return 0 if domain_id is None else domain_id, prefix or DEFAULT_PREFIX
 
 
 def _node_name(text: str) -> str:

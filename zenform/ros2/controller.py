@@ -40,7 +40,7 @@ import threading
 import time
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from agents.robot import RobotNode, run_robot
 from protocol import Cmd, Goal, Keys, Sense
@@ -58,6 +58,9 @@ from .wire import (
     gid_of,
     mangle,
 )
+
+if TYPE_CHECKING:
+    from ..roles.robot import RobotConfig
 
 MSG_DIR = Path(__file__).resolve().parent / "msg"
 PACKAGE = "zenform_msgs"
@@ -269,26 +272,29 @@ def _wait_for_controller(ros: RosSide, stop: threading.Event, say) -> None:
         say(f"ROS 2 controller found for robot {ros.id}")
 
 
-def serve(args, keys: Keys, bus: Bus, stop: threading.Event, say) -> int:
-    """`zenform robot --ros2-controller`: the robot process of module doc, until `stop`."""
+def serve(config: RobotConfig, keys: Keys, bus: Bus, stop: threading.Event, say, *, domain_id: int,
+          prefix: str) -> int:
+    """`zenform robot --ros2-controller`: the robot process of module doc, until `stop`, its topics
+    on ROS 2 domain `domain_id` under `prefix` (`zenform.ros2.controller_options`)."""
     from protocol import open_session, zenoh_config
 
-    timeout_s = args.connect_timeout
-    cfg = zenoh_config(mode="client", connect=args.connect or ["tcp/127.0.0.1:7447"], config_file=args.zenoh_config,
-                       lease_ms=args.lease_ms,
+    z = config.zenoh
+    timeout_s = z.connect_timeout
+    cfg = zenoh_config(mode="client", connect=list(z.connect) or ["tcp/127.0.0.1:7447"], config_file=z.zenoh_config,
+                       lease_ms=z.lease_ms,
                        connect_timeout_ms=-1 if timeout_s is None else max(1, round(timeout_s * 1000)))
     cfg.insert_json5("timestamping/enabled", "true")  # the latched goal's cache needs it
     session = open_session(cfg, who="zenform robot (ROS 2)")
     sides: list[RosSide] = []
 
     def node(bus: Bus, keys: Keys, robot_id: int, *rest: Any, **kw: Any) -> RosControlledNode:
-        ros = RosSide(session, robot_id, args.domain_id, args.prefix)
+        ros = RosSide(session, robot_id, domain_id, prefix)
         sides.append(ros)
         _wait_for_controller(ros, stop, say)
         return RosControlledNode(ros, bus, keys, robot_id, *rest, **kw)
 
     try:
-        done = run_robot(bus, keys, args.id, stop, on_wait=say, host=args.host, node_class=node)
+        done = run_robot(bus, keys, config.id, stop, on_wait=say, host=config.host, node_class=node)
     finally:
         for ros in sides:
             ros.close()
