@@ -20,6 +20,9 @@ The grammars, the same for every flag:
   lost at its end to a path it could not write. Missing directories on the way are fine (the
   writers create them) as long as the nearest one that exists is a directory this process may
   write in.
+
+`OneLineParser` is the parser every verb (and a forked robot's own) is built with: a wrong
+argument is one line, `zenform VERB: error: ...`, and exit code 2.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ import pytest
 
 from protocol.errors import BadInput
 from tests.conftest import free_port, processes_matching, wait_until
-from zenform.host.children import zenform_argv
+from zenform.host.children import wait_for_port, zenform_argv
 from zenform.host.faults import robot_pids
 from zenform.host.spawn import ForkedProcess, ForkingChildren, robot_args
 
@@ -26,8 +26,9 @@ def _state(pid: int) -> str:
 
 def test_a_forked_robot_is_a_robot_process_of_its_own(procs, tmp_path, swarm, monkeypatch):
     monkeypatch.delenv("ZENFORM_SPAWN", raising=False)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    procs.start("router", "--listen", endpoint, name="router")
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = procs.start("router", "--listen", endpoint, name="router")
     children = ForkingChildren(tmp_path / "logs")
     try:
         children.prestart()
@@ -36,6 +37,9 @@ def test_a_forked_robot_is_a_robot_process_of_its_own(procs, tmp_path, swarm, mo
         assert bad.wait(60) == 2  # argparse's exit code, as `zenform robot --id x`
         assert "argument --id: expected a whole number" in (tmp_path / "logs" / "bad.log").read_text()
 
+        # Up before the robot: a robot still waiting for its router when SIGTERM comes exits 143, not 0
+        # (the fork server, which no longer imports the CLI, can be ready before a loaded router is).
+        wait_for_port(port, router, 120)
         net = ["--connect", endpoint, "--swarm", swarm]
         robot = children.start("robot-3", zenform_argv("robot", "--id", "3", *net))
         assert os.getpgid(robot.pid) == robot.pid and os.getsid(robot.pid) == robot.pid

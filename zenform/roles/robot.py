@@ -93,7 +93,7 @@ def main(config: RobotConfig) -> int:
         if ros is not None:
             from ..ros2.controller import serve
 
-            return serve(config, keys, bus, stop, say, domain_id=ros[0], prefix=ros[1])
+            return serve(config.zenoh, config.id, config.host, keys, bus, stop, say, domain_id=ros[0], prefix=ros[1])
         run_robot(bus, keys, config.id, stop, on_wait=say, host=config.host)
     finally:
         close_bus(bus)

@@ -60,7 +60,7 @@ from .wire import (
 )
 
 if TYPE_CHECKING:
-    from ..roles.robot import RobotConfig
+    from ..roles.common import ZenohOptions
 
 MSG_DIR = Path(__file__).resolve().parent / "msg"
 PACKAGE = "zenform_msgs"
@@ -272,13 +272,13 @@ def _wait_for_controller(ros: RosSide, stop: threading.Event, say) -> None:
         say(f"ROS 2 controller found for robot {ros.id}")
 
 
-def serve(config: RobotConfig, keys: Keys, bus: Bus, stop: threading.Event, say, *, domain_id: int,
-          prefix: str) -> int:
-    """`zenform robot --ros2-controller`: the robot process of module doc, until `stop`, its topics
-    on ROS 2 domain `domain_id` under `prefix` (`zenform.ros2.controller_options`)."""
+def serve(z: ZenohOptions, robot_id: int | None, host: str, keys: Keys, bus: Bus, stop: threading.Event, say, *,
+          domain_id: int, prefix: str) -> int:
+    """`zenform robot --ros2-controller`: the robot process of module doc for slot `robot_id` (None:
+    join one), declaring `host`, until `stop`; its own session as `z` says, its topics on ROS 2
+    domain `domain_id` under `prefix` (`zenform.ros2.controller_options`)."""
     from protocol import open_session, zenoh_config
 
-    z = config.zenoh
     timeout_s = z.connect_timeout
     cfg = zenoh_config(mode="client", connect=list(z.connect) or ["tcp/127.0.0.1:7447"], config_file=z.zenoh_config,
                        lease_ms=z.lease_ms,
@@ -287,14 +287,14 @@ def serve(config: RobotConfig, keys: Keys, bus: Bus, stop: threading.Event, say,
     session = open_session(cfg, who="zenform robot (ROS 2)")
     sides: list[RosSide] = []
 
-    def node(bus: Bus, keys: Keys, robot_id: int, *rest: Any, **kw: Any) -> RosControlledNode:
-        ros = RosSide(session, robot_id, domain_id, prefix)
+    def node(bus: Bus, keys: Keys, slot: int, *rest: Any, **kw: Any) -> RosControlledNode:
+        ros = RosSide(session, slot, domain_id, prefix)
         sides.append(ros)
         _wait_for_controller(ros, stop, say)
-        return RosControlledNode(ros, bus, keys, robot_id, *rest, **kw)
+        return RosControlledNode(ros, bus, keys, slot, *rest, **kw)
 
     try:
-        done = run_robot(bus, keys, config.id, stop, on_wait=say, host=config.host, node_class=node)
+        done = run_robot(bus, keys, robot_id, stop, on_wait=say, host=host, node_class=node)
     finally:
         for ros in sides:
             ros.close()
