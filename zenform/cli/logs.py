@@ -70,7 +70,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_resim(args: argparse.Namespace) -> int:
     """`zenform resim`: rebuild a run's world from its log, drive it with the logged commands and
     report the largest difference and the verdict; exits 1 if a lockstep run differs beyond rounding."""
-    from world.scenario import load_scenario
+    from world.scenario.file import load_scenario
 
     from ..logs.multi import load_runs
     from ..logs.resim import resimulate, verdict_words, whole_across_seams

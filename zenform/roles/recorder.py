@@ -60,9 +60,10 @@ def main(config: RecorderConfig) -> int:
     from protocol.process import stop_on_signals
 
     from ..logs.record_args import TopicFilter
-    from ..logs.recorder import Recorder
+    from ..logs.recorder import Recorder, bound_heap
 
     stop = stop_on_signals()
+    bound_heap()  # before the session's threads start
     keys, bus = open_bus(config.zenoh, VERB)
     output: str | Path = config.output
     if config.keep_existing:

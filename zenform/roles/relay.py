@@ -47,7 +47,7 @@ def config_from(args: argparse.Namespace) -> RelayConfig:
 def main(config: RelayConfig) -> int:
     """Relay until a signal: exit code 0."""
     from protocol.process import stop_on_signals
-    from world.relay import run_relay
+    from world.node.relay import run_relay
 
     if config.robots is not None and config.host is not None:
         raise BadInput("--robots and --host: give fixed ids (--robots) or this host's robots (--host), not both")

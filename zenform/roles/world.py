@@ -92,9 +92,9 @@ def config_from(args: argparse.Namespace) -> WorldConfig:
 def main(config: WorldConfig) -> int:
     """Run the world to the end of its scenario: exit code 0, or a ZenformError."""
     from protocol.process import stop_on_signals
-    from world.faults import delay_margin_warnings
-    from world.process import WorldNode, stdio_process_faults
-    from world.scenario import load_scenario
+    from world.node.process import WorldNode, stdio_process_faults
+    from world.scenario.faultplan import delay_margin_warnings
+    from world.scenario.file import load_scenario
 
     scenario = load_scenario(config.scenario, robots=config.robots, duration_s=config.duration_s, seed=config.seed)
     for warning in delay_margin_warnings(scenario.faults, scenario.control.k_r, scenario.control.k_theta):
