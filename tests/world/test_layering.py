@@ -31,23 +31,17 @@ LAYERS: list[tuple[str, ...]] = [
     ("world.node",),  # the world's processes: the world node, slots, inbox, schedule, relay
     ("world",),  # the facade users import from (world/__init__.py)
     ("zenform.args", "zenform.progress", "zenform.summary"),  # shared by the verbs
+    ("zenform.roles.common",),  # every role's Zenoh options and one-line errors
     # the log format: reading it, and what a Foxglove scene shows
     ("zenform.logs.reader", "zenform.logs.multi", "zenform.logs.scene_content", "zenform.logs.foxglove",
      "zenform.logs.record_args", "zenform.logs.mcaplog"),
     ("zenform.viz", "zenform.ros2"),  # the viewers and bridges over that format
     ("zenform.logs",),  # the recorder and the log verbs (info, plot, replay, resim, resume, export...)
+    ("zenform.roles",),  # the roles' entry points: world, robot (what a forked robot runs), recorder, relay
     ("zenform.monitor", "zenform.secure", "zenform.study", "zenform.testing"),
     ("zenform.host", "zenform.bench"),  # processes on this host: launch, supervisors, chaos, soak, bench
     ("zenform.cli", "zenform.__main__", "zenform"),  # the command line, over everything
 ]
-
-# zenform.cli <-> zenform.host <-> zenform.bench: a forked robot (host/robot_entry.py) builds the
-# CLI's parser, and the CLI imports the host and the bench. These are exactly the edges that close
-# that circle. KNOWN_CLI_CYCLE goes when branch cli-roles merges (the robot gets its own entry
-# point): delete it, and both tests below must still pass.
-KNOWN_CLI_CYCLE = {
-    ("zenform.host.robot_entry", "zenform.cli"),
-}
 
 # soak runs its own launch and borrows the launcher's private progress reader; this goes when
 # `run` and `soak` share one launcher (issue 24, item 3).
@@ -119,14 +113,14 @@ def test_every_package_is_in_a_declared_layer():
 
 
 def _upward(graph: dict[str, set[str]]) -> list[str]:
-    """Every import of a higher layer, but the known cycle's."""
+    """Every import of a higher layer."""
     return [f"{m} (layer {_layer(m)}) imports {dep} (layer {_layer(dep)})"
             for m, deps in sorted(graph.items()) for dep in sorted(deps)
-            if _layer(dep) > _layer(m) and (m, dep) not in KNOWN_CLI_CYCLE]
+            if _layer(dep) > _layer(m)]
 
 
 def _circle(graph: dict[str, set[str]]) -> list[str]:
-    """The first import circle found by a depth-first walk (the known cycle's edges left out), or []."""
+    """The first import circle found by a depth-first walk, or []."""
     done: set[str] = set()
 
     def visit(m: str, path: tuple[str, ...]) -> list[str]:
@@ -135,7 +129,7 @@ def _circle(graph: dict[str, set[str]]) -> list[str]:
         if m in done:
             return []
         for dep in sorted(graph.get(m, ())):
-            if (m, dep) not in KNOWN_CLI_CYCLE and (found := visit(dep, (*path, m))):
+            if found := visit(dep, (*path, m)):
                 return found
         done.add(m)
         return []
@@ -152,11 +146,6 @@ def test_lower_layers_never_import_higher_ones():
 
 def test_no_import_circle_anywhere():
     assert _circle(GRAPH) == [], "import circle: " + " -> ".join(_circle(GRAPH))
-
-
-def test_the_known_cli_cycle_is_still_there():
-    """When cli-roles removes an edge, this says so: delete that edge from KNOWN_CLI_CYCLE."""
-    assert [edge for edge in KNOWN_CLI_CYCLE if edge[1] not in GRAPH.get(edge[0], set())] == []
 
 
 def test_no_private_name_crosses_a_module():
@@ -188,4 +177,3 @@ def test_the_checkers_see_a_lazy_circle_and_an_upward_import():
     assert _upward(graph) == ["world.scenario.specs (layer 3) imports world.node.process (layer 5)"]
     circle = _circle(graph)
     assert circle[0] == circle[-1] and {"world.scenario.specs", "world.node.process"} <= set(circle)
-    assert all(_layer(a) < _layer(b) for a, b in KNOWN_CLI_CYCLE)  # the known edges are upward ones
