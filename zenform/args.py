@@ -20,6 +20,9 @@ The grammars, the same for every flag:
   lost at its end to a path it could not write. Missing directories on the way are fine (the
   writers create them) as long as the nearest one that exists is a directory this process may
   write in.
+
+`OneLineParser` is the parser every verb (and a forked robot's own) is built with: a wrong
+argument is one line, `zenform VERB: error: ...`, and exit code 2.
 """
 
 from __future__ import annotations
@@ -44,6 +47,19 @@ _SIZE_UNITS = {"": 1, "b": 1, "k": 1000, "kb": 1000, "m": 1000**2, "mb": 1000**2
 _WITH_UNIT = re.compile(r"\s*(.*?)\s*([A-Za-z]*)\s*", re.DOTALL)
 _ID = re.compile(r"0|[1-9][0-9]{0,17}")
 _DURATION_EXAMPLES = "30, 30s, 500ms, 2m or 1h"
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a wrong argument in one line instead of usage + line (exit code 2)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        """Exit 2 with `prog: error: MESSAGE` on one line (no usage)."""
+        self.exit(2, f"{self.prog}: error: {one_line(message)}\n")
+
+
+def one_line(text: str) -> str:
+    """An argument may hold a newline (a quoted one in the shell): an error stays one line."""
+    return text.replace("\r", "\\r").replace("\n", "\\n")
 
 
 def _show(x: float) -> str:
