@@ -82,17 +82,22 @@ class LockstepInbox:
             if not self.waiting:
                 self.lock.notify_all()
 
-    def wait(self, deadline: float, stop: threading.Event, clock: Callable[[], float]
+    def wait(self, deadline: float, stop: threading.Event, clock: Callable[[], float],
+             wait_on: Callable[[threading.Condition, float], object] | None = None
              ) -> tuple[CommandBuffer, list[int], list[int], list[tuple[int, int]]]:
         """Until every awaited answer is in, the deadline passes or `stop` is set: (the answers
         taken, missed, abandoned, ignored since the last call). Closes the tick: the answers stay
-        in the buffer until the next `open`."""
+        in the buffer until the next `open`. `clock` reads the time and `wait_on(lock, s)` waits on
+        the lock (the world's `Clock`; by default the lock's own wait)."""
         with self.lock:
             while self.waiting and not stop.is_set():
                 left = deadline - clock()
                 if left <= 0:
                     break
-                self.lock.wait(min(left, 0.1))
+                if wait_on is None:
+                    self.lock.wait(min(left, 0.1))
+                else:
+                    wait_on(self.lock, min(left, 0.1))
             missed, abandoned = sorted(self.waiting), sorted(self.abandoned)
             received, self.waiting = self.commands, set()
             ignored, self.ignored = self.ignored, []

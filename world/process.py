@@ -31,6 +31,7 @@ from protocol.bus import Bus, EventLog
 from protocol.events import EventKind as K
 from protocol.events import FaultCarriedOut
 
+from .clock import REAL_CLOCK, Clock
 from .commands import CommandBuffer
 from .faultplan import PROCESS_KINDS, Fault
 from .inbox import LatestInbox, LockstepInbox, Outcome
@@ -56,8 +57,10 @@ class WorldNode:
                  start_timeout_s: float = 60.0, progress: bool = False,
                  process_faults: tuple[IO[str], IO[str]] | None = None,
                  start_after_robots: int | None = None, start_after_s: float | None = None,
-                 relays: int | None = None, resume: ResumePoint | None = None) -> None:
+                 relays: int | None = None, resume: ResumePoint | None = None,
+                 clock: Clock = REAL_CLOCK) -> None:
         self.bus, self.keys, self.sc = bus, keys, scenario
+        self.clock = clock  # where the loop reads the time, sleeps and waits (world.clock)
         n = self.n = scenario.count
         if resume is not None and start_after_robots is None:
             start_after_robots = int(np.count_nonzero(resume.alive))  # those alive when the world died
@@ -145,7 +148,7 @@ class WorldNode:
         except ProtocolError as err:
             self.events.reject(key, err, rid)
             return
-        now = time.monotonic()
+        now = self.clock.monotonic()
         latency_ms = (now - self._sense_sent_at[rid]) * 1e3
         with self._lock:
             if cmd.inc != self.slots.incarnation.get(rid):
@@ -209,7 +212,7 @@ class WorldNode:
         if rid is not None:
             nonce = query_params(params).get("nonce", "")
             with self._lock:
-                inc = self.slots.grant(rid, nonce, time.monotonic())
+                inc = self.slots.grant(rid, nonce, self.clock.monotonic())
                 if inc is None:  # a joined robot's slot: the asker (--id) is refused, and exits
                     for slot, _ in self.slots.take_refused():
                         print(f"zenform world: robot {slot} is a joined robot's slot: refused a process "
@@ -225,7 +228,7 @@ class WorldNode:
         """`zenform robot --join`: the lowest free slot (see `Slots.claim`)."""
         nonce = query_params(params).get("nonce", "")
         with self._lock:
-            return self.slots.claim(nonce, time.monotonic())
+            return self.slots.claim(nonce, self.clock.monotonic())
 
     def on_scenario_query(self, key: str, params: str = "") -> bytes:
         """The scenario that runs (a relay needs it to compute sensing as the world does)."""
@@ -296,17 +299,17 @@ class WorldNode:
     def wait_for_swarm(self, stop: threading.Event) -> None:
         """Until the robots the start needs are up (with their goals), and the recorder and
         relays if asked for. Robots that come later join the running world like a restart."""
-        t0 = time.monotonic()
+        t0 = self.clock.monotonic()
         deadline = t0 + self.start_timeout_s
         while not stop.is_set():
             ready = self.slots.ready_mask()
             count = int(ready.sum())
             enough = count >= self.start_after_robots or (
-                self.start_after_s is not None and time.monotonic() - t0 >= self.start_after_s and count > 0)
+                self.start_after_s is not None and self.clock.monotonic() - t0 >= self.start_after_s and count > 0)
             others = (self.recorder_alive or not self.wait_recorder) and len(self.relays_alive) >= (self.relays or 0)
             if enough and others:
                 return
-            if time.monotonic() > deadline:
+            if self.clock.monotonic() > deadline:
                 missing = [i for i in range(self.n) if not ready[i]]
                 shown = ", ".join(map(str, missing[:10])) + (" …" if len(missing) > 10 else "")
                 if not enough:
@@ -316,7 +319,7 @@ class WorldNode:
                 else:
                     what = f"{len(self.relays_alive)} of {self.relays} sensing relays came up"
                 raise ZenformError(f"{what} within {self.start_timeout_s:g} s")
-            stop.wait(0.02)
+            self.clock.wait(stop, 0.02)
 
     def _effective_alive(self, t_s: float) -> np.ndarray:
         """Robots that command their bodies: alive on the bus and not cut off."""
@@ -348,7 +351,7 @@ class WorldNode:
             # zenform run), the robot itself (an unsupervised robot's kill) or zenform chaos, each of which
             # says so in a fault_carried_out event. Robots no one speaks for are announced as unhandled.
             with self._lock:
-                self._unconfirmed[(idx, phase)] = (time.monotonic() + UNHANDLED_AFTER_S, f.kind, set(f.robots))
+                self._unconfirmed[(idx, phase)] = (self.clock.monotonic() + UNHANDLED_AFTER_S, f.kind, set(f.robots))
             return
         out, inp = self.process_faults
         out.write(json.dumps({"process_fault": {"index": idx, "phase": phase, **f.plain()}}) + "\n")
@@ -365,7 +368,7 @@ class WorldNode:
     def _announce_unhandled(self, final: bool = False) -> None:
         """A `fault_unhandled` event for each process fault whose wait is over (or, `final`, the run)
         with robots nobody reported carrying it out for."""
-        now = time.monotonic()
+        now = self.clock.monotonic()
         with self._lock:
             due = [(key, v) for key, v in self._unconfirmed.items() if final or now >= v[0] or not v[2]]
             for key, _v in due:
@@ -377,11 +380,10 @@ class WorldNode:
                                  fault=idx, fault_kind=kind, phase=phase, robots=sorted(robots),
                                  waited_s=round(UNHANDLED_AFTER_S - max(0.0, deadline - now), 3))
 
-    @staticmethod
-    def _wait(condition, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not condition() and time.monotonic() < deadline:
-            time.sleep(0.005)
+    def _wait(self, condition, timeout_s: float) -> None:
+        deadline = self.clock.monotonic() + timeout_s
+        while not condition() and self.clock.monotonic() < deadline:
+            self.clock.sleep(0.005)
 
     def _handle_liveness(self, t_s: float) -> None:
         with self._lock:
@@ -423,7 +425,7 @@ class WorldNode:
         self.wait_for_swarm(stop)
         gc.freeze()  # start-up's objects never change again: the collector stops scanning them
         counters.ready_unix = time.time()
-        wall0 = time.monotonic()
+        wall0 = self.clock.monotonic()
         self._started = True
         for i, goal in enumerate(sim.goals):
             self._goal_pub[i].put(goal.encode())
@@ -453,9 +455,9 @@ class WorldNode:
             t_s = k / sc.tick_hz
             if sc.mode == "realtime":
                 due = wall0 + (k - k0) / sc.tick_hz
-                time.sleep(max(0.0, due - time.monotonic()))
-                counters.tick_jitter_ms.append((time.monotonic() - due) * 1e3)
-            counters.tick_started.append(time.monotonic())
+                self.clock.sleep(max(0.0, due - self.clock.monotonic()))
+                counters.tick_jitter_ms.append((self.clock.monotonic() - due) * 1e3)
+            counters.tick_started.append(self.clock.monotonic())
             self.events.sim_time_ns = round(k * 1e9 / sc.tick_hz)
             self.fault_windows(t_s)
             self._handle_liveness(t_s)
@@ -469,19 +471,19 @@ class WorldNode:
             prev_effective = effective
             last = k == sc.ticks or stop.is_set()
             sim.step(k, effective, functools.partial(self._exchange, effective=effective, last=last, stop=stop))
-            now = time.monotonic()
+            now = self.clock.monotonic()
             if self.progress and now - last_progress > 0.2:
                 last_progress = now
                 print(json.dumps({"tick": k, "ticks": sc.ticks, "sim_time_s": t_s, "wall_s": now - wall0}),
                       flush=True)
             if last:
                 break
-        counters.loop_s = time.monotonic() - counters.tick_started[0] if counters.tick_started else 0.0
+        counters.loop_s = self.clock.monotonic() - counters.tick_started[0] if counters.tick_started else 0.0
         counters.loop_cpu_s = time.process_time() - loop_cpu0 if counters.tick_started else 0.0
-        time.sleep(END_PAUSE_S)
+        self.clock.sleep(END_PAUSE_S)
         self._announce_unhandled(final=True)
         self.events.flush_rejections()
-        summary = self.summary(k, time.monotonic() - wall0)
+        summary = self.summary(k, self.clock.monotonic() - wall0)
         self.events.emit(K.RUN_END, None, f"{k} ticks", summary=summary,
                          published={**counters.published, "event": self.events.published + 1})
         return summary
@@ -515,7 +517,7 @@ class WorldNode:
         if last:
             return None
         # The robots a relay took over get theirs from it, computed from the world state just published.
-        sent_at, clock, pubs, sent = self._sense_sent_at, time.monotonic, self._sense_pub, 0
+        sent_at, clock, pubs, sent = self._sense_sent_at, self.clock.monotonic, self._sense_pub, 0
         for i, delivered in enumerate(deliveries):
             if i in relayed:
                 continue
@@ -531,7 +533,7 @@ class WorldNode:
     def _take_latest(self, tick: Tick, effective: np.ndarray) -> Commands:
         """Realtime: each live robot's newest command; one older than two ticks is a miss."""
         assert isinstance(self.inbox, LatestInbox)
-        now = time.monotonic()
+        now = self.clock.monotonic()
         received: Commands = {}
         missed = []
         latest = self.inbox.snapshot()
@@ -555,8 +557,9 @@ class WorldNode:
     def _collect(self, k: int, stop: threading.Event) -> CommandBuffer:
         """Lockstep: wait for every awaited robot's answer for tick k, up to the deadline."""
         assert isinstance(self.inbox, LockstepInbox)
-        deadline = time.monotonic() + self.sc.deadline_ms / 1000.0
-        received, missed, abandoned, ignored = self.inbox.wait(deadline, stop, time.monotonic)
+        deadline = self.clock.monotonic() + self.sc.deadline_ms / 1000.0
+        received, missed, abandoned, ignored = self.inbox.wait(deadline, stop, self.clock.monotonic,
+                                                                self.clock.wait)
         if ignored:
             self.events.emit(K.COMMANDS_IGNORED, None, f"{len(ignored)} answers came too late to be applied",
                              commands=[[r, t] for r, t in ignored])
