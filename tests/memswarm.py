@@ -174,9 +174,23 @@ class MemorySwarm:
     def alive(self, node: RobotNode) -> bool:
         return any(n is node and not pbus.dead for n, pbus in self.robots.values())
 
+    def record(self, path) -> None:
+        """Record the swarm's keys to the MCAP file `path` with the real recorder (`run` closes it)."""
+        from zenform.logs.recorder import Recorder
+
+        self._recorder = Recorder(self.bus, self.keys, path)
+
     def run(self, stop: threading.Event | None = None) -> dict:
-        """The world's whole run (waiting for its robots first); its summary."""
+        """The world's whole run (waiting for its robots first); its summary. The robots still alive
+        then stop as processes do (robot_exit), and the recorder, if any, closes."""
         summary = self.world.run(stop or threading.Event())
+        for node, pbus in self.robots.values():
+            if node is not None and not pbus.dead:
+                node.close()
+        recorder = getattr(self, "_recorder", None)
+        if recorder is not None:
+            recorder.close()
+            assert recorder.error is None, recorder.error
         assert self.bus.errors == [], self.bus.errors
         return summary
 
@@ -184,3 +198,61 @@ class MemorySwarm:
         """Every event on the bus so far, in order (of `kinds` only, if given)."""
         evs = [decode_event(p) for k, p in self.bus.log if k == self.keys.events]
         return [e for e in evs if not kinds or e.kind in kinds]
+
+
+class MemoryRobots:
+    """`zenform.host.faults.RobotProcesses` over a MemorySwarm: the robots of `slots` are this
+    supervisor's; a kill is its "process" dying, a restart a fresh RobotNode for the slot (a new
+    nonce: the slot's next incarnation). Freezes and babblers are not modelled (real processes)."""
+
+    def __init__(self, swarm: MemorySwarm, slots: set[int]) -> None:
+        self.swarm, self.slots = swarm, slots
+
+    def owns(self, rid: int) -> bool:
+        return rid in self.slots
+
+    def find(self, rid: int) -> list[RobotNode]:
+        return [n for n, p in self.swarm.robots.values() if n is not None and n.id == rid and not p.dead]
+
+    def kill(self, process: RobotNode) -> None:
+        self.swarm.kill(process)
+
+    def signal(self, process: RobotNode, sig: int) -> None:
+        raise AssertionError(f"signal {sig} is not modelled in memory: test it on real processes")
+
+    def start_robot(self, rid: int) -> None:
+        self.swarm.robot(rid, honours_kill=False)
+
+    def start_babbler(self, rid: int) -> None:
+        raise AssertionError("babblers are not modelled in memory: test them on real processes")
+
+    def stop_babbler(self, rid: int) -> None:
+        raise AssertionError("babblers are not modelled in memory: test them on real processes")
+
+
+def supervise(swarm: MemorySwarm, slots: set[int], source: str = "supervisor") -> Any:
+    """A supervisor "process" for `slots` (as `zenform run` or `zenform robots` is): it hears the
+    world's process-fault events a tick later and carries out its share with the real
+    `ProcessFaults`, reporting each robot's as a `fault_carried_out` event. Returns the ProcessFaults."""
+    from protocol import EventKind
+    from protocol.bus import EventLog
+    from zenform.host.faults import ProcessFaults, announcement
+
+    pbus = _ProcessBus(swarm.bus, swarm._holders)
+    pbus.deferred_keys.add(swarm.keys.events)
+    swarm.robots[f"{source}-{len(swarm.robots)}"] = (None, pbus)  # type: ignore[assignment] - flushed each tick
+    events = EventLog(pbus, swarm.keys, source)  # type: ignore[arg-type]
+
+    def report(a, rid: int, action: str, pids: list[int]) -> None:
+        events.emit(EventKind.FAULT_CARRIED_OUT, rid, f"{a.kind} {a.phase}: {action} ({source})", fault=a.index,
+                    fault_kind=a.kind, phase=a.phase, action=action, host="memory", by=source, pids=pids)
+
+    faults = ProcessFaults(MemoryRobots(swarm, slots), report)
+
+    def on_event(key: str, payload: bytes) -> None:
+        a = announcement(decode_event(payload))
+        if a is not None:
+            faults.carry_out(a)
+
+    pbus.subscribe(swarm.keys.events, on_event)
+    return faults

@@ -27,25 +27,13 @@ def _one_clean_line(res, *needles: str) -> None:
         assert needle in lines[0], lines[0]
 
 
-@pytest.mark.parametrize(("edit", "needles"), [
-    (lambda s: s.replace('kind = "uniform"\nradius_m = 100.0',
-                         'kind = "spacings"\nangles_rad = [0.7, 0.7, 0.7, 0.7, 0.7, 0.7, 0.7, 0.7, 0.7]\n'
-                         'radii_m = [100.0, 100.0, 100.0, 100.0, 100.0, 100.0, 100.0, 100.0, 100.0]'),
-     ["formation.angles_rad", "2π"]),
-    (lambda s: s.replace("radius_m = 100.0", "radius_m = -5.0"), ["formation.radius_m"]),
-    (lambda s: s.replace('kind = "uniform"', 'kind = "hexagon"'), ["formation.kind", "hexagon"]),
-    (lambda s: s.replace('kind = "uniform"\nradius_m = 100.0',
-                         'kind = "spacings"\nangles_rad = [3.14159265358979, 3.14159265358979]\n'
-                         'radii_m = [100.0, 100.0]'), ["formation", "9"]),
-    (lambda s: s.replace("k_r = 1.0", "k_r = \"fast\""), ["control.k_r"]),
-    (lambda s: s + "\n[extra]\nfoo = 1\n", ["extra"]),
-    (lambda s: s.replace("[robots]", "[robots"), ["TOML"]),
-])
-def test_bad_scenario_is_one_line_and_exit_2(procs, tmp_path, edit, needles):
+# The console script end to end: the installed `zenform` exits 2 with one line and no traceback. Every
+# case of each kind is checked in-process in tests/zenform_tests/test_cli_errors.py (`cli.main`).
+def test_bad_scenario_is_one_line_and_exit_2(procs, tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text(edit(GOOD))
+    bad.write_text(GOOD.replace("[robots]", "[robots"))
     res = procs.run("run", str(bad), "--out", str(tmp_path / "out"), "--quiet", timeout=60)
-    _one_clean_line(res, "bad.toml", *needles)
+    _one_clean_line(res, "bad.toml", "TOML")
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*.mcap")), "nothing may start"
 
 
@@ -55,11 +43,7 @@ def test_missing_scenario_file(procs, tmp_path):
 
 
 @pytest.mark.parametrize("argv", [
-    ["run"],
     ["run", "x.toml", "--robots", "many"],
-    ["run", "x.toml", "--duration", "-3"],
-    ["robot"],
-    ["robot", "--id", "-1"],
     ["frobnicate"],
 ])
 def test_bad_arguments_are_one_line(procs, argv):
@@ -152,21 +136,11 @@ def _dead_endpoint() -> list[str]:
 
 @pytest.mark.parametrize("argv", [
     ["record", "-o", "{f}/sub.mcap", "@"],
-    ["record", "-o", "{d}", "@"],
-    ["world", str(SCENARIOS / "uniform_circle.toml"), "--summary-json", "{f}/s.json", "@"],
-    ["world", str(SCENARIOS / "uniform_circle.toml"), "--timing-json", "{f}/t.json", "@"],
-    ["replay", "{f}", "--stats-json", "{f}/x.json", "@"],
-    ["robots", "--ids", "0-1", "--log-dir", "{f}/logs", "@"],
     ["run", str(SCENARIOS / "uniform_circle.toml"), "--out", "{f}"],
-    ["run", str(SCENARIOS / "uniform_circle.toml"), "--out", "{d}/out", "--summary-json", "{f}/s.json"],
-    ["plot", "{f}", "--out", "{f}/plots"],
-    ["recover", "{f}", "-o", "{f}/fixed.mcap"],
-    ["secure", "init", "{f}/sec", "--robots", "2"],
-    ["bench", "--json", "{f}/b.json", "--only", "world"],
 ], ids=lambda argv: " ".join(a for a in argv[:3] if not a.startswith(("{", "/"))))
 def test_a_bad_output_path_is_refused_before_anything_starts(procs, tmp_path, argv):
-    """A path under a regular file, or a directory where a file goes: one line, exit 2, at once:
-    no router is waited for (nobody listens at the endpoint), no run is started."""
+    """A path under a regular file: one line, exit 2, at once: no router is waited for (nobody
+    listens at the endpoint), no run is started. Every verb's case: tests/zenform_tests/test_cli_errors.py."""
     a_file = tmp_path / "a-file"
     a_file.write_text("a regular file\n")
     args = [a.format(f=a_file, d=tmp_path) for a in argv]

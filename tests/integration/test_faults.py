@@ -50,7 +50,9 @@ start_s = 0.0
 """
 
 
-@pytest.mark.parametrize(("ms", "k", "diverges"), [(300, 1.0, False), (450, 1.0, True), (450, 0.5, False)])
+# The two cases within the margin are figures of reference_run (tests/world/test_fault_figures.py,
+# all three cases there); the divergent one stays a real run: warned on stderr, divergence logged.
+@pytest.mark.parametrize(("ms", "k", "diverges"), [(450, 1.0, True)])
 def test_delay_margin(procs, tmp_path, swarm, ms, k, diverges):
     path = edited(tmp_path, "uniform_circle.toml", ("duration_s = 10.0", "duration_s = 30.0"),
                   ("k_r = 1.0\nk_theta = 1.0", f"k_r = {k}\nk_theta = {k}"), append=DELAY.format(ms=ms))
@@ -66,7 +68,9 @@ def test_delay_margin(procs, tmp_path, swarm, ms, k, diverges):
         assert s["order_violations"] == 0
 
 
-@pytest.mark.parametrize("policy", ["remove", "hold"])
+# lost_policy = "hold": tests/world/test_memory_swarm.py (the same scenario and checks, in memory,
+# the faults carried out by the real ProcessFaults); here `zenform run` carries them out.
+@pytest.mark.parametrize("policy", ["remove"])
 def test_killed_robot_is_lost_then_restarted_and_the_swarm_reconverges(procs, tmp_path, swarm, policy):
     path = edited(tmp_path, "kill_and_restart.toml", ('lost_policy = "remove"', f'lost_policy = "{policy}"'))
     s, evs, _ = run(procs, tmp_path, path, swarm=swarm)
@@ -138,25 +142,8 @@ def test_realtime_mode_reports_jitter_and_command_age(procs, tmp_path, swarm):
     assert s["order_violations"] == 0
 
 
-@pytest.mark.parametrize(("k_w", "violations"), [("0.0", 1), ("0.5", 0)])
-def test_order_counterexample_needs_damping(procs, tmp_path, swarm, k_w, violations):
-    path = edited(tmp_path, "order_counterexample.toml", ("k_w = 0.0", f"k_w = {k_w}"))
-    s, evs, _ = run(procs, tmp_path, path, swarm=swarm)
-    assert s["order_violations"] == violations
-    assert sum(e.kind == "order_violation" for e in evs) == violations
-
-
-@pytest.mark.parametrize(("fault", "needle"), [
-    ('kind = "kill"\nrobots = [12]\nstart_s = 1.0', "faults[0].robots: robot 12 does not exist"),
-    ('kind = "drop"\nprobability = 0.1\nstart_s = 5.0\nend_s = 2.0', "faults[0].end_s: must be after start_s"),
-    ('kind = "gremlin"\nstart_s = 1.0', "faults[0].kind: unknown kind 'gremlin'"),
-])
-def test_bad_fault_plan_is_refused_before_anything_starts(procs, tmp_path, fault, needle):
-    path = edited(tmp_path, "uniform_circle.toml", append=f"\n[[faults]]\n{fault}\n")
-    res = procs.run("run", str(path), "--out", str(tmp_path / "out"), "--quiet", timeout=60)
-    assert res.returncode == 2 and "Traceback" not in res.stderr
-    assert res.stderr.strip().count("\n") == 0 and needle in res.stderr
-    assert not (tmp_path / "out").exists()
+# test_order_counterexample_needs_damping: tests/world/test_fault_figures.py (reference_run);
+# test_bad_fault_plan_is_refused_before_anything_starts: tests/zenform_tests/test_cli_errors.py.
 
 
 def test_chaos_on_a_running_swarm(procs, tmp_path, swarm):

@@ -42,10 +42,11 @@ def assert_paper_bounds(s: dict, radial_m: float = 0.07, spacing_rad: float = 0.
     assert s["ticks"] == 1000 and s["sim_time_s"] == pytest.approx(10.0)
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("seed", [1, 3])
 def test_uniform_circle_meets_paper_bounds(procs, tmp_path, swarm, seed):
-    # Seed 3 runs in the old topology, a zenform router between all the others (the world is
-    # the router otherwise): the same figures either way.
+    """The equality of real processes and reference_run, once a topology: on which the bounds of every
+    scenario and seed are checked (tests/world/test_paper_bounds.py). Seed 3 runs in the old
+    topology, a zenform router between all the others (the world is the router otherwise)."""
     extra = ["--separate-router"] if seed == 3 else []
     summary, log = run_scenario(procs, tmp_path, "uniform_circle.toml", swarm, "--seed", str(seed), *extra)
     assert (log.parent / "uniform-circle.logs" / "router.log").exists() == (seed == 3)
@@ -57,28 +58,6 @@ def test_uniform_circle_meets_paper_bounds(procs, tmp_path, swarm, seed):
         assert summary[key] == value, key
     if seed == 1:
         _assert_log_is_whole(log, swarm, summary)
-
-
-@pytest.mark.parametrize("seed", [1, 4])
-def test_spiral_meets_paper_bounds(procs, tmp_path, swarm, seed):
-    summary, _ = run_scenario(procs, tmp_path, "spiral.toml", swarm, "--seed", str(seed))
-    assert_paper_bounds(summary)
-
-
-def test_moving_target_meets_paper_bounds(procs, tmp_path, swarm):
-    summary, log = run_scenario(procs, tmp_path, "moving_target.toml", swarm)
-    assert_paper_bounds(summary)
-    states = read_log(log)[Keys(swarm).world_state]
-    from protocol import WorldState
-
-    last = WorldState.decode(states[-1])
-    assert last.target[2:] == (2.0, 1.0) and last.target[0] == pytest.approx(20.0)
-
-
-def test_disturbed_with_dob(procs, tmp_path, swarm):
-    summary, _ = run_scenario(procs, tmp_path, "disturbed.toml", swarm)
-    assert summary["radial_error_max_m"] <= 0.10, summary
-    assert summary["order_violations"] == 0
 
 
 def _assert_log_is_whole(log: Path, swarm: str, summary: dict) -> None:

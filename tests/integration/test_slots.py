@@ -88,10 +88,12 @@ def test_a_process_by_id_is_refused_a_joined_robots_slot_and_takes_it_once_that_
     assert summary["rejected_messages"] == 0, summary  # no process ever published on a slot it did not hold
 
 
-@pytest.mark.parametrize("trial", range(3))
+@pytest.mark.parametrize("trial", range(1))
 def test_by_id_and_joiners_started_together_never_share_a_slot(procs, tmp_path, swarm, trial):
     """`robot --id 0` and two `robot --join` at once, for a world of 2: whoever the world
-    answers first, each slot has one process (robot_ready once) and no command is rejected."""
+    answers first, each slot has one process (robot_ready once) and no command is rejected.
+    One trial of real processes racing; every order they can come in is checked in memory
+    (tests/world/test_memory_swarm.py), where three random trials here covered some."""
     ep, world, recorder, log = _swarm(procs, tmp_path, swarm, "--duration", "1")
     robots = [procs.start("robot", *who, *ep, name=f"robot{k}")
               for k, who in enumerate([["--id", "0"], ["--join"], ["--join"]])]

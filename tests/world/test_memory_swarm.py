@@ -220,3 +220,56 @@ def test_a_world_started_with_fewer_robots_takes_a_joiner_later_as_a_restart():
     assert late[0].id == 2 and late[0].cmds_published == 99
     assert [e.robot for e in swarm.events("robot_alive")] == [2]
     assert summary["ticks"] == 200 and summary["rejected_messages"] == 0
+
+
+def test_a_supervisor_carries_out_kill_and_restart_and_the_slot_takes_its_next_incarnation():
+    """The real ProcessFaults (as `zenform run` and `zenform robots` use it) over the memory swarm:
+    the kill and the restart each carried out once and reported; the world logs the loss and the
+    return, and the new process holds the slot's next incarnation."""
+    from tests.memswarm import supervise
+
+    sc = _scenario(robots=4, seconds=3.0, faults=(Fault("kill", robots=(3,), start_s=0.5),
+                                                  Fault("restart", robots=(3,), start_s=1.5)))
+    swarm = MemorySwarm(sc)
+    for i in range(4):
+        swarm.robot(i, honours_kill=False)
+    supervise(swarm, {0, 1, 2, 3}, source="run")
+    summary = swarm.run()
+    done = [(e.robot, e.data["fault_kind"], e.data["action"], e.source) for e in swarm.events("fault_carried_out")]
+    assert done == [(3, "kill", "SIGKILL", "run"), (3, "restart", "started (no live process)", "run")]
+    assert swarm.events("fault_unhandled") == []
+    assert _holders(swarm)[3] == [("robot_ready", "3.0"), ("robot_lost", None), ("robot_ready", "3.1")]
+    assert [(e.robot, e.t_ns) for e in swarm.events("robot_lost")] == [(3, 510_000_000)]
+    assert [(e.robot, e.t_ns) for e in swarm.events("robot_alive")] == [(3, 1_510_000_000)]
+    assert summary["robots_lost"] == 1 and summary["ticks"] == 300 and summary["rejected_messages"] == 0
+
+
+@pytest.mark.slow
+def test_a_killed_robot_held_in_place_is_restarted_and_the_swarm_reconverges(tmp_path):
+    """Moved from tests/integration/test_faults.py's lost_policy = "hold" case (the "remove" case
+    stays there, with `zenform run` carrying out the faults): kill_and_restart.toml, 40 s of it,
+    the faults carried out by the real ProcessFaults; its log, by the real recorder, resims exactly."""
+    from tests.memswarm import supervise
+    from zenform.logs.reader import load_run
+    from zenform.logs.resim import resimulate
+
+    sc = load_scenario(SCENARIOS / "kill_and_restart.toml")
+    sc = dataclasses.replace(sc, robots=dataclasses.replace(sc.robots, lost_policy="hold"))
+    swarm = MemorySwarm(sc)
+    log = tmp_path / "run.mcap"
+    swarm.record(log)
+    for i in range(sc.count):
+        swarm.robot(i, honours_kill=False)
+    supervise(swarm, set(range(sc.count)), source="run")
+    s = swarm.run()
+    lost, back = swarm.events("robot_lost"), swarm.events("robot_alive")
+    assert [e.robot for e in lost] == [3] and [e.robot for e in back] == [3]
+    assert 0 <= lost[0].t_ns * 1e-9 - 3.0 <= 0.5  # the loss is logged within 0.5 s of the kill
+    assert 6.0 <= back[0].t_ns * 1e-9 <= 6.5
+    assert s["ticks"] == 4000 and s["robots_lost"] == 1
+    assert s["safety_violations"] == 0 and s["order_violations"] == 0  # no collision
+    assert s["radial_error_max_m"] <= 0.1 and s["spacing_error_max_rad"] <= 0.1, s
+    assert swarm.events("goals_changed") == []  # held: nobody's neighbours changed
+    ready = [e for e in swarm.events("robot_ready") if e.robot == 3]
+    assert [e.data["inc"] for e in ready] == ["3.0", "3.1"]  # a new process took the slot
+    assert resimulate(load_run(log, cmds=True)).identical
