@@ -66,9 +66,4 @@ def test_bench_smoke(procs, tmp_path) -> None:
     assert processes_matching(str(out)) == []
 
 
-def test_bench_refuses_bad_arguments_in_one_line(procs) -> None:
-    for args in (("--robots", "9,x"), ("--only", "speed"), ("--only", "run,bare"), ("--rounds", "0"),
-                 ("--seconds", "nan")):
-        r = procs.run("bench", *args, timeout=30)
-        assert r.returncode == 2, args
-        assert r.stderr.startswith("zenform bench: error: ") and len(r.stderr.strip().splitlines()) == 1, r.stderr
+# test_bench_refuses_bad_arguments_in_one_line: tests/zenform_tests/test_cli_errors.py (in-process).

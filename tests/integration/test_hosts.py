@@ -168,27 +168,7 @@ def test_start_after_some_robots_lets_the_others_join_later(procs, tmp_path, swa
         assert procs.stop(p) == 0
 
 
-@pytest.mark.parametrize(("argv", "needle"), [
-    (["robots", "--ids", "0-2", "--connect", "tcp/nohost"], "expected tcp/HOST:PORT"),
-    (["robots", "--ids", "0-2", "--connect", "carrier-pigeon"], "expected PROTO/HOST:PORT"),
-    (["robots", "--ids", "2-0"], "argument --ids: range '2-0' runs backwards"),
-    (["robots", "--ids", "0-2", "--count", "3", "--join"], "either --ids"),
-    (["robots", "--count", "3"], "add --join"),
-    (["robots", "--count", "3", "--join", "--relay", "--host", "a.b"], "argument --host: expected 1-64 letters"),
-    (["robot"], "one of the arguments --id --join is required"),
-    (["robot", "--id", "1", "--join"], "not allowed with argument"),
-    (["world", "scenarios/uniform_circle.toml", "--start-after", "0"], "expected a number of robots"),
-    (["world", "scenarios/uniform_circle.toml", "--start-after", "soon"], "expected a number of robots"),
-    (["world", "scenarios/uniform_circle.toml", "--start-after", "12"], "the scenario has 9 robots"),
-    (["relay", "--robots", "x"], "argument --robots: expected robot ids such as 3, 0-4 or 0,2,5-7, got 'x'"),
-    (["relay", "--robots", "0-2", "--host", "b"], "--robots and --host"),
-    (["relay", "--name", "a/b"], "argument --name: expected 1-64 letters"),
-])
-def test_bad_arguments_of_the_host_roles(procs, argv, needle):
-    res = procs.run(*argv, timeout=60)
-    assert res.returncode == 2, (res.returncode, res.stderr)
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0], res.stderr
+# test_bad_arguments_of_the_host_roles: tests/zenform_tests/test_cli_errors.py (in-process).
 
 
 def test_a_port_in_use_is_one_line(procs):
@@ -217,11 +197,4 @@ def test_a_router_that_never_appears_with_a_timeout_set(procs, tmp_path, verb, s
     assert not Path("never.mcap").exists()
 
 
-def test_an_output_directory_that_is_a_file_is_one_line(procs, tmp_path):
-    blocker = tmp_path / "file"
-    blocker.write_text("not a directory")
-    for argv in (["run", str(SCENARIOS / "uniform_circle.toml"), "--out", str(blocker)],
-                 ["robots", "--ids", "0-1", "--log-dir", str(blocker / "logs")]):
-        res = procs.run(*argv, timeout=60)
-        lines = res.stderr.strip().splitlines()
-        assert res.returncode == 2 and len(lines) == 1 and "error:" in lines[0] and str(blocker) in lines[0], res.stderr
+# test_an_output_directory_that_is_a_file_is_one_line: tests/zenform_tests/test_cli_errors.py (in-process).

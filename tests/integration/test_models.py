@@ -78,44 +78,8 @@ def test_a_relay_senses_unicycles_as_the_world_does(procs, tmp_path, swarm):
         assert summary[key] == value, key
 
 
-GOOD = (SCENARIOS / "unicycle_circle.toml").read_text()
-
-
-@pytest.mark.parametrize(("edit", "needles"), [
-    (lambda s: s.replace('model = "unicycle"', 'model = "tank"'), ["robots.model", "unknown model 'tank'"]),
-    (lambda s: s.replace("offset_m = 1.0", "offset_m = 0.0"), ["robots.offset_m", "> 0"]),
-    (lambda s: s.replace("offset_m = 1.0", "offset_m = 80.0"), ["robots.offset_m", "minimum separation", "68.4"]),
-    (lambda s: s.replace("max_turn_rate_rad_s = 1.5", "max_turn_rate_rad_s = -1"), ["robots.max_turn_rate_rad_s"]),
-    (lambda s: s.replace("max_speed_mps = 40.0", "max_speed_mps = 40.0\nmax_accel_mps2 = 3.0"),
-     ["robots.max_accel_mps2", "not a key of model 'unicycle'"]),
-    (lambda s: s.replace("k_theta = 1.0", "k_theta = 1.0\nomega0 = 2.0"),
-     ["robots.max_speed_mps", "cannot keep up", "200"]),
-    (lambda s: s.replace("k_theta = 1.0", "k_theta = 1.0\nomega0 = 0.35"),
-     ["robots.max_turn_rate_rad_s", "cannot keep up"]),
-])
-def test_bad_model_keys_are_one_line_and_exit_2(procs, tmp_path, edit, needles):
-    bad = tmp_path / "bad.toml"
-    text = edit(GOOD)
-    if "omega0 = 0.35" in text:
-        text = text.replace("max_turn_rate_rad_s = 1.5", "max_turn_rate_rad_s = 0.3")
-    bad.write_text(text)
-    res = procs.run("run", str(bad), "--out", str(tmp_path / "out"), "--quiet", timeout=60)
-    assert res.returncode == 2, res.stderr
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
-    for needle in ("bad.toml", *needles):
-        assert needle in lines[0], (needle, lines[0])
-    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*.mcap")), "nothing may start"
-
-
-def test_a_double_integrator_too_weak_for_its_disturbance_is_refused(procs, tmp_path):
-    bad = tmp_path / "weak.toml"
-    bad.write_text((SCENARIOS / "double_integrator_disturbed.toml").read_text()
-                   .replace("max_accel_mps2 = 20.0", "max_accel_mps2 = 0.5"))
-    res = procs.run("run", str(bad), "--out", str(tmp_path / "out"), "--quiet", timeout=60)
-    assert res.returncode == 2
-    assert res.stderr.strip().count("\n") == 0
-    assert "robots.max_accel_mps2: 0.5 m/s² cannot hold the formation: it needs 0.8606 m/s²" in res.stderr
+# test_bad_model_keys_are_one_line_and_exit_2 and test_a_double_integrator_too_weak_for_its_disturbance_is_refused:
+# tests/zenform_tests/test_cli_errors.py (in-process).
 
 
 @pytest.mark.parametrize("scenario, stem", [("unicycle_circle.toml", "unicycle-circle"),

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import SCENARIOS, free_port, processes_matching, wait_until
+from tests.inproc import one_clean_line, run_main
 from world.scenario import load_scenario
 from zenform.logs.multi import load_runs
 from zenform.logs.reader import load_run, read_messages
@@ -150,11 +151,9 @@ def test_resume_refuses_logs_it_cannot_take_over(procs, tmp_path, swarm):
         ((sc, "--resume", str(tmp_path / "nothing.mcap"), "--swarm", swarm), "no such file"),
     ]
     for argv, expected in cases:
-        # Refused before connecting: no router is given, and none is needed to say no.
-        r = procs.run("world", *argv, "--connect", "tcp/127.0.0.1:1", timeout=30)
-        assert r.returncode == 2, (argv, r.stderr)
-        lines = r.stderr.strip().splitlines()
-        assert len(lines) == 1 and expected in lines[0], (argv, r.stderr)
+        # Refused before connecting: no router is given, and none is needed to say no. In-process
+        # (zenform.cli.main): the real run above made the log; the refusals need no process of their own.
+        one_clean_line(*run_main(["world", *argv, "--connect", "tcp/127.0.0.1:1"]), expected)
 
 
 # --- by hand: the world killed, the recorder and the robots left running -------------------------

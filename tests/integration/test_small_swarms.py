@@ -171,14 +171,4 @@ def test_bench_with_one_robot(procs, tmp_path) -> None:
     assert "lockstep (project" in res.stdout
 
 
-@pytest.mark.parametrize(("args", "says"), [
-    (["run", str(SCENARIOS / "kill_and_restart.toml"), "--robots", "1"], "robot 3 does not exist"),
-    (["run", str(SCENARIOS / "order_counterexample.toml"), "--robots", "2"], "robots.initial.xy"),
-    (["world", str(SCENARIOS / "uniform_circle.toml"), "--robots", "1", "--start-after", "2"], "--start-after 2"),
-    (["run", str(SCENARIOS / "uniform_circle.toml"), "--robots", "0"], "robots.count"),
-])
-def test_a_size_the_scenario_cannot_take_is_refused_in_one_line(procs, args: list[str], says: str) -> None:
-    res = procs.run(*args, timeout=60)
-    assert res.returncode == 2, res.stdout + res.stderr
-    assert len(res.stderr.strip().splitlines()) == 1 and says in res.stderr, res.stderr
-    no_traceback(res)
+# test_a_size_the_scenario_cannot_take_is_refused_in_one_line: tests/zenform_tests/test_cli_errors.py (in-process).

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import SCENARIOS, Procs, free_port, key_counter, wait_until
+from tests.inproc import one_clean_line, run_main
 from zenform.logs.reader import read_messages
 from zenform.logs.recorder import split_files, split_path
 
@@ -93,10 +94,8 @@ def test_a_set_missing_a_middle_part_is_refused_naming_it(procs, recording, tmp_
     missing = tmp_path / parts[1].name
     for verb in (["info"], ["resim"], ["plot", "--out", str(tmp_path / "p")], ["replay", "--max-speed"],
                  ["recover", "-o", str(tmp_path / "r.mcap")]):
-        res = procs.run(verb[0], str(tmp_path / stem.name), *verb[1:], timeout=60)
-        assert res.returncode == 2, (verb, res.stderr)
-        lines = res.stderr.strip().splitlines()
-        assert len(lines) == 1 and f"{missing}: missing: part 1" in lines[0], (verb, res.stderr)
+        # in-process (zenform.cli.main): the refusal needs no process of its own
+        one_clean_line(*run_main([verb[0], str(tmp_path / stem.name), *verb[1:]]), f"{missing}: missing: part 1")
 
 
 def test_replay_of_the_set_puts_every_message_back(procs, recording):

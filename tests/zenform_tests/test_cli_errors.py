@@ -5,55 +5,14 @@ proof that the installed `zenform` exits 2 with that one line."""
 
 from __future__ import annotations
 
-import contextlib
-import io
-import signal
 from pathlib import Path
 
 import pytest
 
 from tests.conftest import SCENARIOS, free_port
-from zenform import cli
+from tests.inproc import one_clean_line, run_main
 
 GOOD = (SCENARIOS / "uniform_circle.toml").read_text()
-
-
-class _Hung(Exception):
-    pass
-
-
-def run_main(argv: list[str]) -> tuple[int, str]:
-    """`zenform ARGV` in this process: (exit code, stderr). An alarm turns a verb that got past its
-    checks and would wait or run (a regression) into a failure instead of a hang."""
-    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM)}
-
-    def hung(signum, frame):
-        raise _Hung(f"zenform {' '.join(argv)} did not stop within 20 s: it got past its checks")
-
-    signal.signal(signal.SIGALRM, hung)
-    signal.alarm(20)
-    err, out = io.StringIO(), io.StringIO()
-    try:
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-            try:
-                code = cli.main(argv)
-            except SystemExit as exc:
-                code = exc.code if isinstance(exc.code, int) else 2
-    finally:
-        signal.alarm(0)
-        for s, h in saved.items():  # verbs install their own SIGINT/SIGTERM handlers
-            signal.signal(s, h)
-    return code, err.getvalue()
-
-
-def one_clean_line(code: int, stderr: str, *needles: str) -> str:
-    assert code == 2, (code, stderr)
-    assert "Traceback" not in stderr
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1, stderr
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    return lines[0]
 
 
 # Moved from tests/integration/test_cli.py (one `zenform run` subprocess each; the TOML case stays there).
@@ -144,3 +103,92 @@ def test_a_bad_output_path_is_refused_before_anything_starts(tmp_path: Path, arg
     one_clean_line(code, err, "cannot write")
     assert str(a_file) in err or str(tmp_path) in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"], "nothing may be written"
+
+
+# --- moved from tests/integration/test_hosts.py ------------------------------------------------
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["robots", "--ids", "0-2", "--connect", "tcp/nohost"], "expected tcp/HOST:PORT"),
+    (["robots", "--ids", "0-2", "--connect", "carrier-pigeon"], "expected PROTO/HOST:PORT"),
+    (["robots", "--ids", "2-0"], "argument --ids: range '2-0' runs backwards"),
+    (["robots", "--ids", "0-2", "--count", "3", "--join"], "either --ids"),
+    (["robots", "--count", "3"], "add --join"),
+    (["robots", "--count", "3", "--join", "--relay", "--host", "a.b"], "argument --host: expected 1-64 letters"),
+    (["robot"], "one of the arguments --id --join is required"),
+    (["robot", "--id", "1", "--join"], "not allowed with argument"),
+    (["world", str(SCENARIOS / "uniform_circle.toml"), "--start-after", "0"], "expected a number of robots"),
+    (["world", str(SCENARIOS / "uniform_circle.toml"), "--start-after", "soon"], "expected a number of robots"),
+    (["world", str(SCENARIOS / "uniform_circle.toml"), "--start-after", "12"], "the scenario has 9 robots"),
+    (["relay", "--robots", "x"], "argument --robots: expected robot ids such as 3, 0-4 or 0,2,5-7, got 'x'"),
+    (["relay", "--robots", "0-2", "--host", "b"], "--robots and --host"),
+    (["relay", "--name", "a/b"], "argument --name: expected 1-64 letters"),
+])
+def test_bad_arguments_of_the_host_roles(argv, needle):
+    one_clean_line(*run_main(argv), needle)
+
+
+def test_an_output_directory_that_is_a_file_is_one_line(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    for argv in (["run", str(SCENARIOS / "uniform_circle.toml"), "--out", str(blocker)],
+                 ["robots", "--ids", "0-1", "--log-dir", str(blocker / "logs")]):
+        line = one_clean_line(*run_main(argv), "error:")
+        assert str(blocker) in line, line
+
+
+# --- moved from tests/integration/test_models.py -----------------------------------------------
+
+UNICYCLE = (SCENARIOS / "unicycle_circle.toml").read_text()
+
+
+@pytest.mark.parametrize(("edit", "needles"), [
+    (lambda s: s.replace('model = "unicycle"', 'model = "tank"'), ["robots.model", "unknown model 'tank'"]),
+    (lambda s: s.replace("offset_m = 1.0", "offset_m = 0.0"), ["robots.offset_m", "> 0"]),
+    (lambda s: s.replace("offset_m = 1.0", "offset_m = 80.0"), ["robots.offset_m", "minimum separation", "68.4"]),
+    (lambda s: s.replace("max_turn_rate_rad_s = 1.5", "max_turn_rate_rad_s = -1"), ["robots.max_turn_rate_rad_s"]),
+    (lambda s: s.replace("max_speed_mps = 40.0", "max_speed_mps = 40.0\nmax_accel_mps2 = 3.0"),
+     ["robots.max_accel_mps2", "not a key of model 'unicycle'"]),
+    (lambda s: s.replace("k_theta = 1.0", "k_theta = 1.0\nomega0 = 2.0"),
+     ["robots.max_speed_mps", "cannot keep up", "200"]),
+    (lambda s: s.replace("k_theta = 1.0", "k_theta = 1.0\nomega0 = 0.35"),
+     ["robots.max_turn_rate_rad_s", "cannot keep up"]),
+])
+def test_bad_model_keys_are_one_line_and_exit_2(tmp_path, edit, needles):
+    bad = tmp_path / "bad.toml"
+    text = edit(UNICYCLE)
+    if "omega0 = 0.35" in text:
+        text = text.replace("max_turn_rate_rad_s = 1.5", "max_turn_rate_rad_s = 0.3")
+    bad.write_text(text)
+    code, err = run_main(["run", str(bad), "--out", str(tmp_path / "out"), "--quiet"])
+    one_clean_line(code, err, "bad.toml", *needles)
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*.mcap")), "nothing may start"
+
+
+def test_a_double_integrator_too_weak_for_its_disturbance_is_refused(tmp_path):
+    bad = tmp_path / "weak.toml"
+    bad.write_text((SCENARIOS / "double_integrator_disturbed.toml").read_text()
+                   .replace("max_accel_mps2 = 20.0", "max_accel_mps2 = 0.5"))
+    code, err = run_main(["run", str(bad), "--out", str(tmp_path / "out"), "--quiet"])
+    one_clean_line(code, err, "robots.max_accel_mps2: 0.5 m/s² cannot hold the formation: it needs 0.8606 m/s²")
+
+
+# --- moved from tests/integration/test_small_swarms.py -----------------------------------------
+
+@pytest.mark.parametrize(("args", "says"), [
+    (["run", str(SCENARIOS / "kill_and_restart.toml"), "--robots", "1"], "robot 3 does not exist"),
+    (["run", str(SCENARIOS / "order_counterexample.toml"), "--robots", "2"], "robots.initial.xy"),
+    (["world", str(SCENARIOS / "uniform_circle.toml"), "--robots", "1", "--start-after", "2"], "--start-after 2"),
+    (["run", str(SCENARIOS / "uniform_circle.toml"), "--robots", "0"], "robots.count"),
+])
+def test_a_size_the_scenario_cannot_take_is_refused_in_one_line(tmp_path, args: list[str], says: str) -> None:
+    one_clean_line(*run_main([*args, *(["--out", str(tmp_path / "out")] if args[0] == "run" else [])]), says)
+
+
+# --- moved from tests/integration/test_bench.py ------------------------------------------------
+
+@pytest.mark.parametrize("args", [("--robots", "9,x"), ("--only", "speed"), ("--only", "run,bare"),
+                                  ("--rounds", "0"), ("--seconds", "nan")])
+def test_bench_refuses_bad_arguments_in_one_line(args) -> None:
+    code, err = run_main(["bench", *args])
+    one_clean_line(code, err)
+    assert err.startswith("zenform bench: error: "), err
