@@ -1,5 +1,5 @@
 """A whole swarm in this process, in milliseconds: the real `WorldNode` and real `RobotNode`s over
-`protocol.bus.MemoryBus` (every delivery inline), the world's time a `world.clock.SteppedClock`.
+`protocol.bus.MemoryBus` (every delivery inline), the world's time a `world.node.clock.SteppedClock`.
 
 For the world's and the robots' bus logic (slots, joins, refusals, losses, fault windows and
 announcements) where a real process is not the point: the code that runs is the production code,
@@ -26,9 +26,9 @@ from typing import Any
 from agents.robot import RobotNode, honour_kill
 from protocol import Event, Keys, WorldState, decode_event
 from protocol.bus import MemoryBus, Publisher
-from world.clock import SteppedClock
-from world.process import WorldNode
-from world.specs import Scenario
+from world.node.clock import SteppedClock
+from world.node.process import WorldNode
+from world.scenario.specs import Scenario
 
 
 class _ProcessBus:

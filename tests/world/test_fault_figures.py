@@ -10,7 +10,7 @@ import pytest
 
 from tests.conftest import SCENARIOS
 from world import load_scenario, reference_run
-from world.faults import delay_margin_warnings
+from world.scenario.faultplan import delay_margin_warnings
 
 DELAY = """
 [[faults]]

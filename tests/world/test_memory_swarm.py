@@ -15,9 +15,9 @@ from protocol.errors import BadInput
 from tests.conftest import SCENARIOS
 from tests.memswarm import MemorySwarm
 from world import load_scenario, reference_run
-from world.clock import REAL_CLOCK, SteppedClock
-from world.faultplan import Fault
-from world.process import UNHANDLED_AFTER_S, WorldNode
+from world.node.clock import REAL_CLOCK, SteppedClock
+from world.node.process import UNHANDLED_AFTER_S, WorldNode
+from world.scenario.faultplan import Fault
 
 REFUSED = ("robot 0 is a joined robot's slot (zenform robot --join); ask again once it is gone, "
            "or start with --join")
