@@ -55,3 +55,17 @@ def test_order_counterexample_needs_damping(tmp_path, k_w, violations):
     summary, sim = reference_run(sc)
     assert summary["order_violations"] == violations
     assert sim.state.k == sc.ticks
+
+
+def test_the_order_violation_is_one_event_of_the_world_as_in_its_summary(tmp_path):
+    """What test_faults.py also checked on the real log: the world emits one order_violation event
+    for the one violation its summary counts (the real WorldNode and robots, over the memory bus)."""
+    from tests.memswarm import MemorySwarm
+
+    sc = edited(tmp_path, "order_counterexample.toml", ("k_w = 0.0", "k_w = 0.0"))
+    swarm = MemorySwarm(sc)
+    for i in range(sc.count):
+        swarm.robot(i)
+    summary = swarm.run()
+    assert summary["order_violations"] == 1 == len(swarm.events("order_violation"))
+    assert summary == {**summary, **reference_run(sc)[0]}  # and the same figures as in one process
