@@ -226,46 +226,37 @@ class _Bench:
         return {"rss_mb_mean": sum(rss) / len(rss) if rss else None, "rss_mb_max": max(rss) if rss else None,
                 "pss_mb_mean": sum(pss) / len(pss) if pss else None}
 
-    def _stop(self, children: Children, robots: list[str]) -> None:
-        children.stop(robots, 10.0)
-        children.stop(["recorder"], 60.0)
-        children.close()
-
     def project(self, n: int, *, mode: str, tick_hz: float, duration_s: float, record: bool) -> dict:
         """One run of the real thing: the world as router, N robot processes, the recorder if asked."""
-        from ..host.children import free_port, wait_for_port, zenform_argv
-        from ..host.launch import LEASE_MS
+        from ..host.children import free_port
+        from ..host.launcher import Launcher
         from ..host.spawn import ForkingChildren
+        from ..host.topology import bench_topology
 
         self.runs += 1
         name = f"{mode}-{'rec' if record else 'norec'}-{n}"
         scenario = self.out / f"{name}.toml"
         scenario.write_text(_scenario_toml(f"bench-{name}", n, mode, tick_hz, duration_s))
         port = free_port()
-        ep = f"tcp/127.0.0.1:{port}"
         swarm = f"{self.swarm}r{self.runs}"
-        common = ["--swarm", swarm, "--lease-ms", str(LEASE_MS)]
         timing_path, mcap = self.out / f"{name}.timing.json", self.out / f"{name}.mcap"
         timing_path.unlink(missing_ok=True)
-        children = ForkingChildren(self.out / f"{name}.logs")  # robots forked, as `zenform run` starts them
-        robots = [f"robot-{i}" for i in range(n)]
+        topology = bench_topology(scenario=scenario, count=n, endpoint=f"tcp/127.0.0.1:{port}", port=port,
+                                  swarm=swarm, timing_json=timing_path, log_path=mcap if record else None)
+        # Robots forked, as `zenform run` starts them.
+        launcher = Launcher(topology, ForkingChildren(self.out / f"{name}.logs"))
+        children, robots = launcher.children, launcher.robots()
         try:
-            children.prestart()
-            world = children.start("world", zenform_argv(
-                "world", str(scenario), "--listen", ep, *common, "--timing-json", str(timing_path),
-                "--start-timeout", "120", *(["--wait-recorder"] if record else [])))
-            wait_for_port(port, world, 30.0)
-            if record:
-                children.start("recorder", zenform_argv("record", "-o", str(mcap), "--connect", ep, *common))
+            launcher.prestart()
+            launcher.start("world", "recorder")
             spawned = time.time()
-            for i, robot in enumerate(robots):
-                children.start(robot, zenform_argv("robot", "--id", str(i), "--connect", ep, *common))
+            launcher.start("robots")
             sampler = _CpuSampler(children)
             self._wait(children, "world", robots, 180.0 + 20 * duration_s)
             sampler.stop()
             memory = self._memory(children, robots)
         finally:
-            self._stop(children, robots)
+            launcher.stop()
         timing = json.loads(timing_path.read_text())
         timing["cpu_ms_per_round"] = _cpu_split(sampler, timing, robots)
         timing["startup_s"] = timing.pop("ready_unix") - spawned
@@ -300,7 +291,8 @@ class _Bench:
             sampler.stop()
             memory = self._memory(children, robots)
         finally:
-            self._stop(children, robots)
+            children.stop(robots, 10.0)  # as the project's robots (topology.BENCH_STOP)
+            children.close()
         timing = json.loads(out.read_text())
         timing["cpu_ms_per_round"] = _cpu_split(sampler, timing, robots)
         timing["startup_s"] = timing.pop("ready_unix") - spawned

@@ -7,7 +7,9 @@ world writes its summary, says `{"finished": true}` on stdout and keeps its sess
 the launcher stops the robots (each announces its exit), then the recorder (closes the MCAP
 file), and only then tells the world on stdin to exit. Every child runs in its own process
 group and is stopped by pid, whatever happens here: normal end, a crash of any child, or
-Ctrl-C.
+Ctrl-C. The swarm is declared in `topology.run_topology` and started and stopped by a
+`launcher.Launcher`, as `zenform soak` and `zenform bench` start theirs; the world's pipe is
+`world_pipe.WorldProgress`.
 """
 
 from __future__ import annotations
@@ -18,126 +20,32 @@ import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 from protocol.errors import BadInput, ZenformError
 
 from ..summary import format_summary
-from .children import (
-    free_port,
-    interrupt_on_signals,
-    signal_group,
-    wait_for_port,
-    zenform_argv,
-)
+from .children import free_port, interrupt_on_signals, signal_group
 from .faults import ChildRobots, FaultListener, ProcessFaults, client_bus
+from .launcher import Launcher, forking_children
+from .topology import LEASE_MS, MAX_WORLD_RESTARTS, Topology, run_topology
+from .world_pipe import WorldProgress
 
-LEASE_MS = 1000
-MAX_WORLD_RESTARTS = 5  # --restart-world on-failure: a world that keeps dying is given up on
+__all__ = ["LEASE_MS", "MAX_WORLD_RESTARTS", "run"]
 
 
-def _supervise(world, progress, children, faults, robots: list[str], others: list[str], warned: set[int]) -> None:
+def _supervise(world, progress, launcher: Launcher, faults, warned: set[int]) -> None:
     """Until the world ends its run or exits: the other children must live; a robot that exits
     is a warning (the run goes on); progress is drawn."""
+    children = launcher.children
     while world.poll() is None and not progress.finished.is_set():
-        for name in others:
-            if children.procs[name].poll() is not None:
-                raise ZenformError(f"the {name} exited ({children.last_line(name) or 'no message'}); "
-                                   f"logs in {children.logdir}")
-        for name in faults.unexpected_exits(children.procs, robots, warned):
+        launcher.check()
+        for name in faults.unexpected_exits(children.procs, launcher.robots(), warned):
             print(f"\nzenform: warning: {name} exited with code {children.procs[name].returncode}; "
                   f"the run goes on (log: {children.logdir / (name + '.log')})", file=sys.stderr)
         progress.draw()
         time.sleep(0.1)
-
-
-def _may_restart(args: argparse.Namespace, world: subprocess.Popen, log_paths: list[Path]) -> bool:
-    """`--restart-world on-failure`: a world that died mid-run (not one that refused its input,
-    exit code 2) is restarted, up to MAX_WORLD_RESTARTS times."""
-    return (getattr(args, "restart_world", "no") == "on-failure" and world.returncode not in (0, 2)
-            and len(log_paths) <= MAX_WORLD_RESTARTS)
-
-
-class _Progress:
-    """Reads the world's JSON lines: progress (drawn as one status line on a terminal), process
-    faults, which `on_fault` carries out before the world is told to go on, and the end of the
-    run (`finished`: the summary is written; the world keeps its session open until `release`)."""
-
-    def __init__(self, world: subprocess.Popen, enabled: bool, on_fault) -> None:
-        self.latest: dict = {}
-        self.enabled = enabled
-        self.finished = threading.Event()
-        self._on_fault = on_fault
-        if world.stdout is None or world.stdin is None:
-            raise ValueError("the world must be started with capture_stdio=True: progress and faults come on its pipes")
-        self._world = world
-        self._from_world, self._to_world = world.stdout, world.stdin
-        self._thread = threading.Thread(target=self._read, daemon=True)
-        self._thread.start()
-        from ..progress import Bar
-
-        self._bar = Bar("run", quiet=not enabled)  # drawn (rich, on stderr) from the first progress line
-        self._drawn = False
-
-    def release(self, timeout_s: float) -> None:
-        """Tell the world it may close its session and exit (a line, then EOF); wait for it."""
-        try:
-            self._to_world.write(b"exit\n")
-            self._to_world.close()
-        except (BrokenPipeError, OSError, ValueError):
-            pass  # it has gone already
-        try:
-            self._world.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            pass  # the caller's stop() signals it
-
-    def _read(self) -> None:
-        for raw in self._from_world:
-            try:
-                line = json.loads(raw)
-            except ValueError:
-                continue
-            if not isinstance(line, dict):
-                continue
-            if line.get("finished") is True:
-                self.finished.set()
-            elif "process_fault" in line:
-                try:
-                    self._on_fault(line["process_fault"])
-                finally:
-                    try:
-                        self._to_world.write(b"done\n")
-                        self._to_world.flush()
-                    except (BrokenPipeError, OSError, ValueError):  # ValueError: released meanwhile
-                        pass
-            else:
-                self.latest = line
-
-    def draw(self) -> None:
-        """The world's last progress line as the bar: ticks done of the run's, sim time, ticks/s."""
-        p = self.latest
-        if not self.enabled or not p:
-            return
-        try:
-            tick, ticks, wall_s, sim_s = int(p["tick"]), int(p["ticks"]), float(p["wall_s"]), float(p["sim_time_s"])
-        except (KeyError, TypeError, ValueError):
-            return
-        if not self._drawn:
-            self._bar.total = ticks
-            self._bar.__enter__()
-            self._drawn = True
-        rate = tick / wall_s if wall_s > 0 else 0.0
-        self._bar.update(tick, total=ticks if ticks != self._bar.total else None,
-                         description=f"run: t = {sim_s:7.2f} s {rate:7.0f} ticks/s")
-
-    def finish(self, ticks_run: int | None = None) -> None:
-        """Leave the bar on a line of its own, at `ticks_run` (the summary's: the world reports its
-        progress every 0.2 s, not at its last tick) or as it last was."""
-        if ticks_run is not None and self._drawn:
-            self._bar.update(ticks_run)
-        self._bar.close()
 
 
 def _ticks_run(summary_file: Path) -> int | None:
@@ -155,6 +63,25 @@ def _check_secure_dir(directory: str, swarm: str, robots: int) -> None:
 
     for identity in ("router", "recorder", "world", *(robot_identity(i) for i in range(robots))):
         SecureProfile.load(directory, identity, swarm)
+
+
+def _fault_listener(secure: str | None, keys, endpoint: str, faults: ProcessFaults) -> FaultListener:
+    """The world's process faults from zenform chaos, heard on the bus (see zenform.host.faults); in
+    secure mode with the world's identity, which the launcher holds: it may hear and put events."""
+    profile = None
+    if secure:
+        from protocol.secure import SecureProfile
+
+        profile = SecureProfile.load(secure, "world", keys.swarm)
+    return FaultListener(lambda: client_bus([endpoint], LEASE_MS, secure=profile), keys, faults, "run", "run")
+
+
+def _release(progress: WorldProgress | None, children) -> None:
+    """Before the world is stopped: an error here ends its run early too; then it is released."""
+    if progress is not None:
+        if not progress.finished.is_set():
+            signal_group(children.procs["world"], signal.SIGTERM)
+        progress.release(10.0)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -199,122 +126,71 @@ def run(args: argparse.Namespace) -> int:
     if logdir.exists():
         for old in logdir.glob("*.log"):
             old.unlink()
-    from .spawn import ForkingChildren
-
-    try:
-        children = ForkingChildren(logdir)  # robots (and their restarts) come from a fork server
-    except OSError as exc:
-        raise BadInput(f"--out {out}: cannot hold {logdir.name}/ ({exc.strerror})") from None
+    children = forking_children(logdir, out)  # robots (and their restarts) come from a fork server
     summary_file = children.logdir / "summary.json"
     summary_file.unlink(missing_ok=True)
-    # A short lease on every link, so a frozen process is noticed in about a second.
-    secure_args = ["--secure", str(secure)] if secure else []
-    link = ["--swarm", keys.swarm, "--lease-ms", str(LEASE_MS), *secure_args]
-    common = ["--connect", endpoint, *link]
     overrides = []
     for flag, value in (("--robots", args.robots), ("--duration", args.duration), ("--seed", args.seed)):
         if value is not None:
             overrides += [flag, str(value)]
-    robots = [f"robot-{i}" for i in range(scenario.count)]
-    faults = ProcessFaults(ChildRobots(children, lambda i: zenform_argv("robot", "--id", str(i), *common),
-                                       lambda i: zenform_argv("babble", "--id", str(i), *common)))
-    # The world's own session is the router (one hop less per message, as `zenform bench` measures)
-    # unless asked otherwise, or in secure mode: there the router enforces the access rules with
-    # the router identity's certificate, which the world's does not carry.
-    separate_router = bool(getattr(args, "separate_router", False) or secure)
+
+    def topology(resume: Path | None) -> Topology:
+        """The run's swarm; a restarted world resumes from `resume`, recording to the latest log."""
+        return run_topology(
+            scenario=Path(args.scenario), count=scenario.count, endpoint=endpoint, port=port, swarm=keys.swarm,
+            log_path=log_paths[-1], summary_file=summary_file, start_timeout_s=args.start_timeout,
+            separate_router=bool(getattr(args, "separate_router", False)), secure=secure, relay=bool(args.relay),
+            overrides=overrides, resume=resume, timing_json=getattr(args, "timing_json", None),
+            restart_world=getattr(args, "restart_world", "no"))
+
+    launcher = Launcher(topology(None), children)
+    faults = ProcessFaults(ChildRobots(children, launcher.topology.robot_argv, launcher.topology.babble_argv))
     interrupted = False
-    progress: _Progress | None = None
+    progress: WorldProgress | None = None
     listener: FaultListener | None = None
     try:
-        children.prestart()  # it imports what a robot needs while the world starts
-        if separate_router:
-            router = children.start("router", zenform_argv("router", "--listen", endpoint, "--swarm", keys.swarm,
-                                                           "--lease-ms", str(LEASE_MS), *secure_args))
-            wait_for_port(port, router, 10.0)
-            world_link = common
-        else:
-            world_link = ["--listen", endpoint, *link]
-        relays = ["--relays", "1"] if args.relay else []
+        launcher.prestart()  # it imports what a robot needs while the world starts
+        launcher.start("router")
 
-        def start_world(resume: Path | None) -> tuple[subprocess.Popen, _Progress]:
+        def start_world() -> tuple[subprocess.Popen, WorldProgress]:
             """The world (listening, unless a separate router runs), then the recorder it waits for."""
-            world = children.start("world", zenform_argv(
-                "world", str(args.scenario), *world_link, *overrides, *relays, "--wait-recorder", "--progress",
-                "--process-faults", "stdio", "--start-timeout", str(args.start_timeout),
-                "--summary-json", str(summary_file), *(["--resume", str(resume)] if resume else []),
-                *(["--timing-json", str(args.timing_json)] if getattr(args, "timing_json", None) else [])),
-                capture_stdio=True)
-            progress = _Progress(world, enabled=not args.quiet and sys.stderr.isatty(), on_fault=faults)
-            if not separate_router:
-                try:
-                    wait_for_port(port, world, 30.0)
-                except ZenformError:
-                    if world.poll() is None:
-                        raise
-                    raise ZenformError(f"the world exited at start-up ({children.last_line('world') or 'no message'})"
-                                       f"; logs in {children.logdir}") from None
-            children.start("recorder", zenform_argv("record", "-o", str(log_paths[-1]), *common))
+            world = launcher.start("world")["world"]
+            progress = WorldProgress(world, enabled=not args.quiet and sys.stderr.isatty(), on_fault=faults)
+            launcher.start("recorder")
             return world, progress
 
-        world, progress = start_world(None)
-        # The world's process faults from zenform chaos, heard on the bus (see zenform.host.faults); in
-        # secure mode with the world's identity, which the launcher holds: it may hear and put events.
-        profile = None
-        if secure:
-            from protocol.secure import SecureProfile
-
-            profile = SecureProfile.load(secure, "world", keys.swarm)
-        listener = FaultListener(lambda: client_bus([endpoint], LEASE_MS, secure=profile), keys, faults, "run", "run")
-        if args.relay:
-            children.start("relay", zenform_argv("relay", "--robots", f"0-{scenario.count - 1}", "--name", "local",
-                                                 *common))
-        for i, name in enumerate(robots):
-            children.start(name, zenform_argv("robot", "--id", str(i), *common))
+        world, progress = start_world()
+        listener = _fault_listener(secure, keys, endpoint, faults)
+        launcher.start("relay", "robots")
         warned: set[int] = set()
-        others = [*(["router"] if separate_router else []), "recorder", *(["relay"] if args.relay else [])]
         while True:
-            _supervise(world, progress, children, faults, robots, others, warned)
-            if progress.finished.is_set() or world.returncode == 0 or not _may_restart(args, world, log_paths):
+            _supervise(world, progress, launcher, faults, warned)
+            world_restart = launcher.topology.role("world").restart
+            if progress.finished.is_set() or not world_restart.allows(world.returncode, len(log_paths) - 1):
                 break
             # The world died mid-run: close its log (the recorder stops cleanly), then a new world
             # takes over from the last state in it, recorded to a file of its own; the robots,
             # still running, reconnect and carry on (see world.resume).
             print(f"\nzenform: warning: the world died (exit code {world.returncode}); restarting it from "
-                  f"{log_paths[-1].name} (restart {len(log_paths)} of {MAX_WORLD_RESTARTS})", file=sys.stderr)
+                  f"{log_paths[-1].name} (restart {len(log_paths)} of {world_restart.max_restarts})", file=sys.stderr)
             progress.finish()
             children.stop(["recorder"], 30.0)
             log_paths.append(out / f"{stem}.resumed-{len(log_paths)}.mcap")
-            world, progress = start_world(log_paths[-2])
+            launcher.topology = topology(log_paths[-2])
+            world, progress = start_world()
         progress.draw()
         progress.finish(_ticks_run(summary_file) if progress.finished.is_set() else None)
         if not progress.finished.is_set() and world.wait() != 0:
             raise ZenformError(f"the world failed: {children.last_line('world') or 'no message'}")
     except KeyboardInterrupt:
         interrupted = True
-        current = children.procs.get("world")
-        if current is not None and current.poll() is None:  # it ends the run early and writes its summary
-            signal_group(current, signal.SIGTERM)
-            deadline = time.monotonic() + 10.0
-            while (current.poll() is None and not (progress and progress.finished.is_set())
-                   and time.monotonic() < deadline):
-                time.sleep(0.05)
+        launcher.end_world_early(progress.finished if progress else None)  # it writes its summary
     finally:
         if listener is not None:  # no fault is carried out while the run stops
             listener.close()
         # Stop order: robots (each announces its exit), relay, recorder (closes the MCAP file),
         # then the world, which may be the router all of them still talk through.
-        for name in list(children.procs):  # a frozen robot must be thawed to hear SIGTERM
-            signal_group(children.procs[name], signal.SIGCONT)
-        children.stop([n for n in children.procs if n.startswith(("robot-", "babbler-"))], 5.0)
-        children.stop(["relay"], 5.0)
-        children.stop(["recorder"], 30.0)
-        if progress is not None:
-            if not progress.finished.is_set():  # an error here: the world ends its run early too
-                signal_group(children.procs["world"], signal.SIGTERM)
-            progress.release(10.0)
-        children.stop(["world"], 5.0)
-        children.stop(["router"], 5.0)
-        children.close()
+        launcher.stop({"world": lambda: _release(progress, children)})
     if not summary_file.exists():
         if interrupted:
             return 130

@@ -16,7 +16,7 @@ from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from protocol.errors import BadInput, ZenformError
+from protocol.errors import ZenformError
 
 from .plan import SAMPLE_EVERY_S, START_TIMEOUT_S, WARMUP_S, ChaosStep
 from .procs import leftovers, proc_sample
@@ -79,6 +79,10 @@ class _TrackedChildren:
     def last_line(self, name: str) -> str:
         """The last line of a child's log."""
         return self.inner.last_line(name)
+
+    def close(self) -> None:
+        """Stop what is left and close the logs (see `Children.close`)."""
+        self.inner.close()
 
 
 class Soak:
@@ -155,7 +159,7 @@ class Soak:
         return idx if isinstance(idx, int) else None
 
     def _restart_router(self, i: int, step: ChaosStep) -> None:
-        from ..children import signal_group, wait_for_port
+        from ..children import signal_group
 
         children = self.children
         self._router_down.set()
@@ -166,10 +170,10 @@ class Soak:
         self.say(f"t = {killed - self.record.t0_wall:6.1f} s  router killed (pid {old.pid}); back in "
                  f"{step.duration_s:.1f} s")
         self.stop.wait(step.duration_s)
-        new = children.start("router", self.router_argv)
         try:
-            wait_for_port(self.port, new, 30.0)
+            new = self.launcher.start_role("router")  # its declared wait: listening again
         except ZenformError as err:
+            new = children.procs["router"]
             self.record.errors.append(f"step {i} (router restart): {err}")
         up = time.time()
         self._router_down.clear()
@@ -215,10 +219,6 @@ class Soak:
             self.record.errors.append(f"carrying out {ev.kind} {ev.detail}: {type(exc).__name__}: {exc}")
 
     # -- the launcher ---------------------------------------------------------------------------
-    def _split_args(self) -> list[str]:
-        split = getattr(self.args, "split_size", None)
-        return ["--split-size", str(split)] if split else []
-
     def log_files(self) -> list[Path]:
         """The files the recorder wrote, in order: `log_path` itself, or its split parts."""
         from ...logs.recorder import split_files
@@ -231,41 +231,39 @@ class Soak:
         from protocol.bus import EventLog, ZenohBus
 
         from ..chaos import ProcessActions
-        from ..children import free_port, signal_group, wait_for_port, zenform_argv
+        from ..children import free_port
         from ..faults import ChildRobots, ProcessFaults
-        from ..launch import LEASE_MS, _Progress
-        from ..spawn import ForkingChildren
+        from ..launcher import Launcher, forking_children
+        from ..topology import LEASE_MS, soak_topology
+        from ..world_pipe import WorldProgress
 
         keys = Keys(self.record.swarm)
         for old in self.logdir.glob("*.log") if self.logdir.exists() else ():
             old.unlink()
-        try:
-            inner = ForkingChildren(self.logdir)
-        except OSError as exc:
-            raise BadInput(f"--out {self.logdir.parent}: cannot hold {self.logdir.name}/ ({exc.strerror})") from None
+        inner = forking_children(self.logdir, self.logdir.parent)
         children = self.children = _TrackedChildren(inner)
         self.port = free_port()
         endpoint = f"tcp/127.0.0.1:{self.port}"
-        link = ["--swarm", keys.swarm, "--lease-ms", str(LEASE_MS)]
-        common = ["--connect", endpoint, *link]
-        self.router_argv = zenform_argv("router", "--listen", endpoint, *link)
         summary_file = self.logdir / "summary.json"
         summary_file.unlink(missing_ok=True)
-        faults = ProcessFaults(ChildRobots(children, lambda i: zenform_argv("robot", "--id", str(i), *common),  # type: ignore[arg-type]
-                                           lambda i: zenform_argv("babble", "--id", str(i), *common)))
+        launcher = Launcher(soak_topology(scenario=self.scenario_path, count=self.sc.count, endpoint=endpoint,
+                                          port=self.port, swarm=keys.swarm, log_path=self.log_path,
+                                          summary_file=summary_file, start_timeout_s=START_TIMEOUT_S,
+                                          split_size=getattr(self.args, "split_size", None)), children)
+        self.launcher = launcher
+        faults = ProcessFaults(ChildRobots(children, launcher.topology.robot_argv,  # type: ignore[arg-type]
+                                           launcher.topology.babble_argv))
         self.faults = faults
         self.actions = ProcessActions(keys, [], {}, faults=faults)
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
-        robots = [f"robot-{i}" for i in range(self.sc.count)]
         progress = None
         bus = None
         rec = self.record
         worker = threading.Thread(target=self._events_worker, name="soak-events", daemon=True)
         chaos = None
         try:
-            inner.prestart()
-            router = children.start("router", self.router_argv)
-            wait_for_port(self.port, router, 30.0)
+            launcher.prestart()
+            launcher.start("router")
             bus = ZenohBus(open_session(zenoh_config(mode="client", connect=[endpoint], lease_ms=LEASE_MS)))
             self.actions.events = EventLog(bus, keys, "soak")  # its fault_carried_out reports
             bus.subscribe_typed(keys.events, decode_event, self._on_event, lambda key, error: None)
@@ -273,15 +271,9 @@ class Soak:
             bus.watch_liveliness(keys.alive_all, lambda key, alive: rec.liveliness.append(
                 (round(time.time(), 3), key.removeprefix(prefix), alive)))
             worker.start()
-            world = children.start("world", zenform_argv(
-                "world", str(self.scenario_path), *common, "--wait-recorder", "--progress",
-                "--process-faults", "stdio", "--start-timeout", str(START_TIMEOUT_S),
-                "--summary-json", str(summary_file)), capture_stdio=True)
-            progress = _Progress(world, enabled=False, on_fault=faults)
-            children.start("recorder", zenform_argv("record", "-o", str(self.log_path), *common,
-                                                     *self._split_args()))
-            for i, name in enumerate(robots):
-                children.start(name, zenform_argv("robot", "--id", str(i), *common))
+            world = launcher.start("world")["world"]
+            progress = WorldProgress(world, enabled=False, on_fault=faults)
+            launcher.start("recorder", "robots")
             self.say(f"{self.sc.count} robots, {self.sc.duration_s:g} s realtime, {len(self.steps)} chaos steps; "
                      f"logs in {self.logdir}")
             deadline = time.monotonic() + START_TIMEOUT_S + 10.0
@@ -297,13 +289,8 @@ class Soak:
             next_sample = t_start + min(3.0, WARMUP_S * 0.6)
             warned: set[int] = set()
             while world.poll() is None and not progress.finished.is_set():
-                if not self._router_down.is_set() and children.procs["router"].poll() is not None:
-                    raise ZenformError(f"the router exited ({children.last_line('router') or 'no message'}); "
-                                       f"logs in {self.logdir}")
-                if children.procs["recorder"].poll() is not None:
-                    raise ZenformError(f"the recorder exited ({children.last_line('recorder') or 'no message'}); "
-                                       f"logs in {self.logdir}")
-                for name in faults.unexpected_exits(children.procs, robots, warned):
+                launcher.check(skip=("router",) if self._router_down.is_set() else ())
+                for name in faults.unexpected_exits(children.procs, launcher.robots(), warned):
                     rec.unexpected_exits.append(f"{name} exited with code {children.procs[name].returncode} "
                                                 f"(log: {self.logdir / (name + '.log')})")
                     self.say(f"warning: {rec.unexpected_exits[-1]}")
@@ -316,13 +303,7 @@ class Soak:
                 raise ZenformError(f"the world failed: {children.last_line('world') or 'no message'}")
         except KeyboardInterrupt:
             rec.interrupted = True
-            world_proc = children.procs.get("world")
-            if world_proc is not None and world_proc.poll() is None:
-                signal_group(world_proc, signal.SIGTERM)
-                end = time.monotonic() + 10.0
-                while world_proc.poll() is None and not (progress and progress.finished.is_set()) \
-                        and time.monotonic() < end:
-                    time.sleep(0.05)
+            launcher.end_world_early(progress.finished if progress else None)
         finally:
             self.stop.set()
             if chaos is not None:
@@ -331,19 +312,7 @@ class Soak:
                 self._stopping = True
                 rec.left_pending = [{"index": i, **f} for i, f in self.actions.pending.items()]
                 rec.actions_log = list(self.actions.log)
-                for name in list(children.procs):
-                    signal_group(children.procs[name], signal.SIGCONT)
-                children.stop([n for n in children.procs if n.startswith(("robot-", "babbler-"))], 5.0)
-                children.stop(["recorder"], 30.0)
-                if bus is not None:
-                    bus.close(3.0)
-                if progress is not None:
-                    if not progress.finished.is_set():
-                        signal_group(children.procs["world"], signal.SIGTERM)
-                    progress.release(10.0)
-                children.stop(["world"], 5.0)
-                children.stop(["router"], 5.0)
-                inner.close()
+                launcher.stop({"world": lambda: self._release_world(bus, progress)})
             self._release.set()
             self._queue.put(None)
             for thread in (chaos, worker):
@@ -361,6 +330,18 @@ class Soak:
         if recorder is not None and recorder.returncode not in (0, None) and not rec.interrupted:
             rec.errors.append(f"the recorder failed: {children.last_line('recorder')}")
         return rec
+
+    def _release_world(self, bus, progress) -> None:
+        """Before the world is stopped: the soak's own session closes; a world that has not
+        finished ends its run early; then it is released from its pipe."""
+        from ..children import signal_group
+
+        if bus is not None:
+            bus.close(3.0)
+        if progress is not None:
+            if not progress.finished.is_set():
+                signal_group(self.children.procs["world"], signal.SIGTERM)
+            progress.release(10.0)
 
     def _sample(self, t: float) -> None:
         for role in ("world", "recorder", "router"):
