@@ -17,10 +17,10 @@ import pytest
 from protocol import Keys, WorldState
 from protocol.bus import MemoryBus
 from tests.conftest import SCENARIOS
-from world.relay import Relay, SensingLedger
-from world.scenario import load_scenario
-from world.slots import query_params
-from world.transition import Model, Sensors
+from world.model.transition import Model, Sensors
+from world.node.relay import Relay, SensingLedger
+from world.node.slots import query_params
+from world.scenario.file import load_scenario
 
 KEYS = Keys("relaytest")
 

@@ -1,7 +1,7 @@
 """The `exact` executor: the world and the law in one process, the same code as a real run.
 
-`run_exact` drives `world.sim.WorldSim.step` with each robot's `agents.law.step`, as
-`world.sim.reference_run` does, so a point's summary metrics are bit for bit those of a
+`run_exact` drives `world.model.sim.WorldSim.step` with each robot's `agents.law.step`, as
+`world.model.sim.reference_run` does, so a point's summary metrics are bit for bit those of a
 lockstep `zenform run` of the same scenario cut at the same tick. It adds the stopping rule
 and the study's metrics (`track.Tracker`), and carries out kill and restart faults at
 their tick, as a lockstep world does (it waits for the launcher to act before the tick).
@@ -14,26 +14,17 @@ from typing import Any
 
 import numpy as np
 
-from agents.plugin import InProcessRobots
-from world.scenario import Scenario
-from world.sim import Commands, Tick, WorldSim
+from agents.in_process import InProcessRobots
+from world.model.sim import Commands, Tick, WorldSim
+from world.scenario.specs import Scenario
 
 from .spec import StopRule
 from .track import Tracker
 
-__all__ = ["SUMMARY_KEYS", "process_events", "run_exact", "unsupported"]
+__all__ = ["SUMMARY_KEYS", "process_events", "run_exact"]
 
 SUMMARY_KEYS = ("radial_error_max_m", "spacing_error_max_rad", "min_pair_distance_m", "initial_min_pair_distance_m",
                 "order_violations", "convergence_time_s")
-
-
-def unsupported(scenario: Scenario) -> str | None:
-    """Why `exact` cannot run this scenario (None: it can)."""
-    for f in scenario.faults:
-        if f.kind in ("freeze", "babble"):
-            return (f"cannot run a {f.kind} fault: its effect depends on real time (a lease, a deadline); "
-                    "use executor = \"processes\"")
-    return None
 
 
 def process_events(scenario: Scenario) -> dict[int, list[tuple[str, tuple[int, ...]]]]:
