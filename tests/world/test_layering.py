@@ -49,9 +49,9 @@ KNOWN_CLI_CYCLE = {
     ("zenform.host.robot_entry", "zenform.cli"),
 }
 
-# soak runs its own launch and borrows the launcher's private progress reader; this goes when
-# `run` and `soak` share one launcher (issue 24, item 3).
-KNOWN_PRIVATE = {"zenform/host/soak/run.py: _Progress from zenform.host.launch"}
+# Private names imported across modules that are known and awaited to go (none: `run` and
+# `soak` share one launcher, and the world's pipe is the public `world_pipe.WorldProgress`).
+KNOWN_PRIVATE: set[str] = set()
 
 
 def _module_name(path: Path) -> str:
