@@ -21,7 +21,7 @@ from typing import Any
 from protocol.errors import BadInput, ZenformError
 
 from .children import signal_group, wait_for_port
-from .topology import Topology
+from .topology import Role, Topology
 
 
 def forking_children(logdir: Path, out: Path | str) -> Any:
@@ -61,12 +61,15 @@ class Launcher:
         started = {}
         for role in self.topology.roles:
             if role.group in groups:
-                started[role.name] = self.start_role(role.name)
+                started[role.name] = self._start(role)
         return started
 
     def start_role(self, name: str) -> Any:
         """Start the role `name` (again, for a restart) and wait for it as it declares."""
-        role = self.topology.role(name)
+        return self._start(self.topology.role(name))
+
+    def _start(self, role: Role) -> Any:
+        name = role.name
         proc = self.children.start(role.name, list(role.argv), capture_stdio=role.capture_stdio)
         if role.ready is not None:
             try:
