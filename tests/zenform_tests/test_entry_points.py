@@ -171,12 +171,9 @@ def test_the_import_scan_sees_the_cli_where_it_is_imported():
     assert "zenform.roles.robot" in _imports(PACKAGE / "host" / "robot_entry.py")
 
 
-# Over the limit when this test came, and being split by other work of issue 24 (one launcher for
-# run, soak and bench): it may not grow, and goes from here once it is under.
-KNOWN_LONG = {"zenform/bench/measure.py": 707}
-
-
 def test_no_module_is_over_700_lines():
-    long = {str(f.relative_to(ROOT)): n for f in PACKAGE.rglob("*.py")
-            if (n := len(f.read_text().splitlines())) > 700}
-    assert not {f: n for f, n in long.items() if n > KNOWN_LONG.get(f, 700)}
+    """Every module of every package (protocol, agents, world, zenform) is at most 700 lines."""
+    modules = [f for pkg in ("protocol", "agents", "world", "zenform") for f in (ROOT / pkg).rglob("*.py")]
+    assert len(modules) > 100  # the scan sees the packages
+    long = {str(f.relative_to(ROOT)): n for f in modules if (n := len(f.read_text().splitlines())) > 700}
+    assert long == {}
