@@ -6,9 +6,12 @@ is answered with one command for the same tick. Bad bytes are dropped, counted a
 announced as events; they never reach the control law.
 
 A robot no launcher supervises (SUPERVISED_ENV unset) carries out a kill fault that names it
-on itself: it hears the world's process-fault announcements (`<ns>/world/announcements`, a
-message a fault's start or end, not every event of the run), and SIGKILLs itself as a killed
-process would die (`honour_kill`). A supervised robot's faults are its supervisor's.
+on itself: it hears the world's process-fault announcements (`<ns>/world/announcements`, one
+FaultAnnouncement a fault's start or end, not every event of the run), acknowledges it (a
+FaultAck) and SIGKILLs itself as a killed process would die (`honour_kill`). A supervised
+robot's faults are its supervisor's. Every robot says who it is (a RobotReport: slot, pid,
+host, incarnation, supervised) on `<ns>/robot/<id>/process`, put once it holds the slot and
+answered to a query, so supervisors and `zenform chaos` find it.
 """
 
 from __future__ import annotations
@@ -21,11 +24,13 @@ import signal
 import socket
 import threading
 import time
+from collections.abc import Callable
 
-from protocol import Cmd, Goal, Keys, ProtocolError, Sense, decode_event
+from protocol import Cmd, Goal, Keys, ProtocolError, Sense
 from protocol.bus import Bus, EventLog
+from protocol.control import FaultAck, FaultAnnouncement, RobotReport
 from protocol.errors import BadInput
-from protocol.events import EventKind, FaultWindow
+from protocol.events import EventKind
 
 from .law import initial_state, step
 from .models import Controller, controller
@@ -178,28 +183,37 @@ class RobotNode:
 
 
 def honour_kill(bus: Bus, keys: Keys, node: RobotNode, die=None) -> None:
-    """Carry out on this process a kill fault that names `node`'s slot: announce it
-    (`fault_carried_out`), then SIGKILL itself (`die()` instead, in a test). It listens to the
-    world's process-fault announcements only; the hot path's subscriptions are untouched."""
-    def on_event(key: str, payload: bytes) -> None:
-        try:
-            ev = decode_event(payload)
-        except ProtocolError:
+    """Carry out on this process a kill fault that names `node`'s slot: acknowledge it (a FaultAck
+    the world logs as fault_carried_out), then SIGKILL itself (`die()` instead, in a test). It
+    listens to the world's process-fault announcements only; the hot path's subscriptions are
+    untouched."""
+    acks = bus.publisher(keys.fault_acks)
+
+    def on_announcement(key: str, a: FaultAnnouncement) -> None:
+        if a.phase != "start" or a.fault_kind != "kill" or node.id not in a.robots:
             return
-        w = ev.payload
-        if (ev.kind != EventKind.FAULT_START or ev.source != "world" or not isinstance(w, FaultWindow)
-                or w.fault_kind != "kill" or node.id not in w.robots):
-            return
-        node.events.emit(EventKind.FAULT_CARRIED_OUT, node.id, "kill start: killed itself (no supervisor)",
-                         fault=w.fault, fault_kind="kill", phase="start", action="killed itself",
-                         host=socket.gethostname(), by=f"zenform robot pid {os.getpid()}", pids=[os.getpid()])
+        acks.put(FaultAck(a.fault, "kill", "start", node.id, "killed itself", f"zenform robot pid {os.getpid()}",
+                          socket.gethostname(), (os.getpid(),)).encode())
         if die is not None:
             die()
             return
-        time.sleep(0.2)  # the event on its way out
+        time.sleep(0.2)  # the acknowledgement on its way out
         os.kill(os.getpid(), signal.SIGKILL)
 
-    bus.subscribe(keys.fault_announcements, on_event)
+    bus.subscribe_typed(keys.fault_announcements, FaultAnnouncement.decode, on_announcement, lambda key, err: None)
+
+
+def report_process(bus: Bus, keys: Keys, node: RobotNode) -> Callable[[], None]:
+    """Answer queries for this process's RobotReport from now on; returns `put()`, which puts it
+    (once the world granted the slot: its incarnation is in it)."""
+    key, pub = keys.robot_report(node.id), bus.publisher(keys.robot_report(node.id))
+
+    def report() -> bytes:
+        return RobotReport(node.id, os.getpid(), socket.gethostname(), node.incarnation,
+                           bool(os.environ.get(SUPERVISED_ENV))).encode()
+
+    bus.serve(key, lambda k, params="": report())
+    return lambda: pub.put(report())
 
 
 def join(bus: Bus, keys: Keys, nonce: str, stop: threading.Event, on_wait=None) -> int | None:
@@ -245,12 +259,17 @@ def run_robot(bus: Bus, keys: Keys, robot_id: int | None, stop: threading.Event,
     node = node_class(bus, keys, robot_id, nonce, host)
     if not os.environ.get(SUPERVISED_ENV):
         honour_kill(bus, keys, node)
+    put_report = report_process(bus, keys, node)
+    reported = None
     frozen = False
     try:
         while not stop.is_set():
             if not node.fetch_goal():
                 stop.wait(0.2)
                 continue
+            if reported != node.incarnation:  # holds the slot (again, after a world took over): said
+                reported = node.incarnation
+                put_report()
             if not frozen:  # start-up's objects never change again: the collector stops scanning them
                 gc.freeze()
                 frozen = True

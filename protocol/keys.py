@@ -127,9 +127,33 @@ class Keys:
 
     @property
     def fault_announcements(self) -> str:
-        """Where the world puts each process fault's start and end again (the same event bytes as on
-        `events`): a robot no launcher supervises listens here, not to every event of the run."""
+        """Where the world announces each process fault's start and end, once (a FaultAnnouncement),
+        and answers a query with those still waiting for someone to carry them out (history)."""
         return f"{self.ns}/world/announcements"
+
+    @property
+    def fault_acks(self) -> str:
+        """Where whoever carried out a process fault for a robot acknowledges it (a FaultAck)."""
+        return f"{self.ns}/world/acks"
+
+    def robot_report(self, robot: int) -> str:
+        """Where a robot process says who it is (a RobotReport: slot, pid, host, incarnation), put
+        once it holds the slot and answered to a query."""
+        return f"{self.ns}/robot/{robot}/process"
+
+    @property
+    def robot_reports(self) -> str:
+        """Every robot's RobotReport (a supervisor's subscription, `zenform chaos`'s query)."""
+        return f"{self.ns}/robot/*/process"
+
+    def babble_report(self, robot: int) -> str:
+        """Where a babbler for slot `robot` puts its count as it exits (a BabbleReport)."""
+        return f"{self.ns}/robot/{robot}/babbled"
+
+    @property
+    def babble_reports(self) -> str:
+        """Every babbler's BabbleReport."""
+        return f"{self.ns}/robot/*/babbled"
 
     @property
     def world_scenario(self) -> str:
@@ -162,9 +186,14 @@ class Keys:
         """The message type a key carries (for recording and decoding), or None."""
         rk = self.robot_of(key)
         if rk is not None:
-            return {"sense": "sense", "goal": "goal", "cmd": "cmd"}.get(rk[1])
+            return {"sense": "sense", "goal": "goal", "cmd": "cmd", "process": "robot_report",
+                    "babbled": "babble_report"}.get(rk[1])
         if key == self.world_state:
             return "world_state"
+        if key == self.fault_announcements:
+            return "fault_announcement"
+        if key == self.fault_acks:
+            return "fault_ack"
         if key == self.events:
             return "event"
         return None

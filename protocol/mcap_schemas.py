@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
+from .control import FAULT_MESSAGES, FAULT_PHASES, PROCESS_FAULT_KINDS
 from .messages import FEEDFORWARD_MODES, ROBOT_MODELS, VERSION, Cmd, Event, Goal, Sense, WorldState
 
 MESSAGE_ENCODING = "msgpack"
@@ -41,6 +42,8 @@ _BY_ANNOTATION: dict[str, dict[str, Any]] = {
     "Vec4": _vec4,
     "Vec4 | None": {"oneOf": [_vec4, _null]},
     "dict[str, Any]": {"type": "object"},
+    "bool": {"type": "boolean"},
+    "tuple[int, ...]": {"type": "array", "items": _int},
 }
 
 # Fields whose annotation does not say what travels (numpy arrays as bytes, an enumerated string).
@@ -65,10 +68,12 @@ _DESCRIBED: dict[str, dict[str, dict[str, Any]]] = {
         "heading": {"type": "string", "contentEncoding": "binary",
                     "description": "little-endian float64 per robot: heading, rad (models with one)"},
     },
+    "fault_announcement": {"fault_kind": {"enum": list(PROCESS_FAULT_KINDS)}, "phase": {"enum": list(FAULT_PHASES)}},
+    "fault_ack": {"fault_kind": {"enum": list(PROCESS_FAULT_KINDS)}, "phase": {"enum": list(FAULT_PHASES)}},
 }
 
-MESSAGE_CLASSES: dict[str, type[Sense | Goal | Cmd | WorldState | Event]] = {"sense": Sense, "goal": Goal, "cmd": Cmd, "world_state": WorldState,
-                                    "event": Event}
+MESSAGE_CLASSES: dict[str, Any] = {"sense": Sense, "goal": Goal, "cmd": Cmd, "world_state": WorldState,
+                                    "event": Event, **FAULT_MESSAGES}
 
 
 def message_schema(message_type: str) -> dict[str, Any]:

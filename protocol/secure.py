@@ -195,26 +195,34 @@ def role_permissions(keys: Keys, identity: str) -> dict[str, dict[str, list[str]
     if m:
         i = int(m.group(1))
         return {
-            "ingress": {"put": [keys.cmd(i), keys.events],
+            # Its RobotReport is put and answered (to supervisors and chaos); it acknowledges the kill
+            # it carries out on itself; its babbler (the slot's identity) puts its count.
+            "ingress": {"put": [keys.cmd(i), keys.events, keys.fault_acks, keys.robot_report(i), keys.babble_report(i)],
                         "declare_subscriber": [keys.sense(i), keys.goal(i), keys.fault_announcements],
+                        "declare_queryable": [keys.robot_report(i)],
+                        "reply": [keys.robot_report(i)],
                         "query": [keys.goal(i)],
                         "liveliness_token": [keys.alive_robot(i), keys.alive_host_robot("*", i)]},
             "egress": {"put": [keys.sense(i), keys.goal(i), keys.fault_announcements],
+                       "query": [keys.robot_report(i), keys.robot_reports],
                        "reply": [keys.goal(i)]},
         }
     if identity == "world":
         # Goals (and slots for --join, the scenario for relays) are asked of the world.
-        served = [keys.all_goals, f"{ns}/world/faults", keys.slots, keys.world_scenario, keys.world_sensing]
+        # `zenform run` holds this identity too: it hears the announcements and acknowledges them.
+        served = [keys.all_goals, f"{ns}/world/faults", keys.slots, keys.world_scenario, keys.world_sensing,
+                  keys.fault_announcements]
         return {
             "ingress": {"put": [f"{ns}/robot/*/sense", keys.all_goals, keys.world_state, keys.events,
-                                keys.fault_announcements],
-                        "declare_subscriber": [keys.all_cmds, keys.events],
+                                keys.fault_announcements, keys.fault_acks],
+                        "declare_subscriber": [keys.all_cmds, keys.events, keys.fault_acks, keys.fault_announcements],
                         "declare_queryable": served,
                         "reply": served,
+                        "query": [keys.fault_announcements],
                         "liveliness_token": [keys.alive_world],
                         **liveliness_watch},
-            "egress": {"put": [keys.all_cmds, keys.events],
-                       "query": served},
+            "egress": {"put": [keys.all_cmds, keys.events, keys.fault_acks, keys.fault_announcements],
+                       "query": served, "reply": [keys.fault_announcements]},
         }
     if identity == "recorder":
         # Its one put: its own events (recorder_failed), so that the world can act on
@@ -238,17 +246,21 @@ def role_permissions(keys: Keys, identity: str) -> dict[str, dict[str, list[str]
             "egress": {"put": [keys.world_state], "reply": [keys.world_scenario, keys.world_sensing]},
         }
     if identity == "supervisor":
-        # A `zenform robots` supervisor: asks the world which process faults it announced, and says
-        # what it did to its own robots (fault_carried_out). It never commands or senses a robot.
+        # A `zenform robots` supervisor: hears the world's process-fault announcements (and asks for
+        # their history), learns its robots' slots from their reports, and acknowledges what it did
+        # to its own robots. It never commands or senses a robot.
+        heard = [keys.fault_announcements, keys.robot_reports]
         return {
-            "ingress": {"put": [keys.events], "query": [keys.world_faults]},
-            "egress": {"reply": [keys.world_faults]},
+            "ingress": {"put": [keys.fault_acks], "declare_subscriber": heard, "query": heard},
+            "egress": {"put": heard, "reply": heard},
         }
     if identity == "operator":
         # Watches (monitor) and asks the world for faults (chaos); it never commands a robot.
-        asked = [keys.all_goals, f"{ns}/world/faults"]
+        # Chaos carries out its share of process faults (robots found by their reports) and acknowledges it.
+        asked = [keys.all_goals, f"{ns}/world/faults", keys.fault_announcements, keys.robot_reports]
         return {
-            "ingress": {"declare_subscriber": [keys.all], "query": asked, **liveliness_watch},
+            "ingress": {"declare_subscriber": [keys.all], "query": asked, "put": [keys.fault_acks],
+                        **liveliness_watch},
             "egress": {"put": [keys.all], "reply": asked},
         }
     if identity == "router":

@@ -22,14 +22,13 @@ import json
 import sys
 import threading
 import time
-from typing import IO
 
 import numpy as np
 
 from protocol import Cmd, Event, Keys, ProtocolError, WorldState, ZenformError
 from protocol.bus import Bus, EventLog
+from protocol.control import FaultAck, FaultAnnouncement
 from protocol.events import EventKind as K
-from protocol.events import FaultCarriedOut
 
 from .commands import CommandBuffer
 from .faultplan import PROCESS_KINDS, Fault
@@ -44,8 +43,9 @@ from .summary import RunCounters, run_summary, run_timing
 
 CMD_RING_MIN = 256  # commands waiting for the world's callback, at least (realtime; see WorldNode)
 END_PAUSE_S = 0.6  # robots announce suppressed rejections every 0.5 s: take the last ones in
-# A process fault carried out where its robots live (by supervisors, the robots themselves or chaos):
-# robots nobody reports carrying it out for within this many wall seconds are announced as unhandled.
+# A process fault is carried out where its robots live (by supervisors, `zenform run`, the robots
+# themselves or chaos), each acknowledging it on <ns>/world/acks: robots nobody acknowledges within
+# this many wall seconds are announced as unhandled.
 UNHANDLED_AFTER_S = 3.0
 
 
@@ -54,7 +54,7 @@ class WorldNode:
 
     def __init__(self, bus: Bus, keys: Keys, scenario: Scenario, *, wait_recorder: bool = False,
                  start_timeout_s: float = 60.0, progress: bool = False,
-                 process_faults: tuple[IO[str], IO[str]] | None = None,
+                 wait_process_faults: bool = False,
                  start_after_robots: int | None = None, start_after_s: float | None = None,
                  relays: int | None = None, resume: ResumePoint | None = None) -> None:
         self.bus, self.keys, self.sc = bus, keys, scenario
@@ -74,7 +74,9 @@ class WorldNode:
         self.relays_alive: set[str] = set()
         self.recorder_alive = False
         self.progress = progress
-        self.process_faults = process_faults  # (to the launcher, from the launcher) or None
+        # The scenario's process faults hold the tick until acknowledged (a launcher that owns every robot:
+        # `zenform run`), so each lands at its tick; otherwise (and for chaos's) the run goes on meanwhile.
+        self.wait_process_faults = wait_process_faults
         self.sim = WorldSim(scenario, resume)  # a resumed world starts at the crashed one's last state
         self.sensing = SensingLedger(n, self.sim.first_tick)  # which relay senses which robot, from when
         self.counters = RunCounters()
@@ -92,11 +94,9 @@ class WorldNode:
         self._resumed: list[tuple[int, int]] = []  # (robot, tick of its first answer after a return)
         self._sense_sent_at = [0.0] * n
         self._cmd_key_ids = {keys.cmd(i): i for i in range(n)}  # the hot path parses no key it knows
-        # (fault, phase) -> (wall deadline, kind, robots nobody has reported carrying it out for yet)
-        self._unconfirmed: dict[tuple[int, str], tuple[float, str, set[int]]] = {}
-        # Every process-fault window edge announced, in order: what a supervisor on another host asks
-        # for (`announced=N` on <ns>/world/faults) instead of receiving every event of the run.
-        self._announced: list[dict] = []
+        # (fault, phase) -> (wall deadline, the announcement, robots nobody has acknowledged it for yet):
+        # also what a late joiner's query on the announcements key is answered with (its history).
+        self._unconfirmed: dict[tuple[int, str], tuple[float, FaultAnnouncement, set[int]]] = {}
 
         self.events = EventLog(bus, keys, "world")
         self._sense_pub = [bus.publisher(keys.sense(i)) for i in range(n)]
@@ -112,6 +112,9 @@ class WorldNode:
         else:
             bus.subscribe(keys.all_cmds, self.on_cmd)
         bus.subscribe(keys.events, self.on_event)
+        bus.subscribe_typed(keys.fault_acks, FaultAck.decode, self.on_fault_ack,
+                            lambda key, err: self.events.reject(key, err))
+        bus.serve(keys.fault_announcements, self.on_announcements_query)
         bus.serve(keys.all_goals, self.on_goal_query)
         bus.serve(keys.world_faults, self.on_fault_query)
         bus.serve(keys.slots, self.on_slot_query)
@@ -175,16 +178,6 @@ class WorldNode:
         except ProtocolError as err:
             self.events.reject(key, err)
             return
-        if ev.kind == K.FAULT_CARRIED_OUT and ev.robot is not None:
-            try:
-                done = ev.payload
-            except ProtocolError:
-                done = None
-            if isinstance(done, FaultCarriedOut):
-                with self._lock:
-                    waiting = self._unconfirmed.get((done.fault, done.phase))
-                    if waiting is not None:
-                        waiting[2].discard(ev.robot)
         if ev.kind == K.REJECTED_MESSAGE and ev.source != "world":
             count = ev.data.get("count", 1)
             if isinstance(count, int) and not isinstance(count, bool) and 0 < count < 1 << 40:
@@ -201,6 +194,26 @@ class WorldNode:
                   file=sys.stderr, flush=True)
             if policy == "stop" and stop is not None:
                 stop.set()
+
+    def on_fault_ack(self, key: str, ack: FaultAck) -> None:
+        """Someone carried out its share of a process fault: logged (fault_carried_out), and the
+        robot is no longer waited for."""
+        with self._lock:
+            waiting = self._unconfirmed.get((ack.fault, ack.phase))
+            if waiting is not None:
+                waiting[2].discard(ack.robot)
+                self._lock.notify_all()
+        self.events.emit(K.FAULT_CARRIED_OUT, ack.robot, f"{ack.fault_kind} {ack.phase}: {ack.action} ({ack.by})",
+                         fault=ack.fault, fault_kind=ack.fault_kind, phase=ack.phase, action=ack.action,
+                         host=ack.host, by=ack.by, pids=list(ack.pids))
+
+    def on_announcements_query(self, key: str, params: str = "") -> list[tuple[str, bytes]]:
+        """A late joiner's history: each announced process fault still waiting for someone, naming
+        only the robots nobody has acknowledged yet."""
+        with self._lock:
+            waiting = [dataclasses.replace(a, robots=tuple(sorted(robots)))
+                       for _deadline, a, robots in self._unconfirmed.values() if robots]
+        return [(self.keys.fault_announcements, a.encode()) for a in waiting]
 
     def on_goal_query(self, key: str, params: str = "") -> bytes | list[tuple[str, bytes]] | None:
         """A robot asking for its own goal takes its slot (and is ready once answered); an
@@ -242,11 +255,7 @@ class WorldNode:
         return json.dumps(answer).encode()
 
     def on_fault_query(self, key: str, params: str) -> bytes | None:
-        """`zenform chaos`: faults for a running swarm, times relative to now (sim time); or, with
-        `announced=N`, the process-fault announcements from the N-th on (a supervisor's poll)."""
-        fields = query_params(params)
-        if "announced" in fields:
-            return self._announcements(key, fields["announced"])
+        """`zenform chaos`: faults for a running swarm, times relative to now (sim time)."""
         now = self.events.sim_time_ns * 1e-9
         try:
             faults = self.schedule.parse(params, now)
@@ -256,17 +265,6 @@ class WorldNode:
         with self._lock:
             indices = self.schedule.accept(faults)
         return json.dumps({"accepted": [f.describe() for f in faults], "now_s": now, "indices": indices}).encode()
-
-    def _announcements(self, key: str, since: str) -> bytes:
-        """{"next": how many there are, "announcements": those from `since` on (none for -1, "from now",
-        or a number beyond the end: the asker heard a former world)}."""
-        try:
-            n = int(since)
-        except ValueError:
-            self.events.reject(key, f"announced={since[:40]!r}: expected an integer")
-            return json.dumps({"error": "announced: expected an integer"}).encode()
-        log = self._announced[:]  # appended by the tick loop only: a copy, then no lock
-        return json.dumps({"next": len(log), "announcements": log[n:] if 0 <= n <= len(log) else []}).encode()
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         """Robots, the recorder and relays come and go."""
@@ -325,7 +323,7 @@ class WorldNode:
         return alive & ~self.sim.partitioned(t_s) if self.sim.partitions else alive
 
     def fault_windows(self, t_s: float) -> None:
-        """Announce each fault's start and end at its tick; hand process faults to the launcher."""
+        """Announce each fault's start and end at its tick; process faults also on the announcements key."""
         with self._lock:
             added = self.schedule.take_pending()
         for f in added:
@@ -335,26 +333,22 @@ class WorldNode:
             self.events.emit(K.FAULT_START if phase == "start" else K.FAULT_END, None, f.describe(), fault=idx, fault_kind=f.kind,
                              robots=list(f.robots))
             if f.kind in PROCESS_KINDS:
-                # Again on a key of its own, for robots that carry out their own kill (agents.robot).
-                self._announce_pub.put(Event(self.events.sim_time_ns, K.FAULT_START if phase == "start" else K.FAULT_END,
-                                             "world", None, f.describe(), {"fault": idx, "fault_kind": f.kind,
-                                                                          "robots": list(f.robots)}).encode())
-                self._announced.append({"fault": idx, "fault_kind": f.kind, "phase": phase, "robots": list(f.robots)})
                 self._process_fault(idx, f, phase)
 
     def _process_fault(self, idx: int, f: Fault, phase: str) -> None:
-        if idx in self.schedule.by_chaos or self.process_faults is None:
-            # Carried out where each robot lives, on the announcement: by its supervisor (zenform robots,
-            # zenform run), the robot itself (an unsupervised robot's kill) or zenform chaos, each of which
-            # says so in a fault_carried_out event. Robots no one speaks for are announced as unhandled.
-            with self._lock:
-                self._unconfirmed[(idx, phase)] = (time.monotonic() + UNHANDLED_AFTER_S, f.kind, set(f.robots))
+        """Announce it, once (the one message for whoever owns its robots), and wait on the
+        acknowledgements: robots nobody acknowledges are announced as unhandled (see
+        `_announce_unhandled`). With `wait_process_faults` a scenario fault holds the tick until
+        acknowledged and its effect is seen, so it lands at this tick in sim time too."""
+        a = FaultAnnouncement(self.events.sim_time_ns, idx, f.kind, phase, tuple(f.robots), f.describe())
+        key = (idx, phase)
+        with self._lock:  # waited on before it leaves: an acknowledgement cannot come first
+            self._unconfirmed[key] = (time.monotonic() + UNHANDLED_AFTER_S, a, set(f.robots))
+        self._announce_pub.put(a.encode())
+        if idx in self.schedule.by_chaos or not self.wait_process_faults:
             return
-        out, inp = self.process_faults
-        out.write(json.dumps({"process_fault": {"index": idx, "phase": phase, **f.plain()}}) + "\n")
-        out.flush()
-        inp.readline()  # the launcher answers once it has acted: the fault lands at this tick
-        # Let its effect reach the bus before the next tick, so it lands at this tick in sim time too.
+        with self._lock:
+            self._lock.wait_for(lambda: not self._unconfirmed.get(key, (0.0, a, set()))[2], UNHANDLED_AFTER_S)
         slots = self.slots
         if f.kind == "kill":
             self._wait(lambda: not any(slots.alive[r] for r in f.robots), 5.0)
@@ -370,7 +364,8 @@ class WorldNode:
             due = [(key, v) for key, v in self._unconfirmed.items() if final or now >= v[0] or not v[2]]
             for key, _v in due:
                 del self._unconfirmed[key]
-        for (idx, phase), (deadline, kind, robots) in due:
+        for (idx, phase), (deadline, a, robots) in due:
+            kind = a.fault_kind
             if robots:
                 shown = ", ".join(map(str, sorted(robots)))
                 self.events.emit(K.FAULT_UNHANDLED, None, f"{kind} {phase}: nobody carried it out for robots {shown}",
@@ -590,7 +585,3 @@ class WorldNode:
         """Wall-clock figures of the run for `zenform bench` (not reproducible: not in the summary)."""
         return run_timing(self.sc.mode, self.n, self.sc.tick_hz, self.counters, self.inbox.latency_ms)
 
-
-def stdio_process_faults() -> tuple[IO[str], IO[str]]:
-    """The launcher's channel for process faults: instructions on stdout, acknowledgements on stdin."""
-    return sys.stdout, sys.stdin

@@ -10,7 +10,6 @@ import argparse
 import json
 import os
 import sys
-import threading
 from pathlib import Path
 
 from protocol.errors import BadInput, ZenformError
@@ -169,7 +168,7 @@ def cmd_world(args: argparse.Namespace) -> int:
     stdout."""
     from protocol.process import stop_on_signals
     from world.faults import delay_margin_warnings
-    from world.process import WorldNode, stdio_process_faults
+    from world.process import WorldNode
     from world.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, robots=args.robots, duration_s=args.duration, seed=args.seed)
@@ -189,13 +188,14 @@ def cmd_world(args: argparse.Namespace) -> int:
         resume = read_resume_point(args.resume, scenario, args.swarm)
         how = "" if is_complete(args.resume) else " (an open log: its last complete world state)"
         print(f"zenform world: resuming {args.resume} at tick {resume.tick} of {scenario.ticks}{how}", file=sys.stderr)
+    launched = args.process_faults in ("wait", "stdio")  # started by a launcher that owns every robot
     stop = stop_on_signals()
     # With --listen the world's own session is the router (no hop through a separate one).
     keys, bus = _session(args, mode="router" if args.listen else "client")
     try:
         node = WorldNode(bus, keys, scenario, wait_recorder=args.wait_recorder,
                          start_timeout_s=args.start_timeout, progress=args.progress,
-                         process_faults=stdio_process_faults() if args.process_faults == "stdio" else None,
+                         wait_process_faults=launched,
                          start_after_robots=robots_needed[-1] if robots_needed else None,
                          start_after_s=seconds[-1] if seconds else None, relays=args.relays, resume=resume)
         summary = node.run(stop)
@@ -208,7 +208,7 @@ def cmd_world(args: argparse.Namespace) -> int:
             write_json(args.summary_json, summary)
         if args.timing_json:
             write_json(args.timing_json, node.timing())
-        if args.process_faults == "stdio":
+        if launched:
             _hold_for_launcher()
     finally:
         _close(bus)
@@ -229,19 +229,17 @@ def write_json(path: str, data: object) -> None:
 
 def _hold_for_launcher() -> None:
     """The run is over and its summary written: say so on stdout, then keep this session open
-    until the launcher answers on stdin (a line, or EOF) or a signal comes. When the world is the
-    run's router, the robots' exit events and the recorder's last messages still need it."""
+    until the launcher signals (SIGTERM) or is gone. When the world is the run's router, the
+    robots' exit events and the recorder's last messages still need it."""
+    import os
+
     from protocol.process import stop_on_signals
 
     released = stop_on_signals()  # a fresh flag: the run's own may already be set (SIGTERM ended it)
+    launcher = os.getppid()
     print(json.dumps({"finished": True}), flush=True)
-
-    def release_on_answer() -> None:
-        sys.stdin.readline()
-        released.set()
-
-    threading.Thread(target=release_on_answer, daemon=True).start()
-    released.wait()
+    while not released.wait(0.2) and os.getppid() == launcher:
+        pass
 
 
 def cmd_robots(args: argparse.Namespace) -> int:
@@ -306,9 +304,14 @@ def cmd_babble(args: argparse.Namespace) -> int:
     keys, bus = _session(args)
     try:
         sent = babble(bus, keys, args.id, stop, rate_hz=args.rate)
+        import os
+
+        from protocol.control import BabbleReport
+
+        bus.publisher(keys.babble_report(args.id)).put(BabbleReport(args.id, os.getpid(), sent).encode())
     finally:
         _close(bus)
-    print(f"babbled {sent} messages", file=sys.stderr)
+    print(f"babbled {sent} messages", file=sys.stderr)  # for a human reading its log: nothing parses it
     return 0
 
 
@@ -646,10 +649,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sensing relays (zenform relay) on the robots' hosts may take robots' sensing over; "
                         "wait for N of them before the first tick (0: none); the world senses every robot "
                         "no relay serves (default: no relays, the world senses every robot)")
-    w.add_argument("--process-faults", choices=("stdio", "none"), default="none",
-                   help="stdio: hand process faults to a launcher on stdout and wait for it on stdin; "
-                        "at the end print {\"finished\": true} and keep the session open until a line or EOF "
-                        "on stdin")
+    w.add_argument("--process-faults", choices=("wait", "stdio", "none"), default="none",
+                   help="wait (stdio: its former name): started by a launcher that owns every robot: hold each "
+                        "scenario process fault's tick until its acknowledgements (on <ns>/world/acks); at the "
+                        "end print {\"finished\": true} and keep the session open until SIGTERM or the "
+                        "launcher exits")
     w.add_argument("--timing-json", type=output_file, metavar="FILE", help="write wall-clock figures of the run (zenform bench)")
     w.add_argument("--resume", metavar="LOG",
                    help="take over a crashed world's run: start from the last state LOG holds (tick, positions, "

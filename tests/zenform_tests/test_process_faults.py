@@ -43,8 +43,8 @@ def test_what_each_fault_does():
     faults.act("freeze", False, [2])
     faults.act("restart", True, [3])
     faults.act("restart", False, [3])  # restart is instant: its end does nothing
-    faults({"kind": "babble", "phase": "start", "robots": [4]})
-    faults({"kind": "babble", "phase": "end", "robots": [4]})
+    faults.act("babble", True, [4])
+    faults.act("babble", False, [4])
     assert where.calls == [("kill", "p1"), ("signal", "p2", signal.SIGSTOP), ("signal", "p2", signal.SIGCONT),
                            ("kill", "p3"), ("start_robot", 3), ("start_babbler", 4), ("stop_babbler", 4)]
     assert faults.intended_exits == {"robot-1"}  # a restarted robot's next exit is not intended
@@ -58,15 +58,15 @@ def test_child_robots(tmp_path):
         for i in (0, 1):
             children.start(f"robot-{i}", sleeper)
         first = children.procs["robot-1"]
-        faults({"kind": "kill", "phase": "start", "robots": [0]})
+        faults.act("kill", True, [0])
         assert children.procs["robot-0"].returncode == -signal.SIGKILL and faults.intended_exits == {"robot-0"}
         assert faults.act("kill", True, [0]) == [0]  # already dead: nothing found
-        faults({"kind": "restart", "phase": "start", "robots": [1]})
+        faults.act("restart", True, [1])
         assert first.returncode == -signal.SIGKILL and children.procs["robot-1"].poll() is None
         assert "robot-1" not in faults.intended_exits
-        faults({"kind": "babble", "phase": "start", "robots": [2]})
+        faults.act("babble", True, [2])
         assert children.procs["babbler-2"].poll() is None
-        faults({"kind": "babble", "phase": "end", "robots": [2]})
+        faults.act("babble", False, [2])
         assert children.procs["babbler-2"].poll() is not None
     finally:
         children.close()

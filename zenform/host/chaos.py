@@ -3,14 +3,15 @@
 Link, sensor and partition faults go to the world over a queryable
 (`<ns>/world/faults`) and are applied there like a scenario's own; times are
 relative to the moment they arrive. Process faults (kill, freeze, restart, babble)
-go to the world the same way; the world announces each one's start and end, and it is
-carried out where each robot lives: by the robot's supervisor (`zenform robots`,
-`zenform run`), by an unsupervised robot itself (kill), or by chaos, for the
-unsupervised robot processes of its own host (freeze, restart, babble; what it starts
-is its own child, kept until the run ends). Each says what it did in a
-`fault_carried_out` event, and the world names the robots nobody acted on in a
-`fault_unhandled` one; chaos prints both and exits once each robot of its faults is
-accounted for. So chaos works from any host, for any robot.
+go to the world the same way; the world announces each one's start and end once (a
+FaultAnnouncement on `<ns>/world/announcements`), and it is carried out where each robot
+lives: by the robot's supervisor (`zenform robots`, `zenform run`), by an unsupervised
+robot itself (kill), or by chaos, for the unsupervised robot processes of its own host
+(freeze, restart, babble; found by the RobotReport each robot puts, what chaos starts is
+its own child, kept until the run ends). Each acknowledges what it did (a FaultAck on
+`<ns>/world/acks`), which the world logs as a `fault_carried_out` event, and the world
+names the robots nobody acted on in a `fault_unhandled` one; chaos prints both and exits
+once each robot of its faults is accounted for. So chaos works from any host, for any robot.
 """
 
 from __future__ import annotations
@@ -24,17 +25,16 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from protocol import Event, EventKind, Keys, ProtocolError, decode_event, payload_as
-from protocol.bus import Bus
+from protocol import Event, EventKind, Keys, ProtocolError, decode_event
+from protocol.bus import Bus, Publisher
+from protocol.control import FaultAck, FaultAnnouncement
 from protocol.errors import BadInput, ZenformError
-from protocol.events import FaultCarriedOut, FaultUnhandled, FaultWindow
+from protocol.events import FaultCarriedOut, FaultUnhandled
 
 from ..args import duration, number, robot_ids
 
 if TYPE_CHECKING:
-    from protocol.bus import EventLog
-
-    from .faults import Announcement, ProcessFaults
+    from .faults import ProcessFaults
 
 # tomllib is imported where used: every zenform process (a robot too) builds the parser this
 # module adds to.
@@ -93,8 +93,8 @@ class ProcessActions:
     """What chaos does when the world announces the start or end of one of its process faults.
 
     By default (`zenform chaos`): carries out its share, on the unsupervised robot processes of
-    this host (freeze, restart, babble; an unsupervised robot kills itself), reports it as a
-    `fault_carried_out` event through `events`, and collects every report for the faults, its
+    this host (freeze, restart, babble; an unsupervised robot kills itself), acknowledges it (a
+    FaultAck through `acks`), and collects every report for the faults, its
     own, the supervisors', the robots' and the world's `fault_unhandled`, as lines of `log`; `done`
     is set once every robot of every announced window is accounted for, or `wait_s` has passed.
 
@@ -102,15 +102,15 @@ class ProcessActions:
     the launcher of every robot, and logs how many processes it found."""
 
     def __init__(self, keys: Keys, connect: list[str], pending: dict[int, dict], secure: str | None = None,
-                 faults: ProcessFaults | None = None, events: EventLog | None = None,
-                 wait_s: float = REPORT_WAIT_S) -> None:
+                 faults: ProcessFaults | None = None, acks: Publisher | None = None,
+                 wait_s: float = REPORT_WAIT_S, bus: Bus | None = None) -> None:
         from .faults import LocalRobots, ProcessFaults, who_am_i
 
         self.keys, self.pending = keys, pending
         self.indices = set(pending)
-        self.local = LocalRobots(keys.swarm, connect, secure) if faults is None else None
+        self.local = LocalRobots(keys.swarm, connect, secure, bus) if faults is None else None
         self.faults = faults or ProcessFaults(self.local, report=self._report)  # type: ignore[arg-type]
-        self.events = events
+        self.acks = acks
         self.host, self.by = who_am_i("chaos" if faults is None else "soak")
         self.wait_s = wait_s
         self.done = threading.Event()
@@ -123,43 +123,41 @@ class ProcessActions:
             self.done.set()
 
     def listen(self, bus: Bus) -> None:
-        """Act on the world's fault events from now on."""
-        bus.subscribe_typed(self.keys.events, decode_event, self.on_event, self.on_bad_event)
+        """Act on the world's announcements, and note the reports, from now on."""
+        bus.subscribe_typed(self.keys.events, decode_event, self.on_event, self.on_bad_message)
+        bus.subscribe_typed(self.keys.fault_announcements, FaultAnnouncement.decode, self.on_announcement,
+                            self.on_bad_message)
 
-    def on_bad_event(self, key: str, error: ProtocolError) -> None:
-        """Not an event, or a fault event without a fault index: nothing to act on."""
+    def on_bad_message(self, key: str, error: ProtocolError) -> None:
+        """Not an event or an announcement: nothing to act on."""
 
     def on_event(self, key: str, ev: Event) -> None:
-        """A fault_start or fault_end of a pending process fault: carry out this process's share;
-        a fault_carried_out or fault_unhandled of one of ours: noted."""
+        """A fault_carried_out or fault_unhandled of one of ours: noted."""
         if ev.kind in (EventKind.FAULT_CARRIED_OUT, EventKind.FAULT_UNHANDLED):
             self._note(ev)
-            return
-        if ev.kind not in (EventKind.FAULT_START, EventKind.FAULT_END) or ev.source != "world":
-            return
-        w = payload_as(ev, FaultWindow)
-        idx = w.fault
+
+    def on_announcement(self, key: str, a: FaultAnnouncement) -> None:
+        """A pending process fault's start or end: carry out this process's share."""
+        idx = a.fault
         if idx not in self.pending:
             return
-        from .faults import Announcement, action
+        from .faults import action
 
         f = self.pending[idx]
-        start = ev.kind == EventKind.FAULT_START
-        robots = list(w.robots) or list(f["robots"])
+        start = a.start
+        robots = list(a.robots) or list(f["robots"])
         if self.local is None:  # a launcher's children: all ours
             found = self.faults.act(f["kind"], start, robots)
             for rid, n in zip(robots, found, strict=True):
-                self.log.append(f"{ev.kind} {f['kind']} robot {rid}: {n} local process(es)")
-                if self.events is not None:
-                    self._report(Announcement(idx, f["kind"], start, tuple(robots)), rid, action(f["kind"], start, n),
-                                 [], log=False)
+                self.log.append(f"fault_{a.phase} {f['kind']} robot {rid}: {n} local process(es)")
+                self._report(a, rid, action(f["kind"], start, n), [], log=False)
         else:
-            phase = "start" if start else "end"
+            phase = a.phase
             with self._lock:
                 seen = self._reported.get((idx, phase), set())
                 self._waiting[(idx, phase)] = (time.monotonic() + self.wait_s, set(robots) - seen)
             if f["kind"] != "kill":  # an unsupervised robot carries out its own kill
-                self.faults.carry_out(Announcement(idx, f["kind"], start, tuple(robots)))
+                self.faults.carry_out(a)
         if not start or f["kind"] in ("kill", "restart"):
             self.pending.pop(idx, None)
         self.check()
@@ -188,19 +186,17 @@ class ProcessActions:
             self.log.append(f"fault_{phase} {data.fault_kind} robot {rid}: {where}")
         self.check()
 
-    def _report(self, a: Announcement, rid: int, action: str, pids: list[int], log: bool = True) -> None:
-        """This process's own share of a fault, done: a line (unless not `log`) and a fault_carried_out event."""
+    def _report(self, a: FaultAnnouncement, rid: int, action: str, pids: list[int], log: bool = True) -> None:
+        """This process's own share of a fault, done: a line (unless not `log`) and its acknowledgement."""
         if log:
-            self.log.append(f"fault_{a.phase} {a.kind} robot {rid}: {action} by {self.by} on {self.host}")
+            self.log.append(f"fault_{a.phase} {a.fault_kind} robot {rid}: {action} by {self.by} on {self.host}")
         with self._lock:
-            self._reported.setdefault((a.index, a.phase), set()).add(rid)
-            waiting = self._waiting.get((a.index, a.phase))
+            self._reported.setdefault((a.fault, a.phase), set()).add(rid)
+            waiting = self._waiting.get((a.fault, a.phase))
             if waiting is not None:
                 waiting[1].discard(rid)
-        if self.events is not None:
-            self.events.emit(EventKind.FAULT_CARRIED_OUT, rid, f"{a.kind} {a.phase}: {action} ({self.by})",
-                             fault=a.index, fault_kind=a.kind, phase=a.phase, action=action, host=self.host,
-                             by=self.by, pids=pids)
+        if self.acks is not None:
+            self.acks.put(FaultAck(a.fault, a.fault_kind, a.phase, rid, action, self.by, self.host, tuple(pids)).encode())
 
     def check(self) -> None:
         """Set `done` once nothing is pending and every announced window's robots are accounted for
@@ -258,14 +254,13 @@ def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: 
     # fraction of a second after the answer. (Not at the top of this module: every robot process
     # imports it, its parser has the chaos verb.)
     import world.faults  # noqa: F401 - numpy, for _ids
-    from protocol.bus import EventLog
 
     from . import faults  # noqa: F401 - for ProcessActions
 
     # Subscribed before the plan goes out: a fault that starts at once is announced right after the
     # world's answer, before a subscription made then would be in place. Events that come before the
     # answer names the plan's indices wait here, and are handed over once it does.
-    early: list[tuple[str, Event]] = []
+    early: list[tuple[str, Event | FaultAnnouncement]] = []
     holder: list[ProcessActions] = []
     lock = threading.Lock()
     run_over = threading.Event()
@@ -279,22 +274,34 @@ def run_chaos(bus: Bus, keys: Keys, plan: list[dict], connect: list[str], stop: 
                 return
         holder[0].on_event(key, ev)
 
+    def on_announcement(key: str, a: FaultAnnouncement) -> None:
+        with lock:
+            if not holder:
+                early.append((key, a))
+                return
+        holder[0].on_announcement(key, a)
+
     def on_world(key: str, alive: bool) -> None:
         if not alive:
             run_over.set()
 
     bus.subscribe_typed(keys.events, decode_event, on_event, lambda key, error: None)
+    bus.subscribe_typed(keys.fault_announcements, FaultAnnouncement.decode, on_announcement, lambda key, error: None)
     answer = send_plan(bus, keys, plan, stop, timeout_s)
     kinds = dict(zip(answer["indices"], plan, strict=True))
     process = {i: {**f, "robots": _ids(f.get("robots", "all"))} for i, f in kinds.items()
                if f["kind"] in ("kill", "freeze", "restart", "babble")}
-    actions = ProcessActions(keys, connect, process, secure, events=EventLog(bus, keys, "chaos"), wait_s=wait_s)
+    actions = ProcessActions(keys, connect, process, secure, acks=bus.publisher(keys.fault_acks), wait_s=wait_s,
+                             bus=bus)
     try:
         with lock:
             holder.append(actions)
             waiting, early[:] = list(early), []
-        for key, ev in waiting:
-            actions.on_event(key, ev)
+        for key, msg in waiting:
+            if isinstance(msg, FaultAnnouncement):
+                actions.on_announcement(key, msg)
+            else:
+                actions.on_event(key, msg)
         while not actions.done.wait(0.1) and not stop.is_set():
             actions.check()
         kept = actions.started()

@@ -9,80 +9,48 @@ processes are and how to start one is a strategy:
 - `ChildRobots`: the launcher's own children (`zenform run`): `robot-<id>` in its
   `Children`, signalled by process group and reaped;
 - `SupervisedRobots`: a `zenform robots` supervisor's children, by the slot each holds (a
-  `--join` robot's slot is read from its "joined as robot N" line);
-- `LocalRobots`: the unsupervised robot processes of a swarm on this host, found in /proc by
-  their command line (`zenform chaos`'s fallback); what it starts is its own child.
+  `--join` robot's slot is the one its RobotReport names);
+- `LocalRobots`: the unsupervised robot processes of a swarm on this host, found by the
+  RobotReport each robot puts (slot, pid, host, incarnation, supervised) (`zenform chaos`'s
+  fallback); what it starts is its own child.
 
-The world announces each process fault's start and end as `fault_start` / `fault_end` events,
-and keeps them for whoever asks (`announced=N` on `<ns>/world/faults`). `FaultListener` is how a
-supervisor learns of them (`zenform run` hears the events; `zenform robots` asks, every 0.2 s,
-so its host's link does not carry every event of the run) and carries out its own share,
-reporting each robot's as a `fault_carried_out` event; `ProcessFaults` carries out each
-(fault, phase) once, however many ways it arrives (`zenform run` also gets its scenario's faults
-from its world's stdout).
+The world announces each process fault's start and end once, as a `FaultAnnouncement` on
+`<ns>/world/announcements`, and answers a query there with the announcements still waiting for
+someone (a late joiner's history). `FaultListener` is how a supervisor (`zenform robots`,
+`zenform run`) hears them and carries out its own share, acknowledging each robot's with a
+`FaultAck` on `<ns>/world/acks` (the world logs it as a `fault_carried_out` event);
+`ProcessFaults` carries out each (fault, phase) once, however many ways it arrives (live, and
+from the history).
 
 Who supervises a robot: the robot has `children.SUPERVISED_ENV` in its environment (every `Children`
-child, and a forked robot), or, seen from another process, a zenform launcher among its
-ancestors (`supervised`).
+child, and a forked robot), and says so in its RobotReport.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import queue
-import re
 import signal
 import socket
 import subprocess
 import sys
 import threading
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
+
+from protocol.control import FaultAck, FaultAnnouncement, RobotReport
 
 from .children import Children, signal_group, zenform_argv
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # zenform.cli's default, for a supervisor given no --connect
 PROCESS_KINDS = ("kill", "freeze", "restart", "babble")
-# The zenform verbs that start robots as their children: their robots are theirs to fault.
-LAUNCHER_VERBS = ("run", "robots", "soak", "bench", "sweep")
-_JOINED = re.compile(rb"joined as robot (\d+)")
+REPORT_ASK_S = 1.0  # how long a look-up of robots' reports waits for their answers
 
 
 def robot_name(rid: int) -> str:
     """A robot's process name: the launcher's child and log file `robot-<id>`."""
     return f"robot-{rid}"
-
-
-@dataclass(frozen=True)
-class Announcement:
-    """A process fault's start or end as the world announced it."""
-
-    index: int
-    kind: str
-    start: bool
-    robots: tuple[int, ...]
-
-    @property
-    def phase(self) -> str:
-        """The phase's name: start or end."""
-        return "start" if self.start else "end"
-
-
-def announcement(ev: Any) -> Announcement | None:
-    """The process fault a decoded `fault_start` / `fault_end` event announces (None for any other
-    event, or a fault that is not a process fault)."""
-    from protocol import EventKind
-    from protocol.events import FaultWindow
-
-    if ev.kind not in (EventKind.FAULT_START, EventKind.FAULT_END) or ev.source != "world":
-        return None
-    w = ev.payload
-    if not isinstance(w, FaultWindow) or w.fault_kind not in PROCESS_KINDS:
-        return None
-    return Announcement(w.fault, w.fault_kind, ev.kind == EventKind.FAULT_START, tuple(w.robots))
 
 
 def action(kind: str, start: bool, found: int) -> str:
@@ -98,32 +66,6 @@ def action(kind: str, start: bool, found: int) -> str:
     if kind == "kill":
         return "SIGKILL"
     return "SIGSTOP" if start else "SIGCONT"
-
-
-def parse_announcements(payload: bytes, asked: int) -> tuple[int, list[Announcement]] | None:
-    """The world's answer to `announced=<asked>` on `<ns>/world/faults`: (where to ask from next,
-    the announcements), or None if it is not one. Asked from -1 (from now) or from beyond the end
-    (a new world, fewer announcements): none, and the next ask starts at the world's count."""
-    try:
-        answer = json.loads(payload)
-        nxt, items = answer["next"], answer["announcements"]
-    except (ValueError, TypeError, KeyError, RecursionError):
-        return None
-    if not isinstance(nxt, int) or isinstance(nxt, bool) or nxt < 0 or not isinstance(items, list):
-        return None
-    out = []
-    for item in items:
-        try:
-            fault, kind, phase, robots = item["fault"], item["fault_kind"], item["phase"], item["robots"]
-        except (TypeError, KeyError):
-            return None
-        if (not isinstance(fault, int) or kind not in PROCESS_KINDS or phase not in ("start", "end")
-                or not isinstance(robots, list) or not all(isinstance(r, int) and r >= 0 for r in robots)):
-            return None
-        out.append(Announcement(fault, kind, phase == "start", tuple(robots)))
-    if asked < 0 or asked > nxt or len(out) != nxt - asked:
-        return nxt, []
-    return nxt, out
 
 
 class RobotProcesses(Protocol):
@@ -159,7 +101,7 @@ class ProcessFaults:
     crashes."""
 
     def __init__(self, processes: RobotProcesses,
-                 report: Callable[[Announcement, int, str, list[int]], None] | None = None) -> None:
+                 report: Callable[[FaultAnnouncement, int, str, list[int]], None] | None = None) -> None:
         self.processes = processes
         self.intended_exits: set[str] = set()
         self.lock = threading.Lock()
@@ -184,34 +126,24 @@ class ProcessFaults:
         with self.lock:
             return [self._act(kind, start, rid) for rid in robots]
 
-    def carry_out(self, a: Announcement) -> list[tuple[int, str]]:
+    def carry_out(self, a: FaultAnnouncement) -> list[tuple[int, str]]:
         """Do this strategy's share of an announced fault (the robots it `owns`), once per fault and
         phase however often it is handed over; (robot, action) for each robot acted on, each also
         handed to `report`."""
         done: list[tuple[int, str, list[int]]] = []
         with self.lock:
-            if (a.index, a.start) in self._done:
+            if (a.fault, a.start) in self._done:
                 return []
-            self._done.add((a.index, a.start))
+            self._done.add((a.fault, a.start))
             for rid in a.robots:
                 if self.processes.owns(rid):
                     found = self.processes.find(rid)
-                    done.append((rid, action(a.kind, a.start, len(found)), _pids(found)))
-                    self._act(a.kind, a.start, rid, found)
+                    done.append((rid, action(a.fault_kind, a.start, len(found)), _pids(found)))
+                    self._act(a.fault_kind, a.start, rid, found)
         if self.report is not None:
             for rid, what, pids in done:
                 self.report(a, rid, what, pids)
         return [(rid, what) for rid, what, _p in done]
-
-    def __call__(self, fault: dict) -> None:
-        """A fault as the world hands it to its launcher (`zenform world --process-faults stdio`):
-        `{"index", "kind", "phase": "start" | "end", "robots": [ids]}`; one the launcher has carried
-        out already (it heard the announcement first) is not done again."""
-        robots = tuple(fault.get("robots", []))
-        if isinstance(fault.get("index"), int):
-            self.carry_out(Announcement(fault["index"], fault["kind"], fault["phase"] == "start", robots))
-        else:
-            self.act(fault["kind"], fault["phase"] == "start", robots)
 
     def _act(self, kind: str, start: bool, rid: int, found: list | None = None) -> int:
         found = self.processes.find(rid) if found is None else found
@@ -278,68 +210,79 @@ class ChildRobots:
         self.children.stop([f"babbler-{rid}"], 5.0)
 
 
-def _argv_of(pid: int | str) -> list[str]:
+class RobotDirectory:
+    """Who holds which slot, from the robots' own RobotReports (`<ns>/robot/<id>/process`): each
+    robot puts one once it holds its slot and answers a query for it. Reports heard are kept (a
+    frozen robot answers nothing, yet its thaw needs its pid); a look-up that finds nothing asks."""
+
+    def __init__(self) -> None:
+        self.bus: Any = None
+        self.keys: Any = None
+        self._lock = threading.Lock()
+        self._by_pid: dict[int, RobotReport] = {}
+
+    def attach(self, bus: Any, keys: Any) -> None:
+        """Hear every robot's report on `bus` from now on, and ask for those already put."""
+        self.keys = keys
+        bus.subscribe_typed(keys.robot_reports, RobotReport.decode, self._heard, lambda key, error: None)
+        self.bus = bus
+        self.ask()
+
+    def _heard(self, key: str, report: RobotReport) -> None:
+        with self._lock:
+            self._by_pid[report.pid] = report
+
+    def ask(self, robot: int | None = None) -> None:
+        """Ask the robots (every one, or slot `robot`'s) for their reports, waiting up to REPORT_ASK_S."""
+        if self.bus is None:
+            return
+        key = self.keys.robot_reports if robot is None else self.keys.robot_report(robot)
+        try:
+            replies = self.bus.query(key, REPORT_ASK_S)
+        except Exception:  # noqa: BLE001 - no router (yet), a session closing: nothing learnt
+            return
+        for k, payload in replies:
+            try:
+                self._heard(k, RobotReport.decode(payload))
+            except Exception:  # noqa: BLE001 - not a report: ignored
+                continue
+
+    def slot_of_pid(self, pid: int) -> int | None:
+        """The slot process `pid` reported holding (its last report), or None."""
+        with self._lock:
+            r = self._by_pid.get(pid)
+        return None if r is None else r.robot
+
+    def local(self, robot: int) -> list[RobotReport]:
+        """The reports of slot `robot`'s processes on this host that still run."""
+        host = socket.gethostname()
+        with self._lock:
+            found = [r for r in self._by_pid.values() if r.robot == robot and r.host == host]
+        return [r for r in found if _running(r.pid)]
+
+
+def _running(pid: int) -> bool:
     try:
-        raw = Path(f"/proc/{pid}/cmdline").read_bytes()
-    except OSError:
-        return []
-    return [a.decode(errors="replace") for a in raw.split(b"\0") if a]
-
-
-def _verb(args: list[str]) -> str | None:
-    """The zenform verb of a command line (`python -m zenform robots ...`, `zenform run ...`), or None."""
-    for i, a in enumerate(args[:-1]):
-        if a == "zenform" or a.endswith("/zenform") or a.endswith("/zenform/__main__.py"):
-            return args[i + 1]
-    return None
-
-
-def _parent(pid: int) -> int:
-    try:
-        return int(Path(f"/proc/{pid}/stat").read_bytes().rsplit(b")", 1)[1].split()[1])
-    except (OSError, IndexError, ValueError):
-        return 0
-
-
-def supervised(pid: int) -> bool:
-    """Whether a zenform launcher (`zenform robots`, `run`, `soak`, `bench`, `sweep`) is among the
-    process's ancestors: a forked robot's parent is its launcher's fork server, an exec'd one's the
-    launcher itself. Such a robot's faults are its launcher's to carry out."""
-    p = _parent(pid)
-    for _ in range(8):
-        if p <= 1:
-            return False
-        if _verb(_argv_of(p)) in LAUNCHER_VERBS:
-            return True
-        p = _parent(p)
-    return False
-
-
-def robot_pids(swarm: str, robot: int) -> list[int]:
-    """Robot processes of this swarm on this host (by their command line)."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        args = _argv_of(entry.name)
-        if "zenform" not in " ".join(args) or "robot" not in args or "--id" not in args:
-            continue
-        i = args.index("--id")
-        sw = args[args.index("--swarm") + 1] if "--swarm" in args else "default"
-        if i + 1 < len(args) and args[i + 1] == str(robot) and sw == swarm:
-            pids.append(int(entry.name))
-    return pids
+        state = Path(f"/proc/{pid}/stat").read_bytes().rsplit(b")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state not in (b"Z", b"X")
 
 
 class LocalRobots:
-    """The unsupervised robot processes of `swarm` on this host (found by pid; a robot with a
-    launcher among its ancestors is that launcher's). A restarted robot or a babbler is started
-    as this process's own child (connecting to `connect`, with its slot's files from `secure`),
-    and `close` stops them: nothing it starts outlives it."""
+    """The unsupervised robot processes of `swarm` on this host (found by the RobotReports they put
+    on `bus`; a robot that reports a launcher supervising it is that launcher's). A restarted robot
+    or a babbler is started as this process's own child (connecting to `connect`, with its slot's
+    files from `secure`), and `close` stops them: nothing it starts outlives it."""
 
-    def __init__(self, swarm: str, connect: list[str], secure: str | None = None) -> None:
+    def __init__(self, swarm: str, connect: list[str], secure: str | None = None, bus: Any = None) -> None:
+        from protocol import Keys
+
         self.swarm, self.connect, self.secure = swarm, connect, secure
         self._children: Children | None = None
+        self.directory = RobotDirectory()
+        if bus is not None:
+            self.directory.attach(bus, Keys(swarm))
 
     @property
     def children(self) -> Children:
@@ -362,12 +305,16 @@ class LocalRobots:
         return bool(self.find(rid))
 
     def find(self, rid: int) -> list[Any]:
-        """Slot `rid`'s unsupervised robot processes of this swarm (pids from /proc), and the
-        replacement this started for it, if it still runs."""
+        """Slot `rid`'s unsupervised robot processes of this swarm on this host (pids from their
+        reports), and the replacement this started for it, if it still runs."""
         own = self._children.procs.get(robot_name(rid)) if self._children else None
         if own is not None and own.poll() is None:
             return [own]
-        return [pid for pid in robot_pids(self.swarm, rid) if not supervised(pid)]
+        found = self.directory.local(rid)
+        if not found:
+            self.directory.ask(rid)
+            found = self.directory.local(rid)
+        return [r.pid for r in found if not r.supervised]
 
     def kill(self, process: Any) -> None:
         """SIGKILL the pid (or our own child, and reap it)."""
@@ -413,20 +360,17 @@ class LocalRobots:
 
 class SupervisedRobots:
     """A `zenform robots` supervisor's children, acted on by slot: `robot-<id>` children hold their
-    slot by name; a `--join` child (`joiner-<k>`) holds the slot its log's last "joined as robot N"
-    line since its start names. `start` is how the supervisor starts every child, so each start's
-    place in the log is known; `babble_argv(id)` is a babbler's command line."""
+    slot by name; a `--join` child (`joiner-<k>`) holds the slot its process's RobotReport names
+    (`directory`, attached to the bus by the supervisor's FaultListener). `start` is how the
+    supervisor starts every child; `babble_argv(id)` is a babbler's command line."""
 
     def __init__(self, children: Children, babble_argv: Callable[[int], list[str]]) -> None:
         self.children, self.babble_argv = children, babble_argv
         self.argv: dict[str, list[str]] = {}
-        self._log_start: dict[str, int] = {}
-        self._slot: dict[tuple[str, int], int] = {}  # (name, pid) -> slot, once read
+        self.directory = RobotDirectory()
 
     def start(self, name: str, argv: list[str]) -> None:
-        """Start child `name`, remembering where its log stood."""
-        log = self.children.logdir / f"{name}.log"
-        self._log_start[name] = log.stat().st_size if log.exists() else 0
+        """Start child `name` (again: a restart)."""
         self.argv[name] = argv
         self.children.start(name, argv)
 
@@ -437,21 +381,14 @@ class SupervisedRobots:
         proc = self.children.procs.get(name)
         if proc is None:
             return None
-        key = (name, proc.pid)
-        if key not in self._slot:
-            try:
-                with open(self.children.logdir / f"{name}.log", "rb") as f:
-                    f.seek(self._log_start.get(name, 0))
-                    found = _JOINED.findall(f.read())
-            except OSError:
-                return None
-            if not found:
-                return None
-            self._slot[key] = int(found[-1])
-        return self._slot[key]
+        return self.directory.slot_of_pid(proc.pid)
 
     def _names(self, rid: int) -> list[str]:
-        return [n for n in self.argv if self.slot_of(n) == rid]
+        names = [n for n in self.argv if self.slot_of(n) == rid]
+        if not names and any(self.slot_of(n) is None for n in self.argv):
+            self.directory.ask()  # a joiner whose report this has not heard yet
+            names = [n for n in self.argv if self.slot_of(n) == rid]
+        return names
 
     def owns(self, rid: int) -> bool:
         """Slot `rid` is ours if one of our robot children holds it (or, by name, held it)."""
@@ -491,24 +428,24 @@ def who_am_i(verb: str) -> tuple[str, str]:
 
 
 class FaultListener:
-    """Hears the world's process-fault announcements on `<ns>/events` and carries out this process's
-    share through `faults` (on a worker thread of its own: no Zenoh callback waits for a process),
-    reporting each robot's as a `fault_carried_out` event from `source`.
+    """Hears the world's process-fault announcements (`<ns>/world/announcements`, and once the
+    session is open, the history the world answers a query there with) and carries out this
+    process's share through `faults` (on a worker thread of its own: no Zenoh callback waits for a
+    process), acknowledging each robot's with a FaultAck on `<ns>/world/acks`.
 
     `open_bus` makes the session; it is called on a thread of its own, so a supervisor whose
     router is not up yet goes on starting its robots meanwhile. With `worker=False` the faults
     wait for the owner's `drain` instead (a supervisor's loop, which alone starts its children).
-    With `poll_s`, the announcements are asked of the world every `poll_s` s (`announced=N` on
-    `<ns>/world/faults`) instead of heard among every event of the run: a robot host then does
-    not receive the whole event stream (a commands_applied event every tick) over its link."""
+    `directory`, if given, is attached to the session: the robots' reports (who holds which slot)."""
 
     def __init__(self, open_bus: Callable[[], Any], keys: Any, faults: ProcessFaults, source: str, verb: str,
                  *, worker: bool = True, say: Callable[[str], None] | None = None,
-                 poll_s: float | None = None) -> None:
-        self.keys, self.faults, self.source, self.say, self.poll_s = keys, faults, source, say, poll_s
+                 directory: RobotDirectory | None = None) -> None:
+        self.keys, self.faults, self.source, self.say, self.directory = keys, faults, source, say, directory
         self.host, self.by = who_am_i(verb)
         self.bus: Any = None
-        self._events: Any = None
+        self.opened = threading.Event()
+        self._acks: Any = None
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._closed = threading.Event()
         faults.report = self._report
@@ -520,41 +457,36 @@ class FaultListener:
         self._opener.start()
 
     def _open(self, open_bus: Callable[[], Any]) -> None:
-        from protocol import decode_event
-        from protocol.bus import EventLog
-
         try:
             bus = open_bus()
         except BaseException as exc:  # noqa: BLE001 - a listener that cannot connect says so; the robots go on
             if not self._closed.is_set():
                 print(f"zenform: warning: process faults will not be carried out here: {exc}", file=sys.stderr)
             return
-        self._events = EventLog(bus, self.keys, self.source)
-        if self.poll_s is None:
-            bus.subscribe_typed(self.keys.events, decode_event, self._on_event, lambda key, error: None)
+        self._acks = bus.publisher(self.keys.fault_acks)
+        # Live first, then the history: what is announced in between comes both ways, and is done once.
+        bus.subscribe_typed(self.keys.fault_announcements, FaultAnnouncement.decode,
+                            lambda key, a: self._queue.put(a), lambda key, error: None)
         self.bus = bus
+        if self.directory is not None:
+            self.directory.attach(bus, self.keys)
         if self._closed.is_set():
             bus.close()
-        elif self.poll_s is not None:
-            self._poll(bus, self.poll_s)
+            return
+        self.ask_history()
+        self.opened.set()
 
-    def _poll(self, bus: Any, every_s: float) -> None:
-        asked = -1  # from now: what the world announced before this listener asked is not ours to do
-        while not self._closed.wait(every_s):
+    def ask_history(self) -> None:
+        """Ask the world for the announcements still waiting for someone (a late joiner's history)."""
+        try:
+            replies = self.bus.query(self.keys.fault_announcements, 2.0)
+        except Exception:  # noqa: BLE001 - no world (yet), a session closing: only live ones then
+            return
+        for _key, payload in replies:
             try:
-                replies = bus.query(self.keys.world_faults, 2.0, f"announced={asked}")
-            except Exception:  # noqa: BLE001 - no world (yet), a session closing: ask again
+                self._queue.put(FaultAnnouncement.decode(payload))
+            except Exception:  # noqa: BLE001 - not an announcement: ignored
                 continue
-            got = parse_announcements(replies[0][1], asked) if replies else None
-            if got is not None:
-                asked, new = got
-                for a in new:
-                    self._queue.put(a)
-
-    def _on_event(self, key: str, ev: Any) -> None:
-        a = announcement(ev)
-        if a is not None:
-            self._queue.put(a)
 
     def _work(self) -> None:
         while True:
@@ -573,21 +505,19 @@ class FaultListener:
             if a is not None:
                 self._carry_out(a)
 
-    def _carry_out(self, a: Announcement) -> None:
+    def _carry_out(self, a: FaultAnnouncement) -> None:
         try:
             self.faults.carry_out(a)
         except Exception as exc:  # noqa: BLE001 - a fault that fails is said, not a crash of the supervisor
-            print(f"zenform: warning: {a.kind} {a.phase} of robots {list(a.robots)} failed: {exc}", file=sys.stderr)
+            print(f"zenform: warning: {a.fault_kind} {a.phase} of robots {list(a.robots)} failed: {exc}",
+                  file=sys.stderr)
 
-    def _report(self, a: Announcement, rid: int, action: str, pids: list[int]) -> None:
-        from protocol import EventKind
-
+    def _report(self, a: FaultAnnouncement, rid: int, action: str, pids: list[int]) -> None:
         if self.say is not None:
-            self.say(f"fault {a.index} ({a.kind} {a.phase}): robot {rid}: {action}")
-        if self._events is not None:
-            self._events.emit(EventKind.FAULT_CARRIED_OUT, rid, f"{a.kind} {a.phase}: {action} ({self.by})",
-                              fault=a.index, fault_kind=a.kind, phase=a.phase, action=action, host=self.host,
-                              by=self.by, pids=pids)
+            self.say(f"fault {a.fault} ({a.fault_kind} {a.phase}): robot {rid}: {action}")
+        if self._acks is not None:
+            self._acks.put(FaultAck(a.fault, a.fault_kind, a.phase, rid, action, self.by, self.host,
+                                    tuple(pids)).encode())
 
     def close(self) -> None:
         """Stop acting (what is under way finishes) and close the session."""

@@ -5,7 +5,8 @@ measures; `--separate-router` (and secure mode, always) puts a `zenform router` 
 Start order: world (listening), recorder (the world waits for it), robots. At the end the
 world writes its summary, says `{"finished": true}` on stdout and keeps its session open;
 the launcher stops the robots (each announces its exit), then the recorder (closes the MCAP
-file), and only then tells the world on stdin to exit. Every child runs in its own process
+file), and only then stops the world (SIGTERM). The world's process faults reach the
+launcher as announcements on the bus, which it acknowledges there (see zenform.host.faults). Every child runs in its own process
 group and is stopped by pid, whatever happens here: normal end, a crash of any child, or
 Ctrl-C.
 """
@@ -61,19 +62,17 @@ def _may_restart(args: argparse.Namespace, world: subprocess.Popen, log_paths: l
 
 
 class _Progress:
-    """Reads the world's JSON lines: progress (drawn as one status line on a terminal), process
-    faults, which `on_fault` carries out before the world is told to go on, and the end of the
-    run (`finished`: the summary is written; the world keeps its session open until `release`)."""
+    """Reads the world's JSON lines: progress (drawn as one status line on a terminal) and the end
+    of the run (`finished`: the summary is written; the world keeps its session open until `release`)."""
 
-    def __init__(self, world: subprocess.Popen, enabled: bool, on_fault) -> None:
+    def __init__(self, world: subprocess.Popen, enabled: bool) -> None:
         self.latest: dict = {}
         self.enabled = enabled
         self.finished = threading.Event()
-        self._on_fault = on_fault
-        if world.stdout is None or world.stdin is None:
-            raise ValueError("the world must be started with capture_stdio=True: progress and faults come on its pipes")
+        if world.stdout is None:
+            raise ValueError("the world must be started with capture_stdio=True: its progress comes on stdout")
         self._world = world
-        self._from_world, self._to_world = world.stdout, world.stdin
+        self._from_world = world.stdout
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
         from ..progress import Bar
@@ -82,12 +81,9 @@ class _Progress:
         self._drawn = False
 
     def release(self, timeout_s: float) -> None:
-        """Tell the world it may close its session and exit (a line, then EOF); wait for it."""
-        try:
-            self._to_world.write(b"exit\n")
-            self._to_world.close()
-        except (BrokenPipeError, OSError, ValueError):
-            pass  # it has gone already
+        """Tell the world it may close its session and exit (SIGTERM); wait for it."""
+        if self._world.poll() is None:
+            signal_group(self._world, signal.SIGTERM)
         try:
             self._world.wait(timeout_s)
         except subprocess.TimeoutExpired:
@@ -103,15 +99,6 @@ class _Progress:
                 continue
             if line.get("finished") is True:
                 self.finished.set()
-            elif "process_fault" in line:
-                try:
-                    self._on_fault(line["process_fault"])
-                finally:
-                    try:
-                        self._to_world.write(b"done\n")
-                        self._to_world.flush()
-                    except (BrokenPipeError, OSError, ValueError):  # ValueError: released meanwhile
-                        pass
             else:
                 self.latest = line
 
@@ -240,11 +227,11 @@ def run(args: argparse.Namespace) -> int:
             """The world (listening, unless a separate router runs), then the recorder it waits for."""
             world = children.start("world", zenform_argv(
                 "world", str(args.scenario), *world_link, *overrides, *relays, "--wait-recorder", "--progress",
-                "--process-faults", "stdio", "--start-timeout", str(args.start_timeout),
+                "--process-faults", "wait", "--start-timeout", str(args.start_timeout),
                 "--summary-json", str(summary_file), *(["--resume", str(resume)] if resume else []),
                 *(["--timing-json", str(args.timing_json)] if getattr(args, "timing_json", None) else [])),
                 capture_stdio=True)
-            progress = _Progress(world, enabled=not args.quiet and sys.stderr.isatty(), on_fault=faults)
+            progress = _Progress(world, enabled=not args.quiet and sys.stderr.isatty())
             if not separate_router:
                 try:
                     wait_for_port(port, world, 30.0)
@@ -256,15 +243,18 @@ def run(args: argparse.Namespace) -> int:
             children.start("recorder", zenform_argv("record", "-o", str(log_paths[-1]), *common))
             return world, progress
 
-        world, progress = start_world(None)
-        # The world's process faults from zenform chaos, heard on the bus (see zenform.host.faults); in
-        # secure mode with the world's identity, which the launcher holds: it may hear and put events.
+        # The world's process faults (the scenario's and zenform chaos's), heard on the bus and
+        # acknowledged there (see zenform.host.faults); listening before the world starts, so none is
+        # missed. In secure mode with the world's identity, which the launcher holds.
         profile = None
         if secure:
             from protocol.secure import SecureProfile
 
             profile = SecureProfile.load(secure, "world", keys.swarm)
         listener = FaultListener(lambda: client_bus([endpoint], LEASE_MS, secure=profile), keys, faults, "run", "run")
+        world, progress = start_world(None)
+        while not listener.opened.wait(0.1) and world.poll() is None:
+            pass  # its session is up before any robot starts: no fault of theirs can be missed
         if args.relay:
             children.start("relay", zenform_argv("relay", "--robots", f"0-{scenario.count - 1}", "--name", "local",
                                                  *common))

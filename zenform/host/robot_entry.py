@@ -19,7 +19,7 @@ from pathlib import Path
 from .children import SUPERVISED_ENV
 
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
-PR_SET_PDEATHSIG, PR_SET_NAME = 1, 15
+PR_SET_PDEATHSIG = 1
 
 
 def _build_parser():
@@ -34,7 +34,7 @@ def _build_parser():
 PARSER = _build_parser()
 
 
-def run(args: list[str], log_path: str, launcher_pid: int, title: list[str]) -> None:
+def run(args: list[str], log_path: str, launcher_pid: int) -> None:
     """The fork server child's target: `args` are the `zenform` arguments (`robot --id 3 ...`)."""
     # Only stdin, stdout and stderr, as an exec'd child has: the fork server hands each child its
     # own end of the launcher's "alive" pipe, and a robot holding it would keep the fork server
@@ -44,7 +44,6 @@ def run(args: list[str], log_path: str, launcher_pid: int, title: list[str]) -> 
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # the launcher blocks them while it starts us
     _die_with_parent(launcher_pid)
     _redirect(log_path)
-    _set_title(title)
     os.environ[SUPERVISED_ENV] = "1"  # a launcher has it: its process faults are the launcher's to do
     gc.freeze()  # what the fork server imported stays shared: no collection touches (and copies) it
     from zenform.cli import main
@@ -98,28 +97,3 @@ def _redirect(log_path: str) -> None:
                                                    errors="backslashreplace", write_through=True,
                                                    line_buffering=True)
 
-
-def _set_title(words: list[str]) -> None:
-    """Show `python -m zenform robot --id 3 ...` in /proc/PID/cmdline (ps, pgrep -f, and `zenform chaos`,
-    which finds a swarm's robots by their command line): the fork server's own argv area is
-    overwritten in place, NUL-separated like a real argv, cut at an argument if it is too short."""
-    try:
-        import ctypes
-
-        ctypes.CDLL(None).prctl(PR_SET_NAME, b"zenform robot", 0, 0, 0)
-        fields = Path("/proc/self/stat").read_bytes().rsplit(b")", 1)[1].split()
-        start, end = int(fields[45]), int(fields[46])  # arg_start, arg_end: fields 48 and 49 of stat(5)
-    except (OSError, AttributeError, IndexError, ValueError):
-        return
-    size = end - start
-    if start <= 0 or size <= 1:
-        return
-    pieces = [w.encode(errors="replace") + b"\0" for w in words]
-    if sum(map(len, pieces)) > size and pieces:  # too long: the interpreter's name without its directory
-        pieces[0] = os.path.basename(words[0]).encode(errors="replace") + b"\0"
-    blob = b""
-    for piece in pieces:
-        if len(blob) + len(piece) > size:
-            break
-        blob += piece
-    ctypes.memmove(start, blob.ljust(size, b"\0"), size)

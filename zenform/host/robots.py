@@ -21,6 +21,7 @@ from protocol.errors import BadInput
 from protocol.process import WAITING
 
 from .children import interrupt_on_signals, zenform_argv
+from .faults import DEFAULT_ENDPOINT
 from .spawn import ForkingChildren
 
 MAX_BACKOFF_S = 10.0
@@ -64,8 +65,7 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
     policy = args.restart
     say = lambda line: print(f"zenform robots: {line}", file=sys.stderr, flush=True)  # noqa: E731
     listener, supervised = _process_faults(args, children, zenoh_argv, say)
-    first_log = children.logdir / f"{slots[0].name}.log"
-    first_log_start = first_log.stat().st_size if first_log.exists() else 0  # logs append across runs
+    where = " ".join(list(args.connect) or [DEFAULT_ENDPOINT])
     try:
         children.prestart()
         for s in slots:
@@ -77,12 +77,11 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
             if listener is not None:
                 listener.drain()  # the world's process faults for our robots, done here: no race with the loop
             now = time.monotonic()
-            if not told_waiting and now >= next_look:  # the robots' own "waiting for a router", said here once
+            if not told_waiting and now >= next_look:  # no router yet for this supervisor's session: said once
                 next_look = now + 1.0
-                waiting = _waiting_line(first_log, first_log_start)
-                if waiting:
+                if listener is not None and not listener.opened.is_set():
                     told_waiting = True
-                    say(f"{slots[0].name}: {waiting}")
+                    say(f"{WAITING} {where} …")
             for s in slots:
                 proc = children.procs[s.name]
                 if s.done or s.restart_at is not None or proc.poll() is None:
@@ -166,17 +165,6 @@ def _process_faults(args: argparse.Namespace, children: ForkingChildren, zenoh_a
     connect = list(args.connect) or [DEFAULT_ENDPOINT]
     listener = FaultListener(lambda: client_bus(connect, args.lease_ms, args.zenoh_config, secure=profile),
                              Keys(args.swarm), ProcessFaults(supervised), "robots", "robots", worker=False,
-                             say=say, poll_s=0.2)
+                             say=say, directory=supervised.directory)
     return listener, supervised
 
-
-def _waiting_line(log: Path, start: int) -> str:
-    """What a robot said of its wait for a router in its log since `start` ("" if nothing)."""
-    try:
-        with open(log, "rb") as f:
-            f.seek(start)
-            text = f.read(65536).decode(errors="replace")
-    except OSError:
-        return ""
-    said = [ln.partition(": ")[2] for ln in text.splitlines()]
-    return next((ln for ln in said if ln.startswith(WAITING)), "")

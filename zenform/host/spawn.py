@@ -158,7 +158,7 @@ class ForkedProcess:
 
     @staticmethod
     def _launch(args: list[str], log_path: str, launcher_pid: int, argv: list[str]):
-        process = _forkserver().Process(target=robot_entry.run, args=(args, log_path, launcher_pid, argv),
+        process = _forkserver().Process(target=robot_entry.run, args=(args, log_path, launcher_pid),
                                         name=Path(log_path).stem, daemon=True)
         process.start()
         # Out of multiprocessing's own list of children: its process._cleanup() (at every start) and

@@ -72,6 +72,7 @@ from pathlib import Path
 
 from protocol import DECODERS, Event, EventKind, Keys
 from protocol.bus import Bus
+from protocol.control import FAULT_DECODERS
 from protocol.errors import BadInput, ZenformError
 from protocol.events import RecorderFailed, UnrecordedMessages
 from protocol.keys import message_type_of_topic
@@ -277,7 +278,7 @@ class Recorder:
         if kind is None:
             return False
         try:
-            DECODERS[kind](payload)
+            (DECODERS.get(kind) or FAULT_DECODERS[kind])(payload)
             return True
         except Exception:  # ProtocolError, and whatever else: the recording must go on
             return False

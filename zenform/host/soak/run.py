@@ -7,12 +7,10 @@ import argparse
 import json
 import os
 import queue
-import re
 import signal
 import sys
 import threading
 import time
-from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -99,6 +97,7 @@ class Soak:
         self._stopping = False
         self._lock = threading.Lock()
         self._early: list = []
+        self._babbled: dict[int, int] = {}  # babbler pid -> the count its BabbleReport says it sent
         self._answered: set[int] = set()
         self.quiet = bool(getattr(args, "quiet", False))
 
@@ -150,9 +149,8 @@ class Soak:
             self._act(ev)
 
     @staticmethod
-    def _index(ev) -> int | None:
-        idx = ev.data.get("fault")
-        return idx if isinstance(idx, int) else None
+    def _index(a) -> int | None:
+        return a.fault
 
     def _restart_router(self, i: int, step: ChaosStep) -> None:
         from ..children import signal_group, wait_for_port
@@ -183,8 +181,9 @@ class Soak:
         if ev.kind == "run_start" and not self.started.is_set():
             self.record.t0_wall = time.time()
             self.started.set()
-        elif ev.kind in ("fault_start", "fault_end") and ev.source == "world":
-            self._queue.put(ev)  # carried out off Zenoh's thread: a fault may take seconds
+
+    def _on_announcement(self, key: str, a) -> None:
+        self._queue.put(a)  # carried out off Zenoh's thread: a fault may take seconds
 
     def _events_worker(self) -> None:
         # Ends only once every child has been stopped (babblers started here: see _chaos).
@@ -209,10 +208,10 @@ class Soak:
         idx = self._index(ev)
         try:
             if idx in self.actions.pending:
-                self.record.carried_out.setdefault(str(idx), []).append(ev.kind)
-            self.actions.on_event(self.record.swarm, ev)
+                self.record.carried_out.setdefault(str(idx), []).append(f"fault_{ev.phase}")
+            self.actions.on_announcement(self.record.swarm, ev)
         except Exception as exc:  # a fault the launcher could not carry out is a finding, not a crash
-            self.record.errors.append(f"carrying out {ev.kind} {ev.detail}: {type(exc).__name__}: {exc}")
+            self.record.errors.append(f"carrying out fault_{ev.phase} {ev.detail}: {type(exc).__name__}: {exc}")
 
     # -- the launcher ---------------------------------------------------------------------------
     def _split_args(self) -> list[str]:
@@ -228,7 +227,8 @@ class Soak:
     def run(self) -> SoakRecord:
         """Start everything, run the chaos, stop everything in order; the record of it all."""
         from protocol import Keys, decode_event, open_session, zenoh_config
-        from protocol.bus import EventLog, ZenohBus
+        from protocol.bus import ZenohBus
+        from protocol.control import BabbleReport, FaultAnnouncement
 
         from ..chaos import ProcessActions
         from ..children import free_port, signal_group, wait_for_port, zenform_argv
@@ -267,17 +267,21 @@ class Soak:
             router = children.start("router", self.router_argv)
             wait_for_port(self.port, router, 30.0)
             bus = ZenohBus(open_session(zenoh_config(mode="client", connect=[endpoint], lease_ms=LEASE_MS)))
-            self.actions.events = EventLog(bus, keys, "soak")  # its fault_carried_out reports
+            self.actions.acks = bus.publisher(keys.fault_acks)  # what it carried out, acknowledged
             bus.subscribe_typed(keys.events, decode_event, self._on_event, lambda key, error: None)
+            bus.subscribe_typed(keys.fault_announcements, FaultAnnouncement.decode, self._on_announcement,
+                                lambda key, error: None)
+            bus.subscribe_typed(keys.babble_reports, BabbleReport.decode,
+                                lambda key, r: self._babbled.__setitem__(r.pid, r.sent), lambda key, error: None)
             prefix = keys.ns + "/alive/"
             bus.watch_liveliness(keys.alive_all, lambda key, alive: rec.liveliness.append(
                 (round(time.time(), 3), key.removeprefix(prefix), alive)))
             worker.start()
             world = children.start("world", zenform_argv(
                 "world", str(self.scenario_path), *common, "--wait-recorder", "--progress",
-                "--process-faults", "stdio", "--start-timeout", str(START_TIMEOUT_S),
+                "--process-faults", "wait", "--start-timeout", str(START_TIMEOUT_S),
                 "--summary-json", str(summary_file)), capture_stdio=True)
-            progress = _Progress(world, enabled=False, on_fault=faults)
+            progress = _Progress(world, enabled=False)
             children.start("recorder", zenform_argv("record", "-o", str(self.log_path), *common,
                                                      *self._split_args()))
             for i, name in enumerate(robots):
@@ -351,7 +355,8 @@ class Soak:
                     thread.join(10.0)
         for entry in children.every:
             if entry["name"].startswith("babbler-"):
-                rec.babblers.append({"slot": int(entry["name"].split("-")[1]), "started": entry["started"],
+                rec.babblers.append({"slot": int(entry["name"].split("-")[1]), "pid": entry["proc"].pid,
+                                     "started": entry["started"],
                                      "stopped": entry["stopped"]})
         self._babbler_counts()
         rec.leftovers = leftovers(children.every, keys.swarm)
@@ -375,14 +380,6 @@ class Soak:
         self.record.load.append((round(t, 1), *os.getloadavg()))
 
     def _babbler_counts(self) -> None:
-        """Each babbler's own count, from the lines it wrote to its log, in order per slot."""
-        per_slot: defaultdict[int, list[int]] = defaultdict(list)
-        for path in self.logdir.glob("babbler-*.log"):
-            slot = int(path.stem.split("-")[1])
-            per_slot[slot] = [int(n) for n in re.findall(r"^babbled (\d+) messages$", path.read_text(errors="replace"), re.M)]
-        seen: Counter[int] = Counter()
-        for b in sorted(self.record.babblers, key=lambda b: b["started"]):
-            k = seen[b["slot"]]
-            seen[b["slot"]] += 1
-            counts = per_slot.get(b["slot"], [])
-            b["published"] = counts[k] if k < len(counts) else None
+        """Each babbler's own count, from the BabbleReport it put as it exited (by its pid)."""
+        for b in self.record.babblers:
+            b["published"] = self._babbled.get(b.get("pid", -1))
