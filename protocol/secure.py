@@ -204,7 +204,7 @@ def role_permissions(keys: Keys, identity: str) -> dict[str, dict[str, list[str]
                         "query": [keys.goal(i)],
                         "liveliness_token": [keys.alive_robot(i), keys.alive_host_robot("*", i)]},
             "egress": {"put": [keys.sense(i), keys.goal(i), keys.fault_announcements],
-                       "query": [keys.robot_report(i), keys.robot_reports],
+                       "query": [keys.robot_report(i)],
                        "reply": [keys.goal(i)]},
         }
     if identity == "world":

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from protocol.control import BabbleReport, FaultAck
 from tests.conftest import SCENARIOS
 from tests.integration.mcaplog import events, read_log
 from zenform.logs.reader import load_run
@@ -119,8 +120,10 @@ end_s = 6.0
 def test_babbling_robot_is_rejected_and_moves_nobody(procs, tmp_path, swarm):
     path = edited(tmp_path, "uniform_circle.toml", append=BABBLE)
     s, evs, _ = run(procs, tmp_path, path, swarm=swarm)
-    babbled = int(re.search(r"babbled (\d+) messages",
-                            (tmp_path / "out" / "uniform-circle.logs" / "babbler-2.log").read_text()).group(1))
+    # The babbler's own count, from the BabbleReport it put as it stopped (recorded like every message).
+    reports = [BabbleReport.decode(p) for p in read_log(Path(s["log_path"])).get(f"zenform/{swarm}/robot/2/babbled", [])]
+    assert len(reports) == 1 and reports[0].robot == 2, reports
+    babbled = reports[0].sent
     assert babbled > 100
     assert s["rejected_messages"] == babbled  # every one refused, and counted
     assert s["radial_error_max_m"] <= 0.07 and s["order_violations"] == 0
@@ -185,6 +188,9 @@ def test_chaos_on_a_running_swarm(procs, tmp_path, swarm):
     kinds = [(e.kind, e.data.get("fault_kind")) for e in evs if e.kind.startswith("fault_")]
     assert sorted(kinds) == [("fault_carried_out", "kill"), ("fault_end", "delay"), ("fault_start", "delay"),
                              ("fault_start", "kill")]
-    done = next(e for e in evs if e.kind == "fault_carried_out")
-    assert done.source == "run" and done.robot == 3 and done.data["action"] == "SIGKILL", done
+    done = next(e for e in evs if e.kind == "fault_carried_out")  # the world logs zenform run's acknowledgement
+    assert done.source == "world" and done.data["by"].startswith("zenform run pid ") and done.robot == 3
+    assert done.data["action"] == "SIGKILL", done
+    acks = [FaultAck.decode(p) for p in read_log(Path(summary["log_path"])).get(f"zenform/{swarm}/world/acks", [])]
+    assert [(a.fault_kind, a.robot, a.action) for a in acks] == [("kill", 3, "SIGKILL")]  # recorded itself
     assert [e.robot for e in evs if e.kind == "robot_lost"] == [3]

@@ -1,5 +1,5 @@
 """Robots forked from the fork server (`zenform.host.spawn`) behave as exec'd `zenform robot`s do:
-exit codes, their own process group, a command line `zenform chaos` recognises, signals, and
+exit codes, their own process group, the RobotReport `zenform chaos` finds them by, signals, and
 no process outlives a launcher that is SIGKILLed."""
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ import pytest
 from protocol.errors import BadInput
 from tests.conftest import free_port, processes_matching, wait_until
 from zenform.host.children import zenform_argv
-from zenform.host.faults import robot_pids
 from zenform.host.spawn import ForkedProcess, ForkingChildren, robot_args
 
 pytestmark = pytest.mark.integration
@@ -42,13 +41,22 @@ def test_a_forked_robot_is_a_robot_process_of_its_own(procs, tmp_path, swarm, mo
         assert robot.poll() is None and robot.returncode is None
         with pytest.raises(subprocess.TimeoutExpired):
             robot.wait(0.1)
-        assert robot_pids(swarm, 3) == [robot.pid]  # chaos finds it by its command line
+        # Chaos finds it by the report it answers (slot, pid, host, supervised), not by its command line.
+        from protocol import Keys, open_session, zenoh_config
+        from protocol.bus import ZenohBus
+        from zenform.host.faults import LocalRobots
+
+        with ZenohBus(open_session(zenoh_config(mode="client", connect=[endpoint]))) as bus:
+            local = LocalRobots(swarm, [], bus=bus)
+            assert wait_until(lambda: (local.directory.ask(3), local.directory.local(3))[1], 30)
+            assert [(r.pid, r.supervised) for r in local.directory.local(3)] == [(robot.pid, True)]
+            assert local.find(3) == []  # supervised: its launcher's to fault, not chaos's
+        assert Keys(swarm).robot_report(3).endswith("/robot/3/process")
         # Its parent, the fork server, runs one thread: it has no Zenoh session (a session starts
         # threads), so what it forks is a process with none, never a copy of a live one.
         server = int(Path(f"/proc/{robot.pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
         assert server != os.getpid() and "multiprocessing.forkserver" in Path(f"/proc/{server}/cmdline").read_text()
         assert os.listdir(f"/proc/{server}/task") == [str(server)]
-        assert wait_until(lambda: "robot --id 3 " in " ".join(processes_matching(swarm)) + " ", 5)
         status = Path(f"/proc/{robot.pid}/status").read_text()
         assert "SigBlk:\t0000000000000000" in status  # the launcher's blocked SIGINT/SIGTERM are not inherited
         os.killpg(robot.pid, signal.SIGSTOP)

@@ -40,6 +40,17 @@ def joined_slots(logs: Path, count: int) -> dict[int, int]:
     return out
 
 
+def robot_reports(endpoint: str, swarm: str) -> list:
+    """The RobotReports the swarm's robots answer a query with (what supervisors and chaos find them by)."""
+    from protocol import Keys, open_session, zenoh_config
+    from protocol.bus import ZenohBus
+    from protocol.control import RobotReport
+
+    with ZenohBus(open_session(zenoh_config(mode="client", connect=[endpoint]))) as bus:
+        return sorted((RobotReport.decode(p) for _k, p in bus.query(Keys(swarm).robot_reports, 3.0)),
+                      key=lambda r: r.robot)
+
+
 def chaos(procs, common: list[str], *args: str):
     res = procs.run("chaos", *common, "--timeout", "30", *args, timeout=120)
     assert res.returncode == 0, res.stderr
@@ -153,7 +164,10 @@ def test_a_fault_for_a_robot_beyond_the_swarm_is_one_line(procs, tmp_path, swarm
         assert bad.returncode == 2 and "robot 3 does not exist" in bad.stderr, bad.stderr
         assert bad.stderr.strip().count("\n") == 0 and "Traceback" not in bad.stderr
     assert "zenform robots: fault" not in log_text(sup)  # nothing was done
-    assert len([ln for ln in processes_matching(swarm) if " robot --id " in ln]) == 3
+    # Its three forked robots still run, each found by the report it answers (no command line read).
+    reports = robot_reports(endpoint, swarm)
+    assert [(r.robot, r.supervised) for r in reports] == [(0, True), (1, True), (2, True)], reports
+    assert all(Path(f"/proc/{r.pid}").exists() for r in reports) and len({r.pid for r in reports}) == 3
 
 
 def test_in_secure_mode_zenform_run_carries_out_a_chaos_kill(procs, tmp_path, swarm):
@@ -173,12 +187,13 @@ def test_in_secure_mode_zenform_run_carries_out_a_chaos_kill(procs, tmp_path, sw
     assert run.wait(180) == 0, log_text(run)
     evs = events(read_log(Path(json.loads((tmp_path / "s.json").read_text())["log_path"])), swarm)
     assert [e.robot for e in evs if e.kind == "robot_lost"] == [3]
-    assert [(e.source, e.robot) for e in evs if e.kind == "fault_carried_out"] == [("run", 3)]
+    assert [(e.source, e.robot, e.data["by"].split(" pid")[0]) for e in evs if e.kind == "fault_carried_out"] == [
+        ("world", 3, "zenform run")]
     assert not [e for e in evs if e.kind == "fault_unhandled"]
 
 
 def test_in_secure_mode_a_robots_supervisor_carries_out_a_chaos_kill(procs, tmp_path, swarm):
-    """As the `supervisor` identity: it may ask the world's announcements and report, nothing else."""
+    """As the `supervisor` identity: it may hear the world's announcements and acknowledge, nothing else."""
     from protocol.secure import init_secure_dir
 
     d = init_secure_dir(tmp_path / "sec", robots=4, swarm=swarm)
@@ -193,7 +208,8 @@ def test_in_secure_mode_a_robots_supervisor_carries_out_a_chaos_kill(procs, tmp_
     assert world.wait(120) == 0, log_text(world)
     assert "robot-2 exited with code -9; restarting" in log_text(sup), log_text(sup)
     evs = logged_events(procs, world, log, swarm)
-    assert [(e.source, e.robot) for e in evs if e.kind == "fault_carried_out"] == [("robots", 2)]
+    assert [(e.source, e.robot, e.data["by"]) for e in evs if e.kind == "fault_carried_out"] == [
+        ("world", 2, f"zenform robots pid {sup.pid}")]
     assert not [e for e in evs if e.kind == "fault_unhandled"]
     incs = [e.data["inc"] for e in evs if e.kind == "robot_ready" and e.robot == 2]
     assert len(incs) == 2 and incs[0] != incs[1], incs

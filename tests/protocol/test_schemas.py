@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol import DECODERS, Cmd, Event, Goal, ProtocolError, Sense, WorldState
+from protocol.control import FAULT_DECODERS, BabbleReport, FaultAck, FaultAnnouncement, RobotReport
 from protocol.mcap_schemas import MESSAGE_CLASSES, SCHEMAS, schema_for
 from tests.fuzz.payloads import (
     cmd_messages,
@@ -49,11 +50,12 @@ def test_the_decoder_refuses_a_message_without_a_required_field_and_so_does_the_
     for name in _schema(kind)["required"]:
         broken = {k: v for k, v in good.items() if k != name}
         with pytest.raises(ProtocolError):
-            DECODERS[kind](msgpack.packb(broken, use_bin_type=True))
+            ALL_DECODERS[kind](msgpack.packb(broken, use_bin_type=True))
         assert errors(_schema(kind), broken), name
     assert errors(_schema(kind), {**good, "extra": 1})
 
 
+ALL_DECODERS = {**DECODERS, **FAULT_DECODERS}
 _rng = np.random.default_rng(0)
 SAMPLES = {
     "sense": [Sense(1, 2, (1.0, 2.0, 3.0, 4.0)), Sense(3, 4, (0.0,) * 4, (1.0,) * 4, (2.0,) * 4, (0.5, -0.5)),
@@ -66,6 +68,12 @@ SAMPLES = {
                                (1.0, 2.0, 3.0, 4.0)),
                     WorldState(0, 0, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, bool), (0.0,) * 4,
                                np.zeros(0, bool))],
+    "fault_announcement": [FaultAnnouncement(50_000_000, 3, "kill", "start", (1, 2), "kill robots [1, 2]"),
+                           FaultAnnouncement(0, 0, "freeze", "end", ())],
+    "fault_ack": [FaultAck(3, "kill", "start", 1, "SIGKILL", "zenform robots pid 9", "b", (4242,)),
+                  FaultAck(0, "restart", "end", 0, "nothing (a restart has no end)", "zenform run pid 1", "h")],
+    "robot_report": [RobotReport(4, 4242, "b", "1.3", True), RobotReport(0, 1, "h", "", False)],
+    "babble_report": [BabbleReport(2, 77, 1234)],
     "event": [Event(0, "run_start", "world"), Event(5, "deadline_miss", "world", 3, "late",
                                                      {"tick": 4, "robots": [3], "count": 1})],
 }

@@ -151,12 +151,14 @@ def test_the_acl_gives_each_robot_only_its_own_keys():
     assert acl["default_permission"] == "deny" and all(r["permission"] == "allow" for r in acl["rules"])
     robot3 = role_permissions(keys, "robot-3")
     assert robot3["ingress"] == {
-        "put": [keys.cmd(3), keys.events],
+        "put": [keys.cmd(3), keys.events, keys.fault_acks, keys.robot_report(3), keys.babble_report(3)],
         "declare_subscriber": [keys.sense(3), keys.goal(3), keys.fault_announcements],
+        "declare_queryable": [keys.robot_report(3)], "reply": [keys.robot_report(3)],
         "query": [keys.goal(3)], "liveliness_token": [keys.alive_robot(3), keys.alive_host_robot("*", 3)]}
-    # Besides its own keys, it hears only the world's process-fault announcements (to honour a kill).
+    # Besides its own keys, it hears only the world's process-fault announcements (to honour a kill),
+    # and acknowledges the kill it carries out on itself.
     assert robot3["egress"] == {"put": [keys.sense(3), keys.goal(3), keys.fault_announcements],
-                                "reply": [keys.goal(3)]}
+                                "query": [keys.robot_report(3)], "reply": [keys.goal(3)]}
     declarations = {"declare_subscriber", "declare_queryable", "liveliness_token"}
     for rule in acl["rules"]:
         owner = rule["id"].split()[0]
@@ -164,7 +166,7 @@ def test_the_acl_gives_each_robot_only_its_own_keys():
             continue  # egress declarations (who subscribes) are all a robot hears beyond its own keys
         i = int(owner.split("-")[1])
         own = {keys.cmd(i), keys.sense(i), keys.goal(i), keys.alive_robot(i), keys.alive_host_robot("*", i), keys.events,
-               keys.fault_announcements}
+               keys.fault_announcements, keys.fault_acks, keys.robot_report(i), keys.babble_report(i)}
         assert set(rule["key_exprs"]) <= own, rule
     recorder = role_permissions(keys, "recorder")
     # its one put is its own events (recorder_failed reaches the world); it never queries

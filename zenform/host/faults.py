@@ -386,7 +386,7 @@ class SupervisedRobots:
     def _names(self, rid: int) -> list[str]:
         names = [n for n in self.argv if self.slot_of(n) == rid]
         if not names and any(self.slot_of(n) is None for n in self.argv):
-            self.directory.ask()  # a joiner whose report this has not heard yet
+            self.directory.ask(rid)  # a joiner whose report this has not heard yet: asked by the slot's own key
             names = [n for n in self.argv if self.slot_of(n) == rid]
         return names
 
