@@ -6,7 +6,9 @@ and a fault nobody can carry out is said so."""
 from __future__ import annotations
 
 import json
+import os
 import re
+import signal
 from pathlib import Path
 
 import pytest
@@ -18,11 +20,15 @@ from tests.integration.test_hosts import log_text, realtime_scenario
 pytestmark = pytest.mark.integration
 
 
-def start_world(procs, tmp: Path, common: list[str], *extra: str, duration_s: float = 30.0, robots: int = 9):
-    """A realtime world (20 Hz) with a recorder; returns (world, log path, summary path)."""
+def start_world(procs, tmp: Path, common: list[str], *extra: str, duration_s: float = 30.0, robots: int = 9,
+                faults: str = ""):
+    """A realtime world (20 Hz) with a recorder (and the scenario's `faults`, TOML); returns (world,
+    log path, summary path)."""
     log, summary = tmp / "run.mcap", tmp / "summary.json"
     recorder = procs.start("record", *common, "-o", str(log), name="recorder")
-    world = procs.start("world", str(realtime_scenario(tmp, duration_s)), *common, "--robots", str(robots),
+    scenario = realtime_scenario(tmp, duration_s)
+    scenario.write_text(scenario.read_text() + faults)
+    world = procs.start("world", str(scenario), *common, "--robots", str(robots),
                         "--wait-recorder", "--progress", "--summary-json", str(summary), *extra, name="world")
     assert wait_until(lambda: '{"tick"' in log_text(world), 60), log_text(world)
     world.recorder = recorder  # type: ignore[attr-defined]
@@ -213,3 +219,75 @@ def test_in_secure_mode_a_robots_supervisor_carries_out_a_chaos_kill(procs, tmp_
     assert not [e for e in evs if e.kind == "fault_unhandled"]
     incs = [e.data["inc"] for e in evs if e.kind == "robot_ready" and e.robot == 2]
     assert len(incs) == 2 and incs[0] != incs[1], incs
+
+
+KILL_0 = """
+[[faults]]
+kind = "kill"
+robots = [0]
+start_s = 1.0
+"""
+
+
+class _OwnsRobot0:
+    """This test process as robot 0's supervisor (it started it): a RobotProcesses for ProcessFaults."""
+
+    def __init__(self, proc) -> None:
+        self.proc = proc
+
+    def owns(self, rid: int) -> bool:
+        return rid == 0
+
+    def find(self, rid: int) -> list:
+        return [self.proc] if self.proc.poll() is None else []
+
+    def kill(self, process) -> None:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+
+    def signal(self, process, sig: int) -> None:
+        os.killpg(process.pid, sig)
+
+    def start_robot(self, rid: int) -> None:
+        raise AssertionError("a kill starts nothing")
+
+    start_babbler = stop_babbler = start_robot
+
+
+def test_a_late_joining_supervisor_gets_the_announcement_from_the_history(procs, tmp_path, swarm):
+    """A supervisor whose session opens after the world announced a kill of its robot still carries it
+    out: it asks the world's announcements key, which answers with those nobody acknowledged yet, and
+    its acknowledgement is what the world logs; nothing ends fault_unhandled."""
+    from protocol import Keys, open_session, zenoh_config
+    from protocol.bus import ZenohBus
+    from protocol.control import FaultAnnouncement
+    from zenform.host.faults import FaultListener, ProcessFaults, client_bus
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--connect", endpoint, "--swarm", swarm, "--lease-ms", "1000"]
+    procs.start("router", "--listen", endpoint, name="router")
+    # Robot 0 is "supervised" (it leaves its kill to its supervisor: this test), robot 1 is on its own.
+    robot0 = procs.start("robot", "--id", "0", *common, name="robot-0", env={**os.environ, "ZENFORM_SUPERVISED": "1"})
+    procs.start("robot", "--id", "1", *common, name="robot-1")
+    keys = Keys(swarm)
+    heard: list[FaultAnnouncement] = []
+    with ZenohBus(open_session(zenoh_config(mode="client", connect=[endpoint]))) as bus:
+        bus.subscribe_typed(keys.fault_announcements, FaultAnnouncement.decode, lambda k, a: heard.append(a),
+                            lambda k, e: None)
+        world, log, _summary = start_world(procs, tmp_path, common, duration_s=8.0, robots=2, faults=KILL_0)
+        assert wait_until(lambda: heard, 60), log_text(world)
+    assert [(a.fault_kind, a.phase, a.robots) for a in heard] == [("kill", "start", (0,))]
+    assert robot0.poll() is None  # nobody has carried it out yet
+    listener = FaultListener(lambda: client_bus([endpoint], 1000), keys, ProcessFaults(_OwnsRobot0(robot0)),
+                             "robots", "robots")
+    try:
+        assert wait_until(lambda: robot0.poll() is not None, 30), "the late supervisor did not kill robot 0"
+        assert robot0.returncode == -signal.SIGKILL
+        assert world.wait(120) == 0, log_text(world)
+    finally:
+        listener.close()
+    evs = logged_events(procs, world, log, swarm)
+    done = [(e.robot, e.data["action"], e.data["by"]) for e in evs if e.kind == "fault_carried_out"]
+    assert done == [(0, "SIGKILL", f"zenform robots pid {os.getpid()}")], done
+    assert not [e for e in evs if e.kind == "fault_unhandled"]
+    assert [e.robot for e in evs if e.kind == "robot_lost"] == [0]
