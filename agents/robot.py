@@ -212,7 +212,7 @@ def report_process(bus: Bus, keys: Keys, node: RobotNode) -> Callable[[], None]:
         return RobotReport(node.id, os.getpid(), socket.gethostname(), node.incarnation,
                            bool(os.environ.get(SUPERVISED_ENV))).encode()
 
-    bus.serve(key, lambda k, params="": report())
+    bus.serve(key, lambda k, params="": [(key, report())])  # its own key, not the asker's wildcard
     return lambda: pub.put(report())
 
 

@@ -84,8 +84,9 @@ class Bus(Protocol):
         """Answer queries on `key_expr` with what `handler` returns (see `ZenohBus.serve`)."""
 
     def query(self, key: str, timeout_s: float, params: str = "",
-              payload: bytes | None = None) -> list[tuple[str, bytes]]:
-        """The (key, payload) replies to a query on `key`, gathered for up to `timeout_s`."""
+              payload: bytes | None = None, *, every_reply: bool = False) -> list[tuple[str, bytes]]:
+        """The (key, payload) replies to a query on `key`, gathered for up to `timeout_s`; with
+        `every_reply`, several replies on one key are all kept (not only the latest)."""
 
     def stop_receiving(self) -> None:
         """Undeclare everything declared on this bus: no callback runs once it returns."""
@@ -306,11 +307,13 @@ class ZenohBus(_Closing):
         return q
 
     def query(self, key: str, timeout_s: float, params: str = "",
-              payload: bytes | None = None) -> list[tuple[str, bytes]]:
-        """The ok replies of a Zenoh get on `key` (with `params` and `payload`), within `timeout_s`."""
+              payload: bytes | None = None, *, every_reply: bool = False) -> list[tuple[str, bytes]]:
+        """The ok replies of a Zenoh get on `key` (with `params` and `payload`), within `timeout_s`;
+        `every_reply`: no consolidation (Zenoh's default keeps one reply a key)."""
         out = []
         selector = zenoh.Selector(key, params) if params else key
-        for reply in self.session.get(selector, timeout=timeout_s, payload=payload):
+        how = {"consolidation": zenoh.ConsolidationMode.NONE} if every_reply else {}
+        for reply in self.session.get(selector, timeout=timeout_s, payload=payload, **how):
             if reply.ok is not None:
                 out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
         return out
@@ -449,8 +452,9 @@ class MemoryBus(_Closing):
         return handler
 
     def query(self, key: str, timeout_s: float, params: str = "",
-              payload: bytes | None = None) -> list[tuple[str, bytes]]:
-        """The answers of every queryable whose key expression meets `key`, asked inline."""
+              payload: bytes | None = None, *, every_reply: bool = True) -> list[tuple[str, bytes]]:
+        """The answers of every queryable whose key expression meets `key`, asked inline (every
+        reply, always)."""
         out = []
         for expr, handler, with_payload in list(self.queryables):
             if key_matches(expr, key) or key_matches(key, expr):

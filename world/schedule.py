@@ -2,9 +2,9 @@
 fault's window opens and closes.
 
 The world asks `due(t_s)` every tick and announces each start and end once, at the first
-tick at or after its time; process faults (kill, freeze, restart, babble) are then handed
-to whoever acts on processes (the launcher, or `zenform chaos` itself for the faults it
-sent). Plans from `zenform chaos` arrive on a Zenoh query as base64 JSON, with times
+tick at or after its time; process faults (kill, freeze, restart, babble) are then announced
+on the bus for whoever owns the robots to carry out and acknowledge (`WorldNode._process_fault`;
+`by_chaos` marks those `zenform chaos` sent, which never hold the tick). Plans from `zenform chaos` arrive on a Zenoh query as base64 JSON, with times
 relative to the world's now; they are validated like a scenario's `[[faults]]`.
 """
 

@@ -48,7 +48,7 @@ def test_a_forked_robot_is_a_robot_process_of_its_own(procs, tmp_path, swarm, mo
 
         with ZenohBus(open_session(zenoh_config(mode="client", connect=[endpoint]))) as bus:
             local = LocalRobots(swarm, [], bus=bus)
-            assert wait_until(lambda: (local.directory.ask(3), local.directory.local(3))[1], 30)
+            assert wait_until(lambda: (local.find(3), local.directory.ask(3), local.directory.local(3))[2], 30)
             assert [(r.pid, r.supervised) for r in local.directory.local(3)] == [(robot.pid, True)]
             assert local.find(3) == []  # supervised: its launcher's to fault, not chaos's
         assert Keys(swarm).robot_report(3).endswith("/robot/3/process")

@@ -52,9 +52,15 @@ def robot_reports(endpoint: str, swarm: str) -> list:
     from protocol.bus import ZenohBus
     from protocol.control import RobotReport
 
+    found: list = []
     with ZenohBus(open_session(zenoh_config(mode="client", connect=[endpoint]))) as bus:
-        return sorted((RobotReport.decode(p) for _k, p in bus.query(Keys(swarm).robot_reports, 3.0)),
-                      key=lambda r: r.robot)
+        def ask() -> bool:  # a just-connected session may not know the robots' queryables yet
+            found[:] = sorted((RobotReport.decode(p) for _k, p in bus.query(Keys(swarm).robot_reports, 3.0, every_reply=True)),
+                              key=lambda r: r.robot)
+            return len(found) >= 3
+
+        wait_until(ask, 30)
+    return found
 
 
 def chaos(procs, common: list[str], *args: str):

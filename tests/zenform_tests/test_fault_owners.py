@@ -107,7 +107,7 @@ def test_chaos_finds_unsupervised_robots_of_its_host_by_their_reports():
         bus.put(KEYS.robot_report(3), RobotReport(3, procs[0].pid, socket.gethostname(), "1.1", False).encode())
         bus.put(KEYS.robot_report(3), RobotReport(3, procs[1].pid, socket.gethostname(), "1.2", True).encode())
         bus.put(KEYS.robot_report(3), RobotReport(3, procs[2].pid, "elsewhere", "1.3", False).encode())
-        local = LocalRobots(KEYS.swarm, [], bus=bus)  # asks at once: the queryable answers
+        local = LocalRobots(KEYS.swarm, [], bus=bus)  # asks at its first look-up: the queryable answers
         assert sorted(local.find(3)) == sorted([os.getpid()])  # the puts came before it listened
         bus.put(KEYS.robot_report(3), RobotReport(3, procs[0].pid, socket.gethostname(), "1.1", False).encode())
         bus.put(KEYS.robot_report(3), RobotReport(3, procs[1].pid, socket.gethostname(), "1.2", True).encode())

@@ -238,7 +238,7 @@ class RobotDirectory:
             return
         key = self.keys.robot_reports if robot is None else self.keys.robot_report(robot)
         try:
-            replies = self.bus.query(key, REPORT_ASK_S)
+            replies = self.bus.query(key, REPORT_ASK_S, every_reply=True)
         except Exception:  # noqa: BLE001 - no router (yet), a session closing: nothing learnt
             return
         for k, payload in replies:
@@ -281,8 +281,7 @@ class LocalRobots:
         self.swarm, self.connect, self.secure = swarm, connect, secure
         self._children: Children | None = None
         self.directory = RobotDirectory()
-        if bus is not None:
-            self.directory.attach(bus, Keys(swarm))
+        self._bus, self._keys = bus, Keys(swarm)  # attached at the first look-up: a kill needs none
 
     @property
     def children(self) -> Children:
@@ -310,6 +309,8 @@ class LocalRobots:
         own = self._children.procs.get(robot_name(rid)) if self._children else None
         if own is not None and own.poll() is None:
             return [own]
+        if self.directory.bus is None and self._bus is not None:
+            self.directory.attach(self._bus, self._keys)
         found = self.directory.local(rid)
         if not found:
             self.directory.ask(rid)
@@ -473,14 +474,22 @@ class FaultListener:
         if self._closed.is_set():
             bus.close()
             return
-        self.ask_history()
+        # The history is asked each time a world appears (its token comes after its queryables, so
+        # a query then reaches it; a just-connected session's query may match nothing yet).
+        bus.watch_liveliness(self.keys.alive_world, self._on_world)
         self.opened.set()
+
+    def _on_world(self, key: str, alive: bool) -> None:
+        if alive and not self._closed.is_set():  # not on Zenoh's thread: a query waits for its replies
+            threading.Thread(target=self.ask_history, name="fault-history", daemon=True).start()
 
     def ask_history(self) -> None:
         """Ask the world for the announcements still waiting for someone (a late joiner's history)."""
         try:
-            replies = self.bus.query(self.keys.fault_announcements, 2.0)
+            replies = self.bus.query(self.keys.fault_announcements, 2.0, every_reply=True)
         except Exception:  # noqa: BLE001 - no world (yet), a session closing: only live ones then
+            return
+        if self._closed.is_set():
             return
         for _key, payload in replies:
             try:
