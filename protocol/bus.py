@@ -312,8 +312,8 @@ class ZenohBus(_Closing):
         `every_reply`: no consolidation (Zenoh's default keeps one reply a key)."""
         out = []
         selector = zenoh.Selector(key, params) if params else key
-        how = {"consolidation": zenoh.ConsolidationMode.NONE} if every_reply else {}
-        for reply in self.session.get(selector, timeout=timeout_s, payload=payload, **how):
+        consolidation = zenoh.ConsolidationMode.NONE if every_reply else None  # None: Zenoh's default
+        for reply in self.session.get(selector, timeout=timeout_s, payload=payload, consolidation=consolidation):
             if reply.ok is not None:
                 out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
         return out

@@ -73,15 +73,20 @@ def supervise(args: argparse.Namespace, zenoh_argv: list[str]) -> int:
             supervised.start(s.name, s.argv)
         say(f"started {what}{' and a sensing relay' if args.relay else ''}; logs in {children.logdir}")
         told_waiting, next_look = False, time.monotonic() + 1.0
+        children_up_at: float | None = None
         while True:
             if listener is not None:
                 listener.drain()  # the world's process faults for our robots, done here: no race with the loop
             now = time.monotonic()
-            if not told_waiting and now >= next_look:  # no router yet for this supervisor's session: said once
-                next_look = now + 1.0
+            if not told_waiting and now >= next_look:  # no router yet for this supervisor's session: said once,
+                next_look = now + 1.0  # once its children are forked and have had the second each takes to wait
                 if listener is not None and not listener.opened.is_set():
-                    told_waiting = True
-                    say(f"{WAITING} {where} …")
+                    if children_up_at is None:
+                        _forked(children)
+                        children_up_at = time.monotonic() + 1.0
+                    elif now >= children_up_at:
+                        told_waiting = True
+                        say(f"{WAITING} {where} …")
             for s in slots:
                 proc = children.procs[s.name]
                 if s.done or s.restart_at is not None or proc.poll() is None:
@@ -168,3 +173,11 @@ def _process_faults(args: argparse.Namespace, children: ForkingChildren, zenoh_a
                              say=say, directory=supervised.directory)
     return listener, supervised
 
+
+def _forked(children: ForkingChildren) -> None:
+    """Until every child has been forked (a fork request may still be in flight)."""
+    for proc in list(children.procs.values()):
+        try:
+            proc.pid  # noqa: B018 - a forked child's pid waits for its fork
+        except ProcessLookupError:
+            pass  # its fork failed: the loop sees it exit
