@@ -11,7 +11,7 @@ from typing import Any, ClassVar
 import msgpack
 
 from .errors import ProtocolError
-from .messages import VERSION, _check_keys, _int, _str
+from .messages import VERSION
 
 # --- process faults: announcements, acknowledgements, supervisor reports ---
 #
@@ -26,15 +26,15 @@ from .messages import VERSION, _check_keys, _int, _str
 
 PROCESS_FAULT_KINDS = ("kill", "freeze", "restart", "babble")
 FAULT_PHASES = ("start", "end")
-MAX_CONTROL_BYTES = 64 * 1024  # one announcement names at most a few thousand robots
-MAX_ROBOTS_NAMED = 8192
+MAX_FAULT_MESSAGE_BYTES = 64 * 1024  # one announcement names at most a few thousand robots
+MAX_FAULT_ROBOTS = 8192
 
 
-def _control_unpack(kind: str, payload: bytes) -> dict[str, Any]:
+def _fault_unpack(kind: str, payload: bytes) -> dict[str, Any]:
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise ProtocolError(kind, "", "payload is not bytes")
-    if len(payload) > MAX_CONTROL_BYTES:
-        raise ProtocolError(kind, "", f"payload of {len(payload)} bytes exceeds {MAX_CONTROL_BYTES}")
+    if len(payload) > MAX_FAULT_MESSAGE_BYTES:
+        raise ProtocolError(kind, "", f"payload of {len(payload)} bytes exceeds {MAX_FAULT_MESSAGE_BYTES}")
     try:
         obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
     except Exception as exc:  # msgpack raises a zoo of types on garbage
@@ -47,25 +47,50 @@ def _control_unpack(kind: str, payload: bytes) -> dict[str, Any]:
     return obj
 
 
-def _ids(kind: str, name: str, value: Any) -> tuple[int, ...]:
-    if not isinstance(value, list) or len(value) > MAX_ROBOTS_NAMED:
-        raise ProtocolError(kind, name, f"expected a list of at most {MAX_ROBOTS_NAMED} integers")
-    return tuple(_int(kind, f"{name}[{i}]", x) for i, x in enumerate(value))
+def _fault_fields(kind: str, obj: dict[str, Any], required: tuple[str, ...], optional: tuple[str, ...]) -> None:
+    for name in required:
+        if name not in obj:
+            raise ProtocolError(kind, name, "missing")
+    for name in obj:
+        if name != "v" and name not in required and name not in optional:
+            raise ProtocolError(kind, str(name), "unknown field")
 
 
-def _one_of(kind: str, name: str, value: Any, allowed: tuple[str, ...]) -> str:
+def _fault_int(kind: str, name: str, value: Any, minimum: int = 0) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ProtocolError(kind, name, f"expected an integer, got {type(value).__name__}")
+    if value < minimum or value >= 1 << 63:
+        raise ProtocolError(kind, name, f"out of range ({value})")
+    return value
+
+
+def _fault_str(kind: str, name: str, value: Any, max_len: int) -> str:
+    if not isinstance(value, str):
+        raise ProtocolError(kind, name, f"expected a string, got {type(value).__name__}")
+    if len(value) > max_len:
+        raise ProtocolError(kind, name, f"longer than {max_len} characters")
+    return value
+
+
+def _fault_ids(kind: str, name: str, value: Any) -> tuple[int, ...]:
+    if not isinstance(value, list) or len(value) > MAX_FAULT_ROBOTS:
+        raise ProtocolError(kind, name, f"expected a list of at most {MAX_FAULT_ROBOTS} integers")
+    return tuple(_fault_int(kind, f"{name}[{i}]", x) for i, x in enumerate(value))
+
+
+def _fault_one_of(kind: str, name: str, value: Any, allowed: tuple[str, ...]) -> str:
     if value not in allowed or not isinstance(value, str):
         raise ProtocolError(kind, name, f"expected one of {', '.join(allowed)}, got {value!r}"[:200])
     return value
 
 
-def _bool(kind: str, name: str, value: Any) -> bool:
+def _fault_bool(kind: str, name: str, value: Any) -> bool:
     if not isinstance(value, bool):
         raise ProtocolError(kind, name, f"expected true or false, got {type(value).__name__}")
     return value
 
 
-def _pack(obj: dict[str, Any]) -> bytes:
+def _fault_pack(obj: dict[str, Any]) -> bytes:
     return msgpack.packb({"v": VERSION, **obj}, use_bin_type=True)
 
 
@@ -93,19 +118,19 @@ class FaultAnnouncement:
 
     def encode(self) -> bytes:
         """The msgpack bytes on the wire."""
-        return _pack({"t_ns": self.t_ns, "fault": self.fault, "fault_kind": self.fault_kind, "phase": self.phase,
+        return _fault_pack({"t_ns": self.t_ns, "fault": self.fault, "fault_kind": self.fault_kind, "phase": self.phase,
                       "robots": list(self.robots), "detail": self.detail})
 
     @classmethod
     def decode(cls, payload: bytes) -> FaultAnnouncement:
         """A checked announcement, or ProtocolError naming the field."""
         k = cls.KIND
-        o = _control_unpack(k, payload)
-        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
-        return cls(t_ns=_int(k, "t_ns", o["t_ns"]), fault=_int(k, "fault", o["fault"]),
-                   fault_kind=_one_of(k, "fault_kind", o["fault_kind"], PROCESS_FAULT_KINDS),
-                   phase=_one_of(k, "phase", o["phase"], FAULT_PHASES), robots=_ids(k, "robots", o["robots"]),
-                   detail=_str(k, "detail", o.get("detail", ""), 1024))
+        o = _fault_unpack(k, payload)
+        _fault_fields(k, o, cls.REQUIRED, cls.OPTIONAL)
+        return cls(t_ns=_fault_int(k, "t_ns", o["t_ns"]), fault=_fault_int(k, "fault", o["fault"]),
+                   fault_kind=_fault_one_of(k, "fault_kind", o["fault_kind"], PROCESS_FAULT_KINDS),
+                   phase=_fault_one_of(k, "phase", o["phase"], FAULT_PHASES), robots=_fault_ids(k, "robots", o["robots"]),
+                   detail=_fault_str(k, "detail", o.get("detail", ""), 1024))
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,20 +155,20 @@ class FaultAck:
 
     def encode(self) -> bytes:
         """The msgpack bytes on the wire."""
-        return _pack({"fault": self.fault, "fault_kind": self.fault_kind, "phase": self.phase, "robot": self.robot,
+        return _fault_pack({"fault": self.fault, "fault_kind": self.fault_kind, "phase": self.phase, "robot": self.robot,
                       "action": self.action, "by": self.by, "host": self.host, "pids": list(self.pids)})
 
     @classmethod
     def decode(cls, payload: bytes) -> FaultAck:
         """A checked acknowledgement, or ProtocolError naming the field."""
         k = cls.KIND
-        o = _control_unpack(k, payload)
-        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
-        return cls(fault=_int(k, "fault", o["fault"]),
-                   fault_kind=_one_of(k, "fault_kind", o["fault_kind"], PROCESS_FAULT_KINDS),
-                   phase=_one_of(k, "phase", o["phase"], FAULT_PHASES), robot=_int(k, "robot", o["robot"]),
-                   action=_str(k, "action", o["action"], 128), by=_str(k, "by", o["by"], 128),
-                   host=_str(k, "host", o["host"], 256), pids=_ids(k, "pids", o.get("pids", [])))
+        o = _fault_unpack(k, payload)
+        _fault_fields(k, o, cls.REQUIRED, cls.OPTIONAL)
+        return cls(fault=_fault_int(k, "fault", o["fault"]),
+                   fault_kind=_fault_one_of(k, "fault_kind", o["fault_kind"], PROCESS_FAULT_KINDS),
+                   phase=_fault_one_of(k, "phase", o["phase"], FAULT_PHASES), robot=_fault_int(k, "robot", o["robot"]),
+                   action=_fault_str(k, "action", o["action"], 128), by=_fault_str(k, "by", o["by"], 128),
+                   host=_fault_str(k, "host", o["host"], 256), pids=_fault_ids(k, "pids", o.get("pids", [])))
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,18 +189,18 @@ class RobotReport:
 
     def encode(self) -> bytes:
         """The msgpack bytes on the wire."""
-        return _pack({"robot": self.robot, "pid": self.pid, "host": self.host, "inc": self.inc,
+        return _fault_pack({"robot": self.robot, "pid": self.pid, "host": self.host, "inc": self.inc,
                       "supervised": self.supervised})
 
     @classmethod
     def decode(cls, payload: bytes) -> RobotReport:
         """A checked report, or ProtocolError naming the field."""
         k = cls.KIND
-        o = _control_unpack(k, payload)
-        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
-        return cls(robot=_int(k, "robot", o["robot"]), pid=_int(k, "pid", o["pid"], 1),
-                   host=_str(k, "host", o["host"], 256), inc=_str(k, "inc", o["inc"], 64),
-                   supervised=_bool(k, "supervised", o["supervised"]))
+        o = _fault_unpack(k, payload)
+        _fault_fields(k, o, cls.REQUIRED, cls.OPTIONAL)
+        return cls(robot=_fault_int(k, "robot", o["robot"]), pid=_fault_int(k, "pid", o["pid"], 1),
+                   host=_fault_str(k, "host", o["host"], 256), inc=_fault_str(k, "inc", o["inc"], 64),
+                   supervised=_fault_bool(k, "supervised", o["supervised"]))
 
 
 @dataclass(frozen=True, slots=True)
@@ -192,16 +217,16 @@ class BabbleReport:
 
     def encode(self) -> bytes:
         """The msgpack bytes on the wire."""
-        return _pack({"robot": self.robot, "pid": self.pid, "sent": self.sent})
+        return _fault_pack({"robot": self.robot, "pid": self.pid, "sent": self.sent})
 
     @classmethod
     def decode(cls, payload: bytes) -> BabbleReport:
         """A checked report, or ProtocolError naming the field."""
         k = cls.KIND
-        o = _control_unpack(k, payload)
-        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
-        return cls(robot=_int(k, "robot", o["robot"]), pid=_int(k, "pid", o["pid"], 1),
-                   sent=_int(k, "sent", o["sent"]))
+        o = _fault_unpack(k, payload)
+        _fault_fields(k, o, cls.REQUIRED, cls.OPTIONAL)
+        return cls(robot=_fault_int(k, "robot", o["robot"]), pid=_fault_int(k, "pid", o["pid"], 1),
+                   sent=_fault_int(k, "sent", o["sent"]))
 
 
 FAULT_MESSAGES: dict[str, type[FaultAnnouncement | FaultAck | RobotReport | BabbleReport]] = {

@@ -9,7 +9,7 @@ import pytest
 from protocol import Keys, ProtocolError
 from protocol.control import (
     FAULT_DECODERS,
-    MAX_CONTROL_BYTES,
+    MAX_FAULT_MESSAGE_BYTES,
     BabbleReport,
     FaultAck,
     FaultAnnouncement,
@@ -58,7 +58,7 @@ def test_malformed_payloads_name_the_field(cls, payload, field):
     assert err.value.field == field, err.value
 
 
-@pytest.mark.parametrize("payload", [b"", b"\x00garbage", msgpack.packb([1, 2]), b"\x91" * (MAX_CONTROL_BYTES + 1)])
+@pytest.mark.parametrize("payload", [b"", b"\x00garbage", msgpack.packb([1, 2]), b"\x91" * (MAX_FAULT_MESSAGE_BYTES + 1)])
 def test_garbage_is_refused(payload):
     for decode in FAULT_DECODERS.values():
         with pytest.raises(ProtocolError):

@@ -178,9 +178,9 @@ def test_the_world_announces_once_keeps_a_history_of_the_unacknowledged_and_logs
     history), an acknowledgement is logged as fault_carried_out and shrinks that history, and what is
     left when the wait is over ends fault_unhandled."""
     from tests.conftest import SCENARIOS
-    from world.faultplan import Fault
-    from world.process import WorldNode
-    from world.scenario import load_scenario
+    from world.node.process import WorldNode
+    from world.scenario.faultplan import Fault
+    from world.scenario.file import load_scenario
 
     bus = MemoryBus()
     heard: list[bytes] = []

@@ -61,7 +61,7 @@ __all__ = [
 
 # --- the ring -------------------------------------------------------------------------------------
 def ring_matrix(gaps: Sequence[float]) -> np.ndarray:
-    """K = (I - S) P of controller.md for goal gaps a*_i (gap i from slot i to slot i+1, CCW):
+    """K = (I - S) P of docs/theory.md ("The law as implemented") for goal gaps a*_i (gap i from slot i to slot i+1, CCW):
     `(S x)_i = x_{i+1}`, `P_ii = a*_{i-}/(a*_{i-} + a*_i)`, `P_{i,i-1} = -a*_i/(a*_{i-} + a*_i)`."""
     p = p_matrix(gaps)
     n = p.shape[0]
@@ -69,7 +69,7 @@ def ring_matrix(gaps: Sequence[float]) -> np.ndarray:
 
 
 def p_matrix(gaps: Sequence[float]) -> np.ndarray:
-    """P of controller.md: the law's dA_i = (P e)_i in the gap errors e_i = alpha_i+ - a*_i."""
+    """P of docs/theory.md: the law's dA_i = (P e)_i in the gap errors e_i = alpha_i+ - a*_i."""
     a = np.asarray(gaps, dtype=float)
     n = a.size
     if n < 2:
@@ -263,7 +263,7 @@ def sampled_mode_matrix(a0: float, a1: float, k_v: float, dt: float, inner: str 
     (v*_k = v*_{k-1} + dt (-a0 e_k - a1 v_k), as agents/law.py), and with the observer first
     d_k = d_{k-1} + dt (v*_{k-1} - v_k)/tau (the command held since, less d, against the velocity
     it gave). The world holds the robot's output over the tick. `inner="sampled"`: the robot sends
-    a_k = k_v (u_k - v_k) and the world integrates it exactly (agents/models.py, world/dynamics.py);
+    a_k = k_v (u_k - v_k) and the world integrates it exactly (agents/models.py, world/model/dynamics.py);
     `inner="continuous"`: the body's velocity loop v' = k_v (u_k - v) runs within the tick."""
     return _sampled_map(np.array([[a0]]), np.array([[a1]]), k_v, dt, inner, dob_tau_s)
 
