@@ -133,7 +133,7 @@ def wrong_argv(draw) -> tuple[str, list[str], str]:
         i = argv.index(required)
         del argv[i:i + 2]
     elif kind == "choice":
-        argv += (["--process-faults", draw(st.text(max_size=6).filter(lambda t: t not in ("stdio", "none")))]
+        argv += (["--process-faults", draw(st.text(max_size=6).filter(lambda t: t not in ("wait", "stdio", "none")))]
                  if verb == "world" else ["--link", draw(st.text(max_size=6).filter(lambda t: t not in ("sense", "cmd")))])
     return verb, argv, kind
 
