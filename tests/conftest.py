@@ -176,6 +176,35 @@ def processes_matching(text: str) -> list[str]:
     return [line for line in out.splitlines() if "pgrep" not in line]
 
 
+def _children_of(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                    out.append(int(entry.name))
+            except (OSError, IndexError, ValueError):
+                continue
+    return out
+
+
+def forked_robots(launcher_pid: int) -> dict[str, int]:
+    """A launcher's forked robots, live: the name of each one's log (robot-3, joiner-0) -> its pid. A
+    forked robot keeps the fork server's command line (nothing rewrites it), so a test finds it as a
+    child of the launcher's fork server, by the log file its stdout is."""
+    out = {}
+    for server in _children_of(launcher_pid):
+        for pid in _children_of(server):
+            try:
+                name = Path(os.readlink(f"/proc/{pid}/fd/1")).stem
+                state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+            except OSError:
+                continue
+            if name.startswith(("robot-", "joiner-")) and state not in ("Z", "X"):
+                out[name] = pid
+    return out
+
+
 def wait_until(predicate, timeout: float, interval: float = 0.05) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import SCENARIOS, processes_matching, wait_until
+from tests.conftest import SCENARIOS, forked_robots, processes_matching, wait_until
 from tests.integration.mcaplog import events, read_log
 
 pytestmark = pytest.mark.integration
@@ -94,8 +94,7 @@ def test_a_robot_that_crashes_takes_nothing_else_down(procs, tmp_path, swarm):
     victim: list[int] = []
 
     def robot_4_running() -> bool:
-        lines = [ln for ln in processes_matching(swarm) if "robot --id 4 " in ln + " "]
-        victim[:] = [int(ln.split()[0]) for ln in lines]
+        victim[:] = [pid for name, pid in forked_robots(run.pid).items() if name == "robot-4"]
         return bool(victim)
 
     assert wait_until(robot_4_running, 60)

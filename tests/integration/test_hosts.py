@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from protocol import Keys
-from tests.conftest import SCENARIOS, free_port, processes_matching, wait_until
+from tests.conftest import SCENARIOS, forked_robots, free_port, wait_until
 from tests.integration.mcaplog import events, read_log
 
 pytestmark = pytest.mark.integration
@@ -82,11 +82,12 @@ def test_robots_supervisor_restarts_a_killed_robot_and_stops_all_on_sigint(procs
     procs.start("router", "--listen", endpoint, name="router")
     sup = procs.start("robots", "--ids", "0-2", "--restart", "on-failure", "--log-dir", str(tmp_path / "rl"),
                       *common, name="robots")
-    assert wait_until(lambda: len([ln for ln in processes_matching(swarm) if " robot --id " in ln]) == 3, 30)
-    line = next(ln for ln in processes_matching(swarm) if " robot --id 1 " in ln)
-    os.kill(int(line.split()[0]), signal.SIGKILL)
+    assert wait_until(lambda: len(forked_robots(sup.pid)) == 3, 30)
+    first = forked_robots(sup.pid)
+    os.kill(first["robot-1"], signal.SIGKILL)
     assert wait_until(lambda: "robot-1 restarted" in log_text(sup), 30), log_text(sup)
-    assert wait_until(lambda: len([ln for ln in processes_matching(swarm) if " robot --id " in ln]) == 3, 30)
+    assert wait_until(lambda: len(forked_robots(sup.pid)) == 3, 30)
+    assert forked_robots(sup.pid)["robot-1"] != first["robot-1"]  # a new process for the slot
     # The restarted robot is a real robot again: a world takes it as slot 1.
     res = procs.run("world", str(SCENARIOS / "uniform_circle.toml"), *common, "--robots", "3", "--duration", "1",
                     timeout=120)
@@ -94,7 +95,8 @@ def test_robots_supervisor_restarts_a_killed_robot_and_stops_all_on_sigint(procs
     os.killpg(sup.pid, signal.SIGINT)
     assert sup.wait(30) == 130
     assert "stopped 3 processes" in log_text(sup)
-    assert wait_until(lambda: not [ln for ln in processes_matching(swarm) if " robot " in ln], 10)
+    seen = {*first.values(), *forked_robots(sup.pid).values()} if sup.poll() is None else set(first.values())
+    assert wait_until(lambda: not [p for p in seen if Path(f"/proc/{p}").exists()], 10)
 
 
 def test_sensing_relay_changes_nothing_but_who_computes_sensing(procs, tmp_path, swarm):

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from protocol import Keys, Sense
-from tests.conftest import SCENARIOS, free_port, processes_matching, wait_until
+from tests.conftest import SCENARIOS, forked_robots, free_port, processes_matching, wait_until
 from tests.integration.mcaplog import events, read_log
 from tests.integration.test_hosts import log_text
 
@@ -97,8 +97,8 @@ def test_a_joined_robot_killed_under_its_relay_comes_back_and_is_sensed_once_a_t
                         "--relays", "2", "--wait-recorder", "--progress", "--summary-json", str(tmp_path / "s.json"),
                         name="world")
     assert wait_until(lambda: log_text(world).count('{"tick"') >= 3, 120), log_text(world)
-    victim = next(ln for ln in processes_matching(swarm) if " robot --join " in ln and "--host hc" in ln)
-    os.kill(int(victim.split()[0]), signal.SIGKILL)
+    victim = next(pid for name, pid in forked_robots(sups["hc"].pid).items() if name.startswith("joiner-"))
+    os.kill(victim, signal.SIGKILL)
     assert wait_until(lambda: "restarted" in log_text(sups["hc"]), 30), log_text(sups["hc"])
     assert world.wait(240) == 0, log_text(world)
     for sup in sups.values():
@@ -139,8 +139,8 @@ def test_a_slot_that_moves_to_another_host_moves_to_that_hosts_relay(procs, tmp_
                         "--relays", "2", "--wait-recorder", "--progress", "--summary-json", str(tmp_path / "s.json"),
                         name="world")
     assert wait_until(lambda: log_text(world).count('{"tick"') >= 3, 120), log_text(world)
-    victim = next(ln for ln in processes_matching(swarm) if " robot --join " in ln and "--host hb" in ln)
-    os.kill(int(victim.split()[0]), signal.SIGKILL)
+    victim = next(pid for name, pid in forked_robots(sups["hb"].pid).items() if name.startswith("joiner-"))
+    os.kill(victim, signal.SIGKILL)
     mover = procs.start("robot", "--join", "--host", "hc", *common, name="mover")
     assert wait_until(lambda: "joined as robot" in log_text(mover), 30), log_text(mover)
     assert world.wait(240) == 0, log_text(world)
