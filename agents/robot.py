@@ -189,7 +189,11 @@ def honour_kill(bus: Bus, keys: Keys, node: RobotNode, die=None) -> None:
     untouched."""
     acks = bus.publisher(keys.fault_acks)
 
-    def on_announcement(key: str, a: FaultAnnouncement) -> None:
+    def on_announcement(key: str, payload: bytes) -> None:
+        try:
+            a = FaultAnnouncement.decode(payload)
+        except ProtocolError:
+            return
         if a.phase != "start" or a.fault_kind != "kill" or node.id not in a.robots:
             return
         acks.put(FaultAck(a.fault, "kill", "start", node.id, "killed itself", f"zenform robot pid {os.getpid()}",
@@ -200,7 +204,7 @@ def honour_kill(bus: Bus, keys: Keys, node: RobotNode, die=None) -> None:
         time.sleep(0.2)  # the acknowledgement on its way out
         os.kill(os.getpid(), signal.SIGKILL)
 
-    bus.subscribe_typed(keys.fault_announcements, FaultAnnouncement.decode, on_announcement, lambda key, err: None)
+    bus.subscribe(keys.fault_announcements, on_announcement)
 
 
 def report_process(bus: Bus, keys: Keys, node: RobotNode) -> Callable[[], None]:

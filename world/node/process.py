@@ -35,6 +35,7 @@ from world.model.sim import Commands, Tick, WorldSim
 from world.scenario.faultplan import PROCESS_KINDS, Fault
 from world.scenario.specs import Scenario
 
+from .clock import REAL_CLOCK, Clock
 from .inbox import LatestInbox, LockstepInbox, Outcome
 from .relay import SensingLedger
 from .run_summary import RunCounters, run_summary, run_timing
@@ -56,8 +57,10 @@ class WorldNode:
                  start_timeout_s: float = 60.0, progress: bool = False,
                  wait_process_faults: bool = False,
                  start_after_robots: int | None = None, start_after_s: float | None = None,
-                 relays: int | None = None, resume: ResumePoint | None = None) -> None:
+                 relays: int | None = None, resume: ResumePoint | None = None,
+                 clock: Clock = REAL_CLOCK) -> None:
         self.bus, self.keys, self.sc = bus, keys, scenario
+        self.clock = clock  # where the loop reads the time, sleeps and waits (world.node.clock)
         n = self.n = scenario.count
         if resume is not None and start_after_robots is None:
             start_after_robots = int(np.count_nonzero(resume.alive))  # those alive when the world died
@@ -148,7 +151,7 @@ class WorldNode:
         except ProtocolError as err:
             self.events.reject(key, err, rid)
             return
-        now = time.monotonic()
+        now = self.clock.monotonic()
         latency_ms = (now - self._sense_sent_at[rid]) * 1e3
         with self._lock:
             if cmd.inc != self.slots.incarnation.get(rid):
@@ -202,7 +205,6 @@ class WorldNode:
             waiting = self._unconfirmed.get((ack.fault, ack.phase))
             if waiting is not None:
                 waiting[2].discard(ack.robot)
-                self._lock.notify_all()
         self.events.emit(K.FAULT_CARRIED_OUT, ack.robot, f"{ack.fault_kind} {ack.phase}: {ack.action} ({ack.by})",
                          fault=ack.fault, fault_kind=ack.fault_kind, phase=ack.phase, action=ack.action,
                          host=ack.host, by=ack.by, pids=list(ack.pids))
@@ -222,7 +224,7 @@ class WorldNode:
         if rid is not None:
             nonce = query_params(params).get("nonce", "")
             with self._lock:
-                inc = self.slots.grant(rid, nonce, time.monotonic())
+                inc = self.slots.grant(rid, nonce, self.clock.monotonic())
                 if inc is None:  # a joined robot's slot: the asker (--id) is refused, and exits
                     for slot, _ in self.slots.take_refused():
                         print(f"zenform world: robot {slot} is a joined robot's slot: refused a process "
@@ -238,7 +240,7 @@ class WorldNode:
         """`zenform robot --join`: the lowest free slot (see `Slots.claim`)."""
         nonce = query_params(params).get("nonce", "")
         with self._lock:
-            return self.slots.claim(nonce, time.monotonic())
+            return self.slots.claim(nonce, self.clock.monotonic())
 
     def on_scenario_query(self, key: str, params: str = "") -> bytes:
         """The scenario that runs (a relay needs it to compute sensing as the world does)."""
@@ -294,17 +296,17 @@ class WorldNode:
     def wait_for_swarm(self, stop: threading.Event) -> None:
         """Until the robots the start needs are up (with their goals), and the recorder and
         relays if asked for. Robots that come later join the running world like a restart."""
-        t0 = time.monotonic()
+        t0 = self.clock.monotonic()
         deadline = t0 + self.start_timeout_s
         while not stop.is_set():
             ready = self.slots.ready_mask()
             count = int(ready.sum())
             enough = count >= self.start_after_robots or (
-                self.start_after_s is not None and time.monotonic() - t0 >= self.start_after_s and count > 0)
+                self.start_after_s is not None and self.clock.monotonic() - t0 >= self.start_after_s and count > 0)
             others = (self.recorder_alive or not self.wait_recorder) and len(self.relays_alive) >= (self.relays or 0)
             if enough and others:
                 return
-            if time.monotonic() > deadline:
+            if self.clock.monotonic() > deadline:
                 missing = [i for i in range(self.n) if not ready[i]]
                 shown = ", ".join(map(str, missing[:10])) + (" …" if len(missing) > 10 else "")
                 if not enough:
@@ -314,7 +316,7 @@ class WorldNode:
                 else:
                     what = f"{len(self.relays_alive)} of {self.relays} sensing relays came up"
                 raise ZenformError(f"{what} within {self.start_timeout_s:g} s")
-            stop.wait(0.02)
+            self.clock.wait(stop, 0.02)
 
     def _effective_alive(self, t_s: float) -> np.ndarray:
         """Robots that command their bodies: alive on the bus and not cut off."""
@@ -343,12 +345,11 @@ class WorldNode:
         a = FaultAnnouncement(self.events.sim_time_ns, idx, f.kind, phase, tuple(f.robots), f.describe())
         key = (idx, phase)
         with self._lock:  # waited on before it leaves: an acknowledgement cannot come first
-            self._unconfirmed[key] = (time.monotonic() + UNHANDLED_AFTER_S, a, set(f.robots))
+            self._unconfirmed[key] = (self.clock.monotonic() + UNHANDLED_AFTER_S, a, set(f.robots))
         self._announce_pub.put(a.encode())
         if idx in self.schedule.by_chaos or not self.wait_process_faults:
             return
-        with self._lock:
-            self._lock.wait_for(lambda: not self._unconfirmed.get(key, (0.0, a, set()))[2], UNHANDLED_AFTER_S)
+        self._wait(lambda: not self._awaited(key), UNHANDLED_AFTER_S)
         slots = self.slots
         if f.kind == "kill":
             self._wait(lambda: not any(slots.alive[r] for r in f.robots), 5.0)
@@ -356,10 +357,16 @@ class WorldNode:
             self._wait(lambda: all(slots.alive[r] and slots.goal_delivered[r] for r in f.robots),
                        self.start_timeout_s)
 
+    def _awaited(self, key: tuple[int, str]) -> set[int]:
+        """The robots of a (fault, phase) nobody has acknowledged yet (none once its wait is over)."""
+        with self._lock:
+            waiting = self._unconfirmed.get(key)
+            return set(waiting[2]) if waiting is not None else set()
+
     def _announce_unhandled(self, final: bool = False) -> None:
         """A `fault_unhandled` event for each process fault whose wait is over (or, `final`, the run)
         with robots nobody reported carrying it out for."""
-        now = time.monotonic()
+        now = self.clock.monotonic()
         with self._lock:
             due = [(key, v) for key, v in self._unconfirmed.items() if final or now >= v[0] or not v[2]]
             for key, _v in due:
@@ -372,11 +379,10 @@ class WorldNode:
                                  fault=idx, fault_kind=kind, phase=phase, robots=sorted(robots),
                                  waited_s=round(UNHANDLED_AFTER_S - max(0.0, deadline - now), 3))
 
-    @staticmethod
-    def _wait(condition, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not condition() and time.monotonic() < deadline:
-            time.sleep(0.005)
+    def _wait(self, condition, timeout_s: float) -> None:
+        deadline = self.clock.monotonic() + timeout_s
+        while not condition() and self.clock.monotonic() < deadline:
+            self.clock.sleep(0.005)
 
     def _handle_liveness(self, t_s: float) -> None:
         with self._lock:
@@ -418,7 +424,7 @@ class WorldNode:
         self.wait_for_swarm(stop)
         gc.freeze()  # start-up's objects never change again: the collector stops scanning them
         counters.ready_unix = time.time()
-        wall0 = time.monotonic()
+        wall0 = self.clock.monotonic()
         self._started = True
         for i, goal in enumerate(sim.goals):
             self._goal_pub[i].put(goal.encode())
@@ -448,9 +454,9 @@ class WorldNode:
             t_s = k / sc.tick_hz
             if sc.mode == "realtime":
                 due = wall0 + (k - k0) / sc.tick_hz
-                time.sleep(max(0.0, due - time.monotonic()))
-                counters.tick_jitter_ms.append((time.monotonic() - due) * 1e3)
-            counters.tick_started.append(time.monotonic())
+                self.clock.sleep(max(0.0, due - self.clock.monotonic()))
+                counters.tick_jitter_ms.append((self.clock.monotonic() - due) * 1e3)
+            counters.tick_started.append(self.clock.monotonic())
             self.events.sim_time_ns = round(k * 1e9 / sc.tick_hz)
             self.fault_windows(t_s)
             self._handle_liveness(t_s)
@@ -464,19 +470,19 @@ class WorldNode:
             prev_effective = effective
             last = k == sc.ticks or stop.is_set()
             sim.step(k, effective, functools.partial(self._exchange, effective=effective, last=last, stop=stop))
-            now = time.monotonic()
+            now = self.clock.monotonic()
             if self.progress and now - last_progress > 0.2:
                 last_progress = now
                 print(json.dumps({"tick": k, "ticks": sc.ticks, "sim_time_s": t_s, "wall_s": now - wall0}),
                       flush=True)
             if last:
                 break
-        counters.loop_s = time.monotonic() - counters.tick_started[0] if counters.tick_started else 0.0
+        counters.loop_s = self.clock.monotonic() - counters.tick_started[0] if counters.tick_started else 0.0
         counters.loop_cpu_s = time.process_time() - loop_cpu0 if counters.tick_started else 0.0
-        time.sleep(END_PAUSE_S)
+        self.clock.sleep(END_PAUSE_S)
         self._announce_unhandled(final=True)
         self.events.flush_rejections()
-        summary = self.summary(k, time.monotonic() - wall0)
+        summary = self.summary(k, self.clock.monotonic() - wall0)
         self.events.emit(K.RUN_END, None, f"{k} ticks", summary=summary,
                          published={**counters.published, "event": self.events.published + 1})
         return summary
@@ -510,7 +516,7 @@ class WorldNode:
         if last:
             return None
         # The robots a relay took over get theirs from it, computed from the world state just published.
-        sent_at, clock, pubs, sent = self._sense_sent_at, time.monotonic, self._sense_pub, 0
+        sent_at, clock, pubs, sent = self._sense_sent_at, self.clock.monotonic, self._sense_pub, 0
         for i, delivered in enumerate(deliveries):
             if i in relayed:
                 continue
@@ -526,7 +532,7 @@ class WorldNode:
     def _take_latest(self, tick: Tick, effective: np.ndarray) -> Commands:
         """Realtime: each live robot's newest command; one older than two ticks is a miss."""
         assert isinstance(self.inbox, LatestInbox)
-        now = time.monotonic()
+        now = self.clock.monotonic()
         received: Commands = {}
         missed = []
         latest = self.inbox.snapshot()
@@ -550,8 +556,9 @@ class WorldNode:
     def _collect(self, k: int, stop: threading.Event) -> CommandBuffer:
         """Lockstep: wait for every awaited robot's answer for tick k, up to the deadline."""
         assert isinstance(self.inbox, LockstepInbox)
-        deadline = time.monotonic() + self.sc.deadline_ms / 1000.0
-        received, missed, abandoned, ignored = self.inbox.wait(deadline, stop, time.monotonic)
+        deadline = self.clock.monotonic() + self.sc.deadline_ms / 1000.0
+        received, missed, abandoned, ignored = self.inbox.wait(deadline, stop, self.clock.monotonic,
+                                                                self.clock.wait)
         if ignored:
             self.events.emit(K.COMMANDS_IGNORED, None, f"{len(ignored)} answers came too late to be applied",
                              commands=[[r, t] for r, t in ignored])
