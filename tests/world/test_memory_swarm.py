@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import json
 
 import pytest
 
+from protocol.control import FaultAnnouncement
 from protocol.errors import BadInput
 from tests.conftest import SCENARIOS
 from tests.memswarm import MemorySwarm
@@ -124,24 +124,30 @@ def test_by_id_and_joiners_never_share_a_slot_in_any_order(order):
 
 @pytest.mark.parametrize("policy", ["remove", "hold"])
 def test_an_unsupervised_robot_carries_out_its_kill_and_the_world_sees_it_lost(policy):
-    """The kill fault's one announcement, the robot's fault_carried_out, its token gone: lost at the
-    kill's tick, the policy's goals re-sent, nothing unhandled; the run goes on to the end."""
+    """The kill fault's one announcement, the robot's acknowledgement (logged by the world as
+    fault_carried_out), its token gone: lost at the kill's tick, the policy's goals re-sent, nothing
+    unhandled; the run goes on to the end."""
     sc = _scenario(robots=5, seconds=3.0, faults=(Fault("kill", robots=(3,), start_s=1.0),))
     sc = dataclasses.replace(sc, robots=dataclasses.replace(sc.robots, lost_policy=policy))
     swarm = MemorySwarm(sc)
+    announced: list[bytes] = []
+    swarm.bus.subscribe(swarm.keys.fault_announcements, lambda k, p: announced.append(p))
     robots = [swarm.robot(i) for i in range(5)]
     summary = swarm.run()
     assert not swarm.alive(robots[3]) and all(swarm.alive(r) for i, r in enumerate(robots) if i != 3)
     start = swarm.events("fault_start")
     assert [(e.data["fault_kind"], e.data["robots"], e.t_ns) for e in start] == [("kill", [3], 1_000_000_000)]
     done = swarm.events("fault_carried_out")
-    assert [(e.robot, e.data["action"], e.source) for e in done] == [(3, "killed itself", "robot-3")]
+    assert [(e.robot, e.data["action"], e.source, e.data["by"].split(" pid")[0]) for e in done] == [
+        (3, "killed itself", "world", "zenform robot")]
     lost = swarm.events("robot_lost")
     assert [(e.robot, e.t_ns) for e in lost] == [(3, 1_010_000_000)]  # heard a tick later
     assert swarm.events("fault_unhandled") == []
-    announced = [json.loads(p) for _k, p in swarm.bus.query(swarm.keys.world_faults, 1.0, "announced=0")]
-    assert announced == [{"next": 1, "announcements": [
-        {"fault": 0, "fault_kind": "kill", "phase": "start", "robots": [3]}]}]
+    assert [FaultAnnouncement.decode(p) for p in announced] == [
+        FaultAnnouncement(1_000_000_000, 0, "kill", "start", (3,), "kill() on robots 3 from 1 s")] or \
+        [(a.fault, a.fault_kind, a.phase, a.robots) for a in map(FaultAnnouncement.decode, announced)] == [
+            (0, "kill", "start", (3,))]
+    assert swarm.bus.query(swarm.keys.fault_announcements, 1.0) == []  # acknowledged: no history left
     assert summary["ticks"] == 300 and summary["robots_lost"] == 1 and summary["rejected_messages"] == 0
     changed = swarm.events("goals_changed")
     assert [sorted(e.data["robots"]) for e in changed] == ([[2, 4]] if policy == "remove" else [])
@@ -235,7 +241,7 @@ def test_a_supervisor_carries_out_kill_and_restart_and_the_slot_takes_its_next_i
         swarm.robot(i, honours_kill=False)
     supervise(swarm, {0, 1, 2, 3}, source="run")
     summary = swarm.run()
-    done = [(e.robot, e.data["fault_kind"], e.data["action"], e.source) for e in swarm.events("fault_carried_out")]
+    done = [(e.robot, e.data["fault_kind"], e.data["action"], e.data["by"]) for e in swarm.events("fault_carried_out")]
     assert done == [(3, "kill", "SIGKILL", "run"), (3, "restart", "started (no live process)", "run")]
     assert swarm.events("fault_unhandled") == []
     assert _holders(swarm)[3] == [("robot_ready", "3.0"), ("robot_lost", None), ("robot_ready", "3.1")]

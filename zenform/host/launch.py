@@ -5,7 +5,8 @@ measures; `--separate-router` (and secure mode, always) puts a `zenform router` 
 Start order: world (listening), recorder (the world waits for it), robots. At the end the
 world writes its summary, says `{"finished": true}` on stdout and keeps its session open;
 the launcher stops the robots (each announces its exit), then the recorder (closes the MCAP
-file), and only then tells the world on stdin to exit. Every child runs in its own process
+file), and only then stops the world (SIGTERM). The world's process faults reach the
+launcher as announcements on the bus, which it acknowledges there (see zenform.host.faults). Every child runs in its own process
 group and is stopped by pid, whatever happens here: normal end, a crash of any child, or
 Ctrl-C. The swarm is declared in `topology.run_topology` and started and stopped by a
 `launcher.Launcher`, as `zenform soak` and `zenform bench` start theirs; the world's pipe is
@@ -66,8 +67,9 @@ def _check_secure_dir(directory: str, swarm: str, robots: int) -> None:
 
 
 def _fault_listener(secure: str | None, keys, endpoint: str, faults: ProcessFaults) -> FaultListener:
-    """The world's process faults from zenform chaos, heard on the bus (see zenform.host.faults); in
-    secure mode with the world's identity, which the launcher holds: it may hear and put events."""
+    """The listener that carries out the world's process faults (the scenario's and zenform chaos's)
+    and acknowledges them on the bus (see zenform.host.faults); in secure mode with the world's
+    identity, which the launcher holds."""
     profile = None
     if secure:
         from protocol.secure import SecureProfile
@@ -156,12 +158,17 @@ def run(args: argparse.Namespace) -> int:
         def start_world() -> tuple[subprocess.Popen, WorldProgress]:
             """The world (listening, unless a separate router runs), then the recorder it waits for."""
             world = launcher.start("world")["world"]
-            progress = WorldProgress(world, enabled=not args.quiet and sys.stderr.isatty(), on_fault=faults)
+            progress = WorldProgress(world, enabled=not args.quiet and sys.stderr.isatty())
             launcher.start("recorder")
             return world, progress
 
-        world, progress = start_world()
+        # The world's process faults (the scenario's and zenform chaos's), heard on the bus and
+        # acknowledged there (see zenform.host.faults); listening before the world starts, so none is
+        # missed.
         listener = _fault_listener(secure, keys, endpoint, faults)
+        world, progress = start_world()
+        while not listener.opened.wait(0.1) and world.poll() is None:
+            pass  # its session is up before any robot starts: no fault of theirs can be missed
         launcher.start("relay", "robots")
         warned: set[int] = set()
         while True:

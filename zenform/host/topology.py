@@ -24,9 +24,9 @@ from .children import zenform_argv
 # A short lease on every link, so a frozen process is noticed in about a second.
 LEASE_MS = 1000
 MAX_WORLD_RESTARTS = 5  # --restart-world on-failure: a world that keeps dying is given up on
-# The world's channel to its launcher: progress lines on stdout, and its process faults carried
-# out by the launcher, acknowledged on stdin (`world_pipe.WorldProgress` reads it).
-WORLD_PIPE = ("--progress", "--process-faults", "stdio")
+# The world's channel to its launcher: progress lines on stdout (`world_pipe.WorldProgress` reads
+# them); its process faults wait for their acknowledgements on the bus (zenform.host.faults).
+WORLD_PIPE = ("--progress", "--process-faults", "wait")
 
 # Process groups, in start order. "robots" also holds what a process fault starts for a slot
 # (a restarted robot, a babbler), which is not in the declaration: see `Topology.group_of`.
@@ -70,7 +70,7 @@ class Role:
     ready: Ready | None = None
     restart: Restart = field(default_factory=Restart)
     on_exit: str = "fail"
-    capture_stdio: bool = False  # stdin and stdout are pipes to the launcher (the world's WORLD_PIPE)
+    capture_stdio: bool = False  # stdout is a pipe to the launcher (the world's WORLD_PIPE)
 
 
 @dataclass(frozen=True)

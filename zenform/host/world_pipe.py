@@ -1,30 +1,31 @@
-"""The world's pipe to its launcher (`zenform run`, `zenform soak`): the world, started with
-`topology.WORLD_PIPE` (`--progress --process-faults stdio`), writes JSON lines on stdout
-(progress, its process faults, the end of its run) and reads on stdin the launcher's
-acknowledgement of each process fault and, at the end, its release.
+"""The world's progress to its launcher (`zenform run`, `zenform soak`): the world, started with
+`topology.WORLD_PIPE` (`--progress --process-faults wait`), writes JSON lines on stdout (its
+progress, the end of its run); the launcher releases it at the end with SIGTERM. Process faults
+do not travel here: they are announced and acknowledged on the bus (zenform.host.faults).
 """
 
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import threading
 
+from .children import signal_group
+
 
 class WorldProgress:
-    """Reads the world's JSON lines: progress (drawn as one status line on a terminal), process
-    faults, which `on_fault` carries out before the world is told to go on, and the end of the
-    run (`finished`: the summary is written; the world keeps its session open until `release`)."""
+    """Reads the world's JSON lines: progress (drawn as one status line on a terminal) and the end
+    of the run (`finished`: the summary is written; the world keeps its session open until `release`)."""
 
-    def __init__(self, world: subprocess.Popen, enabled: bool, on_fault) -> None:
+    def __init__(self, world: subprocess.Popen, enabled: bool) -> None:
         self.latest: dict = {}
         self.enabled = enabled
         self.finished = threading.Event()
-        self._on_fault = on_fault
-        if world.stdout is None or world.stdin is None:
-            raise ValueError("the world must be started with capture_stdio=True: progress and faults come on its pipes")
+        if world.stdout is None:
+            raise ValueError("the world must be started with capture_stdio=True: its progress comes on stdout")
         self._world = world
-        self._from_world, self._to_world = world.stdout, world.stdin
+        self._from_world = world.stdout
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
         from ..progress import Bar
@@ -33,12 +34,9 @@ class WorldProgress:
         self._drawn = False
 
     def release(self, timeout_s: float) -> None:
-        """Tell the world it may close its session and exit (a line, then EOF); wait for it."""
-        try:
-            self._to_world.write(b"exit\n")
-            self._to_world.close()
-        except (BrokenPipeError, OSError, ValueError):
-            pass  # it has gone already
+        """Tell the world it may close its session and exit (SIGTERM); wait for it."""
+        if self._world.poll() is None:
+            signal_group(self._world, signal.SIGTERM)
         try:
             self._world.wait(timeout_s)
         except subprocess.TimeoutExpired:
@@ -54,15 +52,6 @@ class WorldProgress:
                 continue
             if line.get("finished") is True:
                 self.finished.set()
-            elif "process_fault" in line:
-                try:
-                    self._on_fault(line["process_fault"])
-                finally:
-                    try:
-                        self._to_world.write(b"done\n")
-                        self._to_world.flush()
-                    except (BrokenPipeError, OSError, ValueError):  # ValueError: released meanwhile
-                        pass
             else:
                 self.latest = line
 
