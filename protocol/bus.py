@@ -108,11 +108,12 @@ class Bus(Protocol):
         """Answer queries on `key_expr` with what `handler` returns (see `ZenohBus.serve`)."""
 
     def query(self, key: str, timeout_s: float, params: str = "",
-              payload: bytes | None = None) -> list[tuple[str, bytes]]:
-        """The (key, payload) ok replies to a query on `key`, gathered for up to `timeout_s`."""
+              payload: bytes | None = None, *, every_reply: bool = False) -> list[tuple[str, bytes]]:
+        """The (key, payload) ok replies to a query on `key`, gathered for up to `timeout_s`; with
+        `every_reply`, several replies on one key are all kept (not only the latest)."""
 
     def replies(self, key: str, timeout_s: float, params: str = "",
-                payload: bytes | None = None) -> list[Reply]:
+                payload: bytes | None = None, *, every_reply: bool = False) -> list[Reply]:
         """Every reply to a query on `key`, ok and error alike, gathered for up to `timeout_s`."""
 
     def stop_receiving(self) -> None:
@@ -364,17 +365,21 @@ class ZenohBus(_Closing):
         return q
 
     def query(self, key: str, timeout_s: float, params: str = "",
-              payload: bytes | None = None) -> list[tuple[str, bytes]]:
-        """The ok replies of a Zenoh get on `key` (with `params` and `payload`), within `timeout_s`."""
-        return [(r.key, r.payload) for r in self.replies(key, timeout_s, params, payload) if r.ok]
+              payload: bytes | None = None, *, every_reply: bool = False) -> list[tuple[str, bytes]]:
+        """The ok replies of a Zenoh get on `key` (with `params` and `payload`), within `timeout_s`;
+        `every_reply`: no consolidation (Zenoh's default keeps one reply a key)."""
+        return [(r.key, r.payload) for r in self.replies(key, timeout_s, params, payload, every_reply=every_reply)
+                if r.ok]
 
     def replies(self, key: str, timeout_s: float, params: str = "",
-                payload: bytes | None = None) -> list[Reply]:
+                payload: bytes | None = None, *, every_reply: bool = False) -> list[Reply]:
         """Every reply of a Zenoh get on `key`: its ok samples and its reply errors (`Reply.ok`
-        False, told apart by Zenoh, never by their bytes), within `timeout_s`."""
+        False, told apart by Zenoh, never by their bytes), within `timeout_s`; `every_reply` as
+        for `query`."""
         out = []
         selector = zenoh.Selector(key, params) if params else key
-        for reply in self.session.get(selector, timeout=timeout_s, payload=payload):
+        consolidation = zenoh.ConsolidationMode.NONE if every_reply else None  # None: Zenoh's default
+        for reply in self.session.get(selector, timeout=timeout_s, payload=payload, consolidation=consolidation):
             sample = reply.ok
             if sample is not None:
                 out.append(Reply(str(sample.key_expr), sample.payload.to_bytes()))
@@ -516,12 +521,13 @@ class MemoryBus(_Closing):
         return handler
 
     def query(self, key: str, timeout_s: float, params: str = "",
-              payload: bytes | None = None) -> list[tuple[str, bytes]]:
-        """The ok answers of every queryable whose key expression meets `key`, asked inline."""
+              payload: bytes | None = None, *, every_reply: bool = True) -> list[tuple[str, bytes]]:
+        """The ok answers of every queryable whose key expression meets `key`, asked inline (every
+        reply, always)."""
         return [(r.key, r.payload) for r in self.replies(key, timeout_s, params, payload) if r.ok]
 
     def replies(self, key: str, timeout_s: float, params: str = "",
-                payload: bytes | None = None) -> list[Reply]:
+                payload: bytes | None = None, *, every_reply: bool = True) -> list[Reply]:
         """Every answer of the queryables whose key expression meets `key`, errors included."""
         out: list[Reply] = []
         for expr, handler, with_payload in list(self.queryables):

@@ -238,27 +238,24 @@ class MemoryRobots:
 
 def supervise(swarm: MemorySwarm, slots: set[int], source: str = "supervisor") -> Any:
     """A supervisor "process" for `slots` (as `zenform run` or `zenform robots` is): it hears the
-    world's process-fault events a tick later and carries out its share with the real
-    `ProcessFaults`, reporting each robot's as a `fault_carried_out` event. Returns the ProcessFaults."""
-    from protocol import EventKind
-    from protocol.bus import EventLog
-    from zenform.host.faults import ProcessFaults, announcement
+    world's process-fault announcements (`<ns>/world/announcements`) a tick later and carries out its
+    share with the real `ProcessFaults`, acknowledging each robot's with a FaultAck (which the world
+    logs as a `fault_carried_out` event). Returns the ProcessFaults."""
+    from protocol.control import FaultAck, FaultAnnouncement
+    from zenform.host.faults import ProcessFaults
 
     pbus = _ProcessBus(swarm.bus, swarm._holders)
-    pbus.deferred_keys.add(swarm.keys.events)
+    pbus.deferred_keys.add(swarm.keys.fault_announcements)
     swarm.robots[f"{source}-{len(swarm.robots)}"] = (None, pbus)  # type: ignore[assignment] - flushed each tick
-    events = EventLog(pbus, swarm.keys, source)  # type: ignore[arg-type]
+    acks = pbus.publisher(swarm.keys.fault_acks)
 
     def report(a, rid: int, action: str, pids: list[int]) -> None:
-        events.emit(EventKind.FAULT_CARRIED_OUT, rid, f"{a.kind} {a.phase}: {action} ({source})", fault=a.index,
-                    fault_kind=a.kind, phase=a.phase, action=action, host="memory", by=source, pids=pids)
+        acks.put(FaultAck(a.fault, a.fault_kind, a.phase, rid, action, source, "memory", tuple(pids)).encode())
 
     faults = ProcessFaults(MemoryRobots(swarm, slots), report)
 
-    def on_event(key: str, payload: bytes) -> None:
-        a = announcement(decode_event(payload))
-        if a is not None:
-            faults.carry_out(a)
+    def on_announcement(key: str, payload: bytes) -> None:
+        faults.carry_out(FaultAnnouncement.decode(payload))
 
-    pbus.subscribe(swarm.keys.events, on_event)
+    pbus.subscribe(swarm.keys.fault_announcements, on_announcement)
     return faults

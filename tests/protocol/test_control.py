@@ -1,136 +1,74 @@
-"""The control plane's replies (protocol/control.py): every codec round-trips, bad bytes raise one
-ProtocolError naming what was wrong, and decoding validates each field."""
+"""The process-fault control messages (protocol/control.py): each round-trips, and each malformed
+payload is refused with one ProtocolError naming the field."""
 
 from __future__ import annotations
 
 import msgpack
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from protocol import ProtocolError
+from protocol import Keys, ProtocolError
 from protocol.control import (
-    MAX_REASON_CHARS,
-    REPLY_CLASSES,
-    REPLY_DECODERS,
-    REPLY_MAX_BYTES,
-    FaultPlan,
-    FaultPlanAccepted,
-    GoalRefusal,
-    Refusal,
-    SensingAnswer,
-    SensingRequest,
-    SlotGrant,
-    SlotRequest,
+    FAULT_DECODERS,
+    MAX_FAULT_MESSAGE_BYTES,
+    BabbleReport,
+    FaultAck,
+    FaultAnnouncement,
+    RobotReport,
 )
 
-SAMPLES = {
-    "goal_refusal": [GoalRefusal(0, "robot 0 is a joined robot's slot (zenform robot --join)")],
-    "refusal": [Refusal("all 9 slots are taken")],
-    "slot_request": [SlotRequest("a1b2c3d4"), SlotRequest("Z" * 64)],
-    "slot_grant": [SlotGrant(0, 1), SlotGrant(8, 9)],
-    "sensing_request": [SensingRequest("host-a", "n0000001"), SensingRequest("b_2", "n0000001", (0, 3), (5,))],
-    "sensing_answer": [SensingAnswer(0, {}, {}, {}),
-                       SensingAnswer(7, {0: 0, 3: 7}, {5: 6, 6: None}, {2: "relay b senses it"})],
-    "fault_plan": [FaultPlan(()), FaultPlan(({"kind": "kill", "robots": [2], "start_s": 1.0},
-                                             {"kind": "delay", "delay_ms": 50, "robots": "all", "end_s": None}))],
-    "fault_plan_accepted": [FaultPlanAccepted(0.0, (), ()), FaultPlanAccepted(2.5, (3, 4), ("kill robot 2", "delay"))],
-}
+GOOD = [FaultAnnouncement(50_000_000, 3, "kill", "start", (1, 2), "kill robots [1, 2]"),
+        FaultAnnouncement(0, 0, "babble", "end", ()),
+        FaultAck(3, "freeze", "end", 1, "SIGCONT", "zenform robots pid 9", "b", (4242, 4243)),
+        RobotReport(4, 4242, "b", "1.3", True), BabbleReport(2, 77, 1234)]
 
 
-def test_every_reply_type_has_samples_and_a_decoder():
-    assert set(SAMPLES) == set(REPLY_CLASSES) == set(REPLY_DECODERS) == set(REPLY_MAX_BYTES)
+@pytest.mark.parametrize("msg", GOOD, ids=lambda m: type(m).__name__)
+def test_round_trip(msg):
+    assert type(msg).decode(msg.encode()) == msg
+    assert FAULT_DECODERS[type(msg).KIND](msg.encode()) == msg
 
 
-@pytest.mark.parametrize("kind", sorted(SAMPLES))
-def test_round_trip(kind):
-    for msg in SAMPLES[kind]:
-        assert REPLY_DECODERS[kind](msg.encode()) == msg
+def _packed(**fields) -> bytes:
+    return msgpack.packb({"v": 1, **fields}, use_bin_type=True)
 
 
-@pytest.mark.parametrize("kind", sorted(SAMPLES))
-@pytest.mark.parametrize("payload, problem", [
-    (b"", "not msgpack"), (b"\xc1", "not msgpack"), (msgpack.packb([1, 2]), "expected a map, got list"),
-    (msgpack.packb({"v": 2}), "unknown version 2"), (msgpack.packb({"v": True}), "unknown version True"),
-    (msgpack.packb({}), "unknown version None"),
+ANNOUNCED = {"t_ns": 0, "fault": 1, "fault_kind": "kill", "phase": "start", "robots": [3]}
+ACKED = {"fault": 1, "fault_kind": "kill", "phase": "start", "robot": 3, "action": "SIGKILL", "by": "x", "host": "h"}
+REPORTED = {"robot": 3, "pid": 42, "host": "h", "inc": "1.0", "supervised": False}
+
+
+@pytest.mark.parametrize("cls, payload, field", [
+    (FaultAnnouncement, _packed(**{**ANNOUNCED, "fault_kind": "delay"}), "fault_kind"),  # not a process fault
+    (FaultAnnouncement, _packed(**{**ANNOUNCED, "phase": "middle"}), "phase"),
+    (FaultAnnouncement, _packed(**{**ANNOUNCED, "robots": [-1]}), "robots[0]"),
+    (FaultAnnouncement, _packed(**{**ANNOUNCED, "robots": 3}), "robots"),
+    (FaultAnnouncement, _packed(**{k: v for k, v in ANNOUNCED.items() if k != "fault"}), "fault"),
+    (FaultAnnouncement, _packed(**ANNOUNCED, extra=1), "extra"),
+    (FaultAck, _packed(**{**ACKED, "robot": True}), "robot"),
+    (FaultAck, _packed(**{**ACKED, "pids": ["1"]}), "pids[0]"),
+    (FaultAck, _packed(**{**ACKED, "action": "x" * 200}), "action"),
+    (RobotReport, _packed(**{**REPORTED, "supervised": 1}), "supervised"),
+    (RobotReport, _packed(**{**REPORTED, "pid": 0}), "pid"),
+    (BabbleReport, _packed(robot=1, pid=2, sent=-5), "sent"),
+    (BabbleReport, msgpack.packb({"v": 2, "robot": 1, "pid": 2, "sent": 5}), "v"),
 ])
-def test_bad_bytes_raise_one_protocol_error(kind, payload, problem):
-    with pytest.raises(ProtocolError, match=problem) as err:
-        REPLY_DECODERS[kind](payload)
-    assert str(err.value).startswith(kind)
+def test_malformed_payloads_name_the_field(cls, payload, field):
+    with pytest.raises(ProtocolError) as err:
+        cls.decode(payload)
+    assert err.value.field == field, err.value
 
 
-@pytest.mark.parametrize("kind", sorted(SAMPLES))
-def test_missing_unknown_and_oversized_fields_are_refused(kind):
-    good = msgpack.unpackb(SAMPLES[kind][-1].encode())
-    for name in REPLY_CLASSES[kind].REQUIRED:
-        with pytest.raises(ProtocolError, match="missing") as err:
-            REPLY_DECODERS[kind](msgpack.packb({k: v for k, v in good.items() if k != name}))
-        assert err.value.field == name
-    with pytest.raises(ProtocolError, match="unknown field") as err:
-        REPLY_DECODERS[kind](msgpack.packb({**good, "extra": 1}))
-    assert err.value.field == "extra"
-    with pytest.raises(ProtocolError, match="exceeds"):
-        REPLY_DECODERS[kind](msgpack.packb({**good, "pad": "x" * REPLY_MAX_BYTES[kind]}))
-    with pytest.raises(ProtocolError, match="not bytes"):
-        REPLY_DECODERS[kind]("text")  # type: ignore[arg-type]
+@pytest.mark.parametrize("payload", [b"", b"\x00garbage", msgpack.packb([1, 2]), b"\x91" * (MAX_FAULT_MESSAGE_BYTES + 1)])
+def test_garbage_is_refused(payload):
+    for decode in FAULT_DECODERS.values():
+        with pytest.raises(ProtocolError):
+            decode(payload)
 
 
-def _packed(**fields: object) -> bytes:
-    return msgpack.packb({"v": 1, **fields})
-
-
-@pytest.mark.parametrize("decode, fields, field, problem", [
-    (GoalRefusal.decode, {"robot": -1, "reason": "x"}, "robot", "out of range"),
-    (GoalRefusal.decode, {"robot": True, "reason": "x"}, "robot", "expected an integer"),
-    (GoalRefusal.decode, {"robot": 1, "reason": ""}, "reason", "one non-empty line"),
-    (GoalRefusal.decode, {"robot": 1, "reason": "two\nlines"}, "reason", "one non-empty line"),
-    (GoalRefusal.decode, {"robot": 1, "reason": "x" * (MAX_REASON_CHARS + 1)}, "reason", "longer than"),
-    (Refusal.decode, {"reason": 3}, "reason", "expected a string"),
-    (SlotRequest.decode, {"nonce": "short"}, "nonce", "8-64 letters or digits"),
-    (SlotRequest.decode, {"nonce": "not-alnum!"}, "nonce", "8-64 letters or digits"),
-    (SlotRequest.decode, {"nonce": "x" * 65}, "nonce", "longer than 64"),
-    (SlotGrant.decode, {"slot": 3, "robots": 3}, "slot", "not below robots"),
-    (SlotGrant.decode, {"slot": 0, "robots": 0}, "robots", "out of range"),
-    (SensingRequest.decode, {"relay": "a/b", "nonce": "n0000001"}, "relay", "letters, digits"),
-    (SensingRequest.decode, {"relay": "a", "nonce": "n0000001", "take": "0,1"}, "take", "list of at most"),
-    (SensingRequest.decode, {"relay": "a", "nonce": "n0000001", "give": [0, 1.0]}, "give[1]", "expected an integer"),
-    (SensingRequest.decode, {"relay": "a", "nonce": "n0000001", "take": list(range(9000))}, "take", "at most 8192"),
-    (SensingAnswer.decode, {"tick": 0, "take": {"0": 1}, "give": [], "refused": []}, "take", "pairs"),
-    (SensingAnswer.decode, {"tick": 0, "take": [[0]], "give": [], "refused": []}, "take[0]", "pair"),
-    (SensingAnswer.decode, {"tick": 0, "take": [[0, 1], [0, 2]], "give": [], "refused": []}, "take[1][0]", "twice"),
-    (SensingAnswer.decode, {"tick": 0, "take": [[0, None]], "give": [], "refused": []}, "take[0][1]", "integer"),
-    (SensingAnswer.decode, {"tick": 0, "take": [], "give": [[1, "x"]], "refused": []}, "give[0][1]", "integer"),
-    (SensingAnswer.decode, {"tick": 0, "take": [], "give": [], "refused": [[1, 2]]}, "refused[0][1]", "string"),
-    (FaultPlan.decode, {"faults": {"kind": "kill"}}, "faults", "list of at most"),
-    (FaultPlan.decode, {"faults": ["kill"]}, "faults[0]", "expected a table"),
-    (FaultPlan.decode, {"faults": [{"kind": "drop", "probability": float("nan")}]}, "faults[0]", "not finite"),
-    (FaultPlan.decode, {"faults": [{"a": [[[[[[1]]]]]]}]}, "faults[0]", "nested too deep"),
-    (FaultPlan.decode, {"faults": [{}] * 1025}, "faults", "at most 1024"),
-    (FaultPlanAccepted.decode, {"now_s": -1.0, "indices": [], "accepted": []}, "now_s", ">= 0"),
-    (FaultPlanAccepted.decode, {"now_s": float("inf"), "indices": [], "accepted": []}, "now_s", "not finite"),
-    (FaultPlanAccepted.decode, {"now_s": 0.0, "indices": [1], "accepted": []}, "accepted", "one an index"),
-    (FaultPlanAccepted.decode, {"now_s": 0.0, "indices": [1], "accepted": [2]}, "accepted[0]", "expected a string"),
-])
-def test_decoding_validates_each_field(decode, fields, field, problem):
-    with pytest.raises(ProtocolError, match=problem.replace("[", r"\[")) as err:
-        decode(_packed(**fields))
-    assert err.value.field == field
-    assert "\n" not in str(err.value)
-
-
-def test_a_refusal_made_of_any_text_is_one_line_that_decodes():
-    made = Refusal.of("chaos[0].kind: expected one of\n kill, freeze" + " x" * 500)
-    assert "\n" not in made.reason and len(made.reason) <= MAX_REASON_CHARS
-    assert Refusal.decode(made.encode()) == made
-    assert Refusal.of("  \n ").reason == "refused"
-    assert GoalRefusal.decode(GoalRefusal.of(3, "a\nb").encode()) == GoalRefusal(3, "a b")
-
-
-@settings(max_examples=200, deadline=None)
-@given(st.sampled_from(sorted(SAMPLES)), st.binary(max_size=200))
-def test_random_bytes_never_raise_anything_but_a_protocol_error(kind, payload):
-    try:
-        REPLY_DECODERS[kind](payload)
-    except ProtocolError:
-        pass
+def test_the_keys_carry_their_types():
+    k = Keys("s")
+    assert k.message_type_of(k.fault_announcements) == "fault_announcement"
+    assert k.message_type_of(k.fault_acks) == "fault_ack"
+    assert k.message_type_of(k.robot_report(3)) == "robot_report"
+    assert k.message_type_of(k.babble_report(3)) == "babble_report"
+    assert k.message_type_of(f"{k.ns}/world/faults") is None  # a queryable: nothing published there

@@ -14,7 +14,14 @@ from hypothesis import strategies as st
 
 from protocol import DECODERS as DATA_DECODERS
 from protocol import Cmd, Event, Goal, ProtocolError, Sense, WorldState
-from protocol.control import REPLY_DECODERS
+from protocol.control import (
+    FAULT_DECODERS,
+    REPLY_DECODERS,
+    BabbleReport,
+    FaultAck,
+    FaultAnnouncement,
+    RobotReport,
+)
 from protocol.mcap_schemas import MESSAGE_CLASSES, SCHEMAS, schema_for
 from tests.fuzz.payloads import (
     cmd_messages,
@@ -24,7 +31,7 @@ from tests.fuzz.payloads import (
     sense_messages,
 )
 from tests.protocol.jsonschema_subset import errors
-from tests.protocol.test_control import SAMPLES as REPLY_SAMPLES
+from tests.protocol.test_control_replies import SAMPLES as REPLY_SAMPLES
 
 TYPES = sorted(MESSAGE_CLASSES)
 DECODERS = {**DATA_DECODERS, **REPLY_DECODERS}  # the data plane's messages and the control plane's
@@ -53,11 +60,12 @@ def test_the_decoder_refuses_a_message_without_a_required_field_and_so_does_the_
     for name in _schema(kind)["required"]:
         broken = {k: v for k, v in good.items() if k != name}
         with pytest.raises(ProtocolError):
-            DECODERS[kind](msgpack.packb(broken, use_bin_type=True))
+            ALL_DECODERS[kind](msgpack.packb(broken, use_bin_type=True))
         assert errors(_schema(kind), broken), name
     assert errors(_schema(kind), {**good, "extra": 1})
 
 
+ALL_DECODERS = {**DECODERS, **FAULT_DECODERS}  # DECODERS has the replies already
 _rng = np.random.default_rng(0)
 SAMPLES = {
     "sense": [Sense(1, 2, (1.0, 2.0, 3.0, 4.0)), Sense(3, 4, (0.0,) * 4, (1.0,) * 4, (2.0,) * 4, (0.5, -0.5)),
@@ -70,6 +78,12 @@ SAMPLES = {
                                (1.0, 2.0, 3.0, 4.0)),
                     WorldState(0, 0, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, bool), (0.0,) * 4,
                                np.zeros(0, bool))],
+    "fault_announcement": [FaultAnnouncement(50_000_000, 3, "kill", "start", (1, 2), "kill robots [1, 2]"),
+                           FaultAnnouncement(0, 0, "freeze", "end", ())],
+    "fault_ack": [FaultAck(3, "kill", "start", 1, "SIGKILL", "zenform robots pid 9", "b", (4242,)),
+                  FaultAck(0, "restart", "end", 0, "nothing (a restart has no end)", "zenform run pid 1", "h")],
+    "robot_report": [RobotReport(4, 4242, "b", "1.3", True), RobotReport(0, 1, "h", "", False)],
+    "babble_report": [BabbleReport(2, 77, 1234)],
     "event": [Event(0, "run_start", "world"), Event(5, "deadline_miss", "world", 3, "late",
                                                      {"tick": 4, "robots": [3], "count": 1})],
     **REPLY_SAMPLES,

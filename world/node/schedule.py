@@ -2,11 +2,12 @@
 fault's window opens and closes.
 
 The world asks `due(t_s)` every tick and announces each start and end once, at the first
-tick at or after its time; process faults (kill, freeze, restart, babble) are then handed
-to whoever acts on processes (the launcher, or `zenform chaos` itself for the faults it
-sent). Plans from `zenform chaos` arrive as the payload of a Zenoh query (a
-`protocol.control.FaultPlan`, its size and shape checked at decode), with times relative
-to the world's now; each fault is validated like a scenario's `[[faults]]`.
+tick at or after its time; process faults (kill, freeze, restart, babble) are then announced
+on the bus for whoever owns the robots to carry out and acknowledge (`WorldNode._process_fault`;
+`by_chaos` marks those `zenform chaos` sent, which never hold the tick). Plans from `zenform
+chaos` arrive as the payload of a Zenoh query (a `protocol.control.FaultPlan`, its size and
+shape checked at decode), with times relative to the world's now; each fault is validated like
+a scenario's `[[faults]]`.
 """
 
 from __future__ import annotations

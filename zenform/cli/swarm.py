@@ -69,9 +69,15 @@ def cmd_babble(args: argparse.Namespace) -> int:
     keys, bus = open_bus(zenoh_options(args), "babble", robot_id=args.id)
     try:
         sent = babble(bus, keys, args.id, stop, rate_hz=args.rate)
+        import os
+
+        from protocol.control import BabbleReport
+
+        # The count, typed, on the bus (the soak takes it from here); the line below is for a human.
+        bus.publisher(keys.babble_report(args.id)).put(BabbleReport(args.id, os.getpid(), sent).encode())
     finally:
         close_bus(bus)
-    print(f"babbled {sent} messages", file=sys.stderr)
+    print(f"babbled {sent} messages", file=sys.stderr)  # for a human reading its log: nothing parses it
     return 0
 
 

@@ -23,6 +23,7 @@ from protocol.process import WAITING
 from ..args import RobotIds, host_name, integer, output_dir, robot_ids, this_host
 from ..roles.common import ZenohOptions, add_zenoh_arguments, zenoh_options
 from .children import interrupt_on_signals, zenform_argv
+from .faults import DEFAULT_ENDPOINT
 from .spawn import ForkingChildren
 
 MAX_BACKOFF_S = 10.0
@@ -122,8 +123,7 @@ def supervise(args: SupervisorConfig, zenoh_argv: list[str]) -> int:
     policy = args.restart
     say = lambda line: print(f"zenform robots: {line}", file=sys.stderr, flush=True)  # noqa: E731
     listener, supervised = _process_faults(args, children, zenoh_argv, say)
-    first_log = children.logdir / f"{slots[0].name}.log"
-    first_log_start = first_log.stat().st_size if first_log.exists() else 0  # logs append across runs
+    where = " ".join(list(args.zenoh.connect) or [DEFAULT_ENDPOINT])
     try:
         children.prestart()
         for s in slots:
@@ -131,16 +131,20 @@ def supervise(args: SupervisorConfig, zenoh_argv: list[str]) -> int:
             supervised.start(s.name, s.argv)
         say(f"started {what}{' and a sensing relay' if args.relay else ''}; logs in {children.logdir}")
         told_waiting, next_look = False, time.monotonic() + 1.0
+        children_up_at: float | None = None
         while True:
             if listener is not None:
                 listener.drain()  # the world's process faults for our robots, done here: no race with the loop
             now = time.monotonic()
-            if not told_waiting and now >= next_look:  # the robots' own "waiting for a router", said here once
-                next_look = now + 1.0
-                waiting = _waiting_line(first_log, first_log_start)
-                if waiting:
-                    told_waiting = True
-                    say(f"{slots[0].name}: {waiting}")
+            if not told_waiting and now >= next_look:  # no router yet for this supervisor's session: said once,
+                next_look = now + 1.0  # once its children are forked and have had the second each takes to wait
+                if listener is not None and not listener.opened.is_set():
+                    if children_up_at is None:
+                        _forked(children)
+                        children_up_at = time.monotonic() + 1.0
+                    elif now >= children_up_at:
+                        told_waiting = True
+                        say(f"{WAITING} {where} …")
             for s in slots:
                 proc = children.procs[s.name]
                 if s.done or s.restart_at is not None or proc.poll() is None:
@@ -224,17 +228,14 @@ def _process_faults(args: SupervisorConfig, children: ForkingChildren, zenoh_arg
     connect = list(z.connect) or [DEFAULT_ENDPOINT]
     listener = FaultListener(lambda: client_bus(connect, z.lease_ms, z.zenoh_config, secure=profile),
                              Keys(z.swarm), ProcessFaults(supervised), "robots", "robots", worker=False,
-                             say=say, poll_s=0.2)
+                             say=say, directory=supervised.directory)
     return listener, supervised
 
 
-def _waiting_line(log: Path, start: int) -> str:
-    """What a robot said of its wait for a router in its log since `start` ("" if nothing)."""
-    try:
-        with open(log, "rb") as f:
-            f.seek(start)
-            text = f.read(65536).decode(errors="replace")
-    except OSError:
-        return ""
-    said = [ln.partition(": ")[2] for ln in text.splitlines()]
-    return next((ln for ln in said if ln.startswith(WAITING)), "")
+def _forked(children: ForkingChildren) -> None:
+    """Until every child has been forked (a fork request may still be in flight)."""
+    for proc in list(children.procs.values()):
+        try:
+            proc.pid  # noqa: B018 - a forked child's pid waits for its fork
+        except ProcessLookupError:
+            pass  # its fork failed: the loop sees it exit

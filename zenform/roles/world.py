@@ -8,7 +8,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import threading
 from dataclasses import dataclass, field
 
 from protocol.errors import BadInput
@@ -43,7 +42,7 @@ class WorldConfig:
     start_after_robots: int | None = None  # start once this many robots are up ...
     start_after_s: float | None = None  # ... or after this long with those there
     relays: int | None = None
-    process_faults: str = "none"  # "stdio": hand process faults to a launcher on stdout/stdin
+    process_faults: str = "none"  # "wait" ("stdio", its former name): a launcher owns every robot
     resume: str | None = None  # a crashed world's log to take the run over from
 
 
@@ -65,10 +64,11 @@ def add_arguments(w: argparse.ArgumentParser) -> None:
                    help="sensing relays (zenform relay) on the robots' hosts may take robots' sensing over; "
                         "wait for N of them before the first tick (0: none); the world senses every robot "
                         "no relay serves (default: no relays, the world senses every robot)")
-    w.add_argument("--process-faults", choices=("stdio", "none"), default="none",
-                   help="stdio: hand process faults to a launcher on stdout and wait for it on stdin; "
-                        "at the end print {\"finished\": true} and keep the session open until a line or EOF "
-                        "on stdin")
+    w.add_argument("--process-faults", choices=("wait", "stdio", "none"), default="none",
+                   help="wait (stdio: its former name): started by a launcher that owns every robot: hold each "
+                        "scenario process fault's tick until its acknowledgements (on <ns>/world/acks); at the "
+                        "end print {\"finished\": true} and keep the session open until SIGTERM or the "
+                        "launcher exits")
     w.add_argument("--timing-json", type=output_file, metavar="FILE", help="write wall-clock figures of the run (zenform bench)")
     w.add_argument("--resume", metavar="LOG",
                    help="take over a crashed world's run: start from the last state LOG holds (tick, positions, "
@@ -92,7 +92,7 @@ def config_from(args: argparse.Namespace) -> WorldConfig:
 def main(config: WorldConfig) -> int:
     """Run the world to the end of its scenario: exit code 0, or a ZenformError."""
     from protocol.process import stop_on_signals
-    from world.node.process import WorldNode, stdio_process_faults
+    from world.node.process import WorldNode
     from world.scenario.faultplan import delay_margin_warnings
     from world.scenario.file import load_scenario
 
@@ -115,11 +115,11 @@ def main(config: WorldConfig) -> int:
     stop = stop_on_signals()
     # With --listen the world's own session is the router (no hop through a separate one).
     keys, bus = open_bus(config.zenoh, VERB, mode="router" if config.zenoh.listen else "client")
-    stdio = config.process_faults == "stdio"
+    launched = config.process_faults in ("wait", "stdio")  # started by a launcher that owns every robot
     try:
         node = WorldNode(bus, keys, scenario, wait_recorder=config.wait_recorder,
                          start_timeout_s=config.start_timeout_s, progress=config.progress,
-                         process_faults=stdio_process_faults() if stdio else None,
+                         wait_process_faults=launched,
                          start_after_robots=config.start_after_robots, start_after_s=config.start_after_s,
                          relays=config.relays, resume=resume)
         summary = node.run(stop)
@@ -132,7 +132,7 @@ def main(config: WorldConfig) -> int:
             write_json(config.summary_json, summary)
         if config.timing_json:
             write_json(config.timing_json, node.timing())
-        if stdio:
+        if launched:
             _hold_for_launcher()
     finally:
         close_bus(bus)
@@ -145,16 +145,14 @@ def main(config: WorldConfig) -> int:
 
 def _hold_for_launcher() -> None:
     """The run is over and its summary written: say so on stdout, then keep this session open
-    until the launcher answers on stdin (a line, or EOF) or a signal comes. When the world is the
-    run's router, the robots' exit events and the recorder's last messages still need it."""
+    until the launcher signals (SIGTERM) or is gone. When the world is the run's router, the
+    robots' exit events and the recorder's last messages still need it."""
+    import os
+
     from protocol.process import stop_on_signals
 
     released = stop_on_signals()  # a fresh flag: the run's own may already be set (SIGTERM ended it)
+    launcher = os.getppid()
     print(json.dumps({"finished": True}), flush=True)
-
-    def release_on_answer() -> None:
-        sys.stdin.readline()
-        released.set()
-
-    threading.Thread(target=release_on_answer, daemon=True).start()
-    released.wait()
+    while not released.wait(0.2) and os.getppid() == launcher:
+        pass

@@ -7,16 +7,14 @@ import argparse
 import json
 import os
 import queue
-import re
 import signal
 import sys
 import threading
 import time
-from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from protocol.errors import BadInput, ZenformError
+from protocol.errors import ZenformError
 
 from .plan import SAMPLE_EVERY_S, START_TIMEOUT_S, WARMUP_S, ChaosStep
 from .procs import leftovers, proc_sample
@@ -80,6 +78,10 @@ class _TrackedChildren:
         """The last line of a child's log."""
         return self.inner.last_line(name)
 
+    def close(self) -> None:
+        """Stop what is left and close the logs (see `Children.close`)."""
+        self.inner.close()
+
 
 class Soak:
     """One soak: the processes, the chaos, the samples; `run` returns the record."""
@@ -99,6 +101,7 @@ class Soak:
         self._stopping = False
         self._lock = threading.Lock()
         self._early: list = []
+        self._babbled: dict[int, int] = {}  # babbler pid -> the count its BabbleReport says it sent
         self._answered: set[int] = set()
         self.quiet = bool(getattr(args, "quiet", False))
 
@@ -150,12 +153,11 @@ class Soak:
             self._act(ev)
 
     @staticmethod
-    def _index(ev) -> int | None:
-        idx = ev.data.get("fault")
-        return idx if isinstance(idx, int) else None
+    def _index(a) -> int | None:
+        return a.fault
 
     def _restart_router(self, i: int, step: ChaosStep) -> None:
-        from ..children import signal_group, wait_for_port
+        from ..children import signal_group
 
         children = self.children
         self._router_down.set()
@@ -166,10 +168,10 @@ class Soak:
         self.say(f"t = {killed - self.record.t0_wall:6.1f} s  router killed (pid {old.pid}); back in "
                  f"{step.duration_s:.1f} s")
         self.stop.wait(step.duration_s)
-        new = children.start("router", self.router_argv)
         try:
-            wait_for_port(self.port, new, 30.0)
+            new = self.launcher.start_role("router")  # its declared wait: listening again
         except ZenformError as err:
+            new = children.procs["router"]
             self.record.errors.append(f"step {i} (router restart): {err}")
         up = time.time()
         self._router_down.clear()
@@ -183,8 +185,9 @@ class Soak:
         if ev.kind == "run_start" and not self.started.is_set():
             self.record.t0_wall = time.time()
             self.started.set()
-        elif ev.kind in ("fault_start", "fault_end") and ev.source == "world":
-            self._queue.put(ev)  # carried out off Zenoh's thread: a fault may take seconds
+
+    def _on_announcement(self, key: str, a) -> None:
+        self._queue.put(a)  # carried out off Zenoh's thread: a fault may take seconds
 
     def _events_worker(self) -> None:
         # Ends only once every child has been stopped (babblers started here: see _chaos).
@@ -209,16 +212,12 @@ class Soak:
         idx = self._index(ev)
         try:
             if idx in self.actions.pending:
-                self.record.carried_out.setdefault(str(idx), []).append(ev.kind)
-            self.actions.on_event(self.record.swarm, ev)
+                self.record.carried_out.setdefault(str(idx), []).append(f"fault_{ev.phase}")
+            self.actions.on_announcement(self.record.swarm, ev)
         except Exception as exc:  # a fault the launcher could not carry out is a finding, not a crash
-            self.record.errors.append(f"carrying out {ev.kind} {ev.detail}: {type(exc).__name__}: {exc}")
+            self.record.errors.append(f"carrying out fault_{ev.phase} {ev.detail}: {type(exc).__name__}: {exc}")
 
     # -- the launcher ---------------------------------------------------------------------------
-    def _split_args(self) -> list[str]:
-        split = getattr(self.args, "split_size", None)
-        return ["--split-size", str(split)] if split else []
-
     def log_files(self) -> list[Path]:
         """The files the recorder wrote, in order: `log_path` itself, or its split parts."""
         from ...logs.recorder import split_files
@@ -228,60 +227,57 @@ class Soak:
     def run(self) -> SoakRecord:
         """Start everything, run the chaos, stop everything in order; the record of it all."""
         from protocol import Keys, decode_event, open_session, zenoh_config
-        from protocol.bus import EventLog, ZenohBus
+        from protocol.bus import ZenohBus
+        from protocol.control import BabbleReport, FaultAnnouncement
 
         from ..chaos import ProcessActions
-        from ..children import free_port, signal_group, wait_for_port, zenform_argv
+        from ..children import free_port
         from ..faults import ChildRobots, ProcessFaults
-        from ..launch import LEASE_MS, _Progress
-        from ..spawn import ForkingChildren
+        from ..launcher import Launcher, forking_children
+        from ..topology import LEASE_MS, soak_topology
+        from ..world_pipe import WorldProgress
 
         keys = Keys(self.record.swarm)
         for old in self.logdir.glob("*.log") if self.logdir.exists() else ():
             old.unlink()
-        try:
-            inner = ForkingChildren(self.logdir)
-        except OSError as exc:
-            raise BadInput(f"--out {self.logdir.parent}: cannot hold {self.logdir.name}/ ({exc.strerror})") from None
+        inner = forking_children(self.logdir, self.logdir.parent)
         children = self.children = _TrackedChildren(inner)
         self.port = free_port()
         endpoint = f"tcp/127.0.0.1:{self.port}"
-        link = ["--swarm", keys.swarm, "--lease-ms", str(LEASE_MS)]
-        common = ["--connect", endpoint, *link]
-        self.router_argv = zenform_argv("router", "--listen", endpoint, *link)
         summary_file = self.logdir / "summary.json"
         summary_file.unlink(missing_ok=True)
-        faults = ProcessFaults(ChildRobots(children, lambda i: zenform_argv("robot", "--id", str(i), *common),  # type: ignore[arg-type]
-                                           lambda i: zenform_argv("babble", "--id", str(i), *common)))
+        launcher = Launcher(soak_topology(scenario=self.scenario_path, count=self.sc.count, endpoint=endpoint,
+                                          port=self.port, swarm=keys.swarm, log_path=self.log_path,
+                                          summary_file=summary_file, start_timeout_s=START_TIMEOUT_S,
+                                          split_size=getattr(self.args, "split_size", None)), children)
+        self.launcher = launcher
+        faults = ProcessFaults(ChildRobots(children, launcher.topology.robot_argv,  # type: ignore[arg-type]
+                                           launcher.topology.babble_argv))
         self.faults = faults
         self.actions = ProcessActions(keys, [], {}, faults=faults)
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
-        robots = [f"robot-{i}" for i in range(self.sc.count)]
         progress = None
         bus = None
         rec = self.record
         worker = threading.Thread(target=self._events_worker, name="soak-events", daemon=True)
         chaos = None
         try:
-            inner.prestart()
-            router = children.start("router", self.router_argv)
-            wait_for_port(self.port, router, 30.0)
+            launcher.prestart()
+            launcher.start("router")
             bus = ZenohBus(open_session(zenoh_config(mode="client", connect=[endpoint], lease_ms=LEASE_MS)))
-            self.actions.events = EventLog(bus, keys, "soak")  # its fault_carried_out reports
+            self.actions.acks = bus.publisher(keys.fault_acks)  # what it carried out, acknowledged
             bus.subscribe_typed(keys.events, decode_event, self._on_event, lambda key, error: None)
+            bus.subscribe_typed(keys.fault_announcements, FaultAnnouncement.decode, self._on_announcement,
+                                lambda key, error: None)
+            bus.subscribe_typed(keys.babble_reports, BabbleReport.decode,
+                                lambda key, r: self._babbled.__setitem__(r.pid, r.sent), lambda key, error: None)
             prefix = keys.ns + "/alive/"
             bus.watch_liveliness(keys.alive_all, lambda key, alive: rec.liveliness.append(
                 (round(time.time(), 3), key.removeprefix(prefix), alive)))
             worker.start()
-            world = children.start("world", zenform_argv(
-                "world", str(self.scenario_path), *common, "--wait-recorder", "--progress",
-                "--process-faults", "stdio", "--start-timeout", str(START_TIMEOUT_S),
-                "--summary-json", str(summary_file)), capture_stdio=True)
-            progress = _Progress(world, enabled=False, on_fault=faults)
-            children.start("recorder", zenform_argv("record", "-o", str(self.log_path), *common,
-                                                     *self._split_args()))
-            for i, name in enumerate(robots):
-                children.start(name, zenform_argv("robot", "--id", str(i), *common))
+            world = launcher.start("world")["world"]
+            progress = WorldProgress(world, enabled=False)
+            launcher.start("recorder", "robots")
             self.say(f"{self.sc.count} robots, {self.sc.duration_s:g} s realtime, {len(self.steps)} chaos steps; "
                      f"logs in {self.logdir}")
             deadline = time.monotonic() + START_TIMEOUT_S + 10.0
@@ -297,13 +293,8 @@ class Soak:
             next_sample = t_start + min(3.0, WARMUP_S * 0.6)
             warned: set[int] = set()
             while world.poll() is None and not progress.finished.is_set():
-                if not self._router_down.is_set() and children.procs["router"].poll() is not None:
-                    raise ZenformError(f"the router exited ({children.last_line('router') or 'no message'}); "
-                                       f"logs in {self.logdir}")
-                if children.procs["recorder"].poll() is not None:
-                    raise ZenformError(f"the recorder exited ({children.last_line('recorder') or 'no message'}); "
-                                       f"logs in {self.logdir}")
-                for name in faults.unexpected_exits(children.procs, robots, warned):
+                launcher.check(skip=("router",) if self._router_down.is_set() else ())
+                for name in faults.unexpected_exits(children.procs, launcher.robots(), warned):
                     rec.unexpected_exits.append(f"{name} exited with code {children.procs[name].returncode} "
                                                 f"(log: {self.logdir / (name + '.log')})")
                     self.say(f"warning: {rec.unexpected_exits[-1]}")
@@ -316,13 +307,7 @@ class Soak:
                 raise ZenformError(f"the world failed: {children.last_line('world') or 'no message'}")
         except KeyboardInterrupt:
             rec.interrupted = True
-            world_proc = children.procs.get("world")
-            if world_proc is not None and world_proc.poll() is None:
-                signal_group(world_proc, signal.SIGTERM)
-                end = time.monotonic() + 10.0
-                while world_proc.poll() is None and not (progress and progress.finished.is_set()) \
-                        and time.monotonic() < end:
-                    time.sleep(0.05)
+            launcher.end_world_early(progress.finished if progress else None)
         finally:
             self.stop.set()
             if chaos is not None:
@@ -331,19 +316,7 @@ class Soak:
                 self._stopping = True
                 rec.left_pending = [{"index": i, **f} for i, f in self.actions.pending.items()]
                 rec.actions_log = list(self.actions.log)
-                for name in list(children.procs):
-                    signal_group(children.procs[name], signal.SIGCONT)
-                children.stop([n for n in children.procs if n.startswith(("robot-", "babbler-"))], 5.0)
-                children.stop(["recorder"], 30.0)
-                if bus is not None:
-                    bus.close(3.0)
-                if progress is not None:
-                    if not progress.finished.is_set():
-                        signal_group(children.procs["world"], signal.SIGTERM)
-                    progress.release(10.0)
-                children.stop(["world"], 5.0)
-                children.stop(["router"], 5.0)
-                inner.close()
+                launcher.stop({"world": lambda: self._release_world(bus, progress)})
             self._release.set()
             self._queue.put(None)
             for thread in (chaos, worker):
@@ -351,7 +324,8 @@ class Soak:
                     thread.join(10.0)
         for entry in children.every:
             if entry["name"].startswith("babbler-"):
-                rec.babblers.append({"slot": int(entry["name"].split("-")[1]), "started": entry["started"],
+                rec.babblers.append({"slot": int(entry["name"].split("-")[1]), "pid": entry["proc"].pid,
+                                     "started": entry["started"],
                                      "stopped": entry["stopped"]})
         self._babbler_counts()
         rec.leftovers = leftovers(children.every, keys.swarm)
@@ -361,6 +335,18 @@ class Soak:
         if recorder is not None and recorder.returncode not in (0, None) and not rec.interrupted:
             rec.errors.append(f"the recorder failed: {children.last_line('recorder')}")
         return rec
+
+    def _release_world(self, bus, progress) -> None:
+        """Before the world is stopped: the soak's own session closes; a world that has not
+        finished ends its run early; then it is released from its pipe."""
+        from ..children import signal_group
+
+        if bus is not None:
+            bus.close(3.0)
+        if progress is not None:
+            if not progress.finished.is_set():
+                signal_group(self.children.procs["world"], signal.SIGTERM)
+            progress.release(10.0)
 
     def _sample(self, t: float) -> None:
         for role in ("world", "recorder", "router"):
@@ -375,14 +361,6 @@ class Soak:
         self.record.load.append((round(t, 1), *os.getloadavg()))
 
     def _babbler_counts(self) -> None:
-        """Each babbler's own count, from the lines it wrote to its log, in order per slot."""
-        per_slot: defaultdict[int, list[int]] = defaultdict(list)
-        for path in self.logdir.glob("babbler-*.log"):
-            slot = int(path.stem.split("-")[1])
-            per_slot[slot] = [int(n) for n in re.findall(r"^babbled (\d+) messages$", path.read_text(errors="replace"), re.M)]
-        seen: Counter[int] = Counter()
-        for b in sorted(self.record.babblers, key=lambda b: b["started"]):
-            k = seen[b["slot"]]
-            seen[b["slot"]] += 1
-            counts = per_slot.get(b["slot"], [])
-            b["published"] = counts[k] if k < len(counts) else None
+        """Each babbler's own count, from the BabbleReport it put as it exited (by its pid)."""
+        for b in self.record.babblers:
+            b["published"] = self._babbled.get(b.get("pid", -1))
