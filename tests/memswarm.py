@@ -68,6 +68,9 @@ class _ProcessBus:
     def query(self, key: str, timeout_s: float, params: str = "", payload: bytes | None = None):
         return [] if self.dead else self.bus.query(key, timeout_s, params, payload)
 
+    def replies(self, key: str, timeout_s: float, params: str = "", payload: bytes | None = None):
+        return [] if self.dead else self.bus.replies(key, timeout_s, params, payload)
+
     def hang(self) -> None:
         """As a hung process: it hears and says nothing, and its tokens stay."""
         self.dead = True
@@ -137,16 +140,19 @@ class MemorySwarm:
         free slot first (AssertionError if the world grants none). With `fetch`, it asks for its
         goal and slot (BadInput if refused, as the real robot exits 2 on it). `honours_kill`: an
         unsupervised robot, which carries out a kill fault that names it on itself."""
-        import json
         import secrets
+
+        from protocol.bus import ask
+        from protocol.control import Refusal, SlotGrant, SlotRequest
 
         nonce = nonce or secrets.token_hex(8)
         pbus = _ProcessBus(self.bus, self._holders)
         pbus.deferred_keys.add(self.keys.fault_announcements)
         if rid is None:
-            answers = [json.loads(p) for _k, p in pbus.query(self.keys.slots, 1.0, f"nonce={nonce}")]
-            assert answers and isinstance(answers[0].get("slot"), int), answers
-            rid = answers[0]["slot"]
+            answers = ask(pbus, self.keys.slots, 1.0, SlotGrant.decode, Refusal.decode,  # type: ignore[arg-type]
+                          payload=SlotRequest(nonce).encode())
+            assert answers and isinstance(answers[0].ok, SlotGrant), answers
+            rid = answers[0].ok.slot
         node = RobotNode(pbus, self.keys, rid, nonce)  # type: ignore[arg-type]
         self.robots[nonce] = (node, pbus)
         if honours_kill:

@@ -12,8 +12,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol import DECODERS, Cmd, Event, Goal, ProtocolError, Sense, WorldState
-from protocol.control import FAULT_DECODERS, BabbleReport, FaultAck, FaultAnnouncement, RobotReport
+from protocol import DECODERS as DATA_DECODERS
+from protocol import Cmd, Event, Goal, ProtocolError, Sense, WorldState
+from protocol.control import (
+    FAULT_DECODERS,
+    REPLY_DECODERS,
+    BabbleReport,
+    FaultAck,
+    FaultAnnouncement,
+    RobotReport,
+)
 from protocol.mcap_schemas import MESSAGE_CLASSES, SCHEMAS, schema_for
 from tests.fuzz.payloads import (
     cmd_messages,
@@ -23,8 +31,10 @@ from tests.fuzz.payloads import (
     sense_messages,
 )
 from tests.protocol.jsonschema_subset import errors
+from tests.protocol.test_control_replies import SAMPLES as REPLY_SAMPLES
 
 TYPES = sorted(MESSAGE_CLASSES)
+DECODERS = {**DATA_DECODERS, **REPLY_DECODERS}  # the data plane's messages and the control plane's
 
 
 def _schema(kind: str) -> dict:
@@ -55,7 +65,7 @@ def test_the_decoder_refuses_a_message_without_a_required_field_and_so_does_the_
     assert errors(_schema(kind), {**good, "extra": 1})
 
 
-ALL_DECODERS = {**DECODERS, **FAULT_DECODERS}
+ALL_DECODERS = {**DECODERS, **FAULT_DECODERS}  # DECODERS has the replies already
 _rng = np.random.default_rng(0)
 SAMPLES = {
     "sense": [Sense(1, 2, (1.0, 2.0, 3.0, 4.0)), Sense(3, 4, (0.0,) * 4, (1.0,) * 4, (2.0,) * 4, (0.5, -0.5)),
@@ -76,7 +86,13 @@ SAMPLES = {
     "babble_report": [BabbleReport(2, 77, 1234)],
     "event": [Event(0, "run_start", "world"), Event(5, "deadline_miss", "world", 3, "late",
                                                      {"tick": 4, "robots": [3], "count": 1})],
+    **REPLY_SAMPLES,
 }
+
+
+def test_every_control_reply_has_a_schema():
+    assert set(REPLY_DECODERS) <= set(MESSAGE_CLASSES)
+    assert SCHEMAS["goal_refusal"][0] == "zenform.GoalRefusal" and SCHEMAS["fault_plan"][0] == "zenform.FaultPlan"
 
 
 @pytest.mark.parametrize("kind", TYPES)
