@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from protocol.errors import BadInput
-from tests.conftest import free_port, processes_matching, wait_until
+from tests.conftest import forked_robots, free_port, processes_matching, wait_until
 from zenform.host.children import wait_for_port, zenform_argv
 from zenform.host.spawn import ForkedProcess, ForkingChildren, robot_args
 
@@ -96,12 +96,23 @@ def test_robots_do_not_outlive_a_supervisor_killed_by_sigkill(procs, tmp_path, s
     sup = procs.start("robots", "--ids", "0-3", "--connect", endpoint, "--swarm", swarm, "--log-dir",
                       str(tmp_path / "rl"), name="robots")
 
-    def robots() -> list[str]:
-        return [ln for ln in processes_matching(swarm) if " robot --id " in ln]
+    def robots() -> list[int]:
+        """The supervisor's live robots: exec'd ones by their command line, forked ones (which keep
+        the fork server's) as the fork server's children, by their log file."""
+        if mode == "exec":
+            return [int(ln.split()[0]) for ln in processes_matching(swarm) if " robot --id " in ln]
+        return list(forked_robots(sup.pid).values())
+
+    def alive(pid: int) -> bool:
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+        except OSError:
+            return False
 
     assert wait_until(lambda: len(robots()) == 4, 60), processes_matching(swarm)
+    pids = robots()
     os.kill(sup.pid, signal.SIGKILL)  # no teardown of its own: only PR_SET_PDEATHSIG is left
-    assert wait_until(lambda: not robots(), 15), robots()
+    assert wait_until(lambda: not any(alive(pid) for pid in pids), 15), [pid for pid in pids if alive(pid)]
 
 
 def test_a_fork_request_that_fails_reads_as_a_robot_that_failed_at_start(tmp_path, monkeypatch):

@@ -183,8 +183,15 @@ class RunLog:
 
     @property
     def robots(self) -> int:
-        """How many robots the run had: from the first world state, else from the goals seen."""
-        return int(self.states[0].pos.shape[0]) if self.states else len(self.goals)
+        """How many robots the run had: from the first world state, else from the goals seen, else
+        from the scenario (a split part that holds only the run's last events has neither)."""
+        if self.states:
+            return int(self.states[0].pos.shape[0])
+        if self.goals:
+            return len(self.goals)
+        robots = (self.scenario_dict or {}).get("robots")
+        count = robots.get("count") if isinstance(robots, dict) else None
+        return count if isinstance(count, int) and not isinstance(count, bool) and count >= 0 else 0
 
     @property
     def topics(self) -> list[str]:
