@@ -17,7 +17,7 @@ from pathlib import Path
 from protocol.errors import ZenformError
 
 from .plan import SAMPLE_EVERY_S, START_TIMEOUT_S, WARMUP_S, ChaosStep
-from .procs import leftovers, proc_sample
+from .procs import adopt_orphans, leftovers, proc_sample
 
 
 @dataclass
@@ -238,6 +238,7 @@ class Soak:
         from ..world_pipe import WorldProgress
 
         keys = Keys(self.record.swarm)
+        adopt_orphans()  # what outlives its parent stays ours, for `leftovers` to find
         for old in self.logdir.glob("*.log") if self.logdir.exists() else ():
             old.unlink()
         inner = forking_children(self.logdir, self.logdir.parent)
