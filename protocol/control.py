@@ -9,15 +9,13 @@ says what each message means; their schemas are in protocol/mcap_schemas.py.
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import msgpack
-
+from . import fields
 from .errors import ProtocolError
-from .messages import MAX_MAGNITUDE, VERSION
+from .fields import VERSION
 
 # --- process faults: announcements, acknowledgements, supervisor reports ---
 #
@@ -34,70 +32,6 @@ PROCESS_FAULT_KINDS = ("kill", "freeze", "restart", "babble")
 FAULT_PHASES = ("start", "end")
 MAX_FAULT_MESSAGE_BYTES = 64 * 1024  # one announcement names at most a few thousand robots
 MAX_FAULT_ROBOTS = 8192
-
-
-def _fault_unpack(kind: str, payload: bytes) -> dict[str, Any]:
-    if not isinstance(payload, (bytes, bytearray, memoryview)):
-        raise ProtocolError(kind, "", "payload is not bytes")
-    if len(payload) > MAX_FAULT_MESSAGE_BYTES:
-        raise ProtocolError(kind, "", f"payload of {len(payload)} bytes exceeds {MAX_FAULT_MESSAGE_BYTES}")
-    try:
-        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
-    except Exception as exc:  # msgpack raises a zoo of types on garbage
-        raise ProtocolError(kind, "", f"not msgpack ({type(exc).__name__})") from None
-    if not isinstance(obj, dict):
-        raise ProtocolError(kind, "", f"expected a map, got {type(obj).__name__}")
-    v = obj.get("v")
-    if v != VERSION or isinstance(v, bool):
-        raise ProtocolError(kind, "v", f"unknown version {v!r} (this build speaks {VERSION})")
-    return obj
-
-
-def _fault_fields(kind: str, obj: dict[str, Any], required: tuple[str, ...], optional: tuple[str, ...]) -> None:
-    for name in required:
-        if name not in obj:
-            raise ProtocolError(kind, name, "missing")
-    for name in obj:
-        if name != "v" and name not in required and name not in optional:
-            raise ProtocolError(kind, str(name), "unknown field")
-
-
-def _fault_int(kind: str, name: str, value: Any, minimum: int = 0) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ProtocolError(kind, name, f"expected an integer, got {type(value).__name__}")
-    if value < minimum or value >= 1 << 63:
-        raise ProtocolError(kind, name, f"out of range ({value})")
-    return value
-
-
-def _fault_str(kind: str, name: str, value: Any, max_len: int) -> str:
-    if not isinstance(value, str):
-        raise ProtocolError(kind, name, f"expected a string, got {type(value).__name__}")
-    if len(value) > max_len:
-        raise ProtocolError(kind, name, f"longer than {max_len} characters")
-    return value
-
-
-def _fault_ids(kind: str, name: str, value: Any) -> tuple[int, ...]:
-    if not isinstance(value, list) or len(value) > MAX_FAULT_ROBOTS:
-        raise ProtocolError(kind, name, f"expected a list of at most {MAX_FAULT_ROBOTS} integers")
-    return tuple(_fault_int(kind, f"{name}[{i}]", x) for i, x in enumerate(value))
-
-
-def _fault_one_of(kind: str, name: str, value: Any, allowed: tuple[str, ...]) -> str:
-    if value not in allowed or not isinstance(value, str):
-        raise ProtocolError(kind, name, f"expected one of {', '.join(allowed)}, got {value!r}"[:200])
-    return value
-
-
-def _fault_bool(kind: str, name: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise ProtocolError(kind, name, f"expected true or false, got {type(value).__name__}")
-    return value
-
-
-def _fault_pack(obj: dict[str, Any]) -> bytes:
-    return msgpack.packb({"v": VERSION, **obj}, use_bin_type=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,19 +58,19 @@ class FaultAnnouncement:
 
     def encode(self) -> bytes:
         """The msgpack bytes on the wire."""
-        return _fault_pack({"t_ns": self.t_ns, "fault": self.fault, "fault_kind": self.fault_kind, "phase": self.phase,
+        return fields.pack({"v": VERSION, "t_ns": self.t_ns, "fault": self.fault, "fault_kind": self.fault_kind, "phase": self.phase,
                       "robots": list(self.robots), "detail": self.detail})
 
     @classmethod
     def decode(cls, payload: bytes) -> FaultAnnouncement:
         """A checked announcement, or ProtocolError naming the field."""
         k = cls.KIND
-        o = _fault_unpack(k, payload)
-        _fault_fields(k, o, cls.REQUIRED, cls.OPTIONAL)
-        return cls(t_ns=_fault_int(k, "t_ns", o["t_ns"]), fault=_fault_int(k, "fault", o["fault"]),
-                   fault_kind=_fault_one_of(k, "fault_kind", o["fault_kind"], PROCESS_FAULT_KINDS),
-                   phase=_fault_one_of(k, "phase", o["phase"], FAULT_PHASES), robots=_fault_ids(k, "robots", o["robots"]),
-                   detail=_fault_str(k, "detail", o.get("detail", ""), 1024))
+        o = fields.unpack(k, payload, MAX_FAULT_MESSAGE_BYTES)
+        fields.check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
+        return cls(t_ns=fields.integer(k, "t_ns", o["t_ns"]), fault=fields.integer(k, "fault", o["fault"]),
+                   fault_kind=fields.one_of(k, "fault_kind", o["fault_kind"], PROCESS_FAULT_KINDS),
+                   phase=fields.one_of(k, "phase", o["phase"], FAULT_PHASES), robots=fields.integers(k, "robots", o["robots"], MAX_FAULT_ROBOTS),
+                   detail=fields.string(k, "detail", o.get("detail", ""), 1024))
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,20 +95,20 @@ class FaultAck:
 
     def encode(self) -> bytes:
         """The msgpack bytes on the wire."""
-        return _fault_pack({"fault": self.fault, "fault_kind": self.fault_kind, "phase": self.phase, "robot": self.robot,
+        return fields.pack({"v": VERSION, "fault": self.fault, "fault_kind": self.fault_kind, "phase": self.phase, "robot": self.robot,
                       "action": self.action, "by": self.by, "host": self.host, "pids": list(self.pids)})
 
     @classmethod
     def decode(cls, payload: bytes) -> FaultAck:
         """A checked acknowledgement, or ProtocolError naming the field."""
         k = cls.KIND
-        o = _fault_unpack(k, payload)
-        _fault_fields(k, o, cls.REQUIRED, cls.OPTIONAL)
-        return cls(fault=_fault_int(k, "fault", o["fault"]),
-                   fault_kind=_fault_one_of(k, "fault_kind", o["fault_kind"], PROCESS_FAULT_KINDS),
-                   phase=_fault_one_of(k, "phase", o["phase"], FAULT_PHASES), robot=_fault_int(k, "robot", o["robot"]),
-                   action=_fault_str(k, "action", o["action"], 128), by=_fault_str(k, "by", o["by"], 128),
-                   host=_fault_str(k, "host", o["host"], 256), pids=_fault_ids(k, "pids", o.get("pids", [])))
+        o = fields.unpack(k, payload, MAX_FAULT_MESSAGE_BYTES)
+        fields.check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
+        return cls(fault=fields.integer(k, "fault", o["fault"]),
+                   fault_kind=fields.one_of(k, "fault_kind", o["fault_kind"], PROCESS_FAULT_KINDS),
+                   phase=fields.one_of(k, "phase", o["phase"], FAULT_PHASES), robot=fields.integer(k, "robot", o["robot"]),
+                   action=fields.string(k, "action", o["action"], 128), by=fields.string(k, "by", o["by"], 128),
+                   host=fields.string(k, "host", o["host"], 256), pids=fields.integers(k, "pids", o.get("pids", []), MAX_FAULT_ROBOTS))
 
 
 @dataclass(frozen=True, slots=True)
@@ -195,18 +129,18 @@ class RobotReport:
 
     def encode(self) -> bytes:
         """The msgpack bytes on the wire."""
-        return _fault_pack({"robot": self.robot, "pid": self.pid, "host": self.host, "inc": self.inc,
+        return fields.pack({"v": VERSION, "robot": self.robot, "pid": self.pid, "host": self.host, "inc": self.inc,
                       "supervised": self.supervised})
 
     @classmethod
     def decode(cls, payload: bytes) -> RobotReport:
         """A checked report, or ProtocolError naming the field."""
         k = cls.KIND
-        o = _fault_unpack(k, payload)
-        _fault_fields(k, o, cls.REQUIRED, cls.OPTIONAL)
-        return cls(robot=_fault_int(k, "robot", o["robot"]), pid=_fault_int(k, "pid", o["pid"], 1),
-                   host=_fault_str(k, "host", o["host"], 256), inc=_fault_str(k, "inc", o["inc"], 64),
-                   supervised=_fault_bool(k, "supervised", o["supervised"]))
+        o = fields.unpack(k, payload, MAX_FAULT_MESSAGE_BYTES)
+        fields.check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
+        return cls(robot=fields.integer(k, "robot", o["robot"]), pid=fields.integer(k, "pid", o["pid"], 1),
+                   host=fields.string(k, "host", o["host"], 256), inc=fields.string(k, "inc", o["inc"], 64),
+                   supervised=fields.boolean(k, "supervised", o["supervised"]))
 
 
 @dataclass(frozen=True, slots=True)
@@ -223,16 +157,16 @@ class BabbleReport:
 
     def encode(self) -> bytes:
         """The msgpack bytes on the wire."""
-        return _fault_pack({"robot": self.robot, "pid": self.pid, "sent": self.sent})
+        return fields.pack({"v": VERSION, "robot": self.robot, "pid": self.pid, "sent": self.sent})
 
     @classmethod
     def decode(cls, payload: bytes) -> BabbleReport:
         """A checked report, or ProtocolError naming the field."""
         k = cls.KIND
-        o = _fault_unpack(k, payload)
-        _fault_fields(k, o, cls.REQUIRED, cls.OPTIONAL)
-        return cls(robot=_fault_int(k, "robot", o["robot"]), pid=_fault_int(k, "pid", o["pid"], 1),
-                   sent=_fault_int(k, "sent", o["sent"]))
+        o = fields.unpack(k, payload, MAX_FAULT_MESSAGE_BYTES)
+        fields.check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
+        return cls(robot=fields.integer(k, "robot", o["robot"]), pid=fields.integer(k, "pid", o["pid"], 1),
+                   sent=fields.integer(k, "sent", o["sent"]))
 
 
 FAULT_MESSAGES: dict[str, type[FaultAnnouncement | FaultAck | RobotReport | BabbleReport]] = {
@@ -260,100 +194,17 @@ _NONCE_RE = re.compile(r"[A-Za-z0-9]{8,64}")
 _RELAY_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
-# The field checks, as protocol/messages.py makes them (its helpers are private to it).
-def _pack(obj: Any) -> bytes:
-    return msgpack.packb(obj, use_bin_type=True)
-
-
-def _check_keys(kind: str, obj: dict[str, Any], required: tuple[str, ...], optional: tuple[str, ...] = ()) -> None:
-    for name in required:
-        if name not in obj:
-            raise ProtocolError(kind, name, "missing")
-    allowed = {"v", *required, *optional}
-    for name in obj:
-        if name not in allowed:
-            raise ProtocolError(kind, str(name), "unknown field")
-
-
-def _int(kind: str, name: str, value: Any, minimum: int = 0) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ProtocolError(kind, name, f"expected an integer, got {type(value).__name__}")
-    if value < minimum or value >= 1 << 63:
-        raise ProtocolError(kind, name, f"out of range ({value})")
-    return value
-
-
-def _float(kind: str, name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ProtocolError(kind, name, f"expected a number, got {type(value).__name__}")
-    value = float(value)
-    if not -MAX_MAGNITUDE <= value <= MAX_MAGNITUDE:  # NaN fails this too
-        raise ProtocolError(kind, name, "not finite" if not math.isfinite(value) else
-                            f"magnitude {abs(value):.3g} exceeds {MAX_MAGNITUDE:.0e}")
-    return value
-
-
-def _str(kind: str, name: str, value: Any, max_len: int = 256) -> str:
-    if not isinstance(value, str):
-        raise ProtocolError(kind, name, f"expected a string, got {type(value).__name__}")
-    if len(value) > max_len:
-        raise ProtocolError(kind, name, f"longer than {max_len} characters")
-    return value
-
-
-def _plain(kind: str, name: str, value: Any, depth: int = 0) -> None:
-    """JSON-like values only (maps with string keys, lists, finite numbers, strings, booleans, null)."""
-    if depth > 4:
-        raise ProtocolError(kind, name, "nested too deep")
-    if isinstance(value, dict):
-        for key, item in value.items():
-            if not isinstance(key, str):
-                raise ProtocolError(kind, name, "keys must be strings")
-            _plain(kind, name, item, depth + 1)
-    elif isinstance(value, list):
-        for item in value:
-            _plain(kind, name, item, depth + 1)
-    elif isinstance(value, float) and not math.isfinite(value):
-        raise ProtocolError(kind, name, "not finite")
-    elif value is not None and not isinstance(value, (bool, int, float, str)):
-        raise ProtocolError(kind, name, f"unsupported value of type {type(value).__name__}")
-
-
-def _unpack_reply(kind: str, payload: bytes) -> dict[str, Any]:
-    if not isinstance(payload, (bytes, bytearray, memoryview)):
-        raise ProtocolError(kind, "", "payload is not bytes")
-    cap = REPLY_MAX_BYTES[kind]
-    if len(payload) > cap:
-        raise ProtocolError(kind, "", f"payload of {len(payload)} bytes exceeds {cap}")
-    try:
-        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
-    except Exception as exc:  # msgpack raises a zoo of types on garbage
-        raise ProtocolError(kind, "", f"not msgpack ({type(exc).__name__})") from None
-    if not isinstance(obj, dict):
-        raise ProtocolError(kind, "", f"expected a map, got {type(obj).__name__}")
-    v = obj.get("v")
-    if v != VERSION or isinstance(v, bool):
-        raise ProtocolError(kind, "v", f"unknown version {v!r} (this build speaks {VERSION})")
-    return obj
-
-
 def _decoded(cls: Any, kind: str, payload: bytes) -> dict[str, Any]:
-    obj = _unpack_reply(kind, payload)
-    _check_keys(kind, obj, cls.REQUIRED, cls.OPTIONAL)
+    obj = fields.unpack(kind, payload, REPLY_MAX_BYTES[kind])
+    fields.check_keys(kind, obj, cls.REQUIRED, cls.OPTIONAL)
     return obj
 
 
 def _matching(kind: str, name: str, value: Any, pattern: re.Pattern[str], what: str) -> str:
-    text = _str(kind, name, value, 64)
+    text = fields.string(kind, name, value, 64)
     if not pattern.fullmatch(text):
         raise ProtocolError(kind, name, f"expected {what}")
     return text
-
-
-def _ids(kind: str, name: str, value: Any) -> tuple[int, ...]:
-    if not isinstance(value, list) or len(value) > MAX_IDS:
-        raise ProtocolError(kind, name, f"expected a list of at most {MAX_IDS} robot ids")
-    return tuple(_int(kind, f"{name}[{i}]", x) for i, x in enumerate(value))
 
 
 def _pairs(kind: str, name: str, value: Any, second: Any) -> dict[int, Any]:
@@ -364,7 +215,7 @@ def _pairs(kind: str, name: str, value: Any, second: Any) -> dict[int, Any]:
     for i, pair in enumerate(value):
         if not isinstance(pair, list) or len(pair) != 2:
             raise ProtocolError(kind, f"{name}[{i}]", "expected a [robot, value] pair")
-        robot = _int(kind, f"{name}[{i}][0]", pair[0])
+        robot = fields.integer(kind, f"{name}[{i}][0]", pair[0])
         if robot in out:
             raise ProtocolError(kind, f"{name}[{i}][0]", f"robot {robot} given twice")
         out[robot] = second(f"{name}[{i}][1]", pair[1])
@@ -372,7 +223,7 @@ def _pairs(kind: str, name: str, value: Any, second: Any) -> dict[int, Any]:
 
 
 def _reason(kind: str, value: Any) -> str:
-    text = _str(kind, "reason", value, MAX_REASON_CHARS)
+    text = fields.string(kind, "reason", value, MAX_REASON_CHARS)
     if not text.strip() or "\n" in text:
         raise ProtocolError(kind, "reason", "expected one non-empty line")
     return text
@@ -400,14 +251,14 @@ class GoalRefusal:
 
     def encode(self) -> bytes:
         """The msgpack bytes of this refusal."""
-        return _pack({"v": VERSION, "robot": self.robot, "reason": self.reason})
+        return fields.pack({"v": VERSION, "robot": self.robot, "reason": self.reason})
 
     @classmethod
     def decode(cls, payload: bytes) -> GoalRefusal:
         """A goal refusal from the wire; ProtocolError if bad."""
         k = "goal_refusal"
         o = _decoded(cls, k, payload)
-        return cls(robot=_int(k, "robot", o["robot"]), reason=_reason(k, o["reason"]))
+        return cls(robot=fields.integer(k, "robot", o["robot"]), reason=_reason(k, o["reason"]))
 
 
 @dataclass(frozen=True, slots=True)
@@ -427,7 +278,7 @@ class Refusal:
 
     def encode(self) -> bytes:
         """The msgpack bytes of this refusal."""
-        return _pack({"v": VERSION, "reason": self.reason})
+        return fields.pack({"v": VERSION, "reason": self.reason})
 
     @classmethod
     def decode(cls, payload: bytes) -> Refusal:
@@ -449,7 +300,7 @@ class SlotRequest:
 
     def encode(self) -> bytes:
         """The msgpack bytes of this request."""
-        return _pack({"v": VERSION, "nonce": self.nonce})
+        return fields.pack({"v": VERSION, "nonce": self.nonce})
 
     @classmethod
     def decode(cls, payload: bytes) -> SlotRequest:
@@ -471,14 +322,14 @@ class SlotGrant:
 
     def encode(self) -> bytes:
         """The msgpack bytes of this grant."""
-        return _pack({"v": VERSION, "slot": self.slot, "robots": self.robots})
+        return fields.pack({"v": VERSION, "slot": self.slot, "robots": self.robots})
 
     @classmethod
     def decode(cls, payload: bytes) -> SlotGrant:
         """A slot grant from the wire (slot < robots); ProtocolError if bad."""
         k = "slot_grant"
         o = _decoded(cls, k, payload)
-        slot, robots = _int(k, "slot", o["slot"]), _int(k, "robots", o["robots"], 1)
+        slot, robots = fields.integer(k, "slot", o["slot"]), fields.integer(k, "robots", o["robots"], 1)
         if slot >= robots:
             raise ProtocolError(k, "slot", f"{slot} is not below robots ({robots})")
         return cls(slot=slot, robots=robots)
@@ -499,7 +350,7 @@ class SensingRequest:
 
     def encode(self) -> bytes:
         """The msgpack bytes of this request."""
-        return _pack({"v": VERSION, "relay": self.relay, "nonce": self.nonce,
+        return fields.pack({"v": VERSION, "relay": self.relay, "nonce": self.nonce,
                       "take": list(self.take), "give": list(self.give)})
 
     @classmethod
@@ -510,7 +361,7 @@ class SensingRequest:
         o = _decoded(cls, k, payload)
         return cls(relay=_matching(k, "relay", o["relay"], _RELAY_RE, "1-64 letters, digits, '_' or '-'"),
                    nonce=_matching(k, "nonce", o["nonce"], _NONCE_RE, "8-64 letters or digits"),
-                   take=_ids(k, "take", o.get("take", [])), give=_ids(k, "give", o.get("give", [])))
+                   take=fields.integers(k, "take", o.get("take", []), MAX_IDS, "robot ids"), give=fields.integers(k, "give", o.get("give", []), MAX_IDS, "robot ids"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -531,7 +382,7 @@ class SensingAnswer:
 
     def encode(self) -> bytes:
         """The msgpack bytes of this answer (pairs sorted by robot)."""
-        return _pack({"v": VERSION, "tick": self.tick, "take": [[i, t] for i, t in sorted(self.take.items())],
+        return fields.pack({"v": VERSION, "tick": self.tick, "take": [[i, t] for i, t in sorted(self.take.items())],
                       "give": [[i, t] for i, t in sorted(self.give.items())],
                       "refused": [[i, why] for i, why in sorted(self.refused.items())]})
 
@@ -540,10 +391,10 @@ class SensingAnswer:
         """A sensing answer from the wire; ProtocolError if bad."""
         k = "sensing_answer"
         o = _decoded(cls, k, payload)
-        return cls(tick=_int(k, "tick", o["tick"]),
-                   take=_pairs(k, "take", o["take"], lambda n, v: _int(k, n, v)),
-                   give=_pairs(k, "give", o["give"], lambda n, v: None if v is None else _int(k, n, v)),
-                   refused=_pairs(k, "refused", o["refused"], lambda n, v: _str(k, n, v, MAX_REASON_CHARS)))
+        return cls(tick=fields.integer(k, "tick", o["tick"]),
+                   take=_pairs(k, "take", o["take"], lambda n, v: fields.integer(k, n, v)),
+                   give=_pairs(k, "give", o["give"], lambda n, v: None if v is None else fields.integer(k, n, v)),
+                   refused=_pairs(k, "refused", o["refused"], lambda n, v: fields.string(k, n, v, MAX_REASON_CHARS)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -560,7 +411,7 @@ class FaultPlan:
 
     def encode(self) -> bytes:
         """The msgpack bytes of this plan."""
-        return _pack({"v": VERSION, "faults": [dict(f) for f in self.faults]})
+        return fields.pack({"v": VERSION, "faults": [dict(f) for f in self.faults]})
 
     @classmethod
     def decode(cls, payload: bytes) -> FaultPlan:
@@ -573,7 +424,7 @@ class FaultPlan:
         for i, f in enumerate(faults):
             if not isinstance(f, dict):
                 raise ProtocolError(k, f"faults[{i}]", f"expected a table, got {type(f).__name__}")
-            _plain(k, f"faults[{i}]", f)
+            fields.plain(k, f"faults[{i}]", f)
         return cls(faults=tuple(faults))
 
 
@@ -591,7 +442,7 @@ class FaultPlanAccepted:
 
     def encode(self) -> bytes:
         """The msgpack bytes of this answer."""
-        return _pack({"v": VERSION, "now_s": float(self.now_s), "indices": list(self.indices),
+        return fields.pack({"v": VERSION, "now_s": float(self.now_s), "indices": list(self.indices),
                       "accepted": list(self.accepted)})
 
     @classmethod
@@ -599,15 +450,15 @@ class FaultPlanAccepted:
         """An accepted plan's answer from the wire (one description an index); ProtocolError if bad."""
         k = "fault_plan_accepted"
         o = _decoded(cls, k, payload)
-        now_s = _float(k, "now_s", o["now_s"])
+        now_s = fields.number(k, "now_s", o["now_s"])
         if now_s < 0:
             raise ProtocolError(k, "now_s", "must be >= 0")
-        indices = _ids(k, "indices", o["indices"])
+        indices = fields.integers(k, "indices", o["indices"], MAX_IDS, "robot ids")
         accepted = o["accepted"]
         if not isinstance(accepted, list) or len(accepted) != len(indices):
             raise ProtocolError(k, "accepted", f"expected a list of {len(indices)} descriptions, one an index")
         return cls(now_s=now_s, indices=indices,
-                   accepted=tuple(_str(k, f"accepted[{i}]", a, 1024) for i, a in enumerate(accepted)))
+                   accepted=tuple(fields.string(k, f"accepted[{i}]", a, 1024) for i, a in enumerate(accepted)))
 
 
 REPLY_DECODERS = {"goal_refusal": GoalRefusal.decode, "refusal": Refusal.decode,

@@ -17,10 +17,11 @@ from typing import Any, TypeVar
 
 import msgpack
 
+from . import fields
 from .errors import ProtocolError
 from .events import EventPayload, decode_data
+from .fields import MAX_MAGNITUDE, VERSION
 
-VERSION = 1
 FEEDFORWARD_MODES = ("known", "dob", "none")
 # Robot models (world.scenario.specs): what a body is, what `Cmd.u` means, what a Sense adds of the robot's own state.
 ROBOT_MODELS = ("point", "unicycle", "double_integrator")
@@ -37,76 +38,9 @@ MAX_BYTES = {
     "world_state": 64 * 1024 * 1024,
 }
 
-# The largest magnitude of any number a sense, goal or command carries (m, m/s, rad, gains).
-# Finite is not enough: a command of 1e308 m/s overflows the world's first square to inf and
-# poisons every robot's sensing after it. Any product of a few numbers up to 1e12 is finite.
-MAX_MAGNITUDE = 1e12
 
 Vec2 = tuple[float, float]
 Vec4 = tuple[float, float, float, float]
-
-
-def _unpack(kind: str, payload: bytes) -> dict[str, Any]:
-    if not isinstance(payload, (bytes, bytearray, memoryview)):
-        raise ProtocolError(kind, "", "payload is not bytes")
-    if len(payload) > MAX_BYTES[kind]:
-        raise ProtocolError(kind, "", f"payload of {len(payload)} bytes exceeds {MAX_BYTES[kind]}")
-    try:
-        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
-    except Exception as exc:  # msgpack raises a zoo of types on garbage
-        raise ProtocolError(kind, "", f"not msgpack ({type(exc).__name__})") from None
-    if not isinstance(obj, dict):
-        raise ProtocolError(kind, "", f"expected a map, got {type(obj).__name__}")
-    v = obj.get("v")
-    if v != VERSION or isinstance(v, bool):
-        raise ProtocolError(kind, "v", f"unknown version {v!r} (this build speaks {VERSION})")
-    return obj
-
-
-def _check_keys(kind: str, obj: dict[str, Any], required: tuple[str, ...], optional: tuple[str, ...] = ()) -> None:
-    for name in required:
-        if name not in obj:
-            raise ProtocolError(kind, name, "missing")
-    allowed = {"v", *required, *optional}
-    for name in obj:
-        if name not in allowed:
-            raise ProtocolError(kind, str(name), "unknown field")
-
-
-def _int(kind: str, name: str, value: Any, minimum: int = 0) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ProtocolError(kind, name, f"expected an integer, got {type(value).__name__}")
-    if value < minimum or value >= 1 << 63:
-        raise ProtocolError(kind, name, f"out of range ({value})")
-    return value
-
-
-def _float(kind: str, name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ProtocolError(kind, name, f"expected a number, got {type(value).__name__}")
-    value = float(value)
-    if not -MAX_MAGNITUDE <= value <= MAX_MAGNITUDE:  # NaN fails this too
-        raise ProtocolError(kind, name, "not finite" if not math.isfinite(value) else
-                            f"magnitude {abs(value):.3g} exceeds {MAX_MAGNITUDE:.0e}")
-    return value
-
-
-def _vec(kind: str, name: str, value: Any, n: int) -> tuple[float, ...]:
-    if not isinstance(value, list) or len(value) != n:
-        raise ProtocolError(kind, name, f"expected a list of {n} numbers")
-    return tuple(_float(kind, f"{name}[{i}]", x) for i, x in enumerate(value))
-
-
-def _opt_vec(kind: str, name: str, value: Any, n: int) -> tuple[float, ...] | None:
-    return None if value is None else _vec(kind, name, value, n)
-
-
-def _str(kind: str, name: str, value: Any, max_len: int = 256) -> str:
-    if not isinstance(value, str):
-        raise ProtocolError(kind, name, f"expected a string, got {type(value).__name__}")
-    if len(value) > max_len:
-        raise ProtocolError(kind, name, f"longer than {max_len} characters")
-    return value
 
 
 def _fast_vec(value: Any, n: int) -> bool:
@@ -129,8 +63,8 @@ _SENSE_OWN_FIELDS = (_SENSE_FIELDS | {"heading"}, _SENSE_FIELDS | {"vel"})  # a 
 _CMD_FIELDS = frozenset(("v", "tick", "t_ns", "u", "inc"))
 
 
-def _pack(obj: Any) -> bytes:  # a message map, or one value of it (encode_senses)
-    return msgpack.packb(obj, use_bin_type=True)
+def _unpack(kind: str, payload: bytes) -> dict[str, Any]:
+    return fields.unpack(kind, payload, MAX_BYTES[kind])
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,7 +105,7 @@ class Sense:
             obj["heading"] = float(self.heading)
         if self.vel is not None:
             obj["vel"] = [float(self.vel[0]), float(self.vel[1])]
-        return _pack(obj)
+        return fields.pack(obj)
 
     @classmethod
     def decode(cls, payload: bytes) -> Sense:
@@ -195,17 +129,17 @@ class Sense:
                 return cls(o["tick"], o["t_ns"], tuple(target), None if nxt is None else tuple(nxt),
                            None if prv is None else tuple(prv), None if tv is None else tuple(tv),
                            heading, None if vel is None else (vel[0], vel[1]))
-        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
+        fields.check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
         heading = o.get("heading")
         return cls(
-            tick=_int(k, "tick", o["tick"]),
-            t_ns=_int(k, "t_ns", o["t_ns"]),
-            target=_vec(k, "target", o["target"], 4),  # type: ignore[arg-type]
-            next=_opt_vec(k, "next", o.get("next"), 4),  # type: ignore[arg-type]
-            prev=_opt_vec(k, "prev", o.get("prev"), 4),  # type: ignore[arg-type]
-            target_vel=_opt_vec(k, "target_vel", o.get("target_vel"), 2),  # type: ignore[arg-type]
-            heading=None if heading is None else _float(k, "heading", heading),
-            vel=_opt_vec(k, "vel", o.get("vel"), 2),  # type: ignore[arg-type]
+            tick=fields.integer(k, "tick", o["tick"]),
+            t_ns=fields.integer(k, "t_ns", o["t_ns"]),
+            target=fields.vector(k, "target", o["target"], 4),  # type: ignore[arg-type]
+            next=fields.optional_vector(k, "next", o.get("next"), 4),  # type: ignore[arg-type]
+            prev=fields.optional_vector(k, "prev", o.get("prev"), 4),  # type: ignore[arg-type]
+            target_vel=fields.optional_vector(k, "target_vel", o.get("target_vel"), 2),  # type: ignore[arg-type]
+            heading=None if heading is None else fields.number(k, "heading", heading),
+            vel=fields.optional_vector(k, "vel", o.get("vel"), 2),  # type: ignore[arg-type]
         )
 
 
@@ -218,7 +152,7 @@ def encode_senses(tick: int, t_ns: int, target: Any, next: Any, prev: Any, targe
     target, next, prev = (np.asarray(a, dtype=float) for a in (target, next, prev))
     n = target.shape[0]
     # The msgpack bytes of Sense.encode's map, fields in its order; every float is 0xcb + big-endian f8.
-    parts = [b"\x87\xa1v" + _pack(VERSION) + b"\xa4tick" + _pack(tick) + b"\xa4t_ns" + _pack(t_ns)
+    parts = [b"\x87\xa1v" + fields.pack(VERSION) + b"\xa4tick" + fields.pack(tick) + b"\xa4t_ns" + fields.pack(t_ns)
              + b"\xa6target\x94", b"\xa4next\x94", b"\xa4prev\x94"]
     tail = b"\xaatarget_vel\x92" + b"".join(b"\xcb" + _f8(float(x)) for x in target_vel)
     offsets, template = [], bytearray()
@@ -310,25 +244,25 @@ class Goal:
         if self.law:
             obj["law"], obj["law_params"] = self.law, self.law_params
             obj["law_deadline_s"] = float(self.law_deadline_s)
-        return _pack(obj)
+        return fields.pack(obj)
 
     @classmethod
     def decode(cls, payload: bytes) -> Goal:
         """A goal from the wire, each field checked (gains > 0, a known feed-forward); ProtocolError if bad."""
         k = "goal"
         o = _unpack(k, payload)
-        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
-        values = {name: _float(k, name, o[name]) for name in cls._FLOATS}
+        fields.check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
+        values = {name: fields.number(k, name, o[name]) for name in cls._FLOATS}
         for name in ("radius_m", "gap_next_rad", "gap_prev_rad", "k_r", "k_theta", "dob_tau_s", "eps_rho_m"):
             if values[name] <= 0:
                 raise ProtocolError(k, name, "must be > 0")
         for name in ("k_w", "max_speed_mps"):
             if values[name] < 0:
                 raise ProtocolError(k, name, "must be >= 0")
-        ff = _str(k, "feedforward", o["feedforward"])
+        ff = fields.string(k, "feedforward", o["feedforward"])
         if ff not in FEEDFORWARD_MODES:
             raise ProtocolError(k, "feedforward", f"expected one of {', '.join(FEEDFORWARD_MODES)}")
-        model = _str(k, "model", o.get("model", "point"))
+        model = fields.string(k, "model", o.get("model", "point"))
         if model not in ROBOT_MODELS:
             raise ProtocolError(k, "model", f"expected one of {', '.join(ROBOT_MODELS)}")
         wanted = MODEL_GOAL_FIELDS[model]
@@ -336,13 +270,13 @@ class Goal:
             if name in wanted:
                 if name not in o:
                     raise ProtocolError(k, name, f"missing (required for model {model})")
-                values[name] = _float(k, name, o[name])
+                values[name] = fields.number(k, name, o[name])
                 if values[name] <= 0:
                     raise ProtocolError(k, name, "must be > 0")
             elif name in o:
                 raise ProtocolError(k, name, f"not a parameter of model {model}")
-        law = _str(k, "law", o.get("law", ""), 200)
-        params = _str(k, "law_params", o.get("law_params", ""), cls.MAX_LAW_PARAMS_CHARS)
+        law = fields.string(k, "law", o.get("law", ""), 200)
+        params = fields.string(k, "law_params", o.get("law_params", ""), cls.MAX_LAW_PARAMS_CHARS)
         deadline = 0.0
         if law:
             try:
@@ -350,13 +284,13 @@ class Goal:
                     raise ValueError("not an object")
             except ValueError as exc:
                 raise ProtocolError(k, "law_params", f"not a JSON object ({str(exc)[:80]})") from None
-            deadline = _float(k, "law_deadline_s", o.get("law_deadline_s", 1.0))
+            deadline = fields.number(k, "law_deadline_s", o.get("law_deadline_s", 1.0))
             if deadline <= 0:
                 raise ProtocolError(k, "law_deadline_s", "must be > 0")
         elif params or "law_deadline_s" in o:
             raise ProtocolError(k, "law_params" if params else "law_deadline_s", "given without a law")
-        return cls(seq=_int(k, "seq", o["seq"]), t_ns=_int(k, "t_ns", o["t_ns"]), feedforward=ff,
-                   holder=_str(k, "holder", o.get("holder", ""), 64), model=model, law=law, law_params=params,
+        return cls(seq=fields.integer(k, "seq", o["seq"]), t_ns=fields.integer(k, "t_ns", o["t_ns"]), feedforward=ff,
+                   holder=fields.string(k, "holder", o.get("holder", ""), 64), model=model, law=law, law_params=params,
                    law_deadline_s=deadline, **values)
 
 
@@ -380,7 +314,7 @@ class Cmd:
 
     def encode(self) -> bytes:
         """The msgpack bytes of this command."""
-        return _pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns, "u": [self.u[0], self.u[1]],
+        return fields.pack({"v": VERSION, "tick": self.tick, "t_ns": self.t_ns, "u": [self.u[0], self.u[1]],
                       "inc": self.inc})
 
     @classmethod
@@ -393,9 +327,9 @@ class Cmd:
             if type(inc) is str and len(inc) <= 64:
                 u = o["u"]
                 return cls(o["tick"], o["t_ns"], (u[0], u[1]), inc)
-        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
-        return cls(tick=_int(k, "tick", o["tick"]), t_ns=_int(k, "t_ns", o["t_ns"]),
-                   u=_vec(k, "u", o["u"], 2), inc=_str(k, "inc", o.get("inc", ""), 64))  # type: ignore[arg-type]
+        fields.check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
+        return cls(tick=fields.integer(k, "tick", o["tick"]), t_ns=fields.integer(k, "t_ns", o["t_ns"]),
+                   u=fields.vector(k, "u", o["u"], 2), inc=fields.string(k, "inc", o.get("inc", ""), 64))  # type: ignore[arg-type]
 
 
 def _array(kind: str, name: str, value: Any, dtype: str, n_items: int | None, width: int) -> Any:
@@ -454,14 +388,14 @@ class WorldState:
                "target": [float(x) for x in self.target]}
         if self.heading is not None:
             obj["heading"] = np.ascontiguousarray(self.heading, dtype="<f8").tobytes()
-        return _pack(obj)
+        return fields.pack(obj)
 
     @classmethod
     def decode(cls, payload: bytes) -> WorldState:
         """A world state from the wire, arrays checked for shape and finiteness; ProtocolError if bad."""
         k = "world_state"
         o = _unpack(k, payload)
-        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
+        fields.check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
         pos = _array(k, "pos", o["pos"], "<f8", None, 2)
         n = pos.shape[0]
         vel = _array(k, "vel", o["vel"], "<f8", n, 2)
@@ -475,8 +409,8 @@ class WorldState:
         alive = flags("alive")  # required: _check_keys has seen it
         present = flags("present") if "present" in o else alive | True
         heading = _array(k, "heading", o["heading"], "<f8", n, 1) if o.get("heading") is not None else None
-        return cls(tick=_int(k, "tick", o["tick"]), t_ns=_int(k, "t_ns", o["t_ns"]), pos=pos, vel=vel,
-                   alive=alive, target=_vec(k, "target", o["target"], 4),  # type: ignore[arg-type]
+        return cls(tick=fields.integer(k, "tick", o["tick"]), t_ns=fields.integer(k, "t_ns", o["t_ns"]), pos=pos, vel=vel,
+                   alive=alive, target=fields.vector(k, "target", o["target"], 4),  # type: ignore[arg-type]
                    present=present, heading=heading)
 
 
@@ -526,7 +460,7 @@ class Event:
 
     def encode(self) -> bytes:
         """The msgpack bytes of this event (`data` as given: `Event.decode` checks it on the way in)."""
-        return _pack({"v": VERSION, "t_ns": self.t_ns, "kind": self.kind, "source": self.source,
+        return fields.pack({"v": VERSION, "t_ns": self.t_ns, "kind": self.kind, "source": self.source,
                       "robot": self.robot, "detail": self.detail, "data": self.data})
 
     @classmethod
@@ -534,15 +468,15 @@ class Event:
         """An event from the wire with its `data` checked JSON-like; `payload` is decoded on first use."""
         k = "event"
         o = _unpack(k, payload)
-        _check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
+        fields.check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
         robot = o.get("robot")
         data = o.get("data", {})
         if not isinstance(data, dict):
             raise ProtocolError(k, "data", "expected a map")
-        return cls(t_ns=_int(k, "t_ns", o["t_ns"]), kind=_str(k, "kind", o["kind"], 64),
-                   source=_str(k, "source", o["source"], 64),
-                   robot=None if robot is None else _int(k, "robot", robot),
-                   detail=_str(k, "detail", o.get("detail", ""), 4096), data=_check_data(k, data))
+        return cls(t_ns=fields.integer(k, "t_ns", o["t_ns"]), kind=fields.string(k, "kind", o["kind"], 64),
+                   source=fields.string(k, "source", o["source"], 64),
+                   robot=None if robot is None else fields.integer(k, "robot", robot),
+                   detail=fields.string(k, "detail", o.get("detail", ""), 4096), data=_check_data(k, data))
 
 
 def typed(event: Event) -> EventPayload | None:
