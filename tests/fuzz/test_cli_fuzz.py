@@ -6,9 +6,6 @@ or starts; an alarm turns a verb that would wait forever into a failure instead 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
-import signal
 import string
 
 import pytest
@@ -21,7 +18,7 @@ from protocol.session import check_endpoint
 from tests.conftest import SCENARIOS, free_port
 from tests.fuzz import CASES
 from tests.fuzz.payloads import fuzz_settings
-from zenform import cli
+from tests.inproc import run_main
 from zenform.args import duration, integer, number, robot_ids, size
 from zenform.logs.recorder import MIN_SPLIT_SIZE
 
@@ -138,38 +135,12 @@ def wrong_argv(draw) -> tuple[str, list[str], str]:
     return verb, argv, kind
 
 
-class _Hung(Exception):
-    pass
-
-
-def _main(argv: list[str]) -> tuple[int, str]:
-    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM)}
-
-    def hung(signum, frame):
-        raise _Hung(f"zenform {' '.join(argv)} did not stop within 20 s")
-
-    signal.signal(signal.SIGALRM, hung)
-    signal.alarm(20)
-    err, out = io.StringIO(), io.StringIO()
-    try:
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-            try:
-                code = cli.main(argv)
-            except SystemExit as exc:
-                code = exc.code if isinstance(exc.code, int) else 2
-    finally:
-        signal.alarm(0)
-        for s, h in saved.items():  # verbs install their own SIGINT/SIGTERM handlers
-            signal.signal(s, h)
-    return code, err.getvalue()
-
-
 @fuzz_settings(150)
 @given(wrong_argv())
 def test_every_wrong_argument_is_one_line_and_exit_2(case):
     verb, argv, kind = case
     CASES[f"cli {verb}"] += 1
-    code, stderr = _main(argv)
+    code, stderr = run_main(argv)
     lines = stderr.strip().splitlines()
     assert code == 2, (argv, kind, code, stderr)
     assert len(lines) == 1 and "Traceback" not in stderr, (argv, kind, stderr)
@@ -184,7 +155,7 @@ def test_random_argv(argv):
     assume(not any(a.startswith(("-h", "--h")) for a in argv))  # help prints many lines, exit 0
     assume(not argv or argv[0] not in BASES)  # a real verb with random args: the test above
     CASES["cli random argv"] += 1
-    code, stderr = _main(argv)
+    code, stderr = run_main(argv)
     assert code == 2 and len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr, (argv, stderr)
 
 
@@ -197,5 +168,5 @@ def test_random_argv(argv):
     ["chaos", "--connect", EP, "--kill", "03"],  # robot ids are canonical decimals
 ])
 def test_regression_cli_cases_the_fuzzing_found(argv):
-    code, stderr = _main(argv)
+    code, stderr = run_main(argv)
     assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
