@@ -20,7 +20,9 @@ from zenform.host.topology import (
     WORLD_PIPE,
     Ready,
     Restart,
+    bare_topology,
     bench_topology,
+    replay_topology,
     run_topology,
     soak_topology,
 )
@@ -128,6 +130,25 @@ def test_bench_the_world_is_the_router_and_the_recorder_is_optional(tmp_path, re
     assert t.stop_order[:2] == (("robots", 10.0), ("recorder", 60.0))
 
 
+def test_bench_bare_loop_is_its_world_and_robots_stopped_as_the_projects(tmp_path):
+    t = bare_topology(count=3, endpoint=EP, port=PORT, swarm="b", rounds=50, timing_json=tmp_path / "t.json")
+    assert [r.name for r in t.roles] == ["world", "robot-0", "robot-1", "robot-2"]
+    assert t.role("world").ready == Ready(PORT, 30.0) and t.role("world").on_exit == "end"
+    assert t.must_live() == [] and t.stop_order[0] == ("robots", 10.0)
+    for role in t.roles:  # the bare twin, never the project: nothing a fork server would take as a robot
+        assert list(role.argv[:3]) == [sys.executable, "-m", "zenform.bench.bare"] and robot_args(list(role.argv)) is None
+    assert _flags(t.role("world").argv, "--rounds") == ["50"] and _flags(t.role("robot-2").argv, "--id") == ["2"]
+
+
+def test_bench_replay_waits_for_its_router_and_gives_the_recorder_time(tmp_path):
+    t = replay_topology(endpoint=EP, port=PORT, swarm="s1", log=tmp_path / "a.mcap", out=tmp_path / "b.mcap",
+                        stats_json=tmp_path / "st.json")
+    assert [r.name for r in t.roles] == ["router", "recorder", "replay"]
+    assert t.role("router").ready == Ready(PORT, 30.0) and t.must_live() == ["router", "recorder"]
+    assert _flags(t.role("recorder").argv, "--swarm") == ["s1"] and "--max-speed" in t.role("replay").argv
+    assert dict(t.stop_order)["recorder"] == 60.0
+
+
 def test_every_declared_command_line_parses_as_its_verb(tmp_path):
     """What the topologies declare is what `zenform <verb>` accepts (no flag a verb does not have)."""
     parser = build_parser()
@@ -136,7 +157,9 @@ def test_every_declared_command_line_parses_as_its_verb(tmp_path):
                           log_path=tmp_path / "s.mcap", summary_file=tmp_path / "x.json", start_timeout_s=30.0,
                           split_size=32_000_000),
             bench_topology(scenario=tmp_path / "b.toml", count=1, endpoint=EP, port=PORT, swarm="b",
-                           timing_json=tmp_path / "t.json", log_path=tmp_path / "b.mcap")]
+                           timing_json=tmp_path / "t.json", log_path=tmp_path / "b.mcap"),
+            replay_topology(endpoint=EP, port=PORT, swarm="s1", log=tmp_path / "a.mcap", out=tmp_path / "b.mcap",
+                            stats_json=tmp_path / "st.json")]
     for t in tops:
         for role in t.roles:
             args = parser.parse_args(list(role.argv[3:]))

@@ -267,32 +267,29 @@ class _Bench:
 
     def bare(self, n: int, rounds: int) -> dict:
         """The bare loop in the same topology: a router-mode world, N client robots, nothing else."""
-        from ..host.children import Children, free_port, wait_for_port
+        from ..host.children import Children, free_port
+        from ..host.launcher import Launcher
+        from ..host.topology import bare_topology
 
         self.runs += 1
         name = f"bare-{n}"
         port = free_port()
-        ep = f"tcp/127.0.0.1:{port}"
-        swarm = f"{self.swarm}b{self.runs}"
         out = self.out / f"{name}.timing.json"
         out.unlink(missing_ok=True)
-        bare = [sys.executable, "-m", "zenform.bench.bare"]
-        children = Children(self.out / f"{name}.logs")
-        robots = [f"robot-{i}" for i in range(n)]
+        launcher = Launcher(bare_topology(count=n, endpoint=f"tcp/127.0.0.1:{port}", port=port,
+                                          swarm=f"{self.swarm}b{self.runs}", rounds=rounds, timing_json=out),
+                            Children(self.out / f"{name}.logs"))
+        children, robots = launcher.children, launcher.robots()
         try:
-            world = children.start("world", [*bare, "world", "--listen", ep, "--robots", str(n), "--rounds",
-                                             str(rounds), "--swarm", swarm, "--json", str(out)])
-            wait_for_port(port, world, 30.0)
+            launcher.start("world")
             spawned = time.time()
-            for i, robot in enumerate(robots):
-                children.start(robot, [*bare, "robot", "--id", str(i), "--connect", ep, "--swarm", swarm])
+            launcher.start("robots")
             sampler = _CpuSampler(children)
             self._wait(children, "world", robots, 180.0 + rounds)
             sampler.stop()
             memory = self._memory(children, robots)
         finally:
-            children.stop(robots, 10.0)  # as the project's robots (topology.BENCH_STOP)
-            children.close()
+            launcher.stop()
         timing = json.loads(out.read_text())
         timing["cpu_ms_per_round"] = _cpu_split(sampler, timing, robots)
         timing["startup_s"] = timing.pop("ready_unix") - spawned
@@ -370,25 +367,23 @@ class _Bench:
 
     def replay(self, log: Path, swarm: str) -> dict:
         """`zenform replay --max-speed` of a bench log, into a recorder (every key has a subscriber)."""
-        from ..host.children import Children, free_port, wait_for_port, zenform_argv
+        from ..host.children import Children, free_port
+        from ..host.launcher import Launcher
+        from ..host.topology import replay_topology
 
         self.runs += 1
         port = free_port()
-        ep = f"tcp/127.0.0.1:{port}"
         stats = self.out / "replay.stats.json"
         stats.unlink(missing_ok=True)
-        children = Children(self.out / "replay.logs")
+        launcher = Launcher(replay_topology(endpoint=f"tcp/127.0.0.1:{port}", port=port, swarm=swarm,  # the log's
+                                            log=log, out=self.out / "replayed.mcap", stats_json=stats),
+                            Children(self.out / "replay.logs"))
+        children = launcher.children
         try:
-            router = children.start("router", zenform_argv("router", "--listen", ep))
-            wait_for_port(port, router, 30.0)
-            children.start("recorder", zenform_argv("record", "-o", str(self.out / "replayed.mcap"),
-                                                    "--connect", ep, "--swarm", swarm))  # the log's swarm
-            children.start("replay", zenform_argv("replay", str(log), "--max-speed", "--connect", ep,
-                                                  "--wait-subscribers", "10", "--stats-json", str(stats)))
+            launcher.start("router", "recorder", "replay")
             self._wait(children, "replay", [], 600.0)
         finally:
-            children.stop(["recorder"], 60.0)
-            children.close()
+            launcher.stop()
         data = json.loads(stats.read_text())
         if data.get("unmatched_keys"):
             raise ZenformError(f"bench: replay found no subscriber for {data['unmatched_keys']} keys; "

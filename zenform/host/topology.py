@@ -15,6 +15,7 @@ it), a relay, one robot per slot. Every role is a process of its own in its own 
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +31,7 @@ WORLD_PIPE = ("--progress", "--process-faults", "wait")
 
 # Process groups, in start order. "robots" also holds what a process fault starts for a slot
 # (a restarted robot, a babbler), which is not in the declaration: see `Topology.group_of`.
-GROUPS = ("router", "world", "recorder", "relay", "robots")
+GROUPS = ("router", "world", "recorder", "relay", "robots", "replay")
 DYNAMIC_PREFIXES = {"robot-": "robots", "babbler-": "robots"}
 
 
@@ -192,3 +193,29 @@ def bench_topology(*, scenario: Path, count: int, endpoint: str, port: int, swar
     return _swarm(scenario=scenario, count=count, endpoint=endpoint, port=port, swarm=swarm, router_ready_s=None,
                   world_ready=Ready(port, 30.0), world_args=world_args, world_stdio=False,
                   recorder=[str(log_path)] if log_path else None, stop_order=BENCH_STOP)
+
+
+def bare_topology(*, count: int, endpoint: str, port: int, swarm: str, rounds: int, timing_json: Path) -> Topology:
+    """`zenform bench`'s bare loop (`zenform.bench.bare`): the same message pattern as the project's
+    lockstep run with nothing else, its world the router, writing its timing after `rounds`
+    rounds; its robots stop as the project's do (BENCH_STOP)."""
+    bare = (sys.executable, "-m", "zenform.bench.bare")
+    world = Role("world", (*bare, "world", "--listen", endpoint, "--robots", str(count), "--rounds", str(rounds),
+                           "--swarm", swarm, "--json", str(timing_json)), "world", Ready(port, 30.0), on_exit="end")
+    robots = tuple(Role(f"robot-{i}", (*bare, "robot", "--id", str(i), "--connect", endpoint, "--swarm", swarm),
+                        "robots", on_exit="warn") for i in range(count))
+    return Topology(endpoint, port, swarm, ("--connect", endpoint, "--swarm", swarm), (world, *robots),
+                    (("robots", 10.0), ("world", 2.0)))
+
+
+def replay_topology(*, endpoint: str, port: int, swarm: str, log: Path, out: Path, stats_json: Path) -> Topology:
+    """`zenform bench`'s replay: a `zenform router`, a recorder of the log's `swarm` into `out` (so
+    every key has a subscriber), and `zenform replay --max-speed` of `log`, writing its stats; the
+    recorder gets 60 s to close its file."""
+    link = ("--connect", endpoint, "--swarm", swarm)
+    roles = (Role("router", tuple(zenform_argv("router", "--listen", endpoint)), "router", Ready(port, 30.0)),
+             Role("recorder", tuple(zenform_argv("record", "-o", str(out), *link)), "recorder"),
+             Role("replay", tuple(zenform_argv("replay", str(log), "--max-speed", "--connect", endpoint,
+                                               "--wait-subscribers", "10", "--stats-json", str(stats_json))),
+                  "replay", on_exit="end"))
+    return Topology(endpoint, port, swarm, link, roles, (("replay", 5.0), ("recorder", 60.0), ("router", 2.0)))
