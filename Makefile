@@ -3,6 +3,9 @@
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
+# pytest-xdist workers; each integration module stays on one worker (--dist loadfile), with its
+# module-scoped swarms, namespaces and images
+JOBS   ?= 2
 STAMP  := $(VENV)/.installed
 
 .PHONY: demo test check lint clean
@@ -21,10 +24,10 @@ demo: $(STAMP)
 	$(BIN)/zenform plot runs/uniform-circle.mcap --out runs/uniform-circle-plots
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile
 
 check: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not integration and not slow"
+	$(BIN)/python -m pytest -q -n $(JOBS) -m "not integration and not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -272,3 +272,21 @@ def key_counter(endpoint: str, swarm: str):
 
     sub = session.declare_subscriber(f"zenform/{swarm}/**", on_sample)
     return session, sub, counts
+
+
+# How many cases each fuzzed receiver was given (tests/fuzz), summed over pytest-xdist's workers.
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error) -> None:
+    from tests.fuzz import CASES
+
+    CASES.update(getattr(node, "workeroutput", {}).get("fuzz_cases", {}))
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    from tests.fuzz import CASES
+
+    if not CASES:
+        return
+    terminalreporter.section("fuzz: generated cases per receiver")
+    for name, count in sorted(CASES.items()):
+        terminalreporter.write_line(f"{count:8d}  {name}")

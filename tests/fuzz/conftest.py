@@ -1,13 +1,12 @@
-"""Print how many cases each fuzzed receiver was given (the figure the fuzzing issue asks for)."""
+"""The fuzzed receivers' case counts: a worker of pytest-xdist hands its counts to the controller
+at its end, which prints them all (tests/conftest.py's summary)."""
 
 from __future__ import annotations
 
 from tests.fuzz import CASES
 
 
-def pytest_terminal_summary(terminalreporter) -> None:
-    if not CASES:
-        return
-    terminalreporter.section("fuzz: generated cases per receiver")
-    for name, count in sorted(CASES.items()):
-        terminalreporter.write_line(f"{count:8d}  {name}")
+def pytest_sessionfinish(session) -> None:
+    workeroutput = getattr(session.config, "workeroutput", None)
+    if workeroutput is not None:  # an xdist worker: the controller prints
+        workeroutput["fuzz_cases"] = dict(CASES)
