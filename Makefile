@@ -4,8 +4,12 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 # pytest-xdist workers; each integration module stays on one worker (--dist loadfile), with its
-# module-scoped swarms, namespaces and images
-JOBS   ?= 2
+# module-scoped swarms, namespaces and images. 3 on this 2-core machine: the integration tests
+# spend most of their time waiting on real processes, routers, containers and real time
+# (make test: 13 min 20 s with 2 workers, 10 min 6 s with 3, from a fresh clone)
+JOBS   ?= 3
+# make check is pure computation: one worker per core
+CHECK_JOBS ?= 2
 STAMP  := $(VENV)/.installed
 
 .PHONY: demo test check lint clean
@@ -27,7 +31,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile
 
 check: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(JOBS) -m "not integration and not slow"
+	$(BIN)/python -m pytest -q -n $(CHECK_JOBS) -m "not integration and not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import SCENARIOS, free_port, wait_until
+from protocol import Keys
+from tests.conftest import SCENARIOS, free_port, key_counter, wait_until
 from tests.integration.mcaplog import events, read_log
 
 pytestmark = pytest.mark.integration
@@ -71,11 +72,22 @@ def test_a_process_by_id_is_refused_a_joined_robots_slot_and_takes_it_once_that_
         return json.loads(lines[-1])["sim_time_s"] if lines else -1.0
 
     assert wait_until(lambda: sim_time() >= 2.0, 120, interval=0.2), _log(world)[-2000:]
-    assert procs.stop(joiner) == 0  # the joined robot goes; the process by id, started again, takes slot 0
-    lost_at = sim_time()
-    again = procs.start("robot", "--id", "0", *ep, name="again")
-    assert wait_until(lambda: sim_time() >= lost_at + 4.0, 120, interval=0.2), _log(world)[-2000:]
-    assert again.poll() is None, _log(again)
+    # Who holds slot 0, as the robots say it (a RobotReport once a process holds the slot). Not sim
+    # time: with slot 0 empty, a lockstep world ticks at robot 1's pace, and 4 s of sim time
+    # could pass before a new process has even started.
+    reports = Keys(swarm).robot_report(0)
+    session, sub, counts = key_counter(ep[1], swarm)
+    try:
+        assert procs.stop(joiner) == 0  # the joined robot goes; the process by id, started again, takes slot 0
+        reported = counts[reports]
+        again = procs.start("robot", "--id", "0", *ep, name="again")
+        assert wait_until(lambda: counts[reports] > reported or again.poll() is not None, 120), _log(again)
+        assert again.poll() is None, _log(again)
+        held_at = sim_time()
+        assert wait_until(lambda: sim_time() >= held_at + 2.0, 120, interval=0.2), _log(world)[-2000:]
+    finally:
+        sub.undeclare()
+        session.close()
     assert procs.stop(world) == 0, _log(world)[-2000:]
     for p in (again, second, recorder):
         assert procs.stop(p) == 0
