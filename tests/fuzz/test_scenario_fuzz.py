@@ -20,11 +20,7 @@ from tests.fuzz import CASES
 from tests.fuzz.payloads import fuzz_settings
 from world.scenario.file import load_scenario
 from world.scenario.placement import initial_positions
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
+from world.scenario.toml_reader import tomllib
 
 BASES = [tomllib.loads(p.read_text()) for p in sorted(SCENARIOS.glob("*.toml"))]
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")

@@ -12,7 +12,8 @@ from importlib import resources
 from pathlib import Path
 
 import pytest
-import tomllib
+
+from world.scenario.toml_reader import tomllib
 
 pytest.importorskip("rosbags")
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-import sys
 from pathlib import Path
 
 import pytest
 
 from tests.conftest import ROOT, SCENARIOS
 from world import load_scenario, parse_scenario, reference_run
+from world.scenario.toml_reader import tomllib
 from zenform.cli import main
 from zenform.study.exact import SUMMARY_KEYS, run_exact
 from zenform.study.fast import run_fast
@@ -20,11 +20,6 @@ from zenform.study.limits import fast_unsupported
 from zenform.study.runner import RESULTS, load_results, run_points
 from zenform.study.spec import METRICS, StopRule, load_study
 from zenform.study.toml_out import dumps
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # Python 3.10: the same parser, as the tomli package (a dependency there only)
-    import tomli as tomllib
 
 STUDIES = ROOT / "studies"
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -56,12 +55,7 @@ from .specs import (
     WindDisturbance,
     ccw_gaps,
 )
-from .toml_reader import REQUIRED, ScenarioError, Table, type_name
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # Python 3.10: the same parser, as the tomli package (a dependency there only)
-    import tomli as tomllib
+from .toml_reader import REQUIRED, ScenarioError, Table, tomllib, type_name
 
 __all__ = ["ANGLE_SUM_TOL_RAD", "MAX_ROBOTS", "MAX_TICK_HZ", "ScenarioError", "disturbance_bound", "load_scenario",
            "parse_scenario"]

@@ -9,12 +9,20 @@ imports no other part of the world.
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any, NoReturn
 
 from protocol.errors import BadInput
 from protocol.messages import MAX_MAGNITUDE
 
-__all__ = ["REQUIRED", "ScenarioError", "Table", "type_name"]
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10: the same parser, as the tomli package (a dependency there only)
+    import tomli as tomllib
+
+# `tomllib` is the one place the project picks its TOML parser: everything that reads TOML
+# imports it from here.
+__all__ = ["REQUIRED", "ScenarioError", "Table", "tomllib", "type_name"]
 
 
 class ScenarioError(BadInput):

@@ -400,11 +400,10 @@ def world_step(n: int, ticks: int = 40) -> dict:
     command callback as it arrived, while the world waited, about 0.1 us each, not counted here),
     physics (integration); messages = every robot's Sense payload and the world state, encoded
     (`WorldSim.sense_payloads`)."""
-    import tomllib
-
     from protocol import WorldState
     from world.model.sim import WorldSim
     from world.scenario.file import parse_scenario
+    from world.scenario.toml_reader import tomllib
 
     data = tomllib.loads(_scenario_toml(f"bench-step-{n}", n, "lockstep", 100.0, ticks / 100.0 + 1.0))
     sim = WorldSim(parse_scenario(data, "<bench>"))

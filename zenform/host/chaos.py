@@ -45,10 +45,7 @@ def build_plan(args: argparse.Namespace) -> list[dict]:
     """The faults asked for, as scenario-style tables with times relative to now."""
     plan: list[dict] = []
     if args.plan:
-        if sys.version_info >= (3, 11):
-            import tomllib
-        else:  # Python 3.10: the same parser, as the tomli package (a dependency there only)
-            import tomli as tomllib
+        from world.scenario.toml_reader import tomllib
         try:
             data = tomllib.loads(Path(args.plan).read_text())
         except FileNotFoundError:

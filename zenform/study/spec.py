@@ -15,7 +15,6 @@ import itertools
 import json
 import math
 import re
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,13 +22,9 @@ from typing import Any
 from protocol.errors import BadInput
 from world.scenario.file import ScenarioError, load_scenario, parse_scenario
 from world.scenario.specs import Scenario
+from world.scenario.toml_reader import tomllib
 
 from .limits import exact_unsupported, fast_unsupported
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # Python 3.10: the same parser, as the tomli package
-    import tomli as tomllib
 
 __all__ = ["ALIASES", "EXECUTORS", "FIGURE_KINDS", "METRICS", "Axis", "FigureSpec", "Point", "StopRule",
            "Study", "StudyError", "load_study"]

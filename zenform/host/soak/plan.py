@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -161,11 +160,8 @@ def toml_value(value: Any) -> str:
 def realtime_scenario(path: str, robots: int | None, duration_s: float, seed: int | None):
     """The scenario at `path` with the soak's overrides and mode = "realtime": (Scenario, TOML
     text that reads back as exactly it)."""
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # Python 3.10: the same parser, as the tomli package (a dependency there only)
-        import tomli as tomllib
     from world.scenario.file import load_scenario, parse_scenario
+    from world.scenario.toml_reader import tomllib
 
     base = load_scenario(path, robots=robots, duration_s=duration_s, seed=seed)
     data = {**base.to_dict(), "mode": "realtime"}
