@@ -37,6 +37,12 @@ def run(args: list[str], log_path: str, launcher_pid: int) -> None:
     # (and so itself, by PR_SET_PDEATHSIG) alive after the launcher is gone.
     os.closerange(3, _fd_limit())
     os.setsid()  # its own session and process group: the launcher signals it by pid, as an exec'd child
+    # Until setsid it was in the launcher's process group: a stop signal pending now was sent to that
+    # group (a Ctrl-C of the whole run while it starts), not to this robot. The run is stopping: end
+    # now, with that signal's exit code, before any Python handler could print a traceback.
+    pending = signal.sigpending() & _STOP_SIGNALS
+    if pending:
+        os._exit(128 + min(pending))
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # the launcher blocks them while it starts us
     _die_with_parent(launcher_pid)
     _redirect(log_path)
