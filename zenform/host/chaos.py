@@ -20,6 +20,7 @@ import argparse
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -113,6 +114,7 @@ class ProcessActions:
         self.wait_s = wait_s
         self.done = threading.Event()
         self.log: list[str] = []
+        self.killed: Counter[int] = Counter()  # robot -> its processes this launcher killed (kill, restart)
         self._lock = threading.Lock()
         self._kinds: dict[int, str] = {i: f["kind"] for i, f in pending.items()}
         self._waiting: dict[tuple[int, str], tuple[float, set[int]]] = {}  # (fault, phase) -> (deadline, robots)
@@ -148,6 +150,8 @@ class ProcessActions:
             found = self.faults.act(f["kind"], start, robots)
             for rid, n in zip(robots, found, strict=True):
                 self.log.append(f"fault_{a.phase} {f['kind']} robot {rid}: {n} local process(es)")
+                if start and f["kind"] in ("kill", "restart"):
+                    self.killed[rid] += n
                 self._report(a, rid, action(f["kind"], start, n), [], log=False)
         else:
             phase = a.phase

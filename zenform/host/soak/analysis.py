@@ -5,7 +5,6 @@ back after each; memory (memory.py), leftovers and the final errors."""
 from __future__ import annotations
 
 import math
-import re
 import time
 from array import array
 from bisect import bisect_right
@@ -221,11 +220,7 @@ def analyse(rec: SoakRecord, log_path: Path, scenario, steps: list[ChaosStep],
     for ev in ev_by_kind["robot_exit"]:
         if ev.robot is not None:
             exits[ev.robot].append(ev)
-    kills_done: Counter[int] = Counter()
-    for line in rec.actions_log:
-        m = re.match(r"fault_start (kill|restart) robot (\d+): (\d+) local", line)
-        if m:
-            kills_done[int(m.group(2))] += int(m.group(3))
+    kills_done: Counter[int] = Counter({int(rid): n for rid, n in rec.killed.items()})  # (str keys: read back)
     windows = _fault_windows(ev_by_kind, hz)
     freezes: defaultdict[int, list[tuple[int, int]]] = defaultdict(list)
     for w in windows.values():

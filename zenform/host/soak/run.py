@@ -33,6 +33,7 @@ class SoakRecord:
     unexpected_exits: list[str] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
     actions_log: list[str] = field(default_factory=list)
+    killed: dict[int, int] = field(default_factory=dict)  # robot -> its processes the soak's faults killed
     carried_out: dict[str, list[str]] = field(default_factory=dict)  # fault index -> window edges acted on
     liveliness: list[tuple[float, str, bool]] = field(default_factory=list)  # (wall, token, alive) seen here
     left_pending: list[dict] = field(default_factory=list)
@@ -317,6 +318,7 @@ class Soak:
                 self._stopping = True
                 rec.left_pending = [{"index": i, **f} for i, f in self.actions.pending.items()]
                 rec.actions_log = list(self.actions.log)
+                rec.killed = dict(self.actions.killed)
                 launcher.stop({"world": lambda: self._release_world(bus, progress)})
             self._release.set()
             self._queue.put(None)
