@@ -4,10 +4,10 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 # pytest-xdist workers; each integration module stays on one worker (--dist loadfile), with its
-# module-scoped swarms, namespaces and images. 3 on this 2-core machine: the integration tests
-# spend most of their time waiting on real processes, routers, containers and real time
-# (make test: 13 min 20 s with 2 workers, 10 min 6 s with 3, from a fresh clone)
-JOBS   ?= 3
+# module-scoped swarms, namespaces and images. A fresh clone's make test took 13 min 20 s here with
+# 2 and 10 min 6 s with 3, but 3 workers on these 2 cores made timing races show (a relay's first
+# claim, a world's exit): JOBS=3 stays opt-in until they are fixed
+JOBS   ?= 2
 # make check is pure computation: one worker per core
 CHECK_JOBS ?= 2
 STAMP  := $(VENV)/.installed
