@@ -20,7 +20,7 @@ import msgpack
 from . import fields
 from .errors import ProtocolError
 from .events import EventPayload, decode_data
-from .fields import MAX_MAGNITUDE, VERSION
+from .fields import MAX_MAGNITUDE, VERSION, unpack  # unpack: a global, once per decode
 
 FEEDFORWARD_MODES = ("known", "dob", "none")
 # Robot models (world.scenario.specs): what a body is, what `Cmd.u` means, what a Sense adds of the robot's own state.
@@ -61,10 +61,6 @@ def _fast_count(value: Any) -> bool:
 _SENSE_FIELDS = frozenset(("v", "tick", "t_ns", "target", "next", "prev", "target_vel"))
 _SENSE_OWN_FIELDS = (_SENSE_FIELDS | {"heading"}, _SENSE_FIELDS | {"vel"})  # a unicycle's, a double integrator's
 _CMD_FIELDS = frozenset(("v", "tick", "t_ns", "u", "inc"))
-
-
-def _unpack(kind: str, payload: bytes) -> dict[str, Any]:
-    return fields.unpack(kind, payload, MAX_BYTES[kind])
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,7 +107,7 @@ class Sense:
     def decode(cls, payload: bytes) -> Sense:
         """A sense from the wire: a world's own map in one pass, anything else checked field by field; ProtocolError if bad."""
         k = "sense"
-        o = _unpack(k, payload)
+        o = unpack(k, payload, MAX_BYTES[k])
         # The hot path: what the world sends, checked in one pass; anything else takes the full check.
         keys = o.keys()
         if keys == _SENSE_FIELDS and _fast_count(o["tick"]) and _fast_count(o["t_ns"]):
@@ -250,7 +246,7 @@ class Goal:
     def decode(cls, payload: bytes) -> Goal:
         """A goal from the wire, each field checked (gains > 0, a known feed-forward); ProtocolError if bad."""
         k = "goal"
-        o = _unpack(k, payload)
+        o = unpack(k, payload, MAX_BYTES[k])
         fields.check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
         values = {name: fields.number(k, name, o[name]) for name in cls._FLOATS}
         for name in ("radius_m", "gap_next_rad", "gap_prev_rad", "k_r", "k_theta", "dob_tau_s", "eps_rho_m"):
@@ -321,7 +317,7 @@ class Cmd:
     def decode(cls, payload: bytes) -> Cmd:
         """A command from the wire: a robot's own map in one pass, anything else checked field by field; ProtocolError if bad."""
         k = "cmd"
-        o = _unpack(k, payload)
+        o = unpack(k, payload, MAX_BYTES[k])
         if o.keys() == _CMD_FIELDS and _fast_count(o["tick"]) and _fast_count(o["t_ns"]) and _fast_vec(o["u"], 2):
             inc = o["inc"]
             if type(inc) is str and len(inc) <= 64:
@@ -394,7 +390,7 @@ class WorldState:
     def decode(cls, payload: bytes) -> WorldState:
         """A world state from the wire, arrays checked for shape and finiteness; ProtocolError if bad."""
         k = "world_state"
-        o = _unpack(k, payload)
+        o = unpack(k, payload, MAX_BYTES[k])
         fields.check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
         pos = _array(k, "pos", o["pos"], "<f8", None, 2)
         n = pos.shape[0]
@@ -467,7 +463,7 @@ class Event:
     def decode(cls, payload: bytes) -> Event:
         """An event from the wire with its `data` checked JSON-like; `payload` is decoded on first use."""
         k = "event"
-        o = _unpack(k, payload)
+        o = unpack(k, payload, MAX_BYTES[k])
         fields.check_keys(k, o, cls.REQUIRED, cls.OPTIONAL)
         robot = o.get("robot")
         data = o.get("data", {})
