@@ -42,7 +42,6 @@ def adopt_orphans() -> bool:
         return False
 
 
-
 def _ppid_table() -> dict[int, tuple[int, int, str]]:
     """Each process visible in /proc: pid -> (parent pid, process group, command line)."""
     out = {}
@@ -70,12 +69,15 @@ def leftovers(started: list[dict], swarm: str) -> list[str]:
     children: defaultdict[int, list[int]] = defaultdict(list)
     for pid, (ppid, _pgid, _cmd) in table.items():
         children[ppid].append(pid)
-    descendants: set[int] = set()
+    descendants: list[int] = []  # one walk of the tree below this process, in its order
     stack = list(children[me])
     while stack:
         pid = stack.pop()
-        descendants.add(pid)
+        descendants.append(pid)
         stack.extend(children[pid])
+    groups: defaultdict[int, list[int]] = defaultdict(list)  # process group -> its members that are ours
+    for pid in descendants:
+        groups[table[pid][1]].append(pid)
     left = []
     for entry in started:
         proc = entry["proc"]
@@ -85,19 +87,15 @@ def leftovers(started: list[dict], swarm: str) -> list[str]:
             continue  # a fork that never happened
         if proc.poll() is None:
             left.append(f"{entry['name']} (pid {pid}) is still running")
-        members = sorted(p for p, (_ppid, pgid, _cmd) in table.items() if pgid == pid and p in descendants)
+        members = sorted(groups.get(pid, ()))
         if members:
             left.append(f"the process group of {entry['name']} (pgid {pid}) still has processes "
                         f"({', '.join(f'pid {p}' for p in members[:5])})")
-    stack = list(children[me])
-    while stack:
-        pid = stack.pop()
+    for pid in descendants:
         cmd = table[pid][2]
         if "multiprocessing" in cmd and pid in children[me]:  # the fork server, the resource tracker
-            stack.extend(children[pid])
             continue
         left.append(f"pid {pid} ({cmd[:120]}) is still a descendant of the soak")
-        stack.extend(children[pid])
     for pid, (_ppid, _pgid, cmd) in table.items():
         words = cmd.split()
         if pid != me and any(words[i] == "--swarm" and words[i + 1] == swarm for i in range(len(words) - 1)):
