@@ -4,17 +4,21 @@ Owns how a launcher starts and stops the processes it is responsible for: `Child
 child in its own session and process group, its log in `<logdir>/<name>.log`, SIGTERM then
 SIGKILL by group, and PR_SET_PDEATHSIG so nothing outlives the launcher), `zenform_argv`,
 `free_port` and `wait_for_port` (a router coming up), `signal_group`, and
-`interrupt_on_signals` (SIGINT and SIGTERM as KeyboardInterrupt in the launcher).
+`interrupt_on_signals` (SIGINT and SIGTERM as KeyboardInterrupt in the launcher, never half-way
+through starting, polling or waiting for a child: see `deferred_interrupts`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
@@ -55,16 +59,19 @@ class Children:
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close(); a restart appends
         self._logs.append(log)
         env = {**os.environ, "PYTHONUNBUFFERED": "1", **({SUPERVISED_ENV: "1"} if self.supervised else {})}
-        # No Ctrl-C between starting a child and knowing about it: a child we do not know
-        # about is one we cannot stop. (The child unblocks them before exec.)
-        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-        try:
-            proc = subprocess.Popen(argv, stdin=subprocess.PIPE if capture_stdio else subprocess.DEVNULL,
-                                    stdout=subprocess.PIPE if capture_stdio else log,
-                                    stderr=log, start_new_session=True, env=env, preexec_fn=_die_with_parent)
-            self.procs[name] = proc
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        # No Ctrl-C between starting a child and knowing about it: a child we do not know about is
+        # one we cannot stop. The mask keeps the signal from this thread while it forks (the child
+        # inherits it and resets the handlers before it unblocks them); the deferral keeps this
+        # thread's handler from raising half-way through Popen when another thread took the signal.
+        with deferred_interrupts():
+            old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+            try:
+                proc = Child(argv, stdin=subprocess.PIPE if capture_stdio else subprocess.DEVNULL,
+                             stdout=subprocess.PIPE if capture_stdio else log,
+                             stderr=log, start_new_session=True, env=env, preexec_fn=_die_with_parent)
+                self.procs[name] = proc
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
         return proc
 
     def last_line(self, name: str) -> str:
@@ -102,7 +109,15 @@ _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
 def _die_with_parent() -> None:
-    """In the child, before exec: get SIGTERM if the launcher dies, even by SIGKILL (Linux)."""
+    """In the child, before exec: get SIGTERM if the launcher dies, even by SIGKILL (Linux).
+
+    Until `start_new_session` made it a group of its own, the child was in the launcher's: a
+    Ctrl-C of the whole run sent then is pending here. The handlers go back to the defaults
+    before the signals are unblocked, so such a signal ends the child quietly; the launcher's
+    Python handler, inherited by the fork, would raise in this function and fail the launcher's
+    Popen with "Exception occurred in preexec_fn"."""
+    for sig in _STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_DFL)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
     try:
         import ctypes
@@ -110,6 +125,23 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass  # not Linux: the launcher's own teardown is what stops the children
+
+
+class Child(subprocess.Popen):
+    """A `subprocess.Popen` that a Ctrl-C never interrupts half-way through `poll` or `wait`.
+
+    Both take Popen's private waitpid lock; a KeyboardInterrupt raised between its acquisition and
+    the `try` that releases it leaves it held for ever, after which `poll` says "running" of a
+    child that has exited and `wait` blocks for good (CPython's subprocess does not guard that
+    window). The interrupt is raised when the call returns instead (`deferred_interrupts`)."""
+
+    def poll(self) -> int | None:
+        with deferred_interrupts():
+            return super().poll()
+
+    def wait(self, timeout: float | None = None) -> int:
+        with deferred_interrupts():
+            return super().wait(timeout)
 
 
 def signal_group(proc: subprocess.Popen, sig: int) -> None:
@@ -135,22 +167,53 @@ def wait_for_port(port: int, router: subprocess.Popen, timeout_s: float) -> None
 
 
 class Interrupts:
-    """Which stop signal `interrupt_on_signals` turned into KeyboardInterrupt last (None: none yet)."""
+    """Which stop signal `interrupt_on_signals` turned into KeyboardInterrupt last (None: none
+    yet), and whether one waits for the main thread to leave `deferred_interrupts`."""
 
     def __init__(self) -> None:
         self.signum: int | None = None
+        self.deferring = 0
+        self.pending = False
+
+
+_interrupts: Interrupts | None = None  # this process's, once interrupt_on_signals was called
 
 
 def interrupt_on_signals() -> Interrupts:
     """From now on SIGINT and SIGTERM raise KeyboardInterrupt in the main thread, even where the
     caller started this process with SIGINT ignored (a non-interactive shell's background job,
-    some CI runners); the record returned says which signal came."""
-    got = Interrupts()
+    some CI runners), except inside `deferred_interrupts`, which raises it on leaving; the record
+    returned says which signal came."""
+    global _interrupts
+    got = _interrupts = Interrupts()
 
     def interrupt(signum: int, _frame: object) -> None:
         got.signum = signum
+        if got.deferring:
+            got.pending = True
+            return
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGINT, interrupt)
     signal.signal(signal.SIGTERM, interrupt)
     return got
+
+
+@contextlib.contextmanager
+def deferred_interrupts() -> Iterator[None]:
+    """A section of the main thread that a stop signal does not interrupt: the KeyboardInterrupt
+    `interrupt_on_signals` would raise inside it is raised when the section ends (a section inside
+    another: when the outer one ends). In any other thread, or before `interrupt_on_signals`,
+    nothing changes (signal handlers run in the main thread only)."""
+    got = _interrupts
+    if got is None or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got.deferring += 1
+    try:
+        yield
+    finally:
+        got.deferring -= 1
+        if not got.deferring and got.pending:
+            got.pending = False
+            raise KeyboardInterrupt

@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
 
     # Ctrl-C and SIGTERM stop the run cleanly, even where the caller started us with SIGINT
     # ignored (a non-interactive shell's background job, some CI runners).
-    interrupt_on_signals()
+    got = interrupt_on_signals()
     from world.scenario.faultplan import delay_margin_warnings
     from world.scenario.file import load_scenario
     from world.scenario.placement import initial_positions
@@ -193,6 +193,13 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         interrupted = True
         launcher.end_world_early(progress.finished if progress else None)  # it writes its summary
+    except ZenformError:
+        if got.signum is None:
+            raise
+        # A Ctrl-C of the whole run reached a child still in our process group (it ended quietly)
+        # before our own handler ran: the run was interrupted, not failed.
+        interrupted = True
+        launcher.end_world_early(progress.finished if progress else None)
     finally:
         if listener is not None:  # no fault is carried out while the run stops
             listener.close()

@@ -34,7 +34,7 @@ from pathlib import Path
 from protocol.errors import BadInput
 
 from . import robot_entry
-from .children import Children
+from .children import Children, deferred_interrupts
 
 SPAWN_ENV = "ZENFORM_SPAWN"
 MODES = ("forkserver", "exec")
@@ -92,12 +92,13 @@ def prestart() -> None:
     # init_import_site ... KeyboardInterrupt" on the launcher's stderr).
     import multiprocessing.resource_tracker
 
-    multiprocessing.resource_tracker.ensure_running()
-    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-    try:
-        multiprocessing.forkserver.ensure_running()
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+    with deferred_interrupts():  # nor a KeyboardInterrupt in this thread, half-way through either start
+        multiprocessing.resource_tracker.ensure_running()
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        try:
+            multiprocessing.forkserver.ensure_running()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
 def robot_args(argv: list[str]) -> list[str] | None:
@@ -215,12 +216,16 @@ class ForkedProcess:
         process = self._started_process()
         if process is None:
             return 1
-        with _lock:
+        with deferred_interrupts(), _lock:  # as Child.poll: no Ctrl-C while the lock is held
             return process.exitcode
 
     def wait(self, timeout: float | None = None) -> int:
         """Wait up to `timeout` s for the robot to end and return its exit code
         (`subprocess.TimeoutExpired` if it has not)."""
+        with deferred_interrupts():  # as Child.wait
+            return self._wait(timeout)
+
+    def _wait(self, timeout: float | None) -> int:
         deadline = None if timeout is None else time.monotonic() + timeout
         try:
             process = self._started_process(timeout)
@@ -255,10 +260,11 @@ class ForkingChildren(Children):
         if not self.fork or capture_stdio or args is None:
             return super().start(name, argv, capture_stdio)
         # As in Children.start: no Ctrl-C between starting a child and knowing about it.
-        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-        try:
-            proc = ForkedProcess(args, self.logdir / f"{name}.log", argv)
-            self.procs[name] = proc  # type: ignore[assignment]
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        with deferred_interrupts():
+            old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+            try:
+                proc = ForkedProcess(args, self.logdir / f"{name}.log", argv)
+                self.procs[name] = proc  # type: ignore[assignment]
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
         return proc
