@@ -279,3 +279,53 @@ def test_a_killed_robot_held_in_place_is_restarted_and_the_swarm_reconverges(tmp
     ready = [e for e in swarm.events("robot_ready") if e.robot == 3]
     assert [e.data["inc"] for e in ready] == ["3.0", "3.1"]  # a new process took the slot
     assert resimulate(load_run(log, cmds=True)).identical
+
+
+class _ClaimLater(SteppedClock):
+    """The world's clock, with `late()` called once when its time passes `at_s`: a relay that
+    hears of its host's robots after the world has begun waiting for the first tick."""
+
+    def __init__(self, at_s: float, late) -> None:
+        super().__init__()
+        self.at_s, self.late = at_s, late
+
+    def sleep(self, seconds: float) -> None:
+        super().sleep(seconds)
+        if self.late is not None and self.now >= self.at_s:
+            late, self.late = self.late, None
+            late()
+
+
+@pytest.mark.parametrize("claims", [True, False], ids=["claimed-late", "never-claimed"])
+def test_a_world_waiting_for_relays_holds_the_first_tick_for_their_first_claims(capsys, claims):
+    """A relay up under its host's name (its token seen) that has not yet claimed that host's ready
+    robots: the first tick waits for its claim, so the world senses none of them (CI once saw the
+    world send tick 0's sensing when the claim came just after it). A claim that never comes
+    holds the tick RELAY_CLAIM_WAIT_S at most; the world then senses them itself."""
+    from world.node.process import RELAY_CLAIM_WAIT_S
+    from world.node.relay import Relay
+
+    sc = _scenario(robots=2, seconds=0.2)
+    swarm = MemorySwarm(sc, relays=1)
+    relay = Relay(swarm.bus, swarm.keys, None, "hs", host="hs")
+    assert relay.fetch_scenario()
+    relay.start()
+    relay.announce()  # up, but with no robot of its host heard of yet: nothing to claim
+    assert relay.reconcile() and relay.robots == []
+    for rid in (0, 1):
+        swarm.robot(rid)
+        swarm.bus.declare_token(swarm.keys.alive_host_robot("hs", rid))
+    clock = _ClaimLater(1.0, relay.reconcile if claims else None)
+    swarm.world.clock = swarm.clock = clock
+    swarm.run()
+    sent = swarm.events("run_end")[0].data["published"]["sense"]
+    handovers = swarm.events("sensing_handover")
+    if claims:
+        assert 1.0 <= clock.now and clock.slept < RELAY_CLAIM_WAIT_S
+        assert relay.robots == [0, 1] and [e.data["tick"] for e in handovers] == [0]
+        assert sent == 0 and relay.published == 2 * sc.ticks
+        assert "warning" not in capsys.readouterr().err
+    else:
+        assert clock.slept >= RELAY_CLAIM_WAIT_S and not handovers
+        assert sent == 2 * sc.ticks and relay.published == 0
+        assert "robots [0, 1] are on hosts whose relay has not claimed them" in capsys.readouterr().err

@@ -57,6 +57,9 @@ END_PAUSE_S = 0.6  # robots announce suppressed rejections every 0.5 s: take the
 # themselves or chaos), each acknowledging it on <ns>/world/acks: robots nobody acknowledges within
 # this many wall seconds are announced as unhandled.
 UNHANDLED_AFTER_S = 3.0
+# A relay up under a host's name that has not claimed that host's ready robots yet holds the first
+# tick this long at most (then the world senses them until it does; see WorldNode._unclaimed).
+RELAY_CLAIM_WAIT_S = 5.0
 
 
 class WorldNode:
@@ -84,6 +87,7 @@ class WorldNode:
         # It waits for `relays` relays before the first tick.
         self.relays = relays
         self.relays_alive: set[str] = set()
+        self.robot_hosts: dict[int, str] = {}  # robot -> the host its token names (what a relay learns)
         self.recorder_alive = False
         self.progress = progress
         # The scenario's process faults hold the tick until acknowledged (a launcher that owns every robot:
@@ -305,6 +309,15 @@ class WorldNode:
                 if not alive:  # its robots' sensing comes from the world again, from the next tick
                     self.sensing.relay_gone(name)
             return
+        host_robot = self.keys.host_robot_of(key)
+        if host_robot is not None:
+            host, i = host_robot
+            with self._lock:
+                if alive:
+                    self.robot_hosts[i] = host
+                elif self.robot_hosts.get(i) == host:
+                    del self.robot_hosts[i]
+            return
         rid = self._robot_id(key, "alive")
         if rid is None:
             return
@@ -322,6 +335,7 @@ class WorldNode:
         relays if asked for. Robots that come later join the running world like a restart."""
         t0 = self.clock.monotonic()
         deadline = t0 + self.start_timeout_s
+        claims_due: float | None = None  # until when the relays' first claims are waited for
         while not stop.is_set():
             ready = self.slots.ready_mask()
             count = int(ready.sum())
@@ -329,7 +343,16 @@ class WorldNode:
                 self.start_after_s is not None and self.clock.monotonic() - t0 >= self.start_after_s and count > 0)
             others = (self.recorder_alive or not self.wait_recorder) and len(self.relays_alive) >= (self.relays or 0)
             if enough and others:
-                return
+                unclaimed = self._unclaimed(ready)
+                if not unclaimed:
+                    return
+                now = self.clock.monotonic()
+                claims_due = now + RELAY_CLAIM_WAIT_S if claims_due is None else claims_due
+                if now > claims_due:
+                    print(f"zenform world: warning: robots {unclaimed} are on hosts whose relay has not "
+                          f"claimed them after {RELAY_CLAIM_WAIT_S:g} s; the world senses them until it does",
+                          file=sys.stderr, flush=True)
+                    return
             if self.clock.monotonic() > deadline:
                 missing = [i for i in range(self.n) if not ready[i]]
                 shown = ", ".join(map(str, missing[:10])) + (" …" if len(missing) > 10 else "")
@@ -341,6 +364,17 @@ class WorldNode:
                     what = f"{len(self.relays_alive)} of {self.relays} sensing relays came up"
                 raise ZenformError(f"{what} within {self.start_timeout_s:g} s")
             self.clock.wait(stop, 0.02)
+
+    def _unclaimed(self, ready: np.ndarray) -> list[int]:
+        """Ready robots whose host has a relay up under that host's name (a relay's default name)
+        that has not claimed them yet. A relay learns its host's robots from their tokens, as the
+        world does, and may hear of one after the world: the first tick waits for its claim, so a
+        world told to wait for relays senses none of their robots itself."""
+        if self.relays is None:
+            return []
+        with self._lock:
+            return sorted(i for i, host in self.robot_hosts.items()
+                          if i < self.n and ready[i] and host in self.relays_alive and i not in self.sensing.holders)
 
     def _effective_alive(self, t_s: float) -> np.ndarray:
         """Robots that command their bodies: alive on the bus and not cut off."""
