@@ -17,6 +17,9 @@ not come here: it starts from its role (`zenform.roles.robot`, see `zenform.host
 from __future__ import annotations
 
 import argparse
+import atexit
+import os
+import sys
 
 from ..args import OneLineParser
 
@@ -59,4 +62,29 @@ def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None =
     from ..roles.common import exit_code
 
     args = (parser or build_parser()).parse_args(argv)
-    return exit_code(args.verb, lambda: args.func(args))
+    code = exit_code(args.verb, lambda: args.func(args))
+    if argv is None:  # this process's own command (the console script, python -m zenform)
+        _leave_before_zenoh_can_abort(code)
+    return code
+
+
+def _leave_before_zenoh_can_abort(code: int) -> None:
+    """The verb is done: everything it writes is closed, its Zenoh sessions too. Where it opened
+    one, exit now, without the interpreter's finalization: a Zenoh runtime thread that lets go of
+    a Python callback while the interpreter finalizes is made to exit by CPython (pthread_exit),
+    which the Rust frames under it turn into an abort (SIGABRT, "FATAL: exception not rethrown";
+    seen once in CI, from a world at the end of a complete run)."""
+    from protocol.bus import zenoh_was_opened
+
+    if not zenoh_was_opened():
+        return
+    # The atexit hooks still run (the fork server's leftover robots are killed there:
+    # zenform.host.spawn). Every verb has joined the threads whose work counts before it returns;
+    # the rest (a thread pool's idle workers) would only be told to stop.
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass  # a reader gone (`| head`) or a stream closed: nothing more to say anyway
+    os._exit(code)
