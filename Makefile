@@ -4,9 +4,8 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 # pytest-xdist workers; each integration module stays on one worker (--dist loadfile), with its
-# module-scoped swarms, namespaces and images. A fresh clone's make test took 13 min 20 s here with
-# 2 and 10 min 6 s with 3, but 3 workers on these 2 cores made timing races show (a relay's first
-# claim, a world's exit): JOBS=3 stays opt-in until they are fixed
+# module-scoped swarms, namespaces and images. On this shared 2-core machine the time follows the
+# outside load more than the worker count (docs/development.md): 2, one a core, is the default.
 JOBS   ?= 2
 # make check is pure computation: one worker per core
 CHECK_JOBS ?= 2
