@@ -136,10 +136,12 @@ class Child(subprocess.Popen):
     window). The interrupt is raised when the call returns instead (`deferred_interrupts`)."""
 
     def poll(self) -> int | None:
+        """As `Popen.poll`, a stop signal meanwhile raised once it returned."""
         with deferred_interrupts():
             return super().poll()
 
     def wait(self, timeout: float | None = None) -> int:
+        """As `Popen.wait`, a stop signal meanwhile raised once it returned."""
         with deferred_interrupts():
             return super().wait(timeout)
 
