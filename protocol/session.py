@@ -7,11 +7,17 @@ Zenoh's own logs go to stderr as `RUST_LOG` says (e.g. `RUST_LOG=debug`,
 `RUST_LOG=zenoh::net=trace`); without it, only its errors: `init_zenoh_logs` runs once a
 process, before its config is built (`zenoh_config`) and its session opened, and keeps
 Zenoh's lines off the process's stdout.
+
+Zenoh's runtime: every zenform process runs its receive, accept, network and application tasks
+on one Tokio worker (`ZENOH_RUNTIME_DEFAULT`; transmission keeps its own), unless `ZENOH_RUNTIME`
+says otherwise. Zenoh's default gives each process five runtimes and at least six threads, which a
+swarm of processes on a few cores pays for in wake-ups and context switches (docs/scaling.md).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import re
 import sys
 import threading
@@ -29,6 +35,11 @@ if TYPE_CHECKING:
     from .secure import SecureProfile
 
 MODES = ("client", "peer", "router")
+# Zenoh's runtime parameters (RON; read once, when the process's first Zenoh runtime starts): rx,
+# acc and net handed over to app, one worker. The env var ZENOH_RUNTIME replaces it whole. Measured
+# in `zenform bench` side by side (docs/scaling.md): lockstep rounds/s +17 to +30 % at N = 9, 50, 100.
+ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
+ZENOH_RUNTIME_DEFAULT = "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))"
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(.+)$")
 _HOSTPORT_RE = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})(#.*)?$")
 
@@ -172,6 +183,7 @@ def open_session(cfg: zenoh.Config, *, secure: bool = False, who: str = "zenform
     every role behaves the same.
     """
     init_zenoh_logs()
+    os.environ.setdefault(ZENOH_RUNTIME_ENV, ZENOH_RUNTIME_DEFAULT)  # before the first runtime starts
     listed = _config_value(cfg, "connect/endpoints")
     endpoints = [str(ep) for ep in listed] if isinstance(listed, list) else []
     timeout_ms = _config_value(cfg, "connect/timeout_ms")

@@ -17,7 +17,7 @@ from pathlib import Path
 import msgpack
 import pytest
 
-from protocol import Cmd, Event, Keys, open_session, zenoh_config
+from protocol import Cmd, Keys, open_session, zenoh_config
 from tests.conftest import SCENARIOS, free_port
 from tests.integration.mcaplog import events, read_log
 
@@ -84,14 +84,9 @@ def _flood(endpoint: str, keys: Keys) -> dict:
     try:
         started = threading.Event()
 
-        def on_event(sample) -> None:
-            try:
-                if Event.decode(sample.payload.to_bytes()).kind == "run_start":
-                    started.set()
-            except Exception:
-                pass
-
-        sub = session.declare_subscriber(keys.events, on_event)
+        # The run is on once a world state comes (one a tick): a run_start put before this
+        # subscription reached the router would be missed, and the test wait for nothing.
+        sub = session.declare_subscriber(keys.world_state, lambda _sample: started.set())
         assert started.wait(120), "the run never started"
         # A declared publisher, blocking like the swarm's own: every message sent reaches the world.
         pub = session.declare_publisher(keys.cmd(TARGET), congestion_control=zenoh.CongestionControl.BLOCK)
