@@ -264,6 +264,9 @@ class LogViews:
         self._dumps = json.dumps
         self.scenes = 0
         self.skipped = 0
+        # topic -> what it is to the views, worked out once a topic: "state", "events", "cmd" (with
+        # the robot's id), "goal" (with it), or "" (nothing to see: sensing, the rest)
+        self._routes: dict[str, tuple[str, int]] = {}
 
     def observe(self, topic: str, payload: bytes, log_time_ns: int) -> list[tuple[str, tuple[str, str, bytes], bytes, int]]:
         """The records to write for this recorded message (usually none); never raises."""
@@ -276,9 +279,34 @@ class LogViews:
     def _json(self, topic: str, row: dict[str, Any], publish_ns: int) -> tuple[str, tuple[str, str, bytes], bytes, int]:
         return topic, self.json_schemas[topic], self._dumps(row, separators=(",", ":"), allow_nan=False).encode(), publish_ns
 
+    def _route(self, topic: str) -> tuple[str, int]:
+        routes = self._routes
+        route = routes.get(topic)
+        if route is None:
+            keys = self.keys
+            rk = keys.robot_of(topic)
+            if topic == keys.world_state:
+                route = ("state", -1)
+            elif topic == keys.events:
+                route = ("events", -1)
+            elif rk is not None and rk[1] in ("cmd", "goal"):
+                route = (rk[1], rk[0])
+            else:
+                route = ("", -1)
+            if len(routes) >= 100_000:  # a flood of new keys: the recorder admits a bounded number a second
+                routes.clear()
+            routes[topic] = route
+        return route
+
     def _observe(self, topic: str, payload: bytes, log_time_ns: int) -> list[tuple[str, tuple[str, str, bytes], bytes, int]]:
-        keys, view = self.keys, self.view
-        if topic == keys.world_state:
+        view = self.view
+        kind, robot = self._route(topic)
+        if not kind:
+            return []
+        if kind == "cmd":
+            view.on_cmd(robot, log_time_ns * 1e-9)
+            return []
+        if kind == "state":
             bucket = log_time_ns // self.bucket_ns
             if bucket == self._last_bucket:
                 return []  # most states: one division
@@ -294,7 +322,7 @@ class LogViews:
                 if row is not None:
                     out.append(self._json(t, row, state.t_ns))
             return out
-        if topic == keys.events:
+        if kind == "events":
             from protocol import decode_event
 
             ev = decode_event(payload)
@@ -302,10 +330,5 @@ class LogViews:
                 return []
             view.on_event(ev)
             return [self._json(EVENTS_TOPIC, row, ev.t_ns) for row in view.take_events()]
-        rk = keys.robot_of(topic)
-        if rk is not None:
-            if rk[1] == "cmd":
-                view.on_cmd(rk[0], log_time_ns * 1e-9)
-            elif rk[1] == "goal":
-                view.on_goal(rk[0], Goal.decode(payload))
+        view.on_goal(robot, Goal.decode(payload))  # kind == "goal"
         return []
