@@ -37,7 +37,8 @@ if TYPE_CHECKING:
 MODES = ("client", "peer", "router")
 # Zenoh's runtime parameters (RON; read once, when the process's first Zenoh runtime starts): rx,
 # acc and net handed over to app, one worker. The env var ZENOH_RUNTIME replaces it whole. Measured
-# in `zenform bench` side by side (docs/scaling.md): lockstep rounds/s +17 to +30 % at N = 9, 50, 100.
+# in `zenform bench` side by side (docs/scaling.md): lockstep rounds/s up by about a quarter at N = 50
+# and 100, the same at N = 9.
 ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
 ZENOH_RUNTIME_DEFAULT = "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))"
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(.+)$")
