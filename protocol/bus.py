@@ -221,14 +221,14 @@ class _ZenohPublisher:
         return self._pub.matching_status.matching  # type: ignore[attr-defined]
 
 
-_zenoh_sessions = 0  # ZenohBus instances made in this process
+_zenoh_opened = False  # a ZenohBus was made in this process
 
 
 def zenoh_was_opened() -> bool:
     """Whether this process made a ZenohBus: Zenoh's runtime threads then hold Python objects
     (the callbacks), and may let go of one after the interpreter began to finalize, which aborts
     the process (see zenform.cli.main, which leaves before that)."""
-    return _zenoh_sessions > 0
+    return _zenoh_opened
 
 
 class ZenohBus(_Closing):
@@ -236,8 +236,8 @@ class ZenohBus(_Closing):
     dropped between the world, the robots and the recorder."""
 
     def __init__(self, session: zenoh.Session) -> None:
-        global _zenoh_sessions
-        _zenoh_sessions += 1
+        global _zenoh_opened
+        _zenoh_opened = True
         self.session = session
         self._keep: list[object] = []
         self._takers: list[tuple[threading.Event, threading.Thread]] = []  # who empties each FIFO

@@ -59,19 +59,11 @@ class Children:
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close(); a restart appends
         self._logs.append(log)
         env = {**os.environ, "PYTHONUNBUFFERED": "1", **({SUPERVISED_ENV: "1"} if self.supervised else {})}
-        # No Ctrl-C between starting a child and knowing about it: a child we do not know about is
-        # one we cannot stop. The mask keeps the signal from this thread while it forks (the child
-        # inherits it and resets the handlers before it unblocks them); the deferral keeps this
-        # thread's handler from raising half-way through Popen when another thread took the signal.
-        with deferred_interrupts():
-            old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-            try:
-                proc = Child(argv, stdin=subprocess.PIPE if capture_stdio else subprocess.DEVNULL,
-                             stdout=subprocess.PIPE if capture_stdio else log,
-                             stderr=log, start_new_session=True, env=env, preexec_fn=_die_with_parent)
-                self.procs[name] = proc
-            finally:
-                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        with starting_child():
+            proc = Child(argv, stdin=subprocess.PIPE if capture_stdio else subprocess.DEVNULL,
+                         stdout=subprocess.PIPE if capture_stdio else log,
+                         stderr=log, start_new_session=True, env=env, preexec_fn=_die_with_parent)
+            self.procs[name] = proc
         return proc
 
     def last_line(self, name: str) -> str:
@@ -199,6 +191,20 @@ def interrupt_on_signals() -> Interrupts:
     signal.signal(signal.SIGINT, interrupt)
     signal.signal(signal.SIGTERM, interrupt)
     return got
+
+
+@contextlib.contextmanager
+def starting_child() -> Iterator[None]:
+    """No Ctrl-C between starting a child and knowing about it: a child we do not know about is one
+    we cannot stop. The stop signals are blocked in this thread while it forks (the child inherits
+    the mask and resets the handlers before it unblocks them), and `deferred_interrupts` keeps this
+    thread's handler from raising half-way through when another thread took the signal."""
+    with deferred_interrupts():
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        try:
+            yield
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
 @contextlib.contextmanager

@@ -190,16 +190,13 @@ def run(args: argparse.Namespace) -> int:
         progress.finish(_ticks_run(summary_file) if progress.finished.is_set() else None)
         if not progress.finished.is_set() and world.wait() != 0:
             raise ZenformError(f"the world failed: {children.last_line('world') or 'no message'}")
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ZenformError) as exc:
+        # A failure after a stop signal came is the interrupt's doing (a Ctrl-C of the whole run
+        # ended a child still in our process group before our own handler ran): interrupted, not failed.
+        if isinstance(exc, ZenformError) and got.signum is None:
+            raise
         interrupted = True
         launcher.end_world_early(progress.finished if progress else None)  # it writes its summary
-    except ZenformError:
-        if got.signum is None:
-            raise
-        # A Ctrl-C of the whole run reached a child still in our process group (it ended quietly)
-        # before our own handler ran: the run was interrupted, not failed.
-        interrupted = True
-        launcher.end_world_early(progress.finished if progress else None)
     finally:
         if listener is not None:  # no fault is carried out while the run stops
             listener.close()

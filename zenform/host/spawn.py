@@ -34,7 +34,7 @@ from pathlib import Path
 from protocol.errors import BadInput
 
 from . import robot_entry
-from .children import Children, deferred_interrupts
+from .children import Children, deferred_interrupts, starting_child
 
 SPAWN_ENV = "ZENFORM_SPAWN"
 MODES = ("forkserver", "exec")
@@ -42,7 +42,6 @@ MODES = ("forkserver", "exec")
 # The robot's role, not the CLI: a robot parses its arguments with its own parser (robot_entry).
 PRELOAD = ["zenoh", "msgpack", "protocol", "protocol.process", "agents.robot", "zenform.roles.robot",
            "zenform.host.robot_entry"]
-_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 _lock = threading.Lock()  # one reader at a time of a child's exit status
 _context = None
 
@@ -94,11 +93,8 @@ def prestart() -> None:
 
     with deferred_interrupts():  # nor a KeyboardInterrupt in this thread, half-way through either start
         multiprocessing.resource_tracker.ensure_running()
-        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-        try:
+        with starting_child():
             multiprocessing.forkserver.ensure_running()
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
 def robot_args(argv: list[str]) -> list[str] | None:
@@ -260,11 +256,7 @@ class ForkingChildren(Children):
         if not self.fork or capture_stdio or args is None:
             return super().start(name, argv, capture_stdio)
         # As in Children.start: no Ctrl-C between starting a child and knowing about it.
-        with deferred_interrupts():
-            old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-            try:
-                proc = ForkedProcess(args, self.logdir / f"{name}.log", argv)
-                self.procs[name] = proc  # type: ignore[assignment]
-            finally:
-                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        with starting_child():
+            proc = ForkedProcess(args, self.logdir / f"{name}.log", argv)
+            self.procs[name] = proc  # type: ignore[assignment]
         return proc
