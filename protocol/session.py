@@ -8,16 +8,14 @@ Zenoh's own logs go to stderr as `RUST_LOG` says (e.g. `RUST_LOG=debug`,
 process, before its config is built (`zenoh_config`) and its session opened, and keeps
 Zenoh's lines off the process's stdout.
 
-Zenoh's runtime: every zenform process runs its receive, accept, network and application tasks
-on one Tokio worker (`ZENOH_RUNTIME_DEFAULT`; transmission keeps its own), unless `ZENOH_RUNTIME`
-says otherwise. Zenoh's default gives each process five runtimes and at least six threads, which a
-swarm of processes on a few cores pays for in wake-ups and context switches (docs/scaling.md).
+Zenoh's runtime: Zenoh's default (five runtimes a process). `ZENOH_RUNTIME_DEFAULT`, rx, acc
+and net on app's one worker, was faster on 2 cores but is opt-in (`ZENOH_RUNTIME=...`): with it a
+network partition of one host once made the world lose the robots of the others (docs/scaling.md).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import re
 import sys
 import threading
@@ -35,8 +33,8 @@ if TYPE_CHECKING:
     from .secure import SecureProfile
 
 MODES = ("client", "peer", "router")
-# Zenoh's runtime parameters (RON; read once, when the process's first Zenoh runtime starts): rx,
-# acc and net handed over to app, one worker. The env var ZENOH_RUNTIME replaces it whole. Measured
+# Zenoh's runtime parameters to set by hand (RON, env var ZENOH_RUNTIME; read once, when the
+# process's first Zenoh runtime starts): rx, acc and net handed over to app, one worker. Measured
 # in `zenform bench` side by side (docs/scaling.md): lockstep rounds/s up by about a quarter at N = 50
 # and 100, the same at N = 9.
 ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
@@ -184,7 +182,6 @@ def open_session(cfg: zenoh.Config, *, secure: bool = False, who: str = "zenform
     every role behaves the same.
     """
     init_zenoh_logs()
-    os.environ.setdefault(ZENOH_RUNTIME_ENV, ZENOH_RUNTIME_DEFAULT)  # before the first runtime starts
     listed = _config_value(cfg, "connect/endpoints")
     endpoints = [str(ep) for ep in listed] if isinstance(listed, list) else []
     timeout_ms = _config_value(cfg, "connect/timeout_ms")
