@@ -59,6 +59,40 @@ def test_the_cli_still_loads_everything_a_verb_needs():
     assert {"zenform.cli", "zenform.host.chaos", "zenform.host.robots", "zenform.bench.measure"} <= set(got["modules"])
 
 
+def _verbs(parser) -> dict:
+    return next(a for a in parser._actions if a.dest == "verb").choices
+
+
+def test_each_verb_alone_is_parsed_as_by_the_whole_parser():
+    """`zenform VERB ...` builds VERB's subcommand alone: the same flags, defaults and help as in
+    the whole parser, and REGISTRARS names every verb once, in `zenform --help`'s order."""
+    whole = _verbs(cli.build_parser())
+    named = [v for verbs, _m, _f in cli.REGISTRARS for v in verbs]
+    assert named == list(whole)
+    for verbs, _module, _function in cli.REGISTRARS:
+        for verb in verbs:
+            alone = _verbs(cli.build_parser(verb))
+            assert set(alone) == set(verbs), verb
+            assert alone[verb].format_help() == whole[verb].format_help(), verb
+    assert list(_verbs(cli.build_parser("frobnicate"))) == list(whole)  # an unknown verb: told the real ones
+
+
+@pytest.mark.parametrize("argv", [["world", "scenarios/uniform_circle.toml", "--help"], ["robot", "--help"],
+                                  ["record", "--help"], ["frobnicate"]])
+def test_a_verb_imports_no_other_verbs_modules(argv):
+    """`main` parses with the verb's parser alone: `zenform world` pays for none of the soak,
+    the bench or the recorder (the whole parser imports them: the test above)."""
+    got = _modules_after("from zenform import cli\n"
+                         f"try:\n    cli.main({argv!r})\nexcept SystemExit as e:\n    code = e.code\n"
+                         "out = code")
+    others = {"zenform.host.soak", "zenform.bench.measure", "zenform.host.chaos", "zenform.study.cli",
+              "zenform.logs.recover", "zenform.secure", "zenform.cli.live"}
+    if argv[0] == "frobnicate":
+        assert got["out"] == 2 and others <= set(got["modules"])
+    else:
+        assert got["out"] == 0 and not others & set(got["modules"]), others & set(got["modules"])
+
+
 def _robot_subparser():
     sub = next(a for a in cli.build_parser()._actions if a.dest == "verb")
     return sub.choices["robot"]

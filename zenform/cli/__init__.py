@@ -23,45 +23,60 @@ import sys
 
 from ..args import OneLineParser
 
+# Which function registers which verbs, in the order `zenform --help` lists them. A function
+# that registers several verbs registers them all. Named, not imported: a verb's own modules
+# are imported only when that verb is parsed.
+REGISTRARS: tuple[tuple[tuple[str, ...], str, str], ...] = (
+    (("run",), "zenform.cli.swarm", "register_run"),
+    (("world",), "zenform.cli.roles", "register_world"),
+    (("robot",), "zenform.cli.roles", "register_robot"),
+    (("robots",), "zenform.cli.roles", "register_robots"),
+    (("relay",), "zenform.cli.roles", "register_relay"),
+    (("babble",), "zenform.cli.swarm", "register_babble"),
+    (("record",), "zenform.cli.roles", "register_record"),
+    (("info", "resim", "replay"), "zenform.cli.logs", "register_logs"),
+    (("monitor", "foxglove"), "zenform.cli.live", "register_live"),
+    (("chaos",), "zenform.cli.roles", "register_chaos"),
+    (("soak",), "zenform.cli.swarm", "register_soak"),
+    (("bench",), "zenform.cli.swarm", "register_bench"),
+    (("plot",), "zenform.cli.logs", "register_plot"),
+    (("recover",), "zenform.logs.recover", "register"),
+    (("export",), "zenform.cli.logs", "register_export"),
+    (("ros2",), "zenform.cli.live", "register_ros2"),
+    (("sweep",), "zenform.study.cli", "register"),
+    (("secure",), "zenform.secure", "register"),
+    (("router",), "zenform.cli.swarm", "register_router"),
+)
 
-def build_parser() -> argparse.ArgumentParser:
-    """The `zenform` parser: one subcommand per verb, each setting `func` to what runs it; nothing
-    heavy (numpy for plot) is imported."""
-    from .. import secure
-    from ..logs import recover
-    from ..study.cli import register as register_sweep
-    from . import live, logs, roles, swarm
+
+def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
+    """The `zenform` parser: one subcommand per verb, each setting `func` to what runs it. With
+    `verb` (one of the verbs), only that verb's subcommand, which parses its arguments exactly as
+    the whole parser does, without importing the other verbs' modules (a process start pays
+    for its own verb alone); any other `verb` gives the whole parser. Nothing heavy (numpy for
+    plot) is imported either way."""
+    import importlib
 
     p = OneLineParser(prog="zenform", description="Formation control of anonymous robots as a real swarm over Zenoh.")
     sub = p.add_subparsers(dest="verb", metavar="VERB", parser_class=OneLineParser)
     sub.required = True
-    swarm.register_run(sub)
-    roles.register_world(sub)
-    roles.register_robot(sub)
-    roles.register_robots(sub)
-    roles.register_relay(sub)
-    swarm.register_babble(sub)
-    roles.register_record(sub)
-    logs.register_logs(sub)  # info, resim, replay
-    live.register_live(sub)  # monitor, foxglove
-    roles.register_chaos(sub)
-    swarm.register_soak(sub)
-    swarm.register_bench(sub)
-    logs.register_plot(sub)
-    recover.register(sub)
-    logs.register_export(sub)
-    live.register_ros2(sub)
-    register_sweep(sub)
-    secure.register(sub)
-    swarm.register_router(sub)
+    for verbs, module, function in REGISTRARS:
+        if verb is None or verb in verbs or not any(verb in v for v, _m, _f in REGISTRARS):
+            getattr(importlib.import_module(module), function)(sub)
     return p
+
+
+def verb_of(argv: list[str]) -> str | None:
+    """The verb `argv` names: its first word, unless that is an option (`-h`)."""
+    return argv[0] if argv and not argv[0].startswith("-") else None
 
 
 def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
     """`zenform ARGV...` to its exit code. `parser`: one `build_parser()` made beforehand."""
     from ..roles.common import exit_code
 
-    args = (parser or build_parser()).parse_args(argv)
+    words = sys.argv[1:] if argv is None else argv
+    args = (parser or build_parser(verb_of(words))).parse_args(argv)
     code = exit_code(args.verb, lambda: args.func(args))
     if argv is None:  # this process's own command (the console script, python -m zenform)
         _leave_before_zenoh_can_abort(code)
