@@ -64,17 +64,20 @@ def _garbage() -> list[bytes]:
     return out
 
 
-def _run(procs, tmp: Path, swarm: str, flood: bool) -> tuple[dict, dict]:
+def _start(procs, tmp: Path, swarm: str, flood: bool):
+    """`zenform run` of the flood scenario, as swarm `swarm`: (process, endpoint, summary path)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    out = tmp / ("flood" if flood else "calm")
-    summary_path = tmp / f"{'flood' if flood else 'calm'}.json"
-    proc = procs.start("run", str(_scenario(tmp)), "--out", str(out), "--listen", endpoint, "--swarm", swarm,
-                       "--summary-json", str(summary_path), "--quiet", name="flood-run" if flood else "calm-run")
-    figures: dict = {}
-    if flood:
-        figures = _flood(endpoint, Keys(swarm))
-    assert proc.wait(180) == 0, (out / "flood.logs").exists() and sorted((out / "flood.logs").iterdir())
-    return json.loads(summary_path.read_text()), figures
+    name = "flood" if flood else "calm"
+    summary_path = tmp / f"{name}.json"
+    proc = procs.start("run", str(_scenario(tmp)), "--out", str(tmp / name), "--listen", endpoint, "--swarm", swarm,
+                       "--summary-json", str(summary_path), "--quiet", name=f"{name}-run")
+    return proc, endpoint, summary_path
+
+
+def _finish(proc, summary_path: Path) -> dict:
+    logs = summary_path.with_suffix("")
+    assert proc.wait(180) == 0, logs.exists() and sorted(logs.iterdir())
+    return json.loads(summary_path.read_text())
 
 
 def _flood(endpoint: str, keys: Keys) -> dict:
@@ -123,8 +126,12 @@ def _figures(summary: dict) -> dict:
 
 
 def test_garbage_flood_on_one_cmd_key(procs, tmp_path, swarm):
-    calm, _ = _run(procs, tmp_path, swarm + "c", flood=False)
-    flooded, flood = _run(procs, tmp_path, swarm + "f", flood=True)
+    # The calm run goes on beside the flooded one, as another swarm on its own router: its log is
+    # the size the flooded run's is held to, and nothing of the flood reaches it.
+    calm_run = _start(procs, tmp_path, swarm + "c", flood=False)
+    flood_run, endpoint, flood_summary = _start(procs, tmp_path, swarm + "f", flood=True)
+    flood = _flood(endpoint, Keys(swarm + "f"))
+    calm, flooded = _finish(calm_run[0], calm_run[2]), _finish(flood_run, flood_summary)
     ticks = round(DURATION_S * 50)
     calm_log, flood_log = Path(calm["log_path"]), Path(flooded["log_path"])
     calm_size, flood_size = calm_log.stat().st_size, flood_log.stat().st_size

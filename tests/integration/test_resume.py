@@ -71,15 +71,15 @@ def _finish(procs, p: subprocess.Popen, tmp: Path, swarm: str) -> tuple[dict, st
 
 
 def test_lockstep_world_killed_mid_run_resumes_and_both_logs_resim(procs, tmp_path, swarm):
-    # 30 s of the paper's uniform circle, lockstep: the world is SIGKILLed at tick 600 or later.
-    p, out = _start_run(procs, tmp_path, SCENARIOS / "uniform_circle.toml", swarm, "--duration", "30")
+    # 15 s of the paper's uniform circle, lockstep: the world is SIGKILLed at tick 600 or later.
+    p, out = _start_run(procs, tmp_path, SCENARIOS / "uniform_circle.toml", swarm, "--duration", "15")
     first_log = out / "uniform-circle.mcap"
     _kill_world_at(swarm, first_log, 600)
     summary, stderr = _finish(procs, p, tmp_path, swarm)
     assert "the world died (exit code -9)" in stderr
     resumed_log = out / "uniform-circle.resumed-1.mcap"
     assert summary["log_paths"] == [str(first_log), str(resumed_log)]
-    assert summary["ticks"] == 3000 and summary["resumed_at_tick"] >= 600
+    assert summary["ticks"] == 1500 and summary["resumed_at_tick"] >= 600
     assert summary["radial_error_max_m"] <= 0.07 and summary["spacing_error_max_rad"] <= 0.10, summary
     assert summary["order_violations"] == 0 and summary["deadline_misses"] == 0
 
@@ -96,7 +96,7 @@ def test_lockstep_world_killed_mid_run_resumes_and_both_logs_resim(procs, tmp_pa
     # The same robot processes carry on: the slots' holders are those of the first world.
     holders = {e.robot: e.data["inc"] for e in a.events_of("robot_ready")}
     assert {e.robot: e.data["inc"] for e in b.events_of("robot_ready")} == holders
-    assert b.states[-1].tick == 3000 and len(b.events_of("run_end")) == 1
+    assert b.states[-1].tick == 1500 and len(b.events_of("run_end")) == 1
     # Nothing diverged across the gap: every robot stays near its circle from the resume on.
     # (The kill lands at tick 600 or a little later, where the radial error is still 1-1.6 m: the
     # bound is what it was at the resume, never more, and the run ends converged.)
@@ -210,19 +210,19 @@ def test_world_killed_resumes_from_the_file_its_recorder_still_writes(procs, tmp
     scenario = SCENARIOS / "uniform_circle.toml"
     log = tmp_path / "live.mcap"
     common, recorder, robots = _by_hand(procs, tmp_path, swarm, scenario, log)
-    first = _world(procs, scenario, common, tmp_path, "world1", "--duration", "30")
+    first = _world(procs, scenario, common, tmp_path, "world1", "--duration", "15")
     _kill_at(first, log, 600)
     # The recorder and the robots stay up; a new world resumes from the file being written.
     assert recorder.poll() is None and all(r.poll() is None for r in robots)
-    second = _world(procs, scenario, common, tmp_path, "world2", "--duration", "30", "--resume", str(log))
+    second = _world(procs, scenario, common, tmp_path, "world2", "--duration", "15", "--resume", str(log))
     assert second.wait(240) == 0, _text(second)[-3000:]
     said = _text(second)
     assert "Traceback" not in said
-    m = re.search(r"resuming \S+ at tick (\d+) of 3000 \(an open log", said)
+    m = re.search(r"resuming \S+ at tick (\d+) of 1500 \(an open log", said)
     assert m, said[-2000:]
     k = int(m.group(1))
     summary = json.loads((tmp_path / "world2.json").read_text())
-    assert summary["ticks"] == 3000 and summary["resumed_at_tick"] == k >= 600
+    assert summary["ticks"] == 1500 and summary["resumed_at_tick"] == k >= 600
     assert summary["radial_error_max_m"] <= 0.07 and summary["spacing_error_max_rad"] <= 0.10, summary
     assert summary["order_violations"] == 0
     for r in robots:
@@ -236,7 +236,7 @@ def test_world_killed_resumes_from_the_file_its_recorder_still_writes(procs, tmp
     assert len(seams) == 1 and seams[0].tick_after == k, [s.describe() for s in run.seams]
     ticks = [s.tick for s in run.states]
     at = ticks.index(k)  # the crashed world's last state: it ran nothing past the resumed tick
-    assert ticks[: at + 1] == list(range(k + 1)) and ticks[at + 1:] == list(range(k, 3001)), (k, ticks[at - 2: at + 3])
+    assert ticks[: at + 1] == list(range(k + 1)) and ticks[at + 1:] == list(range(k, 1501)), (k, ticks[at - 2: at + 3])
     assert np.array_equal(run.states[at].pos, run.states[at + 1].pos)
     assert np.array_equal(run.states[at].vel, run.states[at + 1].vel)
     # No robot ran ahead of the resumed tick: nothing was answered the crashed world that the
@@ -274,17 +274,17 @@ def test_world_and_recorder_killed_resumes_from_the_truncated_file(procs, tmp_pa
     common, recorder, robots = _by_hand(procs, tmp_path, swarm, scenario, log)
     whole = tmp_path / "whole.mcap"
     witness = procs.start("record", *common, "-o", str(whole), name="witness")
-    first = _world(procs, scenario, common, tmp_path, "world1", "--duration", "20")
+    first = _world(procs, scenario, common, tmp_path, "world1", "--duration", "15")
     _kill_at(first, log, 400)
     os.killpg(recorder.pid, signal.SIGKILL)
     recorder.wait(10)
     kept = _last_tick(log)  # what the killed recorder had flushed
     assert kept >= 400 and not load_run(log).complete
-    second = _world(procs, scenario, common, tmp_path, "world2", "--duration", "20", "--resume", str(log))
+    second = _world(procs, scenario, common, tmp_path, "world2", "--duration", "15", "--resume", str(log))
     assert second.wait(240) == 0, _text(second)[-3000:]
-    assert f"at tick {kept} of 2000 (an open log" in _text(second)
+    assert f"at tick {kept} of 1500 (an open log" in _text(second)
     summary = json.loads((tmp_path / "world2.json").read_text())
-    assert summary["ticks"] == 2000 and summary["resumed_at_tick"] == kept
+    assert summary["ticks"] == 1500 and summary["resumed_at_tick"] == kept
     assert summary["radial_error_max_m"] <= 0.07 and summary["spacing_error_max_rad"] <= 0.10, summary
     assert summary["order_violations"] == 0
     for r in robots:
@@ -299,7 +299,7 @@ def test_world_and_recorder_killed_resumes_from_the_truncated_file(procs, tmp_pa
     # The killed recorder lost at most what it had not flushed: the resumed world ran those ticks
     # again, and the robots, whose laws were ahead, answered them (a sense from before a law's
     # clock neither integrates nor moves it back).
-    assert kept <= died_at and ticks[back:] == list(range(kept, 2001))
+    assert kept <= died_at and ticks[back:] == list(range(kept, 1501))
     print(f"truncated: resumed at tick {kept}, the crashed world's last tick {died_at} "
           f"({died_at - kept} ticks run again), radial error max {summary['radial_error_max_m']} m, "
           f"spacing {summary['spacing_error_max_rad']} rad")

@@ -1,8 +1,9 @@
-"""`zenform soak`: a minute of realtime swarm under continual chaos, as CI can afford it.
+"""`zenform soak`: 45 s of realtime swarm under continual chaos, as CI can afford it.
 
 One run (the suite has a time budget): nine robot processes, a separate router, the world and
 the recorder, and a fault every few seconds: a kill and its restart, a freeze, a restart, a
-babbler, a link delay, link drops and a router restart. The test checks the soak's verdict
+babbler, a link delay, link drops and a router restart (45 s, a fault every 4 s and seed 2 draw
+each kind once: the shortest soak that does). The test checks the soak's verdict
 and what it rests on, partly against the log read independently with the `mcap` library.
 """
 
@@ -20,11 +21,13 @@ from tests.integration.mcaplog import events, read_log
 
 pytestmark = pytest.mark.integration
 
+DURATION_S = 45
 
-def test_a_minute_of_chaos_loses_nothing_unexplained(procs, tmp_path, swarm):
+
+def test_chaos_of_every_kind_loses_nothing_unexplained(procs, tmp_path, swarm):
     out = tmp_path / "out"
-    res = procs.run("soak", str(SCENARIOS / "uniform_circle.toml"), "--duration", "60s", "--chaos-every", "5s",
-                    "--robots", "9", "--seed", "3", "--out", str(out), "--swarm", swarm,
+    res = procs.run("soak", str(SCENARIOS / "uniform_circle.toml"), "--duration", f"{DURATION_S}s", "--chaos-every", "4s",
+                    "--robots", "9", "--seed", "2", "--out", str(out), "--swarm", swarm,
                     "--split-size", "1MB", timeout=400)
     report_path = out / "uniform-circle-soak.report.json"
     assert report_path.exists(), res.stderr[-3000:]
@@ -90,7 +93,7 @@ def test_a_minute_of_chaos_loses_nothing_unexplained(procs, tmp_path, swarm):
     for role in ("world", "recorder", "router"):
         x = r["resources"][role]
         half = x["rss_second_half"]
-        assert half["samples"] >= 5 and half["from_s"] >= 30.0 and half["limit"] == 0.02, (role, x)
+        assert half["samples"] >= 5 and half["from_s"] >= DURATION_S / 2 and half["limit"] == 0.02, (role, x)
         assert half["growth"] <= 0.02 and x["fd_growth"] < 0.10 and "rss_growth" in x, (role, x)
     assert r["resources"]["router"]["processes"] == 2
     assert r["leftovers"] == [] and processes_matching(swarm) == []

@@ -253,13 +253,14 @@ def test_a_supervisor_carries_out_kill_and_restart_and_the_slot_takes_its_next_i
 @pytest.mark.slow
 def test_a_killed_robot_held_in_place_is_restarted_and_the_swarm_reconverges(tmp_path):
     """Moved from tests/integration/test_faults.py's lost_policy = "hold" case (the "remove" case
-    stays there, with `zenform run` carrying out the faults): kill_and_restart.toml, 40 s of it,
-    the faults carried out by the real ProcessFaults; its log, by the real recorder, resims exactly."""
+    stays there, with `zenform run` carrying out the faults): kill_and_restart.toml, its first 20 s
+    (the kill at 3 s, the return at 6 s, then 14 s to reconverge), the faults carried out by the
+    real ProcessFaults; its log, by the real recorder, resims exactly."""
     from tests.memswarm import supervise
     from zenform.logs.reader import load_run
     from zenform.logs.resim import resimulate
 
-    sc = load_scenario(SCENARIOS / "kill_and_restart.toml")
+    sc = load_scenario(SCENARIOS / "kill_and_restart.toml", duration_s=20.0)
     sc = dataclasses.replace(sc, robots=dataclasses.replace(sc.robots, lost_policy="hold"))
     swarm = MemorySwarm(sc)
     log = tmp_path / "run.mcap"
@@ -272,7 +273,7 @@ def test_a_killed_robot_held_in_place_is_restarted_and_the_swarm_reconverges(tmp
     assert [e.robot for e in lost] == [3] and [e.robot for e in back] == [3]
     assert 0 <= lost[0].t_ns * 1e-9 - 3.0 <= 0.5  # the loss is logged within 0.5 s of the kill
     assert 6.0 <= back[0].t_ns * 1e-9 <= 6.5
-    assert s["ticks"] == 4000 and s["robots_lost"] == 1
+    assert s["ticks"] == 2000 and s["robots_lost"] == 1
     assert s["safety_violations"] == 0 and s["order_violations"] == 0  # no collision
     assert s["radial_error_max_m"] <= 0.1 and s["spacing_error_max_rad"] <= 0.1, s
     assert swarm.events("goals_changed") == []  # held: nobody's neighbours changed
