@@ -35,8 +35,10 @@ def edited(tmp: Path, source: str, *replacements: tuple[str, str], append: str =
     return path
 
 
+# Its first 12 s (the file's 20): radial 0.016 m and spacing 0.0008 rad then (reference_run, the
+# same run bit for bit), an order of magnitude and more inside the bounds.
 def test_lossy_links_still_converge(procs, tmp_path, swarm):
-    s, evs, _ = run(procs, tmp_path, SCENARIOS / "lossy_links.toml", swarm=swarm)
+    s, evs, _ = run(procs, tmp_path, SCENARIOS / "lossy_links.toml", "--duration", "12", swarm=swarm)
     assert s["radial_error_max_m"] <= 0.2 and s["spacing_error_max_rad"] <= 0.1, s
     assert s["order_violations"] == 0 and s["deadline_misses"] == 0
     assert [e.data["fault_kind"] for e in evs if e.kind == "fault_start"] == ["delay", "drop"]
@@ -53,9 +55,10 @@ start_s = 0.0
 
 # The two cases within the margin are figures of reference_run (tests/world/test_fault_figures.py,
 # all three cases there); the divergent one stays a real run: warned on stderr, divergence logged.
+# 15 s: its divergence is logged at t = 10.0 s (reference_run: a lockstep run, bit for bit).
 @pytest.mark.parametrize(("ms", "k", "diverges"), [(450, 1.0, True)])
 def test_delay_margin(procs, tmp_path, swarm, ms, k, diverges):
-    path = edited(tmp_path, "uniform_circle.toml", ("duration_s = 10.0", "duration_s = 30.0"),
+    path = edited(tmp_path, "uniform_circle.toml", ("duration_s = 10.0", "duration_s = 15.0"),
                   ("k_r = 1.0\nk_theta = 1.0", f"k_r = {k}\nk_theta = {k}"), append=DELAY.format(ms=ms))
     s, evs, stderr = run(procs, tmp_path, path, swarm=swarm)
     if diverges:
@@ -70,17 +73,20 @@ def test_delay_margin(procs, tmp_path, swarm, ms, k, diverges):
 
 
 # lost_policy = "hold": tests/world/test_memory_swarm.py (the same scenario and checks, in memory,
-# the faults carried out by the real ProcessFaults); here `zenform run` carries them out.
+# the faults carried out by the real ProcessFaults); here `zenform run` carries them out. Its first
+# 20 s, as there (the kill at 3 s, the return at 6 s, then 14 s to reconverge): radial 0.0000 m and
+# spacing 0.0007 rad at 20 s in memory (0.003 m and 0.008 rad at 15 s), bounds 0.1.
 @pytest.mark.parametrize("policy", ["remove"])
 def test_killed_robot_is_lost_then_restarted_and_the_swarm_reconverges(procs, tmp_path, swarm, policy):
-    path = edited(tmp_path, "kill_and_restart.toml", ('lost_policy = "remove"', f'lost_policy = "{policy}"'))
+    path = edited(tmp_path, "kill_and_restart.toml", ('lost_policy = "remove"', f'lost_policy = "{policy}"'),
+                  ("duration_s = 40.0", "duration_s = 20.0"))
     s, evs, _ = run(procs, tmp_path, path, swarm=swarm)
     lost = [e for e in evs if e.kind == "robot_lost"]
     back = [e for e in evs if e.kind == "robot_alive"]
     assert [e.robot for e in lost] == [3] and [e.robot for e in back] == [3]
     assert 0 <= lost[0].t_ns * 1e-9 - 3.0 <= 0.5  # the loss is logged within 0.5 s of the kill
     assert 6.0 <= back[0].t_ns * 1e-9 <= 6.5
-    assert s["ticks"] == 4000 and s["robots_lost"] == 1
+    assert s["ticks"] == 2000 and s["robots_lost"] == 1
     assert s["safety_violations"] == 0 and s["order_violations"] == 0  # no collision
     assert s["radial_error_max_m"] <= 0.1 and s["spacing_error_max_rad"] <= 0.1, s
     if policy == "remove":  # the neighbours closed the gap: their goals were re-sent twice (loss, return)
@@ -135,11 +141,13 @@ def test_babbling_robot_is_rejected_and_moves_nobody(procs, tmp_path, swarm):
     assert resimulate(load_run(s["log_path"], cmds=True)).identical
 
 
+# 12 s at 50 Hz: every tick run; converged by then (radial 0.009 m, spacing 0.003 rad at 12 s in the
+# lockstep reference_run at 50 Hz; 0.011 m and 0.003 rad in real runs here, beside other load too).
 def test_realtime_mode_reports_jitter_and_command_age(procs, tmp_path, swarm):
     path = edited(tmp_path, "uniform_circle.toml", ('mode = "lockstep"', 'mode = "realtime"'),
-                  ("tick_hz = 100", "tick_hz = 50"), ("duration_s = 10.0", "duration_s = 20.0"))
+                  ("tick_hz = 100", "tick_hz = 50"), ("duration_s = 10.0", "duration_s = 12.0"))
     s, _, _ = run(procs, tmp_path, path, swarm=swarm)
-    assert s["ticks"] == 1000
+    assert s["ticks"] == 600
     assert s["tick_jitter_p99_ms"] is not None and s["command_age_p99_ms"] is not None
     assert s["radial_error_max_m"] <= 0.07 and s["spacing_error_max_rad"] <= 0.1, s
     assert s["order_violations"] == 0
@@ -151,6 +159,7 @@ def test_realtime_mode_reports_jitter_and_command_age(procs, tmp_path, swarm):
 
 def test_chaos_on_a_running_swarm(procs, tmp_path, swarm):
     from tests.conftest import free_port, wait_until
+    from tests.integration.test_supervised_faults import EventWatch, end_run_early, of_kind
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "out"
@@ -159,16 +168,25 @@ def test_chaos_on_a_running_swarm(procs, tmp_path, swarm):
                            "--quiet", name="run")
     chaos = ["--connect", endpoint, "--swarm", swarm, "--timeout", "30"]
     assert wait_until(lambda: (out / "uniform-circle.mcap").exists(), 60)
-    res = procs.run("chaos", *chaos, "--delay", "150ms", "--robots", "0-4", "--for", "2s", timeout=90)
-    assert res.returncode == 0, res.stderr
-    assert "delay(link=sense, delay_ms=150.0" in res.stdout and "robots 0-4" in res.stdout
-    res = procs.run("chaos", *chaos, "--kill", "3", "--at", "1s", timeout=90)
-    assert res.returncode == 0, res.stderr
-    # zenform run supervises robot 3: it carries out the kill and says so; chaos only reports it.
-    assert re.search(r"fault_start kill robot 3: SIGKILL by zenform run pid \d+", res.stdout), res.stdout
-    bad = procs.run("chaos", *chaos, "--kill", "42", timeout=90)
-    assert bad.returncode == 2 and "robot 42 does not exist" in bad.stderr
-    assert bad.stderr.strip().count("\n") == 0
+    watch = EventWatch(endpoint, swarm)
+    try:
+        res = procs.run("chaos", *chaos, "--delay", "150ms", "--robots", "0-4", "--for", "2s", timeout=90)
+        assert res.returncode == 0, res.stderr
+        assert "delay(link=sense, delay_ms=150.0" in res.stdout and "robots 0-4" in res.stdout
+        res = procs.run("chaos", *chaos, "--kill", "3", "--at", "1s", timeout=90)
+        assert res.returncode == 0, res.stderr
+        # zenform run supervises robot 3: it carries out the kill and says so; chaos only reports it.
+        assert re.search(r"fault_start kill robot 3: SIGKILL by zenform run pid \d+", res.stdout), res.stdout
+        bad = procs.run("chaos", *chaos, "--kill", "42", timeout=90)
+        assert bad.returncode == 2 and "robot 42 does not exist" in bad.stderr
+        assert bad.stderr.strip().count("\n") == 0
+        # The run's world stopped early (SIGTERM: it writes its summary and says it has finished, as at
+        # the end of its 60 s) once everything checked below is logged; the run ends as it then does.
+        watch.wait(lambda evs: of_kind(evs, "robot_lost", 3) and of_kind(evs, "fault_carried_out")
+                   and of_kind(evs, "fault_end") and len(of_kind(evs, "fault_start")) >= 2)
+    finally:
+        watch.close()
+    end_run_early(run_proc)
     assert run_proc.wait(180) == 0
     summary = json.loads((tmp_path / "s.json").read_text())
     evs = events(read_log(Path(summary["log_path"])), swarm)
