@@ -16,6 +16,7 @@ import os
 import subprocess
 import time
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -115,9 +116,21 @@ def start_swarm(procs, net: Net, tmp: Path, swarm: str, *, relay: bool = False, 
     return ep
 
 
+def _verb(p: subprocess.Popen) -> str:
+    args = list(p.args)  # ip netns exec NS python -m zenform VERB …
+    return args[args.index("zenform") + 1] if "zenform" in args else ""
+
+
 def stop_all(procs) -> None:
-    for p in reversed(procs.procs):
-        procs.stop(p)
+    """Stop every process in three stages, each stage's processes at once: the robots (and relays,
+    chaos, whatever else), whose exit events must reach the recorder; then the recorder, which
+    completes its file; then the routers those events went through."""
+    stages = [[p for p in procs.procs if _verb(p) not in ("record", "router")],
+              [p for p in procs.procs if _verb(p) == "record"],
+              [p for p in procs.procs if _verb(p) == "router"]]
+    with ThreadPoolExecutor(max_workers=max(1, len(procs.procs))) as pool:
+        for stage in stages:
+            list(pool.map(procs.stop, stage))  # each: SIGTERM its group, wait, SIGKILL after 10 s
 
 
 def run_world(procs, net: Net, tmp: Path, swarm: str, ep: dict, scenario: Path, *extra: str) -> dict:
@@ -223,9 +236,14 @@ def test_joined_robots_under_relays_converge_the_same_and_the_relays_cut_cross_h
 def test_a_partitioned_host_is_lost_and_returns_and_the_formation_recovers(procs, net, tmp_path, swarm):
     ep = start_swarm(procs, net, tmp_path, swarm)
     # Lockstep: the world waits for host C's robots until their leases run out, then goes on
-    # with the others; the link comes back 2 s of wall time after it went.
+    # with the others; the link comes back 2 s of wall time after it went. The partition starts
+    # at 10 s of sim time and C's robots were back by 12-16 s in every run measured (a wall second
+    # is 1-5 s of sim time here): a run of 30 s leaves them 14 s of sim time more (several wall
+    # seconds) to return, and the formation as long to converge again (errors under 1e-2 within
+    # 5 s of the return, for bounds of 0.1).
+    duration = 30
     out = tmp_path / "partition.json"
-    world = procs.start("world", str(SCENARIOS / "uniform_circle.toml"), "--duration", "40", "--connect", ep["a"],
+    world = procs.start("world", str(SCENARIOS / "uniform_circle.toml"), "--duration", str(duration), "--connect", ep["a"],
                         "--swarm", swarm, "--lease-ms", "1000", "--wait-recorder", "--progress",
                         "--summary-json", str(out), name="world", netns=net.ns["a"])
 
@@ -243,8 +261,10 @@ def test_a_partitioned_host_is_lost_and_returns_and_the_formation_recovers(procs
     evs = events(read_log(tmp_path / f"{swarm}.mcap"), swarm)
     lost = {e.robot for e in evs if e.kind == "robot_lost"}
     back = {e.robot for e in evs if e.kind == "robot_alive"}
-    print(f"\npartition: lost {sorted(lost)}, back {sorted(back)}; at 40 s radial {s['radial_error_max_m']:.2g} m, "
-          f"spacing {s['spacing_error_max_rad']:.2g} rad; deadline misses {s['deadline_misses']}")
+    back_at = max((e.t_ns * 1e-9 for e in evs if e.kind == "robot_alive"), default=float("nan"))
+    print(f"\npartition: lost {sorted(lost)}, back {sorted(back)} (the last at {back_at:.2f} s of sim time); "
+          f"at {duration} s radial {s['radial_error_max_m']:.2g} m, spacing {s['spacing_error_max_rad']:.2g} rad; "
+          f"deadline misses {s['deadline_misses']}")
     assert lost == {5, 6, 7, 8} and back == {5, 6, 7, 8}, (lost, back)
     assert s["radial_error_max_m"] <= 0.1 and s["spacing_error_max_rad"] <= 0.1, s
     assert s["order_violations"] == 0, s

@@ -61,7 +61,12 @@ def test_chaos_on_host_a_kills_a_robot_on_host_c_whose_supervisor_restarts_it(pr
                           "--log-dir", str(tmp_path / f"{h}.logs"), name=f"robots-{h}", netns=net.ns[h])
            for h, ids in ROBOTS.items()}
     summary = tmp_path / "summary.json"
-    world = procs.start("world", str(SCENARIOS / "uniform_circle.toml"), "--duration", "45", "--connect", ep["a"],
+    # The faults start at 5 s of sim time and were over by 9-11.2 s in every run measured (a wall
+    # second is 1-3 s of sim time here): a run of 25 s leaves the chaos more than 13 s of sim time
+    # (several wall seconds) to finish, and the swarm as long to converge again (errors under 1e-2
+    # within 4 s of the last fault, for bounds of 0.1).
+    duration = 25
+    world = procs.start("world", str(SCENARIOS / "uniform_circle.toml"), "--duration", str(duration), "--connect", ep["a"],
                         "--swarm", swarm, *lease, "--wait-recorder", "--progress", "--summary-json", str(summary),
                         name="world", netns=net.ns["a"])
 
@@ -99,11 +104,13 @@ def test_chaos_on_host_a_kills_a_robot_on_host_c_whose_supervisor_restarts_it(pr
     ready = [(t, e) for t, e in evs if e.kind == "robot_ready" and e.robot == 7]
     assert len(ready) == 2 and ready[0][1].data["inc"] != ready[1][1].data["inc"], ready  # a new incarnation
     alive_at = next(t for t, e in evs if e.kind == "robot_alive" and e.robot == 7 and t > lost_at)
+    faults_over = max(e.t_ns * 1e-9 for _t, e in done)
     # The supervisor's report is published after its SIGKILL and crosses from host C, so the world's
     # robot_lost (on host A) may be received first: times are measured from the fault_start.
     print(f"\nkill across hosts, from the world's fault_start: supervisor's SIGKILL reported {kill_at - start_at:.3f} s, "
           f"world's robot_lost {lost_at - start_at:.3f} s, restarted robot's robot_ready {ready[1][0] - start_at:.3f} s, "
-          f"robot_alive {alive_at - start_at:.3f} s; at 45 s radial {s['radial_error_max_m']:.2g} m, "
+          f"robot_alive {alive_at - start_at:.3f} s; the last fault over at {faults_over:.2f} s of sim time; "
+          f"at {duration} s radial {s['radial_error_max_m']:.2g} m, "
           f"spacing {s['spacing_error_max_rad']:.2g} rad")
     assert start_at <= lost_at < min(ready[1][0], alive_at) and kill_at < ready[1][0]  # alive and ready: either first
     # The swarm converges again around the restarted robot.
