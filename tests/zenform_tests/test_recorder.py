@@ -302,6 +302,32 @@ def test_writer_flushes_on_time_under_steady_traffic(tmp_path):
     assert len([m for m in read_messages(path) if m.topic == keys.world_state]) == tick
 
 
+def test_a_scenario_answer_that_comes_after_the_run_start_is_not_a_second_record(tmp_path):
+    """The recorder asks the world for its scenario until a run_start passes; an answer still on
+    its way when the run_start is written (seen under load: two `zenform_scenario` records) adds
+    nothing, since the run_start already named the scenario."""
+    from world import load_scenario
+
+    bus, keys = MemoryBus(), Keys("asked")
+    text = json.dumps(load_scenario(SCENARIOS / "uniform_circle.toml").to_dict(), sort_keys=True)
+    path = tmp_path / "asked.mcap"
+    holder: list[Recorder] = []
+
+    def answer_late(_key: str, _params: str = "") -> bytes:  # runs in the recorder's asking thread
+        assert wait_until(lambda: bool(holder), 10)
+        bus.put(keys.events, Event(1, "run_start", "world", None, "", {"scenario_json": text}).encode())
+        assert wait_until(lambda: holder[0].log.metadata("zenform_scenario") is not None, 10)
+        return text.encode()
+
+    bus.serve(keys.world_scenario, answer_late)
+    holder.append(Recorder(bus, keys, path))
+    time.sleep(0.3)  # the answer reaches the writer's queue after the run_start's note
+    holder[0].close()
+    with open(path, "rb") as f:
+        records = [(m.name, m.metadata.get("from")) for m in make_reader(f).iter_metadata()]
+    assert records == [("zenform", None), ("zenform_scenario", "run_start"), ("zenform_recorder_end", None)], records
+
+
 def test_bad_world_state_is_recorded_unchanged_and_not_drawn(tmp_path):
     bus, keys = MemoryBus(), Keys("bad")
     path = tmp_path / "bad.mcap"

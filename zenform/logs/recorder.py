@@ -417,7 +417,11 @@ class Recorder:
                 if item is _STOP:
                     break
                 if isinstance(item, _Metadata):
-                    self.log.add_metadata(item.name, item.data)
+                    # The world's answer to the scenario question, unless a run_start named the
+                    # scenario first (an answer still on its way when the run_start passed): one
+                    # record of it, not two.
+                    if self.log.metadata(item.name) is None:
+                        self.log.add_metadata(item.name, item.data)
                 elif item is not None:
                     batch, log_time_ns = item
                     write = self._write
