@@ -30,6 +30,16 @@ from .keys import Keys
 from .messages import Event
 
 T = TypeVar("T")
+
+# What a closing session waits for its last puts to leave: Zenoh drops what is still queued at
+# close, and offers no flush (1.x). A process whose last put is older than this closes at once.
+LINGER_S = 0.2
+
+
+def linger_after(last_put_s: float | None, window_s: float = LINGER_S) -> float:
+    """How long a session closing now must still wait for a put made at `last_put_s`
+    (time.monotonic; None: none made) to leave."""
+    return 0.0 if last_put_s is None else max(0.0, window_s - (time.monotonic() - last_put_s))
 Callback = Callable[[str, bytes], None]
 BatchCallback = Callable[[list[tuple[str, bytes]]], None]
 LivelinessCallback = Callable[[str, bool], None]
@@ -119,8 +129,9 @@ class Bus(Protocol):
     def stop_receiving(self) -> None:
         """Undeclare everything declared on this bus: no callback runs once it returns."""
 
-    def close(self) -> bool:
-        """Stop receiving and release the transport; False if it did not close in time."""
+    def close(self, *, linger_s: float = LINGER_S) -> bool:
+        """Stop receiving and release the transport, `linger_s` after the last put (see
+        `LINGER_S`); False if it did not close in time."""
 
     def __enter__(self) -> Bus: ...
     def __exit__(self, *exc: object) -> None: ...
@@ -415,11 +426,13 @@ class ZenohBus(_Closing):
                 pass
         self._keep.clear()
 
-    def close(self, timeout_s: float = 5.0) -> bool:
-        """Close the session; False if Zenoh did not finish within `timeout_s` (the caller may
-        then exit hard rather than hang at interpreter shutdown)."""
+    def close(self, *, linger_s: float = LINGER_S, timeout_s: float = 5.0) -> bool:
+        """Close the session once its last puts had `linger_s` to leave (a caller that knows
+        when it last put passes `linger_after(...)`); False if Zenoh did not finish within
+        `timeout_s` (the caller may then exit hard rather than hang at interpreter shutdown)."""
         self.stop_receiving()
-        time.sleep(0.2)  # Zenoh drops what is still queued at close: let the last puts leave first
+        if linger_s > 0:
+            time.sleep(linger_s)  # Zenoh drops what is still queued at close: let the last puts leave first
         done = threading.Event()
 
         def close_session() -> None:
@@ -560,8 +573,9 @@ class MemoryBus(_Closing):
         self.queryables.clear()
         self.tokens.clear()
 
-    def close(self) -> bool:
-        """Forget everything declared (see `stop_receiving`); closing in memory always succeeds."""
+    def close(self, *, linger_s: float = LINGER_S) -> bool:
+        """Forget everything declared (see `stop_receiving`); closing in memory always succeeds
+        (nothing is queued, so nothing lingers)."""
         self.stop_receiving()
         return True
 
@@ -581,12 +595,14 @@ class EventLog:
         self._in_window = 0
         self._lock = threading.Lock()
         self.sim_time_ns = 0  # the owner keeps this current so events carry sim time
+        self.last_put_s: float | None = None  # time.monotonic of the last event put (see linger_after)
 
     def emit(self, kind: EventKind | str, robot: int | None = None, detail: str = "", **data: object) -> None:
         """Publish one event stamped with the owner's sim time; never raises (an event must not stop its publisher)."""
         try:
             self._pub.put(Event(self.sim_time_ns, kind, self.source, robot, detail[:4096], dict(data)).encode())
             self.published += 1
+            self.last_put_s = time.monotonic()
         except Exception:
             pass  # an event must never take its publisher down
 

@@ -137,3 +137,14 @@ def test_fixed_key():
     assert fixed_key("zenform/x/robot/3/sense") == "zenform/x/robot/3/sense"
     assert fixed_key("zenform/x/robot/*/cmd") is None and fixed_key("zenform/x/**") is None
     assert fixed_key("zenform/x/$*a") is None
+
+
+def test_a_closing_session_lingers_only_as_long_as_its_last_put_may_still_be_queued():
+    import time
+
+    from protocol.bus import LINGER_S, linger_after
+
+    assert linger_after(None) == 0.0  # nothing put: close at once
+    assert linger_after(time.monotonic() - 2 * LINGER_S) == 0.0
+    assert 0.9 * LINGER_S < linger_after(time.monotonic()) <= LINGER_S
+    assert linger_after(time.monotonic(), window_s=0.5) > LINGER_S

@@ -16,7 +16,7 @@ from tests.conftest import SCENARIOS
 from tests.memswarm import MemorySwarm
 from world import load_scenario, reference_run
 from world.node.clock import REAL_CLOCK, SteppedClock
-from world.node.process import UNHANDLED_AFTER_S, WorldNode
+from world.node.process import END_PAUSE_S, UNHANDLED_AFTER_S, WorldNode
 from world.scenario.faultplan import Fault
 
 REFUSED = ("robot 0 is a joined robot's slot (zenform robot --join); ask again once it is gone, "
@@ -67,7 +67,20 @@ def test_a_memory_swarm_computes_what_reference_run_computes():
         assert summary[key] == value, key
     assert summary["ticks"] == 200 and summary["deadline_misses"] == 0 and summary["rejected_messages"] == 0
     assert all(r.cmds_published == 200 for r in robots)
-    assert swarm.world.clock.slept == pytest.approx(0.6)  # END_PAUSE_S, on the stepped clock: no real sleep
+    assert swarm.world.clock.slept == 0.0  # no rejection, no fault awaited: the run ends at its last tick
+
+
+def test_once_a_robot_rejected_something_the_world_waits_out_its_held_back_rejections():
+    """A robot announces what its event budget held back within 0.5 s: once any robot announced a
+    rejection, the world waits END_PAUSE_S after its last tick (on the stepped clock) and counts it."""
+    sc = _scenario(robots=2, seconds=0.5)
+    swarm = MemorySwarm(sc)
+    swarm.robot(0)
+    swarm.robot(1)
+    swarm.at_tick(20, lambda: swarm.bus.put(swarm.keys.sense(1), b"not a sense"))
+    summary = swarm.run()
+    assert summary["rejected_messages"] == 1, summary
+    assert swarm.world.clock.slept == pytest.approx(END_PAUSE_S)
 
 
 def test_a_process_by_id_is_refused_a_joined_robots_slot_and_takes_it_once_that_robot_is_gone(capsys):
@@ -194,7 +207,7 @@ def test_a_robot_lost_mid_tick_is_abandoned_not_waited_for():
     assert [(e.robot, e.t_ns) for e in swarm.events("robot_lost")] == [(1, 510_000_000)]
     assert [(e.data["tick"], e.data["robots"]) for e in swarm.events("tick_abandoned")] == [(50, [1])]
     assert summary["deadline_misses"] == 0 and summary["robots_lost"] == 1, summary
-    assert swarm.clock.slept == pytest.approx(0.6)  # the world never waited out a deadline for it
+    assert swarm.clock.slept == 0.0  # the world never waited out a deadline for it, nor the end
     assert robots[1].cmds_published == 50 and robots[0].cmds_published == 200
 
 
@@ -210,7 +223,7 @@ def test_a_robot_that_answers_nothing_misses_each_deadline_on_the_worlds_clock()
     assert summary["deadline_misses"] == 50, summary
     misses = swarm.events("deadline_miss")
     assert [e.data["streaks"] for e in misses[:3]] == [[1], [2], [3]]
-    waited = swarm.clock.slept - 0.6  # END_PAUSE_S
+    waited = swarm.clock.slept  # no rejection, no fault awaited: no pause after the last tick
     assert waited == pytest.approx(50 * sc.deadline_ms / 1000.0, rel=1e-6)
 
 

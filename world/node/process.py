@@ -52,7 +52,9 @@ from .schedule import FaultSchedule, PlanRefused
 from .slots import Slots, query_params
 
 CMD_RING_MIN = 256  # commands waiting for the world's callback, at least (realtime; see WorldNode)
-END_PAUSE_S = 0.6  # robots announce suppressed rejections every 0.5 s: take the last ones in
+# After the last tick, what robots may still say before the summary (see WorldNode._end_pause):
+# a robot announces the rejections its event budget held back every 0.5 s.
+END_PAUSE_S = 0.6
 # A process fault is carried out where its robots live (by supervisors, `zenform run`, the robots
 # themselves or chaos), each acknowledging it on <ns>/world/acks: robots nobody acknowledges within
 # this many wall seconds are announced as unhandled.
@@ -537,13 +539,33 @@ class WorldNode:
                 break
         counters.loop_s = self.clock.monotonic() - counters.tick_started[0] if counters.tick_started else 0.0
         counters.loop_cpu_s = time.process_time() - loop_cpu0 if counters.tick_started else 0.0
-        self.clock.sleep(END_PAUSE_S)
+        self._end_pause()
         self._announce_unhandled(final=True)
         self.events.flush_rejections()
         summary = self.summary(k, self.clock.monotonic() - wall0)
         self.events.emit(K.RUN_END, None, f"{k} ticks", summary=summary,
                          published={**counters.published, "event": self.events.published + 1})
         return summary
+
+    def _end_pause(self) -> None:
+        """Wait, after the last tick, for what may still come that the summary counts:
+        - a robot (or relay) that announced a rejection may hold more back: an EventLog holds
+          rejections back only once a second's budget of announcements is spent, and announces
+          them within 0.5 s; so once any came, the world waits END_PAUSE_S for the rest;
+        - a process fault not yet acknowledged: up to END_PAUSE_S for the acknowledgements.
+        Otherwise nothing the summary counts can still come (in lockstep, a robot's events left
+        before its last command did), and the run ends at once."""
+        with self._lock:
+            rejected = self.counters.robot_rejections > 0
+        if rejected:
+            self.clock.sleep(END_PAUSE_S)
+            return
+        self._wait(self._nothing_awaited, END_PAUSE_S)
+
+    def _nothing_awaited(self) -> bool:
+        """Whether every announced process fault has been acknowledged for all its robots."""
+        with self._lock:
+            return not any(robots for _deadline, _a, robots in self._unconfirmed.values())
 
     def _exchange(self, tick: Tick, changed: list[int], effective: np.ndarray, last: bool,
                   stop: threading.Event) -> Commands | CommandBuffer | None:

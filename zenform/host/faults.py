@@ -35,6 +35,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, Protocol
@@ -447,6 +448,7 @@ class FaultListener:
         self.bus: Any = None
         self.opened = threading.Event()
         self._acks: Any = None
+        self._last_ack_s: float | None = None  # time.monotonic of the last acknowledgement put
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._closed = threading.Event()
         faults.report = self._report
@@ -527,6 +529,7 @@ class FaultListener:
         if self._acks is not None:
             self._acks.put(FaultAck(a.fault, a.fault_kind, a.phase, rid, action, self.by, self.host,
                                     tuple(pids)).encode())
+            self._last_ack_s = time.monotonic()
 
     def close(self) -> None:
         """Stop acting (what is under way finishes) and close the session."""
@@ -535,7 +538,9 @@ class FaultListener:
         if self._worker is not None:
             self._worker.join(10.0)
         if self.bus is not None:
-            self.bus.close()
+            from protocol.bus import linger_after
+
+            self.bus.close(linger_s=linger_after(self._last_ack_s))  # acknowledgements are all it puts
 
 
 def client_bus(connect: list[str], lease_ms: int | None = None, config_file: str | None = None,

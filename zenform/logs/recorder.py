@@ -228,6 +228,7 @@ class Recorder:
         self._unannounced: collections.Counter[str] = collections.Counter()
         self._announce_due = 0.0
         self._own_events: set[bytes] = set()
+        self.last_put_s: float | None = None  # time.monotonic of its last own event put (see linger_after)
         self._closing = threading.Event()
         self._run_started = threading.Event()  # a run_start passed: the file names its scenario itself
         self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
@@ -336,6 +337,7 @@ class Recorder:
         self._own_events.add(event)
         try:
             self._events_pub.put(event)
+            self.last_put_s = time.monotonic()
         except Exception:
             self._own_events.discard(event)
 

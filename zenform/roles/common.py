@@ -124,9 +124,10 @@ def _secure_profile(z: ZenohOptions, verb: str, robot_id: int | None):
     return SecureProfile.load(z.secure, identity, z.swarm)
 
 
-def close_bus(bus) -> None:
-    """Close the Zenoh session; if Zenoh hangs, leave without waiting for it (work is saved)."""
-    if not bus.close():
+def close_bus(bus, linger_s: float | None = None) -> None:
+    """Close the Zenoh session (after `linger_s` for the last puts to leave; None: Zenoh's
+    LINGER_S); if Zenoh hangs, leave without waiting for it (work is saved)."""
+    if not (bus.close() if linger_s is None else bus.close(linger_s=linger_s)):
         print("zenform: warning: zenoh session did not close within 5 s; exiting anyway",
               file=sys.stderr, flush=True)
         sys.stdout.flush()

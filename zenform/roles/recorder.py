@@ -83,7 +83,9 @@ def main(config: RecorderConfig) -> int:
     finally:
         bus.stop_receiving()  # no more callbacks: everything received is now in the queue
         counts = recorder.close()  # the file is complete before Zenoh is asked to close
-        close_bus(bus)
+        from protocol.bus import linger_after
+
+        close_bus(bus, linger_after(recorder.last_put_s))  # its own events are all it puts
     if recorder.error is not None:
         raise ZenformError(f"recording to {output} failed: {recorder.error}")
     print(f"recorded {sum(counts.values())} messages on {len(counts)} channels to {recorder.describe_output()}",

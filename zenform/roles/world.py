@@ -116,6 +116,7 @@ def main(config: WorldConfig) -> int:
     # With --listen the world's own session is the router (no hop through a separate one).
     keys, bus = open_bus(config.zenoh, VERB, mode="router" if config.zenoh.listen else "client")
     launched = config.process_faults in ("wait", "stdio")  # started by a launcher that owns every robot
+    linger_s = None  # Zenoh's LINGER_S, unless the run ended well
     try:
         node = WorldNode(bus, keys, scenario, wait_recorder=config.wait_recorder,
                          start_timeout_s=config.start_timeout_s, progress=config.progress,
@@ -134,8 +135,13 @@ def main(config: WorldConfig) -> int:
             write_json(config.timing_json, node.timing())
         if launched:
             _hold_for_launcher()
+        from protocol.bus import linger_after
+
+        # Its last put is the run_end event (or a late rejection's): held for the launcher,
+        # that left long ago, and the session closes at once.
+        linger_s = linger_after(node.events.last_put_s)
     finally:
-        close_bus(bus)
+        close_bus(bus, linger_s)
     if not config.progress:
         from ..summary import format_summary
 

@@ -345,7 +345,7 @@ class Soak:
         from ..children import signal_group
 
         if bus is not None:
-            bus.close(3.0)
+            bus.close(timeout_s=3.0)
         if progress is not None:
             if not progress.finished.is_set():
                 signal_group(self.children.procs["world"], signal.SIGTERM)
