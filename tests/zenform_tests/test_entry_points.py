@@ -211,3 +211,13 @@ def test_no_module_is_over_700_lines():
     assert len(modules) > 100  # the scan sees the packages
     long = {str(f.relative_to(ROOT)): n for f in modules if (n := len(f.read_text().splitlines())) > 700}
     assert long == {}
+
+
+def test_a_zenform_process_takes_one_blas_thread_unless_the_user_chose_a_count():
+    environ: dict[str, str] = {"PATH": "/bin"}
+    assert cli.one_blas_thread(environ) and environ["OPENBLAS_NUM_THREADS"] == "1"
+    for name in cli.BLAS_THREAD_VARIABLES:
+        chosen = {name: "3"}
+        assert not cli.one_blas_thread(chosen) and chosen == {name: "3"}, name
+    empty = {"OMP_NUM_THREADS": ""}  # set but empty: no choice (OpenBLAS ignores it too)
+    assert cli.one_blas_thread(empty) and empty["OPENBLAS_NUM_THREADS"] == "1"

@@ -71,8 +71,29 @@ def verb_of(argv: list[str]) -> str | None:
     return argv[0] if argv and not argv[0].startswith("-") else None
 
 
+# The variables a BLAS library takes its thread count from (OpenBLAS's own first; numpy's
+# wheels bundle OpenBLAS). Any of them set: the user chose, and zenform leaves it.
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def one_blas_thread(environ: dict[str, str] | os._Environ = os.environ) -> bool:
+    """One BLAS thread in this process and the processes it starts, unless the user set a thread
+    count; True if set here. Each role is its own process and a swarm puts dozens on a machine's
+    cores, where OpenBLAS's default (a pool of one thread a core, started at `import numpy`)
+    costs each process 60 ms of CPU at start and buys nothing: zenform's arrays are a few numbers
+    a robot, its results never depend on the thread count (resim is bit for bit whatever the
+    BLAS), and a law that wants threads of its own can still be given them (docs/scaling.md).
+    Called before numpy is imported: OpenBLAS reads it once, when loaded."""
+    if any(environ.get(name) for name in BLAS_THREAD_VARIABLES):
+        return False
+    environ["OPENBLAS_NUM_THREADS"] = "1"
+    return True
+
+
 def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
     """`zenform ARGV...` to its exit code. `parser`: one `build_parser()` made beforehand."""
+    if argv is None:  # this process's own command: nothing has imported numpy yet
+        one_blas_thread()
     from ..roles.common import exit_code
 
     words = sys.argv[1:] if argv is None else argv
