@@ -234,6 +234,13 @@ def report_process(bus: Bus, keys: Keys, node: RobotNode) -> Callable[[], None]:
     return lambda: pub.put(report())
 
 
+# A session that has just connected does not know its router's queryables yet: its first
+# query (for a slot or a goal) may match none and come back at once with no answer. It asks
+# again after 20 ms, then after twice as long each time (up to 0.2 s for a goal, 0.5 s for a
+# slot), so a robot is ready a few ms after its world, and a robot without one polls slowly.
+FIRST_RETRY_S = 0.02
+
+
 def join(bus: Bus, keys: Keys, nonce: str, stop: threading.Event, on_wait=None) -> int | None:
     """Ask the world for a free slot until one is granted (None if stopped first).
 
@@ -242,6 +249,7 @@ def join(bus: Bus, keys: Keys, nonce: str, stop: threading.Event, on_wait=None) 
     may start before their world."""
     told = ""
     request = SlotRequest(nonce).encode()
+    retry_s = FIRST_RETRY_S
     while not stop.is_set():
         answers = ask(bus, keys.slots, 1.0, SlotGrant.decode, Refusal.decode, payload=request)
         for got in answers:
@@ -255,7 +263,8 @@ def join(bus: Bus, keys: Keys, nonce: str, stop: threading.Event, on_wait=None) 
             if on_wait and told != "no world":
                 told = "no world"
                 on_wait("no world answers yet")
-        stop.wait(0.5)
+        stop.wait(retry_s if not answers else 0.5)
+        retry_s = min(0.5, 2 * retry_s)
     return None
 
 
@@ -279,11 +288,14 @@ def run_robot(bus: Bus, keys: Keys, robot_id: int | None, stop: threading.Event,
     put_report = report_process(bus, keys, node)
     reported = None
     frozen = False
+    retry_s = FIRST_RETRY_S
     try:
         while not stop.is_set():
             if not node.fetch_goal():
-                stop.wait(0.2)
+                stop.wait(retry_s)
+                retry_s = min(0.2, 2 * retry_s)
                 continue
+            retry_s = FIRST_RETRY_S
             if reported != node.incarnation:  # holds the slot (again, after a world took over): said
                 reported = node.incarnation
                 put_report()

@@ -103,6 +103,11 @@ def zenoh_config(
         # Never listen on Zenoh's default 0.0.0.0:7447 by accident: the caller says where.
         put("listen/endpoints", [])
     put("scouting/multicast/enabled", bool(multicast))
+    if not multicast and not config_file:
+        # A router or peer's open waits `scouting/delay` (500 ms by default) for scouted peers to
+        # connect first; with multicast off none can be scouted, and its own connects go on after
+        # the open anyway: the world's session (its run's router) listens 0.5 s sooner.
+        put("scouting/delay", 0)
     if mode == "client" or connect:
         put("connect/timeout_ms", connect_timeout_ms)
         put("connect/retry", {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2})

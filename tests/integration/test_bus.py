@@ -76,3 +76,17 @@ def test_a_reply_error_is_told_apart_by_zenoh_not_by_its_bytes(bus):
     bad = []
     assert ask(bus, "t/err", 2.0, SlotGrant.decode, GoalRefusal.decode, on_reject=lambda k, e: bad.append(e)) == []
     assert [e.message_type for e in bad] == ["goal_refusal"]
+
+
+def test_without_multicast_a_router_does_not_wait_for_peers_it_cannot_scout(tmp_path):
+    """Zenoh's open of a router or peer waits `scouting/delay` (500 ms) for scouted peers; with
+    multicast off (zenform's default) none can come, and zenform sets it to 0. A config file,
+    or multicast asked for, keeps Zenoh's own."""
+    import json
+
+    listen = [f"tcp/127.0.0.1:{free_port()}"]
+    assert json.loads(zenoh_config(mode="router", listen=listen).get_json("scouting/delay")) == 0
+    assert json.loads(zenoh_config(mode="router", listen=listen, multicast=True).get_json("scouting/delay")) is None
+    own = tmp_path / "zenoh.json5"
+    own.write_text('{ scouting: { delay: 250 } }')
+    assert json.loads(zenoh_config(mode="router", listen=listen, config_file=own).get_json("scouting/delay")) == 250

@@ -156,19 +156,21 @@ def run(args: argparse.Namespace) -> int:
         launcher.start("router")
 
         def start_world() -> tuple[subprocess.Popen, WorldProgress]:
-            """The world (listening, unless a separate router runs), then the recorder it waits for."""
-            world = launcher.start("world")["world"]
+            """The world (listening, unless a separate router runs) and beside it the recorder it
+            waits for: the recorder's start-up (its imports) overlaps the world's, and its session
+            connects once the world's router listens."""
+            world = launcher.start("world", "recorder", together=True)["world"]
             progress = WorldProgress(world, enabled=not args.quiet and sys.stderr.isatty())
-            launcher.start("recorder")
             return world, progress
 
-        # The world's process faults (the scenario's and zenform chaos's), heard on the bus and
-        # acknowledged there (see zenform.host.faults); listening before the world starts, so none is
-        # missed.
-        listener = _fault_listener(secure, keys, endpoint, faults)
         world, progress = start_world()
-        while not listener.opened.wait(0.1) and world.poll() is None:
-            pass  # its session is up before any robot starts: no fault of theirs can be missed
+        # The world's process faults (the scenario's and zenform chaos's), heard on the bus and
+        # acknowledged there (see zenform.host.faults). Its session opens once the world's router
+        # listens (at once, not at a client's next retry), and is up before any robot starts: none
+        # of their faults can be missed (one announced earlier comes in the world's history).
+        listener = _fault_listener(secure, keys, endpoint, faults)
+        while not listener.opened.wait(0.01) and world.poll() is None:
+            pass
         launcher.start("relay", "robots")
         warned: set[int] = set()
         while True:

@@ -55,22 +55,33 @@ class Launcher:
         if prestart is not None:
             prestart()
 
-    def start(self, *groups: str) -> dict[str, Any]:
+    def start(self, *groups: str, together: bool = False) -> dict[str, Any]:
         """Start every role of these groups, in the declaration's order, each waited for as it
-        declares; the processes by name."""
+        declares; the processes by name. `together`: every one is started before any is waited
+        for, for roles that need none of the others up to start (a client waits for its router
+        itself: the recorder starts beside the world whose session is the router)."""
         started = {}
-        for role in self.topology.roles:
-            if role.group in groups:
-                started[role.name] = self._start(role)
+        roles = [role for role in self.topology.roles if role.group in groups]
+        for role in roles:
+            started[role.name] = self._start(role, wait=not together)
+        if together:
+            for role in roles:
+                self._wait(role, started[role.name])
         return started
 
     def start_role(self, name: str) -> Any:
         """Start the role `name` (again, for a restart) and wait for it as it declares."""
         return self._start(self.topology.role(name))
 
-    def _start(self, role: Role) -> Any:
-        name = role.name
+    def _start(self, role: Role, wait: bool = True) -> Any:
         proc = self.children.start(role.name, list(role.argv), capture_stdio=role.capture_stdio)
+        if wait:
+            self._wait(role, proc)
+        return proc
+
+    def _wait(self, role: Role, proc: Any) -> None:
+        """Until `role` is up as it declares (its port listening), or a ZenformError."""
+        name = role.name
         if role.ready is not None:
             try:
                 wait_for_port(role.ready.port, proc, role.ready.timeout_s)
@@ -79,7 +90,6 @@ class Launcher:
                     raise
                 raise ZenformError(f"the {name} exited at start-up ({self.children.last_line(name) or 'no message'})"
                                    f"; logs in {self.children.logdir}") from None
-        return proc
 
     def check(self, skip: Container[str] = ()) -> None:
         """ZenformError naming the first role that must live (router, recorder, relay; not those in
