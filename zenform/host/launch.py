@@ -21,7 +21,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from protocol.errors import BadInput, ZenformError
@@ -46,7 +45,7 @@ def _supervise(world, progress, launcher: Launcher, faults, warned: set[int]) ->
             print(f"\nzenform: warning: {name} exited with code {children.procs[name].returncode}; "
                   f"the run goes on (log: {children.logdir / (name + '.log')})", file=sys.stderr)
         progress.draw()
-        time.sleep(0.1)
+        progress.finished.wait(0.1)  # the world's word that its run is over ends the wait at once
 
 
 def _ticks_run(summary_file: Path) -> int | None:
