@@ -188,6 +188,20 @@ def _children_of(pid: int) -> list[int]:
     return out
 
 
+def zenform_children(pid: int) -> dict[str, int]:
+    """The zenform processes `pid` started (`python -m zenform VERB ...`, a launcher's world and
+    recorder): VERB -> its pid."""
+    out = {}
+    for child in _children_of(pid):
+        try:
+            argv = Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if argv[1:3] == [b"-m", b"zenform"] and len(argv) > 3:
+            out[argv[3].decode()] = child
+    return out
+
+
 def forked_robots(launcher_pid: int) -> dict[str, int]:
     """A launcher's forked robots, live: the name of each one's log (robot-3, joiner-0) -> its pid. A
     forked robot keeps the fork server's command line (nothing rewrites it), so a test finds it as a

@@ -10,7 +10,13 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import SCENARIOS, forked_robots, processes_matching, wait_until
+from tests.conftest import (
+    SCENARIOS,
+    forked_robots,
+    processes_matching,
+    wait_until,
+    zenform_children,
+)
 from tests.integration.mcaplog import events, read_log
 
 pytestmark = pytest.mark.integration
@@ -63,7 +69,7 @@ def test_ctrl_c_stops_everything_and_keeps_the_log(procs, tmp_path, swarm):
     log = out / "uniform-circle.mcap"
     assert wait_until(lambda: log.exists() and log.stat().st_size > 20_000, 90), "the run never got going"
     # Every role it started runs on one BLAS thread (zenform.cli.one_blas_thread; none was set here).
-    roles = {name: pid for name, pid in _children(run.pid).items() if name in ("world", "record")}
+    roles = {name: pid for name, pid in zenform_children(run.pid).items() if name in ("world", "record")}
     assert sorted(roles) == ["record", "world"], roles
     for name, pid in roles.items():
         environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
@@ -74,20 +80,6 @@ def test_ctrl_c_stops_everything_and_keeps_the_log(procs, tmp_path, swarm):
     msgs = read_log(log)  # closed cleanly: the standard reader opens it with its summary
     kinds = [e.kind for e in events(msgs, swarm)]
     assert "run_start" in kinds and "run_end" in kinds
-
-
-def _children(pid: int) -> dict[str, int]:
-    """The zenform verb each child process of `pid` runs (`python -m zenform VERB ...`) -> its pid."""
-    out = {}
-    for entry in Path("/proc").iterdir():
-        try:
-            if entry.name.isdigit() and int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
-                argv = (entry / "cmdline").read_bytes().split(b"\0")
-                if b"zenform" in argv:
-                    out[argv[argv.index(b"zenform") + 1].decode()] = int(entry.name)
-        except (OSError, IndexError, ValueError):
-            continue
-    return out
 
 
 def test_a_robot_that_crashes_takes_nothing_else_down(procs, tmp_path, swarm):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import SCENARIOS, free_port, processes_matching, wait_until
+from tests.conftest import SCENARIOS, free_port, processes_matching, wait_until, zenform_children
 from tests.integration.mcaplog import events, read_log
 from tests.integration.test_hosts import log_text, realtime_scenario
 
@@ -145,18 +145,12 @@ def end_run_early(run) -> None:
     end of its duration, and the run stops its swarm and exits as it then does. (SIGTERM to the run
     itself would be an interrupted run, exit code 130.)"""
     time.sleep(SETTLE_S)
-    for task in Path(f"/proc/{run.pid}/task").iterdir():
+    world = zenform_children(run.pid).get("world")
+    if world is not None:
         try:
-            children = (task / "children").read_text().split()
-        except OSError:
-            continue
-        for child in children:
-            try:
-                argv = Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")
-                if argv[1:4] == [b"-m", b"zenform", b"world"]:
-                    os.killpg(int(child), signal.SIGTERM)
-            except (OSError, ProcessLookupError):
-                continue  # gone already: the run is ending at its own duration
+            os.killpg(world, signal.SIGTERM)
+        except ProcessLookupError:
+            pass  # gone already: the run is ending at its own duration
 
 
 def chaos(procs, common: list[str], *args: str):

@@ -20,6 +20,7 @@ import argparse
 import atexit
 import os
 import sys
+from collections.abc import MutableMapping
 
 from ..args import OneLineParser
 
@@ -76,7 +77,7 @@ def verb_of(argv: list[str]) -> str | None:
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def one_blas_thread(environ: dict[str, str] | os._Environ = os.environ) -> bool:
+def one_blas_thread(environ: MutableMapping[str, str] = os.environ) -> bool:
     """One BLAS thread in this process and the processes it starts, unless the user set a thread
     count; True if set here. Each role is its own process and a swarm puts dozens on a machine's
     cores, where OpenBLAS's default (a pool of one thread a core, started at `import numpy`)
