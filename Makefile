@@ -11,7 +11,7 @@ JOBS   ?= 2
 CHECK_JOBS ?= 2
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test check lint clean
+.PHONY: demo test check lint clean bytecode
 
 $(STAMP): pyproject.toml tests/mcap_ts/package-lock.json
 	$(PYTHON) -m venv $(VENV)
@@ -22,14 +22,23 @@ $(STAMP): pyproject.toml tests/mcap_ts/package-lock.json
 	if command -v npm >/dev/null 2>&1; then npm ci --prefix tests/mcap_ts --silent --no-audit --no-fund; fi
 	touch $(STAMP)
 
-demo: $(STAMP)
+# The project's own modules compiled to bytecode once, before anything runs. An editable install
+# leaves them as source, and where PYTHONDONTWRITEBYTECODE is set (many CI and container images set
+# it) Python never caches what it compiles: every process the suite starts (a few thousand) would
+# compile the same modules again, 0.2 s of CPU each (docs/development.md). Python reads these
+# files whatever that variable says; one that is out of date is ignored and compiled in memory.
+# Up to date, this takes half a second.
+bytecode: $(STAMP)
+	$(BIN)/python -m compileall -q -j 0 agents protocol world zenform tests examples
+
+demo: $(STAMP) bytecode
 	$(BIN)/zenform run scenarios/uniform_circle.toml --out runs --summary-json runs/uniform-circle.json
 	$(BIN)/zenform plot runs/uniform-circle.mcap --out runs/uniform-circle-plots
 
-test: $(STAMP)
+test: $(STAMP) bytecode
 	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile
 
-check: $(STAMP)
+check: $(STAMP) bytecode
 	$(BIN)/python -m pytest -q -n $(CHECK_JOBS) -m "not integration and not slow"
 
 lint: $(STAMP)
