@@ -390,11 +390,20 @@ def test_compose_up_converges_to_the_loopback_figures_and_the_log_resims(project
 def test_a_crashed_robot_container_is_restarted_and_the_world_logs_its_loss_and_return(
         projects, image, tmp_path):
     # The compose file's world with progress lines, and no end of its own: it is stopped (SIGTERM)
-    # once the crashed robot is back and has run a while, however slow this machine is.
+    # once the crashed robot is back and has run a while, however slow this machine is. It runs
+    # the uniform circle in real time at 50 Hz: the restarted container may take a minute to find
+    # its router (podman 4.3's DNS, below), and a lockstep world would spend that minute taking
+    # every core it can get, from whatever else runs on the machine.
+    scenario = tmp_path / "realtime.toml"
+    scenario.write_text((SCENARIOS / "uniform_circle.toml").read_text()
+                        .replace('mode = "lockstep"', 'mode = "realtime"').replace("tick_hz = 100", "tick_hz = 50"))
+    assert 'mode = "realtime"' in scenario.read_text() and "tick_hz = 50" in scenario.read_text()
+    scenario.chmod(0o644)  # read by the image's user
     world = compose_file()["services"]["world"]["command"] + ["--duration", "3600", "--progress"]
     override = tmp_path / "endless.yaml"
-    override.write_text(yaml.safe_dump({"services": {"world": {"command": world}}}))
-    p = projects(["compose.yaml", override], IMAGE=image, ROBOTS="9")
+    override.write_text(yaml.safe_dump({"services": {"world": {
+        "command": world, "volumes": [f"{scenario}:/opt/realtime.toml:ro"]}}}))
+    p = projects(["compose.yaml", override], IMAGE=image, ROBOTS="9", SCENARIO="/opt/realtime.toml")
     p.compose("up", "-d", "--scale", "robot=9")
     [world_ctr] = p.containers("world")
 
@@ -411,13 +420,15 @@ def test_a_crashed_robot_container_is_restarted_and_the_world_logs_its_loss_and_
     # `podman kill` / `docker kill` count as a stop by the user: no restart policy fires after them.
     # A crash does: the robot's process dies (SIGKILL) inside its container.
     p.engine.run("exec", victim, "python", "-c", CRASH, check=False)  # dies with its container: 137
-    # Within a second or two, mostly; podman 4.3 here sometimes takes 20-45 s, the restarted
-    # container's DNS lookups (aardvark-dns) timing out meanwhile.
+    # Back in under a second when the project has run a minute. Sooner after its start, podman
+    # 4.3 here takes 10-45 s: the restarted container's lookups of node-router (aardvark-dns 1.4)
+    # time out for that long (getaddrinfo inside it, measured), and Zenoh's retries wait them out.
     assert wait_until(lambda: len(joined(victim)) >= 2, 150, interval=0.5), p.logs(victim)
     assert joined(victim) == [slot, slot]  # the one free slot: its own
     assert int(p.engine.run("inspect", victim, "--format", "{{.RestartCount}}").stdout) >= 1
     back_at = sim_time()
-    assert wait_until(lambda: sim_time() >= back_at + 20.0, 240, interval=0.5), p.logs(world_ctr)[-3000:]
+    # 10 s of sim time after its return: the bounds below hold there by 50 times (radial 0.0013 m).
+    assert wait_until(lambda: sim_time() >= back_at + 10.0, 240, interval=0.5), p.logs(world_ctr)[-3000:]
     p.engine.run("stop", world_ctr, timeout=60)
     assert p.wait(world_ctr, 60) == 0, p.logs(world_ctr)[-3000:]
     p.compose("stop", timeout=120)  # the recorder closes its file
