@@ -12,6 +12,14 @@ import uuid
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+# Property tests assert behaviour, never speed: on a shared, loaded machine one example can take
+# seconds to generate or to run, and neither is a failure (a make test once failed on
+# HealthCheck.too_slow, "1 valid input after 2.05 seconds", at a load of 15). A test's own
+# @settings still sets its examples; these two it inherits.
+settings.register_profile("zenform", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("zenform")
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
