@@ -546,13 +546,17 @@ def test_the_law_override_mounts_a_package_into_the_world_and_the_robots_only():
 def test_a_law_mounted_by_the_override_runs_in_compose_without_a_rebuild(projects, image, tmp_path):
     """compose.yaml + compose.law.yaml: examples/mylaw's directory mounted, its ring scenario run
     by 4 joining robots in the full image, which does not have the package installed."""
-    p = projects(["compose.yaml", "compose.law.yaml"], IMAGE=image, ROBOTS="4", LAW_DIR=str(MYLAW),
+    # 10 s of the ring's 40: it converges at 5.9 s (its reference run), which is what is checked.
+    short = tmp_path / "short.yaml"
+    short.write_text(yaml.safe_dump({"services": {"world": {
+        "command": compose_file()["services"]["world"]["command"] + ["--duration", "10"]}}}))
+    p = projects(["compose.yaml", "compose.law.yaml", short], IMAGE=image, ROBOTS="4", LAW_DIR=str(MYLAW),
                  SCENARIO="/opt/law/scenarios/ring.toml")
     p.compose("up", "--scale", "robot=4", "--abort-on-container-exit", "--exit-code-from", "world", timeout=600)
     summary = p.data(tmp_path / "data")
     figures("mylaw mounted", summary)
     assert summary["robots"] == 4 and summary["robots_lost"] == 0 and summary["order_violations"] == 0, summary
-    assert summary["convergence_time_s"] is not None, summary
+    assert summary["convergence_time_s"] is not None and summary["ticks"] == 1000, summary
     assert_whole_log(tmp_path / "data" / "run.mcap", summary, robots=4)
     info = p.zenform_on_volume("info", "/data/run.mcap").stdout  # info needs only the law's name
     assert "law: mylaw:make; its failures (robot_exit): none" in info, info
