@@ -151,7 +151,7 @@ def test_a_users_law_runs_in_secure_mode_with_the_same_figures(procs, tmp_path, 
 def test_a_law_that_raises_or_overruns_leaves_the_swarm_running(procs, tmp_path, userlaw):
     """Raise after 50 good steps: every robot holds its 50th command to the end, announces
     `raised` once, and counts the rest in robot_exit. A 0.35 s step at tick 10, under
-    a 0.3 s deadline: held at the deadline (too_slow, and the world's deadline misses). The
+    a 0.3 s deadline: held at the deadline (too_slow). The
     senses that come while that step still runs are too_slow as well; on an idle machine the
     world then ticks on at once, so the step is only a little over the deadline: a 0.6 s one
     outlasted all 190 remaining ticks there, and the law never got to raise."""
@@ -166,7 +166,12 @@ def test_a_law_that_raises_or_overruns_leaves_the_swarm_running(procs, tmp_path,
     failures = logged.law_failures()
     assert set(failures) == {"raised", "too_slow"} and sum(failures.values()) == 4 * 150
     assert failures["too_slow"] >= 4  # the late sense, and any that came while it slept
-    assert summary["deadline_misses"] >= 4
+    # Not asserted: the world's deadline misses. The robot sends its held command at its own
+    # deadline, the world's falls at the same instant from the sense's send: on an idle machine
+    # the command comes after it (a miss), under load the world's wake-up can come after the
+    # command (0 misses at a load of 16). The world's counting of misses is checked where it is
+    # certain: on the memory swarm's stepped clock (tests/world/test_memory_swarm.py, exactly 50)
+    # and with a robot stopped for seconds (examples/mylaw's frozen robot, test_examples).
     raised_at = {e.robot: e.t_ns for e in failed if e.payload.failure == "raised"}
     for rid, cmds in logged.cmds.items():
         # From the sense its law first raised on: the last good command, held. (Not from a fixed
