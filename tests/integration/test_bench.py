@@ -10,6 +10,7 @@ import json
 import math
 
 from zenform.bench.measure import INDEPENDENT_BARE_LOOP
+from zenform.bench.peers import dora_missing
 
 from ..conftest import processes_matching
 
@@ -54,6 +55,12 @@ def test_bench_smoke(procs, tmp_path) -> None:
             assert _positive(row["project_over_independent"]) and _positive(row["run_over_independent"])
         else:
             assert "bare_independent" not in row and "skipped" in data["bare_independent_note"]
+        if dora_missing() is None:  # ../shared/bench/dora_peer, its venv made by its setup.sh
+            peer = row["dora"]
+            assert peer["rounds"] == 60 and _positive(peer["rounds_per_s"]) and _positive(peer["startup_s"])
+            assert _positive(row["project_over_dora"]) and row["dora_rounds_per_s"] == peer["rounds_per_s"]
+        else:
+            assert "dora" not in row and data["dora_note"] == dora_missing()
     rt = data["realtime"]
     assert rt["runs"] and all(_positive(run["cmd_latency_p50_ms"]) for run in rt["runs"])
     assert all(0.0 <= run["late_fraction"] <= 1.0 for run in rt["runs"])
@@ -61,6 +68,7 @@ def test_bench_smoke(procs, tmp_path) -> None:
     assert step["robots"] == 50 and _positive(step["step_ms"]) and _positive(step["tick_with_messages_ms"])
     assert data["replay"]["messages"] > 100 and _positive(data["replay"]["messages_per_s"])
     assert "lockstep (project" in r.stdout and "replay --max-speed" in r.stdout and "zenform run: " in r.stdout
+    assert ("dora-rs peer (" if dora_missing() is None else "the dora-rs peer was skipped") in r.stdout
     swarm = f"bench{procs.procs[-1].pid}"
     assert processes_matching(swarm) == []
     assert processes_matching(str(out)) == []

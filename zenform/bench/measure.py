@@ -22,6 +22,8 @@ Sections:
 - bare-independent: the bare loop written apart from the project
   (../shared/bench/bare_loop beside the repository; skipped with a note if absent),
   so that project / independent bare is in the same table;
+- dora: the same lockstep pattern on dora-rs (../shared/bench/dora_peer, where its
+  setup.sh has made its venv; skipped with a note otherwise), for project / dora;
 - realtime: the largest N that holds the tick rate with < 1 % late commands, and
   the sense -> cmd latency the world sees;
 - world-step: the world's step (metrics, sensing, physics) in-process, no Zenoh,
@@ -36,7 +38,6 @@ import json
 import math
 import os
 import platform
-import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -46,15 +47,16 @@ from typing import TYPE_CHECKING
 from protocol.errors import ZenformError
 
 from ..args import duration, integer, integers, number, output_dir, output_file
+from . import peers
+from .peers import INDEPENDENT_BARE_LOOP
 
 if TYPE_CHECKING:
     from ..host.children import Children
 # zenform.host is imported where processes start: every robot builds the parser this module adds to.
 
-SECTIONS = ("throughput", "recorder", "startup", "run", "bare-independent", "realtime", "world-step", "replay")
-LOCKSTEP_SECTIONS = ("throughput", "recorder", "startup", "run", "bare-independent")  # a row per N each
-# The bare loop written apart from the project, kept beside the repository (in CI too).
-INDEPENDENT_BARE_LOOP = Path(__file__).resolve().parents[2].parent / "shared" / "bench" / "bare_loop"
+SECTIONS = ("throughput", "recorder", "startup", "run", "bare-independent", "dora", "realtime", "world-step",
+            "replay")
+LOCKSTEP_SECTIONS = ("throughput", "recorder", "startup", "run", "bare-independent", "dora")  # a row per N each
 LATE_LIMIT = 0.01  # real time holds with fewer late commands than this fraction
 
 
@@ -339,31 +341,14 @@ class _Bench:
                 "overhead_s": b["process_wall_s"] - b["loop_s"]}
 
     def bare_independent(self, n: int, rounds: int) -> dict | None:
-        """The independent bare loop (../shared/bench/bare_loop/world.py beside the repository): its own
-        world starts its N robots; rounds/s as it prints them. None where it is not there."""
-        from ..host.children import Children, free_port
-
-        script = INDEPENDENT_BARE_LOOP / "world.py"
-        if not script.is_file():
-            return None
+        """The independent bare loop (`peers.independent_bare`); None where it is not there."""
         self.runs += 1
-        name = f"bare-independent-{n}"
-        # Its figures are read from its log, which Children appends to: a log of an earlier bench in
-        # the same --out would give that bench's figures (the first match) for this one's.
-        (self.out / f"{name}.logs" / "world.log").unlink(missing_ok=True)
-        children = Children(self.out / f"{name}.logs")
-        try:
-            children.start("world", [sys.executable, str(script), str(n), str(rounds), str(free_port())])
-            self._wait(children, "world", [], 180.0 + rounds)
-        finally:
-            children.close()
-        text = (children.logdir / "world.log").read_text(errors="replace")
-        m = re.search(r"rounds/s ([0-9.]+)\s+round p50 ([0-9.]+) ms p99 ([0-9.]+) ms", text)
-        if not m:
-            raise ZenformError(f"bench: the independent bare loop printed no rounds/s; logs in {children.logdir}")
-        alive = re.search(r"all alive after ([0-9.]+)s", text)
-        return {"robots": n, "rounds": rounds, "rounds_per_s": float(m.group(1)), "round_p50_ms": float(m.group(2)),
-                "round_p99_ms": float(m.group(3)), "startup_s": float(alive.group(1)) if alive else None}
+        return peers.independent_bare(self.out, n, rounds, self._wait)
+
+    def dora(self, n: int, rounds: int) -> dict:
+        """The dora-rs peer (`peers.dora`)."""
+        self.runs += 1
+        return peers.dora(self.out, n, rounds, self._wait)
 
     def replay(self, log: Path, swarm: str) -> dict:
         """`zenform replay --max-speed` of a bench log, into a recorder (every key has a subscriber)."""
@@ -468,6 +453,9 @@ def _row_ratios(row: dict, n: int) -> None:
         row["independent_rounds_per_s"] = ind["rounds_per_s"]
         row["project_over_independent"] = _ratio(p and p["rounds_per_s"], ind["rounds_per_s"])
         row["bare_over_independent"] = _ratio(b and b["rounds_per_s"], ind["rounds_per_s"])
+    if row.get("dora"):
+        row["dora_rounds_per_s"] = row["dora"]["rounds_per_s"]
+        row["project_over_dora"] = _ratio(p and p["rounds_per_s"], row["dora"]["rounds_per_s"])
     if run:
         row["run_ticks_per_s"] = run["ticks_per_s"]
         row["run_over_project"] = _ratio(run["ticks_per_s"], p and p["rounds_per_s"])
@@ -496,6 +484,9 @@ def run_bench(args: argparse.Namespace) -> dict:
     from ..progress import bar
 
     independent = "bare-independent" in only and (INDEPENDENT_BARE_LOOP / "world.py").is_file()
+    if "dora" in only and peers.dora_missing():
+        only.discard("dora")
+        result["dora_note"] = peers.dora_missing()
     with bar("bench", _stages(args, only, independent), quiet=getattr(args, "quiet", False)) as stages:
         def note(text: str) -> None:
             """A stage begins: its line, and the bar counts the one before as done."""
@@ -515,7 +506,7 @@ def _stages(args: argparse.Namespace, only: set[str], independent: bool) -> int:
     """How many stages (lines of `note`) the chosen sections run, for the bar's total."""
     n = 0
     if only & set(LOCKSTEP_SECTIONS):
-        per = (("throughput" in only) + independent + ("recorder" in only)
+        per = (("throughput" in only) + independent + ("dora" in only) + ("recorder" in only)
                + bool(only & {"throughput", "recorder", "startup"}) + ("run" in only))
         n += per * len(args.robots)
     n += len(args.robots) if "realtime" in only else 0
@@ -533,6 +524,8 @@ def _sections_run(args: argparse.Namespace, only: set[str], independent: bool, b
             result["bare_independent_note"] = (f"the independent bare loop was skipped: no "
                                                f"{INDEPENDENT_BARE_LOOP / 'world.py'}")
             note(result["bare_independent_note"])
+        if result.get("dora_note"):
+            note(result["dora_note"])
         for n in args.robots:
             row: dict = {"robots": n}
             if "throughput" in only:
@@ -541,6 +534,9 @@ def _sections_run(args: argparse.Namespace, only: set[str], independent: bool, b
             if independent:
                 note(f"N = {n}: independent bare loop, {args.rounds} rounds")
                 row["bare_independent"] = bench.bare_independent(n, args.rounds)
+            if "dora" in only:
+                note(f"N = {n}: dora-rs peer, {args.rounds} rounds")
+                row["dora"] = bench.dora(n, args.rounds)
             if "recorder" in only:
                 note(f"N = {n}: project, lockstep, recorder off")
                 row["project_norec"] = bench.project(n, mode="lockstep", tick_hz=100.0,
@@ -635,14 +631,7 @@ def format_table(r: dict) -> str:
                 f"N = {row['robots']}: p50 {_f(row['bare']['round_p50_ms'], '.2f')} ms, "
                 f"p99 {_f(row['bare']['round_p99_ms'], '.2f')} ms, start {_f(row['bare']['startup_s'], '.2f')} s, "
                 f"RSS {_f(row['bare']['rss_mb_mean'], '.1f')} MB" for row in bare_rows))
-        ind_rows = [row for row in r["lockstep"] if row.get("bare_independent")]
-        if ind_rows:
-            lines.append("independent bare loop: " + "; ".join(
-                f"N = {row['robots']}: p50 {_f(row['bare_independent']['round_p50_ms'], '.2f')} ms, "
-                f"p99 {_f(row['bare_independent']['round_p99_ms'], '.2f')} ms, "
-                f"start {_f(row['bare_independent']['startup_s'], '.2f')} s" for row in ind_rows))
-        if r.get("bare_independent_note"):
-            lines.append(r["bare_independent_note"])
+        lines += peers.peer_lines(r["lockstep"], [r.get("bare_independent_note", ""), r.get("dora_note", "")])
         run_rows = [row for row in r["lockstep"] if row.get("run")]
         if run_rows:
             lines.append("zenform run: " + "; ".join(
