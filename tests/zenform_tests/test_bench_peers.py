@@ -27,3 +27,12 @@ def test_a_peer_that_is_not_set_up_is_skipped_with_the_command_that_sets_it_up(t
     (tmp_path / "no-venv" / "bin").mkdir(parents=True)
     (tmp_path / "no-venv" / "bin" / "dora").write_text("")
     assert peers.dora_missing() == (None if (peers.DORA_PEER / "run.sh").is_file() else why)
+
+
+def test_a_skipped_peer_is_said_even_when_it_was_the_only_section():
+    from zenform.bench.measure import format_table
+
+    machine = {"cores": 2, "platform": "p", "python": "3", "zenoh": "1", "load_avg_start": [0.0], "load_avg_end": [0.0]}
+    why = "the dora-rs peer was skipped: no /x/bin/dora"
+    text = format_table({"machine": machine, "settings": {"topology": "t"}, "bench_seconds": 0.0, "dora_note": why})
+    assert text.splitlines()[-1] == why

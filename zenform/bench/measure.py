@@ -640,6 +640,8 @@ def format_table(r: dict) -> str:
                 f"run / project {_f(row.get('run_over_project'), '.2f')}, "
                 f"run / indep {_f(row.get('run_over_independent'), '.2f')}, start-up and teardown "
                 f"{_f(row['run']['overhead_s'], '.1f')} s" for row in run_rows))
+    elif r.get("dora_note"):  # --only dora, and the peer is not set up here
+        lines.append(r["dora_note"])
     if "realtime" in r:
         rt = r["realtime"]
         lines += ["", f"real time at {rt['hz']:g} Hz for {rt['seconds']:g} s (recorder on): "
