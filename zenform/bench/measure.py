@@ -49,6 +49,7 @@ from protocol.errors import ZenformError
 from ..args import duration, integer, integers, number, output_dir, output_file
 from . import peers
 from .peers import INDEPENDENT_BARE_LOOP
+from .peers import figure as _f
 
 if TYPE_CHECKING:
     from ..host.children import Children
@@ -484,9 +485,10 @@ def run_bench(args: argparse.Namespace) -> dict:
     from ..progress import bar
 
     independent = "bare-independent" in only and (INDEPENDENT_BARE_LOOP / "world.py").is_file()
-    if "dora" in only and peers.dora_missing():
+    dora_missing = peers.dora_missing() if "dora" in only else None
+    if dora_missing:
         only.discard("dora")
-        result["dora_note"] = peers.dora_missing()
+        result["dora_note"] = dora_missing
     with bar("bench", _stages(args, only, independent), quiet=getattr(args, "quiet", False)) as stages:
         def note(text: str) -> None:
             """A stage begins: its line, and the bar counts the one before as done."""
@@ -583,10 +585,6 @@ def _sections_run(args: argparse.Namespace, only: set[str], independent: bool, b
         log, swarm = bench.logs[-1]  # the largest lockstep log
         note(f"replay --max-speed of {log}")
         result["replay"] = bench.replay(log, swarm)
-
-
-def _f(value: float | None, fmt: str = ".0f") -> str:
-    return "-" if value is None else format(value, fmt)
 
 
 def format_table(r: dict) -> str:

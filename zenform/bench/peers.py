@@ -110,18 +110,19 @@ def peer_lines(rows: list[dict], notes: list[str]) -> list[str]:
     ind_rows = [row for row in rows if row.get("bare_independent")]
     if ind_rows:
         lines.append("independent bare loop: " + "; ".join(
-            f"N = {row['robots']}: p50 {_f(row['bare_independent']['round_p50_ms'], '.2f')} ms, "
-            f"p99 {_f(row['bare_independent']['round_p99_ms'], '.2f')} ms, "
-            f"start {_f(row['bare_independent']['startup_s'], '.2f')} s" for row in ind_rows))
+            f"N = {row['robots']}: p50 {figure(row['bare_independent']['round_p50_ms'], '.2f')} ms, "
+            f"p99 {figure(row['bare_independent']['round_p99_ms'], '.2f')} ms, "
+            f"start {figure(row['bare_independent']['startup_s'], '.2f')} s" for row in ind_rows))
     dora_rows = [row for row in rows if row.get("dora")]
     if dora_rows:
         lines.append("dora-rs peer (Python nodes, the bare pattern: no law, no world model, no recorder): " + "; ".join(
-            f"N = {row['robots']}: {_f(row['dora']['rounds_per_s'])} rounds/s, p50 "
-            f"{_f(row['dora']['round_p50_ms'], '.2f')} ms, start {_f(row['dora']['startup_s'], '.2f')} s, "
-            f"project / dora {_f(row.get('project_over_dora'), '.2f')}"
+            f"N = {row['robots']}: {figure(row['dora']['rounds_per_s'])} rounds/s, p50 "
+            f"{figure(row['dora']['round_p50_ms'], '.2f')} ms, start {figure(row['dora']['startup_s'], '.2f')} s, "
+            f"project / dora {figure(row.get('project_over_dora'), '.2f')}"
             + ("" if row["dora"]["direct_path"] else " (some data on the daemon's path)") for row in dora_rows))
     return lines + [note for note in notes if note]
 
 
-def _f(value: float | None, fmt: str = ".0f") -> str:
+def figure(value: float | None, fmt: str = ".0f") -> str:
+    """A figure of the bench's tables: `value` in `fmt`, "-" where it was not measured."""
     return "-" if value is None else format(value, fmt)
