@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
 
+from zenform.bench.hosts import missing as hosts_missing
 from zenform.bench.measure import INDEPENDENT_BARE_LOOP
 from zenform.bench.peers import dora_missing
 
@@ -26,7 +28,7 @@ def test_bench_smoke(procs, tmp_path) -> None:
     stale.parent.mkdir(parents=True)
     stale.write_text("all alive after 9.99s\nrounds/s 99999.0  round p50 0.001 ms p99 0.002 ms\n")
     r = procs.run("bench", "--robots", "3", "--rounds", "60", "--seconds", "1.5", "--world-robots", "50",
-                  "--out", str(out), "--json", str(result), timeout=240)
+                  "--hosts", "2", "--hosts-robots", "4", "--out", str(out), "--json", str(result), timeout=240)
     assert r.returncode == 0, r.stderr[-2000:]
     data = json.loads(result.read_text())
     assert data["machine"]["cores"] >= 1
@@ -67,6 +69,19 @@ def test_bench_smoke(procs, tmp_path) -> None:
     (step,) = data["world_step"]
     assert step["robots"] == 50 and _positive(step["step_ms"]) and _positive(step["tick_with_messages_ms"])
     assert data["replay"]["messages"] > 100 and _positive(data["replay"]["messages_per_s"])
+    if hosts_missing() is None:  # root: a world host and 2 robot hosts in network namespaces, 3 cases
+        rows = data["hosts"]
+        assert [(h["hosts"], h["robots"], h["case"], h["ticks"]) for h in rows] == [
+            (2, 4, case, 60) for case in ("world", "relays", "relays-skip")]
+        for h in rows:
+            assert sorted(h["bytes_per_tick"]) == ["r0", "r1", "w"] and all(map(_positive, h["bytes_per_tick"].values()))
+            assert all(map(_positive, h["packets_per_tick"].values())) and _positive(h["world_cpu_ms_per_tick"])
+            assert _positive(h["rounds_per_s"]) and _positive(h["robot_host_bytes_per_tick_mean"])
+        listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True).stdout
+        assert rows[0]["namespaces"] not in listed  # every namespace the bench made is gone
+        assert "hosts in network namespaces" in r.stdout
+    else:
+        assert "hosts" not in data and data["hosts_note"] == hosts_missing() and hosts_missing() in r.stdout
     assert "lockstep (project" in r.stdout and "replay --max-speed" in r.stdout and "zenform run: " in r.stdout
     assert ("dora-rs peer (" if dora_missing() is None else "the dora-rs peer was skipped") in r.stdout
     swarm = f"bench{procs.procs[-1].pid}"

@@ -4,9 +4,10 @@
     host B 10.213.x.2: router B (connects to A), robots 0-4 (or 5 robots that join)
     host C 10.213.x.3: router C (connects to A), robots 5-8 (or 4 robots that join)
 
-The bridge lives in a fourth namespace (the "switch"), so nothing touches the machine's
-own network. Host C's link is taken down and up on that switch to make a partition.
-Needs root (CAP_NET_ADMIN); skipped with the reason otherwise.
+The bridge lives in a fourth namespace (the "switch"), so nothing touches the machine's own
+network (`zenform.bench.hosts.Net`, which `zenform bench --only hosts` uses too). Host C's
+link is taken down and up on that switch to make a partition. Needs root (CAP_NET_ADMIN);
+skipped with the reason otherwise.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ import json
 import os
 import subprocess
 import time
-import uuid
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -25,6 +25,7 @@ from protocol import Keys
 from tests.conftest import SCENARIOS, wait_until
 from tests.integration.mcaplog import events, read_log, summary_counts
 from tests.integration.test_hosts import log_text
+from zenform.bench.hosts import Net
 
 pytestmark = pytest.mark.integration
 
@@ -33,57 +34,11 @@ ROBOTS = {"b": "0-4", "c": "5-8"}
 JOINERS = {"b": 5, "c": 4}  # robots that join a free slot, per host (with --join)
 
 
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, text=True)
-
-
-class Net:
-    """Namespaces `<tag>-a|b|c` on a bridge in `<tag>-sw`; addresses 10.213.<n>.1-3."""
-
-    def __init__(self) -> None:
-        self.tag = "zf" + uuid.uuid4().hex[:5]
-        self.subnet = 10 + int(self.tag[2:], 16) % 200
-        self.ns = {h: f"{self.tag}-{h}" for h in HOSTS}
-        self.switch = f"{self.tag}-sw"
-        self.addr = {h: f"10.213.{self.subnet}.{i + 1}" for i, h in enumerate(HOSTS)}
-        self.made: list[str] = []
-
-    def up(self) -> None:
-        for ns in (self.switch, *self.ns.values()):
-            _ip("netns", "add", ns)
-            self.made.append(ns)
-            _ip("-n", ns, "link", "set", "lo", "up")
-        _ip("-n", self.switch, "link", "add", "br0", "type", "bridge")
-        _ip("-n", self.switch, "link", "set", "br0", "up")
-        for h, ns in self.ns.items():
-            # Created inside the switch namespace, then one end moved to the host: no interface
-            # ever appears in the machine's own namespace.
-            _ip("-n", self.switch, "link", "add", f"p-{h}", "type", "veth", "peer", "name", "eth0")
-            _ip("-n", self.switch, "link", "set", "eth0", "netns", ns)
-            _ip("-n", self.switch, "link", "set", f"p-{h}", "master", "br0", "up")
-            _ip("-n", ns, "addr", "add", f"{self.addr[h]}/24", "dev", "eth0")
-            _ip("-n", ns, "link", "set", "eth0", "up")
-
-    def link(self, host: str, up: bool) -> None:
-        _ip("-n", self.switch, "link", "set", f"p-{host}", "up" if up else "down")
-
-    def counters(self, host: str) -> tuple[int, int]:
-        """(packets, bytes) through host's switch port, both directions."""
-        out = subprocess.run(["ip", "-n", self.switch, "-j", "-s", "link", "show", f"p-{host}"],
-                             check=True, capture_output=True, text=True).stdout
-        st = json.loads(out)[0]["stats64"]
-        return st["rx"]["packets"] + st["tx"]["packets"], st["rx"]["bytes"] + st["tx"]["bytes"]
-
-    def down(self) -> None:
-        for ns in reversed(self.made):
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
-
-
 @pytest.fixture(scope="module")
 def net():
     if os.geteuid() != 0:
         pytest.skip("network namespaces need root (CAP_NET_ADMIN)")
-    n = Net()
+    n = Net(HOSTS)
     try:
         n.up()
     except (subprocess.CalledProcessError, FileNotFoundError) as err:

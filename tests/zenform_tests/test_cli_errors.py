@@ -192,3 +192,10 @@ def test_bench_refuses_bad_arguments_in_one_line(args) -> None:
     code, err = run_main(["bench", *args])
     one_clean_line(code, err)
     assert err.startswith("zenform bench: error: "), err
+
+
+def test_bench_refuses_robot_hosts_it_cannot_fill_before_it_starts(tmp_path) -> None:
+    out = tmp_path / "bench"
+    code, err = run_main(["bench", "--only", "hosts", "--hosts", "2,8", "--hosts-robots", "4,30", "--out", str(out)])
+    one_clean_line(code, err, "--hosts-robots 4 cannot fill --hosts 8")
+    assert not out.exists()  # refused before anything ran or was written

@@ -28,7 +28,10 @@ Sections:
   the sense -> cmd latency the world sees;
 - world-step: the world's step (metrics, sensing, physics) in-process, no Zenoh,
   and the whole tick with its messages built and encoded;
-- replay: `zenform replay --max-speed` of a bench log into a recorder, messages/s.
+- replay: `zenform replay --max-speed` of a bench log into a recorder, messages/s;
+- hosts: the swarm across network namespaces, a world host and 2, 4, 8 robot hosts: packets,
+  bytes and CPU per host per tick, with and without sensing relays (`zenform.bench.hosts`; needs
+  root, skipped with a note otherwise).
 """
 
 from __future__ import annotations
@@ -47,7 +50,8 @@ from typing import TYPE_CHECKING
 from protocol.errors import ZenformError
 
 from ..args import duration, integer, integers, number, output_dir, output_file
-from . import peers
+from . import hosts, peers
+from .common import cpu_s, scenario_toml
 from .peers import INDEPENDENT_BARE_LOOP
 from .peers import figure as _f
 
@@ -56,7 +60,7 @@ if TYPE_CHECKING:
 # zenform.host is imported where processes start: every robot builds the parser this module adds to.
 
 SECTIONS = ("throughput", "recorder", "startup", "run", "bare-independent", "dora", "realtime", "world-step",
-            "replay")
+            "replay", "hosts")
 LOCKSTEP_SECTIONS = ("throughput", "recorder", "startup", "run", "bare-independent", "dora")  # a row per N each
 LATE_LIMIT = 0.01  # real time holds with fewer late commands than this fraction
 
@@ -83,6 +87,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="tick rate real time must hold (default 50)")
     p.add_argument("--world-robots", type=integers(1), default=[1000, 10000], metavar="N,N,...",
                    help="robot counts for the in-process world step (default 1000,10000)")
+    p.add_argument("--hosts", type=integers(1), default=[2, 4, 8], metavar="H,H,...",
+                   help="robot host counts for the hosts section, in network namespaces (default 2,4,8)")
+    p.add_argument("--hosts-robots", type=integers(1), default=[24], metavar="N,N,...",
+                   help="robot counts spread over the robot hosts in the hosts section (default 24)")
     p.add_argument("--only", type=_sections, default=list(SECTIONS), metavar="SECTION,...",
                    help=f"run only these sections: {', '.join(SECTIONS)} (default all)")
     p.add_argument("--json", type=output_file, metavar="FILE", help="write the results as JSON")
@@ -116,26 +124,6 @@ def _memory_kb(pid: int) -> tuple[int | None, int | None]:
     return rss, pss
 
 
-def _scenario_toml(name: str, n: int, mode: str, tick_hz: float, duration_s: float) -> str:
-    # The paper's uniform circle, its start area grown with N so any count fits 5 m apart.
-    half_width = 150.0 * math.sqrt(max(1.0, n / 9))
-    return (f'name = "{name}"\nseed = 1\nduration_s = {duration_s!r}\ntick_hz = {tick_hz!r}\nmode = "{mode}"\n\n'
-            f'[robots]\ncount = {n}\ninitial = {{ kind = "random", half_width_m = {half_width:.1f}, '
-            f'min_target_distance_m = 10.0, min_separation_m = 5.0 }}\n\n'
-            '[formation]\nkind = "uniform"\nradius_m = 100.0\n\n'
-            '[control]\nk_r = 1.0\nk_theta = 1.0\nfeedforward = "known"\n\n'
-            '[target]\nkind = "static"\nposition_m = [0.0, 0.0]\n')
-
-
-def _cpu_s(pid: int) -> float | None:
-    """User + system CPU seconds of a live process (all its threads)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError):
-        return None
-
-
 class _CpuSampler:
     """Polls the CPU time of the children so a run's cost can be split between its roles."""
 
@@ -151,7 +139,7 @@ class _CpuSampler:
     def sample(self) -> None:
         now = time.time()
         for name, p in list(self.children.procs.items()):
-            cpu = _cpu_s(p.pid) if p.poll() is None else None
+            cpu = cpu_s(p.pid) if p.poll() is None else None
             if cpu is not None:
                 self.samples.setdefault(name, []).append((now, cpu))
 
@@ -239,7 +227,7 @@ class _Bench:
         self.runs += 1
         name = f"{mode}-{'rec' if record else 'norec'}-{n}"
         scenario = self.out / f"{name}.toml"
-        scenario.write_text(_scenario_toml(f"bench-{name}", n, mode, tick_hz, duration_s))
+        scenario.write_text(scenario_toml(f"bench-{name}", n, mode, tick_hz, duration_s))
         port = free_port()
         swarm = f"{self.swarm}r{self.runs}"
         timing_path, mcap = self.out / f"{name}.timing.json", self.out / f"{name}.mcap"
@@ -308,7 +296,7 @@ class _Bench:
         self.runs += 1
         name = f"run-{n}"
         scenario = self.out / f"{name}.toml"
-        scenario.write_text(_scenario_toml(f"bench-{name}", n, "lockstep", 100.0, rounds / 100.0))
+        scenario.write_text(scenario_toml(f"bench-{name}", n, "lockstep", 100.0, rounds / 100.0))
         swarm = f"{self.swarm}u{self.runs}"
         runs = []
         children = Children(self.out / f"{name}.logs")
@@ -391,7 +379,7 @@ def world_step(n: int, ticks: int = 40) -> dict:
     from world.scenario.file import parse_scenario
     from world.scenario.toml_reader import tomllib
 
-    data = tomllib.loads(_scenario_toml(f"bench-step-{n}", n, "lockstep", 100.0, ticks / 100.0 + 1.0))
+    data = tomllib.loads(scenario_toml(f"bench-step-{n}", n, "lockstep", 100.0, ticks / 100.0 + 1.0))
     sim = WorldSim(parse_scenario(data, "<bench>"))
     from world.model.commands import CommandBuffer
 
@@ -472,14 +460,17 @@ def _row_ratios(row: dict, n: int) -> None:
 def run_bench(args: argparse.Namespace) -> dict:
     """Run the chosen sections (each starting its own processes, files under `--out`) and return
     their results with the machine and settings, as `--json` writes them."""
+    only = set(args.only)
+    if "hosts" in only:
+        hosts.check(args.hosts, args.hosts_robots)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    only = set(args.only)
     bench = _Bench(out)
     t0 = time.monotonic()
     result: dict = {"machine": _machine(), "settings": {
         "robots": args.robots, "rounds": args.rounds, "realtime_seconds": args.seconds,
         "realtime_hz": args.realtime_hz, "world_robots": args.world_robots, "sections": sorted(only),
+        "hosts": args.hosts, "hosts_robots": args.hosts_robots,
         "topology": "world is the Zenoh router; robots and recorder are its clients, loopback TCP"}}
 
     from ..progress import bar
@@ -489,6 +480,10 @@ def run_bench(args: argparse.Namespace) -> dict:
     if dora_missing:
         only.discard("dora")
         result["dora_note"] = dora_missing
+    hosts_missing = hosts.missing() if "hosts" in only else None
+    if hosts_missing:
+        only.discard("hosts")
+        result["hosts_note"] = hosts_missing
     with bar("bench", _stages(args, only, independent), quiet=getattr(args, "quiet", False)) as stages:
         def note(text: str) -> None:
             """A stage begins: its line, and the bar counts the one before as done."""
@@ -515,6 +510,7 @@ def _stages(args: argparse.Namespace, only: set[str], independent: bool) -> int:
     n += len(args.world_robots) if "world-step" in only else 0
     if "replay" in only:
         n += 1 + (not (only & {"throughput", "recorder", "startup", "realtime"}))
+    n += len(args.hosts) * len(args.hosts_robots) * len(hosts.CASES) if "hosts" in only else 0
     return n
 
 
@@ -585,6 +581,11 @@ def _sections_run(args: argparse.Namespace, only: set[str], independent: bool, b
         log, swarm = bench.logs[-1]  # the largest lockstep log
         note(f"replay --max-speed of {log}")
         result["replay"] = bench.replay(log, swarm)
+
+    if result.get("hosts_note"):
+        note(result["hosts_note"])
+    if "hosts" in only:
+        result["hosts"] = hosts.measure(bench.out, args.hosts, args.hosts_robots, args.rounds, note)
 
 
 def format_table(r: dict) -> str:
@@ -662,6 +663,10 @@ def format_table(r: dict) -> str:
         rp = r["replay"]
         lines += ["", f"replay --max-speed: {rp['messages']} messages in {rp['seconds']:.2f} s, "
                       f"{rp['messages_per_s']:.0f} messages/s"]
+    if "hosts" in r:
+        lines += hosts.lines(r["hosts"])
+    elif r.get("hosts_note"):
+        lines += ["", r["hosts_note"]]
     return "\n".join(lines)
 
 
