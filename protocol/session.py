@@ -56,6 +56,10 @@ def check_endpoint(endpoint: str) -> str:
     return endpoint
 
 
+ACCEPT_PENDING = 10_000  # links a listening session takes in their handshake at once (Zenoh's default: 100)
+MAX_SESSIONS = 10_000  # sessions a listening session holds (Zenoh's default: 1,000)
+
+
 def zenoh_config(
     *,
     mode: str = "client",
@@ -108,6 +112,18 @@ def zenoh_config(
         # connect first; with multicast off none can be scouted, and its own connects go on after
         # the open anyway: the world's session (its run's router) listens 0.5 s sooner.
         put("scouting/delay", 0)
+    if not config_file:
+        # zenform sends no shared-memory buffers, but Zenoh negotiates shared memory with every
+        # session it opens: a segment in /dev/shm a session (left behind by a killed process),
+        # and here a router refused every session after its 351st (tests/protocol/test_session.py).
+        put("transport/shared_memory/enabled", False)
+    if listen and not config_file:
+        # Zenoh accepts 100 links in their handshake at a time and 1,000 sessions in all by
+        # default: 500 robots started at once were refused over and over, each retrying, and
+        # some never got in within the world's minute. ROS 2's rmw_zenoh router config raises
+        # both for the same reason (nodes that all start together).
+        put("transport/unicast/accept_pending", ACCEPT_PENDING)
+        put("transport/unicast/max_sessions", MAX_SESSIONS)
     if mode == "client" or connect:
         put("connect/timeout_ms", connect_timeout_ms)
         put("connect/retry", {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2})
