@@ -114,7 +114,7 @@ def zenoh_config(
         put("scouting/delay", 0)
     if not config_file:
         # zenform sends no shared-memory buffers, but Zenoh negotiates shared memory with every
-        # session it opens: a segment in /dev/shm a session (left behind by a killed process),
+        # session it opens: a segment in /dev/shm a session (killed processes leave theirs),
         # and here a router refused every session after its 351st (tests/protocol/test_session.py).
         put("transport/shared_memory/enabled", False)
     if listen and not config_file:
