@@ -33,7 +33,14 @@ T = TypeVar("T")
 
 # What a closing session waits for its last puts to leave: Zenoh drops what is still queued at
 # close, and offers no flush (1.x). A process whose last put is older than this closes at once.
+# Where barriers are on (below) the session waits for its router's answer to one instead.
 LINGER_S = 0.2
+# A barrier is a query on a key nobody serves. The router answers it at once, with no reply,
+# after everything the session sent before it on the link (in order, one priority) and ahead of
+# nothing it had already queued for the session: once answered, the router holds what this
+# process put, and this process holds what the router had for it. It waits this long at most.
+BARRIER_KEY = "zenform/_barrier"
+BARRIER_S = 2.0
 
 
 def linger_after(last_put_s: float | None, window_s: float = LINGER_S) -> float:
@@ -128,6 +135,10 @@ class Bus(Protocol):
 
     def stop_receiving(self) -> None:
         """Undeclare everything declared on this bus: no callback runs once it returns."""
+
+    def barrier(self, timeout_s: float = BARRIER_S) -> bool:
+        """Wait until the router holds everything put here before, and everything it had for
+        this process has arrived (`BARRIER_KEY`); False if barriers are off or it did not answer."""
 
     def close(self, *, linger_s: float = LINGER_S) -> bool:
         """Stop receiving and release the transport, `linger_s` after the last put (see
@@ -246,10 +257,13 @@ class ZenohBus(_Closing):
     """A Bus over a zenoh session; publishers are declared and reliable-blocking so nothing is
     dropped between the world, the robots and the recorder."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, *, barriers: bool = True) -> None:
+        """`barriers` False where the router's access rules may deny the barrier's query (secure
+        mode, a user's Zenoh config): a closing session then waits `LINGER_S` as before."""
         global _zenoh_opened
         _zenoh_opened = True
         self.session = session
+        self.barriers = barriers
         self._keep: list[object] = []
         self._takers: list[tuple[threading.Event, threading.Thread]] = []  # who empties each FIFO
 
@@ -426,13 +440,31 @@ class ZenohBus(_Closing):
                 pass
         self._keep.clear()
 
+    def barrier(self, timeout_s: float = BARRIER_S) -> bool:
+        """A query on `BARRIER_KEY`, answered by the router (see there); False if barriers are off,
+        the query failed or no answer came within `timeout_s`."""
+        if not self.barriers:
+            return False
+        start = time.monotonic()
+        try:
+            for _reply in self.session.get(BARRIER_KEY, timeout=timeout_s):
+                pass
+        except Exception:  # a session closing: nothing to wait for
+            return False
+        return time.monotonic() - start < timeout_s
+
     def close(self, *, linger_s: float = LINGER_S, timeout_s: float = 5.0) -> bool:
-        """Close the session once its last puts had `linger_s` to leave (a caller that knows
-        when it last put passes `linger_after(...)`); False if Zenoh did not finish within
-        `timeout_s` (the caller may then exit hard rather than hang at interpreter shutdown)."""
+        """Close the session once its last puts have left: a barrier (without barriers, a pause
+        of `linger_s`), skipped when `linger_s` is 0 (a caller that knows when it last put passes
+        `linger_after(...)`); False if Zenoh did not finish within `timeout_s` (the caller may
+        then exit hard rather than hang at interpreter shutdown)."""
         self.stop_receiving()
         if linger_s > 0:
-            time.sleep(linger_s)  # Zenoh drops what is still queued at close: let the last puts leave first
+            # Zenoh drops what is still queued at close: the last puts leave first
+            if self.barriers:
+                self.barrier(max(linger_s, BARRIER_S))
+            else:
+                time.sleep(linger_s)
         done = threading.Event()
 
         def close_session() -> None:
@@ -572,6 +604,10 @@ class MemoryBus(_Closing):
         self.watchers.clear()
         self.queryables.clear()
         self.tokens.clear()
+
+    def barrier(self, timeout_s: float = BARRIER_S) -> bool:
+        """Every put was delivered when it was made: nothing to wait for."""
+        return True
 
     def close(self, *, linger_s: float = LINGER_S) -> bool:
         """Forget everything declared (see `stop_receiving`); closing in memory always succeeds

@@ -554,4 +554,5 @@ def client_bus(connect: list[str], lease_ms: int | None = None, config_file: str
     from protocol.bus import ZenohBus
 
     return ZenohBus(zenoh.open(zenoh_config(mode="client", connect=connect, lease_ms=lease_ms,
-                                            config_file=config_file, secure=secure)))
+                                            config_file=config_file, secure=secure)),
+                    barriers=secure is None and not config_file)  # access rules may deny a barrier

@@ -81,6 +81,7 @@ def main(config: RecorderConfig) -> int:
         while not stop.is_set() and recorder.error is None:
             stop.wait(0.2)
     finally:
+        bus.barrier()  # what the router already had for this recorder (robots' exits) arrives first
         bus.stop_receiving()  # no more callbacks: everything received is now in the queue
         counts = recorder.close()  # the file is complete before Zenoh is asked to close
         from protocol.bus import linger_after

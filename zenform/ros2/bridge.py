@@ -222,7 +222,7 @@ def open_bus(args) -> tuple[Keys, ZenohBus]:
                        lease_ms=args.lease_ms,
                        connect_timeout_ms=-1 if timeout_s is None else max(1, round(timeout_s * 1000)))
     cfg.insert_json5("timestamping/enabled", "true")
-    return Keys(args.swarm), ZenohBus(open_session(cfg, who="zenform ros2"))
+    return Keys(args.swarm), ZenohBus(open_session(cfg, who="zenform ros2"), barriers=not args.zenoh_config)
 
 
 def run(args, close_bus) -> int:
