@@ -43,6 +43,12 @@ BARRIER_KEY = "zenform/_barrier"
 BARRIER_S = 2.0
 
 
+def barriers_allowed(secure: object | None, config_file: object | None) -> bool:
+    """Barriers stay off where the router's access rules may deny their query: in secure mode,
+    and with a user's Zenoh config file."""
+    return secure is None and not config_file
+
+
 def linger_after(last_put_s: float | None, window_s: float = LINGER_S) -> float:
     """How long a session closing now must still wait for a put made at `last_put_s`
     (time.monotonic; None: none made) to leave."""
@@ -462,7 +468,7 @@ class ZenohBus(_Closing):
         if linger_s > 0:
             # Zenoh drops what is still queued at close: the last puts leave first
             if self.barriers:
-                self.barrier(max(linger_s, BARRIER_S))
+                self.barrier()
             else:
                 time.sleep(linger_s)
         done = threading.Event()

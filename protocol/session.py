@@ -115,7 +115,7 @@ def zenoh_config(
     if not config_file:
         # zenform sends no shared-memory buffers, but Zenoh negotiates shared memory with every
         # session it opens: a segment in /dev/shm a session (killed processes leave theirs),
-        # and here a router refused every session after its 351st (tests/protocol/test_session.py).
+        # and here a router refused every session after its 351st (tests/integration/test_sessions.py).
         put("transport/shared_memory/enabled", False)
     if listen and not config_file:
         # Zenoh accepts 100 links in their handshake at a time and 1,000 sessions in all by

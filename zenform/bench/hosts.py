@@ -26,7 +26,6 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 import threading
 import time
 import uuid
@@ -37,7 +36,6 @@ from protocol.errors import BadInput, ZenformError
 from .common import cpu_s, scenario_toml
 
 CASES = ("world", "relays", "relays-skip")
-LEASE = ["--lease-ms", "1000"]
 
 
 def _ip(*args: str) -> None:
@@ -149,20 +147,22 @@ class _Sampler:
         return {h: b[h] - a[h] for h in a}, t1 - t0
 
 
-def _split(n: int, hosts: list[str]) -> dict[str, str]:
-    """Robot ids per robot host, as even as they go: `--ids` ranges."""
+def _split(n: int, hosts: list[str]) -> dict[str, tuple[int, int]]:
+    """(first id, count) of each robot host's robots, as even as they go."""
     out, start = {}, 0
     for i, h in enumerate(hosts):
         count = n // len(hosts) + (i < n % len(hosts))
-        out[h] = f"{start}-{start + count - 1}"
+        out[h] = (start, count)
         start += count
     return out
 
 
 def _one(out: Path, net: Net, robot_hosts: list[str], n: int, rounds: int, case: str, swarm: str) -> dict:
     """One lockstep run of `case` across the namespaces; its figures."""
-    from ..host.children import Children
+    from ..host.children import Children, zenform_argv
+    from ..host.topology import LEASE_MS
 
+    lease = ["--lease-ms", str(LEASE_MS)]
     tag = f"h{len(robot_hosts)}-n{n}-{case}"
     logs = out / f"{tag}.logs"
     children = Children(logs)
@@ -173,23 +173,24 @@ def _one(out: Path, net: Net, robot_hosts: list[str], n: int, rounds: int, case:
     ep = {h: f"tcp/{net.addr[h]}:7447" for h in net.hosts}
 
     def start(host: str, name: str, *args: str) -> None:
-        children.start(name, ["ip", "netns", "exec", net.ns[host], sys.executable, "-m", "zenform", *args])
+        children.start(name, ["ip", "netns", "exec", net.ns[host], *zenform_argv(*args)])
 
     ids = _split(n, robot_hosts)
     relay = case != "world"
     try:
-        start("w", "router-w", "router", "--listen", ep["w"], *LEASE)
+        start("w", "router-w", "router", "--listen", ep["w"], *lease)
         for h in robot_hosts:
-            start(h, f"router-{h}", "router", "--listen", ep[h], "--connect", ep["w"], *LEASE)
-        start("w", "recorder", "record", "--connect", ep["w"], "--swarm", swarm, *LEASE, "-o", str(out / f"{tag}.mcap"),
+            start(h, f"router-{h}", "router", "--listen", ep[h], "--connect", ep["w"], *lease)
+        start("w", "recorder", "record", "--connect", ep["w"], "--swarm", swarm, *lease, "-o", str(out / f"{tag}.mcap"),
               *(["--skip-sensing"] if case == "relays-skip" else []))
         for h in robot_hosts:
-            start(h, f"robots-{h}", "robots", "--ids", ids[h], "--connect", ep[h], "--swarm", swarm, *LEASE,
+            first, count = ids[h]
+            start(h, f"robots-{h}", "robots", "--ids", f"{first}-{first + count - 1}", "--connect", ep[h], "--swarm", swarm, *lease,
                   *(["--relay", "--relay-name", f"host-{h}"] if relay else []), "--log-dir", str(logs / f"robots-{h}"))
         time.sleep(1.0)  # the routers' links settle before what crosses them is counted
         sampler = _Sampler({h: net.inode(h) for h in net.hosts})
         before = {h: net.counters(h) for h in net.hosts}
-        start("w", "world", "world", str(scenario), "--connect", ep["w"], "--swarm", swarm, *LEASE, "--wait-recorder",
+        start("w", "world", "world", str(scenario), "--connect", ep["w"], "--swarm", swarm, *lease, "--wait-recorder",
               "--timing-json", str(timing_path), *(["--relays", str(len(robot_hosts))] if relay else []))
         world = children.procs["world"]
         try:
@@ -219,7 +220,7 @@ def _one(out: Path, net: Net, robot_hosts: list[str], n: int, rounds: int, case:
         per_tick = {h: cpu[h] / (wall * rate) for h in cpu}
         row["world_host_cpu_ms_per_tick"] = per_tick["w"] * 1e3
         row["robot_host_cpu_us_per_robot_step"] = {
-            h: per_tick[h] * 1e6 / (int(ids[h].split("-")[1]) - int(ids[h].split("-")[0]) + 1) for h in robot_hosts}
+            h: per_tick[h] * 1e6 / ids[h][1] for h in robot_hosts}
     robot_traffic = [traffic[h] for h in robot_hosts]
     row["robot_host_packets_per_tick_mean"] = sum(t[0] for t in robot_traffic) / len(robot_traffic)
     row["robot_host_bytes_per_tick_mean"] = sum(t[1] for t in robot_traffic) / len(robot_traffic)

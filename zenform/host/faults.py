@@ -551,8 +551,8 @@ def client_bus(connect: list[str], lease_ms: int | None = None, config_file: str
     import zenoh
 
     from protocol import zenoh_config
-    from protocol.bus import ZenohBus
+    from protocol.bus import ZenohBus, barriers_allowed
 
     return ZenohBus(zenoh.open(zenoh_config(mode="client", connect=connect, lease_ms=lease_ms,
                                             config_file=config_file, secure=secure)),
-                    barriers=secure is None and not config_file)  # access rules may deny a barrier
+                    barriers=barriers_allowed(secure, config_file))

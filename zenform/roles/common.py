@@ -89,7 +89,7 @@ def open_bus(z: ZenohOptions, verb: str, *, mode: str = "client", robot_id: int 
     """(Keys, ZenohBus) of a session for `zenform VERB` (in secure mode with VERB's identity:
     robot and babble that of `robot_id`)."""
     from protocol import Keys, open_session, zenoh_config
-    from protocol.bus import ZenohBus
+    from protocol.bus import ZenohBus, barriers_allowed
     from protocol.process import Stopped
 
     keys = Keys(z.swarm)
@@ -99,9 +99,8 @@ def open_bus(z: ZenohOptions, verb: str, *, mode: str = "client", robot_id: int 
     cfg = zenoh_config(mode=mode, connect=connect, listen=list(z.listen), config_file=z.zenoh_config, lease_ms=z.lease_ms,
                        secure=secure, connect_timeout_ms=-1 if timeout_s is None else max(1, round(timeout_s * 1000)))
     try:
-        # No barriers where access rules may deny their query: secure mode, or a user's config
         return keys, ZenohBus(open_session(cfg, secure=secure is not None, who=f"zenform {verb}"),
-                              barriers=secure is None and not z.zenoh_config)
+                              barriers=barriers_allowed(secure, z.zenoh_config))
     except Stopped:
         raise
     except ZenformError as err:

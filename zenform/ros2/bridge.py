@@ -39,7 +39,7 @@ from typing import Any
 import zenoh
 
 from protocol import Goal, Keys
-from protocol.bus import ZenohBus, query_typed
+from protocol.bus import ZenohBus, barriers_allowed, query_typed
 
 from .mapping import CMD_VEL, FORMATION, ROBOT_NODE, Converter, Out, Topics, serialize, type_hash
 from .wire import (
@@ -222,7 +222,8 @@ def open_bus(args) -> tuple[Keys, ZenohBus]:
                        lease_ms=args.lease_ms,
                        connect_timeout_ms=-1 if timeout_s is None else max(1, round(timeout_s * 1000)))
     cfg.insert_json5("timestamping/enabled", "true")
-    return Keys(args.swarm), ZenohBus(open_session(cfg, who="zenform ros2"), barriers=not args.zenoh_config)
+    return Keys(args.swarm), ZenohBus(open_session(cfg, who="zenform ros2"),
+                                      barriers=barriers_allowed(None, args.zenoh_config))
 
 
 def run(args, close_bus) -> int:
