@@ -148,31 +148,36 @@ def encode_senses(tick: int, t_ns: int, target: Any, next: Any, prev: Any, targe
     target, next, prev = (np.asarray(a, dtype=float) for a in (target, next, prev))
     n = target.shape[0]
     # The msgpack bytes of Sense.encode's map, fields in its order; every float is 0xcb + big-endian f8.
-    parts = [b"\x87\xa1v" + fields.pack(VERSION) + b"\xa4tick" + fields.pack(tick) + b"\xa4t_ns" + fields.pack(t_ns)
-             + b"\xa6target\x94", b"\xa4next\x94", b"\xa4prev\x94"]
+    head = b"\x87\xa1v" + fields.pack(VERSION) + b"\xa4tick" + fields.pack(tick) + b"\xa4t_ns" + fields.pack(t_ns)
     tail = b"\xaatarget_vel\x92" + b"".join(b"\xcb" + _f8(float(x)) for x in target_vel)
-    offsets, template = [], bytearray()
-    for part in parts:
-        template += part
-        for _ in range(4):
-            template += b"\xcb"
-            offsets.append(len(template))
-            template += bytes(8)
-    template += tail
+    template, groups = _sense_layout(head, tail)
     width = len(template)
     buf = np.empty((n, width), dtype=np.uint8)
-    buf[:] = np.frombuffer(bytes(template), dtype=np.uint8)  # every row the template, broadcast
-    values = np.concatenate([target, next, prev], axis=1).astype(">f8")  # (N, 12) big-endian
-    as_bytes = values.view(np.uint8).reshape(n, 12, 8)
-    for j, off in enumerate(offsets):
-        buf[:, off:off + 8] = as_bytes[:, j]
-    out = list(_rows(n, width).unpack(buf.tobytes()))  # one bytes object a row, cut in C
-    bad = ~(np.isfinite(target).all(axis=1) & np.isfinite(next).all(axis=1) & np.isfinite(prev).all(axis=1))
-    for i in np.flatnonzero(bad).tolist():
-        rn, rp = next[i].tolist(), prev[i].tolist()
-        out[i] = Sense(tick, t_ns, tuple(target[i].tolist()), None if math.isnan(rn[0]) else tuple(rn),
-                       None if math.isnan(rp[0]) else tuple(rp), target_vel).encode()
+    buf[:] = np.frombuffer(template, dtype=np.uint8)  # every row the template, broadcast
+    for offset, values in zip(groups, (target, next, prev), strict=True):
+        # The row's 4 floats of one vector, 9 bytes apart (0xcb + 8): written as big-endian
+        # float64 straight into the row bytes, one strided copy a vector (not one a float).
+        np.ndarray((n, 4), dtype=">f8", buffer=buf, offset=offset, strides=(width, 9))[:] = values
+    out = list(_rows(n, width).unpack(buf))  # one bytes object a row, cut in C
+    if not (np.isfinite(target).all() and np.isfinite(next).all() and np.isfinite(prev).all()):
+        bad = ~(np.isfinite(target).all(axis=1) & np.isfinite(next).all(axis=1) & np.isfinite(prev).all(axis=1))
+        for i in np.flatnonzero(bad).tolist():
+            rn, rp = next[i].tolist(), prev[i].tolist()
+            out[i] = Sense(tick, t_ns, tuple(target[i].tolist()), None if math.isnan(rn[0]) else tuple(rn),
+                           None if math.isnan(rp[0]) else tuple(rp), target_vel).encode()
     return out
+
+
+def _sense_layout(head: bytes, tail: bytes) -> tuple[bytes, tuple[int, int, int]]:
+    """A Sense row with zeros for its 12 floats, and where each vector's first float starts
+    (after its 0xcb)."""
+    template, groups = bytearray(), []
+    for key in (head + b"\xa6target\x94", b"\xa4next\x94", b"\xa4prev\x94"):
+        template += key
+        groups.append(len(template) + 1)
+        template += (b"\xcb" + bytes(8)) * 4
+    template += tail
+    return bytes(template), (groups[0], groups[1], groups[2])
 
 
 @functools.lru_cache(maxsize=8)

@@ -296,8 +296,10 @@ class Sensors:
             return [[s.encode() for s in delivered] for delivered in self.senses(state, tick)]
         rel_t, rel_n, rel_p = self.measure(state, tick)
         tv = (float(tick.target_vel[0]), float(tick.target_vel[1]))
-        payloads = encode_senses(tick.k, tick.t_ns, rel_t, rel_n, rel_p, tv)
-        return [[p] if alive else [] for p, alive in zip(payloads, state.alive.tolist(), strict=True)]
+        deliveries = [[p] for p in encode_senses(tick.k, tick.t_ns, rel_t, rel_n, rel_p, tv)]
+        for i in np.flatnonzero(~state.alive).tolist():  # a dead robot is sent nothing
+            deliveries[i] = []
+        return deliveries
 
 
 class CommandLink:
