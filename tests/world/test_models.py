@@ -186,7 +186,7 @@ def test_senses_carry_the_robots_own_state_only_for_models_that_need_it():
             assert [s.heading for s in senses] == sim.heading.tolist()
         else:
             assert [s.vel for s in senses] == [tuple(v) for v in tick.vel.tolist()]
-        assert sim.sense_payloads(tick) == [[s.encode()] for s in senses]
+        assert sim.sense_payloads(tick) == [(s.encode(),) for s in senses]
         assert [Sense.decode(s.encode()) for s in senses] == senses
 
 

@@ -56,7 +56,7 @@ def test_world_payloads_equal_encoded_senses(path, robots) -> None:
             fast.set_alive(alive)
             slow.set_alive(alive)
         tf, ts = fast.observe(k), slow.observe(k)
-        assert fast.sense_payloads(tf) == [[s.encode() for s in d] for d in slow.senses(ts)]
+        assert fast.sense_payloads(tf) == [tuple(s.encode() for s in d) for d in slow.senses(ts)]
         fast.apply_commands(tf, {i: (0.1 * i, -0.2) for i in range(scenario.count)})
         slow.apply_commands(ts, {i: (0.1 * i, -0.2) for i in range(scenario.count)})
         fast.advance(tf)

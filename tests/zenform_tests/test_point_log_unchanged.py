@@ -96,7 +96,7 @@ def test_todays_code_sends_the_same_bytes_as_the_point_run_of_todays_world():
             if tick.k == sc.ticks:
                 return None
             for i, delivered in enumerate(sim.sense_payloads(tick)):
-                assert delivered == [senses[(i, tick.k)]], (i, tick.k)  # the sense bytes
+                assert delivered == (senses[(i, tick.k)],), (i, tick.k)  # the sense bytes
                 u, states[i] = step(Sense.decode(delivered[0]), sim.goals[i], states[i])
                 assert u == Cmd.decode(cmds[(i, tick.k)]).u, (i, tick.k)  # the law's command
                 compared += 1

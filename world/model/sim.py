@@ -151,7 +151,7 @@ class WorldSim:
         """What reaches each robot at this tick (see `Sensors.senses`)."""
         return self.sensors.senses(self.state, tick)
 
-    def sense_payloads(self, tick: Tick) -> list[list[bytes]]:
+    def sense_payloads(self, tick: Tick) -> list[tuple[bytes, ...]]:
         """`senses(tick)`, encoded (see `Sensors.payloads`)."""
         return self.sensors.payloads(self.state, tick)
 

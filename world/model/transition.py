@@ -289,16 +289,17 @@ class Sensors:
                         for s in self.link.due(tick.k, i)])
         return out
 
-    def payloads(self, state: State, tick: Tick) -> list[list[bytes]]:
-        """`senses(state, tick)`, encoded: the same bytes, built for all robots at once when no
-        sensing-link fault has to hold, drop or duplicate individual messages."""
+    def payloads(self, state: State, tick: Tick) -> list[tuple[bytes, ...]]:
+        """`senses(state, tick)`, encoded, a tuple a robot: the same bytes, built for all robots at
+        once when no sensing-link fault has to hold, drop or duplicate individual messages."""
         if self.link.faults or self.own_state:
-            return [[s.encode() for s in delivered] for delivered in self.senses(state, tick)]
+            return [tuple(s.encode() for s in delivered) for delivered in self.senses(state, tick)]
         rel_t, rel_n, rel_p = self.measure(state, tick)
         tv = (float(tick.target_vel[0]), float(tick.target_vel[1]))
-        deliveries = [[p] for p in encode_senses(tick.k, tick.t_ns, rel_t, rel_n, rel_p, tv)]
+        # One 1-tuple a robot, made by zip in C (a list a robot cost 1.3 ms more at 10,000 robots).
+        deliveries: list[tuple[bytes, ...]] = list(zip(encode_senses(tick.k, tick.t_ns, rel_t, rel_n, rel_p, tv)))
         for i in np.flatnonzero(~state.alive).tolist():  # a dead robot is sent nothing
-            deliveries[i] = []
+            deliveries[i] = ()
         return deliveries
 
 

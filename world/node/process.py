@@ -578,7 +578,7 @@ class WorldNode:
             self.events.emit(K(kind), None, f"{detail} at t = {tick.t_s:.2f} s", **data)
         # The inbox opens for tick k before anything of tick k leaves: a relay answers the
         # state itself, so a command may come back before the sensing below is even sent.
-        deliveries: list[list[bytes]] = []
+        deliveries: list[tuple[bytes, ...]] = []
         if not last:
             deliveries = sim.sense_payloads(tick)
         with self._lock:

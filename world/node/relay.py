@@ -181,7 +181,7 @@ class Relay:
         self.pending: set[int] = set()  # robots whose sensing is held while the world has not answered
         self.maybe_held: set[int] = set()  # robots the world may count as this relay's (asked, not given back)
         self.sent_through: dict[int, int] = {}  # robot -> the last tick sent to it
-        self.held: collections.deque[tuple[int, dict[int, list[bytes]]]] = collections.deque(maxlen=HOLD_TICKS)
+        self.held: collections.deque[tuple[int, dict[int, tuple[bytes, ...]]]] = collections.deque(maxlen=HOLD_TICKS)
         self.refused: dict[int, str] = {}  # robot -> why the world would not hand it over
         self.world_refuses = ""  # what a world that takes no relays said
         self.published = 0
@@ -253,7 +253,7 @@ class Relay:
     def _owns(self, i: int, tick: int) -> bool:
         return any(f is not None and f <= tick and (u is None or tick < u) for f, u in self.owned.get(i, ()))
 
-    def _publish(self, i: int, tick: int, payloads: list[bytes]) -> None:
+    def _publish(self, i: int, tick: int, payloads: tuple[bytes, ...]) -> None:
         """Robot i's sensing of `tick` (under the lock, in tick order), if this relay owns that tick."""
         if tick <= self.sent_through.get(i, -1) or not self._owns(i, tick):
             return
