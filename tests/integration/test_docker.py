@@ -270,8 +270,10 @@ def figures(what: str, s: dict) -> None:
 
 
 def assert_same_figures(summary: dict, loopback: dict) -> None:
-    for key in compared_keys():
-        assert summary[key] == loopback[key], (key, summary[key], loopback[key])
+    """Every compared figure equal; on a difference, both summaries whole (a lockstep run that
+    differed once under load gave only its first differing key, which named no cause)."""
+    differ = {key: (summary[key], loopback[key]) for key in compared_keys() if summary[key] != loopback[key]}
+    assert not differ, f"differs (this, loopback): {differ}\nthis: {json.dumps(summary)}\nloopback: {json.dumps(loopback)}"
 
 
 class Project:

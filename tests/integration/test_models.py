@@ -31,14 +31,21 @@ def _run(procs, tmp: Path, scenario: str, swarm: str, *extra: str) -> tuple[dict
 
 @pytest.mark.parametrize("scenario", ["unicycle_circle.toml", "double_integrator_disturbed.toml"])
 def test_shipped_model_scenarios_converge_as_the_reference_and_resim(procs, tmp_path, swarm, scenario):
-    summary, log = _run(procs, tmp_path, scenario, swarm)
-    assert summary["convergence_time_s"] is not None, summary
-    assert summary["radial_error_max_m"] < 0.01 and summary["spacing_error_max_rad"] < 1e-3, summary
+    """The bounds on the one-process reference over the scenario's whole 30 s (the model scenarios
+    converge at about 25 s); the distributed run equals that reference exactly over its first 10 s
+    (1,000 lockstep ticks, the same code every tick) and its log resims bit for bit. The whole 30 s
+    with real processes is run, with a world killed on the way, by
+    test_a_killed_world_resumes_the_models_state_and_both_logs_resim below."""
+    full, _ = reference_run(load_scenario(SCENARIOS / scenario))
+    assert full["convergence_time_s"] is not None, full
+    assert full["radial_error_max_m"] < 0.01 and full["spacing_error_max_rad"] < 1e-3, full
+    assert full["order_violations"] == 0, full
+    summary, log = _run(procs, tmp_path, scenario, swarm, "--duration", "10")
     assert summary["order_violations"] == 0 and summary["deadline_misses"] == 0, summary
     assert summary["rejected_messages"] == 0, summary
     model = {"unicycle_circle.toml": "unicycle", "double_integrator_disturbed.toml": "double_integrator"}[scenario]
     assert summary["robot_model"]["model"] == model, summary  # the summary (and what `run` prints) names it
-    reference, _ = reference_run(load_scenario(SCENARIOS / scenario))
+    reference, _ = reference_run(load_scenario(SCENARIOS / scenario, duration_s=10.0))
     for key, value in reference.items():
         assert summary[key] == value, key  # the distributed run computes exactly the one-process one
     res = procs.run("resim", str(log), "--quiet", timeout=300)
@@ -99,6 +106,7 @@ def test_a_killed_world_resumes_the_models_state_and_both_logs_resim(procs, tmp_
     summary, stderr = _finish(procs, p, tmp_path, swarm)
     assert "the world died (exit code -9)" in stderr
     assert summary["ticks"] == 3000 and summary["convergence_time_s"] is not None, summary
+    assert summary["radial_error_max_m"] < 0.01 and summary["spacing_error_max_rad"] < 1e-3, summary
     assert summary["order_violations"] == 0
     a, b = load_run(out / f"{stem}.mcap", cmds=True), load_run(out / f"{stem}.resumed-1.mcap", cmds=True)
     assert b.states[0].tick == a.states[-1].tick >= 600
