@@ -147,6 +147,8 @@ def encode_senses(tick: int, t_ns: int, target: Any, next: Any, prev: Any, targe
 
     target, next, prev = (np.asarray(a, dtype=float) for a in (target, next, prev))
     n = target.shape[0]
+    if n == 0:  # no rows: a strided view into an empty buffer is refused
+        return []
     # The msgpack bytes of Sense.encode's map, fields in its order; every float is 0xcb + big-endian f8.
     head = b"\x87\xa1v" + fields.pack(VERSION) + b"\xa4tick" + fields.pack(tick) + b"\xa4t_ns" + fields.pack(t_ns)
     tail = b"\xaatarget_vel\x92" + b"".join(b"\xcb" + _f8(float(x)) for x in target_vel)

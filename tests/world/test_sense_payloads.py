@@ -30,6 +30,8 @@ def test_encode_senses_matches_sense_encode_row_by_row() -> None:
                              None if math.isnan(rp[0]) else tuple(rp), (0.5, -2.0)).encode()
             assert out[i] == expected
             assert Sense.decode(out[i]).tick == tick
+    none = np.zeros((0, 4))
+    assert encode_senses(3, 30_000_000, none, none, none, (0.5, -2.0)) == []
 
 
 def _load(path, robots: int | None):
