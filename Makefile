@@ -24,8 +24,8 @@ $(STAMP): pyproject.toml tests/mcap_ts/package-lock.json
 
 # The project's own modules compiled to bytecode once, before anything runs. An editable install
 # leaves them as source, and where PYTHONDONTWRITEBYTECODE is set (many CI and container images set
-# it) Python never caches what it compiles: each of the 2,612 interpreters one make test starts
-# compiled the same modules again (importing the world, the recorder and the robot: 0.40 s of CPU
+# it) Python never caches what it compiles: each of the interpreters one make test starts (1,350 in
+# one run, 2026-12-25) compiled the same modules again (importing the world, the recorder and the robot: 0.40 s of CPU
 # instead of 0.21 s; docs/development.md). Python reads these files whatever that variable says,
 # and one whose source changed since is ignored and compiled in memory. Up to date: 0.4 s.
 bytecode: $(STAMP)
