@@ -34,7 +34,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("zenform.roles.common",),  # every role's Zenoh options and one-line errors
     # the log format: reading it, and what a Foxglove scene shows
     ("zenform.logs.reader", "zenform.logs.multi", "zenform.logs.scene_content", "zenform.logs.foxglove",
-     "zenform.logs.record_args", "zenform.logs.mcaplog"),
+     "zenform.logs.record_args", "zenform.logs.chunkwriter", "zenform.logs.mcaplog"),
     ("zenform.viz", "zenform.ros2"),  # the viewers and bridges over that format
     ("zenform.logs",),  # the recorder and the log verbs (info, plot, replay, resim, resume, export...)
     ("zenform.roles",),  # the roles' entry points: world, robot (what a forked robot runs), recorder, relay

@@ -3,8 +3,9 @@ type and one channel per key, optionally split into several complete files (`spl
 `split_duration_s`), and on an OS error (a full disk, a read-only filesystem, a vanished
 directory) cuts the file back to its last complete record instead of raising.
 
-It uses the `mcap` package's public `Writer` API only, with every index the spec has (the
-message indexes too, which Foxglove's TypeScript reader needs). `zenform.logs.recorder`
+It writes through `chunkwriter.ChunkWriter`, which gives the bytes the `mcap` package's `Writer`
+gives (every index the spec has, the message indexes too, which Foxglove's TypeScript reader
+needs) with its message path framed in bulk. `zenform.logs.recorder`
 feeds it from the bus; see there for the file naming of a split recording.
 """
 
@@ -105,8 +106,8 @@ def failure_reason(exc: OSError) -> str:
 class _RecordFile:
     """The recorder's output stream: unbuffered, each `write` all of its bytes or an OSError.
 
-    mcap's Writer hands each `write` one or more whole records, so every offset between
-    two writes is a record boundary: `McapLog` notes one after each operation that
+    The writer (`ChunkWriter`, as mcap's `Writer`) hands each `write` one or more whole records,
+    so every offset between two writes is a record boundary: `McapLog` notes one after each operation that
     succeeded and cuts the file back to it when a write fails (a torn record would stop
     every reader there anyway; this also gives back the space a failed write took)."""
 
@@ -218,7 +219,7 @@ class McapLog:
 
     def _open_file(self) -> None:
         # imported here, so that `zenform robot` (whose parser knows the record options) never loads mcap
-        from mcap.writer import CompressionType, Writer
+        from .chunkwriter import ChunkWriter
 
         path = split_path(self.path, len(self.paths)) if self.splitting else self.path
         self._opening = path
@@ -232,10 +233,9 @@ class McapLog:
         # McapIndexedReader) refuses a chunk index without them. The writer holds every chunk's
         # index (with an offset per channel) until the summary: a long recording bounds that
         # memory by splitting (`split_size`), each file's summary then frees it.
-        # (a file-like stream, not an io.RawIOBase: Writer would put a buffer in front of it, and a
-        # write would then no longer be whole records)
-        self._writer = Writer(cast("IO[bytes]", self._file), chunk_size=self._chunk_size,
-                              compression=CompressionType.ZSTD, enable_data_crcs=True)
+        # The bytes of mcap's own Writer (zstd chunks, every index, CRCs), its message path framed in
+        # bulk (chunkwriter). It hands the stream whole records only.
+        self._writer = ChunkWriter(cast("IO[bytes]", self._file), chunk_size=self._chunk_size)
         self._writer.start(profile=PROFILE, library="zenform")
         metadata = dict(self._metadata)
         if self.splitting:
