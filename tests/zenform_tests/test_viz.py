@@ -66,3 +66,22 @@ def test_trails_restart_when_time_goes_back():
     assert len(view._trail) > 5
     view.on_state(_state(3, [[0.0, 0.0]]))  # a new run, or a world resumed earlier
     assert len(view._trail) == 1
+
+
+def test_the_recorders_views_draw_every_event_but_the_per_tick_record_whatever_its_bytes():
+    import msgpack
+
+    from zenform.viz.scene import EVENTS_TOPIC, LogViews
+
+    keys = Keys("v")
+    views = LogViews(keys)
+    quiet = Event(5, "commands_applied", "world", None, "", {"tick": 3, "robots": [0, 1]}).encode()
+    loud = Event(6, "robot_lost", "world", 2, "no command for 1.0 s").encode()
+    garbage = [b"\xc1", msgpack.packb({"kind": ["commands_applied"]}), msgpack.packb({"kind": "commands_applied"}),
+               msgpack.packb([1, 2]), msgpack.packb({"kind": "robot_lost"})]
+    assert views.observe(keys.events, quiet, 10) == []
+    for g in garbage:
+        assert views.observe(keys.events, g, 10) == []
+    rows = views.observe(keys.events, loud, 11)
+    assert [r[0] for r in rows] == [EVENTS_TOPIC] and b"robot_lost" in rows[0][2]
+    assert views.observe(keys.sense(0), b"anything", 12) == [] and views.observe(keys.sense(0), b"", 13) == []

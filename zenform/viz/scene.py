@@ -26,6 +26,7 @@ import threading
 import time
 from typing import Any
 
+import msgpack
 import numpy as np
 from foxglove.messages import (
     ArrowPrimitive,
@@ -206,6 +207,17 @@ class SwarmScene:
         return SceneUpdate(entities=[_entity(e, ts) for e in content])
 
 
+def _quiet(payload: bytes) -> bool:
+    """Whether this event's kind is one of QUIET_EVENTS, from its map alone (False if it is not
+    one: the whole decode then says what it is, or refuses it)."""
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except Exception:  # noqa: BLE001 - garbage: decode_event refuses it
+        return False
+    kind = obj.get("kind") if isinstance(obj, dict) else None
+    return isinstance(kind, str) and kind in QUIET_EVENTS
+
+
 def _color(c: RGBA) -> Color:
     return Color(r=c[0], g=c[1], b=c[2], a=c[3])
 
@@ -270,6 +282,9 @@ class LogViews:
 
     def observe(self, topic: str, payload: bytes, log_time_ns: int) -> list[tuple[str, tuple[str, str, bytes], bytes, int]]:
         """The records to write for this recorded message (usually none); never raises."""
+        route = self._routes.get(topic)
+        if route is not None and not route[0]:
+            return []  # a key no view wants (the robots' sensing): one lookup
         try:
             return self._observe(topic, payload, log_time_ns)
         except Exception:  # whatever the bytes, the recording goes on; this one is not drawn
@@ -323,6 +338,8 @@ class LogViews:
                     out.append(self._json(t, row, state.t_ns))
             return out
         if kind == "events":
+            if _quiet(payload):
+                return []  # the world's per-tick record, never drawn: not worth a whole decode
             from protocol import decode_event
 
             ev = decode_event(payload)
