@@ -116,3 +116,26 @@ def test_a_recorders_traffic_reads_back_in_order_with_its_indexes():
     assert summary.statistics.message_count == 2000 and len(summary.chunk_indexes) > 10
     assert all(ci.message_index_offsets for ci in summary.chunk_indexes)
     assert [m.name for m in reader.iter_metadata()] == ["m"]
+
+
+def test_a_message_whose_field_is_out_of_range_changes_nothing():
+    import struct
+
+    import pytest
+
+    def run(bad: bool) -> bytes:
+        stream = Stream()
+        w = ChunkWriter(stream, chunk_size=4096)
+        w.start(profile="p", library="l")
+        cid = w.register_channel("t", "msgpack", 0)
+        w.add_message(cid, log_time=1, data=b"a", publish_time=1, sequence=1)
+        if bad:
+            with pytest.raises(struct.error):
+                w.add_message(cid, log_time=-1, data=b"b", publish_time=1, sequence=2)
+            with pytest.raises(struct.error):
+                w.add_message(cid, log_time=2, data=b"b", publish_time=1, sequence=2**32)
+        w.add_message(cid, log_time=3, data=b"c", publish_time=3, sequence=2)
+        w.finish()
+        return stream.buf.getvalue()
+
+    assert run(True) == run(False)

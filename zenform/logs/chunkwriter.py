@@ -124,7 +124,10 @@ class ChunkWriter:
             self._close_chunk()
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
-        """One message record into the open chunk (closed once past `chunk_size`)."""
+        """One message record into the open chunk (closed once past `chunk_size`). A field out of
+        its range (struct.error) changes nothing."""
+        head = _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time,
+                                  publish_time)
         if self._message_count == 0:
             self._message_start = log_time
         elif log_time < self._message_start:
@@ -146,8 +149,7 @@ class ChunkWriter:
             entries = self._chunk_index[channel_id] = []
         entries += (log_time, len(chunk))
         self._chunk_messages += 1
-        chunk += _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time,
-                                    publish_time)
+        chunk += head
         chunk += data
         if len(chunk) > self._chunk_size:
             self._close_chunk()
