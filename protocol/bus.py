@@ -14,6 +14,7 @@ leaves it (one is reported on stderr, and the subscription keeps receiving).
 
 from __future__ import annotations
 
+import functools
 import re
 import sys
 import threading
@@ -484,14 +485,21 @@ class ZenohBus(_Closing):
         return done.wait(timeout_s)
 
 
-def key_matches(key_expr: str, key: str) -> bool:
-    """Zenoh key-expression matching for `*` (one chunk) and `**` (any chunks)."""
+@functools.lru_cache(maxsize=4096)
+def _key_pattern(key_expr: str) -> re.Pattern[str]:
     pattern = "/".join(
         "(?:[^/]+(?:/[^/]+)*)?" if chunk == "**" else "[^/]+" if chunk == "*" else re.escape(chunk)
         for chunk in key_expr.split("/")
     )
-    pattern = pattern.replace("/(?:[^/]+(?:/[^/]+)*)?", "(?:/[^/]+)*")
-    return re.fullmatch(pattern, key) is not None
+    return re.compile(pattern.replace("/(?:[^/]+(?:/[^/]+)*)?", "(?:/[^/]+)*"))
+
+
+# A pure function of two strings, asked for the same few pairs at every put of a memory swarm
+# (each subscription against each key): its answers are kept, a bounded number of them.
+@functools.lru_cache(maxsize=1 << 16)
+def key_matches(key_expr: str, key: str) -> bool:
+    """Zenoh key-expression matching for `*` (one chunk) and `**` (any chunks)."""
+    return _key_pattern(key_expr).fullmatch(key) is not None
 
 
 class _MemPublisher:
