@@ -46,6 +46,7 @@ from foxglove.messages import (
 )
 
 from protocol import Event, Goal, Keys, WorldState
+from protocol.messages import MAX_BYTES
 from world.model.metrics import min_pair_distance, radial_errors, spacing_errors
 
 # the scene's content: one definition for this scene and the logs' JSON one
@@ -210,6 +211,8 @@ class SwarmScene:
 def _quiet(payload: bytes) -> bool:
     """Whether this event's kind is one of QUIET_EVENTS, from its map alone (False if it is not
     one: the whole decode then says what it is, or refuses it)."""
+    if len(payload) > MAX_BYTES["event"]:
+        return False  # refused by the whole decode before it unpacks anything
     try:
         obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
     except Exception:  # noqa: BLE001 - garbage: decode_event refuses it
