@@ -257,6 +257,18 @@ def test_impossible_random_start_is_refused() -> None:
     assert info.value.field == "robots.initial" and str(info.value).startswith("x.toml: ")
 
 
+@pytest.mark.parametrize("separation", [5e-324, 1e-310, 1e-300, 0.0])
+def test_a_vanishing_min_separation_places_every_robot(separation) -> None:
+    # 5e-324: a coordinate over it is not a finite float (found by the scenario fuzz)
+    s = parse_scenario(with_("robots", {"count": 9, "initial": {
+        "kind": "random", "half_width_m": 150.0, "min_separation_m": separation, "min_target_distance_m": 10.0}}))
+    pos = initial_positions(s, s.rng("initial"))
+    assert pos.shape == (9, 2) and np.isfinite(pos).all()
+    unconstrained = parse_scenario(with_("robots", {"count": 9, "initial": {
+        "kind": "random", "half_width_m": 150.0, "min_separation_m": 0.0, "min_target_distance_m": 10.0}}))
+    assert np.array_equal(pos, initial_positions(unconstrained, unconstrained.rng("initial")))
+
+
 def test_faults_round_trip_through_to_dict() -> None:
     faults = [{"kind": "kill", "robots": [3], "start_s": 0.2},
               {"kind": "delay", "robots": "0-2", "start_s": 0.1, "end_s": 5.0, "delay_ms": 150.0},

@@ -38,6 +38,10 @@ def _sample_random(spec: RandomInitial, count: int, centre: np.ndarray, rng: np.
                    source: str) -> np.ndarray:
     """Sequential rejection sampling; a grid of cells of side min_separation keeps it O(N)."""
     hw, d_min, s = spec.half_width_m, spec.min_target_distance_m, spec.min_separation_m
+    # The grid's cell side: s, or for an s so small that a coordinate over it would not be a finite
+    # float (5e-324), the smallest side whose cell indexes stay exact. Any side of at least s finds
+    # every robot nearer than s in the 3 x 3 cells around, so the robots placed are the same.
+    cell = max(s, hw / 2.0**52)
     cells: dict[tuple[int, int], list[int]] = {}
     out = np.empty((count, 2))
     placed = 0
@@ -52,7 +56,7 @@ def _sample_random(spec: RandomInitial, count: int, centre: np.ndarray, rng: np.
         j += 1
         ok = x * x + y * y >= d_min * d_min
         if ok and s > 0.0:
-            cx, cy = int(math.floor(x / s)), int(math.floor(y / s))
+            cx, cy = int(math.floor(x / cell)), int(math.floor(y / cell))
             for gx in (cx - 1, cx, cx + 1):
                 for gy in (cy - 1, cy, cy + 1):
                     for k in cells.get((gx, gy), ()):
@@ -74,7 +78,7 @@ def _sample_random(spec: RandomInitial, count: int, centre: np.ndarray, rng: np.
         misses = 0
         out[placed] = (x, y)
         if s > 0.0:
-            cells.setdefault((int(math.floor(x / s)), int(math.floor(y / s))), []).append(placed)
+            cells.setdefault((int(math.floor(x / cell)), int(math.floor(y / cell))), []).append(placed)
         placed += 1
     return out + centre
 
