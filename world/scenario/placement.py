@@ -36,7 +36,7 @@ def _label_ccw(pos: np.ndarray, centre: np.ndarray) -> np.ndarray:
 
 def _sample_random(spec: RandomInitial, count: int, centre: np.ndarray, rng: np.random.Generator,
                    source: str) -> np.ndarray:
-    """Sequential rejection sampling; a grid of cells of side min_separation keeps it O(N)."""
+    """Sequential rejection sampling; a grid of cells of side (at least) min_separation keeps it O(N)."""
     hw, d_min, s = spec.half_width_m, spec.min_target_distance_m, spec.min_separation_m
     # The grid's cell side: s, or for an s so small that a coordinate over it would not be a finite
     # float (5e-324), the smallest side whose cell indexes stay exact. Any side of at least s finds

@@ -72,10 +72,12 @@ class ChunkWriter:
         self._channels: dict[int, Channel] = {}
         self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
+        # The statistics over the closed chunks (every message is in one by the summary), taken
+        # from each chunk as it closes rather than a message at a time.
         self._message_count = 0
         self._message_start = 0
         self._message_end = 0
-        self._channel_counts: dict[int, int] = {}
+        self._channel_counts: dict[int, int] = {}  # in the order of each channel's first message
         self._metadata_count = 0
         self._chunk_count = 0
         # The open chunk: its records, its message count and times, per channel its index entries
@@ -128,15 +130,6 @@ class ChunkWriter:
         its range (struct.error) changes nothing."""
         head = _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time,
                                   publish_time)
-        if self._message_count == 0:
-            self._message_start = log_time
-        elif log_time < self._message_start:
-            self._message_start = log_time
-        if log_time > self._message_end:
-            self._message_end = log_time
-        counts = self._channel_counts
-        counts[channel_id] = counts.get(channel_id, 0) + 1
-        self._message_count += 1
         chunk = self._chunk
         if self._chunk_messages == 0:
             self._chunk_start = log_time
@@ -168,6 +161,14 @@ class ChunkWriter:
         if self._chunk_messages == 0:
             return
         self._chunk_count += 1
+        if self._message_count == 0:
+            self._message_start = self._chunk_start
+        self._message_start = min(self._message_start, self._chunk_start)
+        self._message_end = max(self._message_end, self._chunk_end)
+        self._message_count += self._chunk_messages
+        counts = self._channel_counts
+        for channel_id, entries in self._chunk_index.items():
+            counts[channel_id] = counts.get(channel_id, 0) + len(entries) // 2
         records = bytes(self._chunk)
         compressed = self._compress(records)
         chunk = Chunk(compression="zstd", data=compressed, message_start_time=self._chunk_start,

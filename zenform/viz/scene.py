@@ -285,11 +285,11 @@ class LogViews:
 
     def observe(self, topic: str, payload: bytes, log_time_ns: int) -> list[tuple[str, tuple[str, str, bytes], bytes, int]]:
         """The records to write for this recorded message (usually none); never raises."""
-        route = self._routes.get(topic)
-        if route is not None and not route[0]:
+        kind, robot = self._route(topic)
+        if not kind:
             return []  # a key no view wants (the robots' sensing): one lookup
         try:
-            return self._observe(topic, payload, log_time_ns)
+            return self._observe(kind, robot, payload, log_time_ns)
         except Exception:  # whatever the bytes, the recording goes on; this one is not drawn
             self.skipped += 1
             return []
@@ -316,11 +316,9 @@ class LogViews:
             routes[topic] = route
         return route
 
-    def _observe(self, topic: str, payload: bytes, log_time_ns: int) -> list[tuple[str, tuple[str, str, bytes], bytes, int]]:
+    def _observe(self, kind: str, robot: int, payload: bytes,
+                 log_time_ns: int) -> list[tuple[str, tuple[str, str, bytes], bytes, int]]:
         view = self.view
-        kind, robot = self._route(topic)
-        if not kind:
-            return []
         if kind == "cmd":
             view.on_cmd(robot, log_time_ns * 1e-9)
             return []
